@@ -1,0 +1,123 @@
+"""ctypes mirror of `vantage_sim_bridge::wire`.
+
+Every structure here must have exactly the size, alignment and field offsets of its Rust
+twin; `cargo test -p vantage-sim-bridge python_mirror` compares them. The `type_name`
+class attribute is the `#[type_name]` of the Rust type, which iceoryx2 uses to check that
+both sides of a service agree on the payload.
+
+Run `python3 -m vantage_bridge.wire --layout` to print the layout as JSON.
+"""
+
+import ctypes
+import json
+import sys
+
+PROTOCOL_VERSION = 1
+
+# enumerations travel as u32
+CLOCK_MONOTONIC, CLOCK_VIRTUAL = 1, 2
+POSE_INVALID, POSE_ESTIMATED, POSE_GROUND_TRUTH = 0, 1, 2
+PIXEL_RGB8 = 1
+DEPTH_NONE, DEPTH_U16_MM = 0, 1
+STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
+MOTION_DONE, MOTION_IN_PROGRESS, MOTION_EXPIRED, MOTION_REJECTED = 0, 1, 2, 3
+
+
+class Pose(ctypes.Structure):
+    """world_from_camera: p_world = R * p_camera + t; OpenCV camera axes, y-up world."""
+
+    type_name = "vantage::Pose"
+    _fields_ = [
+        ("translation_m", ctypes.c_float * 3),
+        ("rotation_xyzw", ctypes.c_float * 4),
+    ]
+
+
+class Intrinsics(ctypes.Structure):
+    type_name = "vantage::Intrinsics"
+    _fields_ = [
+        ("fx", ctypes.c_float),
+        ("fy", ctypes.c_float),
+        ("cx", ctypes.c_float),
+        ("cy", ctypes.c_float),
+    ]
+
+
+class FrameHeader(ctypes.Structure):
+    type_name = "vantage::FrameHeader"
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("clock_domain", ctypes.c_uint32),
+        ("sequence", ctypes.c_uint64),
+        ("capture_timestamp_ns", ctypes.c_uint64),
+        ("answers_action", ctypes.c_uint64),
+        ("episode_id", ctypes.c_uint64),
+        ("world_from_camera", Pose),
+        ("pose_quality", ctypes.c_uint32),
+        ("intrinsics", Intrinsics),
+        ("width", ctypes.c_uint32),
+        ("height", ctypes.c_uint32),
+        ("pixel_format", ctypes.c_uint32),
+        ("depth_format", ctypes.c_uint32),
+        ("depth_offset", ctypes.c_uint32),
+    ]
+
+
+class Action(ctypes.Structure):
+    type_name = "vantage::Action"
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("primitive", ctypes.c_uint32),
+        ("sequence", ctypes.c_uint64),
+        ("timestamp_ns", ctypes.c_uint64),
+        ("decided_on_frame", ctypes.c_uint64),
+        ("time_to_live_ns", ctypes.c_uint64),
+    ]
+
+
+class StepResult(ctypes.Structure):
+    type_name = "vantage::StepResult"
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("motion_state", ctypes.c_uint32),
+        ("action_sequence", ctypes.c_uint64),
+        ("frame_sequence", ctypes.c_uint64),
+        ("episode_id", ctypes.c_uint64),
+        ("timestamp_ns", ctypes.c_uint64),
+        ("collided", ctypes.c_uint8),
+        ("reset", ctypes.c_uint8),
+        ("_reserved", ctypes.c_uint8 * 6),
+    ]
+
+
+ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult]
+
+
+def frame_layout(width, height, with_depth):
+    """(payload bytes, depth offset), as `wire::frame_layout` in Rust."""
+    colour = width * height * 3
+    if not with_depth:
+        return colour, 0
+    depth_offset = colour + (colour % 2)
+    return depth_offset + width * height * 2, depth_offset
+
+
+def layout():
+    """Size, alignment, type name and field offsets of every wire type."""
+    out = {}
+    for ty in ALL_TYPES:
+        out[ty.__name__] = {
+            "type_name": ty.type_name,
+            "size": ctypes.sizeof(ty),
+            "align": ctypes.alignment(ty),
+            "fields": {name: getattr(ty, name).offset for name, _ in ty._fields_},
+        }
+    return out
+
+
+if __name__ == "__main__":
+    if "--layout" in sys.argv:
+        json.dump(layout(), sys.stdout, indent=1, sort_keys=True)
+        print()
+    else:
+        print(__doc__)

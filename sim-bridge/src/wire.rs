@@ -1,0 +1,679 @@
+//! The wire protocol: what a camera source and the runtime exchange over iceoryx2.
+//!
+//! Every type is `#[repr(C)]`, [`ZeroCopySend`] and carries a stable `type_name`, so a
+//! process written in another language (the Python mirror in `sim-bridge/python/`) opens
+//! the same services. Enumerations travel as raw `u32` and are decoded with a typed error,
+//! because a peer may send a value this build does not know.
+//!
+//! Conventions: world in metres, y up; camera axes as OpenCV's (x right, y down, z forward);
+//! poses are `world_from_camera`. Timestamps are nanoseconds of the clock named in the header.
+
+use glam::{Quat, Vec3};
+use iceoryx2::prelude::*;
+use thiserror::Error;
+
+/// Bumped on every change of layout or meaning; a peer with another version is rejected.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Tolerance on `|q| - 1` for a pose's rotation quaternion.
+pub const UNIT_QUATERNION_TOLERANCE: f32 = 1e-3;
+
+/// A rigid transform `world_from_camera`: a point in the camera frame maps to the world frame
+/// by `p_world = rotation * p_camera + translation`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::Pose")]
+pub struct Pose {
+    /// Camera centre in the world, metres.
+    pub translation_m: [f32; 3],
+    /// Unit quaternion, `[x, y, z, w]`.
+    pub rotation_xyzw: [f32; 4],
+}
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose {
+        translation_m: [0.0; 3],
+        rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
+
+    pub fn from_glam(translation: Vec3, rotation: Quat) -> Self {
+        Pose {
+            translation_m: translation.to_array(),
+            rotation_xyzw: rotation.to_array(),
+        }
+    }
+
+    pub fn translation(&self) -> Vec3 {
+        Vec3::from_array(self.translation_m)
+    }
+
+    pub fn rotation(&self) -> Quat {
+        Quat::from_array(self.rotation_xyzw)
+    }
+
+    /// Rejects NaN/infinite values and rotations that are not unit quaternions.
+    pub fn validate(&self) -> Result<(), WireError> {
+        let all = self.translation_m.iter().chain(self.rotation_xyzw.iter());
+        if all.clone().any(|v| !v.is_finite()) {
+            return Err(WireError::NonFinitePose);
+        }
+        let norm = self.rotation_xyzw.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if (norm - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
+            return Err(WireError::NonUnitRotation { norm });
+        }
+        Ok(())
+    }
+}
+
+/// Pinhole intrinsics in pixels (OpenCV convention, principal point in pixel coordinates).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::Intrinsics")]
+pub struct Intrinsics {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+}
+
+impl Intrinsics {
+    /// Square pixels, principal point at the image centre, horizontal field of view `hfov_rad`.
+    pub fn from_hfov(width: u32, height: u32, hfov_rad: f32) -> Self {
+        let fx = (width as f32 / 2.0) / (hfov_rad / 2.0).tan();
+        Intrinsics {
+            fx,
+            fy: fx,
+            cx: width as f32 / 2.0,
+            cy: height as f32 / 2.0,
+        }
+    }
+}
+
+/// Which clock a timestamp was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ClockDomain {
+    /// `CLOCK_MONOTONIC` of the host, nanoseconds.
+    Monotonic = 1,
+    /// The virtual clock of a lock-step run, nanoseconds since its start.
+    Virtual = 2,
+}
+
+/// Where a frame's pose came from, so consumers can decide how much to trust it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PoseQuality {
+    /// No pose available; `world_from_camera` must not be used.
+    Invalid = 0,
+    /// Estimated by odometry/VIO on a robot.
+    Estimated = 1,
+    /// Exact, from a simulator.
+    GroundTruth = 2,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PixelFormat {
+    /// 3 bytes per pixel, row-major, no padding between rows.
+    Rgb8 = 1,
+}
+
+impl PixelFormat {
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 => 3,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum DepthFormat {
+    /// No depth plane in this frame.
+    None = 0,
+    /// `u16` millimetres (native endianness), 0 = invalid; range up to 65.535 m.
+    U16Millimetres = 1,
+}
+
+/// A discrete motion primitive. Extensible: new primitives get new numbers, old ones keep theirs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Primitive {
+    Stop = 0,
+    MoveForward = 1,
+    TurnLeft = 2,
+    TurnRight = 3,
+}
+
+impl Primitive {
+    /// The primitives a policy chooses among, in logit order.
+    pub const MOTIONS: [Primitive; 3] = [
+        Primitive::MoveForward,
+        Primitive::TurnLeft,
+        Primitive::TurnRight,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Primitive::Stop => "stop",
+            Primitive::MoveForward => "move_forward",
+            Primitive::TurnLeft => "turn_left",
+            Primitive::TurnRight => "turn_right",
+        }
+    }
+}
+
+/// Motion state reported with each step result.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum MotionState {
+    /// The primitive finished (lock-step: always).
+    Done = 0,
+    /// Real-time mode: the primitive is still executing.
+    InProgress = 1,
+    /// The action's time-to-live expired and the agent stopped by itself.
+    Expired = 2,
+    /// The action was rejected (unknown primitive, unknown frame, wrong version).
+    Rejected = 3,
+}
+
+macro_rules! wire_enum_decode {
+    ($ty:ident, $field:literal, [$($variant:ident),+]) => {
+        impl TryFrom<u32> for $ty {
+            type Error = WireError;
+            fn try_from(raw: u32) -> Result<Self, WireError> {
+                $(if raw == $ty::$variant as u32 { return Ok($ty::$variant); })+
+                Err(WireError::UnknownEnum { field: $field, value: raw })
+            }
+        }
+    };
+}
+wire_enum_decode!(ClockDomain, "clock_domain", [Monotonic, Virtual]);
+wire_enum_decode!(PoseQuality, "pose_quality", [Invalid, Estimated, GroundTruth]);
+wire_enum_decode!(PixelFormat, "pixel_format", [Rgb8]);
+wire_enum_decode!(DepthFormat, "depth_format", [None, U16Millimetres]);
+wire_enum_decode!(Primitive, "primitive", [Stop, MoveForward, TurnLeft, TurnRight]);
+wire_enum_decode!(MotionState, "motion_state", [Done, InProgress, Expired, Rejected]);
+
+/// The user header of the camera-frame slice service (`[u8]` payload).
+///
+/// The payload holds the colour plane at offset 0 (`width * height * bytes_per_pixel`) and,
+/// when `depth_format` is not `None`, a depth plane at `depth_offset` (2-byte aligned).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::FrameHeader")]
+pub struct FrameHeader {
+    pub protocol_version: u32,
+    /// [`ClockDomain`] of `capture_timestamp_ns`.
+    pub clock_domain: u32,
+    /// Monotonically increasing per source, starting at 1.
+    pub sequence: u64,
+    pub capture_timestamp_ns: u64,
+    /// Sequence number of the action this frame is the result of; 0 = none (first frame,
+    /// or a frame captured while no action was running).
+    pub answers_action: u64,
+    /// Episode this frame belongs to (changes on reset).
+    pub episode_id: u64,
+    pub world_from_camera: Pose,
+    /// [`PoseQuality`].
+    pub pose_quality: u32,
+    pub intrinsics: Intrinsics,
+    pub width: u32,
+    pub height: u32,
+    /// [`PixelFormat`].
+    pub pixel_format: u32,
+    /// [`DepthFormat`].
+    pub depth_format: u32,
+    /// Byte offset of the depth plane in the payload (meaningful only with a depth format).
+    pub depth_offset: u32,
+}
+
+impl Default for FrameHeader {
+    fn default() -> Self {
+        FrameHeader {
+            protocol_version: PROTOCOL_VERSION,
+            clock_domain: ClockDomain::Monotonic as u32,
+            sequence: 0,
+            capture_timestamp_ns: 0,
+            answers_action: 0,
+            episode_id: 0,
+            world_from_camera: Pose::IDENTITY,
+            pose_quality: PoseQuality::Invalid as u32,
+            intrinsics: Intrinsics {
+                fx: 1.0,
+                fy: 1.0,
+                cx: 0.0,
+                cy: 0.0,
+            },
+            width: 0,
+            height: 0,
+            pixel_format: PixelFormat::Rgb8 as u32,
+            depth_format: DepthFormat::None as u32,
+            depth_offset: 0,
+        }
+    }
+}
+
+/// Size in bytes and depth offset of a frame payload with the given geometry.
+pub fn frame_layout(width: u32, height: u32, with_depth: bool) -> (usize, u32) {
+    let colour = width as usize * height as usize * PixelFormat::Rgb8.bytes_per_pixel();
+    if !with_depth {
+        return (colour, 0);
+    }
+    let depth_offset = colour.next_multiple_of(2);
+    (depth_offset + width as usize * height as usize * 2, depth_offset as u32)
+}
+
+/// A validated, borrowed view of one frame: header plus the planes inside the payload.
+/// Borrowing keeps the pixels in shared memory (zero copy).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameView<'a> {
+    pub header: &'a FrameHeader,
+    /// RGB8 bytes, `width * height * 3`.
+    pub rgb: &'a [u8],
+    /// Depth in millimetres, `width * height`, when present.
+    pub depth_mm: Option<&'a [u16]>,
+}
+
+impl<'a> FrameView<'a> {
+    /// Checks every field a consumer relies on; the error names what was wrong.
+    pub fn new(header: &'a FrameHeader, payload: &'a [u8]) -> Result<Self, WireError> {
+        if header.protocol_version != PROTOCOL_VERSION {
+            return Err(WireError::Version {
+                got: header.protocol_version,
+            });
+        }
+        ClockDomain::try_from(header.clock_domain)?;
+        let quality = PoseQuality::try_from(header.pose_quality)?;
+        if quality != PoseQuality::Invalid {
+            header.world_from_camera.validate()?;
+        }
+        let format = PixelFormat::try_from(header.pixel_format)?;
+        let depth_format = DepthFormat::try_from(header.depth_format)?;
+        if header.width == 0 || header.height == 0 {
+            return Err(WireError::EmptyImage);
+        }
+        let pixels = header.width as usize * header.height as usize;
+        let colour_len = pixels * format.bytes_per_pixel();
+        if payload.len() < colour_len {
+            return Err(WireError::PayloadTooShort {
+                plane: "colour",
+                needed: colour_len,
+                got: payload.len(),
+            });
+        }
+        let depth_mm = match depth_format {
+            DepthFormat::None => None,
+            DepthFormat::U16Millimetres => {
+                let start = header.depth_offset as usize;
+                let end = start + pixels * 2;
+                if start < colour_len {
+                    return Err(WireError::DepthOverlapsColour { offset: start });
+                }
+                if payload.len() < end {
+                    return Err(WireError::PayloadTooShort {
+                        plane: "depth",
+                        needed: end,
+                        got: payload.len(),
+                    });
+                }
+                let plane = bytemuck::try_cast_slice::<u8, u16>(&payload[start..end])
+                    .map_err(|_| WireError::DepthMisaligned { offset: start })?;
+                Some(plane)
+            }
+        };
+        Ok(FrameView {
+            header,
+            rgb: &payload[..colour_len],
+            depth_mm,
+        })
+    }
+
+    pub fn pose_quality(&self) -> PoseQuality {
+        // validated in `new`
+        PoseQuality::try_from(self.header.pose_quality).unwrap_or(PoseQuality::Invalid)
+    }
+}
+
+/// A motion command from the runtime to the camera/motion side.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::Action")]
+pub struct Action {
+    pub protocol_version: u32,
+    /// [`Primitive`].
+    pub primitive: u32,
+    /// Monotonically increasing per runtime, starting at 1.
+    pub sequence: u64,
+    /// When it was decided, nanoseconds of the runtime's clock.
+    pub timestamp_ns: u64,
+    /// Sequence number of the frame the decision was taken on.
+    pub decided_on_frame: u64,
+    /// After this many nanoseconds past `timestamp_ns` without a newer action, the motion
+    /// side stops by itself (deadman). 0 = no deadline.
+    pub time_to_live_ns: u64,
+}
+
+impl Action {
+    pub fn new(sequence: u64, primitive: Primitive, decided_on_frame: u64, now_ns: u64) -> Self {
+        Action {
+            protocol_version: PROTOCOL_VERSION,
+            primitive: primitive as u32,
+            sequence,
+            timestamp_ns: now_ns,
+            decided_on_frame,
+            time_to_live_ns: 1_000_000_000,
+        }
+    }
+
+    pub fn decode(&self) -> Result<Primitive, WireError> {
+        if self.protocol_version != PROTOCOL_VERSION {
+            return Err(WireError::Version {
+                got: self.protocol_version,
+            });
+        }
+        Primitive::try_from(self.primitive)
+    }
+}
+
+/// What the camera/motion side reports after executing (or while executing) an action.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::StepResult")]
+pub struct StepResult {
+    pub protocol_version: u32,
+    /// [`MotionState`].
+    pub motion_state: u32,
+    /// The action this result reports on.
+    pub action_sequence: u64,
+    /// The first frame captured after (or during) the action.
+    pub frame_sequence: u64,
+    pub episode_id: u64,
+    pub timestamp_ns: u64,
+    /// 1 when the motion was blocked by the scene (the agent slid or stayed).
+    pub collided: u8,
+    /// 1 when this step started a new episode (the pose was reset).
+    pub reset: u8,
+    pub _reserved: [u8; 6],
+}
+
+impl StepResult {
+    pub fn new(action_sequence: u64, frame_sequence: u64, episode_id: u64) -> Self {
+        StepResult {
+            protocol_version: PROTOCOL_VERSION,
+            motion_state: MotionState::Done as u32,
+            action_sequence,
+            frame_sequence,
+            episode_id,
+            timestamp_ns: 0,
+            collided: 0,
+            reset: 0,
+            _reserved: [0; 6],
+        }
+    }
+}
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum WireError {
+    #[error("protocol version {got} does not match ours ({PROTOCOL_VERSION}); rebuild the peer against the same vantage-sim-bridge")]
+    Version { got: u32 },
+    #[error("unknown {field} value {value}; the peer speaks a newer protocol or sent garbage")]
+    UnknownEnum { field: &'static str, value: u32 },
+    #[error("pose contains NaN or infinity; the odometry source must publish finite poses or mark pose_quality Invalid")]
+    NonFinitePose,
+    #[error("pose rotation is not a unit quaternion (norm {norm}); normalise it before publishing")]
+    NonUnitRotation { norm: f32 },
+    #[error("frame has zero width or height")]
+    EmptyImage,
+    #[error("payload too short for the {plane} plane: needs {needed} bytes, got {got}; check width, height and pixel format")]
+    PayloadTooShort {
+        plane: &'static str,
+        needed: usize,
+        got: usize,
+    },
+    #[error("depth plane at offset {offset} overlaps the colour plane")]
+    DepthOverlapsColour { offset: usize },
+    #[error("depth plane at offset {offset} is not 2-byte aligned")]
+    DepthMisaligned { offset: usize },
+}
+
+/// Names of the services one camera source and one runtime share, under a common prefix
+/// (unique per test, per robot or per simulator instance).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    pub frames: String,
+    pub actions: String,
+    pub step_results: String,
+    pub keyframes: String,
+    pub keyframe_event: String,
+    pub telemetry: String,
+}
+
+impl ServiceNames {
+    pub fn with_prefix(prefix: &str) -> Self {
+        ServiceNames {
+            frames: format!("{prefix}/camera/frames"),
+            actions: format!("{prefix}/motion/actions"),
+            step_results: format!("{prefix}/motion/step_results"),
+            keyframes: format!("{prefix}/mapper/keyframes"),
+            keyframe_event: format!("{prefix}/mapper/keyframe_event"),
+            telemetry: format!("{prefix}/runtime/telemetry"),
+        }
+    }
+}
+
+impl Default for ServiceNames {
+    fn default() -> Self {
+        ServiceNames::with_prefix("vantage")
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum ServiceError {
+    #[error("invalid service name {name:?}: {reason}")]
+    Name { name: String, reason: String },
+    #[error("cannot open service {name:?}: {reason}")]
+    Open { name: String, reason: String },
+}
+
+fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
+    ServiceName::new(name).map_err(|e| ServiceError::Name {
+        name: name.to_string(),
+        reason: format!("{e:?}"),
+    })
+}
+
+/// Frame service: `[u8]` slices with a [`FrameHeader`]. The subscriber keeps a small buffer
+/// with safe overflow, so a slow reader sees the newest frames and never stalls the camera.
+pub type FrameService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], FrameHeader>;
+pub type ActionService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Action, ()>;
+pub type StepResultService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, StepResult, ()>;
+
+/// Frame payloads start 8-byte aligned so the depth plane can be borrowed as `&[u16]`.
+const PAYLOAD_ALIGNMENT_BYTES: usize = 8;
+
+/// Queue depth of frame subscribers: a loop that reads "the newest" drains it each tick.
+pub const FRAME_BUFFER: usize = 4;
+/// Queue depth of action and step-result subscribers.
+pub const CONTROL_BUFFER: usize = 16;
+
+pub fn open_frame_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<FrameService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT_BYTES).expect("power of two"))
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .history_size(1)
+        .max_publishers(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+pub fn open_action_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<ActionService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<Action>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(CONTROL_BUFFER)
+        .history_size(0)
+        .max_publishers(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+pub fn open_step_result_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<StepResultService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<StepResult>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(CONTROL_BUFFER)
+        .history_size(0)
+        .max_publishers(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// Removes shared-memory resources left by nodes of crashed processes (call once at start-up).
+/// Returns how many dead nodes were cleaned.
+pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> u64 {
+    node.try_cleanup_dead_nodes().cleanups
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn frame_header_layout_is_fixed() {
+        assert_eq!(size_of::<Pose>(), 28);
+        assert_eq!(align_of::<Pose>(), 4);
+        assert_eq!(size_of::<Intrinsics>(), 16);
+        assert_eq!(offset_of!(FrameHeader, protocol_version), 0);
+        assert_eq!(offset_of!(FrameHeader, clock_domain), 4);
+        assert_eq!(offset_of!(FrameHeader, sequence), 8);
+        assert_eq!(offset_of!(FrameHeader, capture_timestamp_ns), 16);
+        assert_eq!(offset_of!(FrameHeader, answers_action), 24);
+        assert_eq!(offset_of!(FrameHeader, episode_id), 32);
+        assert_eq!(offset_of!(FrameHeader, world_from_camera), 40);
+        assert_eq!(offset_of!(FrameHeader, pose_quality), 68);
+        assert_eq!(offset_of!(FrameHeader, intrinsics), 72);
+        assert_eq!(offset_of!(FrameHeader, width), 88);
+        assert_eq!(offset_of!(FrameHeader, height), 92);
+        assert_eq!(offset_of!(FrameHeader, pixel_format), 96);
+        assert_eq!(offset_of!(FrameHeader, depth_format), 100);
+        assert_eq!(offset_of!(FrameHeader, depth_offset), 104);
+        assert_eq!(size_of::<FrameHeader>(), 112);
+        assert_eq!(align_of::<FrameHeader>(), 8);
+    }
+
+    #[test]
+    fn action_and_step_result_layout_is_fixed() {
+        assert_eq!(offset_of!(Action, primitive), 4);
+        assert_eq!(offset_of!(Action, sequence), 8);
+        assert_eq!(offset_of!(Action, timestamp_ns), 16);
+        assert_eq!(offset_of!(Action, decided_on_frame), 24);
+        assert_eq!(offset_of!(Action, time_to_live_ns), 32);
+        assert_eq!(size_of::<Action>(), 40);
+        assert_eq!(offset_of!(StepResult, motion_state), 4);
+        assert_eq!(offset_of!(StepResult, action_sequence), 8);
+        assert_eq!(offset_of!(StepResult, frame_sequence), 16);
+        assert_eq!(offset_of!(StepResult, episode_id), 24);
+        assert_eq!(offset_of!(StepResult, timestamp_ns), 32);
+        assert_eq!(offset_of!(StepResult, collided), 40);
+        assert_eq!(offset_of!(StepResult, reset), 41);
+        assert_eq!(size_of::<StepResult>(), 48);
+    }
+
+    #[test]
+    fn type_names_are_stable() {
+        unsafe {
+            assert_eq!(FrameHeader::type_name(), "vantage::FrameHeader");
+            assert_eq!(Action::type_name(), "vantage::Action");
+            assert_eq!(StepResult::type_name(), "vantage::StepResult");
+        }
+    }
+
+    fn good_header(w: u32, h: u32, depth: bool) -> (FrameHeader, Vec<u8>) {
+        let (len, off) = frame_layout(w, h, depth);
+        let header = FrameHeader {
+            width: w,
+            height: h,
+            depth_format: if depth { DepthFormat::U16Millimetres as u32 } else { 0 },
+            depth_offset: off,
+            pose_quality: PoseQuality::GroundTruth as u32,
+            ..Default::default()
+        };
+        (header, vec![0u8; len + 2])
+    }
+
+    #[test]
+    fn frame_view_accepts_valid_and_rejects_each_bad_field() {
+        let (h, buf) = good_header(5, 3, true);
+        // keep the depth plane 2-byte aligned inside an aligned allocation
+        let aligned: Vec<u16> = vec![0; buf.len() / 2 + 1];
+        let bytes: &[u8] = bytemuck::cast_slice(&aligned);
+        let view = FrameView::new(&h, &bytes[..buf.len()]).unwrap();
+        assert_eq!(view.rgb.len(), 45);
+        assert_eq!(view.depth_mm.unwrap().len(), 15);
+
+        let mut bad = h;
+        bad.protocol_version = 99;
+        assert_eq!(FrameView::new(&bad, bytes).unwrap_err(), WireError::Version { got: 99 });
+        let mut bad = h;
+        bad.pixel_format = 7;
+        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::UnknownEnum { field: "pixel_format", .. })));
+        let mut bad = h;
+        bad.world_from_camera.translation_m[1] = f32::NAN;
+        assert_eq!(FrameView::new(&bad, bytes).unwrap_err(), WireError::NonFinitePose);
+        let mut bad = h;
+        bad.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
+        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::NonUnitRotation { .. })));
+        let mut bad = h;
+        bad.width = 100;
+        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::PayloadTooShort { plane: "colour", .. })));
+        let mut bad = h;
+        bad.depth_offset = 2;
+        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::DepthOverlapsColour { .. })));
+        let mut bad = h;
+        bad.depth_offset = 47;
+        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::DepthMisaligned { .. })));
+        // an invalid pose is not checked: it is marked as unusable
+        let mut ok = h;
+        ok.pose_quality = PoseQuality::Invalid as u32;
+        ok.world_from_camera.translation_m[0] = f32::NAN;
+        assert!(FrameView::new(&ok, bytes).is_ok());
+    }
+
+    #[test]
+    fn enums_round_trip_and_reject_unknown() {
+        for p in [Primitive::Stop, Primitive::MoveForward, Primitive::TurnLeft, Primitive::TurnRight] {
+            assert_eq!(Primitive::try_from(p as u32), Ok(p));
+        }
+        assert!(Primitive::try_from(42).is_err());
+        let mut a = Action::new(1, Primitive::TurnLeft, 3, 10);
+        assert_eq!(a.decode(), Ok(Primitive::TurnLeft));
+        a.primitive = 9;
+        assert!(a.decode().is_err());
+    }
+}

@@ -1,0 +1,71 @@
+//! The Python ctypes mirror must have the Rust layout, field by field.
+
+use core::mem::{align_of, offset_of, size_of};
+use iceoryx2::prelude::ZeroCopySend;
+use serde_json::{json, Value};
+use std::process::Command;
+use vantage_sim_bridge::wire::*;
+
+macro_rules! layout_of {
+    ($ty:ty, [$($field:ident),+ $(,)?]) => {{
+        let mut fields = serde_json::Map::new();
+        $(fields.insert(stringify!($field).to_string(), json!(offset_of!($ty, $field)));)+
+        json!({
+            "type_name": unsafe { <$ty as ZeroCopySend>::type_name() },
+            "size": size_of::<$ty>(),
+            "align": align_of::<$ty>(),
+            "fields": fields,
+        })
+    }};
+}
+
+fn rust_layout() -> Value {
+    json!({
+        "Pose": layout_of!(Pose, [translation_m, rotation_xyzw]),
+        "Intrinsics": layout_of!(Intrinsics, [fx, fy, cx, cy]),
+        "FrameHeader": layout_of!(FrameHeader, [
+            protocol_version, clock_domain, sequence, capture_timestamp_ns, answers_action,
+            episode_id, world_from_camera, pose_quality, intrinsics, width, height,
+            pixel_format, depth_format, depth_offset,
+        ]),
+        "Action": layout_of!(Action, [
+            protocol_version, primitive, sequence, timestamp_ns, decided_on_frame, time_to_live_ns,
+        ]),
+        "StepResult": layout_of!(StepResult, [
+            protocol_version, motion_state, action_sequence, frame_sequence, episode_id,
+            timestamp_ns, collided, reset, _reserved,
+        ]),
+    })
+}
+
+#[test]
+fn python_mirror_matches_rust_layout() {
+    let python_dir = concat!(env!("CARGO_MANIFEST_DIR"), "/python");
+    let out = Command::new("python3")
+        .args(["-m", "vantage_bridge.wire", "--layout"])
+        .current_dir(python_dir)
+        .output()
+        .expect("python3 must be installed (scripts/install-deps installs it)");
+    assert!(out.status.success(), "python mirror failed: {}", String::from_utf8_lossy(&out.stderr));
+    let python: Value = serde_json::from_slice(&out.stdout).expect("layout JSON");
+    let rust = rust_layout();
+    for (name, expected) in rust.as_object().unwrap() {
+        assert_eq!(&python[name], expected, "layout of {name} differs between Rust and Python");
+    }
+    assert_eq!(python.as_object().unwrap().len(), rust.as_object().unwrap().len());
+}
+
+#[test]
+fn python_frame_layout_matches_rust() {
+    let python_dir = concat!(env!("CARGO_MANIFEST_DIR"), "/python");
+    for (w, h) in [(5u32, 3u32), (256, 256), (640, 480)] {
+        let out = Command::new("python3")
+            .args(["-c", &format!("from vantage_bridge.wire import frame_layout; print(*frame_layout({w},{h},True))")])
+            .current_dir(python_dir)
+            .output()
+            .unwrap();
+        let text = String::from_utf8(out.stdout).unwrap();
+        let (len, off) = frame_layout(w, h, true);
+        assert_eq!(text.trim(), format!("{len} {off}"));
+    }
+}
