@@ -78,14 +78,26 @@ pub struct Intrinsics {
 
 impl Intrinsics {
     /// Square pixels, principal point at the image centre, horizontal field of view `hfov_rad`.
+    /// OpenCV convention: the centre of pixel (0, 0) is at (0, 0), so the image centre is at
+    /// `((w - 1) / 2, (h - 1) / 2)`.
     pub fn from_hfov(width: u32, height: u32, hfov_rad: f32) -> Self {
         let fx = (width as f32 / 2.0) / (hfov_rad / 2.0).tan();
         Intrinsics {
             fx,
             fy: fx,
-            cx: width as f32 / 2.0,
-            cy: height as f32 / 2.0,
+            cx: (width as f32 - 1.0) / 2.0,
+            cy: (height as f32 - 1.0) / 2.0,
         }
+    }
+
+    /// Projects a point in the camera frame (z forward) to pixel coordinates.
+    pub fn project(&self, p_camera: Vec3) -> Option<glam::Vec2> {
+        (p_camera.z > 0.0).then(|| {
+            glam::Vec2::new(
+                self.fx * p_camera.x / p_camera.z + self.cx,
+                self.fy * p_camera.y / p_camera.z + self.cy,
+            )
+        })
     }
 }
 
@@ -189,11 +201,23 @@ macro_rules! wire_enum_decode {
     };
 }
 wire_enum_decode!(ClockDomain, "clock_domain", [Monotonic, Virtual]);
-wire_enum_decode!(PoseQuality, "pose_quality", [Invalid, Estimated, GroundTruth]);
+wire_enum_decode!(
+    PoseQuality,
+    "pose_quality",
+    [Invalid, Estimated, GroundTruth]
+);
 wire_enum_decode!(PixelFormat, "pixel_format", [Rgb8]);
 wire_enum_decode!(DepthFormat, "depth_format", [None, U16Millimetres]);
-wire_enum_decode!(Primitive, "primitive", [Stop, MoveForward, TurnLeft, TurnRight]);
-wire_enum_decode!(MotionState, "motion_state", [Done, InProgress, Expired, Rejected]);
+wire_enum_decode!(
+    Primitive,
+    "primitive",
+    [Stop, MoveForward, TurnLeft, TurnRight]
+);
+wire_enum_decode!(
+    MotionState,
+    "motion_state",
+    [Done, InProgress, Expired, Rejected]
+);
 
 /// The user header of the camera-frame slice service (`[u8]` payload).
 ///
@@ -261,7 +285,10 @@ pub fn frame_layout(width: u32, height: u32, with_depth: bool) -> (usize, u32) {
         return (colour, 0);
     }
     let depth_offset = colour.next_multiple_of(2);
-    (depth_offset + width as usize * height as usize * 2, depth_offset as u32)
+    (
+        depth_offset + width as usize * height as usize * 2,
+        depth_offset as u32,
+    )
 }
 
 /// A validated, borrowed view of one frame: header plus the planes inside the payload.
@@ -421,7 +448,9 @@ pub enum WireError {
     UnknownEnum { field: &'static str, value: u32 },
     #[error("pose contains NaN or infinity; the odometry source must publish finite poses or mark pose_quality Invalid")]
     NonFinitePose,
-    #[error("pose rotation is not a unit quaternion (norm {norm}); normalise it before publishing")]
+    #[error(
+        "pose rotation is not a unit quaternion (norm {norm}); normalise it before publishing"
+    )]
     NonUnitRotation { norm: f32 },
     #[error("frame has zero width or height")]
     EmptyImage,
@@ -485,9 +514,12 @@ fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
 
 /// Frame service: `[u8]` slices with a [`FrameHeader`]. The subscriber keeps a small buffer
 /// with safe overflow, so a slow reader sees the newest frames and never stalls the camera.
-pub type FrameService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], FrameHeader>;
-pub type ActionService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Action, ()>;
-pub type StepResultService<S> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, StepResult, ()>;
+pub type FrameService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], FrameHeader>;
+pub type ActionService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Action, ()>;
+pub type StepResultService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, StepResult, ()>;
 
 /// Frame payloads start 8-byte aligned so the depth plane can be borrowed as `&[u16]`.
 const PAYLOAD_ALIGNMENT_BYTES: usize = 8;
@@ -619,7 +651,11 @@ mod tests {
         let header = FrameHeader {
             width: w,
             height: h,
-            depth_format: if depth { DepthFormat::U16Millimetres as u32 } else { 0 },
+            depth_format: if depth {
+                DepthFormat::U16Millimetres as u32
+            } else {
+                0
+            },
             depth_offset: off,
             pose_quality: PoseQuality::GroundTruth as u32,
             ..Default::default()
@@ -639,25 +675,52 @@ mod tests {
 
         let mut bad = h;
         bad.protocol_version = 99;
-        assert_eq!(FrameView::new(&bad, bytes).unwrap_err(), WireError::Version { got: 99 });
+        assert_eq!(
+            FrameView::new(&bad, bytes).unwrap_err(),
+            WireError::Version { got: 99 }
+        );
         let mut bad = h;
         bad.pixel_format = 7;
-        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::UnknownEnum { field: "pixel_format", .. })));
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::UnknownEnum {
+                field: "pixel_format",
+                ..
+            })
+        ));
         let mut bad = h;
         bad.world_from_camera.translation_m[1] = f32::NAN;
-        assert_eq!(FrameView::new(&bad, bytes).unwrap_err(), WireError::NonFinitePose);
+        assert_eq!(
+            FrameView::new(&bad, bytes).unwrap_err(),
+            WireError::NonFinitePose
+        );
         let mut bad = h;
         bad.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
-        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::NonUnitRotation { .. })));
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::NonUnitRotation { .. })
+        ));
         let mut bad = h;
         bad.width = 100;
-        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::PayloadTooShort { plane: "colour", .. })));
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::PayloadTooShort {
+                plane: "colour",
+                ..
+            })
+        ));
         let mut bad = h;
         bad.depth_offset = 2;
-        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::DepthOverlapsColour { .. })));
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::DepthOverlapsColour { .. })
+        ));
         let mut bad = h;
         bad.depth_offset = 47;
-        assert!(matches!(FrameView::new(&bad, bytes), Err(WireError::DepthMisaligned { .. })));
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::DepthMisaligned { .. })
+        ));
         // an invalid pose is not checked: it is marked as unusable
         let mut ok = h;
         ok.pose_quality = PoseQuality::Invalid as u32;
@@ -667,7 +730,12 @@ mod tests {
 
     #[test]
     fn enums_round_trip_and_reject_unknown() {
-        for p in [Primitive::Stop, Primitive::MoveForward, Primitive::TurnLeft, Primitive::TurnRight] {
+        for p in [
+            Primitive::Stop,
+            Primitive::MoveForward,
+            Primitive::TurnLeft,
+            Primitive::TurnRight,
+        ] {
             assert_eq!(Primitive::try_from(p as u32), Ok(p));
         }
         assert!(Primitive::try_from(42).is_err());

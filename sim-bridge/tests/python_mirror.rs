@@ -46,13 +46,23 @@ fn python_mirror_matches_rust_layout() {
         .current_dir(python_dir)
         .output()
         .expect("python3 must be installed (scripts/install-deps installs it)");
-    assert!(out.status.success(), "python mirror failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "python mirror failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let python: Value = serde_json::from_slice(&out.stdout).expect("layout JSON");
     let rust = rust_layout();
     for (name, expected) in rust.as_object().unwrap() {
-        assert_eq!(&python[name], expected, "layout of {name} differs between Rust and Python");
+        assert_eq!(
+            &python[name], expected,
+            "layout of {name} differs between Rust and Python"
+        );
     }
-    assert_eq!(python.as_object().unwrap().len(), rust.as_object().unwrap().len());
+    assert_eq!(
+        python.as_object().unwrap().len(),
+        rust.as_object().unwrap().len()
+    );
 }
 
 #[test]

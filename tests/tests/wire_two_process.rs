@@ -35,9 +35,15 @@ fn frame_and_action_cross_processes_intact() {
             assert_eq!(header.answers_action, 77);
             assert_eq!(header.episode_id, 5);
             assert_eq!(header.world_from_camera.translation_m, [1.0, 1.5, -2.0]);
-            assert_eq!(header.world_from_camera.rotation_xyzw, [0.0, 0.70710677, 0.0, 0.70710677]);
+            assert_eq!(
+                header.world_from_camera.rotation_xyzw,
+                [0.0, 0.70710677, 0.0, 0.70710677]
+            );
             assert_eq!(view.pose_quality(), PoseQuality::GroundTruth);
-            assert_eq!(header.intrinsics, Intrinsics::from_hfov(64, 48, 90f32.to_radians()));
+            assert_eq!(
+                header.intrinsics,
+                Intrinsics::from_hfov(64, 48, 90f32.to_radians())
+            );
             assert_eq!((header.width, header.height), (64, 48));
             assert_eq!(view.rgb.len(), 64 * 48 * 3);
             for (i, &b) in view.rgb.iter().enumerate() {
@@ -65,7 +71,10 @@ fn frame_and_action_cross_processes_intact() {
                 assert!(status.success(), "child failed: {status}");
                 break;
             }
-            assert!(Instant::now() < deadline + Duration::from_secs(10), "child never got the action");
+            assert!(
+                Instant::now() < deadline + Duration::from_secs(10),
+                "child never got the action"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
         let mut s = String::new();
@@ -74,7 +83,12 @@ fn frame_and_action_cross_processes_intact() {
     };
     let expected = format!(
         "{} {} {} {} {} {}",
-        PROTOCOL_VERSION, Primitive::TurnRight as u32, 42, 123_456_789, frame, 500_000_000
+        PROTOCOL_VERSION,
+        Primitive::TurnRight as u32,
+        42,
+        123_456_789,
+        frame,
+        500_000_000
     );
     assert_eq!(out.trim(), expected);
 }

@@ -8,7 +8,9 @@ use vantage_sim_bridge::wire::*;
 use vantage_tests::{pattern_depth, pattern_rgb};
 
 fn main() {
-    let prefix = std::env::args().nth(1).expect("usage: wire_peer <service-prefix>");
+    let prefix = std::env::args()
+        .nth(1)
+        .expect("usage: wire_peer <service-prefix>");
     let names = ServiceNames::with_prefix(&prefix);
     let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
     let frames = open_frame_service(&node, &names.frames).expect("frame service");
@@ -60,7 +62,12 @@ fn main() {
             let a = action.payload();
             println!(
                 "{} {} {} {} {} {}",
-                a.protocol_version, a.primitive, a.sequence, a.timestamp_ns, a.decided_on_frame, a.time_to_live_ns
+                a.protocol_version,
+                a.primitive,
+                a.sequence,
+                a.timestamp_ns,
+                a.decided_on_frame,
+                a.time_to_live_ns
             );
             return;
         }

@@ -1,0 +1,343 @@
+//! glTF 2.0 / GLB loading: node hierarchies with TRS, several primitives per mesh, indexed
+//! triangles, base-colour factors and embedded PNG/JPEG base-colour textures.
+//!
+//! Every byte range is checked before it is read, so a truncated or hostile file is an error,
+//! never a panic.
+
+use super::scene::{Detail, Material, Scene, Texture};
+use glam::{Mat4, Vec2, Vec3};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum LoadError {
+    #[error("scene file {path:?} cannot be read: {source}; check the path (relative paths are from the working directory)")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{what} is not valid glTF/GLB: {reason}")]
+    Format { what: String, reason: String },
+    #[error("{what}: {reason}")]
+    Invalid { what: String, reason: String },
+    #[error("{what} has no triangles to render")]
+    Empty { what: String },
+}
+
+fn invalid(what: &str, reason: impl Into<String>) -> LoadError {
+    LoadError::Invalid {
+        what: what.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// Loads a `.glb` or `.gltf` file (external buffers relative to the file).
+pub fn load_file(path: &Path) -> Result<Scene, LoadError> {
+    let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    load_slice(&bytes, &name, path.parent())
+}
+
+/// Loads glTF from memory; `base_dir` resolves external buffer URIs (None: embedded only).
+pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<Scene, LoadError> {
+    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| LoadError::Format {
+        what: name.to_string(),
+        reason: e.to_string(),
+    })?;
+    let mut buffers: Vec<Vec<u8>> = Vec::new();
+    for buffer in gltf.buffers() {
+        let data = match buffer.source() {
+            gltf::buffer::Source::Bin => gltf.blob.clone().ok_or_else(|| {
+                invalid(
+                    name,
+                    "buffer refers to the GLB binary chunk, which is missing",
+                )
+            })?,
+            gltf::buffer::Source::Uri(uri) => {
+                if uri.starts_with("data:") {
+                    return Err(invalid(
+                        name,
+                        "data: URIs are not supported; convert to .glb",
+                    ));
+                }
+                let dir = base_dir.ok_or_else(|| {
+                    invalid(name, format!("external buffer {uri:?} needs a file path"))
+                })?;
+                let p = dir.join(uri);
+                std::fs::read(&p).map_err(|source| LoadError::Io { path: p, source })?
+            }
+        };
+        if data.len() < buffer.length() {
+            return Err(invalid(
+                name,
+                format!(
+                    "buffer {} declares {} bytes but holds {} (truncated file?)",
+                    buffer.index(),
+                    buffer.length(),
+                    data.len()
+                ),
+            ));
+        }
+        buffers.push(data);
+    }
+
+    let mut scene = Scene {
+        name: name.to_string(),
+        ..Default::default()
+    };
+
+    // textures: one array layer per glTF image that a material uses as base colour
+    let mut layer_of_image = vec![None; gltf.images().len()];
+    for material in gltf.materials() {
+        let Some(info) = material.pbr_metallic_roughness().base_color_texture() else {
+            continue;
+        };
+        let image = info.texture().source();
+        if layer_of_image[image.index()].is_some() {
+            continue;
+        }
+        let bytes = match image.source() {
+            gltf::image::Source::View { view, .. } => view_bytes(name, &buffers, &view)?,
+            gltf::image::Source::Uri { uri, .. } => {
+                return Err(invalid(
+                    name,
+                    format!("external image {uri:?} not supported; embed textures (.glb)"),
+                ))
+            }
+        };
+        let decoded = image::load_from_memory(bytes).map_err(|e| {
+            invalid(
+                name,
+                format!("texture {} cannot be decoded: {e}", image.index()),
+            )
+        })?;
+        scene
+            .textures
+            .push(Texture::from_image(&decoded.to_rgba8()));
+        layer_of_image[image.index()] = Some((scene.textures.len() - 1) as u32);
+    }
+    let mut material_ids = Vec::new();
+    for material in gltf.materials() {
+        let pbr = material.pbr_metallic_roughness();
+        let texture = pbr
+            .base_color_texture()
+            .and_then(|t| layer_of_image[t.texture().source().index()]);
+        material_ids.push(scene.add_material(Material {
+            base_colour: pbr.base_color_factor(),
+            texture,
+            detail: Detail::Noise,
+            detail_seed: material.index().unwrap_or(0) as u32 * 7919 + 17,
+        }));
+    }
+    let default_material = scene.add_material(Material {
+        base_colour: [0.8, 0.8, 0.8, 1.0],
+        texture: None,
+        detail: Detail::Noise,
+        detail_seed: 1,
+    });
+
+    let gscene = gltf
+        .default_scene()
+        .or_else(|| gltf.scenes().next())
+        .ok_or_else(|| invalid(name, "file has no scene"))?;
+    let mut stack: Vec<(gltf::Node, Mat4, usize)> =
+        gscene.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+    while let Some((node, parent, depth)) = stack.pop() {
+        if depth > 64 {
+            return Err(invalid(name, "node hierarchy deeper than 64 (a cycle?)"));
+        }
+        let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
+        if let Some(mesh) = node.mesh() {
+            for prim in mesh.primitives() {
+                if prim.mode() != gltf::mesh::Mode::Triangles {
+                    continue;
+                }
+                let material = prim
+                    .material()
+                    .index()
+                    .map(|i| material_ids[i])
+                    .unwrap_or(default_material);
+                add_primitive(name, &mut scene, &buffers, &prim, world, material)?;
+            }
+        }
+        for child in node.children() {
+            stack.push((child, world, depth + 1));
+        }
+    }
+    if scene.indices.is_empty() {
+        return Err(LoadError::Empty {
+            what: name.to_string(),
+        });
+    }
+    if looks_z_up(&scene) {
+        tracing::info!(
+            "{name}: geometry is z-up (as some Habitat assets); rotating to glTF's y-up"
+        );
+        let y_up_from_z_up = Mat4::from_rotation_x(-std::f32::consts::FRAC_PI_2);
+        for p in &mut scene.positions {
+            *p = y_up_from_z_up.transform_point3(*p);
+        }
+    }
+    scene.floor_y = estimate_floor(&scene);
+    Ok(scene)
+}
+
+/// glTF is y-up by specification, but some Habitat test scenes were exported z-up. A room
+/// exported z-up is shallower along z than along y and has most of its area (floor and
+/// ceiling) facing ±z; a y-up room is the other way round.
+fn looks_z_up(scene: &Scene) -> bool {
+    let size = scene.bounds().size();
+    let (mut area_y, mut area_z) = (0.0f32, 0.0f32);
+    for t in 0..scene.triangle_count() {
+        let [a, b, c] = scene.triangle(t);
+        let n = (b - a).cross(c - a) / 2.0;
+        area_y += n.y.abs();
+        area_z += n.z.abs();
+    }
+    size.z < size.y && area_z > 1.5 * area_y
+}
+
+fn view_bytes<'a>(
+    name: &str,
+    buffers: &'a [Vec<u8>],
+    view: &gltf::buffer::View,
+) -> Result<&'a [u8], LoadError> {
+    let buf = &buffers[view.buffer().index()];
+    let end = view
+        .offset()
+        .checked_add(view.length())
+        .unwrap_or(usize::MAX);
+    buf.get(view.offset()..end).ok_or_else(|| {
+        invalid(
+            name,
+            format!(
+                "buffer view {} reaches byte {end} of a {}-byte buffer",
+                view.index(),
+                buf.len()
+            ),
+        )
+    })
+}
+
+/// Checks that every element of an accessor lies inside its buffer view.
+fn check_accessor(name: &str, buffers: &[Vec<u8>], acc: &gltf::Accessor) -> Result<(), LoadError> {
+    let view = acc.view().ok_or_else(|| {
+        invalid(
+            name,
+            format!(
+                "accessor {} has no buffer view (sparse accessors are not supported)",
+                acc.index()
+            ),
+        )
+    })?;
+    let bytes = view_bytes(name, buffers, &view)?;
+    let elem = acc.size();
+    let stride = view.stride().unwrap_or(elem);
+    if acc.count() == 0 {
+        return Ok(());
+    }
+    let needed = acc.offset() + stride * (acc.count() - 1) + elem;
+    if needed > bytes.len() {
+        return Err(invalid(
+            name,
+            format!(
+                "accessor {} needs {needed} bytes but its buffer view has {} (truncated?)",
+                acc.index(),
+                bytes.len()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn add_primitive(
+    name: &str,
+    scene: &mut Scene,
+    buffers: &[Vec<u8>],
+    prim: &gltf::Primitive,
+    world: Mat4,
+    material: u32,
+) -> Result<(), LoadError> {
+    for (_, acc) in prim.attributes() {
+        check_accessor(name, buffers, &acc)?;
+    }
+    if let Some(acc) = prim.indices() {
+        check_accessor(name, buffers, &acc)?;
+    }
+    let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
+    let positions: Vec<Vec3> = reader
+        .read_positions()
+        .ok_or_else(|| invalid(name, "a primitive has no POSITION attribute"))?
+        .map(Vec3::from_array)
+        .collect();
+    if positions.iter().any(|p| !p.is_finite()) {
+        return Err(invalid(name, "a vertex position is NaN or infinite"));
+    }
+    let uvs: Vec<Vec2> = match reader.read_tex_coords(0) {
+        Some(t) => t.into_f32().map(Vec2::from_array).collect(),
+        None => vec![Vec2::ZERO; positions.len()],
+    };
+    let indices: Vec<u32> = match reader.read_indices() {
+        Some(i) => i.into_u32().collect(),
+        None => (0..positions.len() as u32).collect(),
+    };
+    if let Some(&bad) = indices.iter().find(|&&i| i as usize >= positions.len()) {
+        return Err(invalid(
+            name,
+            format!(
+                "index {bad} is out of range for a primitive with {} vertices",
+                positions.len()
+            ),
+        ));
+    }
+    let whole = indices.len() / 3 * 3;
+    scene.add_mesh(world, &positions, &uvs, &indices[..whole], material);
+    Ok(())
+}
+
+/// The walkable floor: the lowest height holding a large share of the horizontal area
+/// (area-weighted mean height within that 5 cm band); when the floor is a slab (another
+/// such band less than 0.5 m above), its top. Face orientation is not trusted: exported
+/// rooms often have floors wound either way.
+fn estimate_floor(scene: &Scene) -> f32 {
+    let bounds = scene.bounds();
+    let bin = 0.05f32;
+    let nbins = ((bounds.size().y / bin).ceil() as usize).max(1) + 1;
+    let mut area = vec![0f32; nbins];
+    let mut weighted_y = vec![0f32; nbins];
+    for t in 0..scene.triangle_count() {
+        let [a, b, c] = scene.triangle(t);
+        let n = (b - a).cross(c - a);
+        let len = n.length();
+        if len <= 0.0 || n.y.abs() / len < 0.95 {
+            continue;
+        }
+        let y = (a.y + b.y + c.y) / 3.0;
+        let k = (((y - bounds.min.y) / bin) as usize).min(nbins - 1);
+        area[k] += len / 2.0;
+        weighted_y[k] += y * len / 2.0;
+    }
+    let best = area.iter().cloned().fold(0.0, f32::max);
+    if best <= 0.0 {
+        return bounds.min.y;
+    }
+    // lowest band with at least half the largest upward area, in the lower half of the scene
+    let big = |k: usize| area[k] >= 0.5 * best;
+    let Some(mut floor) = (0..(nbins / 2).max(1)).find(|&k| big(k)) else {
+        return bounds.min.y;
+    };
+    let slab = (0.5 / bin) as usize;
+    while let Some(top) = (floor + 1..(floor + slab).min(nbins))
+        .rev()
+        .find(|&k| big(k))
+    {
+        floor = top;
+    }
+    weighted_y[floor] / area[floor]
+}

@@ -1,0 +1,345 @@
+//! The embedded simulator: scenes (glTF or procedural), a wgpu renderer, a Habitat-style
+//! agent with sliding collision, held-out evaluation poses and surface coverage.
+
+pub mod agent;
+pub mod gltf_load;
+pub mod navmesh;
+pub mod procedural;
+pub mod render;
+pub mod scene;
+
+use crate::wire::{Intrinsics, Pose, Primitive};
+use agent::{AgentConfig, AgentState, Motion};
+use glam::Vec3;
+use navmesh::FreeSpace;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use render::{Gpu, RenderError, Renderer};
+use scene::Scene;
+use std::path::PathBuf;
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Which scene to simulate: a glTF file or a procedural seed (`procedural:7`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SceneSource {
+    File(PathBuf),
+    Procedural(u64),
+}
+
+impl std::str::FromStr for SceneSource {
+    type Err = SimError;
+    fn from_str(s: &str) -> Result<Self, SimError> {
+        if let Some(seed) = s.strip_prefix("procedural:") {
+            return seed
+                .parse()
+                .map(SceneSource::Procedural)
+                .map_err(|_| SimError::SceneSpec(s.to_string()));
+        }
+        Ok(SceneSource::File(PathBuf::from(s)))
+    }
+}
+
+impl std::fmt::Display for SceneSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SceneSource::File(p) => write!(f, "{}", p.display()),
+            SceneSource::Procedural(s) => write!(f, "procedural:{s}"),
+        }
+    }
+}
+
+impl SceneSource {
+    pub fn load(&self) -> Result<Scene, SimError> {
+        match self {
+            SceneSource::File(p) => Ok(gltf_load::load_file(p)?),
+            SceneSource::Procedural(seed) => Ok(procedural::generate(*seed).0),
+        }
+    }
+
+    /// Seed of the procedural surface detail: the procedural seed, or a hash of the file name.
+    pub fn detail_seed(&self) -> u32 {
+        match self {
+            SceneSource::Procedural(s) => *s as u32,
+            SceneSource::File(p) => {
+                p.file_name()
+                    .map(|n| {
+                        n.as_encoded_bytes()
+                            .iter()
+                            .fold(2166136261u32, |h, &b| (h ^ b as u32).wrapping_mul(16777619))
+                    })
+                    .unwrap_or(0)
+                    & 0xffff
+            }
+        }
+    }
+}
+
+#[derive(Debug, Error)]
+pub enum SimError {
+    #[error("scene spec {0:?} is not understood; use a .glb/.gltf path or procedural:SEED")]
+    SceneSpec(String),
+    #[error(transparent)]
+    Load(#[from] gltf_load::LoadError),
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    #[error("scene {0} has no walkable free space at camera height (is it a room, with a floor?)")]
+    NoFreeSpace(String),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimConfig {
+    pub width: u32,
+    pub height: u32,
+    pub hfov_rad: f32,
+    pub agent: AgentConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            width: 256,
+            height: 256,
+            hfov_rad: 90f32.to_radians(),
+            agent: AgentConfig::default(),
+        }
+    }
+}
+
+impl SimConfig {
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics::from_hfov(self.width, self.height, self.hfov_rad)
+    }
+}
+
+/// One rendered observation.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    pub world_from_camera: Pose,
+    pub rgb: Vec<u8>,
+    pub depth_m: Vec<f32>,
+}
+
+pub struct Simulator {
+    pub scene: Scene,
+    pub free: FreeSpace,
+    pub config: SimConfig,
+    pub agent: AgentState,
+    pub source: SceneSource,
+    renderer: Renderer,
+    episode_seed: u64,
+}
+
+impl Simulator {
+    pub fn new(source: &SceneSource, config: SimConfig, seed: u64) -> Result<Self, SimError> {
+        let gpu = Arc::new(Gpu::new()?);
+        Self::with_gpu(gpu, source, config, seed)
+    }
+
+    pub fn with_gpu(
+        gpu: Arc<Gpu>,
+        source: &SceneSource,
+        config: SimConfig,
+        seed: u64,
+    ) -> Result<Self, SimError> {
+        let scene = source.load()?;
+        let free = FreeSpace::build(&scene, config.agent.radius_m);
+        if free.free_area_m2() <= 0.0 {
+            return Err(SimError::NoFreeSpace(source.to_string()));
+        }
+        let renderer = Renderer::new(
+            gpu,
+            &scene,
+            config.width,
+            config.height,
+            source.detail_seed(),
+        )?;
+        let mut sim = Simulator {
+            agent: AgentState {
+                position_xz: glam::Vec2::ZERO,
+                yaw_rad: 0.0,
+            },
+            scene,
+            free,
+            config,
+            source: source.clone(),
+            renderer,
+            episode_seed: seed,
+        };
+        sim.reset(seed);
+        Ok(sim)
+    }
+
+    pub fn adapter(&self) -> String {
+        self.renderer.adapter()
+    }
+
+    /// A seeded start pose at a free position with a random heading.
+    pub fn reset(&mut self, seed: u64) {
+        self.episode_seed = seed;
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5354_4152_54);
+        let p = self
+            .free
+            .sample_free(&mut rng)
+            .expect("checked non-empty at construction");
+        self.agent = AgentState {
+            position_xz: p,
+            yaw_rad: rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+        };
+    }
+
+    pub fn episode_seed(&self) -> u64 {
+        self.episode_seed
+    }
+
+    pub fn pose(&self) -> Pose {
+        self.agent
+            .world_from_camera(self.free.floor_y, &self.config.agent)
+    }
+
+    pub fn step(&mut self, primitive: Primitive) -> Motion {
+        agent::apply(
+            &mut self.agent,
+            primitive,
+            1.0,
+            &self.config.agent,
+            &self.free,
+        )
+    }
+
+    /// Applies a fraction of a primitive (real-time mode).
+    pub fn step_partial(&mut self, primitive: Primitive, fraction: f32) -> Motion {
+        agent::apply(
+            &mut self.agent,
+            primitive,
+            fraction,
+            &self.config.agent,
+            &self.free,
+        )
+    }
+
+    /// Renders the current view into preallocated buffers.
+    pub fn render_into(&self, rgb: &mut [u8], depth_m: &mut [f32]) -> Result<(), RenderError> {
+        self.render_at_into(&self.pose(), rgb, depth_m)
+    }
+
+    /// Ground-truth rendering at any pose.
+    pub fn render_at_into(
+        &self,
+        pose: &Pose,
+        rgb: &mut [u8],
+        depth_m: &mut [f32],
+    ) -> Result<(), RenderError> {
+        self.renderer
+            .render(pose, &self.config.intrinsics(), rgb, depth_m)
+    }
+
+    pub fn render_at(&self, pose: &Pose) -> Result<Observation, RenderError> {
+        let n = (self.config.width * self.config.height) as usize;
+        let mut obs = Observation {
+            world_from_camera: *pose,
+            rgb: vec![0; n * 3],
+            depth_m: vec![0.0; n],
+        };
+        self.render_at_into(pose, &mut obs.rgb, &mut obs.depth_m)?;
+        Ok(obs)
+    }
+
+    pub fn observe(&self) -> Result<Observation, RenderError> {
+        self.render_at(&self.pose())
+    }
+
+    /// A seeded set of held-out poses: free positions at camera height, random yaw, at least
+    /// `min_distance_m` from `start` (relaxed step by step if the scene is too small).
+    pub fn held_out_poses(
+        &self,
+        count: usize,
+        seed: u64,
+        start_xz: glam::Vec2,
+        min_distance_m: f32,
+    ) -> Vec<Pose> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4845_4c44_4f55_54);
+        let mut poses = Vec::with_capacity(count);
+        let mut min_d = min_distance_m;
+        let mut tries = 0;
+        while poses.len() < count {
+            let p = self
+                .free
+                .sample_free(&mut rng)
+                .expect("non-empty free space");
+            tries += 1;
+            if tries % 200 == 0 {
+                min_d *= 0.8;
+            }
+            if p.distance(start_xz) < min_d {
+                continue;
+            }
+            let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+            poses.push(
+                AgentState {
+                    position_xz: p,
+                    yaw_rad: yaw,
+                }
+                .world_from_camera(self.free.floor_y, &self.config.agent),
+            );
+        }
+        poses
+    }
+}
+
+/// Points sampled uniformly (by area) on the scene's surface, for coverage.
+pub fn sample_surface(scene: &Scene, count: usize, seed: u64) -> Vec<Vec3> {
+    let mut cumulative = Vec::with_capacity(scene.triangle_count());
+    let mut total = 0.0f64;
+    for t in 0..scene.triangle_count() {
+        let [a, b, c] = scene.triangle(t);
+        total += ((b - a).cross(c - a).length() / 2.0) as f64;
+        cumulative.push(total);
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5355_5246);
+    (0..count)
+        .map(|_| {
+            let x = rng.random_range(0.0..total);
+            let t = cumulative
+                .partition_point(|&c| c < x)
+                .min(cumulative.len() - 1);
+            let [a, b, c] = scene.triangle(t);
+            let (mut u, mut v) = (rng.random::<f32>(), rng.random::<f32>());
+            if u + v > 1.0 {
+                u = 1.0 - u;
+                v = 1.0 - v;
+            }
+            a + (b - a) * u + (c - a) * v
+        })
+        .collect()
+}
+
+/// Marks in `seen` the surface points visible in a frame: in front of the camera, inside the
+/// image, and within 3 cm (plus 1 % of range) of the rendered depth at their pixel.
+pub fn mark_visible(
+    points: &[Vec3],
+    seen: &mut [bool],
+    pose: &Pose,
+    k: &Intrinsics,
+    width: u32,
+    height: u32,
+    depth_m: &[f32],
+) {
+    let camera_from_world = render::world_from_camera_matrix(pose).inverse();
+    for (p, s) in points.iter().zip(seen.iter_mut()) {
+        if *s {
+            continue;
+        }
+        let pc = camera_from_world.transform_point3(*p);
+        let Some(uv) = k.project(pc) else { continue };
+        let (u, v) = (uv.x.round(), uv.y.round());
+        if u < 0.0 || v < 0.0 || u >= width as f32 || v >= height as f32 {
+            continue;
+        }
+        let d = depth_m[v as usize * width as usize + u as usize];
+        if d > 0.0 && (pc.z - d).abs() < 0.03 + 0.01 * d {
+            *s = true;
+        }
+    }
+}
