@@ -101,6 +101,17 @@ impl Intrinsics {
     }
 }
 
+/// Nanoseconds of `CLOCK_MONOTONIC`: the live time base every process on one host shares.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// Which clock a timestamp was read from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]

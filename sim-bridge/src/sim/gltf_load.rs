@@ -188,6 +188,13 @@ pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<S
     Ok(scene)
 }
 
+/// Loads a scene to walk in: the file plus a backdrop for views out of open scenes.
+pub fn load_room(path: &Path) -> Result<Scene, LoadError> {
+    let mut scene = load_file(path)?;
+    scene.add_backdrop();
+    Ok(scene)
+}
+
 /// glTF is y-up by specification, but some Habitat test scenes were exported z-up. A room
 /// exported z-up is shallower along z than along y and has most of its area (floor and
 /// ceiling) facing ±z; a y-up room is the other way round.

@@ -52,7 +52,7 @@ impl std::fmt::Display for SceneSource {
 impl SceneSource {
     pub fn load(&self) -> Result<Scene, SimError> {
         match self {
-            SceneSource::File(p) => Ok(gltf_load::load_file(p)?),
+            SceneSource::File(p) => Ok(gltf_load::load_room(p)?),
             SceneSource::Procedural(seed) => Ok(procedural::generate(*seed).0),
         }
     }
@@ -174,7 +174,8 @@ impl Simulator {
         self.renderer.adapter()
     }
 
-    /// A seeded start pose at a free position with a random heading.
+    /// A seeded start pose at a free position (0.4 m clear of obstacles where the scene allows)
+    /// with a random heading.
     pub fn reset(&mut self, seed: u64) {
         self.episode_seed = seed;
         let mut rng =
@@ -290,9 +291,9 @@ impl Simulator {
 
 /// Points sampled uniformly (by area) on the scene's surface, for coverage.
 pub fn sample_surface(scene: &Scene, count: usize, seed: u64) -> Vec<Vec3> {
-    let mut cumulative = Vec::with_capacity(scene.triangle_count());
+    let mut cumulative = Vec::with_capacity(scene.surface_triangle_count());
     let mut total = 0.0f64;
-    for t in 0..scene.triangle_count() {
+    for t in 0..scene.surface_triangle_count() {
         let [a, b, c] = scene.triangle(t);
         total += ((b - a).cross(c - a).length() / 2.0) as f64;
         cumulative.push(total);

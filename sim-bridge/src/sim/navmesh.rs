@@ -111,6 +111,34 @@ impl FreeSpace {
         Some(self.cell_centre(i / self.cols, i % self.cols))
     }
 
+    /// A random free position with at least `clearance_m` of free space around it (so a start
+    /// pose does not face an obstacle at arm's length); falls back to any free position.
+    pub fn sample_clear<R: Rng>(&self, rng: &mut R, clearance_m: f32) -> Option<Vec2> {
+        let r = (clearance_m / CELL_M).ceil() as isize;
+        let clear = |i: usize| {
+            let (row, col) = ((i / self.cols) as isize, (i % self.cols) as isize);
+            (-r..=r).all(|dr| {
+                (-r..=r).all(|dc| {
+                    let (rr, cc) = (row + dr, col + dc);
+                    dr * dr + dc * dc > r * r
+                        || (rr >= 0
+                            && cc >= 0
+                            && (rr as usize) < self.rows
+                            && (cc as usize) < self.cols
+                            && self.free[rr as usize * self.cols + cc as usize])
+                })
+            })
+        };
+        let cells: Vec<usize> = (0..self.free.len())
+            .filter(|&i| self.free[i] && clear(i))
+            .collect();
+        if cells.is_empty() {
+            return self.sample_free(rng);
+        }
+        let i = cells[rng.random_range(0..cells.len())];
+        Some(self.cell_centre(i / self.cols, i % self.cols))
+    }
+
     /// Whether every free cell can reach every other (4-connectivity).
     pub fn is_connected(&self) -> bool {
         let comp = largest_component(&self.free, self.cols, self.rows);

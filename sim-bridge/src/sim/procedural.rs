@@ -3,9 +3,11 @@
 //! 15–80 m², free space connected.
 //!
 //! Surfaces carry no image textures; the renderer gives each material seeded procedural
-//! detail (value-noise fbm over world position, five octaves from 2 to 32 cycles per metre, amplitude falling by 0.75 per octave,
-//! contrast-stretched to 0.3–1.6 × the base colour), with tile grout lines on floors and
-//! brick-like courses on some walls. See `render.wgsl`.
+//! detail (value-noise fbm over world position, five octaves from 1.5 to 24 cycles per metre, amplitude falling by 0.85 per octave,
+//! through a smoothstep(0.35, 0.65) to 0.25–1.75 × the base colour), with tile grout lines on floors and
+//! brick-like courses on some walls. Textured surfaces (the scanned chair and fridge) get the
+//! same detail at lower contrast (0.6–1.4 ×), since their textures are low-resolution.
+//! See `render.wgsl`.
 
 use super::gltf_load;
 use super::navmesh::FreeSpace;

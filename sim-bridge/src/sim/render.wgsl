@@ -64,16 +64,16 @@ fn value_noise(p: vec3<f32>, seed: u32) -> f32 {
     return mix(mix(a, b, u.y), mix(c, d, u.y), u.z);
 }
 
-// five octaves, 2 to 32 cycles per metre, amplitude 0.75 per octave, normalised to [0, 1]
+// five octaves, 1.5 to 24 cycles per metre, amplitude 0.85 per octave, normalised to [0, 1]
 fn fbm(p: vec3<f32>, seed: u32) -> f32 {
     var sum = 0.0;
     var amp = 0.5;
-    var freq = 2.0;
+    var freq = 1.5;
     var norm = 0.0;
     for (var k = 0u; k < 5u; k = k + 1u) {
         sum = sum + amp * value_noise(p * freq, seed + k * 1013u);
         norm = norm + amp;
-        amp = amp * 0.75;
+        amp = amp * 0.85;
         freq = freq * 2.0;
     }
     return sum / norm;
@@ -97,14 +97,15 @@ fn fs_main(in: VsOut) -> FsOut {
     let n = normalize(cross(dpdx(in.world), dpdy(in.world)));
     let shade = 0.7 + 0.3 * abs(dot(n, normalize(cam.light.xyz)));
     let seed = m.seed ^ bitcast<u32>(i32(cam.light.w));
+    // blobs with soft edges from the seeded fbm
+    let d = smoothstep(0.35, 0.65, fbm(in.world, seed));
     var albedo: vec3<f32>;
     if (m.texture >= 0) {
-        albedo = m.colour.rgb * texel.rgb;
+        // textures of scanned objects are low-resolution: add milder detail on top (0.6..1.4)
+        albedo = clamp(m.colour.rgb * texel.rgb * (0.6 + 0.8 * d), vec3<f32>(0.0), vec3<f32>(1.0));
     } else {
-        // contrast stretch: detail 0..1 maps to 0.3..1.6 times the base colour
-        var d = fbm(in.world, seed);
-        d = clamp((d - 0.5) * 2.2 + 0.5, 0.0, 1.0);
-        var k = 0.3 + 1.3 * d;
+        // untextured: 0.25..1.75 times the base colour
+        var k = 0.25 + 1.5 * d;
         if (m.detail == 1u) {
             k = k * (1.0 - 0.6 * max(line(in.world.x * 2.0, 0.02), line(in.world.z * 2.0, 0.02)));
         } else if (m.detail == 2u) {

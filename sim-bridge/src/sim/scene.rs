@@ -85,11 +85,39 @@ pub struct Scene {
     pub textures: Vec<Texture>,
     /// Height of the walkable floor (y, metres); the agent's camera sits 1.5 m above it.
     pub floor_y: f32,
+    /// Triangles from this index on are the backdrop (see [`Scene::add_backdrop`]), not
+    /// scene surface: coverage does not count them.
+    pub backdrop_from: Option<usize>,
 }
 
 impl Scene {
     pub fn triangle_count(&self) -> usize {
         self.indices.len() / 3
+    }
+
+    /// Triangles that are scene surface (all but the backdrop).
+    pub fn surface_triangle_count(&self) -> usize {
+        self.backdrop_from.unwrap_or(self.triangle_count())
+    }
+
+    /// Encloses the scene in a large textured box, 15 m beyond its bounds, so that views out
+    /// of an open scene (Habitat's test room is a bare slab) see texture rather than black.
+    /// Invisible from inside a closed room.
+    pub fn add_backdrop(&mut self) {
+        if self.backdrop_from.is_some() {
+            return;
+        }
+        let b = self.bounds();
+        let m = self.add_material(Material {
+            base_colour: [0.55, 0.6, 0.65, 1.0],
+            texture: None,
+            detail: Detail::Noise,
+            detail_seed: 0x0bac_d409,
+        });
+        let start = self.triangle_count();
+        let pad = Vec3::new(15.0, 0.0, 15.0);
+        self.add_box(b.min - pad - Vec3::Y * 5.0, b.max + pad + Vec3::Y * 10.0, m);
+        self.backdrop_from = Some(start);
     }
 
     pub fn triangle(&self, t: usize) -> [Vec3; 3] {

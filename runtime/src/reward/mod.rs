@@ -1,0 +1,3 @@
+//! Rewards and keyframe selection.
+
+pub mod sift;

@@ -1,0 +1,378 @@
+//! The bridge server: publishes the simulator's frames over iceoryx2, straight into loaned
+//! shared memory, and executes the actions it receives.
+//!
+//! Lock-step mode: one frame per action, the frame answers the action (training, evaluation).
+//! Real-time mode: frames at a fixed camera rate while a primitive executes at configured
+//! speeds; an action whose time-to-live expires stops the agent (deadman).
+
+use crate::sim::Simulator;
+use crate::wire::*;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use thiserror::Error;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Mode {
+    LockStep,
+    RealTime {
+        camera_hz: f32,
+        /// Forward speed, metres per second.
+        linear_mps: f32,
+        /// Turn speed, degrees per second.
+        angular_dps: f32,
+    },
+}
+
+impl Mode {
+    pub fn real_time_default() -> Self {
+        Mode::RealTime {
+            camera_hz: 10.0,
+            linear_mps: 0.5,
+            angular_dps: 45.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct BridgeConfig {
+    pub names: ServiceNames,
+    pub mode: Mode,
+    pub with_depth: bool,
+}
+
+/// Counters a test or an operator reads.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeStats {
+    pub frames: u64,
+    pub actions: u64,
+    /// Actions refused: unknown primitive, wrong protocol version, or decided on a frame this
+    /// source never published.
+    pub rejected: u64,
+    pub collisions: u64,
+    pub expired: u64,
+}
+
+#[derive(Debug, Error)]
+pub enum BridgeError {
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("iceoryx2 port: {0}")]
+    Port(String),
+    #[error(transparent)]
+    Render(#[from] crate::sim::render::RenderError),
+}
+
+fn port<E: std::fmt::Debug>(e: E) -> BridgeError {
+    BridgeError::Port(format!("{e:?}"))
+}
+
+struct Running {
+    action: Action,
+    primitive: Primitive,
+    progress: f32,
+    collided: bool,
+}
+
+pub struct BridgeServer<S: Service> {
+    pub sim: Simulator,
+    config: BridgeConfig,
+    frames: iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>,
+    actions: iceoryx2::port::subscriber::Subscriber<S, Action, ()>,
+    results: iceoryx2::port::publisher::Publisher<S, StepResult, ()>,
+    depth_scratch: Vec<f32>,
+    frame_len: usize,
+    depth_offset: u32,
+    sequence: u64,
+    episode_id: u64,
+    last_answered: u64,
+    /// The last action that ran to completion (real-time), answered by later frames.
+    last_done: u64,
+    running: Option<Running>,
+    pub stats: BridgeStats,
+    // kept last so the ports above drop before the node
+    _node: Node<S>,
+}
+
+impl<S: Service> BridgeServer<S> {
+    pub fn new(sim: Simulator, config: BridgeConfig) -> Result<Self, BridgeError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<S>()
+            .map_err(port)?;
+        let cleaned = cleanup_dead_nodes(&node);
+        if cleaned > 0 {
+            tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
+        }
+        let (w, h) = (sim.config.width, sim.config.height);
+        let (frame_len, depth_offset) = frame_layout(w, h, config.with_depth);
+        let frames = open_frame_service(&node, &config.names.frames)?
+            .publisher_builder()
+            .initial_max_slice_len(frame_len)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(port)?;
+        let actions = open_action_service(&node, &config.names.actions)?
+            .subscriber_builder()
+            .create()
+            .map_err(port)?;
+        let results = open_step_result_service(&node, &config.names.step_results)?
+            .publisher_builder()
+            .create()
+            .map_err(port)?;
+        Ok(BridgeServer {
+            depth_scratch: vec![0.0; (w * h) as usize],
+            sim,
+            config,
+            frames,
+            actions,
+            results,
+            frame_len,
+            depth_offset,
+            sequence: 0,
+            episode_id: 1,
+            last_answered: 0,
+            last_done: 0,
+            running: None,
+            stats: BridgeStats::default(),
+            _node: node,
+        })
+    }
+
+    pub fn frame_sequence(&self) -> u64 {
+        self.sequence
+    }
+
+    /// Renders the current view into a loaned sample and publishes it.
+    pub fn publish_frame(
+        &mut self,
+        answers_action: u64,
+        clock: ClockDomain,
+        now_ns: u64,
+    ) -> Result<u64, BridgeError> {
+        let (w, h) = (self.sim.config.width, self.sim.config.height);
+        let mut sample = self.frames.loan_slice(self.frame_len).map_err(port)?;
+        let colour_len = (w * h * 3) as usize;
+        {
+            let payload = sample.payload_mut();
+            self.sim
+                .render_into(&mut payload[..colour_len], &mut self.depth_scratch)?;
+            if self.config.with_depth {
+                let start = self.depth_offset as usize;
+                for (k, d) in self.depth_scratch.iter().enumerate() {
+                    let mm = if *d > 0.0 {
+                        (d * 1000.0).round().clamp(1.0, 65535.0) as u16
+                    } else {
+                        0
+                    };
+                    payload[start + 2 * k..start + 2 * k + 2].copy_from_slice(&mm.to_ne_bytes());
+                }
+            }
+        }
+        self.sequence += 1;
+        *sample.user_header_mut() = FrameHeader {
+            protocol_version: PROTOCOL_VERSION,
+            clock_domain: clock as u32,
+            sequence: self.sequence,
+            capture_timestamp_ns: now_ns,
+            answers_action,
+            episode_id: self.episode_id,
+            world_from_camera: self.sim.pose(),
+            pose_quality: PoseQuality::GroundTruth as u32,
+            intrinsics: self.sim.config.intrinsics(),
+            width: w,
+            height: h,
+            pixel_format: PixelFormat::Rgb8 as u32,
+            depth_format: if self.config.with_depth {
+                DepthFormat::U16Millimetres as u32
+            } else {
+                DepthFormat::None as u32
+            },
+            depth_offset: self.depth_offset,
+        };
+        sample.send().map_err(port)?;
+        self.stats.frames += 1;
+        Ok(self.sequence)
+    }
+
+    fn publish_result(
+        &mut self,
+        action: &Action,
+        state: MotionState,
+        collided: bool,
+        now_ns: u64,
+    ) -> Result<(), BridgeError> {
+        let mut r = StepResult::new(action.sequence, self.sequence, self.episode_id);
+        r.motion_state = state as u32;
+        r.collided = collided as u8;
+        r.timestamp_ns = now_ns;
+        self.results.send_copy(r).map_err(port)?;
+        Ok(())
+    }
+
+    /// Validates an action; a bad one is counted and answered with `Rejected`.
+    fn accept(&mut self, action: &Action, now_ns: u64) -> Result<Option<Primitive>, BridgeError> {
+        let verdict = match action.decode() {
+            Ok(_) if action.decided_on_frame > self.sequence => Err(format!(
+                "decided on frame {} which this source never published (newest {})",
+                action.decided_on_frame, self.sequence
+            )),
+            Ok(_) if action.sequence <= self.last_answered => Err(format!(
+                "stale action {} (already at {})",
+                action.sequence, self.last_answered
+            )),
+            Ok(p) => Ok(p),
+            Err(e) => Err(e.to_string()),
+        };
+        match verdict {
+            Ok(p) => {
+                self.stats.actions += 1;
+                self.last_answered = action.sequence;
+                Ok(Some(p))
+            }
+            Err(reason) => {
+                tracing::warn!("rejected action {}: {reason}", action.sequence);
+                self.stats.rejected += 1;
+                self.publish_result(action, MotionState::Rejected, false, now_ns)?;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Lock-step: executes every pending action whole and answers each with one frame.
+    /// Returns how many actions were executed.
+    pub fn step_lock_step(&mut self, now_ns: u64) -> Result<usize, BridgeError> {
+        let mut executed = 0;
+        while let Some(sample) = self.actions.receive().map_err(port)? {
+            let action = *sample.payload();
+            drop(sample);
+            let Some(primitive) = self.accept(&action, now_ns)? else {
+                continue;
+            };
+            let motion = self.sim.step(primitive);
+            self.stats.collisions += motion.collided as u64;
+            self.publish_frame(action.sequence, ClockDomain::Virtual, now_ns)?;
+            self.publish_result(&action, MotionState::Done, motion.collided, now_ns)?;
+            executed += 1;
+        }
+        Ok(executed)
+    }
+
+    /// Real-time: advances the running primitive by `dt`, takes new actions (a newer action
+    /// pre-empts the running one), enforces time-to-live, and publishes one frame.
+    pub fn step_real_time(&mut self, dt_s: f32, now_ns: u64) -> Result<(), BridgeError> {
+        let Mode::RealTime {
+            linear_mps,
+            angular_dps,
+            ..
+        } = self.config.mode
+        else {
+            return self.step_lock_step(now_ns).map(|_| ());
+        };
+        while let Some(sample) = self.actions.receive().map_err(port)? {
+            let action = *sample.payload();
+            drop(sample);
+            if let Some(primitive) = self.accept(&action, now_ns)? {
+                if let Some(prev) = self.running.take() {
+                    self.publish_result(&prev.action, MotionState::Done, prev.collided, now_ns)?;
+                }
+                self.running = Some(Running {
+                    action,
+                    primitive,
+                    progress: 0.0,
+                    collided: false,
+                });
+            }
+        }
+        if let Some(mut run) = self.running.take() {
+            let ttl = run.action.time_to_live_ns;
+            if ttl > 0 && now_ns > run.action.timestamp_ns.saturating_add(ttl) {
+                self.stats.expired += 1;
+                tracing::warn!(
+                    "action {} expired after {} ms; stopping",
+                    run.action.sequence,
+                    ttl / 1_000_000
+                );
+                self.publish_result(&run.action, MotionState::Expired, run.collided, now_ns)?;
+            } else {
+                let cfg = self.sim.config.agent;
+                let rate = match run.primitive {
+                    Primitive::MoveForward => linear_mps / cfg.forward_step_m,
+                    Primitive::TurnLeft | Primitive::TurnRight => {
+                        angular_dps.to_radians() / cfg.turn_step_rad
+                    }
+                    Primitive::Stop => f32::INFINITY,
+                };
+                let slice = (rate * dt_s).min(1.0 - run.progress);
+                let motion = self.sim.step_partial(run.primitive, slice);
+                run.progress += slice;
+                if motion.collided && !run.collided {
+                    self.stats.collisions += 1;
+                }
+                run.collided |= motion.collided;
+                if run.progress >= 1.0 - 1e-6 {
+                    self.publish_result(&run.action, MotionState::Done, run.collided, now_ns)?;
+                    self.last_done = run.action.sequence;
+                } else {
+                    self.publish_result(
+                        &run.action,
+                        MotionState::InProgress,
+                        run.collided,
+                        now_ns,
+                    )?;
+                    self.running = Some(run);
+                }
+            }
+        }
+        let answers = self
+            .running
+            .as_ref()
+            .map(|r| r.action.sequence)
+            .unwrap_or(self.last_done);
+        self.publish_frame(answers, ClockDomain::Monotonic, now_ns)?;
+        Ok(())
+    }
+
+    /// Serves until `stop` is set: lock-step polls for actions (publishing a first frame so the
+    /// consumer has something to decide on); real-time runs at the camera rate with absolute
+    /// deadlines.
+    pub fn serve(&mut self, stop: &AtomicBool) -> Result<(), BridgeError> {
+        match self.config.mode {
+            Mode::LockStep => {
+                let mut now = 0u64;
+                self.publish_frame(0, ClockDomain::Virtual, now)?;
+                let mut idle = 0u32;
+                while !stop.load(Ordering::Relaxed) {
+                    if self.step_lock_step(now)? > 0 {
+                        now += 100_000_000;
+                        idle = 0;
+                    } else {
+                        idle += 1;
+                        // deliver the newest frame (history) to subscribers that joined late
+                        if idle % 50 == 0 {
+                            self.frames.update_connections().map_err(port)?;
+                        }
+                        std::thread::sleep(Duration::from_micros(200));
+                    }
+                }
+            }
+            Mode::RealTime { camera_hz, .. } => {
+                let period = (1e9 / camera_hz as f64) as u64;
+                let mut next = monotonic_ns();
+                while !stop.load(Ordering::Relaxed) {
+                    self.step_real_time(1.0 / camera_hz, monotonic_ns())?;
+                    next += period;
+                    let now = monotonic_ns();
+                    if next > now {
+                        std::thread::sleep(Duration::from_nanos(next - now));
+                    } else {
+                        next = now; // late: resynchronise, never burst
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
