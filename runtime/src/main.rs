@@ -1,1 +1,198 @@
-fn main() {}
+//! `vantage`: the command-line edge of the runtime.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::sim::{agent::camera_pose, SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::ServiceNames;
+
+#[derive(Parser)]
+#[command(
+    name = "vantage",
+    version,
+    about = "Steer a robot's camera for the best live 3D Gaussian Splatting reconstruction"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SimMode {
+    /// One frame per action (training, evaluation).
+    LockStep,
+    /// Frames at the camera rate while primitives execute at fixed speeds.
+    RealTime,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the embedded simulator as a camera source over iceoryx2 (ipc).
+    Sim {
+        /// A .glb/.gltf file or procedural:SEED.
+        #[arg(long, default_value = "procedural:0")]
+        scene: String,
+        #[arg(long, value_enum, default_value_t = SimMode::RealTime)]
+        mode: SimMode,
+        /// Service prefix; the frames go to <prefix>/camera/frames.
+        #[arg(long, default_value = "vantage")]
+        prefix: String,
+        #[arg(long, default_value_t = 256)]
+        width: u32,
+        #[arg(long, default_value_t = 256)]
+        height: u32,
+        /// Seed of the start pose.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Camera rate in real-time mode, Hz.
+        #[arg(long, default_value_t = 10.0)]
+        camera_hz: f32,
+        /// Forward speed in real-time mode, m/s.
+        #[arg(long, default_value_t = 0.5)]
+        linear_mps: f32,
+        /// Turn speed in real-time mode, degrees/s.
+        #[arg(long, default_value_t = 45.0)]
+        angular_dps: f32,
+        /// Leave the depth plane out of the frames.
+        #[arg(long)]
+        no_depth: bool,
+    },
+    /// Render one view of a scene to PNG (ground truth at any pose).
+    Render {
+        #[arg(long, default_value = "procedural:0")]
+        scene: String,
+        /// Camera position and heading, "x,y,z,yaw_deg" (world metres, y up; yaw 0 looks
+        /// along −z, positive turns left). Default: the seeded start pose.
+        #[arg(long)]
+        pose: Option<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 256)]
+        width: u32,
+        #[arg(long, default_value_t = 256)]
+        height: u32,
+        /// Output PNG.
+        #[arg(short, long, default_value = "render.png")]
+        output: PathBuf,
+    },
+    /// The README's main command: the fixed-rate loop against the embedded simulator.
+    Demo(vantage_runtime::demo::DemoArgs),
+}
+
+fn parse_pose(s: &str) -> Result<vantage_sim_bridge::wire::Pose> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("pose {s:?}: expected four numbers \"x,y,z,yaw_deg\""))?;
+    if v.len() != 4 || v.iter().any(|x| !x.is_finite()) {
+        bail!("pose {s:?}: expected four finite numbers \"x,y,z,yaw_deg\"");
+    }
+    Ok(camera_pose(
+        glam::Vec3::new(v[0], v[1], v[2]),
+        v[3].to_radians(),
+    ))
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Sim {
+            scene,
+            mode,
+            prefix,
+            width,
+            height,
+            seed,
+            camera_hz,
+            linear_mps,
+            angular_dps,
+            no_depth,
+        } => {
+            let source: SceneSource = scene.parse()?;
+            let config = SimConfig {
+                width,
+                height,
+                ..SimConfig::default()
+            };
+            let sim = Simulator::new(&source, config, seed)
+                .with_context(|| format!("starting the simulator on {source}"))?;
+            tracing::info!(
+                "simulator: {source} on {}, free space {:.1} m²",
+                sim.adapter(),
+                sim.free.free_area_m2()
+            );
+            let mode = match mode {
+                SimMode::LockStep => Mode::LockStep,
+                SimMode::RealTime => Mode::RealTime {
+                    camera_hz,
+                    linear_mps,
+                    angular_dps,
+                },
+            };
+            let names = ServiceNames::with_prefix(&prefix);
+            tracing::info!(
+                "publishing frames on {:?}, taking actions on {:?}",
+                names.frames,
+                names.actions
+            );
+            let mut server = BridgeServer::<iceoryx2::prelude::ipc::Service>::new(
+                sim,
+                BridgeConfig {
+                    names,
+                    mode,
+                    with_depth: !no_depth,
+                },
+            )?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let s = stop.clone();
+            ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+                .context("installing the SIGINT/SIGTERM handler")?;
+            server.serve(&stop)?;
+            tracing::info!("stopped: {:?}", server.stats);
+        }
+        Command::Render {
+            scene,
+            pose,
+            seed,
+            width,
+            height,
+            output,
+        } => {
+            let source: SceneSource = scene.parse()?;
+            let sim = Simulator::new(
+                &source,
+                SimConfig {
+                    width,
+                    height,
+                    ..SimConfig::default()
+                },
+                seed,
+            )?;
+            let pose = match pose {
+                Some(p) => parse_pose(&p)?,
+                None => sim.pose(),
+            };
+            let obs = sim.render_at(&pose)?;
+            vantage_runtime::report::write_png_rgb(&output, &obs.rgb, width, height)?;
+            println!(
+                "{}: {source} at {:?} ({})",
+                output.display(),
+                pose.translation_m,
+                sim.adapter()
+            );
+        }
+        Command::Demo(args) => vantage_runtime::demo::run(args)?,
+    }
+    Ok(())
+}

@@ -1,3 +1,4 @@
 //! Rewards and keyframe selection.
 
+pub mod keyframe;
 pub mod sift;

@@ -1,0 +1,77 @@
+//! Stage latencies in preallocated HDR histograms, and their summary.
+
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+pub const STAGES: [&str; 6] = [
+    "capture",
+    "inference",
+    "reward",
+    "publish",
+    "tick",
+    "frame_to_action",
+];
+
+pub struct StageHistograms {
+    hist: [Histogram<u64>; 6],
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageSummary {
+    pub stage: &'static str,
+    pub count: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+impl StageHistograms {
+    pub fn new() -> Self {
+        // 1 ns .. 60 s at 3 significant digits: allocated once, here
+        let h = || Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds");
+        StageHistograms {
+            hist: [h(), h(), h(), h(), h(), h()],
+        }
+    }
+
+    /// Records `ns` for stage `i` (index into [`STAGES`]); saturates instead of failing.
+    pub fn record(&mut self, stage: usize, ns: u64) {
+        self.hist[stage].saturating_record(ns.max(1));
+    }
+
+    pub fn summary(&self) -> Vec<StageSummary> {
+        STAGES
+            .iter()
+            .zip(&self.hist)
+            .map(|(&stage, h)| StageSummary {
+                stage,
+                count: h.len(),
+                p50_us: h.value_at_quantile(0.5) as f64 / 1e3,
+                p99_us: h.value_at_quantile(0.99) as f64 / 1e3,
+                p999_us: h.value_at_quantile(0.999) as f64 / 1e3,
+                max_us: h.max() as f64 / 1e3,
+            })
+            .collect()
+    }
+}
+
+impl Default for StageHistograms {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+pub fn table(rows: &[StageSummary]) -> String {
+    let mut s = format!(
+        "{:<16} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+        "stage", "count", "p50 µs", "p99 µs", "p99.9 µs", "max µs"
+    );
+    for r in rows {
+        s += &format!(
+            "{:<16} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
+            r.stage, r.count, r.p50_us, r.p99_us, r.p999_us, r.max_us
+        );
+    }
+    s
+}
