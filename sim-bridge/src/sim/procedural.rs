@@ -62,6 +62,12 @@ struct Objects {
     fridge: Option<Scene>,
 }
 
+/// The shared objects, read from disk once per process.
+fn objects() -> &'static Objects {
+    static OBJECTS: std::sync::OnceLock<Objects> = std::sync::OnceLock::new();
+    OBJECTS.get_or_init(load_objects)
+}
+
 fn load_objects() -> Objects {
     let load = |file: &str| {
         let dir = assets_dir()?;
@@ -102,10 +108,10 @@ fn colour<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> [f32; 4] {
 
 /// Generates scene `seed`. Deterministic: the same seed gives the same scene.
 pub fn generate(seed: u64) -> (Scene, Layout) {
-    let objects = load_objects();
+    let objects = objects();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7661_6e74_6167_65);
     for _attempt in 0..64 {
-        if let Some(out) = try_generate(seed, &mut rng, &objects) {
+        if let Some(out) = try_generate(seed, &mut rng, objects) {
             return out;
         }
     }

@@ -122,6 +122,31 @@ struct Readback {
     padded_row: u32,
 }
 
+impl Readback {
+    /// Visits the rows of the mapped buffer (without their padding to 256 bytes), then unmaps.
+    fn for_each_row(
+        &self,
+        height: u32,
+        mut f: impl FnMut(usize, &[u8]),
+    ) -> Result<(), RenderError> {
+        {
+            let data = self
+                .buffer
+                .get_mapped_range(..)
+                .map_err(|e| RenderError::Readback(format!("{e:?}")))?;
+            for (y, row) in data
+                .chunks(self.padded_row as usize)
+                .take(height as usize)
+                .enumerate()
+            {
+                f(y, row);
+            }
+        }
+        self.buffer.unmap();
+        Ok(())
+    }
+}
+
 /// A renderer of one scene at one image size. Buffers are allocated once; `render` reuses them.
 pub struct Renderer {
     gpu: std::sync::Arc<Gpu>,
@@ -516,38 +541,15 @@ impl Renderer {
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| RenderError::Readback(e.to_string()))?;
         let w = self.width as usize;
-        {
-            let data = self
-                .colour_readback
-                .buffer
-                .get_mapped_range(..)
-                .map_err(|e| RenderError::Readback(format!("{e:?}")))?;
-            for (y, row) in data
-                .chunks(self.colour_readback.padded_row as usize)
-                .take(self.height as usize)
-                .enumerate()
-            {
-                for x in 0..w {
-                    rgb[3 * (y * w + x)..3 * (y * w + x) + 3]
-                        .copy_from_slice(&row[4 * x..4 * x + 3]);
-                }
+        self.colour_readback.for_each_row(self.height, |y, row| {
+            for x in 0..w {
+                rgb[3 * (y * w + x)..3 * (y * w + x) + 3].copy_from_slice(&row[4 * x..4 * x + 3]);
             }
-            let data = self
-                .depth_readback
-                .buffer
-                .get_mapped_range(..)
-                .map_err(|e| RenderError::Readback(format!("{e:?}")))?;
-            for (y, row) in data
-                .chunks(self.depth_readback.padded_row as usize)
-                .take(self.height as usize)
-                .enumerate()
-            {
-                let src: &[f32] = bytemuck::cast_slice(&row[..4 * w]);
-                depth_m[y * w..(y + 1) * w].copy_from_slice(src);
-            }
-        }
-        self.colour_readback.buffer.unmap();
-        self.depth_readback.buffer.unmap();
+        })?;
+        self.depth_readback.for_each_row(self.height, |y, row| {
+            let src: &[f32] = bytemuck::cast_slice(&row[..4 * w]);
+            depth_m[y * w..(y + 1) * w].copy_from_slice(src);
+        })?;
         Ok(())
     }
 }
