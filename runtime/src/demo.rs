@@ -1,13 +1,10 @@
 //! `vantage demo`: the embedded simulator as a child process over `ipc` in real-time mode,
 //! the onboard loop at 10 Hz against it, and a report folder.
 
-use crate::clock::{Clock, FixedRate, RealClock};
-use crate::onboard::OnboardLoop;
-use crate::policy::ScriptedPolicy;
+use crate::config::RunConfig;
+use crate::mapper::KeyframeSink;
 use crate::report::{write_atomic, write_png_rgb};
-use crate::reward::keyframe::SiftKeyframeScorer;
-use crate::reward::sift::SiftConfig;
-use crate::stats::table;
+use crate::run::run_real_time;
 use anyhow::{bail, Context, Result};
 use iceoryx2::prelude::ipc;
 use std::path::PathBuf;
@@ -15,7 +12,7 @@ use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use vantage_sim_bridge::sim::{navmesh::FreeSpace, SceneSource};
-use vantage_sim_bridge::wire::ServiceNames;
+use vantage_sim_bridge::wire::{FrameView, KeyframeHeader, Pose};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct DemoArgs {
@@ -57,15 +54,47 @@ impl Drop for ChildGuard {
     }
 }
 
+/// Keeps the first keyframes' pixels and every keyframe's pose, beside the loop.
+struct ReportSink {
+    width: u32,
+    height: u32,
+    images: Vec<Vec<u8>>,
+    poses: Vec<Pose>,
+}
+
+impl KeyframeSink for ReportSink {
+    fn name(&self) -> &'static str {
+        "report"
+    }
+    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
+        self.poses.push(header.frame.world_from_camera);
+        if self.images.len() < KEYFRAME_SLOTS
+            && (header.frame.width, header.frame.height) == (self.width, self.height)
+        {
+            self.images.push(frame.rgb.to_vec());
+        }
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+}
+
 pub fn run(args: DemoArgs) -> Result<()> {
     if args.rate_hz <= 0.0 || args.seconds <= 0.0 {
         bail!("--rate-hz and --seconds must be positive");
     }
     let source: SceneSource = args.scene.parse()?;
     let prefix = format!("vantage-demo/{}", std::process::id());
-    let names = ServiceNames::with_prefix(&prefix);
     let exe = std::env::current_exe().context("locating the vantage binary")?;
     let (w, h) = (256u32, 256u32);
+    let config = RunConfig {
+        rate_hz: args.rate_hz,
+        seconds: args.seconds,
+        width: w,
+        height: h,
+        prefix: prefix.clone(),
+        ..RunConfig::default()
+    };
     tracing::info!("starting the simulator ({source}) as a child process");
     let _child = ChildGuard(
         Command::new(exe)
@@ -87,82 +116,42 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .spawn()
             .context("spawning `vantage sim`")?,
     );
-    let scorer = SiftKeyframeScorer::new(SiftConfig::default())?;
-    let mut lp = OnboardLoop::<ipc::Service>::new(
-        &names,
-        Box::new(ScriptedPolicy::new()),
-        Box::new(scorer),
-    )?;
-
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .context("installing the Ctrl-C handler")?;
 
-    // wait for the first frame (the child renders its first view after loading the scene)
-    let mut clock = RealClock::new();
-    let wait_until = clock.now_ns() + 60_000_000_000;
-    while lp.counters.frames == 0 {
-        if stop.load(Ordering::Relaxed) || clock.now_ns() > wait_until {
-            bail!(
-                "no frame on {:?} within 60 s: did `vantage sim` start? (see its log above)",
-                names.frames
-            );
-        }
-        lp.tick(&clock, |_, _| {})?;
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
-    // reset the counters of the warm-up
-    lp.counters = Default::default();
-    lp.histograms = crate::stats::StageHistograms::new();
-
-    let ticks = (args.seconds * args.rate_hz).ceil() as u64;
-    let mut keyframes: Vec<Vec<u8>> = (0..KEYFRAME_SLOTS)
-        .map(|_| vec![0u8; (w * h * 3) as usize])
-        .collect();
-    let mut keyframe_poses = Vec::with_capacity(KEYFRAME_SLOTS);
-    let mut trajectory = Vec::with_capacity(ticks as usize + 1);
+    let sink = ReportSink {
+        width: w,
+        height: h,
+        images: Vec::with_capacity(KEYFRAME_SLOTS),
+        poses: Vec::new(),
+    };
     let mut last_frame = vec![0u8; (w * h * 3) as usize];
-    let mut kept = 0usize;
-    let bar = indicatif::ProgressBar::new(ticks);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} ticks  {msg}")
-            .expect("static template"),
-    );
-    let mut rate = FixedRate::new((1e9 / args.rate_hz) as u64, clock.now_ns());
-    for _ in 0..ticks {
-        if stop.load(Ordering::Relaxed) {
-            tracing::info!("interrupted; writing the report");
-            break;
-        }
-        rate.wait(&mut clock);
-        let out = lp.tick(&clock, |frame, score| {
+    let summary =
+        run_real_time::<ipc::Service>(&config, Some(Box::new(sink)), &stop, true, |frame, _| {
             if frame.rgb.len() == last_frame.len() {
                 last_frame.copy_from_slice(frame.rgb);
-                if score.keyframe && kept < KEYFRAME_SLOTS {
-                    keyframes[kept].copy_from_slice(frame.rgb);
-                    keyframe_poses.push(frame.header.world_from_camera);
-                    kept += 1;
-                }
             }
-        })?;
-        if let Some(p) = out.pose {
-            trajectory.push(p);
-        }
-        bar.inc(1);
-        bar.set_message(format!(
-            "keyframes {}  misses {}",
-            lp.counters.keyframes, rate.misses
-        ));
+        })
+        .context("running the onboard loop against the simulator")?;
+    if summary.interrupted {
+        tracing::info!("interrupted; writing the report");
     }
-    bar.finish();
-    lp.publish_stop(&clock)?;
+    let report = summary
+        .sink
+        .as_ref()
+        .and_then(|s| s.as_any().downcast_ref::<ReportSink>());
+    let (images, keyframe_poses) = match report {
+        Some(sink) => (sink.images.clone(), sink.poses.clone()),
+        None => (Vec::new(), Vec::new()),
+    };
 
     // the report (beside the loop: after it)
     let dir = &args.output;
     std::fs::create_dir_all(dir.join("keyframes"))
         .with_context(|| format!("creating {}", dir.display()))?;
-    for (i, kf) in keyframes.iter().take(kept).enumerate() {
+    for (i, kf) in images.iter().enumerate() {
         write_png_rgb(&dir.join(format!("keyframes/{i:03}.png")), kf, w, h)?;
     }
     write_png_rgb(&dir.join("last_frame.png"), &last_frame, w, h)?;
@@ -171,41 +160,20 @@ pub fn run(args: DemoArgs) -> Result<()> {
     crate::plot::trajectory_png(
         &dir.join("trajectory.png"),
         &free,
-        &trajectory,
+        &summary.trajectory,
         &keyframe_poses,
     )?;
-    let summary = lp.histograms.summary();
-    let latency = table(&summary);
-    println!("\n{latency}");
-    println!(
-        "ticks {}  frames {}  stale {}  rejected {}  actions {}  keyframes {}  collisions {}  deadline misses {} (worst overrun {:.1} ms)",
-        lp.counters.ticks,
-        lp.counters.frames,
-        lp.counters.stale_ticks,
-        lp.counters.rejected_frames,
-        lp.counters.actions,
-        lp.counters.keyframes,
-        lp.counters.collisions,
-        rate.misses,
-        rate.worst_overrun_ns as f64 / 1e6
-    );
-    let json = serde_json::json!({
-        "scene": source.to_string(),
-        "rate_hz": args.rate_hz,
-        "policy": lp.policy.name(),
-        "scorer": lp.scorer.name(),
-        "counters": lp.counters,
-        "deadline_misses": rate.misses,
-        "worst_overrun_ms": rate.worst_overrun_ns as f64 / 1e6,
-        "stages": summary,
-        "keyframes_saved": kept,
-        "path_points": trajectory.len(),
-    });
+    let text = summary.text();
+    println!("\n{text}");
+    let mut json = summary.json(&config);
+    json["scene"] = serde_json::json!(source.to_string());
+    json["keyframes_saved"] = serde_json::json!(images.len());
+    json["path_points"] = serde_json::json!(summary.trajectory.len());
     write_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),
     )?;
-    write_atomic(&dir.join("latency.txt"), latency.as_bytes())?;
+    write_atomic(&dir.join("latency.txt"), text.as_bytes())?;
     println!("report written to {}", dir.display());
     Ok(())
 }

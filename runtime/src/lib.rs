@@ -1,10 +1,14 @@
 //! vantage-runtime: clocks, the fixed-rate loop and its stages, rewards, the CLI.
 
+pub mod alloc_probe;
 pub mod clock;
+pub mod config;
 pub mod demo;
+pub mod mapper;
 pub mod onboard;
 pub mod plot;
 pub mod policy;
 pub mod report;
 pub mod reward;
+pub mod run;
 pub mod stats;

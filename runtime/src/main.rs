@@ -5,6 +5,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use vantage_runtime::config::RunConfig;
+use vantage_runtime::report::write_atomic;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
 use vantage_sim_bridge::sim::{agent::camera_pose, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::ServiceNames;
@@ -80,6 +82,64 @@ enum Command {
     },
     /// The README's main command: the fixed-rate loop against the embedded simulator.
     Demo(vantage_runtime::demo::DemoArgs),
+    /// The onboard loop against whatever publishes on the camera service (a robot's camera
+    /// driver, or `vantage sim`). Settings: built-in defaults < --config FILE < flags.
+    Run(RunArgs),
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// TOML file with any of the settings `--print-config` shows.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Override one setting: `section.key=value`, e.g. `--set policy.kind=frontier`,
+    /// `--set reward.min_inliers=20`, `--set source.on_missing=wait`. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Loop rate, Hz (rate_hz).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Run this long, seconds; 0 = until Ctrl-C (seconds).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Service prefix shared with the camera source (prefix).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// random | scripted | frontier (policy.kind).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Seed of the random policy (policy.seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Write summary.json and latency.txt here at the end.
+    #[arg(long, short)]
+    output: Option<PathBuf>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+impl RunArgs {
+    /// Named flags become `--set` overrides, applied after the file and the `--set`s.
+    fn overrides(&self) -> Vec<String> {
+        let mut o = self.sets.clone();
+        if let Some(v) = self.rate_hz {
+            o.push(format!("rate_hz={v:?}"));
+        }
+        if let Some(v) = self.seconds {
+            o.push(format!("seconds={v:?}"));
+        }
+        if let Some(v) = &self.prefix {
+            o.push(format!("prefix={}", toml::Value::String(v.clone())));
+        }
+        if let Some(v) = &self.policy {
+            o.push(format!("policy.kind={}", toml::Value::String(v.clone())));
+        }
+        if let Some(v) = self.seed {
+            o.push(format!("policy.seed={v}"));
+        }
+        o
+    }
 }
 
 fn parse_pose(s: &str) -> Result<vantage_sim_bridge::wire::Pose> {
@@ -95,6 +155,41 @@ fn parse_pose(s: &str) -> Result<vantage_sim_bridge::wire::Pose> {
         glam::Vec3::new(v[0], v[1], v[2]),
         v[3].to_radians(),
     ))
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let config = RunConfig::load(args.config.as_deref(), &args.overrides())?;
+    if args.print_config {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("installing the SIGINT/SIGTERM handler")?;
+    tracing::info!(
+        "loop at {} Hz on {:?}, policy {:?}, reward {:?}",
+        config.rate_hz,
+        config.names().frames,
+        config.policy.kind,
+        config.reward.kind
+    );
+    let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
+        &config,
+        Some(Box::new(vantage_runtime::mapper::PoseLog::default())),
+        &stop,
+        std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        |_, _| {},
+    )?;
+    let text = summary.text();
+    println!("{text}");
+    if let Some(dir) = &args.output {
+        let json = serde_json::to_string_pretty(&summary.json(&config))?;
+        write_atomic(&dir.join("summary.json"), json.as_bytes())?;
+        write_atomic(&dir.join("latency.txt"), text.as_bytes())?;
+        println!("report written to {}", dir.display());
+    }
+    Ok(())
 }
 
 fn main() -> Result<()> {
@@ -193,6 +288,7 @@ fn main() -> Result<()> {
             );
         }
         Command::Demo(args) => vantage_runtime::demo::run(args)?,
+        Command::Run(args) => run(args)?,
     }
     Ok(())
 }

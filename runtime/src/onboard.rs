@@ -2,13 +2,17 @@
 //! generic over the iceoryx2 service type (`ipc` between processes, `local` in one).
 //!
 //! A tick does bounded work only and never blocks: it takes the newest frame if there is one,
-//! decides only when the running primitive is done, and scores the frame.
+//! decides only when the running primitive is done, scores the frame, copies keyframes into
+//! the mapper's service (safe overflow: a slow mapper loses its oldest) and sends telemetry.
+//! Everything it touches is allocated in [`OnboardLoop::new`] or during warm-up.
 
-use crate::clock::Clock;
+use crate::alloc_probe;
+use crate::clock::{Clock, FixedRate};
 use crate::policy::Policy;
 use crate::reward::keyframe::{Score, Scorer};
 use crate::stats::StageHistograms;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::Service;
 use thiserror::Error;
 use vantage_sim_bridge::wire::*;
@@ -19,10 +23,37 @@ pub enum LoopError {
     Service(#[from] ServiceError),
     #[error("iceoryx2: {0}")]
     Port(String),
+    #[error("no camera source publishes on {service:?} (waited {waited_s:.1} s): start the robot's camera driver or `vantage sim --prefix <prefix>`, check that both use the same service prefix, or set `source.on_missing = \"wait\"`")]
+    SourceAbsent { service: String, waited_s: f64 },
 }
 
 fn port<E: std::fmt::Debug>(e: E) -> LoopError {
     LoopError::Port(format!("{e:?}"))
+}
+
+/// Loop settings that are not the policy's or the scorer's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopSettings {
+    /// Action time-to-live (deadman on the motion side), nanoseconds.
+    pub action_ttl_ns: u64,
+    /// Without a new frame for this long the source counts as lost: the loop publishes
+    /// `stop` once and accepts the next frame from any source as a new stream.
+    pub source_timeout_ns: u64,
+    /// Frames of any other size are rejected; `None` accepts any size.
+    pub expect_size: Option<(u32, u32)>,
+    /// Keyframe payload bytes to preallocate in shared memory (larger frames grow it once).
+    pub keyframe_slot_bytes: usize,
+}
+
+impl Default for LoopSettings {
+    fn default() -> Self {
+        LoopSettings {
+            action_ttl_ns: 1_000_000_000,
+            source_timeout_ns: 1_000_000_000,
+            expect_size: None,
+            keyframe_slot_bytes: frame_layout(256, 256, true).0,
+        }
+    }
 }
 
 /// Counters of one run.
@@ -36,37 +67,80 @@ pub struct LoopCounters {
     pub rejected_frames: u64,
     /// Frames whose timestamp went backwards.
     pub backwards_frames: u64,
+    /// Times the source went silent for longer than the source timeout.
+    pub source_losses: u64,
     pub actions: u64,
+    /// Actions still in flight when a newer frame arrived (real-time: the tick held).
+    pub held_ticks: u64,
     pub keyframes: u64,
+    /// Keyframes the loop could not hand to the keyframe service (should stay 0).
+    pub keyframe_publish_failures: u64,
     pub collisions: u64,
     pub scorer_errors: u64,
+    /// Ticks paced late by the fixed-rate scheduler (set by [`OnboardLoop::run_tick`]).
+    pub deadline_misses: u64,
+    pub worst_overrun_ns: u64,
+    /// C heap allocations (malloc family) per stage — capture, inference, reward,
+    /// publish — when the `vantage-malloc-count` interposer is preloaded.
+    pub c_allocs: Option<[u64; 4]>,
+}
+
+/// The action a frame answers, which that frame's reward is credited to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Credit {
+    pub action_sequence: u64,
+    pub primitive: Primitive,
 }
 
 /// What one tick did, for the caller (demo report, training).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TickOutcome {
     pub frame: Option<u64>,
+    pub episode: u64,
     pub pose: Option<Pose>,
+    /// The action decided (and sent) this tick.
     pub action: Option<Primitive>,
     pub score: Option<Score>,
+    /// Who `score.reward` belongs to: the action that produced this frame, not `action`.
+    pub credit: Option<Credit>,
+    /// The step result of the answered action reported a collision.
+    pub collided: bool,
+    pub keyframe_index: Option<u64>,
 }
 
+/// Actions remembered for crediting rewards (lock-step needs 1; real-time a few).
+const SENT_ACTIONS: usize = 32;
+
+type FrameSub<S> = iceoryx2::port::subscriber::Subscriber<S, [u8], FrameHeader>;
+
 pub struct OnboardLoop<S: Service> {
-    frames: iceoryx2::port::subscriber::Subscriber<S, [u8], FrameHeader>,
+    frame_service: FrameService<S>,
+    frames: FrameSub<S>,
     results: iceoryx2::port::subscriber::Subscriber<S, StepResult, ()>,
     actions: iceoryx2::port::publisher::Publisher<S, Action, ()>,
+    keyframes: iceoryx2::port::publisher::Publisher<S, [u8], KeyframeHeader>,
+    keyframe_event: iceoryx2::port::notifier::Notifier<S>,
+    telemetry: iceoryx2::port::publisher::Publisher<S, Telemetry, ()>,
     pub policy: Box<dyn Policy>,
     pub scorer: Box<dyn Scorer>,
     pub counters: LoopCounters,
     pub histograms: StageHistograms,
-    /// Action time-to-live (deadman), nanoseconds.
-    pub action_ttl_ns: u64,
+    pub settings: LoopSettings,
+    names: ServiceNames,
     action_sequence: u64,
+    sent: heapless::Deque<Credit, SENT_ACTIONS>,
     /// The action sent and not yet reported done.
     pending: Option<u64>,
     last_collided: bool,
+    /// Collisions reported per answered action (ring keyed like `sent`).
+    collided_actions: heapless::Deque<u64, SENT_ACTIONS>,
     last_frame_sequence: u64,
     last_timestamp_ns: u64,
+    /// Loop-clock time of the last accepted frame (for the source timeout).
+    last_frame_at_ns: Option<u64>,
+    source_lost: bool,
+    keyframe_index: u64,
+    c_malloc: Option<alloc_probe::Counter>,
     _node: Node<S>,
 }
 
@@ -75,16 +149,18 @@ impl<S: Service> OnboardLoop<S> {
         names: &ServiceNames,
         policy: Box<dyn Policy>,
         scorer: Box<dyn Scorer>,
+        settings: LoopSettings,
     ) -> Result<Self, LoopError> {
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<S>()
             .map_err(port)?;
-        cleanup_dead_nodes(&node);
-        let frames = open_frame_service(&node, &names.frames)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
+        let cleaned = cleanup_dead_nodes(&node);
+        if cleaned > 0 {
+            tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
+        }
+        let frame_service = open_frame_service(&node, &names.frames)?;
+        let frames = frame_service.subscriber_builder().create().map_err(port)?;
         let results = open_step_result_service(&node, &names.step_results)?
             .subscriber_builder()
             .create()
@@ -93,56 +169,227 @@ impl<S: Service> OnboardLoop<S> {
             .publisher_builder()
             .create()
             .map_err(port)?;
+        let keyframes = open_keyframe_service(&node, &names.keyframes)?
+            .publisher_builder()
+            .initial_max_slice_len(settings.keyframe_slot_bytes.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(port)?;
+        let keyframe_event = open_keyframe_event(&node, &names.keyframe_event)?
+            .notifier_builder()
+            .create()
+            .map_err(port)?;
+        let telemetry = open_telemetry_service(&node, &names.telemetry)?
+            .publisher_builder()
+            .create()
+            .map_err(port)?;
+        let c_malloc = alloc_probe::c_heap_counter();
         Ok(OnboardLoop {
+            frame_service,
             frames,
             results,
             actions,
+            keyframes,
+            keyframe_event,
+            telemetry,
             policy,
             scorer,
-            counters: LoopCounters::default(),
+            counters: LoopCounters {
+                c_allocs: c_malloc.map(|_| [0; 4]),
+                ..Default::default()
+            },
             histograms: StageHistograms::new(),
-            action_ttl_ns: 1_000_000_000,
+            settings,
+            names: names.clone(),
             action_sequence: 0,
+            sent: heapless::Deque::new(),
             pending: None,
             last_collided: false,
+            collided_actions: heapless::Deque::new(),
             last_frame_sequence: 0,
             last_timestamp_ns: 0,
+            last_frame_at_ns: None,
+            source_lost: false,
+            keyframe_index: 0,
+            c_malloc,
             _node: node,
         })
+    }
+
+    pub fn names(&self) -> &ServiceNames {
+        &self.names
+    }
+
+    /// True when at least one publisher is attached to the camera service.
+    pub fn source_present(&self) -> bool {
+        self.frame_service.dynamic_config().number_of_publishers() > 0
+    }
+
+    /// Waits (outside the tick) for a camera source to attach. `timeout_ns = None` waits
+    /// forever, logging every 5 s; otherwise a missing source is [`LoopError::SourceAbsent`].
+    pub fn wait_for_source<C: Clock>(
+        &self,
+        clock: &mut C,
+        timeout_ns: Option<u64>,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<(), LoopError> {
+        let start = clock.now_ns();
+        let mut next_log = start + 5_000_000_000;
+        while !self.source_present() {
+            let now = clock.now_ns();
+            if stop.load(std::sync::atomic::Ordering::Relaxed)
+                || timeout_ns.is_some_and(|t| now - start >= t)
+            {
+                return Err(LoopError::SourceAbsent {
+                    service: self.names.frames.clone(),
+                    waited_s: (now - start) as f64 / 1e9,
+                });
+            }
+            if now >= next_log {
+                tracing::info!("waiting for a camera source on {:?}", self.names.frames);
+                next_log += 5_000_000_000;
+            }
+            clock.sleep_until(now + 20_000_000);
+        }
+        Ok(())
+    }
+
+    /// Clears counters and histograms (after warm-up).
+    pub fn reset_stats(&mut self) {
+        self.counters = LoopCounters {
+            c_allocs: self.c_malloc.map(|_| [0; 4]),
+            ..Default::default()
+        };
+        self.histograms.clear();
     }
 
     /// Publishes `stop` (on shutdown, or when the camera source is gone).
     pub fn publish_stop<C: Clock>(&mut self, clock: &C) -> Result<(), LoopError> {
         self.action_sequence += 1;
-        let a = Action::new(
+        let mut a = Action::new(
             self.action_sequence,
             Primitive::Stop,
             self.last_frame_sequence,
             clock.now_ns(),
         );
+        a.time_to_live_ns = 0;
         self.actions.send_copy(a).map_err(port)?;
         self.pending = None;
         Ok(())
     }
 
-    /// One tick. `on_frame` sees each accepted frame (the demo copies keyframes out; it must
-    /// be bounded too).
+    /// Paces with `rate` (absolute deadlines; a late tick is counted) and runs one tick.
+    pub fn run_tick<C: Clock>(
+        &mut self,
+        clock: &mut C,
+        rate: &mut FixedRate,
+        on_frame: impl FnMut(&FrameView, &Score),
+    ) -> Result<TickOutcome, LoopError> {
+        rate.wait(clock);
+        self.counters.deadline_misses = rate.misses;
+        self.counters.worst_overrun_ns = rate.worst_overrun_ns;
+        self.tick(clock, on_frame)
+    }
+
+    fn c_heap(&self) -> u64 {
+        self.c_malloc.map_or(0, |f| f())
+    }
+
+    fn add_c_allocs(&mut self, stage: usize, since: u64) {
+        if let Some(c) = self.counters.c_allocs.as_mut() {
+            c[stage] += self.c_malloc.map_or(0, |f| f()) - since;
+        }
+    }
+
+    fn remember(&mut self, credit: Credit) {
+        if self.sent.is_full() {
+            self.sent.pop_front();
+        }
+        let _ = self.sent.push_back(credit);
+    }
+
+    fn credit_for(&self, action_sequence: u64) -> Option<Credit> {
+        self.sent
+            .iter()
+            .rev()
+            .find(|c| c.action_sequence == action_sequence)
+            .copied()
+    }
+
+    fn send_telemetry<C: Clock>(&mut self, clock: &C, mut t: Telemetry) {
+        t.clock_domain = clock.domain() as u32;
+        t.tick = self.counters.ticks;
+        t.deadline_misses = self.counters.deadline_misses;
+        t.keyframes = self.counters.keyframes;
+        t.rejected_frames = self.counters.rejected_frames;
+        t.stale_ticks = self.counters.stale_ticks;
+        // telemetry is best effort: nobody listening is fine, a failure is only counted
+        let _ = self.telemetry.send_copy(t);
+    }
+
+    fn on_stale<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
+        self.counters.stale_ticks += 1;
+        t.flags |= telemetry_flags::STALE;
+        let now = clock.now_ns();
+        if let Some(last) = self.last_frame_at_ns {
+            if !self.source_lost && now.saturating_sub(last) > self.settings.source_timeout_ns {
+                self.source_lost = true;
+                self.counters.source_losses += 1;
+                tracing::warn!(
+                    "camera source on {:?} silent for {:.1} s: publishing stop",
+                    self.names.frames,
+                    (now - last) as f64 / 1e9
+                );
+                if self.publish_stop(clock).is_err() {
+                    tracing::error!("could not publish stop");
+                }
+            }
+        }
+        if self.source_lost {
+            t.flags |= telemetry_flags::SOURCE_LOST;
+        }
+        let tick_ns = clock.now_ns() - t0;
+        self.histograms.record(4, tick_ns);
+        t.stage_ns[4] = tick_ns;
+        t.timestamp_ns = t0;
+        self.send_telemetry(clock, t);
+        TickOutcome::default()
+    }
+
+    fn reject<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
+        self.counters.rejected_frames += 1;
+        t.flags |= telemetry_flags::REJECTED;
+        self.on_stale(clock, t0, t)
+    }
+
+    /// One tick. `on_frame` sees each accepted frame (bounded work only, e.g. counting).
     pub fn tick<C: Clock>(
         &mut self,
         clock: &C,
         mut on_frame: impl FnMut(&FrameView, &Score),
     ) -> Result<TickOutcome, LoopError> {
         let t0 = clock.now_ns();
+        let m0 = self.c_heap();
         self.counters.ticks += 1;
         let mut out = TickOutcome::default();
+        let mut t = Telemetry::default();
 
         // step results: is the running primitive done?
         while let Some(r) = self.results.receive().map_err(port)? {
             let r = *r.payload();
-            if Some(r.action_sequence) == self.pending {
-                if r.collided != 0 {
-                    self.last_collided = true;
+            if r.collided != 0
+                && !self
+                    .collided_actions
+                    .iter()
+                    .any(|&a| a == r.action_sequence)
+            {
+                if self.collided_actions.is_full() {
+                    self.collided_actions.pop_front();
                 }
+                let _ = self.collided_actions.push_back(r.action_sequence);
+            }
+            if Some(r.action_sequence) == self.pending {
+                self.last_collided |= r.collided != 0;
                 // in progress: keep holding; anything else ends the primitive
                 if MotionState::try_from(r.motion_state) != Ok(MotionState::InProgress) {
                     self.pending = None;
@@ -158,36 +405,74 @@ impl<S: Service> OnboardLoop<S> {
         }
         let t_capture = clock.now_ns();
         self.histograms.record(0, t_capture - t0);
+        t.stage_ns[0] = t_capture - t0;
         let Some(sample) = newest else {
-            self.counters.stale_ticks += 1;
-            self.histograms.record(4, clock.now_ns() - t0);
-            return Ok(out);
+            self.add_c_allocs(0, m0);
+            return Ok(self.on_stale(clock, t0, t));
         };
         let header = sample.user_header();
         let frame = match FrameView::new(header, sample.payload()) {
             Ok(f) => f,
             Err(e) => {
-                self.counters.rejected_frames += 1;
                 tracing::warn!("frame {} rejected: {e}", header.sequence);
-                return Ok(out);
+                self.add_c_allocs(0, m0);
+                return Ok(self.reject(clock, t0, t));
             }
         };
-        if header.capture_timestamp_ns < self.last_timestamp_ns {
-            self.counters.backwards_frames += 1;
-            return Ok(out);
+        if let Some((w, h)) = self.settings.expect_size {
+            if (header.width, header.height) != (w, h) {
+                tracing::warn!(
+                    "frame {} rejected: {}x{} but the loop is configured for {w}x{h}",
+                    header.sequence,
+                    header.width,
+                    header.height
+                );
+                self.add_c_allocs(0, m0);
+                return Ok(self.reject(clock, t0, t));
+            }
+        }
+        if self.source_lost {
+            // a new stream (a restarted source counts from 1 again, maybe on a new clock)
+            tracing::info!("camera source on {:?} is back", self.names.frames);
+            self.source_lost = false;
+            self.last_timestamp_ns = 0;
+            self.last_frame_sequence = 0;
         }
         if header.sequence == self.last_frame_sequence {
-            self.counters.stale_ticks += 1;
-            return Ok(out);
+            self.add_c_allocs(0, m0);
+            return Ok(self.on_stale(clock, t0, t));
+        }
+        if header.capture_timestamp_ns < self.last_timestamp_ns {
+            self.counters.backwards_frames += 1;
+            tracing::warn!(
+                "frame {} rejected: timestamp went backwards ({} < {})",
+                header.sequence,
+                header.capture_timestamp_ns,
+                self.last_timestamp_ns
+            );
+            self.add_c_allocs(0, m0);
+            return Ok(self.reject(clock, t0, t));
         }
         self.last_timestamp_ns = header.capture_timestamp_ns;
         self.last_frame_sequence = header.sequence;
+        self.last_frame_at_ns = Some(t_capture);
         self.counters.frames += 1;
         out.frame = Some(header.sequence);
+        out.episode = header.episode_id;
         out.pose = Some(header.world_from_camera);
+        out.credit = self.credit_for(header.answers_action);
+        out.collided = self
+            .collided_actions
+            .iter()
+            .any(|&a| a == header.answers_action);
+        t.frame_sequence = header.sequence;
+        t.rewarded_action = out.credit.map_or(0, |c| c.action_sequence);
+        t.flags |= telemetry_flags::FRAME;
+        self.add_c_allocs(0, m0);
 
         // inference: only when the previous primitive is done (real-time), otherwise hold
         let t_inf = clock.now_ns();
+        let m1 = self.c_heap();
         if self.pending.is_none() {
             let primitive = self.policy.decide(&frame, self.last_collided);
             self.last_collided = false;
@@ -198,26 +483,40 @@ impl<S: Service> OnboardLoop<S> {
                 header.sequence,
                 clock.now_ns(),
             );
-            a.time_to_live_ns = self.action_ttl_ns;
+            a.time_to_live_ns = self.settings.action_ttl_ns;
             self.actions.send_copy(a).map_err(port)?;
             self.pending = Some(self.action_sequence);
+            self.remember(Credit {
+                action_sequence: self.action_sequence,
+                primitive,
+            });
             self.counters.actions += 1;
             out.action = Some(primitive);
+            t.action_sequence = self.action_sequence;
+            t.primitive = primitive as u32;
+            t.flags |= telemetry_flags::ACTION;
             let sent = clock.now_ns();
             if clock.domain() as u32 == header.clock_domain {
                 self.histograms
                     .record(5, sent.saturating_sub(header.capture_timestamp_ns));
             }
+        } else {
+            self.counters.held_ticks += 1;
         }
         let t_reward = clock.now_ns();
         self.histograms.record(1, t_reward - t_inf);
+        t.stage_ns[1] = t_reward - t_inf;
+        self.add_c_allocs(1, m1);
 
         // reward / keyframe
+        let m2 = self.c_heap();
         match self.scorer.score(&frame) {
             Ok(score) => {
-                self.counters.keyframes += score.keyframe as u64;
                 on_frame(&frame, &score);
                 out.score = Some(score);
+                t.reward = score.reward;
+                t.keypoints = score.keypoints as u32;
+                t.inliers = score.inliers as u32;
             }
             Err(e) => {
                 self.counters.scorer_errors += 1;
@@ -226,10 +525,56 @@ impl<S: Service> OnboardLoop<S> {
         }
         let t_publish = clock.now_ns();
         self.histograms.record(2, t_publish - t_reward);
-        // publish: keyframes and telemetry go to the mapper with the mapper issue; the action
-        // was already sent as soon as it was decided
-        self.histograms.record(3, clock.now_ns() - t_publish);
+        t.stage_ns[2] = t_publish - t_reward;
+        self.add_c_allocs(2, m2);
+
+        // publish: a keyframe copy for the mapper (woken by the event), then telemetry
+        let m3 = self.c_heap();
+        if let Some(score) = out.score.filter(|s| s.keyframe) {
+            self.counters.keyframes += 1;
+            t.flags |= telemetry_flags::KEYFRAME;
+            match self.publish_keyframe(header, sample.payload(), &score) {
+                Ok(index) => out.keyframe_index = Some(index),
+                Err(e) => {
+                    self.counters.keyframe_publish_failures += 1;
+                    tracing::warn!("keyframe not published: {e}");
+                }
+            }
+        }
+        drop(sample);
+        let t_end = clock.now_ns();
+        self.histograms.record(3, t_end - t_publish);
+        t.stage_ns[3] = t_end - t_publish;
+        t.stage_ns[4] = t_end - t0;
+        t.timestamp_ns = t0;
+        self.send_telemetry(clock, t);
+        self.add_c_allocs(3, m3);
         self.histograms.record(4, clock.now_ns() - t0);
         Ok(out)
+    }
+
+    fn publish_keyframe(
+        &mut self,
+        header: &FrameHeader,
+        payload: &[u8],
+        score: &Score,
+    ) -> Result<u64, LoopError> {
+        let mut sample = self
+            .keyframes
+            .loan_slice_uninit(payload.len())
+            .map_err(port)?;
+        self.keyframe_index += 1;
+        *sample.user_header_mut() = KeyframeHeader {
+            frame: *header,
+            keyframe_index: self.keyframe_index,
+            reward: score.reward,
+            keypoints: score.keypoints as u32,
+            inliers: score.inliers as u32,
+            _reserved: 0,
+        };
+        let sample = sample.write_from_slice(payload);
+        sample.send().map_err(port)?;
+        self.keyframe_event.notify().map_err(port)?;
+        Ok(self.keyframe_index)
     }
 }

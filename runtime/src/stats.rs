@@ -40,6 +40,12 @@ impl StageHistograms {
         self.hist[stage].saturating_record(ns.max(1));
     }
 
+    pub fn clear(&mut self) {
+        for h in &mut self.hist {
+            h.reset();
+        }
+    }
+
     pub fn summary(&self) -> Vec<StageSummary> {
         STAGES
             .iter()

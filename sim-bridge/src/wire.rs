@@ -451,6 +451,109 @@ impl StepResult {
     }
 }
 
+/// The user header of the keyframe slice service (runtime → mapper). The payload has the
+/// frame's layout (colour, then depth at `frame.depth_offset`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::KeyframeHeader")]
+pub struct KeyframeHeader {
+    /// The header of the camera frame this keyframe copies.
+    pub frame: FrameHeader,
+    /// Dense per runtime, starting at 1: a consumer sees dropped keyframes as gaps.
+    pub keyframe_index: u64,
+    /// The keyframe score of the frame.
+    pub reward: f32,
+    pub keypoints: u32,
+    pub inliers: u32,
+    pub _reserved: u32,
+}
+
+impl Default for KeyframeHeader {
+    fn default() -> Self {
+        KeyframeHeader {
+            frame: FrameHeader::default(),
+            keyframe_index: 0,
+            reward: 0.0,
+            keypoints: 0,
+            inliers: 0,
+            _reserved: 0,
+        }
+    }
+}
+
+/// Bits of [`Telemetry::flags`].
+pub mod telemetry_flags {
+    /// A new frame was accepted this tick.
+    pub const FRAME: u32 = 1;
+    /// The accepted frame became a keyframe.
+    pub const KEYFRAME: u32 = 2;
+    /// No new frame this tick.
+    pub const STALE: u32 = 4;
+    /// A frame was rejected at the boundary this tick.
+    pub const REJECTED: u32 = 8;
+    /// The camera source is considered lost (no frame within the source timeout).
+    pub const SOURCE_LOST: u32 = 16;
+    /// An action was decided and sent this tick.
+    pub const ACTION: u32 = 32;
+}
+
+/// Per-tick telemetry of the onboard loop (fixed size, sent by copy).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::Telemetry")]
+pub struct Telemetry {
+    pub protocol_version: u32,
+    /// [`ClockDomain`] of `timestamp_ns`.
+    pub clock_domain: u32,
+    pub tick: u64,
+    pub timestamp_ns: u64,
+    /// The frame accepted this tick; 0 = none.
+    pub frame_sequence: u64,
+    /// The action decided this tick; 0 = none.
+    pub action_sequence: u64,
+    /// The action the frame answers, which `reward` is credited to; 0 = none.
+    pub rewarded_action: u64,
+    /// [`Primitive`] decided this tick, or `u32::MAX` when none was.
+    pub primitive: u32,
+    /// [`telemetry_flags`].
+    pub flags: u32,
+    pub reward: f32,
+    pub keypoints: u32,
+    pub inliers: u32,
+    pub _reserved: u32,
+    /// Capture, inference, reward, publish, whole tick (this tick's, nanoseconds).
+    pub stage_ns: [u64; 5],
+    pub deadline_misses: u64,
+    pub keyframes: u64,
+    pub rejected_frames: u64,
+    pub stale_ticks: u64,
+}
+
+impl Default for Telemetry {
+    fn default() -> Self {
+        Telemetry {
+            protocol_version: PROTOCOL_VERSION,
+            clock_domain: ClockDomain::Monotonic as u32,
+            tick: 0,
+            timestamp_ns: 0,
+            frame_sequence: 0,
+            action_sequence: 0,
+            rewarded_action: 0,
+            primitive: u32::MAX,
+            flags: 0,
+            reward: 0.0,
+            keypoints: 0,
+            inliers: 0,
+            _reserved: 0,
+            stage_ns: [0; 5],
+            deadline_misses: 0,
+            keyframes: 0,
+            rejected_frames: 0,
+            stale_ticks: 0,
+        }
+    }
+}
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum WireError {
     #[error("protocol version {got} does not match ours ({PROTOCOL_VERSION}); rebuild the peer against the same vantage-sim-bridge")]
@@ -596,6 +699,73 @@ pub fn open_step_result_service<S: iceoryx2::service::Service>(
         })
 }
 
+pub type KeyframeService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], KeyframeHeader>;
+pub type TelemetryService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Telemetry, ()>;
+pub type KeyframeEventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+/// Largest queue a keyframe subscriber may ask for; a slow mapper loses the oldest beyond it.
+pub const KEYFRAME_BUFFER_MAX: usize = 64;
+/// Queue depth of telemetry subscribers.
+pub const TELEMETRY_BUFFER: usize = 256;
+
+/// Keyframe service: copies of accepted keyframes for the mapper, with safe overflow so a
+/// slow mapper drops its oldest unread keyframes instead of stalling the loop.
+pub fn open_keyframe_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<KeyframeService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<KeyframeHeader>()
+        .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT_BYTES).expect("power of two"))
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(KEYFRAME_BUFFER_MAX)
+        .history_size(0)
+        .max_publishers(2)
+        .max_subscribers(4)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// The event the loop raises after publishing a keyframe; the mapper sleeps on it.
+pub fn open_keyframe_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<KeyframeEventService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(4)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+pub fn open_telemetry_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<TelemetryService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<Telemetry>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(TELEMETRY_BUFFER)
+        .history_size(0)
+        .max_publishers(2)
+        .max_subscribers(8)
+        .open_or_create()
+        .map_err(|e| ServiceError::Open {
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
 /// Removes shared-memory resources left by nodes of crashed processes (call once at start-up).
 /// Returns how many dead nodes were cleaned.
 pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> u64 {
@@ -646,6 +816,23 @@ mod tests {
         assert_eq!(offset_of!(StepResult, collided), 40);
         assert_eq!(offset_of!(StepResult, reset), 41);
         assert_eq!(size_of::<StepResult>(), 48);
+    }
+
+    #[test]
+    fn keyframe_and_telemetry_layout_is_fixed() {
+        assert_eq!(offset_of!(KeyframeHeader, keyframe_index), 112);
+        assert_eq!(offset_of!(KeyframeHeader, reward), 120);
+        assert_eq!(offset_of!(KeyframeHeader, inliers), 128);
+        assert_eq!(size_of::<KeyframeHeader>(), 136);
+        assert_eq!(offset_of!(Telemetry, rewarded_action), 40);
+        assert_eq!(offset_of!(Telemetry, primitive), 48);
+        assert_eq!(offset_of!(Telemetry, stage_ns), 72);
+        assert_eq!(offset_of!(Telemetry, stale_ticks), 136);
+        assert_eq!(size_of::<Telemetry>(), 144);
+        unsafe {
+            assert_eq!(KeyframeHeader::type_name(), "vantage::KeyframeHeader");
+            assert_eq!(Telemetry::type_name(), "vantage::Telemetry");
+        }
     }
 
     #[test]

@@ -35,6 +35,14 @@ fn rust_layout() -> Value {
             protocol_version, motion_state, action_sequence, frame_sequence, episode_id,
             timestamp_ns, collided, reset, _reserved,
         ]),
+        "KeyframeHeader": layout_of!(KeyframeHeader, [
+            frame, keyframe_index, reward, keypoints, inliers, _reserved,
+        ]),
+        "Telemetry": layout_of!(Telemetry, [
+            protocol_version, clock_domain, tick, timestamp_ns, frame_sequence,
+            action_sequence, rewarded_action, primitive, flags, reward, keypoints, inliers,
+            _reserved, stage_ns, deadline_misses, keyframes, rejected_frames, stale_ticks,
+        ]),
     })
 }
 

@@ -90,7 +90,43 @@ class StepResult(ctypes.Structure):
     ]
 
 
-ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult]
+class KeyframeHeader(ctypes.Structure):
+    type_name = "vantage::KeyframeHeader"
+    _fields_ = [
+        ("frame", FrameHeader),
+        ("keyframe_index", ctypes.c_uint64),
+        ("reward", ctypes.c_float),
+        ("keypoints", ctypes.c_uint32),
+        ("inliers", ctypes.c_uint32),
+        ("_reserved", ctypes.c_uint32),
+    ]
+
+
+class Telemetry(ctypes.Structure):
+    type_name = "vantage::Telemetry"
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("clock_domain", ctypes.c_uint32),
+        ("tick", ctypes.c_uint64),
+        ("timestamp_ns", ctypes.c_uint64),
+        ("frame_sequence", ctypes.c_uint64),
+        ("action_sequence", ctypes.c_uint64),
+        ("rewarded_action", ctypes.c_uint64),
+        ("primitive", ctypes.c_uint32),
+        ("flags", ctypes.c_uint32),
+        ("reward", ctypes.c_float),
+        ("keypoints", ctypes.c_uint32),
+        ("inliers", ctypes.c_uint32),
+        ("_reserved", ctypes.c_uint32),
+        ("stage_ns", ctypes.c_uint64 * 5),
+        ("deadline_misses", ctypes.c_uint64),
+        ("keyframes", ctypes.c_uint64),
+        ("rejected_frames", ctypes.c_uint64),
+        ("stale_ticks", ctypes.c_uint64),
+    ]
+
+
+ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, KeyframeHeader, Telemetry]
 
 
 def frame_layout(width, height, with_depth):

@@ -88,3 +88,6 @@ impl Policy for ScriptedPolicy {
         Primitive::MoveForward
     }
 }
+
+pub mod frontier;
+pub use frontier::{FrontierConfig, FrontierPolicy};

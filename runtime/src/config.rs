@@ -1,0 +1,398 @@
+//! The runtime's configuration: every knob of `vantage run` in one TOML file, with
+//! command-line overrides applied on top (`--set section.key=value`, or the named flags).
+
+use crate::onboard::LoopSettings;
+use crate::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy, ScriptedPolicy};
+use crate::reward::keyframe::{Scorer, SiftKeyframeScorer};
+use crate::reward::sift::{SiftConfig, SiftError};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+use vantage_sim_bridge::wire::{frame_layout, ServiceNames};
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("reading {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("--set {0:?}: expected section.key=value, e.g. --set policy.kind=\"frontier\" or --set rate_hz=30")]
+    Override(String),
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnMissingSource {
+    /// Wait until a camera source appears (logging every 5 s).
+    Wait,
+    /// Exit with an error after `source.wait_s`.
+    Exit,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// What to do when no camera source publishes at start.
+    pub on_missing: OnMissingSource,
+    /// How long to wait for a source (and its first frame) before giving up, seconds.
+    pub wait_s: f64,
+    /// A source silent this long is lost: the loop publishes `stop`, seconds.
+    pub timeout_s: f64,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        SourceConfig {
+            on_missing: OnMissingSource::Exit,
+            wait_s: 60.0,
+            timeout_s: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyKind {
+    /// Seeded uniform choice over the motion primitives.
+    Random,
+    /// Walk forward, turn away from walls.
+    Scripted,
+    /// Frontier exploration over an occupancy grid from depth.
+    Frontier,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    pub kind: PolicyKind,
+    /// Seed of the random policy.
+    pub seed: u64,
+    /// Scripted: turn away from anything nearer than this in the centre of the depth, metres.
+    pub clearance_m: f32,
+    pub frontier: FrontierConfig,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            kind: PolicyKind::Scripted,
+            seed: 0,
+            clearance_m: 1.0,
+            frontier: FrontierConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardKind {
+    /// SIFT overlap with the last keyframe (inliers of an essential-matrix RANSAC).
+    SiftKeyframe,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    pub kind: RewardKind,
+    /// SIFT runs on frames resized to this width (0 = full size).
+    pub working_width: u32,
+    /// Strongest keypoints kept per frame.
+    pub max_features: i32,
+    /// Lowe's ratio test.
+    pub ratio: f32,
+    /// RANSAC inlier threshold at the working size, pixels.
+    pub ransac_threshold_px: f64,
+    /// A frame becomes a keyframe when inliers / keyframe keypoints drops below this...
+    pub overlap_threshold: f32,
+    /// ...while it still has at least this many inliers (still matchable).
+    pub min_inliers: usize,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        let s = SiftConfig::default();
+        RewardConfig {
+            kind: RewardKind::SiftKeyframe,
+            working_width: s.working_width,
+            max_features: s.max_features,
+            ratio: s.ratio,
+            ransac_threshold_px: s.ransac_threshold_px,
+            overlap_threshold: 0.5,
+            min_inliers: 15,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MapperConfig {
+    /// Run the keyframe consumer beside the loop.
+    pub enabled: bool,
+    /// Keyframes queued for a slow mapper before the oldest are dropped.
+    pub buffer: usize,
+}
+
+impl Default for MapperConfig {
+    fn default() -> Self {
+        MapperConfig {
+            enabled: true,
+            buffer: 8,
+        }
+    }
+}
+
+/// Everything `vantage run` needs. Unknown keys are errors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// How long to run, seconds; 0 = until Ctrl-C / SIGTERM.
+    pub seconds: f64,
+    /// Expected frame width and height; frames of another size are rejected (0 = any).
+    pub width: u32,
+    pub height: u32,
+    /// Service prefix shared with the camera source (`<prefix>/camera/frames`, ...).
+    pub prefix: String,
+    /// Action time-to-live: the motion side stops if no newer action comes, seconds.
+    pub action_ttl_s: f64,
+    pub source: SourceConfig,
+    pub policy: PolicyConfig,
+    pub reward: RewardConfig,
+    pub mapper: MapperConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            rate_hz: 10.0,
+            seconds: 0.0,
+            width: 256,
+            height: 256,
+            prefix: "vantage".into(),
+            action_ttl_s: 1.0,
+            source: SourceConfig::default(),
+            policy: PolicyConfig::default(),
+            reward: RewardConfig::default(),
+            mapper: MapperConfig::default(),
+        }
+    }
+}
+
+/// Sets `dotted.key = value` in a TOML table; `value` is TOML (`"frontier"`, `30`, `true`),
+/// and a bare word is taken as a string.
+fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let (key, value) = assignment
+        .split_once('=')
+        .ok_or_else(|| ConfigError::Override(assignment.into()))?;
+    let (key, value) = (key.trim(), value.trim());
+    if key.is_empty() || key.split('.').any(str::is_empty) {
+        return Err(ConfigError::Override(assignment.into()));
+    }
+    let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+        Ok(mut t) => t.remove("v").expect("just parsed"),
+        Err(_) => toml::Value::String(value.to_string()),
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut node = table;
+    for part in &parts[..parts.len() - 1] {
+        let entry = node
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = entry.as_table_mut().ok_or_else(|| {
+            ConfigError::Override(format!("{assignment} ({part} is not a section)"))
+        })?;
+    }
+    node.insert(parts[parts.len() - 1].to_string(), parsed);
+    Ok(())
+}
+
+impl RunConfig {
+    /// Defaults < the file (if any) < `overrides` (`section.key=value`), then validated.
+    pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let (mut table, origin) = match file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                    path: path.display().to_string(),
+                    source,
+                })?;
+                let table =
+                    toml::from_str::<toml::Table>(&text).map_err(|e| ConfigError::Parse {
+                        origin: path.display().to_string(),
+                        message: e.to_string(),
+                    })?;
+                (table, path.display().to_string())
+            }
+            None => (toml::Table::new(), "built-in defaults".to_string()),
+        };
+        for o in overrides {
+            set_dotted(&mut table, o)?;
+        }
+        let origin = if overrides.is_empty() {
+            origin
+        } else {
+            format!("{origin} with command-line overrides")
+        };
+        let config: RunConfig =
+            RunConfig::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Parse {
+                origin,
+                message: e.to_string(),
+            })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
+            return bad(format!("rate_hz = {} must be in (0, 1000]", self.rate_hz));
+        }
+        if !(self.seconds >= 0.0) {
+            return bad(format!(
+                "seconds = {} must be >= 0 (0 runs until Ctrl-C)",
+                self.seconds
+            ));
+        }
+        if (self.width == 0) != (self.height == 0) {
+            return bad("width and height must both be 0 (any size) or both set".into());
+        }
+        if !(self.action_ttl_s >= 0.0)
+            || !(self.source.timeout_s > 0.0)
+            || !(self.source.wait_s >= 0.0)
+        {
+            return bad("action_ttl_s, source.wait_s must be >= 0 and source.timeout_s > 0".into());
+        }
+        if self.mapper.buffer == 0
+            || self.mapper.buffer > vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
+        {
+            return bad(format!(
+                "mapper.buffer = {} must be in 1..={}",
+                self.mapper.buffer,
+                vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
+            ));
+        }
+        if !(self.reward.overlap_threshold > 0.0 && self.reward.overlap_threshold <= 1.0) {
+            return bad("reward.overlap_threshold must be in (0, 1]".into());
+        }
+        let f = &self.policy.frontier;
+        if !(f.cell_m > 0.0
+            && f.half_extent_m > f.cell_m * 4.0
+            && f.half_extent_m / f.cell_m <= 2000.0)
+        {
+            return bad(
+                "policy.frontier: cell_m > 0 and 4 cells < half_extent_m <= 2000 cells".into(),
+            );
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("the config serialises")
+    }
+
+    pub fn names(&self) -> ServiceNames {
+        ServiceNames::with_prefix(&self.prefix)
+    }
+
+    pub fn loop_settings(&self) -> LoopSettings {
+        let size = (self.width > 0).then_some((self.width, self.height));
+        let (w, h) = size.unwrap_or((256, 256));
+        LoopSettings {
+            action_ttl_ns: (self.action_ttl_s * 1e9) as u64,
+            source_timeout_ns: (self.source.timeout_s * 1e9) as u64,
+            expect_size: size,
+            keyframe_slot_bytes: frame_layout(w, h, true).0,
+        }
+    }
+
+    pub fn make_policy(&self) -> Box<dyn Policy> {
+        match self.policy.kind {
+            PolicyKind::Random => Box::new(RandomPolicy::new(self.policy.seed)),
+            PolicyKind::Scripted => {
+                let mut p = ScriptedPolicy::new();
+                p.clearance_m = self.policy.clearance_m;
+                Box::new(p)
+            }
+            PolicyKind::Frontier => Box::new(FrontierPolicy::new(self.policy.frontier)),
+        }
+    }
+
+    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {
+        let r = &self.reward;
+        match r.kind {
+            RewardKind::SiftKeyframe => {
+                let mut s = SiftKeyframeScorer::new(SiftConfig {
+                    working_width: r.working_width,
+                    max_features: r.max_features,
+                    ratio: r.ratio,
+                    ransac_threshold_px: r.ransac_threshold_px,
+                })?;
+                s.overlap_threshold = r.overlap_threshold;
+                s.min_inliers = r.min_inliers;
+                Ok(Box::new(s))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        let c = RunConfig::default();
+        let back: RunConfig = toml::from_str(&c.to_toml()).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn file_then_overrides_layer_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.toml");
+        std::fs::write(
+            &path,
+            "rate_hz = 30\n[policy]\nkind = \"random\"\nseed = 4\n",
+        )
+        .unwrap();
+        let c = RunConfig::load(
+            Some(&path),
+            &["policy.kind=frontier".into(), "mapper.buffer=3".into()],
+        )
+        .unwrap();
+        assert_eq!(c.rate_hz, 30.0);
+        assert_eq!(c.policy.kind, PolicyKind::Frontier);
+        assert_eq!(c.policy.seed, 4);
+        assert_eq!(c.mapper.buffer, 3);
+        assert_eq!(c.reward, RewardConfig::default());
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_clear_errors() {
+        let e = RunConfig::load(None, &["rate_hzz=3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rate_hzz"), "{e}");
+        let e = RunConfig::load(None, &["policy.kind=teleport".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("teleport") && e.contains("frontier"), "{e}");
+        let e = RunConfig::load(None, &["rate_hz=0".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rate_hz"), "{e}");
+        let e = RunConfig::load(None, &["novalue".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("section.key=value"), "{e}");
+        let e = RunConfig::load(Some(Path::new("/nonexistent/run.toml")), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/run.toml"), "{e}");
+    }
+}

@@ -1,0 +1,175 @@
+//! The mapper side of the keyframe service: a consumer in its own thread (or process), woken
+//! by the loop's keyframe event, handing each keyframe to a [`KeyframeSink`] — the 3DGS
+//! mapper, or the demo's report writer. Work here may take any time: the loop never waits
+//! for it, and when it falls behind the service drops its oldest unread keyframes, which
+//! the consumer counts from gaps in `keyframe_index`.
+
+use crate::onboard::LoopError;
+use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use vantage_sim_bridge::wire::*;
+
+fn port<E: std::fmt::Debug>(e: E) -> LoopError {
+    LoopError::Port(format!("{e:?}"))
+}
+
+/// What consumes keyframes. Runs beside the loop, so it may block, allocate and take time.
+pub trait KeyframeSink: Send + 'static {
+    fn name(&self) -> &'static str;
+    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView);
+    /// For the owner to get its concrete sink back after the run.
+    fn as_any(&self) -> &dyn std::any::Any;
+}
+
+/// Counts keyframes and keeps their poses (the simplest sink; tests and `vantage run`).
+#[derive(Debug, Default)]
+pub struct PoseLog {
+    pub poses: Vec<(u64, Pose)>,
+}
+
+impl KeyframeSink for PoseLog {
+    fn name(&self) -> &'static str {
+        "pose_log"
+    }
+    fn insert(&mut self, header: &KeyframeHeader, _frame: &FrameView) {
+        self.poses
+            .push((header.keyframe_index, header.frame.world_from_camera));
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ConsumerStats {
+    pub received: u64,
+    /// Keyframes lost to overflow (gaps in `keyframe_index`).
+    pub dropped: u64,
+    /// Keyframes whose header or payload did not validate.
+    pub rejected: u64,
+    pub last_index: u64,
+}
+
+pub struct KeyframeConsumer<S: Service> {
+    keyframes: iceoryx2::port::subscriber::Subscriber<S, [u8], KeyframeHeader>,
+    listener: iceoryx2::port::listener::Listener<S>,
+    pub stats: ConsumerStats,
+    _node: Node<S>,
+}
+
+impl<S: Service> KeyframeConsumer<S> {
+    /// Subscribes with a queue of `buffer` keyframes (at most [`KEYFRAME_BUFFER_MAX`]).
+    pub fn new(names: &ServiceNames, buffer: usize) -> Result<Self, LoopError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<S>()
+            .map_err(port)?;
+        let keyframes = open_keyframe_service(&node, &names.keyframes)?
+            .subscriber_builder()
+            .buffer_size(buffer.clamp(1, KEYFRAME_BUFFER_MAX))
+            .create()
+            .map_err(port)?;
+        let listener = open_keyframe_event(&node, &names.keyframe_event)?
+            .listener_builder()
+            .create()
+            .map_err(port)?;
+        Ok(KeyframeConsumer {
+            keyframes,
+            listener,
+            stats: ConsumerStats::default(),
+            _node: node,
+        })
+    }
+
+    /// Hands every queued keyframe to `sink`; returns how many.
+    pub fn drain(&mut self, sink: &mut dyn KeyframeSink) -> Result<usize, LoopError> {
+        let mut n = 0;
+        while let Some(sample) = self.keyframes.receive().map_err(port)? {
+            let header = sample.user_header();
+            if header.keyframe_index <= self.stats.last_index {
+                // a restarted loop counts from 1 again
+                self.stats.last_index = 0;
+            }
+            self.stats.dropped += header.keyframe_index - self.stats.last_index - 1;
+            self.stats.last_index = header.keyframe_index;
+            match FrameView::new(&header.frame, sample.payload()) {
+                Ok(frame) => {
+                    sink.insert(header, &frame);
+                    self.stats.received += 1;
+                    n += 1;
+                }
+                Err(e) => {
+                    self.stats.rejected += 1;
+                    tracing::warn!("keyframe {} rejected: {e}", header.keyframe_index);
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// Sleeps until the loop signals a keyframe or `timeout` passes.
+    pub fn wait(&self, timeout: Duration) -> Result<(), LoopError> {
+        self.listener.timed_wait(|_| {}, timeout).map_err(port)?;
+        Ok(())
+    }
+}
+
+/// A [`KeyframeConsumer`] on its own thread; [`MapperThread::finish`] stops it and returns
+/// the sink with the consumer's counts.
+pub struct MapperThread {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<Result<(ConsumerStats, Box<dyn KeyframeSink>), String>>,
+}
+
+impl MapperThread {
+    /// Starts the consumer and returns once it is subscribed (so no early keyframe is lost).
+    pub fn spawn<S: Service + 'static>(
+        names: &ServiceNames,
+        buffer: usize,
+        mut sink: Box<dyn KeyframeSink>,
+    ) -> Result<Self, LoopError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<(), String>>(1);
+        let names = names.clone();
+        let s = stop.clone();
+        let handle = std::thread::Builder::new()
+            .name("vantage-mapper".into())
+            .spawn(move || {
+                let mut consumer = match KeyframeConsumer::<S>::new(&names, buffer) {
+                    Ok(c) => {
+                        let _ = ready_tx.send(Ok(()));
+                        c
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e.to_string()));
+                        return Err(e.to_string());
+                    }
+                };
+                while !s.load(Ordering::Relaxed) {
+                    consumer
+                        .wait(Duration::from_millis(50))
+                        .map_err(|e| e.to_string())?;
+                    consumer.drain(sink.as_mut()).map_err(|e| e.to_string())?;
+                }
+                consumer.drain(sink.as_mut()).map_err(|e| e.to_string())?;
+                Ok((consumer.stats, sink))
+            })
+            .map_err(|e| LoopError::Port(format!("spawning the mapper thread: {e}")))?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(MapperThread { stop, handle }),
+            Ok(Err(e)) => Err(LoopError::Port(e)),
+            Err(_) => Err(LoopError::Port("the mapper thread died at start".into())),
+        }
+    }
+
+    pub fn finish(self) -> Result<(ConsumerStats, Box<dyn KeyframeSink>), LoopError> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.handle
+            .join()
+            .map_err(|_| LoopError::Port("the mapper thread panicked".into()))?
+            .map_err(LoopError::Port)
+    }
+}

@@ -1,0 +1,386 @@
+//! Frontier exploration (Yamauchi 1997): an occupancy grid built from depth and pose, the
+//! nearest reachable frontier (a known-free cell next to unknown space) as the goal, and a
+//! path follower over the discrete primitives. The classic baseline, and the expert that
+//! behaviour cloning imitates.
+//!
+//! Bounded per decision: the grid, the breadth-first search's queue and parent table are
+//! allocated once in [`FrontierPolicy::new`]; a decision integrates a fixed subset of depth
+//! pixels and runs one search over at most every cell of the grid.
+
+use super::Policy;
+use glam::{Quat, Vec3};
+use vantage_sim_bridge::wire::{FrameView, PoseQuality, Primitive};
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FrontierConfig {
+    /// Grid cell size, metres.
+    pub cell_m: f32,
+    /// The grid spans this many metres either side of the first pose.
+    pub half_extent_m: f32,
+    /// Camera height above the floor, metres (Habitat's agent: 1.5).
+    pub camera_height_m: f32,
+    /// Points between these heights above the floor are obstacles (the simulator's band).
+    pub obstacle_min_m: f32,
+    pub obstacle_max_m: f32,
+    /// Depth beyond this is only free space up to the range, metres.
+    pub max_range_m: f32,
+    /// Every n-th pixel in x and y is integrated.
+    pub pixel_stride: u32,
+    /// Cells within this distance of an obstacle are not traversable, metres.
+    pub robot_radius_m: f32,
+    /// Heading error below which the follower moves forward, degrees.
+    pub turn_tolerance_deg: f32,
+    /// The follower steers to the path cell this many cells ahead.
+    pub lookahead_cells: u32,
+}
+
+impl Default for FrontierConfig {
+    fn default() -> Self {
+        FrontierConfig {
+            cell_m: 0.1,
+            half_extent_m: 15.0,
+            camera_height_m: 1.5,
+            obstacle_min_m: 0.15,
+            obstacle_max_m: 1.9,
+            max_range_m: 5.0,
+            pixel_stride: 4,
+            robot_radius_m: 0.2,
+            turn_tolerance_deg: 15.0,
+            lookahead_cells: 5,
+        }
+    }
+}
+
+const UNKNOWN: u8 = 0;
+const FREE: u8 = 1;
+const OCCUPIED: u8 = 2;
+const NO_PARENT: u32 = u32::MAX;
+
+pub struct FrontierPolicy {
+    pub config: FrontierConfig,
+    side: usize,
+    cells: Vec<u8>,
+    /// Obstacle cells within the robot radius of each cell (traversable when 0).
+    blocked: Vec<u16>,
+    parent: Vec<u32>,
+    stamp: Vec<u32>,
+    generation: u32,
+    queue: Vec<u32>,
+    inflate: i32,
+    /// World (x, z) of the grid's corner cell 0; set on the first frame of an episode.
+    origin: Option<(f32, f32)>,
+    episode: u64,
+    goal: Option<u32>,
+    /// Decisions taken without any reachable frontier (exploration is complete or stuck).
+    pub idle_decisions: u64,
+}
+
+impl FrontierPolicy {
+    pub fn new(config: FrontierConfig) -> Self {
+        let side = ((2.0 * config.half_extent_m / config.cell_m).ceil() as usize).max(8);
+        let n = side * side;
+        FrontierPolicy {
+            config,
+            side,
+            cells: vec![UNKNOWN; n],
+            blocked: vec![0; n],
+            parent: vec![NO_PARENT; n],
+            stamp: vec![0; n],
+            generation: 0,
+            queue: Vec::with_capacity(n),
+            inflate: (config.robot_radius_m / config.cell_m).ceil() as i32,
+            origin: None,
+            episode: u64::MAX,
+            goal: None,
+            idle_decisions: 0,
+        }
+    }
+
+    /// Fraction of the grid known (free or occupied): how much has been explored.
+    pub fn known_cells(&self) -> usize {
+        self.cells.iter().filter(|&&c| c != UNKNOWN).count()
+    }
+
+    fn clear(&mut self) {
+        self.cells.fill(UNKNOWN);
+        self.blocked.fill(0);
+        self.origin = None;
+        self.goal = None;
+    }
+
+    fn cell(&self, x: f32, z: f32) -> Option<(i32, i32)> {
+        let (ox, oz) = self.origin?;
+        let c = ((x - ox) / self.config.cell_m).floor() as i32;
+        let r = ((z - oz) / self.config.cell_m).floor() as i32;
+        self.inside(r, c).then_some((r, c))
+    }
+
+    fn inside(&self, r: i32, c: i32) -> bool {
+        r >= 0 && c >= 0 && (r as usize) < self.side && (c as usize) < self.side
+    }
+
+    fn index(&self, r: i32, c: i32) -> usize {
+        r as usize * self.side + c as usize
+    }
+
+    fn mark_occupied(&mut self, r: i32, c: i32) {
+        let i = self.index(r, c);
+        if self.cells[i] == OCCUPIED {
+            return;
+        }
+        self.cells[i] = OCCUPIED;
+        let k = self.inflate;
+        for dr in -k..=k {
+            for dc in -k..=k {
+                if dr * dr + dc * dc <= k * k && self.inside(r + dr, c + dc) {
+                    let j = self.index(r + dr, c + dc);
+                    self.blocked[j] = self.blocked[j].saturating_add(1);
+                }
+            }
+        }
+    }
+
+    /// Marks free cells along the grid line from `a` to `b` (exclusive of `b`).
+    fn trace_free(&mut self, a: (i32, i32), b: (i32, i32)) {
+        let (mut r, mut c) = a;
+        let (dr, dc) = ((b.0 - r).abs(), (b.1 - c).abs());
+        let (sr, sc) = (if b.0 > r { 1 } else { -1 }, if b.1 > c { 1 } else { -1 });
+        let mut err = dc - dr;
+        while (r, c) != b {
+            let i = self.index(r, c);
+            if self.cells[i] == UNKNOWN {
+                self.cells[i] = FREE;
+            }
+            let e2 = 2 * err;
+            if e2 > -dr {
+                err -= dr;
+                c += sc;
+            }
+            if e2 < dc {
+                err += dc;
+                r += sr;
+            }
+        }
+    }
+
+    fn integrate(&mut self, frame: &FrameView) {
+        let Some(depth) = frame.depth_mm else { return };
+        let h = frame.header;
+        let pose = h.world_from_camera;
+        let rotation = Quat::from_array(pose.rotation_xyzw);
+        let t = Vec3::from_array(pose.translation_m);
+        if self.origin.is_none() {
+            let half = self.config.half_extent_m;
+            self.origin = Some((t.x - half, t.z - half));
+        }
+        let Some(start) = self.cell(t.x, t.z) else {
+            return;
+        };
+        let floor_y = t.y - self.config.camera_height_m;
+        let k = h.intrinsics;
+        let (w, ht) = (h.width as usize, h.height as usize);
+        let stride = self.config.pixel_stride.max(1) as usize;
+        for v in (stride / 2..ht).step_by(stride) {
+            for u in (stride / 2..w).step_by(stride) {
+                let mm = depth[v * w + u];
+                if mm == 0 {
+                    continue;
+                }
+                let d = mm as f32 / 1000.0;
+                let p_camera = Vec3::new(
+                    (u as f32 - k.cx) / k.fx * d,
+                    (v as f32 - k.cy) / k.fy * d,
+                    d,
+                );
+                let ray = rotation * p_camera;
+                let horizontal = (ray.x * ray.x + ray.z * ray.z).sqrt();
+                let (end, hit) = if horizontal > self.config.max_range_m {
+                    let s = self.config.max_range_m / horizontal;
+                    (t + ray * s, false)
+                } else {
+                    (t + ray, true)
+                };
+                let Some(end_cell) = self.cell(end.x, end.z) else {
+                    continue;
+                };
+                self.trace_free(start, end_cell);
+                let height = end.y - floor_y;
+                if hit
+                    && height >= self.config.obstacle_min_m
+                    && height <= self.config.obstacle_max_m
+                {
+                    self.mark_occupied(end_cell.0, end_cell.1);
+                } else {
+                    let i = self.index(end_cell.0, end_cell.1);
+                    if self.cells[i] == UNKNOWN {
+                        self.cells[i] = FREE;
+                    }
+                }
+            }
+        }
+        // the robot stands on free floor
+        let i = self.index(start.0, start.1);
+        if self.cells[i] == UNKNOWN {
+            self.cells[i] = FREE;
+        }
+    }
+
+    fn is_frontier(&self, i: usize) -> bool {
+        if self.cells[i] != FREE || self.blocked[i] > 0 {
+            return false;
+        }
+        let (r, c) = ((i / self.side) as i32, (i % self.side) as i32);
+        [(0, 1), (1, 0), (0, -1), (-1, 0)].iter().any(|(dr, dc)| {
+            self.inside(r + dr, c + dc) && self.cells[self.index(r + dr, c + dc)] == UNKNOWN
+        })
+    }
+
+    /// Breadth-first search over traversable cells from `start`; returns the goal: the
+    /// previous goal while it is still a reachable frontier (no dithering between equally
+    /// near ones), else the nearest frontier at least a cell away.
+    fn search(&mut self, start: usize) -> Option<usize> {
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            self.stamp.fill(0);
+            self.generation = 1;
+        }
+        let generation = self.generation;
+        self.queue.clear();
+        self.queue.push(start as u32);
+        self.stamp[start] = generation;
+        self.parent[start] = NO_PARENT;
+        let mut head = 0;
+        let mut nearest = None;
+        let previous = self
+            .goal
+            .map(|g| g as usize)
+            .filter(|&g| self.is_frontier(g));
+        let mut previous_reached = false;
+        while head < self.queue.len() {
+            let i = self.queue[head] as usize;
+            head += 1;
+            if i != start && self.is_frontier(i) {
+                if nearest.is_none() {
+                    nearest = Some(i);
+                }
+                if Some(i) == previous {
+                    previous_reached = true;
+                    break;
+                }
+                if previous.is_none() {
+                    break;
+                }
+            }
+            let (r, c) = ((i / self.side) as i32, (i % self.side) as i32);
+            for (dr, dc) in [
+                (0, 1),
+                (1, 0),
+                (0, -1),
+                (-1, 0),
+                (1, 1),
+                (1, -1),
+                (-1, 1),
+                (-1, -1),
+            ] {
+                let (nr, nc) = (r + dr, c + dc);
+                if !self.inside(nr, nc) {
+                    continue;
+                }
+                let j = self.index(nr, nc);
+                if self.stamp[j] == generation || self.cells[j] != FREE || self.blocked[j] > 0 {
+                    continue;
+                }
+                self.stamp[j] = generation;
+                self.parent[j] = i as u32;
+                self.queue.push(j as u32);
+            }
+        }
+        if previous_reached {
+            previous
+        } else {
+            nearest
+        }
+    }
+
+    /// The path cell `lookahead` steps from the start towards `goal`.
+    fn waypoint(&self, goal: usize) -> usize {
+        let mut length = 0usize;
+        let mut i = goal;
+        while self.parent[i] != NO_PARENT {
+            i = self.parent[i] as usize;
+            length += 1;
+        }
+        let keep = length.saturating_sub(self.config.lookahead_cells as usize);
+        let mut w = goal;
+        for _ in 0..keep {
+            w = self.parent[w] as usize;
+        }
+        w
+    }
+
+    fn centre(&self, i: usize) -> (f32, f32) {
+        let (ox, oz) = self.origin.unwrap_or((0.0, 0.0));
+        let (r, c) = (i / self.side, i % self.side);
+        (
+            ox + (c as f32 + 0.5) * self.config.cell_m,
+            oz + (r as f32 + 0.5) * self.config.cell_m,
+        )
+    }
+}
+
+/// Yaw of a horizontal direction, the agent's convention: 0 along −z, positive turns left.
+fn yaw_of(x: f32, z: f32) -> f32 {
+    (-x).atan2(-z)
+}
+
+impl Policy for FrontierPolicy {
+    fn name(&self) -> &'static str {
+        "frontier"
+    }
+
+    fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
+        if frame.pose_quality() == PoseQuality::Invalid {
+            return Primitive::TurnLeft;
+        }
+        if frame.header.episode_id != self.episode {
+            self.episode = frame.header.episode_id;
+            self.clear();
+        }
+        self.integrate(frame);
+        let pose = frame.header.world_from_camera;
+        let rotation = Quat::from_array(pose.rotation_xyzw);
+        let t = Vec3::from_array(pose.translation_m);
+        let forward = rotation * Vec3::Z;
+        if collided {
+            // something the depth did not show (too low, too thin): block the cell ahead
+            let ahead = t + forward.with_y(0.0).normalize_or_zero() * self.config.cell_m * 2.0;
+            if let Some((r, c)) = self.cell(ahead.x, ahead.z) {
+                self.mark_occupied(r, c);
+            }
+            self.goal = None;
+        }
+        let Some((r, c)) = self.cell(t.x, t.z) else {
+            return Primitive::TurnLeft;
+        };
+        let start = self.index(r, c);
+        let Some(goal) = self.search(start) else {
+            self.goal = None;
+            self.idle_decisions += 1;
+            return Primitive::TurnLeft;
+        };
+        self.goal = Some(goal as u32);
+        let (wx, wz) = self.centre(self.waypoint(goal));
+        let error = yaw_of(wx - t.x, wz - t.z) - yaw_of(forward.x, forward.z);
+        let error =
+            (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        let tolerance = self.config.turn_tolerance_deg.to_radians();
+        if error > tolerance {
+            Primitive::TurnLeft
+        } else if error < -tolerance {
+            Primitive::TurnRight
+        } else {
+            Primitive::MoveForward
+        }
+    }
+}

@@ -1,0 +1,334 @@
+//! The onboard loop in one process (`local::Service`, virtual clock): reward credit through
+//! `answers_action`, telemetry, bad input at the boundary, a camera source that is absent,
+//! lost and back, and a mapper that never reads.
+
+mod common;
+
+use common::*;
+use iceoryx2::prelude::*;
+use std::sync::atomic::AtomicBool;
+use vantage_runtime::clock::{Clock, FixedRate, SimClock};
+use vantage_runtime::mapper::{KeyframeConsumer, MapperThread, PoseLog};
+use vantage_runtime::onboard::{LoopError, LoopSettings, OnboardLoop};
+use vantage_runtime::policy::RandomPolicy;
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::*;
+
+const PERIOD_NS: u64 = 100_000_000;
+
+#[test]
+fn reward_is_credited_to_the_action_that_produced_the_frame() {
+    let names = ServiceNames::with_prefix(&unique_prefix("credit"));
+    let sim = Simulator::new(
+        &SceneSource::Procedural(7),
+        SimConfig {
+            width: 64,
+            height: 64,
+            ..SimConfig::default()
+        },
+        3,
+    )
+    .unwrap();
+    let mut server = BridgeServer::<local::Service>::new(
+        sim,
+        BridgeConfig {
+            names: names.clone(),
+            mode: Mode::LockStep,
+            with_depth: true,
+        },
+    )
+    .unwrap();
+    use Primitive::*;
+    let policy = Sequence(
+        vec![MoveForward, TurnLeft, MoveForward, TurnRight, TurnLeft],
+        0,
+    );
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(policy),
+        Box::new(Moved::default()),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let node = NodeBuilder::new().create::<local::Service>().unwrap();
+    let telemetry = open_telemetry_service(&node, &names.telemetry)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+
+    let mut clock = SimClock::default();
+    server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
+    let (mut forward_rewarded, mut turns, mut differs, mut telemetry_seen) = (0, 0, 0, 0);
+    for _ in 0..40 {
+        let out = lp.tick(&clock, |_, _| {}).unwrap();
+        let score = out.score.expect("every tick has a frame in lock-step");
+        if let Some(credit) = out.credit {
+            if score.reward == 1.0 {
+                assert_eq!(
+                    credit.primitive, MoveForward,
+                    "only moving earns the reward"
+                );
+                forward_rewarded += 1;
+            }
+            if credit.primitive != MoveForward {
+                assert_eq!(score.reward, 0.0, "a turn never moves the camera");
+                turns += 1;
+            }
+            differs += (Some(credit.primitive) != out.action) as u32;
+        } else {
+            assert_eq!(out.frame, Some(1), "only the first frame answers no action");
+        }
+        while let Some(t) = telemetry.receive().unwrap() {
+            let t = *t.payload();
+            assert_eq!(t.tick, lp.counters.ticks);
+            assert_eq!(t.reward, score.reward);
+            assert_eq!(
+                t.rewarded_action,
+                out.credit.map_or(0, |c| c.action_sequence)
+            );
+            assert_ne!(t.flags & telemetry_flags::FRAME, 0);
+            telemetry_seen += 1;
+        }
+        server.step_lock_step(clock.now_ns()).unwrap();
+        clock.advance(PERIOD_NS);
+    }
+    assert!(
+        forward_rewarded >= 10,
+        "forward steps rewarded: {forward_rewarded}"
+    );
+    assert!(turns >= 20, "turns credited: {turns}");
+    // crediting the action decided at the same tick would be wrong on most ticks
+    assert!(
+        differs >= 30,
+        "credit differs from this tick's decision on {differs} ticks"
+    );
+    assert_eq!(telemetry_seen, 40);
+}
+
+#[test]
+fn bad_frames_are_rejected_and_counted_without_a_panic() {
+    let names = ServiceNames::with_prefix(&unique_prefix("bad"));
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings {
+            expect_size: Some((32, 32)),
+            ..LoopSettings::default()
+        },
+    )
+    .unwrap();
+    let clock = SimClock::default();
+    let tick = |lp: &mut OnboardLoop<local::Service>| lp.tick(&clock, |_, _| {}).unwrap();
+
+    cam.publish(cam.header(100, 0.0));
+    assert_eq!(tick(&mut lp).frame, Some(1));
+
+    let mut small = FakeCamera::<local::Service>::new(&names, 16, 16);
+    small.sequence = cam.sequence;
+    small.publish(small.header(110, 0.0)); // wrong size for this loop
+    cam.sequence = small.sequence;
+    assert!(tick(&mut lp).frame.is_none());
+
+    let mut h = cam.header(120, 0.0);
+    h.pixel_format = 99;
+    cam.publish(h);
+    assert!(tick(&mut lp).frame.is_none());
+
+    let mut h = cam.header(130, 0.0);
+    h.world_from_camera.translation_m[1] = f32::NAN;
+    cam.publish(h);
+    assert!(tick(&mut lp).frame.is_none());
+
+    let mut h = cam.header(140, 0.0);
+    h.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
+    cam.publish(h);
+    assert!(tick(&mut lp).frame.is_none());
+
+    let h = cam.header(150, 0.0);
+    cam.publish_with_len(h, 100); // payload shorter than the header claims
+    assert!(tick(&mut lp).frame.is_none());
+
+    let mut h = cam.header(160, 0.0);
+    h.protocol_version = 7;
+    cam.publish(h);
+    assert!(tick(&mut lp).frame.is_none());
+
+    cam.publish(cam.header(50, 0.0)); // timestamp before frame 1's
+    assert!(tick(&mut lp).frame.is_none());
+
+    cam.publish(cam.header(900, 0.0));
+    let out = tick(&mut lp);
+    assert_eq!(out.frame, Some(9));
+    assert_eq!(lp.counters.frames, 2);
+    assert_eq!(lp.counters.rejected_frames, 7);
+    assert_eq!(lp.counters.backwards_frames, 1);
+    assert_eq!(lp.counters.ticks, 9);
+    assert_eq!(lp.counters.keyframes, 2, "rejected frames are never scored");
+}
+
+#[test]
+fn an_absent_source_is_a_clear_error_naming_the_service() {
+    let names = ServiceNames::with_prefix(&unique_prefix("absent"));
+    let lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    assert!(!lp.source_present());
+    let mut clock = SimClock::default();
+    let err = lp
+        .wait_for_source(&mut clock, Some(2_000_000_000), &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(matches!(err, LoopError::SourceAbsent { .. }));
+    let msg = err.to_string();
+    assert!(msg.contains(&names.frames), "{msg}");
+    assert!(msg.contains("vantage sim"), "{msg}");
+    assert!(
+        clock.now_ns() >= 2_000_000_000,
+        "it waited on the injected clock"
+    );
+
+    let _cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    assert!(lp.source_present());
+    lp.wait_for_source(&mut clock, Some(1), &AtomicBool::new(false))
+        .unwrap();
+}
+
+#[test]
+fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
+    let names = ServiceNames::with_prefix(&unique_prefix("lost"));
+    let node = NodeBuilder::new().create::<local::Service>().unwrap();
+    let actions = open_action_service(&node, &names.actions)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    let mut rate = FixedRate::new(PERIOD_NS, 0);
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    for _ in 0..10 {
+        cam.publish(cam.header(clock.now_ns(), 0.0));
+        lp.run_tick(&mut clock, &mut rate, |_, _| {}).unwrap();
+    }
+    assert_eq!(lp.counters.frames, 10);
+    drop(cam); // the camera process dies
+
+    for _ in 0..20 {
+        lp.run_tick(&mut clock, &mut rate, |_, _| {}).unwrap();
+    }
+    assert_eq!(lp.counters.stale_ticks, 20);
+    assert_eq!(
+        lp.counters.source_losses, 1,
+        "lost once, stop published once"
+    );
+    let mut primitives = Vec::new();
+    while let Some(a) = actions.receive().unwrap() {
+        primitives.push(a.payload().decode().unwrap());
+    }
+    assert_eq!(primitives.last(), Some(&Primitive::Stop), "{primitives:?}");
+    assert_eq!(
+        primitives.iter().filter(|p| **p == Primitive::Stop).count(),
+        1
+    );
+
+    // a restarted source: sequence from 1 and its own clock from 0 again
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    for i in 0..10 {
+        cam.publish(cam.header(i * PERIOD_NS, 0.0));
+        lp.run_tick(&mut clock, &mut rate, |_, _| {}).unwrap();
+    }
+    assert_eq!(
+        lp.counters.frames, 20,
+        "frames of the new source are accepted"
+    );
+    assert_eq!(lp.counters.backwards_frames, 0);
+    assert_eq!(lp.counters.deadline_misses, 0);
+    assert_eq!(
+        clock.now_ns(),
+        40 * PERIOD_NS,
+        "one tick per period throughout"
+    );
+    // after the loss it decides again on the new source's frames
+    let mut after = 0;
+    while let Some(a) = actions.receive().unwrap() {
+        after += (a.payload().decode().unwrap() != Primitive::Stop) as u32;
+    }
+    assert!(after >= 1);
+}
+
+#[test]
+fn a_mapper_that_never_reads_loses_only_the_oldest_keyframes() {
+    let names = ServiceNames::with_prefix(&unique_prefix("slowmapper"));
+    const BUFFER: usize = 8;
+    let mut consumer = KeyframeConsumer::<local::Service>::new(&names, BUFFER).unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    let mut clock = SimClock::default();
+    let mut rate = FixedRate::new(PERIOD_NS, 0);
+    let mut published = 0;
+    for i in 0..1000 {
+        cam.publish(cam.header(clock.now_ns(), i as f32 * 0.01));
+        let out = lp.run_tick(&mut clock, &mut rate, |_, _| {}).unwrap();
+        published += out.keyframe_index.is_some() as u64;
+    }
+    assert_eq!(published, 1000, "every keyframe publish succeeded");
+    assert_eq!(lp.counters.keyframes, 1000);
+    assert_eq!(lp.counters.keyframe_publish_failures, 0);
+    let mut log = PoseLog::default();
+    assert_eq!(consumer.drain(&mut log).unwrap(), BUFFER);
+    assert_eq!(consumer.stats.dropped, 1000 - BUFFER as u64);
+    assert_eq!(consumer.stats.received, BUFFER as u64);
+    let indices: Vec<u64> = log.poses.iter().map(|(i, _)| *i).collect();
+    assert_eq!(
+        indices,
+        (993..=1000).collect::<Vec<_>>(),
+        "the newest survive"
+    );
+    // the pose travels with the keyframe
+    let x = log.poses.last().unwrap().1.translation_m[0];
+    assert!((x - 9.99).abs() < 1e-4, "{x}");
+}
+
+#[test]
+fn the_mapper_thread_is_woken_for_every_keyframe() {
+    let names = ServiceNames::with_prefix(&unique_prefix("mapperthread"));
+    let mapper =
+        MapperThread::spawn::<local::Service>(&names, 64, Box::new(PoseLog::default())).unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    let clock = SimClock::default();
+    for i in 0..20u64 {
+        cam.publish(cam.header(i, 0.0));
+        lp.tick(&clock, |_, _| {}).unwrap();
+    }
+    let (stats, sink) = mapper.finish().unwrap();
+    assert_eq!(stats.received, 20);
+    assert_eq!(stats.dropped, 0);
+    let log = sink.as_any().downcast_ref::<PoseLog>().unwrap();
+    assert_eq!(log.poses.len(), 20);
+}
