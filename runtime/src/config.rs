@@ -252,7 +252,7 @@ impl RunConfig {
         if !(self.rate_hz > 0.0 && self.rate_hz <= 1000.0) {
             return bad(format!("rate_hz = {} must be in (0, 1000]", self.rate_hz));
         }
-        if !(self.seconds >= 0.0) {
+        if self.seconds.is_nan() || self.seconds < 0.0 {
             return bad(format!(
                 "seconds = {} must be >= 0 (0 runs until Ctrl-C)",
                 self.seconds
@@ -261,9 +261,11 @@ impl RunConfig {
         if (self.width == 0) != (self.height == 0) {
             return bad("width and height must both be 0 (any size) or both set".into());
         }
-        if !(self.action_ttl_s >= 0.0)
-            || !(self.source.timeout_s > 0.0)
-            || !(self.source.wait_s >= 0.0)
+        let negative = |x: f64| x.is_nan() || x < 0.0;
+        if negative(self.action_ttl_s)
+            || negative(self.source.wait_s)
+            || negative(self.source.timeout_s)
+            || self.source.timeout_s == 0.0
         {
             return bad("action_ttl_s, source.wait_s must be >= 0 and source.timeout_s > 0".into());
         }

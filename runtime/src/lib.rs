@@ -1,5 +1,6 @@
 //! vantage-runtime: clocks, the fixed-rate loop and its stages, rewards, the CLI.
 
+pub mod alloc;
 pub mod alloc_probe;
 pub mod clock;
 pub mod config;

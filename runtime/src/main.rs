@@ -157,6 +157,12 @@ fn parse_pose(s: &str) -> Result<vantage_sim_bridge::wire::Pose> {
     ))
 }
 
+/// Small blocks recycled per thread: the loop's steady state never reaches the system
+/// allocator (see `vantage_runtime::alloc`).
+#[global_allocator]
+static ALLOCATOR: vantage_runtime::alloc::PoolAllocator =
+    vantage_runtime::alloc::PoolAllocator::system();
+
 fn run(args: RunArgs) -> Result<()> {
     let config = RunConfig::load(args.config.as_deref(), &args.overrides())?;
     if args.print_config {

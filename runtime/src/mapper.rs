@@ -117,11 +117,14 @@ impl<S: Service> KeyframeConsumer<S> {
     }
 }
 
+/// What the mapper thread hands back: its counts and its sink.
+pub type Finished = (ConsumerStats, Box<dyn KeyframeSink>);
+
 /// A [`KeyframeConsumer`] on its own thread; [`MapperThread::finish`] stops it and returns
 /// the sink with the consumer's counts.
 pub struct MapperThread {
     stop: Arc<AtomicBool>,
-    handle: std::thread::JoinHandle<Result<(ConsumerStats, Box<dyn KeyframeSink>), String>>,
+    handle: std::thread::JoinHandle<Result<Finished, String>>,
 }
 
 impl MapperThread {
@@ -165,7 +168,7 @@ impl MapperThread {
         }
     }
 
-    pub fn finish(self) -> Result<(ConsumerStats, Box<dyn KeyframeSink>), LoopError> {
+    pub fn finish(self) -> Result<Finished, LoopError> {
         self.stop.store(true, Ordering::Relaxed);
         self.handle
             .join()

@@ -162,7 +162,7 @@ pub fn run_real_time<S: Service + 'static>(
         }
         done += 1;
         // the status line is redrawn by indicatif's own rate limit, outside the tick's stages
-        if done % 5 == 0 {
+        if done.is_multiple_of(5) {
             bar.set_position(done);
             bar.set_message(format!(
                 "keyframes {}  misses {}  stale {}",

@@ -351,7 +351,7 @@ impl<S: Service> BridgeServer<S> {
                     } else {
                         idle += 1;
                         // deliver the newest frame (history) to subscribers that joined late
-                        if idle % 50 == 0 {
+                        if idle.is_multiple_of(50) {
                             self.frames.update_connections().map_err(port)?;
                         }
                         std::thread::sleep(Duration::from_micros(200));

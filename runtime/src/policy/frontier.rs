@@ -33,6 +33,12 @@ pub struct FrontierConfig {
     pub turn_tolerance_deg: f32,
     /// The follower steers to the path cell this many cells ahead.
     pub lookahead_cells: u32,
+    /// Frontiers nearer than this are skipped: turning resolves them, walking does not
+    /// need them, metres.
+    pub min_goal_m: f32,
+    /// A goal pursued this many decisions without being resolved is given up (it may lie
+    /// where depth never reaches, e.g. behind a thin obstacle).
+    pub goal_patience: u32,
 }
 
 impl Default for FrontierConfig {
@@ -48,6 +54,8 @@ impl Default for FrontierConfig {
             robot_radius_m: 0.2,
             turn_tolerance_deg: 15.0,
             lookahead_cells: 5,
+            min_goal_m: 0.6,
+            goal_patience: 40,
         }
     }
 }
@@ -72,6 +80,12 @@ pub struct FrontierPolicy {
     origin: Option<(f32, f32)>,
     episode: u64,
     goal: Option<u32>,
+    goal_age: u32,
+    /// Turns still to make after a collision before moving forward again.
+    recovery_turns: u32,
+    last_turn: Option<Primitive>,
+    /// Cells given up as goals (1) for this episode.
+    given_up: Vec<u8>,
     /// Decisions taken without any reachable frontier (exploration is complete or stuck).
     pub idle_decisions: u64,
 }
@@ -93,6 +107,10 @@ impl FrontierPolicy {
             origin: None,
             episode: u64::MAX,
             goal: None,
+            goal_age: 0,
+            recovery_turns: 0,
+            last_turn: None,
+            given_up: vec![0; n],
             idle_decisions: 0,
         }
     }
@@ -102,9 +120,43 @@ impl FrontierPolicy {
         self.cells.iter().filter(|&&c| c != UNKNOWN).count()
     }
 
+    /// The grid around the robot as text (`#` obstacle, `+` inflated, `.` free, ` ` unknown,
+    /// `R` robot, `G` goal), for debugging and docs.
+    pub fn ascii(&self, x: f32, z: f32, radius_cells: i32) -> String {
+        let Some((r0, c0)) = self.cell(x, z) else {
+            return String::new();
+        };
+        let mut s = String::new();
+        for r in r0 - radius_cells..=r0 + radius_cells {
+            for c in c0 - radius_cells..=c0 + radius_cells {
+                let ch = if !self.inside(r, c) {
+                    '~'
+                } else if (r, c) == (r0, c0) {
+                    'R'
+                } else {
+                    let i = self.index(r, c);
+                    if self.goal == Some(i as u32) {
+                        'G'
+                    } else {
+                        match (self.cells[i], self.blocked[i] > 0) {
+                            (OCCUPIED, _) => '#',
+                            (FREE, true) => '+',
+                            (FREE, false) => '.',
+                            _ => ' ',
+                        }
+                    }
+                };
+                s.push(ch);
+            }
+            s.push('\n');
+        }
+        s
+    }
+
     fn clear(&mut self) {
         self.cells.fill(UNKNOWN);
         self.blocked.fill(0);
+        self.given_up.fill(0);
         self.origin = None;
         self.goal = None;
     }
@@ -227,7 +279,7 @@ impl FrontierPolicy {
     }
 
     fn is_frontier(&self, i: usize) -> bool {
-        if self.cells[i] != FREE || self.blocked[i] > 0 {
+        if self.cells[i] != FREE || self.blocked[i] > 0 || self.given_up[i] != 0 {
             return false;
         }
         let (r, c) = ((i / self.side) as i32, (i % self.side) as i32);
@@ -252,6 +304,13 @@ impl FrontierPolicy {
         self.parent[start] = NO_PARENT;
         let mut head = 0;
         let mut nearest = None;
+        let (sr, sc) = ((start / self.side) as i64, (start % self.side) as i64);
+        let min_goal = (self.config.min_goal_m / self.config.cell_m) as i64;
+        let escape2 = (self.inflate as i64 + 1).pow(2);
+        let far_enough = |i: usize| {
+            let (r, c) = ((i / self.side) as i64, (i % self.side) as i64);
+            (r - sr).pow(2) + (c - sc).pow(2) >= min_goal * min_goal
+        };
         let previous = self
             .goal
             .map(|g| g as usize)
@@ -260,7 +319,7 @@ impl FrontierPolicy {
         while head < self.queue.len() {
             let i = self.queue[head] as usize;
             head += 1;
-            if i != start && self.is_frontier(i) {
+            if far_enough(i) && self.is_frontier(i) {
                 if nearest.is_none() {
                     nearest = Some(i);
                 }
@@ -288,7 +347,12 @@ impl FrontierPolicy {
                     continue;
                 }
                 let j = self.index(nr, nc);
-                if self.stamp[j] == generation || self.cells[j] != FREE || self.blocked[j] > 0 {
+                // near the start, inflated cells are passable: the way out of a tight spot
+                let escape = (nr as i64 - sr).pow(2) + (nc as i64 - sc).pow(2) <= escape2;
+                if self.stamp[j] == generation
+                    || self.cells[j] != FREE
+                    || (self.blocked[j] > 0 && !escape)
+                {
                     continue;
                 }
                 self.stamp[j] = generation;
@@ -353,12 +417,20 @@ impl Policy for FrontierPolicy {
         let t = Vec3::from_array(pose.translation_m);
         let forward = rotation * Vec3::Z;
         if collided {
-            // something the depth did not show (too low, too thin): block the cell ahead
-            let ahead = t + forward.with_y(0.0).normalize_or_zero() * self.config.cell_m * 2.0;
-            if let Some((r, c)) = self.cell(ahead.x, ahead.z) {
-                self.mark_occupied(r, c);
+            // something the depth did not show (too low, too thin, a corner at the edge of
+            // the view): block a patch ahead, and turn before trying forward again
+            let ahead = forward.with_y(0.0).normalize_or_zero();
+            let side = Vec3::new(-ahead.z, 0.0, ahead.x);
+            for along in [0.15f32, 0.25, 0.35] {
+                for across in [-0.1f32, 0.0, 0.1] {
+                    let p = t + ahead * along + side * across;
+                    if let Some((r, c)) = self.cell(p.x, p.z) {
+                        self.mark_occupied(r, c);
+                    }
+                }
             }
             self.goal = None;
+            self.recovery_turns = 3;
         }
         let Some((r, c)) = self.cell(t.x, t.z) else {
             return Primitive::TurnLeft;
@@ -369,18 +441,44 @@ impl Policy for FrontierPolicy {
             self.idle_decisions += 1;
             return Primitive::TurnLeft;
         };
+        if self.goal == Some(goal as u32) {
+            self.goal_age += 1;
+            if self.goal_age > self.config.goal_patience {
+                self.given_up[goal] = 1;
+                self.goal_age = 0;
+            }
+        } else {
+            self.goal_age = 0;
+        }
         self.goal = Some(goal as u32);
         let (wx, wz) = self.centre(self.waypoint(goal));
         let error = yaw_of(wx - t.x, wz - t.z) - yaw_of(forward.x, forward.z);
         let error =
             (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
         let tolerance = self.config.turn_tolerance_deg.to_radians();
-        if error > tolerance {
+        if self.recovery_turns > 0 {
+            self.recovery_turns -= 1;
+            return if error >= 0.0 {
+                Primitive::TurnLeft
+            } else {
+                Primitive::TurnRight
+            };
+        }
+        let choice = if error > tolerance {
             Primitive::TurnLeft
         } else if error < -tolerance {
             Primitive::TurnRight
         } else {
             Primitive::MoveForward
-        }
+        };
+        // no left-right dithering while the goal shifts under a turning camera: keep
+        // turning the way we were until the heading is within tolerance
+        let choice = match (self.last_turn, choice) {
+            (Some(Primitive::TurnLeft), Primitive::TurnRight) => Primitive::TurnLeft,
+            (Some(Primitive::TurnRight), Primitive::TurnLeft) => Primitive::TurnRight,
+            _ => choice,
+        };
+        self.last_turn = (choice != Primitive::MoveForward).then_some(choice);
+        choice
     }
 }

@@ -26,6 +26,8 @@ pub struct SiftKeyframeScorer {
     have_keyframe: bool,
     pub overlap_threshold: f32,
     pub min_inliers: usize,
+    /// Times the reference was replaced because the overlap was lost.
+    pub relocalisations: u64,
 }
 
 impl SiftKeyframeScorer {
@@ -37,6 +39,7 @@ impl SiftKeyframeScorer {
             have_keyframe: false,
             overlap_threshold: 0.5,
             min_inliers: 15,
+            relocalisations: 0,
         })
     }
 }
@@ -69,6 +72,11 @@ impl Scorer for SiftKeyframeScorer {
         let keyframe = overlap < self.overlap_threshold && m.inliers >= self.min_inliers;
         if keyframe {
             std::mem::swap(&mut self.keyframe, &mut self.current);
+        } else if m.inliers < self.min_inliers && keypoints >= self.min_inliers {
+            // overlap lost (a jump, a fast turn): start again from this view, unrewarded,
+            // so the reference is never stuck on a view the camera cannot return to
+            std::mem::swap(&mut self.keyframe, &mut self.current);
+            self.relocalisations += 1;
         }
         Ok(Score {
             reward: keyframe as u8 as f32,

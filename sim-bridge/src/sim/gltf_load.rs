@@ -216,10 +216,7 @@ fn view_bytes<'a>(
     view: &gltf::buffer::View,
 ) -> Result<&'a [u8], LoadError> {
     let buf = &buffers[view.buffer().index()];
-    let end = view
-        .offset()
-        .checked_add(view.length())
-        .unwrap_or(usize::MAX);
+    let end = view.offset().saturating_add(view.length());
     buf.get(view.offset()..end).ok_or_else(|| {
         invalid(
             name,

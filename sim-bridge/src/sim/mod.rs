@@ -179,7 +179,7 @@ impl Simulator {
     pub fn reset(&mut self, seed: u64) {
         self.episode_seed = seed;
         let mut rng =
-            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5354_4152_54);
+            ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x0053_5441_5254);
         let p = self
             .free
             .sample_free(&mut rng)
@@ -260,7 +260,7 @@ impl Simulator {
         start_xz: glam::Vec2,
         min_distance_m: f32,
     ) -> Vec<Pose> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x4845_4c44_4f55_54);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0048_454c_444f_5554);
         let mut poses = Vec::with_capacity(count);
         let mut min_d = min_distance_m;
         let mut tries = 0;

@@ -84,7 +84,7 @@ impl FreeSpace {
         let c = ((x - self.origin.x) / CELL_M).floor();
         let r = ((z - self.origin.y) / CELL_M).floor();
         (c >= 0.0 && r >= 0.0 && (c as usize) < self.cols && (r as usize) < self.rows)
-            .then(|| (r as usize, c as usize))
+            .then_some((r as usize, c as usize))
     }
 
     pub fn is_free(&self, x: f32, z: f32) -> bool {

@@ -106,10 +106,13 @@ fn colour<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> [f32; 4] {
     ]
 }
 
+/// Adds a furniture piece to the scene at a floor position.
+type Placer = Box<dyn Fn(&mut Scene, Vec2)>;
+
 /// Generates scene `seed`. Deterministic: the same seed gives the same scene.
 pub fn generate(seed: u64) -> (Scene, Layout) {
     let objects = objects();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7661_6e74_6167_65);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0076_616e_7461_6765);
     for _attempt in 0..64 {
         if let Some(out) = try_generate(seed, &mut rng, objects) {
             return out;
@@ -204,7 +207,7 @@ fn try_generate(seed: u64, rng: &mut ChaCha8Rng, objects: &Objects) -> Option<(S
             std::f32::consts::PI,
             -std::f32::consts::FRAC_PI_2,
         ][rng.random_range(0..4)];
-        let (half, place): (Vec2, Box<dyn Fn(&mut Scene, Vec2)>) = if let Some(obj) = object {
+        let (half, place): (Vec2, Placer) = if let Some(obj) = object {
             let b = obj.bounds();
             let ext = b.size();
             let half = if yaw.abs() == std::f32::consts::FRAC_PI_2 {

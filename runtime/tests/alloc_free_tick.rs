@@ -1,0 +1,214 @@
+//! No allocation per tick after warm-up. (a) Rust heap: the runtime's global allocator (the
+//! per-thread pool of `vantage_runtime::alloc`, as in the `vantage` binary) over a counting
+//! system allocator, counting only on the loop's thread and only inside `tick`, over 300
+//! ticks of the real loop — the embedded simulator in lock-step, the frontier policy, the
+//! SIFT keyframe scorer, the mapper consumer on its own thread. Calls that reach the system
+//! allocator must be 0; calls served from the pool (iceoryx2 boxes one state per loan) are
+//! reported. (b) C heap: the same run re-executed
+//! with the malloc interposer preloaded reports OpenCV's allocations per stage, as they are.
+
+mod common;
+
+use common::unique_prefix;
+use iceoryx2::prelude::*;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU64, Ordering};
+use vantage_runtime::alloc::PoolAllocator;
+use vantage_runtime::clock::{Clock, SimClock};
+use vantage_runtime::config::{PolicyKind, RunConfig};
+use vantage_runtime::mapper::{MapperThread, PoseLog};
+use vantage_runtime::onboard::OnboardLoop;
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::{ClockDomain, ServiceNames};
+
+struct Counting<A: GlobalAlloc>(&'static AtomicU64, A);
+
+/// Calls that reach the system allocator.
+static RUST_ALLOCS: AtomicU64 = AtomicU64::new(0);
+/// Calls made to the global allocator (pool hits included).
+static POOL_CALLS: AtomicU64 = AtomicU64::new(0);
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count(counter: &AtomicU64) {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+unsafe impl<A: GlobalAlloc> GlobalAlloc for Counting<A> {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count(self.0);
+        self.1.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count(self.0);
+        self.1.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count(self.0);
+        self.1.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        self.1.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting<PoolAllocator<Counting<System>>> = Counting(
+    &POOL_CALLS,
+    PoolAllocator::new(Counting(&RUST_ALLOCS, System)),
+);
+
+const WARM_UP: usize = 60;
+const MEASURED: usize = 300;
+
+#[test]
+fn a_tick_allocates_nothing_on_the_rust_heap() {
+    let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
+    let (w, h) = (128, 128);
+    let sim = Simulator::new(
+        &SceneSource::Procedural(7),
+        SimConfig {
+            width: w,
+            height: h,
+            ..SimConfig::default()
+        },
+        2,
+    )
+    .unwrap();
+    let mut server = BridgeServer::<local::Service>::new(
+        sim,
+        BridgeConfig {
+            names: names.clone(),
+            mode: Mode::LockStep,
+            with_depth: true,
+        },
+    )
+    .unwrap();
+    let mut config = RunConfig {
+        width: w,
+        height: h,
+        ..RunConfig::default()
+    };
+    config.policy.kind = PolicyKind::Frontier;
+    let mapper =
+        MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        config.make_policy(),
+        config.make_scorer().unwrap(),
+        config.loop_settings(),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
+    let (mut measured_allocs, mut pool_calls) = (0, 0);
+    for i in 0..WARM_UP + MEASURED {
+        if i == WARM_UP {
+            lp.reset_stats();
+        }
+        let before = RUST_ALLOCS.load(Ordering::Relaxed);
+        let calls_before = POOL_CALLS.load(Ordering::Relaxed);
+        COUNTING.with(|c| c.set(true));
+        let out = lp.tick(&clock, |_, _| {});
+        COUNTING.with(|c| c.set(false));
+        out.unwrap();
+        if i >= WARM_UP {
+            measured_allocs += RUST_ALLOCS.load(Ordering::Relaxed) - before;
+            pool_calls += POOL_CALLS.load(Ordering::Relaxed) - calls_before;
+        }
+        server.step_lock_step(clock.now_ns()).unwrap();
+        clock.advance(100_000_000);
+    }
+    let (stats, _) = mapper.finish().unwrap();
+    let c = lp.counters;
+    assert_eq!(c.frames, MEASURED as u64, "a frame every tick in lock-step");
+    assert_eq!(c.scorer_errors, 0);
+    assert!(c.keyframes > 0, "the scorer picked keyframes: {c:?}");
+    assert!(stats.received > 0, "the mapper consumer got them");
+    let report = serde_json::json!({
+        "ticks": MEASURED,
+        "rust_allocs": measured_allocs,
+        "rust_allocs_served_by_pool": pool_calls,
+        "c_allocs_per_stage": c.c_allocs,
+        "c_allocs_process_total": c_total(),
+        "keyframes": c.keyframes,
+    });
+    println!("allocation report: {report}");
+    if let Ok(path) = std::env::var("VANTAGE_ALLOC_REPORT") {
+        std::fs::write(path, report.to_string()).unwrap();
+    }
+    assert_eq!(
+        measured_allocs, 0,
+        "Rust heap allocations in {MEASURED} ticks after warm-up"
+    );
+}
+
+/// The interposer's process-wide count, when preloaded.
+fn c_total() -> Option<u64> {
+    unsafe {
+        let p = libc::dlsym(libc::RTLD_DEFAULT, c"vantage_malloc_count_total".as_ptr());
+        (!p.is_null())
+            .then(|| std::mem::transmute::<*mut libc::c_void, extern "C" fn() -> u64>(p)())
+    }
+}
+
+#[test]
+fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
+    if std::env::var_os("VANTAGE_ALLOC_REPORT").is_some() {
+        return; // we are the child of this very test
+    }
+    let exe = std::env::current_exe().unwrap();
+    let lib = exe
+        .parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .join("libvantage_malloc_count.so");
+    assert!(
+        lib.exists(),
+        "{} is missing: build it with `cargo build -p vantage-malloc-count` (make test does)",
+        lib.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("alloc.json");
+    let out = std::process::Command::new(&exe)
+        .args([
+            "--exact",
+            "a_tick_allocates_nothing_on_the_rust_heap",
+            "--nocapture",
+        ])
+        .env("LD_PRELOAD", &lib)
+        .env("VANTAGE_ALLOC_REPORT", &report)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "child failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(json["rust_allocs"], 0);
+    let total = json["c_allocs_process_total"].as_u64();
+    assert!(
+        total.is_some_and(|t| t > 0),
+        "the interposer was loaded and counted: {json}"
+    );
+    let stages = json["c_allocs_per_stage"]
+        .as_array()
+        .expect("the loop found the interposer");
+    assert_eq!(stages.len(), 4);
+    let per_tick: Vec<f64> = stages
+        .iter()
+        .map(|s| s.as_u64().unwrap() as f64 / MEASURED as f64)
+        .collect();
+    println!("C heap allocations per tick (capture, inference, reward, publish): {per_tick:?}");
+    // capture, inference and publish are ours and preallocated; reward is OpenCV's
+    assert_eq!(stages[0], 0, "capture allocates on the C heap: {json}");
+    assert_eq!(stages[1], 0, "inference allocates on the C heap: {json}");
+    assert_eq!(stages[3], 0, "publish allocates on the C heap: {json}");
+}

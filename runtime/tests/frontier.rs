@@ -1,0 +1,127 @@
+//! Frontier exploration against the embedded simulator in lock-step: it sees more of the
+//! scene than a seeded random walk in the same number of steps, from the same start.
+
+mod common;
+
+use common::unique_prefix;
+use iceoryx2::prelude::*;
+use vantage_runtime::clock::{Clock, SimClock};
+use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
+use vantage_runtime::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::sim::{mark_visible, sample_surface, SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
+
+struct Run {
+    coverage: f32,
+    collisions: u64,
+    forward: u32,
+    distinct_cells: usize,
+}
+
+fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run {
+    let names = ServiceNames::with_prefix(&unique_prefix("frontier"));
+    let (w, h) = (64, 64);
+    let sim = Simulator::new(
+        &SceneSource::Procedural(scene),
+        SimConfig {
+            width: w,
+            height: h,
+            ..SimConfig::default()
+        },
+        seed,
+    )
+    .unwrap();
+    let points = sample_surface(&sim.scene, 4000, 1);
+    let mut seen = vec![false; points.len()];
+    let mut server = BridgeServer::<local::Service>::new(
+        sim,
+        BridgeConfig {
+            names: names.clone(),
+            mode: Mode::LockStep,
+            with_depth: true,
+        },
+    )
+    .unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        policy,
+        Box::new(NoScore),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
+    let mut depth_m = vec![0f32; (w * h) as usize];
+    let mut forward = 0;
+    let mut cells = std::collections::HashSet::new();
+    for _ in 0..steps {
+        let out = lp
+            .tick(&clock, |frame, _| {
+                for (d, mm) in depth_m.iter_mut().zip(frame.depth_mm.unwrap()) {
+                    *d = *mm as f32 / 1000.0;
+                }
+                let k = frame.header.intrinsics;
+                mark_visible(
+                    &points,
+                    &mut seen,
+                    &frame.header.world_from_camera,
+                    &k,
+                    w,
+                    h,
+                    &depth_m,
+                );
+            })
+            .unwrap();
+        forward += (out.action == Some(Primitive::MoveForward)) as u32;
+        if let Some(p) = out.pose {
+            cells.insert((
+                (p.translation_m[0] / 0.5).floor() as i32,
+                (p.translation_m[2] / 0.5).floor() as i32,
+            ));
+        }
+        server.step_lock_step(clock.now_ns()).unwrap();
+        clock.advance(100_000_000);
+    }
+    Run {
+        coverage: seen.iter().filter(|s| **s).count() as f32 / seen.len() as f32,
+        collisions: server.stats.collisions,
+        forward,
+        distinct_cells: cells.len(),
+    }
+}
+
+struct NoScore;
+impl vantage_runtime::reward::keyframe::Scorer for NoScore {
+    fn name(&self) -> &'static str {
+        "none"
+    }
+    fn score(
+        &mut self,
+        _frame: &vantage_sim_bridge::wire::FrameView,
+    ) -> Result<vantage_runtime::reward::keyframe::Score, vantage_runtime::reward::sift::SiftError>
+    {
+        Ok(Default::default())
+    }
+}
+
+#[test]
+fn frontier_sees_more_of_the_scene_than_a_random_walk() {
+    let steps = 200;
+    for (scene, seed) in [(7u64, 2u64), (3, 5)] {
+        let frontier = explore(
+            Box::new(FrontierPolicy::new(FrontierConfig::default())),
+            scene,
+            seed,
+            steps,
+        );
+        let random = explore(Box::new(RandomPolicy::new(seed)), scene, seed, steps);
+        eprintln!(
+            "procedural:{scene} seed {seed}: frontier coverage {:.3} ({} forward, {} collisions, {} cells) vs random {:.3} ({} forward, {} collisions, {} cells)",
+            frontier.coverage, frontier.forward, frontier.collisions, frontier.distinct_cells,
+            random.coverage, random.forward, random.collisions, random.distinct_cells
+        );
+        assert!(frontier.coverage > random.coverage, "scene {scene}");
+        assert!(frontier.collisions < random.collisions, "scene {scene}");
+    }
+}
