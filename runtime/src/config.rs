@@ -354,6 +354,17 @@ mod tests {
     }
 
     #[test]
+    fn the_documented_example_is_exactly_the_defaults() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vantage.toml");
+        assert_eq!(RunConfig::load(Some(&path), &[]).unwrap(), RunConfig::default());
+        // and it names every key the defaults have
+        let text = std::fs::read_to_string(&path).unwrap();
+        let documented: toml::Table = toml::from_str(&text).unwrap();
+        let defaults: toml::Table = toml::from_str(&RunConfig::default().to_toml()).unwrap();
+        assert_eq!(documented, defaults);
+    }
+
+    #[test]
     fn file_then_overrides_layer_in_order() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.toml");

@@ -1,7 +1,7 @@
 //! `vantage demo`: the embedded simulator as a child process over `ipc` in real-time mode,
 //! the onboard loop at 10 Hz against it, and a report folder.
 
-use crate::config::RunConfig;
+use crate::config::{PolicyKind, RunConfig};
 use crate::mapper::KeyframeSink;
 use crate::report::{write_atomic, write_png_rgb};
 use crate::run::run_real_time;
@@ -28,9 +28,22 @@ pub struct DemoArgs {
     /// Seed of the start pose.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The policy steering the camera.
+    #[arg(long, value_enum, default_value_t = DemoPolicy::Frontier)]
+    pub policy: DemoPolicy,
     /// Report folder.
     #[arg(long, short, default_value = "demo-report")]
     pub output: PathBuf,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy)]
+pub enum DemoPolicy {
+    /// Frontier exploration over an occupancy grid from depth.
+    Frontier,
+    /// Walk forward, turn away from walls.
+    Scripted,
+    /// Seeded uniform random primitives.
+    Random,
 }
 
 /// Keyframes kept for the report, in slots allocated before the loop starts.
@@ -87,7 +100,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let prefix = format!("vantage-demo/{}", std::process::id());
     let exe = std::env::current_exe().context("locating the vantage binary")?;
     let (w, h) = (256u32, 256u32);
-    let config = RunConfig {
+    let mut config = RunConfig {
         rate_hz: args.rate_hz,
         seconds: args.seconds,
         width: w,
@@ -95,6 +108,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
         prefix: prefix.clone(),
         ..RunConfig::default()
     };
+    config.policy.kind = match args.policy {
+        DemoPolicy::Frontier => PolicyKind::Frontier,
+        DemoPolicy::Scripted => PolicyKind::Scripted,
+        DemoPolicy::Random => PolicyKind::Random,
+    };
+    config.policy.seed = args.seed;
     tracing::info!("starting the simulator ({source}) as a child process");
     let _child = ChildGuard(
         Command::new(exe)

@@ -89,7 +89,8 @@ enum Command {
 
 #[derive(clap::Args)]
 struct RunArgs {
-    /// TOML file with any of the settings `--print-config` shows.
+    /// TOML file with any of the settings `--print-config` shows; every key is documented
+    /// in runtime/config/vantage.toml.
     #[arg(long, short)]
     config: Option<PathBuf>,
     /// Override one setting: `section.key=value`, e.g. `--set policy.kind=frontier`,
@@ -198,7 +199,19 @@ fn run(args: RunArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
+/// Errors are printed with their causes, without a backtrace: they name what was wrong and
+/// what to do (set RUST_LOG=debug for more).
+fn main() -> std::process::ExitCode {
+    match real_main() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
