@@ -356,7 +356,10 @@ mod tests {
     #[test]
     fn the_documented_example_is_exactly_the_defaults() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vantage.toml");
-        assert_eq!(RunConfig::load(Some(&path), &[]).unwrap(), RunConfig::default());
+        assert_eq!(
+            RunConfig::load(Some(&path), &[]).unwrap(),
+            RunConfig::default()
+        );
         // and it names every key the defaults have
         let text = std::fs::read_to_string(&path).unwrap();
         let documented: toml::Table = toml::from_str(&text).unwrap();

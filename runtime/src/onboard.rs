@@ -27,6 +27,12 @@ pub enum LoopError {
     SourceAbsent { service: String, waited_s: f64 },
 }
 
+/// Logs the 1st, 2nd, 4th, 8th… occurrence only: a flood of bad input must not turn the
+/// tick into a stream of log writes (counters and telemetry carry the full count).
+fn sparse(count: u64) -> bool {
+    count.is_power_of_two()
+}
+
 fn port<E: std::fmt::Debug>(e: E) -> LoopError {
     LoopError::Port(format!("{e:?}"))
 }
@@ -414,19 +420,27 @@ impl<S: Service> OnboardLoop<S> {
         let frame = match FrameView::new(header, sample.payload()) {
             Ok(f) => f,
             Err(e) => {
-                tracing::warn!("frame {} rejected: {e}", header.sequence);
+                if sparse(self.counters.rejected_frames + 1) {
+                    tracing::warn!(
+                        "frame {} rejected: {e} ({} rejected so far)",
+                        header.sequence,
+                        self.counters.rejected_frames + 1
+                    );
+                }
                 self.add_c_allocs(0, m0);
                 return Ok(self.reject(clock, t0, t));
             }
         };
         if let Some((w, h)) = self.settings.expect_size {
             if (header.width, header.height) != (w, h) {
-                tracing::warn!(
-                    "frame {} rejected: {}x{} but the loop is configured for {w}x{h}",
-                    header.sequence,
-                    header.width,
-                    header.height
-                );
+                if sparse(self.counters.rejected_frames + 1) {
+                    tracing::warn!(
+                        "frame {} rejected: {}x{} but the loop is configured for {w}x{h}",
+                        header.sequence,
+                        header.width,
+                        header.height
+                    );
+                }
                 self.add_c_allocs(0, m0);
                 return Ok(self.reject(clock, t0, t));
             }
@@ -444,12 +458,14 @@ impl<S: Service> OnboardLoop<S> {
         }
         if header.capture_timestamp_ns < self.last_timestamp_ns {
             self.counters.backwards_frames += 1;
-            tracing::warn!(
-                "frame {} rejected: timestamp went backwards ({} < {})",
-                header.sequence,
-                header.capture_timestamp_ns,
-                self.last_timestamp_ns
-            );
+            if sparse(self.counters.backwards_frames) {
+                tracing::warn!(
+                    "frame {} rejected: timestamp went backwards ({} < {})",
+                    header.sequence,
+                    header.capture_timestamp_ns,
+                    self.last_timestamp_ns
+                );
+            }
             self.add_c_allocs(0, m0);
             return Ok(self.reject(clock, t0, t));
         }
@@ -520,7 +536,12 @@ impl<S: Service> OnboardLoop<S> {
             }
             Err(e) => {
                 self.counters.scorer_errors += 1;
-                tracing::warn!("scorer: {e}");
+                if sparse(self.counters.scorer_errors) {
+                    tracing::warn!(
+                        "scorer: {e} ({} errors so far)",
+                        self.counters.scorer_errors
+                    );
+                }
             }
         }
         let t_publish = clock.now_ns();
@@ -537,7 +558,9 @@ impl<S: Service> OnboardLoop<S> {
                 Ok(index) => out.keyframe_index = Some(index),
                 Err(e) => {
                     self.counters.keyframe_publish_failures += 1;
-                    tracing::warn!("keyframe not published: {e}");
+                    if sparse(self.counters.keyframe_publish_failures) {
+                        tracing::warn!("keyframe not published: {e}");
+                    }
                 }
             }
         }
