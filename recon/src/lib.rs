@@ -1,1 +1,3 @@
-//! placeholder
+//! vantage-recon: 3D Gaussian Splatting for the mapper, and the image metrics it is judged by.
+
+pub mod metrics;

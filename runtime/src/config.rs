@@ -3,8 +3,12 @@
 
 use crate::onboard::LoopSettings;
 use crate::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy, ScriptedPolicy};
-use crate::reward::keyframe::{Scorer, SiftKeyframeScorer};
+use crate::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
+use crate::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use crate::reward::sift::{SiftConfig, SiftError};
+use crate::reward::sift_matches::SiftMatchesScorer;
+use crate::reward::weighted::Weighted;
+use crate::reward::Scorer;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
@@ -91,14 +95,39 @@ impl Default for PolicyConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RewardKind {
-    /// SIFT overlap with the last keyframe (inliers of an essential-matrix RANSAC).
+    /// Ours: SIFT overlap with the last keyframe, banded, gated by baseline.
     SiftKeyframe,
+    /// The study's: SIFT ratio-test matches with the previous frame.
+    SiftMatches,
+    /// The study's baseline: 0.5 pose novelty + 0.5 image novelty.
+    Novelty,
+    /// Ours combined: weights.sift_keyframe · sift_keyframe + weights.novelty · novelty.
+    SiftKeyframeNovelty,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardWeights {
+    pub sift_keyframe: f32,
+    pub novelty: f32,
+}
+
+impl Default for RewardWeights {
+    fn default() -> Self {
+        RewardWeights {
+            sift_keyframe: 1.0,
+            novelty: 0.5,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
     pub kind: RewardKind,
+    /// Per-step rewards are scaled so an episode this long sums to about 1.0 under the
+    /// reference random walk; 0 keeps raw rewards (each in [0, 1] per step).
+    pub episode_steps: u32,
     /// SIFT runs on frames resized to this width (0 = full size).
     pub working_width: u32,
     /// Strongest keypoints kept per frame.
@@ -107,10 +136,9 @@ pub struct RewardConfig {
     pub ratio: f32,
     /// RANSAC inlier threshold at the working size, pixels.
     pub ransac_threshold_px: f64,
-    /// A frame becomes a keyframe when inliers / keyframe keypoints drops below this...
-    pub overlap_threshold: f32,
-    /// ...while it still has at least this many inliers (still matchable).
-    pub min_inliers: usize,
+    pub keyframe: KeyframeConfig,
+    pub novelty: NoveltyConfig,
+    pub weights: RewardWeights,
 }
 
 impl Default for RewardConfig {
@@ -118,13 +146,47 @@ impl Default for RewardConfig {
         let s = SiftConfig::default();
         RewardConfig {
             kind: RewardKind::SiftKeyframe,
+            episode_steps: 0,
             working_width: s.working_width,
             max_features: s.max_features,
             ratio: s.ratio,
             ransac_threshold_px: s.ransac_threshold_px,
-            overlap_threshold: 0.5,
-            min_inliers: 15,
+            keyframe: KeyframeConfig::default(),
+            novelty: NoveltyConfig::default(),
+            weights: RewardWeights::default(),
         }
+    }
+}
+
+impl RewardConfig {
+    pub fn sift(&self) -> SiftConfig {
+        SiftConfig {
+            working_width: self.working_width,
+            max_features: self.max_features,
+            ratio: self.ratio,
+            ransac_threshold_px: self.ransac_threshold_px,
+        }
+    }
+
+    /// The configured per-step reward, normalised as configured.
+    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {
+        let keyframe = || -> Result<Box<dyn Scorer>, SiftError> {
+            Ok(Box::new(SiftKeyframeScorer::new(
+                self.sift(),
+                self.keyframe,
+            )?))
+        };
+        let novelty = || -> Box<dyn Scorer> { Box::new(NoveltyScorer::new(self.novelty)) };
+        let terms: Vec<(f32, Box<dyn Scorer>)> = match self.kind {
+            RewardKind::SiftKeyframe => vec![(1.0, keyframe()?)],
+            RewardKind::SiftMatches => vec![(1.0, Box::new(SiftMatchesScorer::new(self.sift())?))],
+            RewardKind::Novelty => vec![(1.0, novelty())],
+            RewardKind::SiftKeyframeNovelty => vec![
+                (self.weights.sift_keyframe, keyframe()?),
+                (self.weights.novelty, novelty()),
+            ],
+        };
+        Ok(Box::new(Weighted::new(terms, self.episode_steps)))
     }
 }
 
@@ -278,8 +340,20 @@ impl RunConfig {
                 vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
             ));
         }
-        if !(self.reward.overlap_threshold > 0.0 && self.reward.overlap_threshold <= 1.0) {
-            return bad("reward.overlap_threshold must be in (0, 1]".into());
+        let k = &self.reward.keyframe;
+        let valid = k.overlap_threshold > 0.0
+            && k.overlap_threshold <= 1.0
+            && 0.0 < k.band_low
+            && k.band_low <= k.band_high
+            && k.band_high < 1.0;
+        if !valid {
+            return bad(
+                "reward.keyframe: overlap_threshold in (0, 1] and 0 < band_low <= band_high < 1"
+                    .into(),
+            );
+        }
+        if self.reward.novelty.capacity == 0 || self.reward.novelty.capacity > 65_536 {
+            return bad("reward.novelty.capacity must be in 1..=65536".into());
         }
         let f = &self.policy.frontier;
         if !(f.cell_m > 0.0
@@ -325,20 +399,7 @@ impl RunConfig {
     }
 
     pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {
-        let r = &self.reward;
-        match r.kind {
-            RewardKind::SiftKeyframe => {
-                let mut s = SiftKeyframeScorer::new(SiftConfig {
-                    working_width: r.working_width,
-                    max_features: r.max_features,
-                    ratio: r.ratio,
-                    ransac_threshold_px: r.ransac_threshold_px,
-                })?;
-                s.overlap_threshold = r.overlap_threshold;
-                s.min_inliers = r.min_inliers;
-                Ok(Box::new(s))
-            }
-        }
+        self.reward.make_scorer()
     }
 }
 

@@ -2,6 +2,7 @@
 
 pub mod alloc;
 pub mod alloc_probe;
+pub mod bench;
 pub mod clock;
 pub mod config;
 pub mod demo;

@@ -85,6 +85,27 @@ enum Command {
     /// The onboard loop against whatever publishes on the camera service (a robot's camera
     /// driver, or `vantage sim`). Settings: built-in defaults < --config FILE < flags.
     Run(RunArgs),
+    /// Benchmarks: print a table, write JSON.
+    Bench {
+        #[command(subcommand)]
+        which: BenchWhich,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhich {
+    /// SIFT detect + match at 128², 256², 640×480, OpenCV single-threaded and default.
+    Sift {
+        /// Timed repetitions per row.
+        #[arg(long, default_value_t = 30)]
+        repetitions: usize,
+        /// Three repetitions: checks that the benchmark runs (CI), times mean little.
+        #[arg(long)]
+        quick: bool,
+        /// JSON output.
+        #[arg(short, long, default_value = "bench-sift.json")]
+        output: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -308,6 +329,19 @@ fn real_main() -> Result<()> {
         }
         Command::Demo(args) => vantage_runtime::demo::run(args)?,
         Command::Run(args) => run(args)?,
+        Command::Bench {
+            which:
+                BenchWhich::Sift {
+                    repetitions,
+                    quick,
+                    output,
+                },
+        } => {
+            let b = vantage_runtime::bench::sift::run(if quick { 3 } else { repetitions })?;
+            print!("{}", vantage_runtime::bench::sift::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
     }
     Ok(())
 }

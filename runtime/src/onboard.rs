@@ -9,7 +9,7 @@
 use crate::alloc_probe;
 use crate::clock::{Clock, FixedRate};
 use crate::policy::Policy;
-use crate::reward::keyframe::{Score, Scorer};
+use crate::reward::{Score, Scorer};
 use crate::stats::StageHistograms;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
@@ -146,6 +146,8 @@ pub struct OnboardLoop<S: Service> {
     last_frame_at_ns: Option<u64>,
     source_lost: bool,
     keyframe_index: u64,
+    /// Episode of the last accepted frame (the scorer is reset when it changes).
+    episode: Option<u64>,
     c_malloc: Option<alloc_probe::Counter>,
     _node: Node<S>,
 }
@@ -217,6 +219,7 @@ impl<S: Service> OnboardLoop<S> {
             last_frame_at_ns: None,
             source_lost: false,
             keyframe_index: 0,
+            episode: None,
             c_malloc,
             _node: node,
         })
@@ -524,8 +527,14 @@ impl<S: Service> OnboardLoop<S> {
         t.stage_ns[1] = t_reward - t_inf;
         self.add_c_allocs(1, m1);
 
-        // reward / keyframe
+        // reward / keyframe (per episode: a reset starts the scorer afresh)
         let m2 = self.c_heap();
+        if self.episode != Some(header.episode_id) {
+            if self.episode.is_some() {
+                self.scorer.reset();
+            }
+            self.episode = Some(header.episode_id);
+        }
         match self.scorer.score(&frame) {
             Ok(score) => {
                 on_frame(&frame, &score);

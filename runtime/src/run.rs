@@ -6,7 +6,7 @@ use crate::clock::{Clock, FixedRate, RealClock};
 use crate::config::{OnMissingSource, RunConfig};
 use crate::mapper::{ConsumerStats, KeyframeSink, MapperThread};
 use crate::onboard::{LoopCounters, LoopError, OnboardLoop, TickOutcome};
-use crate::reward::keyframe::Score;
+use crate::reward::Score;
 use crate::stats::StageSummary;
 use iceoryx2::service::Service;
 use std::sync::atomic::{AtomicBool, Ordering};

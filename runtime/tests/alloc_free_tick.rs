@@ -1,11 +1,15 @@
-//! No allocation per tick after warm-up. (a) Rust heap: the runtime's global allocator (the
-//! per-thread pool of `vantage_runtime::alloc`, as in the `vantage` binary) over a counting
-//! system allocator, counting only on the loop's thread and only inside `tick`, over 300
-//! ticks of the real loop — the embedded simulator in lock-step, the frontier policy, the
-//! SIFT keyframe scorer, the mapper consumer on its own thread. Calls that reach the system
-//! allocator must be 0; calls served from the pool (iceoryx2 boxes one state per loan) are
-//! reported. (b) C heap: the same run re-executed
-//! with the malloc interposer preloaded reports OpenCV's allocations per stage, as they are.
+//! No allocation per tick after warm-up.
+//!
+//! (a) Rust heap: the runtime's global allocator (the per-thread pool of
+//! `vantage_runtime::alloc`, as in the `vantage` binary) over a counting system allocator,
+//! counting only on the loop's thread and only inside `tick`, over 300 ticks of the real loop:
+//! the embedded simulator in lock-step, the frontier policy, every per-step reward
+//! (sift_keyframe, sift_matches, novelty), the mapper consumer on its own thread. Calls that
+//! reach the system allocator must be 0; calls served from the pool (iceoryx2 boxes one state
+//! per loan) are reported.
+//!
+//! (b) C heap: the same run re-executed with the malloc interposer preloaded reports OpenCV's
+//! allocations per stage, as they are.
 
 mod common;
 
@@ -19,6 +23,10 @@ use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::config::{PolicyKind, RunConfig};
 use vantage_runtime::mapper::{MapperThread, PoseLog};
 use vantage_runtime::onboard::OnboardLoop;
+use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
+use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
+use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
+use vantage_runtime::reward::weighted::Weighted;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, ServiceNames};
@@ -97,10 +105,23 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
     config.policy.kind = PolicyKind::Frontier;
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
+    // every per-step reward at once: sift_keyframe, sift_matches and novelty, normalised
+    let sift = config.reward.sift();
+    let scorer = Weighted::new(
+        vec![
+            (
+                1.0,
+                Box::new(SiftKeyframeScorer::new(sift, KeyframeConfig::default()).unwrap()),
+            ),
+            (1.0, Box::new(SiftMatchesScorer::new(sift).unwrap())),
+            (1.0, Box::new(NoveltyScorer::new(NoveltyConfig::default()))),
+        ],
+        500,
+    );
     let mut lp = OnboardLoop::<local::Service>::new(
         &names,
         config.make_policy(),
-        config.make_scorer().unwrap(),
+        Box::new(scorer),
         config.loop_settings(),
     )
     .unwrap();

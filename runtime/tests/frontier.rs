@@ -92,15 +92,14 @@ fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run 
 }
 
 struct NoScore;
-impl vantage_runtime::reward::keyframe::Scorer for NoScore {
+impl vantage_runtime::reward::Scorer for NoScore {
     fn name(&self) -> &'static str {
         "none"
     }
     fn score(
         &mut self,
         _frame: &vantage_sim_bridge::wire::FrameView,
-    ) -> Result<vantage_runtime::reward::keyframe::Score, vantage_runtime::reward::sift::SiftError>
-    {
+    ) -> Result<vantage_runtime::reward::Score, vantage_runtime::reward::RewardError> {
         Ok(Default::default())
     }
 }

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use vantage_runtime::clock::RealClock;
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::policy::RandomPolicy;
-use vantage_runtime::reward::keyframe::SiftKeyframeScorer;
+use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::sift::SiftConfig;
 use vantage_sim_bridge::wire::*;
 
@@ -64,7 +64,9 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     let mut lp = OnboardLoop::<ipc::Service>::new(
         &names,
         Box::new(RandomPolicy::new(3)),
-        Box::new(SiftKeyframeScorer::new(SiftConfig::default()).unwrap()),
+        Box::new(
+            SiftKeyframeScorer::new(SiftConfig::default(), KeyframeConfig::default()).unwrap(),
+        ),
         LoopSettings {
             expect_size: Some((64, 64)),
             source_timeout_ns: 500_000_000,

@@ -162,18 +162,13 @@ impl SiftEngine {
         Ok(out.keypoints.len())
     }
 
-    /// Ratio-test matches from `a` to `b`, then RANSAC on the essential matrix with the
-    /// intrinsics of the full-size frame (scaled to the working size here).
-    pub fn match_pair(
-        &mut self,
-        a: &Features,
-        b: &Features,
-        k: &Intrinsics,
-        width: u32,
-    ) -> Result<MatchStats, SiftError> {
-        let mut stats = MatchStats::default();
+    /// Lowe's ratio-test matches from `a` to `b` (the study's `sift_matches` count); fills
+    /// the matched points for a geometric check.
+    pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize, SiftError> {
+        self.points_a.clear();
+        self.points_b.clear();
         if a.len() < 2 || b.len() < 2 {
-            return Ok(stats);
+            return Ok(0);
         }
         self.knn.clear();
         self.matcher.knn_train_match(
@@ -184,8 +179,6 @@ impl SiftEngine {
             &no_array(),
             false,
         )?;
-        self.points_a.clear();
-        self.points_b.clear();
         for pair in self.knn.iter() {
             if pair.len() < 2 {
                 continue;
@@ -198,7 +191,22 @@ impl SiftEngine {
                     .push(b.keypoints.get(m.train_idx as usize)?.pt());
             }
         }
-        stats.ratio_matches = self.points_a.len();
+        Ok(self.points_a.len())
+    }
+
+    /// Ratio-test matches from `a` to `b`, then RANSAC on the essential matrix with the
+    /// intrinsics of the full-size frame (scaled to the working size here).
+    pub fn match_pair(
+        &mut self,
+        a: &Features,
+        b: &Features,
+        k: &Intrinsics,
+        width: u32,
+    ) -> Result<MatchStats, SiftError> {
+        let mut stats = MatchStats {
+            ratio_matches: self.ratio_matches(a, b)?,
+            inliers: 0,
+        };
         if stats.ratio_matches < 5 {
             return Ok(stats);
         }

@@ -6,8 +6,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
 use std::sync::atomic::{AtomicU64, Ordering};
 use vantage_runtime::policy::Policy;
-use vantage_runtime::reward::keyframe::{Score, Scorer};
-use vantage_runtime::reward::sift::SiftError;
+use vantage_runtime::reward::{RewardError, Score, Scorer};
 use vantage_sim_bridge::wire::*;
 
 pub fn unique_prefix(test: &str) -> String {
@@ -116,7 +115,7 @@ impl Scorer for EveryFrame {
     fn name(&self) -> &'static str {
         "every_frame"
     }
-    fn score(&mut self, _frame: &FrameView) -> Result<Score, SiftError> {
+    fn score(&mut self, _frame: &FrameView) -> Result<Score, RewardError> {
         Ok(Score {
             reward: 1.0,
             keyframe: true,
@@ -134,7 +133,7 @@ impl Scorer for Moved {
     fn name(&self) -> &'static str {
         "moved"
     }
-    fn score(&mut self, frame: &FrameView) -> Result<Score, SiftError> {
+    fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
         let t = frame.header.world_from_camera.translation_m;
         let moved = self.0.is_some_and(|p| {
             let d: f32 = p.iter().zip(&t).map(|(a, b)| (a - b) * (a - b)).sum();
@@ -148,4 +147,40 @@ impl Scorer for Moved {
             inliers: 0,
         })
     }
+}
+
+/// A frame header and payload (colour + u16 mm depth) for a simulator observation, so a
+/// scorer or policy can be driven without IPC.
+pub fn frame_of(
+    obs: &vantage_sim_bridge::sim::Observation,
+    k: Intrinsics,
+    width: u32,
+    height: u32,
+    sequence: u64,
+) -> (FrameHeader, Vec<u8>) {
+    let (len, depth_offset) = frame_layout(width, height, true);
+    let mut payload = vec![0u8; len];
+    payload[..obs.rgb.len()].copy_from_slice(&obs.rgb);
+    for (i, d) in obs.depth_m.iter().enumerate() {
+        let mm = if *d > 0.0 {
+            (d * 1000.0).round().clamp(1.0, 65535.0) as u16
+        } else {
+            0
+        };
+        let o = depth_offset as usize + 2 * i;
+        payload[o..o + 2].copy_from_slice(&mm.to_ne_bytes());
+    }
+    let header = FrameHeader {
+        sequence,
+        episode_id: 1,
+        world_from_camera: obs.world_from_camera,
+        pose_quality: PoseQuality::GroundTruth as u32,
+        intrinsics: k,
+        width,
+        height,
+        depth_format: DepthFormat::U16Millimetres as u32,
+        depth_offset,
+        ..FrameHeader::default()
+    };
+    (header, payload)
 }

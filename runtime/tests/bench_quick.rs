@@ -1,0 +1,23 @@
+//! The benchmarks run (quick mode) and write well-formed JSON; no time is asserted.
+
+#[test]
+fn sift_bench_quick_mode_writes_its_rows() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sift.json");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["bench", "sift", "--quick", "-o"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 8, "4 sizes × (1 thread, default)");
+    for r in rows {
+        assert_eq!(r["total"]["runs"], 3);
+        assert!(r["keypoints"].as_u64().unwrap() > 0, "{r}");
+        assert!(r["inliers"].as_u64().unwrap() > 0, "{r}");
+    }
+}
