@@ -1,0 +1,204 @@
+//! backward: per pixel back to front, gradients into projected-space accumulators per splat,
+//! then chained through projection, covariance, scale, rotation, opacity and colour to the
+//! stored parameters.
+
+use super::rasterize::{power, Rendered, Tiles, TILE};
+use super::{Cutoffs, Projected, ALPHA_MAX};
+use crate::cpu::project::{covariance_world, projection_jacobian};
+use crate::gaussians::{rotation_matrix, Camera, Gaussians, Grads, SH_C0};
+use glam::{Mat3, Quat, Vec2, Vec3};
+
+/// Gradient of the loss with respect to the rendered outputs, per pixel.
+#[derive(Debug, Clone, Default)]
+pub struct PixelGrads {
+    pub colour: Vec<Vec3>,
+    pub depth: Vec<f32>,
+}
+
+/// Gradients in projected space, per projected splat.
+#[derive(Debug, Clone, Copy, Default)]
+struct SplatGrad {
+    uv: Vec2,
+    conic: Vec3,
+    opacity: f32,
+    colour: Vec3,
+    depth: f32,
+}
+
+fn outer(a: Vec3, b: Vec3) -> Mat3 {
+    Mat3::from_cols(a * b.x, a * b.y, a * b.z)
+}
+
+fn at(m: &Mat3, i: usize, j: usize) -> f32 {
+    m.col(j)[i]
+}
+
+/// Accumulates `∂L/∂parameters` into `grads` (which must have `g.len()` entries).
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    g: &Gaussians,
+    cam: &Camera,
+    splats: &[Projected],
+    tiles: &Tiles,
+    rendered: &Rendered,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    dl: &PixelGrads,
+    grads: &mut Grads,
+) {
+    let (w, h) = (rendered.width, rendered.height);
+    let mut sg = vec![SplatGrad::default(); splats.len()];
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) as usize;
+            let (dc, dd) = (dl.colour[i], dl.depth[i]);
+            let tile = (y / TILE) * tiles.tiles_x + x / TILE;
+            let (start, _) = tiles.ranges[tile as usize];
+            let last = rendered.last[i];
+            let final_t = rendered.final_t[i];
+            let mut t = final_t;
+            let (mut accum_c, mut accum_d) = (Vec3::ZERO, 0.0f32);
+            let (mut last_alpha, mut last_colour, mut last_depth) = (0.0f32, Vec3::ZERO, 0.0f32);
+            let bg_dot = background.dot(dc);
+            for k in (0..last).rev() {
+                let j = tiles.lists[(start + k) as usize] as usize;
+                let s = &splats[j];
+                let (dx, dy) = (x as f32 - s.uv.x, y as f32 - s.uv.y);
+                let p = power(s.conic, dx, dy);
+                if p > 0.0 {
+                    continue;
+                }
+                let gauss = p.exp();
+                let raw = s.opacity * gauss;
+                let alpha = raw.min(ALPHA_MAX);
+                if alpha < cutoffs.alpha_min {
+                    continue;
+                }
+                t /= 1.0 - alpha;
+                let weight = alpha * t;
+                sg[j].colour += dc * weight;
+                sg[j].depth += dd * weight;
+                accum_c = last_colour * last_alpha + accum_c * (1.0 - last_alpha);
+                accum_d = last_depth * last_alpha + accum_d * (1.0 - last_alpha);
+                last_alpha = alpha;
+                last_colour = s.colour;
+                last_depth = s.depth;
+                let mut dl_dalpha = ((s.colour - accum_c).dot(dc) + (s.depth - accum_d) * dd) * t;
+                dl_dalpha += -final_t / (1.0 - alpha) * bg_dot;
+                if raw > ALPHA_MAX {
+                    continue; // clamped: no gradient through alpha
+                }
+                sg[j].opacity += gauss * dl_dalpha;
+                let dl_dp = s.opacity * gauss * dl_dalpha;
+                sg[j].conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
+                sg[j].uv += dl_dp
+                    * Vec2::new(
+                        s.conic.x * dx + s.conic.y * dy,
+                        s.conic.y * dx + s.conic.z * dy,
+                    );
+            }
+        }
+    }
+    for (s, d) in splats.iter().zip(&sg) {
+        chain_to_parameters(g, cam, s, d, grads);
+    }
+}
+
+fn chain_to_parameters(g: &Gaussians, cam: &Camera, s: &Projected, d: &SplatGrad, out: &mut Grads) {
+    let i = s.index as usize;
+    // colour = max(0, 0.5 + C0·dc)
+    let raw = Vec3::splat(0.5) + g.sh_dc[i] * SH_C0;
+    for c in 0..3 {
+        if raw[c] > 0.0 {
+            out.sh_dc[i][c] += SH_C0 * d.colour[c];
+        }
+    }
+    // opacity = σ(logit)
+    out.opacity_logits[i] += d.opacity * s.opacity * (1.0 - s.opacity);
+
+    let wmat = cam.rotation.transpose();
+    let p = wmat * (g.means[i] - cam.centre);
+    let (z, z2, z3) = (p.z, p.z * p.z, p.z * p.z * p.z);
+    let mut grad_p = Vec3::new(
+        cam.fx / z * d.uv.x,
+        cam.fy / z * d.uv.y,
+        -cam.fx * p.x / z2 * d.uv.x - cam.fy * p.y / z2 * d.uv.y + d.depth,
+    );
+
+    // conic = Σ2⁻¹: ∂L/∂Σ2 = −M G M, G the entrywise gradient (off-diagonal split in two)
+    let conic = Mat3::from_cols(
+        Vec3::new(s.conic.x, s.conic.y, 0.0),
+        Vec3::new(s.conic.y, s.conic.z, 0.0),
+        Vec3::new(0.0, 0.0, 0.0),
+    );
+    let gm = Mat3::from_cols(
+        Vec3::new(d.conic.x, 0.5 * d.conic.y, 0.0),
+        Vec3::new(0.5 * d.conic.y, d.conic.z, 0.0),
+        Vec3::ZERO,
+    );
+    let gs2 = -(conic * gm * conic);
+    let (ga, gb, gc) = (
+        at(&gs2, 0, 0),
+        at(&gs2, 0, 1) + at(&gs2, 1, 0),
+        at(&gs2, 1, 1),
+    );
+
+    // Σ2 = J Σc Jᵀ + dilation: A = j0·Σc j0, B = j0·Σc j1, C = j1·Σc j1
+    let cov_w = covariance_world(g, i);
+    let cov_c = wmat * cov_w * wmat.transpose();
+    let [j0, j1] = projection_jacobian(cam, p);
+    let g_cov_c = outer(j0, j0) * ga + outer(j0, j1) * gb + outer(j1, j1) * gc;
+    let dj0 = cov_c * j0 * (2.0 * ga) + cov_c * j1 * gb;
+    let dj1 = cov_c * j0 * gb + cov_c * j1 * (2.0 * gc);
+    grad_p.x += dj0.z * (-cam.fx / z2);
+    grad_p.y += dj1.z * (-cam.fy / z2);
+    grad_p.z += dj0.x * (-cam.fx / z2)
+        + dj0.z * (2.0 * cam.fx * p.x / z3)
+        + dj1.y * (-cam.fy / z2)
+        + dj1.z * (2.0 * cam.fy * p.y / z3);
+    out.means[i] += wmat.transpose() * grad_p;
+
+    // Σc = W Σw Wᵀ; Σw = M Mᵀ with M = R S
+    let g_cov_w = wmat.transpose() * g_cov_c * wmat;
+    let r = rotation_matrix(g.rotations[i]);
+    let scale = g.log_scales[i].exp();
+    let m = r * Mat3::from_diagonal(scale);
+    let g_m = (g_cov_w + g_cov_w.transpose()) * m;
+    let rt_gm = r.transpose() * g_m;
+    for k in 0..3 {
+        out.log_scales[i][k] += at(&rt_gm, k, k) * scale[k];
+    }
+    let g_r = g_m * Mat3::from_diagonal(scale);
+    let q = Quat::from_array(g.rotations[i]);
+    let norm = q.length();
+    let qn = q / norm;
+    let (x, y, zq, wq) = (qn.x, qn.y, qn.z, qn.w);
+    let gr = |a, b| at(&g_r, a, b);
+    let dw = 2.0
+        * (-zq * gr(0, 1) + y * gr(0, 2) + zq * gr(1, 0) - x * gr(1, 2) - y * gr(2, 0)
+            + x * gr(2, 1));
+    let dx = 2.0
+        * (y * gr(0, 1) + zq * gr(0, 2) + y * gr(1, 0) - 2.0 * x * gr(1, 1) - wq * gr(1, 2)
+            + zq * gr(2, 0)
+            + wq * gr(2, 1)
+            - 2.0 * x * gr(2, 2));
+    let dy = 2.0
+        * (-2.0 * y * gr(0, 0) + x * gr(0, 1) + wq * gr(0, 2) + x * gr(1, 0) + zq * gr(1, 2)
+            - wq * gr(2, 0)
+            + zq * gr(2, 1)
+            - 2.0 * y * gr(2, 2));
+    let dz = 2.0
+        * (-2.0 * zq * gr(0, 0) - wq * gr(0, 1) + x * gr(0, 2) + wq * gr(1, 0)
+            - 2.0 * zq * gr(1, 1)
+            + y * gr(1, 2)
+            + x * gr(2, 0)
+            + y * gr(2, 1));
+    let dqn = Quat::from_xyzw(dx, dy, dz, dw);
+    // through the normalisation q / |q|
+    let dq = (dqn - qn * qn.dot(dqn)) / norm;
+    let o = &mut out.rotations[i];
+    o[0] += dq.x;
+    o[1] += dq.y;
+    o[2] += dq.z;
+    o[3] += dq.w;
+}

@@ -1,0 +1,52 @@
+//! A plain CPU reference of the splatting pipeline — the same maths as the GPU kernels,
+//! simple loops: project → bin into 16×16 tiles (depth order kept) → rasterize front to back
+//! → backward back to front → chain to the parameters. Tests compare it against central
+//! finite differences; the GPU kernels are compared against it.
+
+pub mod backward;
+pub mod project;
+pub mod rasterize;
+
+pub use backward::{backward, PixelGrads};
+pub use project::{project, Projected};
+pub use rasterize::{bin_tiles, rasterize, Rendered, Tiles, TILE};
+
+/// Splats with alpha below this are skipped (as in 3DGS).
+pub const ALPHA_MIN: f32 = 1.0 / 255.0;
+
+/// The cut-offs of the forward pass. The defaults are 3DGS's; gradient tests use
+/// [`Cutoffs::smooth`], where the forward pass has no discontinuity a finite-difference
+/// step could straddle (an alpha crossing 1/255 jumps a pixel by ~0.004).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cutoffs {
+    /// Splats with alpha below this are skipped.
+    pub alpha_min: f32,
+    /// Splats reach this many standard deviations (their tile footprint).
+    pub sigma_extent: f32,
+}
+
+impl Default for Cutoffs {
+    fn default() -> Self {
+        Cutoffs {
+            alpha_min: ALPHA_MIN,
+            sigma_extent: 3.0,
+        }
+    }
+}
+
+impl Cutoffs {
+    pub fn smooth() -> Self {
+        Cutoffs {
+            alpha_min: 0.0,
+            sigma_extent: 7.0,
+        }
+    }
+}
+/// Alpha is clamped to this.
+pub const ALPHA_MAX: f32 = 0.99;
+/// A pixel stops blending when transmittance would drop below this.
+pub const T_MIN: f32 = 1e-4;
+/// Screen-space dilation added to every 2D covariance (pixels²), as in 3DGS.
+pub const COV2D_DILATION: f32 = 0.3;
+/// Splats nearer than this to the camera plane are culled, metres.
+pub const NEAR_M: f32 = 0.05;

@@ -1,0 +1,230 @@
+//! The map's parameters, structure of arrays with a fixed capacity (slots are reused, never
+//! reallocated in steady state), and their activations.
+
+use glam::{Mat3, Quat, Vec3};
+
+/// SH band-0 constant: colour = 0.5 + C0 · dc.
+pub const SH_C0: f32 = 0.282_094_8;
+
+/// Parameters of up to `capacity` Gaussians; `len` are live. Unconstrained forms are stored
+/// (log-scale, opacity logit, raw quaternion, SH DC) so every optimiser step is valid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gaussians {
+    pub capacity: usize,
+    pub means: Vec<Vec3>,
+    pub log_scales: Vec<Vec3>,
+    /// `[x, y, z, w]`, not necessarily unit (normalised when used).
+    pub rotations: Vec<[f32; 4]>,
+    pub opacity_logits: Vec<f32>,
+    /// Band-0 spherical-harmonic coefficient per colour channel.
+    pub sh_dc: Vec<Vec3>,
+}
+
+/// Gradients with the same layout as [`Gaussians`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Grads {
+    pub means: Vec<Vec3>,
+    pub log_scales: Vec<Vec3>,
+    pub rotations: Vec<[f32; 4]>,
+    pub opacity_logits: Vec<f32>,
+    pub sh_dc: Vec<Vec3>,
+}
+
+impl Grads {
+    pub fn zeros(n: usize) -> Self {
+        Grads {
+            means: vec![Vec3::ZERO; n],
+            log_scales: vec![Vec3::ZERO; n],
+            rotations: vec![[0.0; 4]; n],
+            opacity_logits: vec![0.0; n],
+            sh_dc: vec![Vec3::ZERO; n],
+        }
+    }
+
+    pub fn clear(&mut self, n: usize) {
+        for v in [&mut self.means, &mut self.log_scales, &mut self.sh_dc] {
+            v.clear();
+            v.resize(n, Vec3::ZERO);
+        }
+        self.rotations.clear();
+        self.rotations.resize(n, [0.0; 4]);
+        self.opacity_logits.clear();
+        self.opacity_logits.resize(n, 0.0);
+    }
+}
+
+/// One Gaussian in activated form, to add to a map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Splat {
+    pub mean: Vec3,
+    pub scale: Vec3,
+    pub rotation: Quat,
+    pub opacity: f32,
+    /// Linear RGB in [0, 1].
+    pub colour: Vec3,
+}
+
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+pub fn logit(p: f32) -> f32 {
+    let p = p.clamp(1e-6, 1.0 - 1e-6);
+    (p / (1.0 - p)).ln()
+}
+
+/// Rotation matrix of a quaternion `[x, y, z, w]` after normalisation.
+pub fn rotation_matrix(q: [f32; 4]) -> Mat3 {
+    Mat3::from_quat(Quat::from_array(q).normalize())
+}
+
+impl Gaussians {
+    pub fn with_capacity(capacity: usize) -> Self {
+        Gaussians {
+            capacity,
+            means: Vec::with_capacity(capacity),
+            log_scales: Vec::with_capacity(capacity),
+            rotations: Vec::with_capacity(capacity),
+            opacity_logits: Vec::with_capacity(capacity),
+            sh_dc: Vec::with_capacity(capacity),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.means.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.means.is_empty()
+    }
+
+    /// Adds a Gaussian; `false` when the map is full.
+    pub fn push(&mut self, s: Splat) -> bool {
+        if self.len() >= self.capacity {
+            return false;
+        }
+        self.means.push(s.mean);
+        self.log_scales.push(Vec3::new(
+            s.scale.x.max(1e-6).ln(),
+            s.scale.y.max(1e-6).ln(),
+            s.scale.z.max(1e-6).ln(),
+        ));
+        self.rotations.push(s.rotation.normalize().to_array());
+        self.opacity_logits.push(logit(s.opacity));
+        self.sh_dc.push((s.colour - Vec3::splat(0.5)) / SH_C0);
+        true
+    }
+
+    /// Removes Gaussian `i` by moving the last one into its slot.
+    pub fn swap_remove(&mut self, i: usize) {
+        self.means.swap_remove(i);
+        self.log_scales.swap_remove(i);
+        self.rotations.swap_remove(i);
+        self.opacity_logits.swap_remove(i);
+        self.sh_dc.swap_remove(i);
+    }
+
+    /// Keeps the Gaussians for which `keep` is true, in order.
+    pub fn retain(&mut self, keep: &[bool]) {
+        let mut j = 0;
+        for i in 0..self.len() {
+            if keep[i] {
+                self.means[j] = self.means[i];
+                self.log_scales[j] = self.log_scales[i];
+                self.rotations[j] = self.rotations[i];
+                self.opacity_logits[j] = self.opacity_logits[i];
+                self.sh_dc[j] = self.sh_dc[i];
+                j += 1;
+            }
+        }
+        self.means.truncate(j);
+        self.log_scales.truncate(j);
+        self.rotations.truncate(j);
+        self.opacity_logits.truncate(j);
+        self.sh_dc.truncate(j);
+    }
+
+    pub fn colour(&self, i: usize) -> Vec3 {
+        (Vec3::splat(0.5) + self.sh_dc[i] * SH_C0).max(Vec3::ZERO)
+    }
+
+    pub fn opacity(&self, i: usize) -> f32 {
+        sigmoid(self.opacity_logits[i])
+    }
+
+    /// True when every parameter of Gaussian `i` is finite.
+    pub fn is_finite(&self, i: usize) -> bool {
+        self.means[i].is_finite()
+            && self.log_scales[i].is_finite()
+            && self.rotations[i].iter().all(|v| v.is_finite())
+            && self.opacity_logits[i].is_finite()
+            && self.sh_dc[i].is_finite()
+    }
+
+    /// Every scalar parameter, in a fixed order (finite-difference tests, checksums).
+    pub fn parameter_count(&self) -> usize {
+        self.len() * 14
+    }
+
+    pub fn parameter_mut(&mut self, k: usize) -> &mut f32 {
+        let (i, f) = (k / 14, k % 14);
+        match f {
+            0..=2 => &mut self.means[i][f],
+            3..=5 => &mut self.log_scales[i][f - 3],
+            6..=9 => &mut self.rotations[i][f - 6],
+            10 => &mut self.opacity_logits[i],
+            _ => &mut self.sh_dc[i][f - 11],
+        }
+    }
+}
+
+impl Grads {
+    pub fn parameter(&self, k: usize) -> f32 {
+        let (i, f) = (k / 14, k % 14);
+        match f {
+            0..=2 => self.means[i][f],
+            3..=5 => self.log_scales[i][f - 3],
+            6..=9 => self.rotations[i][f - 6],
+            10 => self.opacity_logits[i],
+            _ => self.sh_dc[i][f - 11],
+        }
+    }
+}
+
+/// A pinhole camera: OpenCV axes (x right, y down, z forward), pixel centres at integer
+/// coordinates, `world_from_camera` as rotation and camera centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub rotation: Mat3,
+    pub centre: Vec3,
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Camera {
+    pub fn camera_from_world(&self, p: Vec3) -> Vec3 {
+        self.rotation.transpose() * (p - self.centre)
+    }
+
+    /// Looks from `eye` at `target` with world y up.
+    pub fn look_at(eye: Vec3, target: Vec3, width: u32, height: u32, hfov_rad: f32) -> Camera {
+        let forward = (target - eye).normalize();
+        let right = forward.cross(Vec3::Y).normalize();
+        let down = forward.cross(right);
+        let fx = (width as f32 / 2.0) / (hfov_rad / 2.0).tan();
+        Camera {
+            rotation: Mat3::from_cols(right, down, forward),
+            centre: eye,
+            fx,
+            fy: fx,
+            cx: (width as f32 - 1.0) / 2.0,
+            cy: (height as f32 - 1.0) / 2.0,
+            width,
+            height,
+        }
+    }
+}

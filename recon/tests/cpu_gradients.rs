@@ -1,0 +1,176 @@
+//! The CPU reference's backward pass against central finite differences of its forward pass,
+//! on random small scenes. Loss: L = Σ wc·colour + wd·depth with random per-pixel weights
+//! (linear, so ∂L/∂outputs are the weights). Central differences with h = 2e-4 on every
+//! stored parameter; tolerance |fd − analytic| ≤ 2e-2 · max(1, |analytic|) (f32 forward, f64
+//! sums), a step that fails is retried once with h = 5e-5. Run with `Cutoffs::smooth()` (no
+//! 1/255 alpha cut-off, 7σ footprints): with 3DGS's cut-offs the forward pass jumps by ~1e-3
+//! where an alpha crosses 1/255, which a difference step can straddle; the backward pass is
+//! the same code either way.
+
+use glam::{Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vantage_recon::cpu::*;
+use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
+
+fn scene(seed: u64, n: usize) -> (Gaussians, Camera) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut g = Gaussians::with_capacity(n);
+    for _ in 0..n {
+        g.push(Splat {
+            mean: Vec3::new(
+                rng.random_range(-0.6..0.6),
+                rng.random_range(-0.6..0.6),
+                rng.random_range(-0.5..0.5),
+            ),
+            scale: Vec3::new(
+                rng.random_range(0.08..0.25),
+                rng.random_range(0.08..0.25),
+                rng.random_range(0.08..0.25),
+            ),
+            rotation: Quat::from_euler(
+                glam::EulerRot::XYZ,
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ),
+            opacity: rng.random_range(0.3..0.7),
+            colour: Vec3::new(
+                rng.random_range(0.1..0.9),
+                rng.random_range(0.1..0.9),
+                rng.random_range(0.1..0.9),
+            ),
+        });
+    }
+    // a non-unit quaternion exercises the normalisation's gradient
+    g.rotations[0] = [0.3, -0.2, 0.1, 1.4];
+    let cam = Camera::look_at(
+        Vec3::new(0.3, -0.2, 3.0),
+        Vec3::ZERO,
+        32,
+        32,
+        60f32.to_radians(),
+    );
+    (g, cam)
+}
+
+struct Weights {
+    colour: Vec<Vec3>,
+    depth: Vec<f32>,
+}
+
+fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
+    let mut splats = Vec::new();
+    project(g, cam, &Cutoffs::smooth(), &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
+    let mut r = Rendered::default();
+    rasterize(
+        &splats,
+        &tiles,
+        cam.width,
+        cam.height,
+        bg,
+        &Cutoffs::smooth(),
+        &mut r,
+    );
+    r.colour
+        .iter()
+        .zip(&w.colour)
+        .map(|(c, k)| c.dot(*k) as f64)
+        .sum::<f64>()
+        + r.depth
+            .iter()
+            .zip(&w.depth)
+            .map(|(d, k)| (d * k) as f64)
+            .sum::<f64>()
+}
+
+#[test]
+fn cpu_gradients_match_central_finite_differences() {
+    for seed in 0..3u64 {
+        let (g, cam) = scene(seed, 6);
+        let n = (cam.width * cam.height) as usize;
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+        let w = Weights {
+            colour: (0..n)
+                .map(|_| {
+                    Vec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    )
+                })
+                .collect(),
+            depth: (0..n).map(|_| rng.random_range(-0.3..0.3)).collect(),
+        };
+        let bg = Vec3::new(0.2, 0.5, 0.1);
+        let mut splats = Vec::new();
+        project(&g, &cam, &Cutoffs::smooth(), &mut splats);
+        assert_eq!(splats.len(), g.len(), "all splats visible");
+        let mut tiles = Tiles::default();
+        bin_tiles(&splats, cam.width, cam.height, &mut tiles);
+        let mut r = Rendered::default();
+        rasterize(
+            &splats,
+            &tiles,
+            cam.width,
+            cam.height,
+            bg,
+            &Cutoffs::smooth(),
+            &mut r,
+        );
+        let mut grads = Grads::zeros(g.len());
+        let dl = PixelGrads {
+            colour: w.colour.clone(),
+            depth: w.depth.clone(),
+        };
+        backward(
+            &g,
+            &cam,
+            &splats,
+            &tiles,
+            &r,
+            bg,
+            &Cutoffs::smooth(),
+            &dl,
+            &mut grads,
+        );
+
+        let central = |k: usize, h: f32| {
+            let (mut plus, mut minus) = (g.clone(), g.clone());
+            *plus.parameter_mut(k) += h;
+            *minus.parameter_mut(k) -= h;
+            ((loss(&plus, &cam, &w, bg) - loss(&minus, &cam, &w, bg)) / (2.0 * h as f64)) as f32
+        };
+        let mut worst = 0.0f32;
+        for k in 0..g.parameter_count() {
+            let an = grads.parameter(k);
+            let rel = |fd: f32| (fd - an).abs() / an.abs().max(1.0);
+            let mut fd = central(k, 2e-4);
+            if rel(fd) > 2e-2 {
+                fd = central(k, 5e-5);
+            }
+            let err = rel(fd);
+            worst = worst.max(err);
+            if std::env::var_os("FD_DEBUG").is_some() {
+                println!(
+                    "{k:3} g{} f{:2}: fd {fd:10.4} an {an:10.4} err {err:.3}",
+                    k / 14,
+                    k % 14
+                );
+                continue;
+            }
+            assert!(
+                err <= 2e-2,
+                "seed {seed}, parameter {k} (gaussian {}, field {}): finite difference {fd}, analytic {an}",
+                k / 14,
+                k % 14
+            );
+        }
+        println!(
+            "seed {seed}: worst relative error {worst:.2e} over {} parameters",
+            g.parameter_count()
+        );
+    }
+}
