@@ -127,8 +127,8 @@ impl Gaussians {
     /// Keeps the Gaussians for which `keep` is true, in order.
     pub fn retain(&mut self, keep: &[bool]) {
         let mut j = 0;
-        for i in 0..self.len() {
-            if keep[i] {
+        for (i, &kept) in keep.iter().enumerate().take(self.len()) {
+            if kept {
                 self.means[j] = self.means[i];
                 self.log_scales[j] = self.log_scales[i];
                 self.rotations[j] = self.rotations[i];

@@ -1,5 +1,9 @@
 //! vantage-recon: 3D Gaussian Splatting for the mapper, and the image metrics it is judged by.
 
+pub mod adam;
 pub mod cpu;
 pub mod gaussians;
+pub mod loss;
+pub mod mapper;
 pub mod metrics;
+pub mod ply;
