@@ -197,6 +197,8 @@ pub struct MapperConfig {
     pub enabled: bool,
     /// Keyframes queued for a slow mapper before the oldest are dropped.
     pub buffer: usize,
+    /// The mapper thread's nice value (0–19): on a small machine it yields to the loop.
+    pub nice: i32,
 }
 
 impl Default for MapperConfig {
@@ -204,6 +206,7 @@ impl Default for MapperConfig {
         MapperConfig {
             enabled: true,
             buffer: 8,
+            nice: 10,
         }
     }
 }
@@ -330,6 +333,12 @@ impl RunConfig {
             || self.source.timeout_s == 0.0
         {
             return bad("action_ttl_s, source.wait_s must be >= 0 and source.timeout_s > 0".into());
+        }
+        if !(0..=19).contains(&self.mapper.nice) {
+            return bad(format!(
+                "mapper.nice = {} must be in 0..=19",
+                self.mapper.nice
+            ));
         }
         if self.mapper.buffer == 0
             || self.mapper.buffer > vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX

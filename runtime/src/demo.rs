@@ -3,6 +3,7 @@
 
 use crate::config::{PolicyKind, RunConfig};
 use crate::mapper::KeyframeSink;
+use crate::mapping::SplatMapperSink;
 use crate::report::{write_atomic, write_png_rgb};
 use crate::run::run_real_time;
 use anyhow::{bail, Context, Result};
@@ -11,7 +12,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use vantage_sim_bridge::sim::{navmesh::FreeSpace, SceneSource};
+use vantage_sim_bridge::sim::{navmesh::FreeSpace, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{FrameView, KeyframeHeader, Pose};
 
 #[derive(clap::Args, Debug, Clone)]
@@ -67,12 +68,143 @@ impl Drop for ChildGuard {
     }
 }
 
+/// The mapper works on keyframes downsampled by this factor (the CPU mapper's cost).
+const MAP_DOWNSAMPLE: u32 = 4;
+
+#[derive(serde::Serialize)]
+struct MapReport {
+    gaussians: usize,
+    keyframes: u64,
+    iterations: u64,
+    training_psnr_db: f32,
+    held_out: usize,
+    held_out_psnr_db: f32,
+}
+
+/// Renders the map beside ground truth at (up to 4) keyframe views and 4 held-out poses,
+/// writes `map/*.png` (map left, truth right) and returns the PSNRs.
+fn map_report(
+    dir: &std::path::Path,
+    source: &SceneSource,
+    seed: u64,
+    map: &mut SplatMapperSink,
+    w: u32,
+    h: u32,
+) -> Result<MapReport> {
+    use vantage_recon::mapper::rgb_to_u8;
+    use vantage_recon::metrics::psnr_u8;
+    let f = MAP_DOWNSAMPLE;
+    let (mw, mh) = (w / f, h / f);
+    let sim = Simulator::new(
+        source,
+        SimConfig {
+            width: w,
+            height: h,
+            ..SimConfig::default()
+        },
+        seed,
+    )?;
+    let k = sim.config.intrinsics();
+    std::fs::create_dir_all(dir.join("map"))?;
+    let start = sim.pose().translation();
+    let held_out = sim.held_out_poses(
+        4,
+        seed ^ 0x4d41_5000,
+        glam::Vec2::new(start.x, start.z),
+        1.0,
+    );
+    let training: Vec<Pose> = {
+        let n = map.cameras.len();
+        let step = (n / 4).max(1);
+        (0..n)
+            .step_by(step)
+            .take(4)
+            .map(|i| {
+                let c = map.cameras[i];
+                Pose::from_glam(c.centre, glam::Quat::from_mat3(&c.rotation))
+            })
+            .collect()
+    };
+    let mut psnr = |poses: &[Pose], name: &str| -> Result<f32> {
+        let mut total = 0.0;
+        for (i, pose) in poses.iter().enumerate() {
+            let truth = sim.render_at(pose)?;
+            let header = vantage_sim_bridge::wire::FrameHeader {
+                width: w,
+                height: h,
+                ..Default::default()
+            };
+            let view = FrameView {
+                header: &header,
+                rgb: &truth.rgb,
+                depth_mm: None,
+            };
+            let (truth_small, _) = crate::mapping::downsample(&view, f);
+            let camera = crate::mapping::camera_of(pose, &k, w, h, f);
+            let rendered = rgb_to_u8(&map.mapper.render(&camera).colour);
+            total += psnr_u8(&rendered, &truth_small).min(60.0);
+            // side by side, ×2 nearest
+            let (sw, sh) = (mw * 4, mh * 2);
+            let mut img = vec![0u8; (sw * sh * 3) as usize];
+            for y in 0..sh {
+                for x in 0..sw {
+                    let (src, xx) = if x < mw * 2 {
+                        (&rendered, x / 2)
+                    } else {
+                        (&truth_small, (x - mw * 2) / 2)
+                    };
+                    let si = ((y / 2) * mw + xx) as usize * 3;
+                    let di = (y * sw + x) as usize * 3;
+                    img[di..di + 3].copy_from_slice(&src[si..si + 3]);
+                }
+            }
+            write_png_rgb(&dir.join(format!("map/{name}_{i}.png")), &img, sw, sh)?;
+        }
+        Ok(total / poses.len().max(1) as f32)
+    };
+    let training_psnr_db = psnr(&training, "keyframe")?;
+    let held_out_psnr_db = psnr(&held_out, "held_out")?;
+    Ok(MapReport {
+        gaussians: map.mapper.gaussians.len(),
+        keyframes: map.mapper.stats.keyframes,
+        iterations: map.mapper.stats.iterations,
+        training_psnr_db,
+        held_out: held_out.len(),
+        held_out_psnr_db,
+    })
+}
+
 /// Keeps the first keyframes' pixels and every keyframe's pose, beside the loop.
 struct ReportSink {
     width: u32,
     height: u32,
     images: Vec<Vec<u8>>,
     poses: Vec<Pose>,
+}
+
+/// The report's keyframe copies and the 3DGS mapper, both fed by the mapper thread.
+struct DemoSink {
+    report: ReportSink,
+    map: SplatMapperSink,
+}
+
+impl KeyframeSink for DemoSink {
+    fn name(&self) -> &'static str {
+        "demo"
+    }
+    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
+        self.report.insert(header, frame);
+        self.map.insert(header, frame);
+    }
+    fn idle(&mut self) {
+        self.map.idle();
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
 }
 
 impl KeyframeSink for ReportSink {
@@ -88,6 +220,9 @@ impl KeyframeSink for ReportSink {
         }
     }
     fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
         self
     }
 }
@@ -140,14 +275,23 @@ pub fn run(args: DemoArgs) -> Result<()> {
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .context("installing the Ctrl-C handler")?;
 
-    let sink = ReportSink {
-        width: w,
-        height: h,
-        images: Vec::with_capacity(KEYFRAME_SLOTS),
-        poses: Vec::new(),
+    let sink = DemoSink {
+        report: ReportSink {
+            width: w,
+            height: h,
+            images: Vec::with_capacity(KEYFRAME_SLOTS),
+            poses: Vec::new(),
+        },
+        map: SplatMapperSink::new(
+            vantage_recon::mapper::MapperConfig {
+                iterations_per_keyframe: 20,
+                ..Default::default()
+            },
+            MAP_DOWNSAMPLE,
+        ),
     };
     let mut last_frame = vec![0u8; (w * h * 3) as usize];
-    let summary =
+    let mut summary =
         run_real_time::<ipc::Service>(&config, Some(Box::new(sink)), &stop, true, |frame, _| {
             if frame.rgb.len() == last_frame.len() {
                 last_frame.copy_from_slice(frame.rgb);
@@ -157,12 +301,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if summary.interrupted {
         tracing::info!("interrupted; writing the report");
     }
-    let report = summary
-        .sink
-        .as_ref()
-        .and_then(|s| s.as_any().downcast_ref::<ReportSink>());
-    let (images, keyframe_poses) = match report {
-        Some(sink) => (sink.images.clone(), sink.poses.clone()),
+    let mut sink = summary.sink.take();
+    let demo_sink = sink
+        .as_mut()
+        .and_then(|s| s.as_any_mut().downcast_mut::<DemoSink>());
+    let (images, keyframe_poses) = match &demo_sink {
+        Some(sink) => (sink.report.images.clone(), sink.report.poses.clone()),
         None => (Vec::new(), Vec::new()),
     };
 
@@ -182,9 +326,20 @@ pub fn run(args: DemoArgs) -> Result<()> {
         &summary.trajectory,
         &keyframe_poses,
     )?;
-    let text = summary.text();
+    let map_report = match demo_sink {
+        Some(sink) => Some(map_report(dir, &source, args.seed, &mut sink.map, w, h)?),
+        None => None,
+    };
+    let mut text = summary.text();
+    if let Some(m) = &map_report {
+        text += &format!(
+            "map: {} Gaussians from {} keyframes, {} iterations; PSNR at {}² on keyframe views {:.2} dB, on {} held-out poses {:.2} dB\n",
+            m.gaussians, m.keyframes, m.iterations, w / MAP_DOWNSAMPLE, m.training_psnr_db, m.held_out, m.held_out_psnr_db
+        );
+    }
     println!("\n{text}");
     let mut json = summary.json(&config);
+    json["map"] = serde_json::to_value(&map_report)?;
     json["scene"] = serde_json::json!(source.to_string());
     json["keyframes_saved"] = serde_json::json!(images.len());
     json["path_points"] = serde_json::json!(summary.trajectory.len());

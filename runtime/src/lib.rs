@@ -7,6 +7,7 @@ pub mod clock;
 pub mod config;
 pub mod demo;
 pub mod mapper;
+pub mod mapping;
 pub mod onboard;
 pub mod plot;
 pub mod policy;

@@ -22,6 +22,10 @@ pub trait KeyframeSink: Send + 'static {
     fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView);
     /// For the owner to get its concrete sink back after the run.
     fn as_any(&self) -> &dyn std::any::Any;
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
+    /// Called when no keyframe arrived for a while: a mapper optimises here (the continuous
+    /// schedule). Keep each call short (tens of milliseconds) so stopping stays prompt.
+    fn idle(&mut self) {}
 }
 
 /// Counts keyframes and keeps their poses (the simplest sink; tests and `vantage run`).
@@ -39,6 +43,9 @@ impl KeyframeSink for PoseLog {
             .push((header.keyframe_index, header.frame.world_from_camera));
     }
     fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
         self
     }
 }
@@ -117,6 +124,18 @@ impl<S: Service> KeyframeConsumer<S> {
     }
 }
 
+/// Raises the calling thread's nice value (Linux: per thread); failures are only logged.
+fn lower_priority(nice: i32) {
+    // SAFETY: gettid and setpriority take plain integers and touch no memory of ours
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, nice.clamp(0, 19))
+    };
+    if rc != 0 {
+        tracing::warn!("could not lower the mapper thread's priority");
+    }
+}
+
 /// What the mapper thread hands back: its counts and its sink.
 pub type Finished = (ConsumerStats, Box<dyn KeyframeSink>);
 
@@ -132,7 +151,18 @@ impl MapperThread {
     pub fn spawn<S: Service + 'static>(
         names: &ServiceNames,
         buffer: usize,
+        sink: Box<dyn KeyframeSink>,
+    ) -> Result<Self, LoopError> {
+        Self::spawn_niced::<S>(names, buffer, sink, 0)
+    }
+
+    /// As [`MapperThread::spawn`], with the thread's nice value raised by `nice` (0–19) so a
+    /// busy mapper yields the CPU to the loop on a small machine.
+    pub fn spawn_niced<S: Service + 'static>(
+        names: &ServiceNames,
+        buffer: usize,
         mut sink: Box<dyn KeyframeSink>,
+        nice: i32,
     ) -> Result<Self, LoopError> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = crossbeam_channel::bounded::<Result<(), String>>(1);
@@ -151,11 +181,16 @@ impl MapperThread {
                         return Err(e.to_string());
                     }
                 };
+                if nice > 0 {
+                    lower_priority(nice);
+                }
                 while !s.load(Ordering::Relaxed) {
                     consumer
-                        .wait(Duration::from_millis(50))
+                        .wait(Duration::from_millis(20))
                         .map_err(|e| e.to_string())?;
-                    consumer.drain(sink.as_mut()).map_err(|e| e.to_string())?;
+                    if consumer.drain(sink.as_mut()).map_err(|e| e.to_string())? == 0 {
+                        sink.idle();
+                    }
                 }
                 consumer.drain(sink.as_mut()).map_err(|e| e.to_string())?;
                 Ok((consumer.stats, sink))

@@ -83,6 +83,7 @@ fn training_views_gain_eight_db_over_the_initial_map() {
     let before = mean_psnr(&mut initial, &sim, &obs);
     // lock-step: 25 iterations after each of the 8 keyframes, 100 at the end = 300
     let mut mapper = Mapper::new(config);
+    let started = std::time::Instant::now();
     for o in &obs {
         mapper.insert_keyframe(
             &o.rgb,
@@ -92,11 +93,13 @@ fn training_views_gain_eight_db_over_the_initial_map() {
         mapper.iterate(config.iterations_per_keyframe);
     }
     mapper.iterate(config.final_iterations);
+    let seconds = started.elapsed().as_secs_f64();
     let after = mean_psnr(&mut mapper, &sim, &obs);
     println!(
-        "training-view PSNR: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians, {:?})",
+        "training-view PSNR: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians, {:?}); {:.1} iterations/s including insertion (a figure, not asserted)",
         mapper.gaussians.len(),
-        mapper.stats
+        mapper.stats,
+        300.0 / seconds
     );
     assert_eq!(mapper.stats.iterations, 300);
     assert!(after >= before + 8.0, "{before:.2} → {after:.2} dB");
