@@ -3,6 +3,7 @@
 pub mod adam;
 pub mod cpu;
 pub mod gaussians;
+pub mod gpu;
 pub mod loss;
 pub mod mapper;
 pub mod metrics;

@@ -1,0 +1,23 @@
+// Shared declarations of the splatting kernels (prepended to each kernel's source).
+
+struct Camera {
+    // world_from_camera rotation, columns
+    r0: vec4<f32>,
+    r1: vec4<f32>,
+    r2: vec4<f32>,
+    centre: vec4<f32>,
+    // fx, fy, cx, cy
+    k: vec4<f32>,
+    // width, height, tiles_x, tiles_y
+    size: vec4<u32>,
+    // gaussian count, sigma extent (bits), alpha_min (bits), _
+    params: vec4<u32>,
+    background: vec4<f32>,
+}
+
+const TILE: u32 = 16u;
+const ALPHA_MAX: f32 = 0.99;
+const T_MIN: f32 = 1e-4;
+const DILATION: f32 = 0.3;
+const NEAR: f32 = 0.05;
+const SH_C0: f32 = 0.2820948;

@@ -1,0 +1,34 @@
+// key emission: each splat writes (tile, depth bits) keys and its index for every tile it
+// touches, at its scanned offset. Positive floats order like their bit patterns.
+
+@group(0) @binding(0) var<uniform> cam: Camera;
+@group(0) @binding(1) var<storage, read> projected: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> counts: array<u32>;
+@group(0) @binding(3) var<storage, read> offsets: array<u32>;
+@group(0) @binding(4) var<storage, read_write> keys: array<vec2<u32>>;
+@group(0) @binding(5) var<storage, read_write> values: array<u32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let i = gid.x;
+    if (i >= cam.params.x || counts[i] == 0u) {
+        return;
+    }
+    let q = projected[3u * i];
+    let uv = q.xy;
+    let radius = q.w;
+    let wf = f32(cam.size.x);
+    let hf = f32(cam.size.y);
+    let x0 = u32(max(uv.x - radius, 0.0) / f32(TILE));
+    let y0 = u32(max(uv.y - radius, 0.0) / f32(TILE));
+    let x1 = min(u32(min(uv.x + radius, wf - 1.0) / f32(TILE)), cam.size.z - 1u);
+    let y1 = min(u32(min(uv.y + radius, hf - 1.0) / f32(TILE)), cam.size.w - 1u);
+    var o = offsets[i];
+    for (var y = y0; y <= y1; y = y + 1u) {
+        for (var x = x0; x <= x1; x = x + 1u) {
+            keys[o] = vec2<u32>(y * cam.size.z + x, bitcast<u32>(q.z));
+            values[o] = i;
+            o = o + 1u;
+        }
+    }
+}

@@ -1,0 +1,435 @@
+//! The forward splatting pipeline as WGSL compute kernels on wgpu, one file each: project,
+//! prefix sum (one workgroup), key emission, bitonic sort, tile ranges, rasterize (one
+//! 16×16 workgroup per tile). Buffers are sized for a capacity and reused. The only read-back
+//! before the outputs is the 4-byte intersection count, which sizes the sort's passes.
+//! The backward kernels are not written yet; the CPU reference (`crate::cpu`) has them.
+
+use crate::cpu::{Cutoffs, Rendered, TILE};
+use crate::gaussians::{Camera, Gaussians};
+use glam::Vec3;
+use thiserror::Error;
+use wgpu::util::DeviceExt;
+
+#[derive(Debug, Error)]
+pub enum GpuError {
+    #[error("no GPU adapter (install mesa-vulkan-drivers for the CPU fallback, lavapipe): {0}")]
+    NoAdapter(String),
+    #[error("GPU device: {0}")]
+    Device(String),
+    #[error("read-back: {0}")]
+    Readback(String),
+    #[error("{got} Gaussians exceed the capacity {capacity}")]
+    Capacity { got: usize, capacity: usize },
+}
+
+const COMMON: &str = include_str!("common.wgsl");
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct CameraUniform {
+    r: [[f32; 4]; 3],
+    centre: [f32; 4],
+    k: [f32; 4],
+    size: [u32; 4],
+    params: [u32; 4],
+    background: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct PassUniform {
+    j: u32,
+    k: u32,
+    n: u32,
+    _pad: u32,
+}
+
+struct Kernel {
+    pipeline: wgpu::ComputePipeline,
+}
+
+impl Kernel {
+    fn new(device: &wgpu::Device, name: &str, source: &str, with_common: bool) -> Kernel {
+        let code = if with_common {
+            format!("{COMMON}\n{source}")
+        } else {
+            source.to_string()
+        };
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(name),
+            source: wgpu::ShaderSource::Wgsl(code.into()),
+        });
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(name),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        Kernel { pipeline }
+    }
+
+    fn bind(&self, device: &wgpu::Device, buffers: &[&wgpu::Buffer]) -> wgpu::BindGroup {
+        let entries: Vec<wgpu::BindGroupEntry> = buffers
+            .iter()
+            .enumerate()
+            .map(|(i, b)| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: b.as_entire_binding(),
+            })
+            .collect();
+        device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: None,
+            layout: &self.pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        })
+    }
+}
+
+/// The forward pipeline for up to `capacity` Gaussians at up to `max_width × max_height`.
+pub struct GpuSplatter {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    pub adapter: String,
+    capacity: usize,
+    max_pixels: usize,
+    max_intersections: usize,
+    project: Kernel,
+    scan: Kernel,
+    emit: Kernel,
+    sort: Kernel,
+    ranges_k: Kernel,
+    raster: Kernel,
+    camera: wgpu::Buffer,
+    params: wgpu::Buffer,
+    projected: wgpu::Buffer,
+    counts: wgpu::Buffer,
+    offsets: wgpu::Buffer,
+    total: wgpu::Buffer,
+    keys: wgpu::Buffer,
+    values: wgpu::Buffer,
+    ranges: wgpu::Buffer,
+    colour: wgpu::Buffer,
+    extra: wgpu::Buffer,
+    readback: wgpu::Buffer,
+}
+
+fn storage(device: &wgpu::Device, label: &str, size: usize) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size.max(16) as u64,
+        usage: wgpu::BufferUsages::STORAGE
+            | wgpu::BufferUsages::COPY_DST
+            | wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    })
+}
+
+impl GpuSplatter {
+    pub fn new(
+        capacity: usize,
+        max_width: u32,
+        max_height: u32,
+        max_intersections: usize,
+    ) -> Result<Self, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
+            backends: wgpu::Backends::VULKAN
+                | wgpu::Backends::METAL
+                | wgpu::Backends::DX12
+                | wgpu::Backends::GL,
+            ..wgpu::InstanceDescriptor::new_without_display_handle()
+        });
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            force_fallback_adapter: false,
+            compatible_surface: None,
+            apply_limit_buckets: false,
+        }))
+        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+        let info = adapter.get_info();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("vantage-recon"),
+            required_features: wgpu::Features::empty(),
+            required_limits: wgpu::Limits::default().using_resolution(adapter.limits()),
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::Device(e.to_string()))?;
+        let max_pixels = (max_width * max_height) as usize;
+        let tiles = (max_width.div_ceil(TILE) * max_height.div_ceil(TILE)) as usize;
+        let sort_len = max_intersections.next_power_of_two();
+        Ok(GpuSplatter {
+            project: Kernel::new(&device, "project", include_str!("project.wgsl"), true),
+            scan: Kernel::new(&device, "prefix_sum", include_str!("prefix_sum.wgsl"), true),
+            emit: Kernel::new(&device, "emit_keys", include_str!("emit_keys.wgsl"), true),
+            sort: Kernel::new(&device, "sort", include_str!("sort.wgsl"), false),
+            ranges_k: Kernel::new(
+                &device,
+                "tile_ranges",
+                include_str!("tile_ranges.wgsl"),
+                true,
+            ),
+            raster: Kernel::new(&device, "rasterize", include_str!("rasterize.wgsl"), true),
+            camera: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("camera"),
+                size: std::mem::size_of::<CameraUniform>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            params: storage(&device, "params", capacity * 64),
+            projected: storage(&device, "projected", capacity * 48),
+            counts: storage(&device, "tile counts", capacity * 4),
+            offsets: storage(&device, "offsets", capacity * 4),
+            total: storage(&device, "total", 16),
+            keys: storage(&device, "keys", sort_len * 8),
+            values: storage(&device, "values", sort_len * 4),
+            ranges: storage(&device, "ranges", tiles * 8),
+            colour: storage(&device, "colour", max_pixels * 16),
+            extra: storage(&device, "extra", max_pixels * 16),
+            readback: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size: (max_pixels * 16).max(16) as u64,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            adapter: format!("{} ({:?}, {:?})", info.name, info.device_type, info.backend),
+            capacity,
+            max_pixels,
+            max_intersections,
+            device,
+            queue,
+        })
+    }
+
+    /// Bytes of the GPU buffers this splatter holds.
+    pub fn buffer_bytes(&self) -> u64 {
+        [
+            &self.params,
+            &self.projected,
+            &self.counts,
+            &self.offsets,
+            &self.total,
+            &self.keys,
+            &self.values,
+            &self.ranges,
+            &self.colour,
+            &self.extra,
+            &self.readback,
+        ]
+        .iter()
+        .map(|b| b.size())
+        .sum()
+    }
+
+    fn read(&self, buffer: &wgpu::Buffer, bytes: usize) -> Result<Vec<u8>, GpuError> {
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(buffer, 0, &self.readback, 0, bytes as u64);
+        self.queue.submit([encoder.finish()]);
+        self.readback
+            .slice(..bytes as u64)
+            .map_async(wgpu::MapMode::Read, |_| {});
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| GpuError::Readback(e.to_string()))?;
+        let data = self
+            .readback
+            .slice(..bytes as u64)
+            .get_mapped_range()
+            .map_err(|e| GpuError::Readback(format!("{e:?}")))?
+            .to_vec();
+        self.readback.unmap();
+        Ok(data)
+    }
+
+    pub fn render(
+        &self,
+        g: &Gaussians,
+        cam: &Camera,
+        cutoffs: &Cutoffs,
+        background: Vec3,
+        out: &mut Rendered,
+    ) -> Result<(), GpuError> {
+        let n = g.len();
+        if n > self.capacity {
+            return Err(GpuError::Capacity {
+                got: n,
+                capacity: self.capacity,
+            });
+        }
+        let pixels = (cam.width * cam.height) as usize;
+        assert!(
+            pixels <= self.max_pixels,
+            "frame larger than the splatter was built for"
+        );
+        let (tx, ty) = (cam.width.div_ceil(TILE), cam.height.div_ceil(TILE));
+        let r = cam.rotation;
+        let uniform = CameraUniform {
+            r: [
+                r.x_axis.extend(0.0).to_array(),
+                r.y_axis.extend(0.0).to_array(),
+                r.z_axis.extend(0.0).to_array(),
+            ],
+            centre: cam.centre.extend(0.0).to_array(),
+            k: [cam.fx, cam.fy, cam.cx, cam.cy],
+            size: [cam.width, cam.height, tx, ty],
+            params: [
+                n as u32,
+                cutoffs.sigma_extent.to_bits(),
+                cutoffs.alpha_min.to_bits(),
+                0,
+            ],
+            background: background.extend(0.0).to_array(),
+        };
+        self.queue
+            .write_buffer(&self.camera, 0, bytemuck::bytes_of(&uniform));
+        let mut packed = Vec::with_capacity(n * 16);
+        for i in 0..n {
+            let (m, s, q, c) = (g.means[i], g.log_scales[i], g.rotations[i], g.sh_dc[i]);
+            packed.extend_from_slice(&[
+                m.x,
+                m.y,
+                m.z,
+                g.opacity_logits[i],
+                s.x,
+                s.y,
+                s.z,
+                0.0,
+                q[0],
+                q[1],
+                q[2],
+                q[3],
+                c.x,
+                c.y,
+                c.z,
+                0.0,
+            ]);
+        }
+        if n > 0 {
+            self.queue
+                .write_buffer(&self.params, 0, bytemuck::cast_slice(&packed));
+        }
+        let dev = &self.device;
+        let mut encoder = dev.create_command_encoder(&Default::default());
+        {
+            let bg_project = self.project.bind(
+                dev,
+                &[&self.camera, &self.params, &self.projected, &self.counts],
+            );
+            let bg_scan = self.scan.bind(
+                dev,
+                &[&self.camera, &self.counts, &self.offsets, &self.total],
+            );
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.project.pipeline);
+            pass.set_bind_group(0, &bg_project, &[]);
+            pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
+            pass.set_pipeline(&self.scan.pipeline);
+            pass.set_bind_group(0, &bg_scan, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+        }
+        self.queue.submit([encoder.finish()]);
+        let total = u32::from_le_bytes(self.read(&self.total, 4)?[..4].try_into().expect("4 bytes"))
+            as usize;
+        if total > self.max_intersections {
+            return Err(GpuError::Capacity {
+                got: total,
+                capacity: self.max_intersections,
+            });
+        }
+        let sort_len = total.next_power_of_two().max(1);
+        let mut encoder = dev.create_command_encoder(&Default::default());
+        // padding sorts last: (tile u32::MAX, depth u32::MAX)
+        let pad: Vec<u32> = vec![u32::MAX; 2 * (sort_len - total)];
+        if !pad.is_empty() {
+            self.queue
+                .write_buffer(&self.keys, (total * 8) as u64, bytemuck::cast_slice(&pad));
+        }
+        encoder.clear_buffer(&self.ranges, 0, None);
+        let mut passes = Vec::new();
+        let mut k = 2;
+        while k <= sort_len {
+            let mut j = k / 2;
+            while j > 0 {
+                passes.push(PassUniform {
+                    j: j as u32,
+                    k: k as u32,
+                    n: sort_len as u32,
+                    _pad: 0,
+                });
+                j /= 2;
+            }
+            k *= 2;
+        }
+        let pass_buffers: Vec<wgpu::Buffer> = passes
+            .iter()
+            .map(|p| {
+                dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("sort pass"),
+                    contents: bytemuck::bytes_of(p),
+                    usage: wgpu::BufferUsages::UNIFORM,
+                })
+            })
+            .collect();
+        let sort_groups: Vec<wgpu::BindGroup> = pass_buffers
+            .iter()
+            .map(|b| self.sort.bind(dev, &[b, &self.keys, &self.values]))
+            .collect();
+        let bg_emit = self.emit.bind(
+            dev,
+            &[
+                &self.camera,
+                &self.projected,
+                &self.counts,
+                &self.offsets,
+                &self.keys,
+                &self.values,
+            ],
+        );
+        let bg_ranges = self
+            .ranges_k
+            .bind(dev, &[&self.keys, &self.total, &self.ranges]);
+        let bg_raster = self.raster.bind(
+            dev,
+            &[
+                &self.camera,
+                &self.projected,
+                &self.values,
+                &self.ranges,
+                &self.colour,
+                &self.extra,
+            ],
+        );
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.emit.pipeline);
+            pass.set_bind_group(0, &bg_emit, &[]);
+            pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
+            pass.set_pipeline(&self.sort.pipeline);
+            for bg in &sort_groups {
+                pass.set_bind_group(0, bg, &[]);
+                pass.dispatch_workgroups((sort_len as u32).div_ceil(256), 1, 1);
+            }
+            pass.set_pipeline(&self.ranges_k.pipeline);
+            pass.set_bind_group(0, &bg_ranges, &[]);
+            pass.dispatch_workgroups((total as u32).div_ceil(256).max(1), 1, 1);
+            pass.set_pipeline(&self.raster.pipeline);
+            pass.set_bind_group(0, &bg_raster, &[]);
+            pass.dispatch_workgroups(tx, ty, 1);
+        }
+        self.queue.submit([encoder.finish()]);
+        let colour: Vec<f32> =
+            bytemuck::cast_slice(&self.read(&self.colour, pixels * 16)?).to_vec();
+        let extra: Vec<f32> = bytemuck::cast_slice(&self.read(&self.extra, pixels * 16)?).to_vec();
+        out.width = cam.width;
+        out.height = cam.height;
+        out.colour = colour
+            .chunks_exact(4)
+            .map(|c| Vec3::new(c[0], c[1], c[2]))
+            .collect();
+        out.alpha = colour.chunks_exact(4).map(|c| c[3]).collect();
+        out.depth = extra.chunks_exact(4).map(|e| e[0]).collect();
+        out.final_t = extra.chunks_exact(4).map(|e| e[1]).collect();
+        out.last = extra.chunks_exact(4).map(|e| e[2] as u32).collect();
+        Ok(())
+    }
+}

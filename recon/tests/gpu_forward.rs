@@ -1,0 +1,89 @@
+//! The GPU forward kernels against the CPU reference on random scenes (lavapipe here, any
+//! adapter elsewhere): colour, depth, alpha and final transmittance agree within 1e-4
+//! relative (|gpu − cpu| ≤ 1e-4 · max(1, |cpu|)), and the last contributor is the same.
+
+use glam::{Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vantage_recon::cpu::*;
+use vantage_recon::gaussians::{Camera, Gaussians, Splat};
+use vantage_recon::gpu::GpuSplatter;
+
+fn random_scene(seed: u64, n: usize) -> Gaussians {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut g = Gaussians::with_capacity(n);
+    for _ in 0..n {
+        g.push(Splat {
+            mean: Vec3::new(
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.5..1.5),
+            ),
+            scale: Vec3::new(
+                rng.random_range(0.02..0.2),
+                rng.random_range(0.02..0.2),
+                rng.random_range(0.02..0.2),
+            ),
+            rotation: Quat::from_euler(
+                glam::EulerRot::XYZ,
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            ),
+            opacity: rng.random_range(0.05..0.99),
+            colour: Vec3::new(rng.random(), rng.random(), rng.random()),
+        });
+    }
+    g
+}
+
+#[test]
+fn gpu_forward_matches_the_cpu_reference() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
+    println!("adapter: {}", gpu.adapter);
+    let bg = Vec3::new(0.1, 0.2, 0.3);
+    for (seed, n, w, h) in [
+        (1u64, 300usize, 64u32, 48u32),
+        (2, 1000, 64, 64),
+        (3, 50, 40, 24),
+    ] {
+        let g = random_scene(seed, n);
+        let cam = Camera::look_at(
+            Vec3::new(0.4, 0.3, 4.0),
+            Vec3::ZERO,
+            w,
+            h,
+            70f32.to_radians(),
+        );
+        let cutoffs = Cutoffs::default();
+        let mut splats = Vec::new();
+        project(&g, &cam, &cutoffs, &mut splats);
+        let mut tiles = Tiles::default();
+        bin_tiles(&splats, w, h, &mut tiles);
+        let mut cpu = Rendered::default();
+        rasterize(&splats, &tiles, w, h, bg, &cutoffs, &mut cpu);
+        let mut out = Rendered::default();
+        gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
+        let rel = |a: f32, b: f32| (a - b).abs() / b.abs().max(1.0);
+        let mut worst = 0.0f32;
+        for i in 0..(w * h) as usize {
+            for c in 0..3 {
+                worst = worst.max(rel(out.colour[i][c], cpu.colour[i][c]));
+            }
+            worst = worst.max(rel(out.depth[i], cpu.depth[i]));
+            worst = worst.max(rel(out.alpha[i], cpu.alpha[i]));
+            worst = worst.max(rel(out.final_t[i], cpu.final_t[i]));
+            assert_eq!(
+                out.last[i], cpu.last[i],
+                "seed {seed}: last contributor at pixel {i}"
+            );
+        }
+        println!(
+            "seed {seed}: {n} Gaussians, {} intersections, worst relative difference {worst:.2e}",
+            tiles.lists.len()
+        );
+        assert!(worst <= 1e-4, "seed {seed}: {worst}");
+        assert!(cpu.alpha.iter().any(|a| *a > 0.5), "the scene is visible");
+    }
+}
