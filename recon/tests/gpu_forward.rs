@@ -40,7 +40,7 @@ fn random_scene(seed: u64, n: usize) -> Gaussians {
 #[test]
 fn gpu_forward_matches_the_cpu_reference() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
+    let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
     println!("adapter: {}", gpu.adapter);
     let bg = Vec3::new(0.1, 0.2, 0.3);
     for (seed, n, w, h) in [
@@ -85,5 +85,68 @@ fn gpu_forward_matches_the_cpu_reference() {
         );
         assert!(worst <= 1e-4, "seed {seed}: {worst}");
         assert!(cpu.alpha.iter().any(|a| *a > 0.5), "the scene is visible");
+    }
+}
+
+#[test]
+fn gpu_gradients_match_the_cpu_reference() {
+    use vantage_recon::gaussians::Grads;
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
+    let bg = Vec3::new(0.1, 0.2, 0.3);
+    for (seed, n, w, h) in [(4u64, 200usize, 48u32, 40u32), (5, 800, 64, 64)] {
+        let g = random_scene(seed, n);
+        let cam = Camera::look_at(
+            Vec3::new(-0.3, 0.2, 4.0),
+            Vec3::ZERO,
+            w,
+            h,
+            70f32.to_radians(),
+        );
+        let cutoffs = Cutoffs::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed + 10);
+        let pixels = (w * h) as usize;
+        let dl = PixelGrads {
+            colour: (0..pixels)
+                .map(|_| {
+                    Vec3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-1.0..1.0),
+                    )
+                })
+                .collect(),
+            depth: (0..pixels).map(|_| rng.random_range(-0.2..0.2)).collect(),
+        };
+        let mut splats = Vec::new();
+        project(&g, &cam, &cutoffs, &mut splats);
+        let mut tiles = Tiles::default();
+        bin_tiles(&splats, w, h, &mut tiles);
+        let mut cpu_r = Rendered::default();
+        rasterize(&splats, &tiles, w, h, bg, &cutoffs, &mut cpu_r);
+        let mut cpu = Grads::zeros(n);
+        backward(
+            &g, &cam, &splats, &tiles, &cpu_r, bg, &cutoffs, &dl, &mut cpu,
+        );
+        let mut out = Rendered::default();
+        gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
+        let mut got = Grads::default();
+        gpu.backward(&dl, &mut got).unwrap();
+        let scale = (0..g.parameter_count())
+            .map(|k| cpu.parameter(k).abs())
+            .fold(0.0f32, f32::max);
+        let mut worst = 0.0f32;
+        for k in 0..g.parameter_count() {
+            let (a, b) = (got.parameter(k), cpu.parameter(k));
+            let err = (a - b).abs() / (b.abs() + 1e-4 * scale);
+            worst = worst.max(err);
+            assert!(
+                err <= 1e-3,
+                "seed {seed}, parameter {k} (gaussian {}, field {}): gpu {a}, cpu {b}",
+                k / 14,
+                k % 14
+            );
+        }
+        println!("seed {seed}: {n} Gaussians, worst |gpu − cpu| / (|cpu| + 1e-4·max|cpu|) = {worst:.2e} (max |cpu| {scale:.3})");
     }
 }

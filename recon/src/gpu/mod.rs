@@ -2,9 +2,12 @@
 //! prefix sum (one workgroup), key emission, bitonic sort, tile ranges, rasterize (one
 //! 16×16 workgroup per tile). Buffers are sized for a capacity and reused. The only read-back
 //! before the outputs is the 4-byte intersection count, which sizes the sort's passes.
-//! The backward kernels are not written yet; the CPU reference (`crate::cpu`) has them.
+//! Backward: rasterize backward (per tile, back to front, per-splat sums in shared memory,
+//! one compare-and-swap accumulation per splat and tile) and project backward (per Gaussian,
+//! to the stored parameters).
 
-use crate::cpu::{Cutoffs, Rendered, TILE};
+use crate::cpu::{Cutoffs, PixelGrads, Rendered, TILE};
+use crate::gaussians::Grads;
 use crate::gaussians::{Camera, Gaussians};
 use glam::Vec3;
 use thiserror::Error;
@@ -101,7 +104,14 @@ pub struct GpuSplatter {
     sort: Kernel,
     ranges_k: Kernel,
     raster: Kernel,
+    raster_bw: Kernel,
+    project_bw: Kernel,
     camera: wgpu::Buffer,
+    dl_dpixel: wgpu::Buffer,
+    splat_grads: wgpu::Buffer,
+    param_grads: wgpu::Buffer,
+    /// Gaussians and pixels of the last render (what `backward` differentiates).
+    last: (usize, u32, u32),
     params: wgpu::Buffer,
     projected: wgpu::Buffer,
     counts: wgpu::Buffer,
@@ -170,6 +180,22 @@ impl GpuSplatter {
                 true,
             ),
             raster: Kernel::new(&device, "rasterize", include_str!("rasterize.wgsl"), true),
+            raster_bw: Kernel::new(
+                &device,
+                "rasterize_backward",
+                include_str!("rasterize_backward.wgsl"),
+                true,
+            ),
+            project_bw: Kernel::new(
+                &device,
+                "project_backward",
+                include_str!("project_backward.wgsl"),
+                true,
+            ),
+            dl_dpixel: storage(&device, "dL/dpixel", max_pixels * 16),
+            splat_grads: storage(&device, "splat gradients", capacity * 40),
+            param_grads: storage(&device, "parameter gradients", capacity * 64),
+            last: (0, 0, 0),
             camera: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("camera"),
                 size: std::mem::size_of::<CameraUniform>() as u64,
@@ -188,7 +214,7 @@ impl GpuSplatter {
             extra: storage(&device, "extra", max_pixels * 16),
             readback: device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("readback"),
-                size: (max_pixels * 16).max(16) as u64,
+                size: (max_pixels * 16).max(capacity * 64).max(16) as u64,
                 usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
                 mapped_at_creation: false,
             }),
@@ -242,7 +268,7 @@ impl GpuSplatter {
     }
 
     pub fn render(
-        &self,
+        &mut self,
         g: &Gaussians,
         cam: &Camera,
         cutoffs: &Cutoffs,
@@ -430,6 +456,74 @@ impl GpuSplatter {
         out.depth = extra.chunks_exact(4).map(|e| e[0]).collect();
         out.final_t = extra.chunks_exact(4).map(|e| e[1]).collect();
         out.last = extra.chunks_exact(4).map(|e| e[2] as u32).collect();
+        self.last = (n, cam.width, cam.height);
+        Ok(())
+    }
+
+    /// Gradients of the last render with respect to every stored parameter, given
+    /// `∂L/∂(colour, depth)` per pixel; written into `grads` (resized to the Gaussians).
+    pub fn backward(&mut self, dl: &PixelGrads, grads: &mut Grads) -> Result<(), GpuError> {
+        let (n, w, h) = self.last;
+        let pixels = (w * h) as usize;
+        let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let packed: Vec<f32> = dl
+            .colour
+            .iter()
+            .zip(&dl.depth)
+            .flat_map(|(c, d)| [c.x, c.y, c.z, *d])
+            .collect();
+        self.queue.write_buffer(
+            &self.dl_dpixel,
+            0,
+            bytemuck::cast_slice(&packed[..pixels * 4]),
+        );
+        let dev = &self.device;
+        let mut encoder = dev.create_command_encoder(&Default::default());
+        encoder.clear_buffer(&self.splat_grads, 0, None);
+        let bg_raster = self.raster_bw.bind(
+            dev,
+            &[
+                &self.camera,
+                &self.projected,
+                &self.values,
+                &self.ranges,
+                &self.extra,
+                &self.dl_dpixel,
+                &self.splat_grads,
+            ],
+        );
+        let bg_project = self.project_bw.bind(
+            dev,
+            &[
+                &self.camera,
+                &self.params,
+                &self.projected,
+                &self.counts,
+                &self.splat_grads,
+                &self.param_grads,
+            ],
+        );
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.raster_bw.pipeline);
+            pass.set_bind_group(0, &bg_raster, &[]);
+            pass.dispatch_workgroups(tx, ty, 1);
+            pass.set_pipeline(&self.project_bw.pipeline);
+            pass.set_bind_group(0, &bg_project, &[]);
+            pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
+        }
+        self.queue.submit([encoder.finish()]);
+        let raw: Vec<f32> =
+            bytemuck::cast_slice(&self.read(&self.param_grads, (n * 64).max(16))?).to_vec();
+        grads.clear(n);
+        for i in 0..n {
+            let v = &raw[i * 16..i * 16 + 16];
+            grads.means[i] = Vec3::new(v[0], v[1], v[2]);
+            grads.opacity_logits[i] = v[3];
+            grads.log_scales[i] = Vec3::new(v[4], v[5], v[6]);
+            grads.rotations[i] = [v[8], v[9], v[10], v[11]];
+            grads.sh_dc[i] = Vec3::new(v[12], v[13], v[14]);
+        }
         Ok(())
     }
 }
