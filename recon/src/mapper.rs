@@ -11,6 +11,7 @@ use crate::cpu::{
     backward, bin_tiles, project, rasterize, Cutoffs, PixelGrads, Projected, Rendered, Tiles,
 };
 use crate::gaussians::{Camera, Gaussians, Grads, Splat};
+use crate::gpu::GpuSplatter;
 use crate::loss::{loss, LossConfig, LossValue};
 use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
@@ -100,6 +101,14 @@ pub struct Mapper {
     rendered: Rendered,
     pixel_grads: PixelGrads,
     grads: Grads,
+    /// When set, render and backward run on the GPU kernels instead of the CPU reference.
+    gpu: Option<GpuSplatter>,
+}
+
+/// A GPU failure falls back to the CPU reference; said once on stderr (the library has no
+/// logger of its own).
+fn tracing_fallback(reason: &str) {
+    eprintln!("vantage-recon: GPU splatting failed ({reason}); continuing on the CPU reference");
 }
 
 /// RGB8 to linear [0, 1] floats.
@@ -134,12 +143,42 @@ impl Mapper {
             rendered: Rendered::default(),
             pixel_grads: PixelGrads::default(),
             grads: Grads::default(),
+            gpu: None,
             config,
         }
     }
 
-    /// Renders the map from `camera` (colour, depth, alpha).
-    pub fn render(&mut self, camera: &Camera) -> &Rendered {
+    /// The same mapper with render and backward on the GPU (`splatter` sized for
+    /// `config.capacity` and the keyframes' size).
+    pub fn with_gpu(config: MapperConfig, splatter: GpuSplatter) -> Self {
+        let mut m = Mapper::new(config);
+        m.gpu = Some(splatter);
+        m
+    }
+
+    /// "cpu" or the GPU adapter's name.
+    pub fn backend(&self) -> String {
+        self.gpu
+            .as_ref()
+            .map_or("cpu reference".into(), |g| g.adapter.clone())
+    }
+
+    fn forward(&mut self, camera: &Camera) {
+        if let Some(gpu) = self.gpu.as_mut() {
+            match gpu.render(
+                &self.gaussians,
+                camera,
+                &self.cutoffs,
+                self.config.background,
+                &mut self.rendered,
+            ) {
+                Ok(()) => return,
+                Err(e) => {
+                    tracing_fallback(&e.to_string());
+                    self.gpu = None;
+                }
+            }
+        }
         project(&self.gaussians, camera, &self.cutoffs, &mut self.splats);
         bin_tiles(&self.splats, camera.width, camera.height, &mut self.tiles);
         rasterize(
@@ -151,6 +190,11 @@ impl Mapper {
             &self.cutoffs,
             &mut self.rendered,
         );
+    }
+
+    /// Renders the map from `camera` (colour, depth, alpha).
+    pub fn render(&mut self, camera: &Camera) -> &Rendered {
+        self.forward(camera);
         &self.rendered
     }
 
@@ -235,7 +279,7 @@ impl Mapper {
         }
         let k = self.pick_keyframe();
         let camera = self.keyframes[k].camera;
-        self.render(&camera);
+        self.forward(&camera);
         let kf = &self.keyframes[k];
         let value = loss(
             &self.rendered,
@@ -244,18 +288,29 @@ impl Mapper {
             &self.config.loss,
             &mut self.pixel_grads,
         );
-        self.grads.clear(self.gaussians.len());
-        backward(
-            &self.gaussians,
-            &camera,
-            &self.splats,
-            &self.tiles,
-            &self.rendered,
-            self.config.background,
-            &self.cutoffs,
-            &self.pixel_grads,
-            &mut self.grads,
-        );
+        let on_gpu = match self.gpu.as_mut() {
+            Some(gpu) => gpu.backward(&self.pixel_grads, &mut self.grads).is_ok(),
+            None => false,
+        };
+        if !on_gpu {
+            if self.gpu.is_some() {
+                // the GPU failed mid-step: finish on the CPU from a fresh forward pass
+                self.gpu = None;
+                self.forward(&camera);
+            }
+            self.grads.clear(self.gaussians.len());
+            backward(
+                &self.gaussians,
+                &camera,
+                &self.splats,
+                &self.tiles,
+                &self.rendered,
+                self.config.background,
+                &self.cutoffs,
+                &self.pixel_grads,
+                &mut self.grads,
+            );
+        }
         self.adam.step(&mut self.gaussians, &self.grads);
         self.guard();
         self.stats.iterations += 1;

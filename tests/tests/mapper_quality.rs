@@ -149,3 +149,43 @@ fn ply_round_trip_and_divergence_guard() {
     assert!(r.colour.iter().all(|c| c.is_finite()));
     let _ = rgb_from_u8(&obs[0].rgb);
 }
+
+/// The GPU kernels behind the same mapper follow the CPU reference: 3 keyframes, 10
+/// iterations after each (lavapipe is slow: 1.1 iterations/s at this size, against 10.8 for
+/// the CPU reference in release), the same seeded schedule; PSNRs agree within 0.3 dB.
+#[test]
+fn the_gpu_backed_mapper_follows_the_cpu_mapper() {
+    let (sim, obs) = views();
+    let obs = &obs[..3];
+    let k = sim.config.intrinsics();
+    let config = MapperConfig {
+        iterations_per_keyframe: 10,
+        ..MapperConfig::default()
+    };
+    let run = |mut mapper: Mapper| {
+        for o in obs {
+            mapper.insert_keyframe(
+                &o.rgb,
+                Some(&o.depth_m),
+                camera_of(&o.world_from_camera, &k, 64, 64),
+            );
+            mapper.iterate(config.iterations_per_keyframe);
+        }
+        mapper
+    };
+    let splatter =
+        vantage_recon::gpu::GpuSplatter::new(config.capacity, 64, 64, config.capacity * 16)
+            .unwrap();
+    let mut gpu = run(Mapper::with_gpu(config, splatter));
+    let mut cpu = run(Mapper::new(config));
+    let (g, c) = (
+        mean_psnr(&mut gpu, &sim, obs),
+        mean_psnr(&mut cpu, &sim, obs),
+    );
+    println!(
+        "after 30 iterations: GPU mapper ({}) {g:.2} dB, CPU mapper {c:.2} dB",
+        gpu.backend()
+    );
+    assert!(gpu.backend() != "cpu reference", "stayed on the GPU");
+    assert!((g - c).abs() <= 0.3, "GPU {g:.2} vs CPU {c:.2} dB");
+}
