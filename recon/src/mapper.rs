@@ -156,6 +156,16 @@ impl Mapper {
         m
     }
 
+    /// Bytes of the GPU buffers (0 on the CPU reference).
+    pub fn gpu_buffer_bytes(&self) -> u64 {
+        self.gpu.as_ref().map_or(0, |g| g.buffer_bytes())
+    }
+
+    /// Bytes of the parameters and Adam's two moments at capacity (14 floats each).
+    pub fn parameter_bytes(&self) -> u64 {
+        (self.gaussians.capacity * 14 * 4 * 3) as u64
+    }
+
     /// "cpu" or the GPU adapter's name.
     pub fn backend(&self) -> String {
         self.gpu

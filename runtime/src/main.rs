@@ -106,6 +106,20 @@ enum BenchWhich {
         #[arg(short, long, default_value = "bench-sift.json")]
         output: PathBuf,
     },
+    /// Mapper iterations/s and keyframe integration, CPU reference and GPU kernels.
+    Mapper {
+        /// Timed iterations per row.
+        #[arg(long, default_value_t = 5)]
+        iterations: usize,
+        /// One small row, one iteration: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        /// Leave out the GPU rows.
+        #[arg(long)]
+        no_gpu: bool,
+        #[arg(short, long, default_value = "bench-mapper.json")]
+        output: PathBuf,
+    },
 }
 
 #[derive(clap::Args)]
@@ -339,6 +353,29 @@ fn real_main() -> Result<()> {
         } => {
             let b = vantage_runtime::bench::sift::run(if quick { 3 } else { repetitions })?;
             print!("{}", vantage_runtime::bench::sift::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+        Command::Bench {
+            which:
+                BenchWhich::Mapper {
+                    iterations,
+                    quick,
+                    no_gpu,
+                    output,
+                },
+        } => {
+            let rows: &[(u32, usize)] = if quick {
+                &[(64, 1000)]
+            } else {
+                &[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)]
+            };
+            let b = vantage_runtime::bench::mapper::run(
+                rows,
+                if quick { 1 } else { iterations },
+                !no_gpu,
+            )?;
+            print!("{}", vantage_runtime::bench::mapper::table(&b));
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
             println!("written to {}", output.display());
         }

@@ -21,3 +21,25 @@ fn sift_bench_quick_mode_writes_its_rows() {
         assert!(r["inliers"].as_u64().unwrap() > 0, "{r}");
     }
 }
+
+#[test]
+fn mapper_bench_quick_mode_writes_its_rows() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("mapper.json");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["bench", "mapper", "--quick", "-o"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "CPU reference and GPU kernels");
+    for r in rows {
+        assert!(r["iterations_per_s"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["gaussians"].as_u64().unwrap() >= 1000, "{r}");
+    }
+    assert!(rows[1]["gpu_buffer_bytes"].as_u64().unwrap() > 0);
+}

@@ -1,0 +1,161 @@
+//! The mapper's cost: optimisation iterations per second and the time to integrate a keyframe
+//! (insertion + 10 iterations) at 128² and 256² with 10k and 100k Gaussians, on the CPU
+//! reference and on the GPU kernels of the adapter present; buffer bytes and process RSS.
+//! The map is synthetic (random Gaussians in front of the camera); the target image is a
+//! render of a perturbed copy, so the optimiser has real gradients to follow.
+
+use super::{machine, Timing};
+use anyhow::Result;
+use glam::{Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::time::Instant;
+use vantage_recon::gaussians::{Camera, Gaussians, Splat};
+use vantage_recon::gpu::GpuSplatter;
+use vantage_recon::mapper::{rgb_to_u8, Mapper, MapperConfig};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MapperRow {
+    pub size: u32,
+    pub gaussians: usize,
+    pub backend: String,
+    pub iteration: Timing,
+    pub iterations_per_s: f64,
+    /// Insert one keyframe + 10 iterations, milliseconds.
+    pub keyframe_integration_ms: f64,
+    pub gpu_buffer_bytes: u64,
+    /// Parameters and Adam moments at capacity.
+    pub parameter_bytes: u64,
+    pub rss_mib: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MapperBench {
+    pub machine: String,
+    pub rows: Vec<MapperRow>,
+}
+
+fn rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .map(|l| l.to_string())
+        })
+        .and_then(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .and_then(|v| v.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+fn synthetic(n: usize, seed: u64) -> Gaussians {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut g = Gaussians::with_capacity(n);
+    for _ in 0..n {
+        g.push(Splat {
+            mean: Vec3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-2.0..2.0),
+            ),
+            scale: Vec3::splat(rng.random_range(0.01..0.05)),
+            rotation: Quat::from_rotation_y(rng.random_range(0.0..6.0)),
+            opacity: rng.random_range(0.2..0.9),
+            colour: Vec3::new(rng.random(), rng.random(), rng.random()),
+        });
+    }
+    g
+}
+
+/// `rows`: (size, Gaussians); `iterations` timed per row.
+pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<MapperBench> {
+    let mut out = Vec::new();
+    for &(size, n) in rows {
+        let cam = Camera::look_at(
+            Vec3::new(0.0, 0.0, 5.0),
+            Vec3::ZERO,
+            size,
+            size,
+            70f32.to_radians(),
+        );
+        let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
+        for &on_gpu in backends {
+            let config = MapperConfig {
+                capacity: n * 2,
+                prune_every: u32::MAX,
+                ..MapperConfig::default()
+            };
+            let mut mapper = if on_gpu {
+                Mapper::with_gpu(config, GpuSplatter::new(n * 2, size, size, n * 2 * 16)?)
+            } else {
+                Mapper::new(config)
+            };
+            // target: the map perturbed, rendered; then the map itself
+            let mut target_map = Mapper::new(config);
+            *target_map.gaussians_mut() = synthetic(n, 1);
+            let target = rgb_to_u8(&target_map.render(&cam).colour);
+            *mapper.gaussians_mut() = synthetic(n, 2);
+            let t0 = Instant::now();
+            mapper.insert_keyframe(&target, None, cam);
+            mapper.iterate(10);
+            let integration = t0.elapsed().as_secs_f64() * 1e3;
+            let mut samples = Vec::new();
+            for _ in 0..iterations {
+                let t = Instant::now();
+                mapper.step();
+                samples.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let iteration = Timing::of(samples);
+            out.push(MapperRow {
+                size,
+                gaussians: mapper.gaussians.len(),
+                backend: mapper.backend(),
+                iterations_per_s: 1e3 / iteration.mean_ms.max(1e-9),
+                iteration,
+                keyframe_integration_ms: integration,
+                gpu_buffer_bytes: mapper.gpu_buffer_bytes(),
+                parameter_bytes: mapper.parameter_bytes(),
+                rss_mib: rss_mib(),
+            });
+        }
+    }
+    Ok(MapperBench {
+        machine: machine(),
+        rows: out,
+    })
+}
+
+pub fn table(b: &MapperBench) -> String {
+    let mut s = format!("Mapper, {}\n", b.machine);
+    s += &format!(
+        "{:<6} {:>9} {:<44} {:>10} {:>10} {:>12} {:>9} {:>9} {:>8}\n",
+        "size",
+        "gaussians",
+        "backend",
+        "ms/iter",
+        "iter/s",
+        "keyframe ms",
+        "GPU MiB",
+        "map MiB",
+        "RSS MiB"
+    );
+    for r in &b.rows {
+        s += &format!(
+            "{:<6} {:>9} {:<44} {:>10.1} {:>10.2} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
+            format!("{}²", r.size),
+            r.gaussians,
+            r.backend,
+            r.iteration.mean_ms,
+            r.iterations_per_s,
+            r.keyframe_integration_ms,
+            r.gpu_buffer_bytes as f64 / 1048576.0,
+            r.parameter_bytes as f64 / 1048576.0,
+            r.rss_mib
+        );
+    }
+    s
+}
