@@ -2,7 +2,7 @@
 //! keyframes at 128², depth on), lock-step N iterations per keyframe and M at the end, then
 //! PSNR and SSIM on the training views and on seeded held-out poses, with renders beside
 //! ground truth as PNG:
-//! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf] [final]`.
+//! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf] [final] [log-scale lr]`.
 
 use glam::Vec3;
 use vantage_recon::loss::ssim_rgb;
@@ -19,6 +19,7 @@ fn main() -> anyhow::Result<()> {
     let out = std::path::PathBuf::from(args.first().cloned().unwrap_or("mapper-quality".into()));
     let per_kf: u32 = args.get(1).map_or(Ok(10), |s| s.parse())?;
     let final_its: u32 = args.get(2).map_or(Ok(200), |s| s.parse())?;
+    let scale_lr: Option<f32> = args.get(3).map(|s| s.parse()).transpose()?;
     let size = 128u32;
     std::fs::create_dir_all(&out)?;
     let sim = Simulator::new(
@@ -54,6 +55,10 @@ fn main() -> anyhow::Result<()> {
         insert_stride: 1,
         ..MapperConfig::default()
     };
+    let mut config = config;
+    if let Some(lr) = scale_lr {
+        config.learning_rates.log_scales = lr;
+    }
     let mut mapper = Mapper::new(config);
     let started = std::time::Instant::now();
     for p in &poses {
