@@ -663,14 +663,20 @@ pub fn open_frame_service<S: iceoryx2::service::Service>(
         })
 }
 
-pub fn open_action_service<S: iceoryx2::service::Service>(
+/// A service of fixed-size messages sent by copy, with safe overflow and no history: what
+/// actions, step results and telemetry share.
+fn open_fixed_size<S: iceoryx2::service::Service, T>(
     node: &Node<S>,
     name: &str,
-) -> Result<ActionService<S>, ServiceError> {
+    buffer: usize,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>, ServiceError>
+where
+    T: std::fmt::Debug + ZeroCopySend + 'static,
+{
     node.service_builder(&service_name(name)?)
-        .publish_subscribe::<Action>()
+        .publish_subscribe::<T>()
         .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(CONTROL_BUFFER)
+        .subscriber_max_buffer_size(buffer)
         .history_size(0)
         .max_publishers(2)
         .max_subscribers(8)
@@ -681,22 +687,18 @@ pub fn open_action_service<S: iceoryx2::service::Service>(
         })
 }
 
+pub fn open_action_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<ActionService<S>, ServiceError> {
+    open_fixed_size(node, name, CONTROL_BUFFER)
+}
+
 pub fn open_step_result_service<S: iceoryx2::service::Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<StepResultService<S>, ServiceError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<StepResult>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(CONTROL_BUFFER)
-        .history_size(0)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+    open_fixed_size(node, name, CONTROL_BUFFER)
 }
 
 pub type KeyframeService<S> =
@@ -752,18 +754,7 @@ pub fn open_telemetry_service<S: iceoryx2::service::Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<TelemetryService<S>, ServiceError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<Telemetry>()
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(TELEMETRY_BUFFER)
-        .history_size(0)
-        .max_publishers(2)
-        .max_subscribers(8)
-        .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+    open_fixed_size(node, name, TELEMETRY_BUFFER)
 }
 
 /// Removes shared-memory resources left by nodes of crashed processes (call once at start-up).
