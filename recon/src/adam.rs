@@ -92,24 +92,8 @@ impl Adam {
 
     /// Drops the moments of removed Gaussians (same `keep` as [`Gaussians::retain`]).
     pub fn retain(&mut self, keep: &[bool]) {
-        for s in [&mut self.m, &mut self.v] {
-            let mut j = 0;
-            for (i, &kept) in keep.iter().enumerate().take(s.means.len()) {
-                if kept {
-                    s.means[j] = s.means[i];
-                    s.log_scales[j] = s.log_scales[i];
-                    s.rotations[j] = s.rotations[i];
-                    s.opacity_logits[j] = s.opacity_logits[i];
-                    s.sh_dc[j] = s.sh_dc[i];
-                    j += 1;
-                }
-            }
-            s.means.truncate(j);
-            s.log_scales.truncate(j);
-            s.rotations.truncate(j);
-            s.opacity_logits.truncate(j);
-            s.sh_dc.truncate(j);
-        }
+        self.m.retain(keep);
+        self.v.retain(keep);
     }
 
     pub fn step(&mut self, g: &mut Gaussians, grads: &Grads) {

@@ -30,7 +30,29 @@ pub struct Grads {
     pub sh_dc: Vec<Vec3>,
 }
 
+/// Keeps `v[i]` where `keep[i]`, in order; entries beyond `keep` are dropped.
+fn retain_by<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+    let mut j = 0;
+    for (i, &kept) in keep.iter().enumerate().take(v.len()) {
+        if kept {
+            v[j] = v[i];
+            j += 1;
+        }
+    }
+    v.truncate(j);
+}
+
 impl Grads {
+    /// Keeps the entries for which `keep` is true (as [`Gaussians::retain`]); arrays shorter
+    /// than `keep` keep what they have of it.
+    pub fn retain(&mut self, keep: &[bool]) {
+        retain_by(&mut self.means, keep);
+        retain_by(&mut self.log_scales, keep);
+        retain_by(&mut self.rotations, keep);
+        retain_by(&mut self.opacity_logits, keep);
+        retain_by(&mut self.sh_dc, keep);
+    }
+
     pub fn zeros(n: usize) -> Self {
         Grads {
             means: vec![Vec3::ZERO; n],
@@ -126,22 +148,11 @@ impl Gaussians {
 
     /// Keeps the Gaussians for which `keep` is true, in order.
     pub fn retain(&mut self, keep: &[bool]) {
-        let mut j = 0;
-        for (i, &kept) in keep.iter().enumerate().take(self.len()) {
-            if kept {
-                self.means[j] = self.means[i];
-                self.log_scales[j] = self.log_scales[i];
-                self.rotations[j] = self.rotations[i];
-                self.opacity_logits[j] = self.opacity_logits[i];
-                self.sh_dc[j] = self.sh_dc[i];
-                j += 1;
-            }
-        }
-        self.means.truncate(j);
-        self.log_scales.truncate(j);
-        self.rotations.truncate(j);
-        self.opacity_logits.truncate(j);
-        self.sh_dc.truncate(j);
+        retain_by(&mut self.means, keep);
+        retain_by(&mut self.log_scales, keep);
+        retain_by(&mut self.rotations, keep);
+        retain_by(&mut self.opacity_logits, keep);
+        retain_by(&mut self.sh_dc, keep);
     }
 
     pub fn colour(&self, i: usize) -> Vec3 {

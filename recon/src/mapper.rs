@@ -107,7 +107,7 @@ pub struct Mapper {
 
 /// A GPU failure falls back to the CPU reference; said once on stderr (the library has no
 /// logger of its own).
-fn tracing_fallback(reason: &str) {
+fn report_gpu_fallback(reason: &str) {
     eprintln!("vantage-recon: GPU splatting failed ({reason}); continuing on the CPU reference");
 }
 
@@ -184,7 +184,7 @@ impl Mapper {
             ) {
                 Ok(()) => return,
                 Err(e) => {
-                    tracing_fallback(&e.to_string());
+                    report_gpu_fallback(&e.to_string());
                     self.gpu = None;
                 }
             }
@@ -359,12 +359,7 @@ impl Mapper {
         let keep: Vec<bool> = (0..self.gaussians.len())
             .map(|i| self.gaussians.is_finite(i))
             .collect();
-        let bad = keep.iter().filter(|k| !**k).count();
-        if bad > 0 {
-            self.gaussians.retain(&keep);
-            self.adam.retain(&keep);
-            self.stats.diverged += bad as u64;
-        }
+        self.stats.diverged += self.remove_unkept(&keep);
     }
 
     /// Removes nearly transparent Gaussians; their slots take new ones.
@@ -372,12 +367,17 @@ impl Mapper {
         let keep: Vec<bool> = (0..self.gaussians.len())
             .map(|i| self.gaussians.opacity(i) >= self.config.prune_opacity)
             .collect();
+        self.stats.pruned += self.remove_unkept(&keep);
+    }
+
+    /// Drops the Gaussians (and their Adam moments) not kept; returns how many.
+    fn remove_unkept(&mut self, keep: &[bool]) -> u64 {
         let removed = keep.iter().filter(|k| !**k).count();
         if removed > 0 {
-            self.gaussians.retain(&keep);
-            self.adam.retain(&keep);
-            self.stats.pruned += removed as u64;
+            self.gaussians.retain(keep);
+            self.adam.retain(keep);
         }
+        removed as u64
     }
 
     /// Lets a test or a fault injector corrupt a parameter (the divergence guard's test).

@@ -305,8 +305,9 @@ impl<S: Service> OnboardLoop<S> {
     }
 
     fn add_c_allocs(&mut self, stage: usize, since: u64) {
+        let now = self.c_heap();
         if let Some(c) = self.counters.c_allocs.as_mut() {
-            c[stage] += self.c_malloc.map_or(0, |f| f()) - since;
+            c[stage] += now - since;
         }
     }
 

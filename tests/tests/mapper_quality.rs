@@ -5,7 +5,7 @@
 //! the mapper issue asks for, which this CPU mapper does not reach yet. Also: `.ply` round
 //! trip and the divergence guard.
 
-use glam::{Mat3, Vec3};
+use glam::Vec3;
 use vantage_recon::gaussians::Camera;
 use vantage_recon::mapper::{rgb_from_u8, Mapper, MapperConfig};
 use vantage_recon::metrics::psnr_u8;
@@ -13,17 +13,9 @@ use vantage_recon::ply;
 use vantage_sim_bridge::sim::{Observation, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{Intrinsics, Pose, Primitive};
 
-pub fn camera_of(pose: &Pose, k: &Intrinsics, width: u32, height: u32) -> Camera {
-    Camera {
-        rotation: Mat3::from_quat(pose.rotation()),
-        centre: pose.translation(),
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-        width,
-        height,
-    }
+/// The mapper's camera for a full-size simulator view.
+fn camera_of(pose: &Pose, k: &Intrinsics, width: u32, height: u32) -> Camera {
+    vantage_runtime::mapping::camera_of(pose, k, width, height, 1)
 }
 
 fn views() -> (Simulator, Vec<Observation>) {

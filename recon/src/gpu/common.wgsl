@@ -21,3 +21,14 @@ const T_MIN: f32 = 1e-4;
 const DILATION: f32 = 0.3;
 const NEAR: f32 = 0.05;
 const SH_C0: f32 = 0.2820948;
+
+// The tiles a splat's square (centre uv, half-side radius) touches: (x0, y0, x1, y1), inclusive.
+fn tile_bounds(uv: vec2<f32>, radius: f32, size: vec4<u32>) -> vec4<u32> {
+    let wf = f32(size.x);
+    let hf = f32(size.y);
+    let x0 = u32(max(uv.x - radius, 0.0) / f32(TILE));
+    let y0 = u32(max(uv.y - radius, 0.0) / f32(TILE));
+    let x1 = min(u32(min(uv.x + radius, wf - 1.0) / f32(TILE)), size.z - 1u);
+    let y1 = min(u32(min(uv.y + radius, hf - 1.0) / f32(TILE)), size.w - 1u);
+    return vec4<u32>(x0, y0, x1, y1);
+}

@@ -17,15 +17,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let q = projected[3u * i];
     let uv = q.xy;
     let radius = q.w;
-    let wf = f32(cam.size.x);
-    let hf = f32(cam.size.y);
-    let x0 = u32(max(uv.x - radius, 0.0) / f32(TILE));
-    let y0 = u32(max(uv.y - radius, 0.0) / f32(TILE));
-    let x1 = min(u32(min(uv.x + radius, wf - 1.0) / f32(TILE)), cam.size.z - 1u);
-    let y1 = min(u32(min(uv.y + radius, hf - 1.0) / f32(TILE)), cam.size.w - 1u);
+    let tb = tile_bounds(uv, radius, cam.size);
     var o = offsets[i];
-    for (var y = y0; y <= y1; y = y + 1u) {
-        for (var x = x0; x <= x1; x = x + 1u) {
+    for (var y = tb.y; y <= tb.w; y = y + 1u) {
+        for (var x = tb.x; x <= tb.z; x = x + 1u) {
             keys[o] = vec2<u32>(y * cam.size.z + x, bitcast<u32>(q.z));
             values[o] = i;
             o = o + 1u;

@@ -60,14 +60,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (uv.x + radius < 0.0 || uv.y + radius < 0.0 || uv.x - radius > wf - 1.0 || uv.y - radius > hf - 1.0) {
         return;
     }
-    let x0 = u32(max(uv.x - radius, 0.0) / f32(TILE));
-    let y0 = u32(max(uv.y - radius, 0.0) / f32(TILE));
-    let x1 = min(u32(min(uv.x + radius, wf - 1.0) / f32(TILE)), cam.size.z - 1u);
-    let y1 = min(u32(min(uv.y + radius, hf - 1.0) / f32(TILE)), cam.size.w - 1u);
+    let tb = tile_bounds(uv, radius, cam.size);
     let opacity = 1.0 / (1.0 + exp(-p0.w));
     let colour = max(vec3<f32>(0.5) + params[4u * i + 3u].xyz * SH_C0, vec3<f32>(0.0));
     projected[3u * i] = vec4<f32>(uv, p.z, radius);
     projected[3u * i + 1u] = vec4<f32>(conic, opacity);
     projected[3u * i + 2u] = vec4<f32>(colour, 0.0);
-    tile_counts[i] = (x1 - x0 + 1u) * (y1 - y0 + 1u);
+    tile_counts[i] = (tb.z - tb.x + 1u) * (tb.w - tb.y + 1u);
 }

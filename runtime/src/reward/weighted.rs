@@ -28,8 +28,6 @@ pub struct Term {
 /// inliers from the first term that reports keypoints.
 pub struct Weighted {
     terms: Vec<Term>,
-    /// The last raw reward of each term (for telemetry and tests).
-    pub last_raw: Vec<f32>,
 }
 
 impl Weighted {
@@ -47,8 +45,7 @@ impl Weighted {
                 scorer,
             })
             .collect();
-        let last_raw = vec![0.0; terms.len()];
-        Weighted { terms, last_raw }
+        Weighted { terms }
     }
 }
 
@@ -68,9 +65,8 @@ impl Scorer for Weighted {
 
     fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
         let mut out = Score::default();
-        for (t, raw) in self.terms.iter_mut().zip(self.last_raw.iter_mut()) {
+        for t in self.terms.iter_mut() {
             let s = t.scorer.score(frame)?;
-            *raw = s.reward;
             out.reward += t.weight * t.scale * s.reward;
             out.keyframe |= s.keyframe;
             if out.keypoints == 0 {
