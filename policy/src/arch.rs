@@ -1,0 +1,181 @@
+//! What the network looks like and what it sees: the one description shared by the candle
+//! network, the allocation-free forward and the checkpoint.
+
+use serde::{Deserialize, Serialize};
+
+/// Motion primitives the policy chooses among: move_forward, turn_left, turn_right
+/// (the order of `Primitive::MOTIONS`).
+pub const ACTIONS: usize = 3;
+
+/// Non-image inputs: progress through the episode (0 → 1, saturating), the last step
+/// collided, and the previous action one-hot (all zero at an episode's start).
+pub const FEATURES: usize = 2 + ACTIONS;
+
+/// How a frame becomes the network's image input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObsSpec {
+    /// The frame is box-filtered down to this size.
+    pub width: u32,
+    pub height: u32,
+    /// A fourth channel of depth (metres / [`crate::obs::DEPTH_SCALE_M`], clamped to 1).
+    pub depth: bool,
+    /// Decisions per episode the step feature is normalised by.
+    pub episode_steps: u32,
+}
+
+impl ObsSpec {
+    pub fn channels(&self) -> usize {
+        3 + self.depth as usize
+    }
+    pub fn len(&self) -> usize {
+        self.channels() * (self.width * self.height) as usize
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+impl Default for ObsSpec {
+    fn default() -> Self {
+        ObsSpec {
+            width: 64,
+            height: 64,
+            depth: true,
+            episode_steps: 128,
+        }
+    }
+}
+
+/// The actor-critic: stride-2 3×3 convolutions (padding 1, ReLU), flattened, joined with the
+/// features, one hidden ReLU layer, then a policy head (logits) and a value head.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arch {
+    pub obs: ObsSpec,
+    /// Output channels of each convolution.
+    pub conv_channels: Vec<usize>,
+    pub hidden: usize,
+}
+
+impl Default for Arch {
+    fn default() -> Self {
+        Arch {
+            obs: ObsSpec::default(),
+            conv_channels: vec![16, 32, 32],
+            hidden: 128,
+        }
+    }
+}
+
+/// Output side of a stride-2, padding-1, 3×3 convolution.
+pub fn conv_out(n: usize) -> usize {
+    (n + 2 - 3) / 2 + 1
+}
+
+/// One parameter tensor: its name in checkpoints and its shape.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ParamShape {
+    pub name: String,
+    pub shape: Vec<usize>,
+}
+
+impl Arch {
+    pub fn validate(&self) -> crate::Result<()> {
+        let o = &self.obs;
+        if o.width < 4 || o.height < 4 || o.width > 512 || o.height > 512 {
+            return Err(crate::PolicyError::Arch(format!(
+                "observation {}x{} is outside 4..512 pixels a side",
+                o.width, o.height
+            )));
+        }
+        if self.conv_channels.is_empty() || self.conv_channels.contains(&0) || self.hidden == 0 {
+            return Err(crate::PolicyError::Arch(
+                "conv_channels needs at least one non-zero layer and hidden must be > 0".into(),
+            ));
+        }
+        if o.episode_steps == 0 {
+            return Err(crate::PolicyError::Arch("episode_steps must be > 0".into()));
+        }
+        Ok(())
+    }
+
+    /// (channels, height, width) after each convolution.
+    pub fn conv_dims(&self) -> Vec<(usize, usize, usize)> {
+        let (mut h, mut w) = (self.obs.height as usize, self.obs.width as usize);
+        self.conv_channels
+            .iter()
+            .map(|&c| {
+                h = conv_out(h);
+                w = conv_out(w);
+                (c, h, w)
+            })
+            .collect()
+    }
+
+    /// Length of the flattened convolution output.
+    pub fn flat(&self) -> usize {
+        let (c, h, w) = *self
+            .conv_dims()
+            .last()
+            .expect("validated: one conv at least");
+        c * h * w
+    }
+
+    /// Every parameter in a fixed order (the order of checkpoints and optimiser state).
+    pub fn params(&self) -> Vec<ParamShape> {
+        let mut out = Vec::new();
+        let mut cin = self.obs.channels();
+        for (i, &c) in self.conv_channels.iter().enumerate() {
+            out.push(ParamShape {
+                name: format!("conv{i}.weight"),
+                shape: vec![c, cin, 3, 3],
+            });
+            out.push(ParamShape {
+                name: format!("conv{i}.bias"),
+                shape: vec![c],
+            });
+            cin = c;
+        }
+        let dense = [
+            ("hidden", self.hidden, self.flat() + FEATURES),
+            ("policy", ACTIONS, self.hidden),
+            ("value", 1, self.hidden),
+        ];
+        for (name, o, i) in dense {
+            out.push(ParamShape {
+                name: format!("{name}.weight"),
+                shape: vec![o, i],
+            });
+            out.push(ParamShape {
+                name: format!("{name}.bias"),
+                shape: vec![o],
+            });
+        }
+        out
+    }
+
+    pub fn param_count(&self) -> usize {
+        self.params()
+            .iter()
+            .map(|p| p.shape.iter().product::<usize>())
+            .sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_shapes() {
+        let a = Arch::default();
+        assert_eq!(a.conv_dims(), vec![(16, 32, 32), (32, 16, 16), (32, 8, 8)]);
+        assert_eq!(a.flat(), 2048);
+        let p = a.params();
+        assert_eq!(p.len(), 12);
+        assert_eq!(p[0].shape, vec![16, 4, 3, 3]);
+        assert_eq!(p[6].shape, vec![128, 2048 + FEATURES]);
+        assert_eq!(p[8].shape, vec![ACTIONS, 128]);
+    }
+}

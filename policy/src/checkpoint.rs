@@ -1,0 +1,197 @@
+//! Checkpoints: `<stem>.safetensors` (weights, [`Arch::params`] names) and `<stem>.json`
+//! (architecture, observation settings, training metadata and the weights file's checksum,
+//! so a JSON never describes another save's weights). Both written atomically (temp file,
+//! then rename), weights first.
+
+use crate::{Arch, PolicyError, Result};
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+pub const FORMAT: &str = "vantage-policy/1";
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    pub format: String,
+    pub arch: Arch,
+    /// FNV-1a 64 of the safetensors file, hex.
+    pub weights_fnv1a64: String,
+    /// Free-form: reward, steps, run folder, stage.
+    #[serde(default)]
+    pub meta: serde_json::Value,
+}
+
+/// The pair of files a checkpoint path names: a run folder (its `policy.*`), a `.json`, a
+/// `.safetensors`, or a stem.
+pub fn paths(path: &Path) -> (PathBuf, PathBuf) {
+    let stem = if path.is_dir() {
+        path.join("policy")
+    } else if matches!(
+        path.extension().and_then(|e| e.to_str()),
+        Some("json" | "safetensors")
+    ) {
+        path.with_extension("")
+    } else {
+        path.to_owned()
+    };
+    (
+        stem.with_extension("safetensors"),
+        stem.with_extension("json"),
+    )
+}
+
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    h
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PolicyError + '_ {
+    move |source| PolicyError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+fn temp_beside(path: &Path) -> PathBuf {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
+    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+}
+
+/// Writes tensors to `path` through a temp file in the same folder.
+pub fn save_tensors_atomic(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+    }
+    let tmp = temp_beside(path);
+    candle_core::safetensors::save(map, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Writes bytes to `path` through a temp file in the same folder.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+    }
+    let tmp = temp_beside(path);
+    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Saves weights (`values` in [`Arch::params`] order) and their description.
+pub fn save(path: &Path, arch: &Arch, values: &[Vec<f32>], meta: serde_json::Value) -> Result<()> {
+    let (weights, json) = paths(path);
+    let shapes = arch.params();
+    let mut map = HashMap::new();
+    for (p, v) in shapes.iter().zip(values) {
+        map.insert(
+            p.name.clone(),
+            Tensor::from_slice(v, p.shape.as_slice(), &Device::Cpu)?,
+        );
+    }
+    save_tensors_atomic(&map, &weights)?;
+    let bytes = std::fs::read(&weights).map_err(io(&weights))?;
+    let ck = Checkpoint {
+        format: FORMAT.into(),
+        arch: arch.clone(),
+        weights_fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+        meta,
+    };
+    let text = serde_json::to_string_pretty(&ck).expect("checkpoint serialises");
+    write_atomic(&json, text.as_bytes())
+}
+
+/// Loads a checkpoint, checking the format, the checksum and every tensor's shape.
+pub fn load(path: &Path) -> Result<(Checkpoint, Vec<Vec<f32>>)> {
+    let (weights, json) = paths(path);
+    let text = std::fs::read_to_string(&json).map_err(io(&json))?;
+    let ck: Checkpoint = serde_json::from_str(&text).map_err(|source| PolicyError::Json {
+        path: json.clone(),
+        source,
+    })?;
+    if ck.format != FORMAT {
+        return Err(PolicyError::Mismatch {
+            path: json,
+            what: format!("format {:?}, this build reads {FORMAT:?}", ck.format),
+        });
+    }
+    ck.arch.validate()?;
+    let bytes = std::fs::read(&weights).map_err(io(&weights))?;
+    let sum = format!("{:016x}", fnv1a64(&bytes));
+    if sum != ck.weights_fnv1a64 {
+        return Err(PolicyError::Mismatch {
+            path: weights,
+            what: format!(
+                "checksum {sum} but {} records {}: the two files come from different saves",
+                json.display(),
+                ck.weights_fnv1a64
+            ),
+        });
+    }
+    let mut map = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+    let mut values = Vec::new();
+    for p in ck.arch.params() {
+        let t = map.remove(&p.name).ok_or_else(|| PolicyError::Mismatch {
+            path: weights.clone(),
+            what: format!("no tensor {:?}", p.name),
+        })?;
+        if t.dims() != p.shape.as_slice() {
+            return Err(PolicyError::Mismatch {
+                path: weights.clone(),
+                what: format!(
+                    "{} is {:?}, the architecture in the JSON wants {:?}",
+                    p.name,
+                    t.dims(),
+                    p.shape
+                ),
+            });
+        }
+        values.push(t.flatten_all()?.to_vec1::<f32>()?);
+    }
+    if let Some(extra) = map.keys().next() {
+        return Err(PolicyError::Mismatch {
+            path: weights,
+            what: format!("unexpected tensor {extra:?}"),
+        });
+    }
+    Ok((ck, values))
+}
+
+impl Checkpoint {
+    /// An error naming every difference from the architecture the caller runs.
+    pub fn expect_arch(&self, path: &Path, want: &Arch) -> Result<()> {
+        let a = &self.arch;
+        let mut diffs = Vec::new();
+        if a.obs != want.obs {
+            diffs.push(format!(
+                "observation {:?} (the run is configured for {:?})",
+                a.obs, want.obs
+            ));
+        }
+        if a.conv_channels != want.conv_channels {
+            diffs.push(format!(
+                "conv_channels {:?} (configured {:?})",
+                a.conv_channels, want.conv_channels
+            ));
+        }
+        if a.hidden != want.hidden {
+            diffs.push(format!("hidden {} (configured {})", a.hidden, want.hidden));
+        }
+        if diffs.is_empty() {
+            Ok(())
+        } else {
+            Err(PolicyError::Mismatch {
+                path: path.to_owned(),
+                what: format!(
+                    "{}; train with matching `policy.net` settings or pick another checkpoint",
+                    diffs.join(", ")
+                ),
+            })
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! Frames to network input: a box filter down to the observation size, colour to [0, 1],
+//! depth to metres / [`DEPTH_SCALE_M`] (clamped to 1, invalid depth 0), channel-major; plus
+//! the feature vector. Writes into caller buffers: nothing is allocated.
+
+use crate::{ObsSpec, ACTIONS, FEATURES};
+
+/// Depth that maps to 1.0 in the depth channel, metres.
+pub const DEPTH_SCALE_M: f32 = 10.0;
+
+/// Encodes an RGB8 frame (`width × height`, row-major) and its optional depth in millimetres
+/// into `out` (`spec.len()` values). A spec with depth and a frame without writes 0s.
+pub fn encode(
+    spec: &ObsSpec,
+    rgb: &[u8],
+    depth_mm: Option<&[u16]>,
+    width: usize,
+    height: usize,
+    out: &mut [f32],
+) {
+    let (ow, oh) = (spec.width as usize, spec.height as usize);
+    let plane = ow * oh;
+    debug_assert_eq!(out.len(), spec.len());
+    for oy in 0..oh {
+        let (y0, y1) = (
+            oy * height / oh,
+            ((oy + 1) * height / oh).max(oy * height / oh + 1),
+        );
+        for ox in 0..ow {
+            let (x0, x1) = (
+                ox * width / ow,
+                ((ox + 1) * width / ow).max(ox * width / ow + 1),
+            );
+            let mut sum = [0u32; 3];
+            let (mut dsum, mut dn) = (0f32, 0u32);
+            for y in y0..y1.min(height) {
+                for x in x0..x1.min(width) {
+                    let p = (y * width + x) * 3;
+                    sum[0] += rgb[p] as u32;
+                    sum[1] += rgb[p + 1] as u32;
+                    sum[2] += rgb[p + 2] as u32;
+                    if let Some(d) = depth_mm {
+                        let v = d[y * width + x];
+                        if v > 0 {
+                            dsum += v as f32;
+                            dn += 1;
+                        }
+                    }
+                }
+            }
+            let n = ((y1.min(height) - y0) * (x1.min(width) - x0)).max(1) as f32;
+            let i = oy * ow + ox;
+            for c in 0..3 {
+                out[c * plane + i] = sum[c] as f32 / (255.0 * n);
+            }
+            if spec.depth {
+                out[3 * plane + i] = if dn > 0 {
+                    (dsum / dn as f32 / 1000.0 / DEPTH_SCALE_M).min(1.0)
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}
+
+/// The feature vector: step / episode_steps (saturating at 1), collided, previous action.
+pub fn features(
+    spec: &ObsSpec,
+    step: u32,
+    collided: bool,
+    previous: Option<usize>,
+) -> [f32; FEATURES] {
+    let mut f = [0f32; FEATURES];
+    f[0] = (step as f32 / spec.episode_steps as f32).min(1.0);
+    f[1] = collided as u8 as f32;
+    if let Some(a) = previous.filter(|&a| a < ACTIONS) {
+        f[2 + a] = 1.0;
+    }
+    f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_filter_and_depth() {
+        let spec = ObsSpec {
+            width: 2,
+            height: 1,
+            depth: true,
+            episode_steps: 10,
+        };
+        // 4x2 frame: left half red 255, right half green 51; depth 2 m left, 0 (invalid) and 30 m right
+        let mut rgb = vec![0u8; 4 * 2 * 3];
+        let mut depth = vec![0u16; 8];
+        for y in 0..2 {
+            for x in 0..4 {
+                let p = (y * 4 + x) * 3;
+                if x < 2 {
+                    rgb[p] = 255;
+                    depth[y * 4 + x] = 2000;
+                } else {
+                    rgb[p + 1] = 51;
+                    depth[y * 4 + x] = if x == 2 { 0 } else { 30000 };
+                }
+            }
+        }
+        let mut out = vec![0f32; spec.len()];
+        encode(&spec, &rgb, Some(&depth), 4, 2, &mut out);
+        assert_eq!(out, vec![1.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.2, 1.0]);
+        let f = features(&spec, 5, true, Some(2));
+        assert_eq!(f, [0.5, 1.0, 0.0, 0.0, 1.0]);
+        assert_eq!(features(&spec, 50, false, None), [1.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+}
