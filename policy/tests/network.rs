@@ -61,8 +61,8 @@ fn no_allocation_forward_matches_candle() {
             let mut fe = [0f32; FEATURES];
             fe.copy_from_slice(&feats[b * FEATURES..(b + 1) * FEATURES]);
             let d = inf.forward(&fe);
-            for a in 0..ACTIONS {
-                let rel = (d.logits[a] - logits[b][a]).abs() / logits[b][a].abs().max(1e-2);
+            for (mine, theirs) in d.logits.iter().zip(&logits[b]) {
+                let rel = (mine - theirs).abs() / theirs.abs().max(1e-2);
                 worst = worst.max(rel);
             }
             let rel = (d.value - values[b]).abs() / values[b].abs().max(1e-2);

@@ -2,7 +2,10 @@
 //! command-line overrides applied on top (`--set section.key=value`, or the named flags).
 
 use crate::onboard::LoopSettings;
-use crate::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy, ScriptedPolicy};
+use crate::policy::learned::Choice;
+use crate::policy::{
+    FrontierConfig, FrontierPolicy, LearnedPolicy, Policy, RandomPolicy, ScriptedPolicy,
+};
 use crate::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use crate::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use crate::reward::sift::{SiftConfig, SiftError};
@@ -68,6 +71,8 @@ pub enum PolicyKind {
     Scripted,
     /// Frontier exploration over an occupancy grid from depth.
     Frontier,
+    /// A trained actor-critic checkpoint (`policy.checkpoint`).
+    Learned,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,6 +83,10 @@ pub struct PolicyConfig {
     pub seed: u64,
     /// Scripted: turn away from anything nearer than this in the centre of the depth, metres.
     pub clearance_m: f32,
+    /// Learned: the checkpoint (a run folder, `.json` or `.safetensors`).
+    pub checkpoint: String,
+    /// Learned: take the most likely action (false: sample, seeded by `seed`).
+    pub greedy: bool,
     pub frontier: FrontierConfig,
 }
 
@@ -87,6 +96,8 @@ impl Default for PolicyConfig {
             kind: PolicyKind::Scripted,
             seed: 0,
             clearance_m: 1.0,
+            checkpoint: String::new(),
+            greedy: true,
             frontier: FrontierConfig::default(),
         }
     }
@@ -277,37 +288,44 @@ fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigErr
     Ok(())
 }
 
+/// Defaults < the TOML `file` (if any) < `overrides` (`section.key=value`), deserialised
+/// into `T` (unknown keys are errors when `T` denies them).
+pub fn load_layered<T: serde::de::DeserializeOwned>(
+    file: Option<&Path>,
+    overrides: &[String],
+) -> Result<T, ConfigError> {
+    let (mut table, origin) = match file {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                path: path.display().to_string(),
+                source,
+            })?;
+            let table = toml::from_str::<toml::Table>(&text).map_err(|e| ConfigError::Parse {
+                origin: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            (table, path.display().to_string())
+        }
+        None => (toml::Table::new(), "built-in defaults".to_string()),
+    };
+    for o in overrides {
+        set_dotted(&mut table, o)?;
+    }
+    let origin = if overrides.is_empty() {
+        origin
+    } else {
+        format!("{origin} with command-line overrides")
+    };
+    T::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Parse {
+        origin,
+        message: e.to_string(),
+    })
+}
+
 impl RunConfig {
     /// Defaults < the file (if any) < `overrides` (`section.key=value`), then validated.
     pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
-        let (mut table, origin) = match file {
-            Some(path) => {
-                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-                    path: path.display().to_string(),
-                    source,
-                })?;
-                let table =
-                    toml::from_str::<toml::Table>(&text).map_err(|e| ConfigError::Parse {
-                        origin: path.display().to_string(),
-                        message: e.to_string(),
-                    })?;
-                (table, path.display().to_string())
-            }
-            None => (toml::Table::new(), "built-in defaults".to_string()),
-        };
-        for o in overrides {
-            set_dotted(&mut table, o)?;
-        }
-        let origin = if overrides.is_empty() {
-            origin
-        } else {
-            format!("{origin} with command-line overrides")
-        };
-        let config: RunConfig =
-            RunConfig::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Parse {
-                origin,
-                message: e.to_string(),
-            })?;
+        let config: RunConfig = load_layered(file, overrides)?;
         config.validate()?;
         Ok(config)
     }
@@ -373,6 +391,9 @@ impl RunConfig {
                 "policy.frontier: cell_m > 0 and 4 cells < half_extent_m <= 2000 cells".into(),
             );
         }
+        if self.policy.kind == PolicyKind::Learned && self.policy.checkpoint.is_empty() {
+            return bad("policy.kind = \"learned\" needs policy.checkpoint (a run folder or its policy.json), e.g. --set policy.checkpoint=policies/sift_keyframe_novelty".into());
+        }
         Ok(())
     }
 
@@ -395,8 +416,8 @@ impl RunConfig {
         }
     }
 
-    pub fn make_policy(&self) -> Box<dyn Policy> {
-        match self.policy.kind {
+    pub fn make_policy(&self) -> Result<Box<dyn Policy>, vantage_policy::PolicyError> {
+        Ok(match self.policy.kind {
             PolicyKind::Random => Box::new(RandomPolicy::new(self.policy.seed)),
             PolicyKind::Scripted => {
                 let mut p = ScriptedPolicy::new();
@@ -404,7 +425,19 @@ impl RunConfig {
                 Box::new(p)
             }
             PolicyKind::Frontier => Box::new(FrontierPolicy::new(self.policy.frontier)),
-        }
+            PolicyKind::Learned => {
+                let choice = if self.policy.greedy {
+                    Choice::Greedy
+                } else {
+                    Choice::Sample
+                };
+                Box::new(LearnedPolicy::from_checkpoint(
+                    Path::new(&self.policy.checkpoint),
+                    choice,
+                    self.policy.seed,
+                )?)
+            }
+        })
     }
 
     pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {

@@ -32,6 +32,9 @@ pub struct DemoArgs {
     /// The policy steering the camera.
     #[arg(long, value_enum, default_value_t = DemoPolicy::Frontier)]
     pub policy: DemoPolicy,
+    /// The checkpoint `--policy learned` runs (a run folder or its policy.json).
+    #[arg(long, default_value = "policies/sift_keyframe_novelty")]
+    pub checkpoint: PathBuf,
     /// Report folder.
     #[arg(long, short, default_value = "demo-report")]
     pub output: PathBuf,
@@ -45,6 +48,8 @@ pub enum DemoPolicy {
     Scripted,
     /// Seeded uniform random primitives.
     Random,
+    /// A trained PPO checkpoint (`--checkpoint`), greedy.
+    Learned,
 }
 
 /// Keyframes kept for the report, in slots allocated before the loop starts.
@@ -247,7 +252,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
         DemoPolicy::Frontier => PolicyKind::Frontier,
         DemoPolicy::Scripted => PolicyKind::Scripted,
         DemoPolicy::Random => PolicyKind::Random,
+        DemoPolicy::Learned => PolicyKind::Learned,
     };
+    config.policy.checkpoint = args.checkpoint.display().to_string();
     config.policy.seed = args.seed;
     tracing::info!("starting the simulator ({source}) as a child process");
     let _child = ChildGuard(

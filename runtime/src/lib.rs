@@ -3,6 +3,7 @@
 pub mod alloc;
 pub mod alloc_probe;
 pub mod bench;
+pub mod chart;
 pub mod clock;
 pub mod config;
 pub mod demo;
@@ -15,3 +16,4 @@ pub mod report;
 pub mod reward;
 pub mod run;
 pub mod stats;
+pub mod train;

@@ -85,6 +85,9 @@ enum Command {
     /// The onboard loop against whatever publishes on the camera service (a robot's camera
     /// driver, or `vantage sim`). Settings: built-in defaults < --config FILE < flags.
     Run(RunArgs),
+    /// Train the policy with PPO through the loop, against embedded simulators in
+    /// lock-step. Settings: defaults < --config FILE < --set < flags.
+    Train(vantage_runtime::train::cli::TrainArgs),
     /// Benchmarks: print a table, write JSON.
     Bench {
         #[command(subcommand)]
@@ -343,6 +346,7 @@ fn real_main() -> Result<()> {
         }
         Command::Demo(args) => vantage_runtime::demo::run(args)?,
         Command::Run(args) => run(args)?,
+        Command::Train(args) => vantage_runtime::train::cli::run(args)?,
         Command::Bench {
             which:
                 BenchWhich::Sift {

@@ -21,6 +21,8 @@ use vantage_sim_bridge::wire::*;
 pub enum LoopError {
     #[error(transparent)]
     Service(#[from] ServiceError),
+    #[error(transparent)]
+    Policy(#[from] vantage_policy::PolicyError),
     #[error("iceoryx2: {0}")]
     Port(String),
     #[error("no camera source publishes on {service:?} (waited {waited_s:.1} s): start the robot's camera driver or `vantage sim --prefix <prefix>`, check that both use the same service prefix, or set `source.on_missing = \"wait\"`")]
@@ -104,8 +106,9 @@ pub struct TickOutcome {
     pub frame: Option<u64>,
     pub episode: u64,
     pub pose: Option<Pose>,
-    /// The action decided (and sent) this tick.
+    /// The action decided (and sent) this tick, and its sequence number.
     pub action: Option<Primitive>,
+    pub action_sequence: u64,
     pub score: Option<Score>,
     /// Who `score.reward` belongs to: the action that produced this frame, not `action`.
     pub credit: Option<Credit>,
@@ -512,6 +515,7 @@ impl<S: Service> OnboardLoop<S> {
             });
             self.counters.actions += 1;
             out.action = Some(primitive);
+            out.action_sequence = self.action_sequence;
             t.action_sequence = self.action_sequence;
             t.primitive = primitive as u32;
             t.flags |= telemetry_flags::ACTION;

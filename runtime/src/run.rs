@@ -93,8 +93,12 @@ pub fn run_real_time<S: Service + 'static>(
     let scorer = config
         .make_scorer()
         .map_err(|e| LoopError::Port(format!("creating the scorer: {e}")))?;
-    let mut lp =
-        OnboardLoop::<S>::new(&names, config.make_policy(), scorer, config.loop_settings())?;
+    let mut lp = OnboardLoop::<S>::new(
+        &names,
+        config.make_policy()?,
+        scorer,
+        config.loop_settings(),
+    )?;
     let mut clock = RealClock::new();
     let wait_ns = (config.source.wait_s * 1e9) as u64;
     let timeout = match config.source.on_missing {

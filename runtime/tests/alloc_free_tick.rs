@@ -76,6 +76,27 @@ const MEASURED: usize = 300;
 
 #[test]
 fn a_tick_allocates_nothing_on_the_rust_heap() {
+    let mut config = RunConfig::default();
+    config.policy.kind = PolicyKind::Frontier;
+    measure(config.make_policy().unwrap(), "frontier");
+}
+
+/// The trained network in the loop: observation encoding and the plain forward, sampling.
+#[test]
+fn a_tick_with_the_learned_policy_allocates_nothing() {
+    let arch = vantage_policy::Arch::default();
+    let params = vantage_policy::init::initial_values(&arch, 1);
+    let policy = vantage_runtime::policy::LearnedPolicy::new(
+        arch,
+        params,
+        vantage_runtime::policy::learned::Choice::Sample,
+        4,
+    )
+    .unwrap();
+    measure(Box::new(policy), "learned");
+}
+
+fn measure(policy: Box<dyn vantage_runtime::policy::Policy>, label: &str) {
     let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
     let (w, h) = (128, 128);
     let sim = Simulator::new(
@@ -97,12 +118,11 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
         },
     )
     .unwrap();
-    let mut config = RunConfig {
+    let config = RunConfig {
         width: w,
         height: h,
         ..RunConfig::default()
     };
-    config.policy.kind = PolicyKind::Frontier;
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
     // every per-step reward at once: sift_keyframe, sift_matches and novelty, normalised
@@ -120,7 +140,7 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
     );
     let mut lp = OnboardLoop::<local::Service>::new(
         &names,
-        config.make_policy(),
+        policy,
         Box::new(scorer),
         config.loop_settings(),
     )
@@ -152,6 +172,7 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
     assert!(c.keyframes > 0, "the scorer picked keyframes: {c:?}");
     assert!(stats.received > 0, "the mapper consumer got them");
     let report = serde_json::json!({
+        "policy": label,
         "ticks": MEASURED,
         "rust_allocs": measured_allocs,
         "rust_allocs_served_by_pool": pool_calls,

@@ -145,6 +145,41 @@ impl<S: Service> BridgeServer<S> {
         self.sequence
     }
 
+    pub fn episode_id(&self) -> u64 {
+        self.episode_id
+    }
+
+    /// Starts a new episode (lock-step training and evaluation): optionally another
+    /// simulator (scene), a seeded start pose, the next episode id, and a first frame that
+    /// answers no action. Actions still queued belong to the old episode and are dropped.
+    /// Returns the simulator replaced, if any.
+    pub fn new_episode(
+        &mut self,
+        sim: Option<Simulator>,
+        seed: u64,
+        now_ns: u64,
+    ) -> Result<Option<Simulator>, BridgeError> {
+        let old = match sim {
+            Some(s) => {
+                assert_eq!(
+                    (s.config.width, s.config.height),
+                    (self.sim.config.width, self.sim.config.height),
+                    "a replacement simulator renders the frame size the services were sized for"
+                );
+                Some(std::mem::replace(&mut self.sim, s))
+            }
+            None => None,
+        };
+        while let Some(sample) = self.actions.receive().map_err(port)? {
+            self.last_answered = self.last_answered.max(sample.payload().sequence);
+        }
+        self.running = None;
+        self.sim.reset(seed);
+        self.episode_id += 1;
+        self.publish_frame(0, ClockDomain::Virtual, now_ns)?;
+        Ok(old)
+    }
+
     /// Renders the current view into a loaned sample and publishes it.
     pub fn publish_frame(
         &mut self,

@@ -8,6 +8,11 @@ pub trait Policy {
     fn name(&self) -> &'static str;
     /// Decides on a validated frame; `collided` reports the last step. Bounded, no allocation.
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive;
+    /// For drivers that need the concrete policy back (training reads the learned
+    /// policy's last decision).
+    fn as_any_mut(&mut self) -> Option<&mut dyn std::any::Any> {
+        None
+    }
 }
 
 /// Seeded uniform choice over the motion primitives.
@@ -90,4 +95,6 @@ impl Policy for ScriptedPolicy {
 }
 
 pub mod frontier;
+pub mod learned;
 pub use frontier::{FrontierConfig, FrontierPolicy};
+pub use learned::LearnedPolicy;

@@ -10,6 +10,7 @@ pub mod colmap;
 pub mod episode;
 pub mod keyframe;
 pub mod novelty;
+pub mod progress;
 pub mod sift;
 pub mod sift_matches;
 pub mod weighted;

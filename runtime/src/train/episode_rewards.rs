@@ -1,0 +1,199 @@
+//! The sparse terms of a training reward, evaluated on an episode's keyframes after it ends:
+//! `colmap` (images registered / captured) and `psnr` (the 3DGS mapper fitted in lock-step
+//! to the keyframes, rendered at held-out poses against the simulator's ground truth).
+
+use super::config::EpisodeRewardConfig;
+use super::mix::{EpisodeTerm, RewardMix};
+use crate::mapping::{camera_of, camera_of_header, downsample};
+use crate::reward::colmap::ColmapReward;
+use crate::reward::episode::{
+    CapturedFrame, EpisodeCapture, EpisodeReward, PsnrReward, ViewRenderer,
+};
+use crate::reward::RewardError;
+use vantage_recon::mapper::{rgb_to_u8, Mapper, MapperConfig};
+use vantage_sim_bridge::sim::Simulator;
+use vantage_sim_bridge::wire::{frame_layout, FrameHeader, FrameView, Intrinsics, Pose};
+
+/// A keyframe kept for the episode's end: its header and payload (colour, then depth).
+#[derive(Debug, Clone)]
+pub struct KeptFrame {
+    pub header: FrameHeader,
+    pub payload: Vec<u8>,
+}
+
+impl KeptFrame {
+    pub fn of(frame: &FrameView) -> Self {
+        let h = *frame.header;
+        let (len, depth_offset) = frame_layout(h.width, h.height, frame.depth_mm.is_some());
+        let mut payload = vec![0u8; len];
+        payload[..frame.rgb.len()].copy_from_slice(frame.rgb);
+        if let Some(d) = frame.depth_mm {
+            for (i, v) in d.iter().enumerate() {
+                let o = depth_offset as usize + 2 * i;
+                payload[o..o + 2].copy_from_slice(&v.to_ne_bytes());
+            }
+        }
+        KeptFrame { header: h, payload }
+    }
+
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView::new(&self.header, &self.payload).expect("validated when it was kept")
+    }
+}
+
+struct MapView<'a>(&'a mut Mapper);
+
+impl ViewRenderer for MapView<'_> {
+    fn render(
+        &mut self,
+        pose: &Pose,
+        k: &Intrinsics,
+        w: u32,
+        h: u32,
+        rgb: &mut [u8],
+    ) -> Result<(), String> {
+        let camera = camera_of(pose, k, w, h, 1);
+        rgb.copy_from_slice(&rgb_to_u8(&self.0.render(&camera).colour));
+        Ok(())
+    }
+}
+
+struct TruthView<'a>(&'a Simulator);
+
+impl ViewRenderer for TruthView<'_> {
+    fn render(
+        &mut self,
+        pose: &Pose,
+        _k: &Intrinsics,
+        _w: u32,
+        _h: u32,
+        rgb: &mut [u8],
+    ) -> Result<(), String> {
+        let obs = self.0.render_at(pose).map_err(|e| e.to_string())?;
+        rgb.copy_from_slice(&obs.rgb);
+        Ok(())
+    }
+}
+
+pub struct EpisodeRewards {
+    pub config: EpisodeRewardConfig,
+    colmap: Option<(f32, ColmapReward)>,
+    psnr: Option<f32>,
+}
+
+/// What the episode terms gave, for the log.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct EpisodeTerms {
+    pub total: f32,
+    pub colmap_registered: Option<f32>,
+    pub psnr_db: Option<f32>,
+}
+
+impl EpisodeRewards {
+    pub fn new(mix: &RewardMix, config: EpisodeRewardConfig) -> Self {
+        let mut out = EpisodeRewards {
+            config,
+            colmap: None,
+            psnr: None,
+        };
+        for &(w, t) in &mix.episode {
+            match t {
+                EpisodeTerm::Colmap => out.colmap = Some((w, ColmapReward::default())),
+                EpisodeTerm::Psnr => out.psnr = Some(w),
+            }
+        }
+        out
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.colmap.is_none() && self.psnr.is_none()
+    }
+
+    /// Whether any term runs on `update` (0-based).
+    pub fn due(&self, update: u64) -> bool {
+        let every = |k: u32| k > 0 && update.is_multiple_of(k as u64);
+        (self.colmap.is_some() && every(self.config.colmap_every))
+            || (self.psnr.is_some() && every(self.config.psnr_every))
+    }
+
+    /// The weighted sum of the terms due on `update` over one episode's keyframes.
+    pub fn evaluate(
+        &mut self,
+        update: u64,
+        sim: &Simulator,
+        start: Pose,
+        seed: u64,
+        frames: &[KeptFrame],
+    ) -> Result<EpisodeTerms, RewardError> {
+        let mut out = EpisodeTerms::default();
+        let every = |k: u32| k > 0 && update.is_multiple_of(k as u64);
+        let (w, h) = (sim.config.width, sim.config.height);
+        if let Some((weight, colmap)) = self
+            .colmap
+            .as_mut()
+            .filter(|_| every(self.config.colmap_every))
+        {
+            let capture = EpisodeCapture {
+                width: w,
+                height: h,
+                intrinsics: sim.config.intrinsics(),
+                frames: frames
+                    .iter()
+                    .map(|f| CapturedFrame {
+                        rgb: f.view().rgb.to_vec(),
+                        world_from_camera: f.header.world_from_camera,
+                    })
+                    .collect(),
+            };
+            let s = colmap.evaluate(&capture)?;
+            out.total += *weight * s.normalised;
+            out.colmap_registered = Some(s.raw);
+        }
+        if let Some(weight) = self.psnr.filter(|_| every(self.config.psnr_every)) {
+            let c = &self.config;
+            let mut mapper = Mapper::new(MapperConfig {
+                iterations_per_keyframe: c.mapper_iterations_per_keyframe,
+                final_iterations: c.mapper_final_iterations,
+                seed,
+                ..MapperConfig::default()
+            });
+            for f in frames {
+                let view = f.view();
+                let (rgb, depth) = downsample(&view, c.mapper_downsample);
+                mapper.insert_keyframe(
+                    &rgb,
+                    depth.as_deref(),
+                    camera_of_header(&f.header, c.mapper_downsample),
+                );
+                mapper.iterate(c.mapper_iterations_per_keyframe);
+            }
+            mapper.iterate(c.mapper_final_iterations);
+            let held_out = sim.held_out_poses(
+                c.held_out_poses,
+                seed,
+                {
+                    let t = start.translation();
+                    glam::Vec2::new(t.x, t.z)
+                },
+                1.0,
+            );
+            let score = if frames.is_empty() {
+                crate::reward::episode::EpisodeScore {
+                    raw: 0.0,
+                    normalised: 0.0,
+                }
+            } else {
+                let mut psnr = PsnrReward::new(MapView(&mut mapper), TruthView(sim), held_out);
+                psnr.evaluate(&EpisodeCapture {
+                    width: w,
+                    height: h,
+                    intrinsics: sim.config.intrinsics(),
+                    frames: Vec::new(),
+                })?
+            };
+            out.total += weight * score.normalised;
+            out.psnr_db = Some(score.raw);
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,694 @@
+//! Offline training through the very loop that deploys: N environments, each an embedded
+//! simulator in lock-step behind a [`BridgeServer`] and an [`OnboardLoop`] over
+//! `local::Service` with the virtual clock; the [`LearnedPolicy`] in the loop records each
+//! decision, rewards come back through the loop's credit, and PPO (or behaviour cloning
+//! from the frontier explorer) updates the network between rollouts.
+//!
+//! Every update boundary is also an episode boundary, and every random choice (start
+//! poses, scenes, action samples, minibatches) is derived from `(seed, update, env,
+//! episode)`: a run resumed from its folder writes the same log as one never interrupted.
+
+pub mod cli;
+pub mod config;
+pub mod episode_rewards;
+pub mod log;
+pub mod mix;
+pub mod scenes;
+
+use crate::clock::{Clock, SimClock};
+use crate::onboard::{LoopError, LoopSettings, OnboardLoop};
+use crate::policy::learned::{Choice, LearnedPolicy};
+use crate::policy::{FrontierPolicy, Policy};
+use config::TrainConfig;
+use episode_rewards::{EpisodeRewards, EpisodeTerms, KeptFrame};
+use iceoryx2::prelude::*;
+use log::{LogWriter, UpdateLog};
+use mix::RewardMix;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use thiserror::Error;
+use vantage_policy::adam::Adam;
+use vantage_policy::ppo::{self, Batch};
+use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer, Mode};
+use vantage_sim_bridge::sim::render::Gpu;
+use vantage_sim_bridge::sim::{SceneSource, SimConfig, SimError, Simulator};
+use vantage_sim_bridge::wire::{frame_layout, ServiceNames};
+
+#[derive(Debug, Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+    #[error(transparent)]
+    Loop(#[from] LoopError),
+    #[error(transparent)]
+    Bridge(#[from] BridgeError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Render(#[from] vantage_sim_bridge::sim::render::RenderError),
+    #[error(transparent)]
+    Reward(#[from] crate::reward::RewardError),
+    #[error(transparent)]
+    Sift(#[from] crate::reward::sift::SiftError),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Run(String),
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+/// A 64-bit mix of the run's seed and a position in the run (SplitMix64 finaliser).
+pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
+    let mut h = seed ^ 0x7472_6169_6e00_0000;
+    for &p in parts {
+        h = h.wrapping_add(p).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        h = (h ^ (h >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        h = (h ^ (h >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h ^= h >> 31;
+    }
+    h
+}
+
+/// Resume state, written last at each checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunState {
+    /// Updates completed.
+    pub update: u64,
+    pub steps: u64,
+    pub episodes: u64,
+    /// Lines of `log.jsonl` that belong to the completed updates.
+    pub log_lines: usize,
+    pub optimiser_step: u64,
+    pub bc_done: bool,
+}
+
+/// One environment: a simulator behind a lock-step bridge and the onboard loop.
+struct Env {
+    server: BridgeServer<local::Service>,
+    lp: OnboardLoop<local::Service>,
+    scene: Option<usize>,
+}
+
+/// One episode's transitions.
+#[derive(Default)]
+struct Episode {
+    obs: Vec<f32>,
+    features: Vec<f32>,
+    actions: Vec<u32>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    sequences: Vec<u64>,
+    keyframes: Vec<KeptFrame>,
+    collisions: u32,
+    terms: EpisodeTerms,
+}
+
+impl Episode {
+    fn ret(&self) -> f32 {
+        self.rewards.iter().sum()
+    }
+}
+
+/// What [`Trainer::run`] ends with.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    pub updates: u64,
+    pub steps: u64,
+    pub episodes: u64,
+    pub interrupted: bool,
+    pub last_mean_return: Option<f32>,
+    pub seconds: f64,
+}
+
+pub struct Trainer {
+    pub config: TrainConfig,
+    pub out: PathBuf,
+    mix: RewardMix,
+    scenes: Vec<SceneSource>,
+    gpu: Arc<Gpu>,
+    cache: HashMap<usize, Simulator>,
+    envs: Vec<Env>,
+    pub net: ActorCritic,
+    adam: Adam,
+    pub state: RunState,
+    episode_rewards: EpisodeRewards,
+    clock: SimClock,
+    log: LogWriter,
+    pub history: Vec<UpdateLog>,
+}
+
+fn unique_prefix() -> String {
+    use std::sync::atomic::AtomicU64;
+    static N: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!(
+        "vantage-train/{}-{}-{nanos}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+impl Trainer {
+    /// A new run in `out` (which must not hold one), or the run there resumed when
+    /// `resume` is set. `init` seeds the weights from a checkpoint (fine-tuning).
+    pub fn open(
+        config: TrainConfig,
+        out: &Path,
+        init: Option<&Path>,
+        resume: bool,
+    ) -> Result<Self, TrainError> {
+        let state_path = out.join("state.json");
+        let (config, state) = if resume {
+            let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
+            let state: RunState = serde_json::from_str(&text)
+                .map_err(|e| TrainError::Run(format!("{}: {e}", state_path.display())))?;
+            let saved: TrainConfig =
+                crate::config::load_layered(Some(&out.join("config.toml")), &[])?;
+            // the saved run's settings, with only the step budget taken from the caller
+            let config = TrainConfig {
+                steps: config.steps.max(saved.steps),
+                ..saved
+            };
+            (config, Some(state))
+        } else {
+            if state_path.exists() {
+                return Err(TrainError::Run(format!(
+                    "{} already holds a run: resume it with --resume, or pick another --out",
+                    out.display()
+                )));
+            }
+            (config, None)
+        };
+        config.validate()?;
+        std::fs::create_dir_all(out).map_err(io(out))?;
+        checkpoint::write_atomic(
+            &out.join("config.toml"),
+            toml::to_string_pretty(&config)
+                .expect("the config serialises")
+                .as_bytes(),
+        )?;
+        if config.opencv_threads > 0 {
+            let _ = opencv::core::set_num_threads(config.opencv_threads);
+        }
+        let mix = RewardMix::parse(&config.reward).map_err(TrainError::Run)?;
+        let scenes = scenes::parse_scenes(&config.scenes).map_err(TrainError::Run)?;
+        let arch = config.arch();
+        let net = match (init, &state) {
+            (_, Some(_)) => {
+                let (ck, values) = checkpoint::load(&Self::resume_stem(out))?;
+                ck.expect_arch(out, &arch)?;
+                ActorCritic::from_values(arch.clone(), &values)?
+            }
+            (Some(path), None) => {
+                let (ck, values) = checkpoint::load(path)?;
+                ck.expect_arch(path, &arch)?;
+                ActorCritic::from_values(arch.clone(), &values)?
+            }
+            (None, None) => ActorCritic::new(arch.clone(), config.seed)?,
+        };
+        let mut adam = Adam::new(&net.vars, config.ppo.adam_eps)?;
+        let state = match state {
+            Some(s) => {
+                let names: Vec<String> = arch.params().into_iter().map(|p| p.name).collect();
+                adam.load(
+                    &names,
+                    &out.join("resume").join("optimiser.safetensors"),
+                    s.optimiser_step,
+                )?;
+                s
+            }
+            None => RunState {
+                update: 0,
+                steps: 0,
+                episodes: 0,
+                log_lines: 0,
+                optimiser_step: 0,
+                bc_done: false,
+            },
+        };
+        let log = LogWriter::open(out, state.log_lines)?;
+        let history = log::read_history(&out.join("log.jsonl"))?;
+        let gpu = Arc::new(Gpu::new()?);
+        let episode_rewards = EpisodeRewards::new(&mix, config.episode_rewards.clone());
+        let mut t = Trainer {
+            mix,
+            scenes,
+            gpu,
+            cache: HashMap::new(),
+            envs: Vec::new(),
+            net,
+            adam,
+            state,
+            episode_rewards,
+            clock: SimClock::default(),
+            log,
+            history,
+            out: out.to_owned(),
+            config,
+        };
+        t.make_envs()?;
+        Ok(t)
+    }
+
+    fn resume_stem(out: &Path) -> PathBuf {
+        out.join("resume").join("policy")
+    }
+
+    fn simulator(&mut self, scene: usize) -> Result<Simulator, TrainError> {
+        if let Some(sim) = self.cache.remove(&scene) {
+            return Ok(sim);
+        }
+        let c = &self.config;
+        Ok(Simulator::with_gpu(
+            self.gpu.clone(),
+            &self.scenes[scene],
+            SimConfig {
+                width: c.width,
+                height: c.height,
+                ..SimConfig::default()
+            },
+            0,
+        )?)
+    }
+
+    fn make_envs(&mut self) -> Result<(), TrainError> {
+        let (w, h) = (self.config.width, self.config.height);
+        let params = self.net.values()?;
+        for i in 0..self.config.envs {
+            let names = ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix()));
+            let scene = i % self.scenes.len();
+            let sim = self.simulator(scene)?;
+            let server = BridgeServer::<local::Service>::new(
+                sim,
+                BridgeConfig {
+                    names: names.clone(),
+                    mode: Mode::LockStep,
+                    with_depth: true,
+                },
+            )?;
+            let policy =
+                LearnedPolicy::new(self.net.arch.clone(), params.clone(), Choice::Sample, 0)?;
+            let scorer = self.mix.scorer(
+                &self.config.terms.reward_config(),
+                self.config.episode_steps,
+            )?;
+            let lp = OnboardLoop::<local::Service>::new(
+                &names,
+                Box::new(policy),
+                scorer,
+                LoopSettings {
+                    action_ttl_ns: 0,
+                    source_timeout_ns: u64::MAX,
+                    expect_size: Some((w, h)),
+                    keyframe_slot_bytes: frame_layout(w, h, true).0,
+                },
+            )?;
+            self.envs.push(Env {
+                server,
+                lp,
+                scene: Some(scene),
+            });
+        }
+        Ok(())
+    }
+
+    fn learned(lp: &mut OnboardLoop<local::Service>) -> &mut LearnedPolicy {
+        lp.policy
+            .as_any_mut()
+            .and_then(|a| a.downcast_mut::<LearnedPolicy>())
+            .expect("training environments run the learned policy")
+    }
+
+    /// Runs one episode in environment `e`: `episode_steps` decisions, the terminal frame
+    /// scored, then the episode-end terms when `with_terms`.
+    fn run_episode(
+        &mut self,
+        e: usize,
+        update: u64,
+        k: u64,
+        teacher: Option<Box<dyn Policy>>,
+        with_terms: bool,
+    ) -> Result<Episode, TrainError> {
+        let c = &self.config;
+        let steps = c.episode_steps;
+        let per_update = c.envs as u64 * c.episodes_per_update as u64;
+        let slot = update * per_update + e as u64 * c.episodes_per_update as u64 + k;
+        let scene = (slot % self.scenes.len() as u64) as usize;
+        let seed = derive_seed(c.seed, &[update, e as u64, k, 1]);
+        let sample_seed = derive_seed(c.seed, &[update, e as u64, k, 2]);
+        let obs_len = self.net.arch.obs.len();
+        let replacement = if self.envs[e].scene != Some(scene) {
+            Some(self.simulator(scene)?)
+        } else {
+            None
+        };
+        let env = &mut self.envs[e];
+        if let Some(old) = env
+            .server
+            .new_episode(replacement, seed, self.clock.now_ns())?
+        {
+            if let Some(s) = env.scene {
+                self.cache.insert(s, old);
+            }
+        }
+        env.scene = Some(scene);
+        let start = env.server.sim.pose();
+        Self::learned(&mut env.lp).set_training(Some(steps), sample_seed, teacher);
+        let mut ep = Episode::default();
+        let collect = with_terms;
+        // T decisions and the terminal tick; a teacher's stops add ticks (capped)
+        let cap = 4 * steps as usize + 16;
+        let mut ticks = 0;
+        loop {
+            let keyframes = &mut ep.keyframes;
+            let out = env.lp.tick(&self.clock, |frame, score| {
+                if collect && score.keyframe {
+                    keyframes.push(KeptFrame::of(frame));
+                }
+            })?;
+            if let (Some(credit), Some(score)) = (out.credit, out.score) {
+                if let Some(i) = ep
+                    .sequences
+                    .iter()
+                    .rposition(|&s| s == credit.action_sequence)
+                {
+                    ep.rewards[i] += score.reward;
+                }
+            }
+            ep.collisions += out.collided as u32;
+            let policy = Self::learned(&mut env.lp);
+            if let Some(d) = policy.take_decision() {
+                ep.obs.extend_from_slice(&policy.observation()[..obs_len]);
+                ep.features.extend_from_slice(&d.features);
+                ep.actions.push(d.action as u32);
+                ep.log_probs.push(d.log_prob);
+                ep.values.push(d.value);
+                ep.rewards.push(0.0);
+                ep.sequences.push(out.action_sequence);
+            }
+            let done = out.action == Some(vantage_sim_bridge::wire::Primitive::Stop)
+                && ep.actions.len() >= steps as usize;
+            env.server.step_lock_step(self.clock.now_ns())?;
+            self.clock.advance(100_000_000);
+            ticks += 1;
+            if done || ticks >= cap {
+                break;
+            }
+        }
+        if with_terms && !ep.rewards.is_empty() {
+            let sim = &self.envs[e].server.sim;
+            ep.terms = self
+                .episode_rewards
+                .evaluate(update, sim, start, seed, &ep.keyframes)?;
+            *ep.rewards.last_mut().expect("non-empty") += ep.terms.total;
+        }
+        ep.keyframes.clear();
+        Ok(ep)
+    }
+
+    fn push_params(&mut self) -> Result<(), TrainError> {
+        let params = self.net.values()?;
+        for env in &mut self.envs {
+            Self::learned(&mut env.lp).set_params(&params)?;
+        }
+        Ok(())
+    }
+
+    /// Behaviour cloning from the frontier explorer (once per run, before PPO).
+    fn behaviour_cloning(&mut self, progress: &indicatif::ProgressBar) -> Result<(), TrainError> {
+        let c = self.config.clone();
+        let (mut obs, mut features, mut actions) = (Vec::new(), Vec::new(), Vec::new());
+        progress.set_message("behaviour cloning: recording the frontier explorer");
+        for i in 0..c.bc.episodes as u64 {
+            let e = (i % c.envs as u64) as usize;
+            let teacher: Box<dyn Policy> = Box::new(FrontierPolicy::new(c.frontier));
+            // teacher episodes use update index u64::MAX − i: never a PPO update's seeds
+            let ep = self.run_episode(e, u64::MAX - i, 0, Some(teacher), false)?;
+            obs.extend_from_slice(&ep.obs);
+            features.extend_from_slice(&ep.features);
+            actions.extend_from_slice(&ep.actions);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(c.seed, &[u64::MAX, 3]));
+        let mut adam = Adam::new(&self.net.vars, c.ppo.adam_eps)?;
+        let stats = bc::train(
+            &self.net,
+            &mut adam,
+            &obs,
+            &features,
+            &actions,
+            c.bc.epochs,
+            c.bc.minibatch,
+            c.bc.learning_rate,
+            c.ppo.max_grad_norm,
+            &mut rng,
+        )?;
+        let counts = (0..3)
+            .map(|a| actions.iter().filter(|&&x| x == a).count())
+            .collect::<Vec<_>>();
+        let report = serde_json::json!({
+            "samples": actions.len(),
+            "teacher_action_counts": counts,
+            "final_loss": stats.loss,
+            "train_accuracy": stats.accuracy,
+        });
+        tracing::info!("behaviour cloning: {report}");
+        checkpoint::write_atomic(&self.out.join("bc.json"), report.to_string().as_bytes())?;
+        self.push_params()
+    }
+
+    fn checkpoint(&mut self) -> Result<(), TrainError> {
+        let arch = self.net.arch.clone();
+        let values = self.net.values()?;
+        let meta = serde_json::json!({
+            "reward": self.config.reward,
+            "scenes": self.config.scenes,
+            "steps": self.state.steps,
+            "updates": self.state.update,
+            "run": self.out.display().to_string(),
+        });
+        let resume = self.out.join("resume");
+        checkpoint::save(&Self::resume_stem(&self.out), &arch, &values, meta.clone())?;
+        let names: Vec<String> = arch.params().into_iter().map(|p| p.name).collect();
+        self.adam
+            .save(&names, &resume.join("optimiser.safetensors"))?;
+        self.state.optimiser_step = self.adam.step;
+        self.state.log_lines = self.log.lines();
+        checkpoint::write_atomic(
+            &self.out.join("state.json"),
+            serde_json::to_string_pretty(&self.state)
+                .expect("state serialises")
+                .as_bytes(),
+        )?;
+        // the user-facing copy of the latest weights
+        checkpoint::save(&self.out.join("policy"), &arch, &values, meta)?;
+        Ok(())
+    }
+
+    /// Trains until `config.steps` or `stop`; checkpoints every `checkpoint_every` updates,
+    /// at the end and on stop (completed updates only), then draws the curves.
+    pub fn run(
+        &mut self,
+        stop: &AtomicBool,
+        progress: &indicatif::ProgressBar,
+    ) -> Result<TrainSummary, TrainError> {
+        self.run_updates(stop, progress, None)
+    }
+
+    /// As [`Trainer::run`], but returns after at most `limit` more updates without an extra
+    /// checkpoint (what a crash leaves: the run resumes from its last checkpoint).
+    pub fn run_updates(
+        &mut self,
+        stop: &AtomicBool,
+        progress: &indicatif::ProgressBar,
+        limit: Option<u64>,
+    ) -> Result<TrainSummary, TrainError> {
+        let t0 = std::time::Instant::now();
+        let c = self.config.clone();
+        let updates = c.updates();
+        progress.set_length(updates * c.batch() as u64);
+        progress.set_position(self.state.steps);
+        if c.bc.episodes > 0 && !self.state.bc_done && self.state.update == 0 {
+            self.behaviour_cloning(progress)?;
+            self.state.bc_done = true;
+        }
+        let mut interrupted = false;
+        let end = limit.map_or(updates, |l| (self.state.update + l).min(updates));
+        while self.state.update < end {
+            if stop.load(Ordering::Relaxed) {
+                interrupted = true;
+                break;
+            }
+            let u = self.state.update;
+            let tu = std::time::Instant::now();
+            let with_terms = !self.episode_rewards.is_empty() && self.episode_rewards.due(u);
+            let mut episodes = Vec::new();
+            'rollout: for e in 0..c.envs {
+                for k in 0..c.episodes_per_update as u64 {
+                    if stop.load(Ordering::Relaxed) {
+                        interrupted = true;
+                        break 'rollout;
+                    }
+                    episodes.push(self.run_episode(e, u, k, None, with_terms)?);
+                    progress.inc(c.episode_steps as u64);
+                }
+            }
+            if interrupted {
+                break;
+            }
+            let batch = assemble(&episodes, &c);
+            let lr = if c.ppo.anneal_lr {
+                c.ppo.learning_rate * (1.0 - u as f64 / updates as f64)
+            } else {
+                c.ppo.learning_rate
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(c.seed, &[u, 0, 0, 4]));
+            let tp = std::time::Instant::now();
+            let stats = ppo::update(&self.net, &mut self.adam, &c.ppo, &batch, lr, &mut rng)?;
+            self.push_params()?;
+            self.state.update += 1;
+            self.state.steps += batch.len() as u64;
+            self.state.episodes += episodes.len() as u64;
+            let returns: Vec<f32> = episodes.iter().map(Episode::ret).collect();
+            let entry = UpdateLog::new(
+                &self.state,
+                &returns,
+                &episodes_terms(&episodes),
+                &episodes_collisions(&episodes),
+                &stats,
+                log::Timing {
+                    batch: batch.len(),
+                    seconds: tu.elapsed().as_secs_f64(),
+                    ppo_seconds: tp.elapsed().as_secs_f64(),
+                },
+            );
+            progress.set_message(format!(
+                "update {}/{updates}: return {:.3}, entropy {:.3}",
+                self.state.update, entry.mean_return, entry.entropy
+            ));
+            self.log.append(&entry)?;
+            self.history.push(entry);
+            if self.state.update.is_multiple_of(c.checkpoint_every as u64)
+                || self.state.update == updates
+            {
+                self.checkpoint()?;
+            }
+        }
+        if interrupted && self.state.update > 0 {
+            // the partial rollout is dropped; completed updates are kept
+            self.checkpoint()?;
+        }
+        if let Err(e) = log::plot_curves(&self.out.join("curves.png"), &self.history) {
+            tracing::warn!("curves: {e}");
+        }
+        Ok(TrainSummary {
+            updates: self.state.update,
+            steps: self.state.steps,
+            episodes: self.state.episodes,
+            interrupted,
+            last_mean_return: self.history.last().map(|h| h.mean_return),
+            seconds: t0.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Returns of `episodes` episodes per environment by `agent` with the current weights,
+    /// on the seeds of update index `update_tag` (pick one training never reaches).
+    pub fn evaluate(
+        &mut self,
+        update_tag: u64,
+        episodes: u64,
+        agent: Agent,
+    ) -> Result<Vec<f32>, TrainError> {
+        let mut out = Vec::new();
+        let choice = match agent {
+            Agent::Learned(c) => c,
+            Agent::Random => Choice::Sample,
+        };
+        for env in &mut self.envs {
+            Self::learned(&mut env.lp).set_choice(choice);
+        }
+        for e in 0..self.envs.len() {
+            for k in 0..episodes {
+                let teacher: Option<Box<dyn Policy>> = (agent == Agent::Random).then(|| {
+                    Box::new(crate::policy::RandomPolicy::new(derive_seed(
+                        update_tag,
+                        &[e as u64, k],
+                    ))) as Box<dyn Policy>
+                });
+                let ep = self.run_episode(e, update_tag, k, teacher, false)?;
+                out.push(ep.ret());
+            }
+        }
+        for env in &mut self.envs {
+            Self::learned(&mut env.lp).set_choice(Choice::Sample);
+        }
+        Ok(out)
+    }
+}
+
+/// Who acts in [`Trainer::evaluate`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Agent {
+    Learned(Choice),
+    /// Seeded uniform primitives, through the same loop and reward.
+    Random,
+}
+
+fn episodes_terms(eps: &[Episode]) -> Vec<EpisodeTerms> {
+    eps.iter().map(|e| e.terms).collect()
+}
+
+fn episodes_collisions(eps: &[Episode]) -> Vec<u32> {
+    eps.iter().map(|e| e.collisions).collect()
+}
+
+/// Flattens episodes into one batch with GAE per episode (each ends: nothing is
+/// bootstrapped past its last step).
+fn assemble(episodes: &[Episode], c: &TrainConfig) -> Batch {
+    let mut b = Batch::default();
+    for ep in episodes {
+        let n = ep.actions.len();
+        if n == 0 {
+            continue;
+        }
+        let mut ends = vec![false; n];
+        ends[n - 1] = true;
+        let (adv, ret) = ppo::gae(
+            &ep.rewards,
+            &ep.values,
+            &ends,
+            0.0,
+            c.ppo.gamma,
+            c.ppo.gae_lambda,
+        );
+        b.obs.extend_from_slice(&ep.obs);
+        b.features.extend_from_slice(&ep.features);
+        b.actions.extend_from_slice(&ep.actions);
+        b.log_probs.extend_from_slice(&ep.log_probs);
+        b.values.extend_from_slice(&ep.values);
+        b.advantages.extend(adv);
+        b.returns.extend(ret);
+    }
+    debug_assert_eq!(b.features.len(), b.len() * FEATURES);
+    b
+}
