@@ -88,6 +88,14 @@ enum Command {
     /// Train the policy with PPO through the loop, against embedded simulators in
     /// lock-step. Settings: defaults < --config FILE < --set < flags.
     Train(vantage_runtime::train::cli::TrainArgs),
+    /// Overlay the learning curves of training runs in one PNG.
+    Curves {
+        /// Run folders (each with its log.jsonl). Repeatable.
+        #[arg(long = "run", required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(short, long, default_value = "curves.png")]
+        output: PathBuf,
+    },
     /// Benchmarks: print a table, write JSON.
     Bench {
         #[command(subcommand)]
@@ -347,6 +355,10 @@ fn real_main() -> Result<()> {
         Command::Demo(args) => vantage_runtime::demo::run(args)?,
         Command::Run(args) => run(args)?,
         Command::Train(args) => vantage_runtime::train::cli::run(args)?,
+        Command::Curves { runs, output } => {
+            vantage_runtime::train::log::compare_runs(&output, &runs)?;
+            println!("written to {}", output.display());
+        }
         Command::Bench {
             which:
                 BenchWhich::Sift {

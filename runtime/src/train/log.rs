@@ -244,3 +244,50 @@ pub fn plot_curves(path: &Path, history: &[UpdateLog]) -> Result<(), TrainError>
     crate::chart::panels_png(path, &series, 3)
         .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
 }
+
+/// Overlays runs (labelled by folder name): mean return, entropy, approx KL, explained
+/// variance against steps — for comparisons such as BC vs none, or entropy 0 vs 0.01.
+pub fn compare_runs(path: &Path, runs: &[PathBuf]) -> Result<(), TrainError> {
+    type Get = fn(&UpdateLog) -> f32;
+    let metrics: [(&str, Get); 4] = [
+        ("mean return", |h| h.mean_return),
+        ("entropy", |h| h.entropy),
+        ("approx kl", |h| h.approx_kl),
+        ("explained variance", |h| h.explained_variance),
+    ];
+    let mut histories = Vec::new();
+    for r in runs {
+        let label = r
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| r.display().to_string());
+        let h = read_history(&r.join("log.jsonl"))?;
+        if h.is_empty() {
+            return Err(TrainError::Run(format!(
+                "{}: no log.jsonl entries (is it a run folder?)",
+                r.display()
+            )));
+        }
+        histories.push((label, h));
+    }
+    let panels: Vec<crate::chart::Panel> = metrics
+        .iter()
+        .map(|(title, get)| crate::chart::Panel {
+            title: title.to_string(),
+            lines: histories
+                .iter()
+                .map(|(label, h)| {
+                    (
+                        label.clone(),
+                        h.iter()
+                            .map(|e| (e.steps as f64, get(e) as f64))
+                            .filter(|p| p.1.is_finite())
+                            .collect(),
+                    )
+                })
+                .collect(),
+        })
+        .collect();
+    crate::chart::multi_png(path, &panels, 2)
+        .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
+}
