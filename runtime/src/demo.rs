@@ -30,7 +30,7 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// The policy steering the camera.
-    #[arg(long, value_enum, default_value_t = DemoPolicy::Frontier)]
+    #[arg(long, value_enum, default_value_t = DemoPolicy::Learned)]
     pub policy: DemoPolicy,
     /// The checkpoint `--policy learned` runs (a run folder or its policy.json).
     #[arg(long, default_value = "policies/sift_keyframe_novelty")]
@@ -50,6 +50,20 @@ pub enum DemoPolicy {
     Random,
     /// A trained PPO checkpoint (`--checkpoint`), greedy.
     Learned,
+}
+
+/// A relative checkpoint path missing here is looked up in the source tree this binary was
+/// built from (so `vantage demo` finds the committed policies from any folder).
+fn resolve_checkpoint(path: &std::path::Path) -> PathBuf {
+    if path.is_relative() && !path.exists() {
+        let in_tree = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(path);
+        if in_tree.exists() {
+            return in_tree;
+        }
+    }
+    path.to_owned()
 }
 
 /// Keyframes kept for the report, in slots allocated before the loop starts.
@@ -254,7 +268,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         DemoPolicy::Random => PolicyKind::Random,
         DemoPolicy::Learned => PolicyKind::Learned,
     };
-    config.policy.checkpoint = args.checkpoint.display().to_string();
+    config.policy.checkpoint = resolve_checkpoint(&args.checkpoint).display().to_string();
     config.policy.seed = args.seed;
     tracing::info!("starting the simulator ({source}) as a child process");
     let _child = ChildGuard(

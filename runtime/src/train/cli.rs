@@ -75,8 +75,12 @@ impl TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let config: TrainConfig =
+    let mut config: TrainConfig =
         crate::config::load_layered(args.config.as_deref(), &args.overrides())?;
+    if args.resume && args.steps.is_none() {
+        // keep the saved run's budget (and so its learning-rate schedule)
+        config.steps = 0;
+    }
     config.validate()?;
     if args.print_config {
         print!("{}", toml::to_string_pretty(&config)?);

@@ -185,7 +185,8 @@ impl Trainer {
                 .map_err(|e| TrainError::Run(format!("{}: {e}", state_path.display())))?;
             let saved: TrainConfig =
                 crate::config::load_layered(Some(&out.join("config.toml")), &[])?;
-            // the saved run's settings, with only the step budget taken from the caller
+            // the saved run's settings; the caller may only raise the step budget (which
+            // stretches the remaining learning-rate schedule)
             let config = TrainConfig {
                 steps: config.steps.max(saved.steps),
                 ..saved
