@@ -52,9 +52,9 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PolicyError + '_ {
-    move |source| PolicyError::Io {
+    move |error| PolicyError::Io {
         path: path.to_owned(),
-        source,
+        error,
     }
 }
 
@@ -110,9 +110,9 @@ pub fn save(path: &Path, arch: &Arch, values: &[Vec<f32>], meta: serde_json::Val
 pub fn load(path: &Path) -> Result<(Checkpoint, Vec<Vec<f32>>)> {
     let (weights, json) = paths(path);
     let text = std::fs::read_to_string(&json).map_err(io(&json))?;
-    let ck: Checkpoint = serde_json::from_str(&text).map_err(|source| PolicyError::Json {
+    let ck: Checkpoint = serde_json::from_str(&text).map_err(|error| PolicyError::Json {
         path: json.clone(),
-        source,
+        error,
     })?;
     if ck.format != FORMAT {
         return Err(PolicyError::Mismatch {

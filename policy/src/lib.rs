@@ -26,15 +26,15 @@ use thiserror::Error;
 pub enum PolicyError {
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         path: std::path::PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
-    #[error("{path}: not a valid checkpoint description: {source}")]
+    #[error("{path}: not a valid checkpoint description: {error}")]
     Json {
         path: std::path::PathBuf,
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
     #[error("checkpoint {path} does not match: {what}")]
     Mismatch {

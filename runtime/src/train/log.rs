@@ -146,9 +146,9 @@ pub struct LogWriter {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io {
+    move |error| TrainError::Io {
         path: path.to_owned(),
-        source,
+        error,
     }
 }
 

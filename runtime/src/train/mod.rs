@@ -58,19 +58,19 @@ pub enum TrainError {
     Reward(#[from] crate::reward::RewardError),
     #[error(transparent)]
     Sift(#[from] crate::reward::sift::SiftError),
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{0}")]
     Run(String),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io {
+    move |error| TrainError::Io {
         path: path.to_owned(),
-        source,
+        error,
     }
 }
 
