@@ -215,16 +215,27 @@ pub fn shuffled(n: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
     idx
 }
 
+/// Mean and population variance ((0, 0) for no samples).
+pub fn mean_var(x: &[f32]) -> (f32, f32) {
+    if x.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = x.len() as f32;
+    let m = x.iter().sum::<f32>() / n;
+    (m, x.iter().map(|v| (v - m).powi(2)).sum::<f32>() / n)
+}
+
+/// Mean and population standard deviation ((0, 0) for no samples).
+pub fn mean_std(x: &[f32]) -> (f32, f32) {
+    let (m, v) = mean_var(x);
+    (m, v.sqrt())
+}
+
 /// `1 − Var(returns − values) / Var(returns)` (NaN when the returns do not vary).
 pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
-    let n = values.len() as f32;
-    let var = |x: &mut dyn Iterator<Item = f32>| {
-        let v: Vec<f32> = x.collect();
-        let m = v.iter().sum::<f32>() / n;
-        v.iter().map(|a| (a - m).powi(2)).sum::<f32>() / n
-    };
-    let vr = var(&mut returns.iter().cloned());
-    let vd = var(&mut returns.iter().zip(values).map(|(r, v)| r - v));
+    let residual: Vec<f32> = returns.iter().zip(values).map(|(r, v)| r - v).collect();
+    let (_, vr) = mean_var(returns);
+    let (_, vd) = mean_var(&residual);
     if vr == 0.0 {
         f32::NAN
     } else {

@@ -75,6 +75,11 @@ impl ViewRenderer for TruthView<'_> {
     }
 }
 
+/// A term scheduled every `every` updates runs on `update` (0-based; 0 = never).
+fn on(update: u64, every: u32) -> bool {
+    every > 0 && update.is_multiple_of(every as u64)
+}
+
 pub struct EpisodeRewards {
     pub config: EpisodeRewardConfig,
     colmap: Option<(f32, ColmapReward)>,
@@ -111,9 +116,8 @@ impl EpisodeRewards {
 
     /// Whether any term runs on `update` (0-based).
     pub fn due(&self, update: u64) -> bool {
-        let every = |k: u32| k > 0 && update.is_multiple_of(k as u64);
-        (self.colmap.is_some() && every(self.config.colmap_every))
-            || (self.psnr.is_some() && every(self.config.psnr_every))
+        (self.colmap.is_some() && on(update, self.config.colmap_every))
+            || (self.psnr.is_some() && on(update, self.config.psnr_every))
     }
 
     /// The weighted sum of the terms due on `update` over one episode's keyframes.
@@ -126,7 +130,7 @@ impl EpisodeRewards {
         frames: &[KeptFrame],
     ) -> Result<EpisodeTerms, RewardError> {
         let mut out = EpisodeTerms::default();
-        let every = |k: u32| k > 0 && update.is_multiple_of(k as u64);
+        let every = |k: u32| on(update, k);
         let (w, h) = (sim.config.width, sim.config.height);
         if let Some((weight, colmap)) = self
             .colmap

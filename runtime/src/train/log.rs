@@ -2,7 +2,7 @@
 //! truncated to the last checkpoint on resume, and the learning curves as a PNG.
 
 use super::episode_rewards::EpisodeTerms;
-use super::{RunState, TrainError};
+use super::{io, RunState, TrainError};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -44,17 +44,7 @@ pub struct Timing {
     pub ppo_seconds: f64,
 }
 
-pub fn mean_std(x: &[f32]) -> (f32, f32) {
-    if x.is_empty() {
-        return (0.0, 0.0);
-    }
-    let n = x.len() as f32;
-    let m = x.iter().sum::<f32>() / n;
-    (
-        m,
-        (x.iter().map(|v| (v - m).powi(2)).sum::<f32>() / n).sqrt(),
-    )
-}
+pub use vantage_policy::ppo::mean_std;
 
 fn mean_of(x: impl Iterator<Item = Option<f32>>) -> Option<f32> {
     let v: Vec<f32> = x.flatten().collect();
@@ -143,13 +133,6 @@ pub struct LogWriter {
     jsonl: PathBuf,
     csv: PathBuf,
     lines: usize,
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |error| TrainError::Io {
-        path: path.to_owned(),
-        error,
-    }
 }
 
 /// Keeps the first `n` lines of a text file (missing file: nothing to keep).

@@ -67,7 +67,7 @@ pub enum TrainError {
     Run(String),
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |error| TrainError::Io {
         path: path.to_owned(),
         error,
