@@ -54,7 +54,7 @@ pub enum DemoPolicy {
 
 /// A relative checkpoint path missing here is looked up in the source tree this binary was
 /// built from (so `vantage demo` finds the committed policies from any folder).
-fn resolve_checkpoint(path: &std::path::Path) -> PathBuf {
+pub fn resolve_checkpoint(path: &std::path::Path) -> PathBuf {
     if path.is_relative() && !path.exists() {
         let in_tree = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("..")

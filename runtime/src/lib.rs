@@ -7,6 +7,7 @@ pub mod chart;
 pub mod clock;
 pub mod config;
 pub mod demo;
+pub mod eval;
 pub mod mapper;
 pub mod mapping;
 pub mod onboard;

@@ -96,6 +96,16 @@ enum Command {
         #[arg(short, long, default_value = "curves.png")]
         output: PathBuf,
     },
+    /// Evaluate an agent (protocol of design.md): explore for --steps, fit the 3DGS map
+    /// to the keyframes, score PSNR/SSIM at held-out poses with ground-truth and COLMAP
+    /// poses. Writes result.json, renders and the trajectory to --out.
+    Eval(vantage_runtime::eval::cli::EvalArgs),
+    /// Capture as `eval` does and export the keyframes for other reconstruction systems
+    /// (COLMAP text model, or nerfstudio/Instant-NGP transforms.json).
+    Export(vantage_runtime::eval::cli::ExportArgs),
+    /// The evaluation matrix (agents × scenes × seeds × pose conditions), resumable; appends
+    /// each run to a JSONL and writes the Markdown report (docs/results.md).
+    Experiment(vantage_runtime::eval::cli::ExperimentArgs),
     /// Benchmarks: print a table, write JSON.
     Bench {
         #[command(subcommand)]
@@ -355,6 +365,9 @@ fn real_main() -> Result<()> {
         Command::Demo(args) => vantage_runtime::demo::run(args)?,
         Command::Run(args) => run(args)?,
         Command::Train(args) => vantage_runtime::train::cli::run(args)?,
+        Command::Eval(args) => vantage_runtime::eval::cli::eval(args)?,
+        Command::Export(args) => vantage_runtime::eval::cli::export(args)?,
+        Command::Experiment(args) => vantage_runtime::eval::cli::experiment(args)?,
         Command::Curves { runs, output } => {
             vantage_runtime::train::log::compare_runs(&output, &runs)?;
             println!("written to {}", output.display());

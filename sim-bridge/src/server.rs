@@ -141,6 +141,11 @@ impl<S: Service> BridgeServer<S> {
         })
     }
 
+    /// The simulator back (its services close).
+    pub fn into_sim(self) -> Simulator {
+        self.sim
+    }
+
     pub fn frame_sequence(&self) -> u64 {
         self.sequence
     }

@@ -5,9 +5,57 @@
 
 use super::episode::{EpisodeCapture, EpisodeReward, EpisodeScore};
 use super::RewardError;
+use glam::{Quat, Vec3};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use vantage_sim_bridge::wire::Pose;
+
+/// One image of a COLMAP model: which captured frame (by its file name `NNNNN.png`) and
+/// the pose COLMAP estimated, in the model's own (arbitrary similarity) frame. COLMAP's
+/// camera axes are OpenCV's, like ours.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegisteredImage {
+    pub index: usize,
+    pub model_from_camera: Pose,
+}
+
+/// Parses a COLMAP `images.txt`: per image a line `ID QW QX QY QZ TX TY TZ CAMERA_ID NAME`
+/// (camera from model) followed by a line of 2D points. Sorted by frame index.
+pub fn parse_images_txt(text: &str) -> Result<Vec<RegisteredImage>, RewardError> {
+    let mut out = Vec::new();
+    let mut lines = text.lines().filter(|l| !l.starts_with('#'));
+    while let Some(line) = lines.next() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split_whitespace().collect();
+        let bad = || colmap_error(format!("images.txt: malformed image line {line:?}"));
+        if f.len() < 10 {
+            return Err(bad());
+        }
+        let n: Vec<f32> = f[1..8]
+            .iter()
+            .map(|v| v.parse::<f32>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| bad())?;
+        let index = f[9]
+            .trim_end_matches(".png")
+            .parse::<usize>()
+            .map_err(|_| bad())?;
+        let camera_from_model = Quat::from_xyzw(n[1], n[2], n[3], n[0]).normalize();
+        let t = Vec3::new(n[4], n[5], n[6]);
+        let model_from_camera = camera_from_model.inverse();
+        out.push(RegisteredImage {
+            index,
+            model_from_camera: Pose::from_glam(-(model_from_camera * t), model_from_camera),
+        });
+        // the image's 2D points line
+        lines.next();
+    }
+    out.sort_by_key(|r| r.index);
+    Ok(out)
+}
 
 pub struct ColmapReward {
     /// The `colmap` executable (default: found on `PATH`).
@@ -40,7 +88,10 @@ impl Default for ColmapReward {
 /// outcome (nothing registers), not a failure of the reward.
 fn no_model(log: &Path) -> bool {
     std::fs::read_to_string(log)
-        .map(|t| t.contains("No good initial image pair found"))
+        .map(|t| {
+            t.contains("No good initial image pair found")
+                || t.contains("No images with matches found")
+        })
         .unwrap_or(false)
 }
 
@@ -95,12 +146,16 @@ impl ColmapReward {
         }
     }
 
-    /// Images registered in the largest model under `sparse/`.
-    fn registered(&self, sparse: &Path, work: &Path) -> Result<usize, RewardError> {
+    /// The largest model under `sparse/` (most images registered), if any.
+    fn largest_model(
+        &self,
+        sparse: &Path,
+        work: &Path,
+    ) -> Result<Vec<RegisteredImage>, RewardError> {
         let Ok(entries) = std::fs::read_dir(sparse) else {
-            return Ok(0);
+            return Ok(Vec::new());
         };
-        let mut best = 0;
+        let mut best = Vec::new();
         for (i, entry) in entries.flatten().enumerate() {
             let model = entry.path();
             if !model.join("images.bin").exists() {
@@ -122,15 +177,26 @@ impl ColmapReward {
             )?;
             let images = std::fs::read_to_string(txt.join("images.txt"))
                 .map_err(|e| colmap_error(format!("reading images.txt: {e}")))?;
-            // two lines per image (pose, then 2D points), after the comment header
-            let lines = images.lines().filter(|l| !l.starts_with('#')).count();
-            best = best.max(lines.div_ceil(2));
+            let parsed = parse_images_txt(&images)?;
+            if parsed.len() > best.len() {
+                best = parsed;
+            }
         }
         Ok(best)
     }
 
     /// Runs the pipeline in `work` and returns the images registered.
     pub fn register(&self, episode: &EpisodeCapture, work: &Path) -> Result<usize, RewardError> {
+        Ok(self.reconstruct(episode, work)?.len())
+    }
+
+    /// Runs the pipeline in `work` and returns the largest model's images with their
+    /// COLMAP poses (empty when nothing registers).
+    pub fn reconstruct(
+        &self,
+        episode: &EpisodeCapture,
+        work: &Path,
+    ) -> Result<Vec<RegisteredImage>, RewardError> {
         let images = work.join("images");
         std::fs::create_dir_all(&images).map_err(|e| colmap_error(e.to_string()))?;
         for (i, f) in episode.frames.iter().enumerate() {
@@ -202,7 +268,7 @@ impl ColmapReward {
             ],
             &work.join("mapper.log"),
         )?;
-        self.registered(&sparse, work)
+        self.largest_model(&sparse, work)
     }
 }
 
@@ -230,5 +296,38 @@ impl EpisodeReward for ColmapReward {
             raw: registered as f32,
             normalised: registered as f32 / episode.frames.len() as f32,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn images_txt_gives_model_from_camera_by_frame_index() {
+        // image 00003.png: camera_from_model = 90° about y, t = (1, 0, 0); an image with no
+        // 2D points (empty line) and one with points
+        let text = "# Image list\n# comment\n\
+            2 0.7071068 0 0.7071068 0 1 0 0 1 00003.png\n\
+            \n\
+            1 1 0 0 0 0 0 2 1 00000.png\n\
+            10.5 20.5 -1 11.0 3.0 7\n";
+        let images = parse_images_txt(text).unwrap();
+        assert_eq!(
+            images.iter().map(|i| i.index).collect::<Vec<_>>(),
+            vec![0, 3]
+        );
+        // identity rotation, t = (0,0,2): the camera sits at (0,0,-2) in the model
+        let c0 = images[0].model_from_camera.translation();
+        assert!(c0.distance(Vec3::new(0.0, 0.0, -2.0)) < 1e-6, "{c0}");
+        // camera_from_model maps the centre to the origin of the camera
+        let m = images[1].model_from_camera;
+        let camera_from_model = m.rotation().inverse();
+        let back = camera_from_model * m.translation() + Vec3::new(1.0, 0.0, 0.0);
+        assert!(back.length() < 1e-5, "{back}");
+        assert!(parse_images_txt("1 1 0 0 0 0 0 x 1 a.png\n")
+            .unwrap_err()
+            .to_string()
+            .contains("malformed"));
     }
 }
