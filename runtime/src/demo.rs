@@ -38,6 +38,38 @@ pub struct DemoArgs {
     /// Report folder.
     #[arg(long, short, default_value = "demo-report")]
     pub output: PathBuf,
+    /// The camera source: the embedded simulator, or the Python bridge
+    /// (sim-bridge/python) serving its stand-in simulator or Habitat-Sim with --scene.
+    #[arg(long, value_enum, default_value_t = DemoSource::Sim)]
+    pub source: DemoSource,
+    /// The Python for `--source python|habitat` (default: $VANTAGE_PYTHON, else the
+    /// repository's .venv, else python3). Habitat needs the conda environment's Python.
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DemoSource {
+    /// `vantage sim`, the embedded simulator, as a child process.
+    Sim,
+    /// `python -m vantage_bridge --sim standin` (numpy-rendered round room).
+    Python,
+    /// `python -m vantage_bridge --sim habitat --scene SCENE` (Habitat-Sim installed).
+    Habitat,
+}
+
+/// The Python that runs the bridge and the `PYTHONPATH` that finds it in this source tree.
+fn bridge_python(explicit: Option<&std::path::Path>) -> (PathBuf, PathBuf) {
+    let tree = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = explicit
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("VANTAGE_PYTHON").map(PathBuf::from))
+        .or_else(|| {
+            let venv = tree.join(".venv/bin/python");
+            venv.exists().then_some(venv)
+        })
+        .unwrap_or_else(|| PathBuf::from("python3"));
+    (python, tree.join("sim-bridge/python"))
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy)]
@@ -270,26 +302,38 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     config.policy.checkpoint = resolve_checkpoint(&args.checkpoint).display().to_string();
     config.policy.seed = args.seed;
-    tracing::info!("starting the simulator ({source}) as a child process");
+    let mut command = match args.source {
+        DemoSource::Sim => {
+            let mut c = Command::new(exe);
+            c.args(["sim", "--mode", "real-time", "--prefix", &prefix])
+                .args(["--scene", &args.scene, "--seed", &args.seed.to_string()])
+                .args(["--camera-hz", &args.rate_hz.to_string()]);
+            c
+        }
+        DemoSource::Python | DemoSource::Habitat => {
+            let (python, path) = bridge_python(args.python.as_deref());
+            let mut c = Command::new(&python);
+            c.env("PYTHONPATH", path)
+                .args(["-m", "vantage_bridge", "--prefix", &prefix])
+                .args(["--width", &w.to_string(), "--height", &h.to_string()])
+                .args(["--seed", &args.seed.to_string()])
+                .args(["--rate-hz", &args.rate_hz.to_string()]);
+            if args.source == DemoSource::Habitat {
+                c.args(["--sim", "habitat", "--scene", &args.scene]);
+            } else {
+                c.args(["--sim", "standin"]);
+            }
+            c
+        }
+    };
+    tracing::info!(
+        "starting the camera source ({:?}, {source}) as a child process",
+        args.source
+    );
     let _child = ChildGuard(
-        Command::new(exe)
-            .args([
-                "sim",
-                "--mode",
-                "real-time",
-                "--prefix",
-                &prefix,
-                "--scene",
-                &args.scene,
-            ])
-            .args([
-                "--seed",
-                &args.seed.to_string(),
-                "--camera-hz",
-                &args.rate_hz.to_string(),
-            ])
+        command
             .spawn()
-            .context("spawning `vantage sim`")?,
+            .with_context(|| format!("spawning the camera source {command:?}"))?,
     );
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
@@ -339,17 +383,36 @@ pub fn run(args: DemoArgs) -> Result<()> {
         write_png_rgb(&dir.join(format!("keyframes/{i:03}.png")), kf, w, h)?;
     }
     write_png_rgb(&dir.join("last_frame.png"), &last_frame, w, h)?;
-    let scene = source.load()?;
-    let free = FreeSpace::build(&scene, 0.1);
-    crate::plot::trajectory_png(
-        &dir.join("trajectory.png"),
-        &free,
-        &summary.trajectory,
-        &keyframe_poses,
-    )?;
-    let map_report = match demo_sink {
-        Some(sink) => Some(map_report(dir, &source, args.seed, &mut sink.map, w, h)?),
-        None => None,
+    // the trajectory and the map's scores need the scene in our simulator (the stand-in's
+    // round room is not one; a Habitat .glb may load)
+    let scene = match args.source {
+        DemoSource::Python => None,
+        _ => match source.load() {
+            Ok(s) => Some(s),
+            Err(e) if args.source == DemoSource::Habitat => {
+                tracing::warn!(
+                    "{source} does not load here ({e}): no trajectory plot or map scores"
+                );
+                None
+            }
+            Err(e) => return Err(e.into()),
+        },
+    };
+    let map_report = match (&scene, demo_sink) {
+        (Some(scene), sink) => {
+            let free = FreeSpace::build(scene, 0.1);
+            crate::plot::trajectory_png(
+                &dir.join("trajectory.png"),
+                &free,
+                &summary.trajectory,
+                &keyframe_poses,
+            )?;
+            match sink {
+                Some(sink) => Some(map_report(dir, &source, args.seed, &mut sink.map, w, h)?),
+                None => None,
+            }
+        }
+        (None, _) => None,
     };
     let mut text = summary.text();
     if let Some(m) = &map_report {

@@ -244,7 +244,19 @@ impl<S: Service> BridgeServer<S> {
         collided: bool,
         now_ns: u64,
     ) -> Result<(), BridgeError> {
-        let mut r = StepResult::new(action.sequence, self.sequence, self.episode_id);
+        self.publish_result_for(action, state, collided, self.sequence, now_ns)
+    }
+
+    /// A step result naming `frame_sequence` as the frame that shows it.
+    fn publish_result_for(
+        &mut self,
+        action: &Action,
+        state: MotionState,
+        collided: bool,
+        frame_sequence: u64,
+        now_ns: u64,
+    ) -> Result<(), BridgeError> {
+        let mut r = StepResult::new(action.sequence, frame_sequence, self.episode_id);
         r.motion_state = state as u32;
         r.collided = collided as u8;
         r.timestamp_ns = now_ns;
@@ -293,8 +305,17 @@ impl<S: Service> BridgeServer<S> {
             };
             let motion = self.sim.step(primitive);
             self.stats.collisions += motion.collided as u64;
+            // the result first: a loop in another process that sees the frame has the
+            // result too, so it never holds on a frame that already answers its action
+            let next_frame = self.sequence + 1;
+            self.publish_result_for(
+                &action,
+                MotionState::Done,
+                motion.collided,
+                next_frame,
+                now_ns,
+            )?;
             self.publish_frame(action.sequence, ClockDomain::Virtual, now_ns)?;
-            self.publish_result(&action, MotionState::Done, motion.collided, now_ns)?;
             executed += 1;
         }
         Ok(executed)

@@ -619,6 +619,21 @@ pub enum ServiceError {
     Open { name: String, reason: String },
 }
 
+/// An open failure; one that says the service exists with other types or settings gets
+/// the likely cause (a peer on another protocol version, e.g. the Python bridge) and the fix.
+fn open_error(name: &str, e: impl std::fmt::Debug) -> ServiceError {
+    let mut reason = format!("{e:?}");
+    if reason.contains("Incompatible") {
+        reason.push_str(&format!(
+            ": the service exists with other payload types or settings — the peer (another vantage build, or the Python bridge sim-bridge/python) speaks another wire protocol than this side's version {PROTOCOL_VERSION}; update one of them, or stop the process holding the old service"
+        ));
+    }
+    ServiceError::Open {
+        name: name.to_string(),
+        reason,
+    }
+}
+
 fn service_name(name: &str) -> Result<ServiceName, ServiceError> {
     ServiceName::new(name).map_err(|e| ServiceError::Name {
         name: name.to_string(),
@@ -657,10 +672,7 @@ pub fn open_frame_service<S: iceoryx2::service::Service>(
         .max_publishers(2)
         .max_subscribers(8)
         .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| open_error(name, e))
 }
 
 /// A service of fixed-size messages sent by copy, with safe overflow and no history: what
@@ -681,10 +693,7 @@ where
         .max_publishers(2)
         .max_subscribers(8)
         .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| open_error(name, e))
 }
 
 pub fn open_action_service<S: iceoryx2::service::Service>(
@@ -728,10 +737,7 @@ pub fn open_keyframe_service<S: iceoryx2::service::Service>(
         .max_publishers(2)
         .max_subscribers(4)
         .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| open_error(name, e))
 }
 
 /// The event the loop raises after publishing a keyframe; the mapper sleeps on it.
@@ -744,10 +750,7 @@ pub fn open_keyframe_event<S: iceoryx2::service::Service>(
         .max_notifiers(4)
         .max_listeners(4)
         .open_or_create()
-        .map_err(|e| ServiceError::Open {
-            name: name.to_string(),
-            reason: format!("{e:?}"),
-        })
+        .map_err(|e| open_error(name, e))
 }
 
 pub fn open_telemetry_service<S: iceoryx2::service::Service>(
@@ -824,6 +827,20 @@ mod tests {
             assert_eq!(KeyframeHeader::type_name(), "vantage::KeyframeHeader");
             assert_eq!(Telemetry::type_name(), "vantage::Telemetry");
         }
+    }
+
+    #[test]
+    fn a_service_with_other_types_names_the_protocol() {
+        use iceoryx2::prelude::*;
+        let node = NodeBuilder::new().create::<local::Service>().unwrap();
+        let name = format!("vantage-unit/mismatch/{}", std::process::id());
+        let _other = node
+            .service_builder(&ServiceName::new(&name).unwrap())
+            .publish_subscribe::<u64>()
+            .open_or_create()
+            .unwrap();
+        let e = open_action_service(&node, &name).err().unwrap().to_string();
+        assert!(e.contains("wire protocol") && e.contains(&name), "{e}");
     }
 
     #[test]

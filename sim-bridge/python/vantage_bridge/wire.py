@@ -1,9 +1,9 @@
 """ctypes mirror of `vantage_sim_bridge::wire`.
 
 Every structure here must have exactly the size, alignment and field offsets of its Rust
-twin; `cargo test -p vantage-sim-bridge python_mirror` compares them. The `type_name`
-class attribute is the `#[type_name]` of the Rust type, which iceoryx2 uses to check that
-both sides of a service agree on the payload.
+twin; `cargo test -p vantage-sim-bridge python_mirror` compares them. `type_name()` gives
+the `#[type_name]` of the Rust type, which iceoryx2 (Python package 0.10.0, which calls it)
+uses to check that both sides of a service agree on the payload.
 
 Run `python3 -m vantage_bridge.wire --layout` to print the layout as JSON.
 """
@@ -26,7 +26,10 @@ MOTION_DONE, MOTION_IN_PROGRESS, MOTION_EXPIRED, MOTION_REJECTED = 0, 1, 2, 3
 class Pose(ctypes.Structure):
     """world_from_camera: p_world = R * p_camera + t; OpenCV camera axes, y-up world."""
 
-    type_name = "vantage::Pose"
+    @staticmethod
+    def type_name():
+        return "vantage::Pose"
+
     _fields_ = [
         ("translation_m", ctypes.c_float * 3),
         ("rotation_xyzw", ctypes.c_float * 4),
@@ -34,7 +37,10 @@ class Pose(ctypes.Structure):
 
 
 class Intrinsics(ctypes.Structure):
-    type_name = "vantage::Intrinsics"
+    @staticmethod
+    def type_name():
+        return "vantage::Intrinsics"
+
     _fields_ = [
         ("fx", ctypes.c_float),
         ("fy", ctypes.c_float),
@@ -44,7 +50,10 @@ class Intrinsics(ctypes.Structure):
 
 
 class FrameHeader(ctypes.Structure):
-    type_name = "vantage::FrameHeader"
+    @staticmethod
+    def type_name():
+        return "vantage::FrameHeader"
+
     _fields_ = [
         ("protocol_version", ctypes.c_uint32),
         ("clock_domain", ctypes.c_uint32),
@@ -64,7 +73,10 @@ class FrameHeader(ctypes.Structure):
 
 
 class Action(ctypes.Structure):
-    type_name = "vantage::Action"
+    @staticmethod
+    def type_name():
+        return "vantage::Action"
+
     _fields_ = [
         ("protocol_version", ctypes.c_uint32),
         ("primitive", ctypes.c_uint32),
@@ -76,7 +88,10 @@ class Action(ctypes.Structure):
 
 
 class StepResult(ctypes.Structure):
-    type_name = "vantage::StepResult"
+    @staticmethod
+    def type_name():
+        return "vantage::StepResult"
+
     _fields_ = [
         ("protocol_version", ctypes.c_uint32),
         ("motion_state", ctypes.c_uint32),
@@ -91,7 +106,10 @@ class StepResult(ctypes.Structure):
 
 
 class KeyframeHeader(ctypes.Structure):
-    type_name = "vantage::KeyframeHeader"
+    @staticmethod
+    def type_name():
+        return "vantage::KeyframeHeader"
+
     _fields_ = [
         ("frame", FrameHeader),
         ("keyframe_index", ctypes.c_uint64),
@@ -103,7 +121,10 @@ class KeyframeHeader(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    type_name = "vantage::Telemetry"
+    @staticmethod
+    def type_name():
+        return "vantage::Telemetry"
+
     _fields_ = [
         ("protocol_version", ctypes.c_uint32),
         ("clock_domain", ctypes.c_uint32),
@@ -129,6 +150,14 @@ class Telemetry(ctypes.Structure):
 ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, KeyframeHeader, Telemetry]
 
 
+def intrinsics_from_hfov(width, height, hfov_rad):
+    """Pinhole intrinsics with pixel centres at integers, as `Intrinsics::from_hfov`."""
+    import math
+
+    fx = (width / 2.0) / math.tan(hfov_rad / 2.0)
+    return Intrinsics(fx, fx, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
 def frame_layout(width, height, with_depth):
     """(payload bytes, depth offset), as `wire::frame_layout` in Rust."""
     colour = width * height * 3
@@ -143,7 +172,7 @@ def layout():
     out = {}
     for ty in ALL_TYPES:
         out[ty.__name__] = {
-            "type_name": ty.type_name,
+            "type_name": ty.type_name(),
             "size": ctypes.sizeof(ty),
             "align": ctypes.alignment(ty),
             "fields": {name: getattr(ty, name).offset for name, _ in ty._fields_},

@@ -1,0 +1,115 @@
+"""The stand-in simulator and the bridge over iceoryx2 `local` services in one process:
+frames carry the simulator's pixels and pose, actions move it, bad actions are rejected
+with the reason, and a service with other types is a clear error."""
+
+import ctypes
+import math
+import os
+import unittest
+import uuid
+
+import numpy as np
+
+from vantage_bridge import wire
+from vantage_bridge.sims import StandInSim
+
+try:
+    import iceoryx2 as iox
+except ImportError:  # the Rust test runs these from the venv that has it
+    iox = None
+
+
+class StandIn(unittest.TestCase):
+    def test_renders_depth_in_range_and_moves_like_habitat(self):
+        sim = StandInSim(32, 24)
+        sim.reset(3)
+        rgb, depth, t, q = sim.observe()
+        self.assertEqual(rgb.shape, (24, 32, 3))
+        self.assertEqual(rgb.dtype, np.uint8)
+        self.assertTrue((depth > 0).all() and (depth < 7).all())
+        x, z = sim.x, sim.z
+        yaw = sim.yaw
+        self.assertFalse(sim.step(wire.MOVE_FORWARD) and math.hypot(x, z) < 2.0)
+        sim.reset(3)
+        sim.step(wire.TURN_LEFT)
+        self.assertAlmostEqual(sim.yaw, yaw + math.radians(10), places=6)
+        # walking into the wall stops with a collision
+        collided = any(sim.step(wire.MOVE_FORWARD) for _ in range(40))
+        self.assertTrue(collided)
+        self.assertLessEqual(math.hypot(sim.x, sim.z), 2.8 + 1e-6)
+
+
+@unittest.skipIf(iox is None, "iceoryx2 (Python) not installed")
+class BridgeLocal(unittest.TestCase):
+    def setUp(self):
+        from vantage_bridge.bridge import Bridge
+        from vantage_bridge.services import ServiceNames, open_services
+
+        self.prefix = f"vantage-pytest/{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        self.sim = StandInSim(16, 12)
+        self.bridge = Bridge(self.sim, prefix=self.prefix, lock_step=True,
+                             service_type=iox.ServiceType.Local)
+        frames, actions, results = open_services(self.bridge.node, ServiceNames(self.prefix))
+        self.frames = frames.subscriber_builder().create()
+        self.actions = actions.publisher_builder().create()
+        self.results = results.subscriber_builder().create()
+
+    def frame(self):
+        s = self.frames.receive()
+        self.assertIsNotNone(s, "a frame was published")
+        h = wire.FrameHeader.from_buffer_copy(s.user_header().contents)
+        payload = bytes(s.payload().as_memory_view())
+        return h, payload
+
+    def send(self, primitive, seq, on_frame, version=wire.PROTOCOL_VERSION):
+        a = wire.Action()
+        a.protocol_version = version
+        a.primitive = primitive
+        a.sequence = seq
+        a.decided_on_frame = on_frame
+        self.actions.send_copy(a)
+
+    def test_frames_and_actions(self):
+        self.bridge.new_episode(5)
+        h, payload = self.frame()
+        self.assertEqual((h.width, h.height, h.sequence, h.answers_action), (16, 12, 1, 0))
+        rgb, depth, t, q = self.sim.observe()
+        self.assertEqual(payload[: rgb.nbytes], rgb.tobytes())
+        mm = np.frombuffer(payload, dtype=np.uint16, offset=h.depth_offset, count=16 * 12)
+        self.assertTrue(np.allclose(mm / 1000.0, depth.ravel(), atol=6e-4))
+        self.assertTrue(np.allclose(list(h.world_from_camera.translation_m), t, atol=1e-6))
+        self.send(wire.TURN_LEFT, 1, 1)
+        self.assertEqual(self.bridge.poll(), 1)
+        h2, _ = self.frame()
+        self.assertEqual((h2.sequence, h2.answers_action), (2, 1))
+        r = wire.StepResult.from_buffer_copy(self.results.receive().payload().contents)
+        self.assertEqual((r.action_sequence, r.motion_state), (1, wire.MOTION_DONE))
+
+    def test_other_protocol_version_is_rejected(self):
+        self.bridge.new_episode(0)
+        self.frame()
+        self.send(wire.MOVE_FORWARD, 1, 1, version=wire.PROTOCOL_VERSION + 1)
+        self.assertEqual(self.bridge.poll(), 0)
+        r = wire.StepResult.from_buffer_copy(self.results.receive().payload().contents)
+        self.assertEqual(r.motion_state, wire.MOTION_REJECTED)
+        self.assertEqual(self.bridge.stats["rejected"], 1)
+
+    def test_a_service_with_other_types_is_a_clear_error(self):
+        from vantage_bridge.services import BridgeError, _open
+
+        class Other(ctypes.Structure):
+            _fields_ = [("x", ctypes.c_uint64)]
+
+            @staticmethod
+            def type_name():
+                return "not::Action"
+
+        name = f"{self.prefix}/motion/actions"
+        with self.assertRaises(BridgeError) as e:
+            _open(name, lambda: self.bridge.node.service_builder(iox.ServiceName.new(name))
+                  .publish_subscribe(Other))
+        self.assertIn("same wire protocol", str(e.exception))
+
+
+if __name__ == "__main__":
+    unittest.main()
