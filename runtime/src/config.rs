@@ -262,7 +262,7 @@ impl Default for RunConfig {
 
 /// Sets `dotted.key = value` in a TOML table; `value` is TOML (`"frontier"`, `30`, `true`),
 /// and a bare word is taken as a string.
-fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+pub(crate) fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
     let (key, value) = assignment
         .split_once('=')
         .ok_or_else(|| ConfigError::Override(assignment.into()))?;

@@ -1,5 +1,6 @@
 //! vantage-runtime: clocks, the fixed-rate loop and its stages, rewards, the CLI.
 
+pub mod adapters;
 pub mod alloc;
 pub mod alloc_probe;
 pub mod bench;
@@ -7,7 +8,9 @@ pub mod chart;
 pub mod clock;
 pub mod config;
 pub mod demo;
+pub mod doctor;
 pub mod eval;
+pub mod layered;
 pub mod mapper;
 pub mod mapping;
 pub mod onboard;

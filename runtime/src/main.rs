@@ -5,7 +5,6 @@ use clap::{Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use vantage_runtime::config::RunConfig;
 use vantage_runtime::report::write_atomic;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
 use vantage_sim_bridge::sim::{agent::camera_pose, SceneSource, SimConfig, Simulator};
@@ -106,11 +105,47 @@ enum Command {
     /// The evaluation matrix (agents × scenes × seeds × pose conditions), resumable; appends
     /// each run to a JSONL and writes the Markdown report (docs/results.md).
     Experiment(vantage_runtime::eval::cli::ExperimentArgs),
+    /// Preflight on the robot: GPU adapter, Vulkan loader, /dev/shm against what the
+    /// services preallocate, iceoryx2 stale resources, OpenCV, clock, real-time
+    /// permission, the config and the policy checkpoint. Exit status 1 when one fails.
+    Doctor(ConfigArgs),
+    /// The effective configuration.
+    Config {
+        #[command(subcommand)]
+        which: ConfigWhich,
+    },
     /// Benchmarks: print a table, write JSON.
     Bench {
         #[command(subcommand)]
         which: BenchWhich,
     },
+}
+
+#[derive(Subcommand)]
+enum ConfigWhich {
+    /// Every key with its value and where it came from (default, system file, --config, --set).
+    Show(ConfigArgs),
+}
+
+/// The configuration layers `vantage run` reads: defaults < $VANTAGE_CONFIG or
+/// /etc/vantage/config.toml < --config < --set.
+#[derive(clap::Args)]
+struct ConfigArgs {
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+}
+
+impl ConfigArgs {
+    fn load(&self) -> Result<vantage_runtime::layered::Layered> {
+        let system = vantage_runtime::layered::system_config()?;
+        Ok(vantage_runtime::layered::load(
+            system.as_deref(),
+            self.config.as_deref(),
+            &self.sets,
+        )?)
+    }
 }
 
 #[derive(Subcommand)]
@@ -150,7 +185,7 @@ struct RunArgs {
     #[arg(long, short)]
     config: Option<PathBuf>,
     /// Override one setting: `section.key=value`, e.g. `--set policy.kind=frontier`,
-    /// `--set reward.min_inliers=20`, `--set source.on_missing=wait`. Repeatable.
+    /// `--set reward.keyframe.min_inliers=20`, `--set source.on_missing=wait`. Repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     sets: Vec<String>,
     /// Loop rate, Hz (rate_hz).
@@ -221,7 +256,13 @@ static ALLOCATOR: vantage_runtime::alloc::PoolAllocator =
     vantage_runtime::alloc::PoolAllocator::system();
 
 fn run(args: RunArgs) -> Result<()> {
-    let config = RunConfig::load(args.config.as_deref(), &args.overrides())?;
+    let system = vantage_runtime::layered::system_config()?;
+    let config = vantage_runtime::layered::load(
+        system.as_deref(),
+        args.config.as_deref(),
+        &args.overrides(),
+    )?
+    .config;
     if args.print_config {
         print!("{}", config.to_toml());
         return Ok(());
@@ -268,12 +309,26 @@ fn main() -> std::process::ExitCode {
 }
 
 fn real_main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    // human-readable on a terminal; JSON lines under systemd (journald sets JOURNAL_STREAM)
+    // or with VANTAGE_LOG_FORMAT=json. Per-tick telemetry goes over iceoryx2, not here.
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let json = match std::env::var("VANTAGE_LOG_FORMAT").as_deref() {
+        Ok("json") => true,
+        Ok(_) => false,
+        Err(_) => {
+            std::env::var_os("JOURNAL_STREAM").is_some()
+                && !std::io::IsTerminal::is_terminal(&std::io::stderr())
+        }
+    };
+    let logs = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    if json {
+        logs.json().init();
+    } else {
+        logs.init();
+    }
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
     match cli.command {
@@ -367,6 +422,26 @@ fn real_main() -> Result<()> {
         Command::Train(args) => vantage_runtime::train::cli::run(args)?,
         Command::Eval(args) => vantage_runtime::eval::cli::eval(args)?,
         Command::Export(args) => vantage_runtime::eval::cli::export(args)?,
+        Command::Doctor(args) => {
+            let loaded = args.load();
+            let checks = vantage_runtime::doctor::run(
+                loaded
+                    .as_ref()
+                    .map(|l| &l.config)
+                    .map_err(|e| format!("{e:#}")),
+            );
+            print!("{}", vantage_runtime::doctor::table(&checks));
+            if checks
+                .iter()
+                .any(|c| c.status == vantage_runtime::doctor::Status::Fail)
+            {
+                bail!("a check failed: fix it before `vantage run`");
+            }
+            println!("ready to run");
+        }
+        Command::Config {
+            which: ConfigWhich::Show(args),
+        } => print!("{}", args.load()?.show()),
         Command::Experiment(args) => vantage_runtime::eval::cli::experiment(args)?,
         Command::Curves { runs, output } => {
             vantage_runtime::train::log::compare_runs(&output, &runs)?;

@@ -1,0 +1,226 @@
+//! Where the robot's settings come from: built-in defaults < the system file
+//! (`$VANTAGE_CONFIG`, else `/etc/vantage/config.toml` when present) < `--config FILE` <
+//! `--set key=value` and flags. Every leaf remembers the layer that set it
+//! (`vantage config show`), and a key no layer should have is an error naming the file and
+//! the nearest valid key.
+
+use crate::config::{set_dotted, ConfigError, RunConfig};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The system file's default location.
+pub const SYSTEM_CONFIG: &str = "/etc/vantage/config.toml";
+
+/// The system file to read: `$VANTAGE_CONFIG` (which must exist), else
+/// [`SYSTEM_CONFIG`] if it exists.
+pub fn system_config() -> Result<Option<PathBuf>, ConfigError> {
+    if let Some(p) = std::env::var_os("VANTAGE_CONFIG") {
+        let p = PathBuf::from(p);
+        if !p.exists() {
+            return Err(ConfigError::Invalid(format!(
+                "VANTAGE_CONFIG={} does not exist; unset it or point it at a config file",
+                p.display()
+            )));
+        }
+        return Ok(Some(p));
+    }
+    let p = PathBuf::from(SYSTEM_CONFIG);
+    Ok(p.exists().then_some(p))
+}
+
+/// The merged settings and the origin of every leaf (`section.key` → origin).
+#[derive(Debug, Clone)]
+pub struct Layered {
+    pub config: RunConfig,
+    pub origins: BTreeMap<String, String>,
+    pub values: BTreeMap<String, toml::Value>,
+}
+
+impl Layered {
+    /// `key = value  # origin` per leaf, in key order.
+    pub fn show(&self) -> String {
+        let width = self.values.keys().map(|k| k.len()).max().unwrap_or(0);
+        let mut out = String::new();
+        for (k, v) in &self.values {
+            let origin = self.origins.get(k).map(String::as_str).unwrap_or("default");
+            out.push_str(&format!("{k:<width$} = {v:<24} # {origin}\n"));
+        }
+        out
+    }
+}
+
+fn leaves(prefix: &str, table: &toml::Table, out: &mut BTreeMap<String, toml::Value>) {
+    for (k, v) in table {
+        let key = if prefix.is_empty() {
+            k.clone()
+        } else {
+            format!("{prefix}.{k}")
+        };
+        match v {
+            toml::Value::Table(t) => leaves(&key, t, out),
+            v => {
+                out.insert(key, v.clone());
+            }
+        }
+    }
+}
+
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut prev = row[0];
+        row[0] = i + 1;
+        for (j, cb) in b.iter().enumerate() {
+            let cur = row[j + 1];
+            row[j + 1] = (prev + (ca != *cb) as usize).min(row[j] + 1).min(cur + 1);
+            prev = cur;
+        }
+    }
+    row[b.len()]
+}
+
+/// The valid key nearest to `key`: by the distance of the whole dotted key, with a match
+/// on the last segment alone counting as close (a key put in the wrong section).
+pub fn nearest<'a>(key: &str, valid: impl Iterator<Item = &'a String>) -> Option<&'a String> {
+    let last = key.rsplit('.').next().unwrap_or(key);
+    valid.min_by_key(|v| {
+        let vl = v.rsplit('.').next().unwrap_or(v);
+        edit_distance(key, v).min(edit_distance(last, vl) + 1)
+    })
+}
+
+fn merge(
+    values: &mut BTreeMap<String, toml::Value>,
+    origins: &mut BTreeMap<String, String>,
+    layer: &toml::Table,
+    origin: &str,
+) -> Result<(), ConfigError> {
+    let mut new = BTreeMap::new();
+    leaves("", layer, &mut new);
+    for (k, v) in new {
+        if !values.contains_key(&k) {
+            let hint = nearest(&k, values.keys())
+                .map(|n| format!("; did you mean `{n}`?"))
+                .unwrap_or_default();
+            return Err(ConfigError::Parse {
+                origin: origin.to_string(),
+                message: format!("unknown key `{k}`{hint} (`vantage config show` lists them all)"),
+            });
+        }
+        values.insert(k.clone(), v);
+        origins.insert(k, origin.to_string());
+    }
+    Ok(())
+}
+
+fn read_table(path: &Path) -> Result<toml::Table, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|e| ConfigError::Parse {
+        origin: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+fn unflatten(values: &BTreeMap<String, toml::Value>) -> toml::Table {
+    let mut root = toml::Table::new();
+    for (k, v) in values {
+        let parts: Vec<&str> = k.split('.').collect();
+        let mut node = &mut root;
+        for p in &parts[..parts.len() - 1] {
+            node = node
+                .entry(p.to_string())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .expect("a section");
+        }
+        node.insert(parts[parts.len() - 1].to_string(), v.clone());
+    }
+    root
+}
+
+/// Defaults < `system` < `file` < `overrides`, validated.
+pub fn load(
+    system: Option<&Path>,
+    file: Option<&Path>,
+    overrides: &[String],
+) -> Result<Layered, ConfigError> {
+    let defaults = toml::Table::try_from(RunConfig::default()).expect("the defaults serialise");
+    let mut values = BTreeMap::new();
+    leaves("", &defaults, &mut values);
+    let mut origins = BTreeMap::new();
+    for (path, kind) in [(system, "system file"), (file, "--config")] {
+        if let Some(p) = path {
+            merge(
+                &mut values,
+                &mut origins,
+                &read_table(p)?,
+                &format!("{kind} {}", p.display()),
+            )?;
+        }
+    }
+    for o in overrides {
+        let mut t = toml::Table::new();
+        set_dotted(&mut t, o)?;
+        merge(&mut values, &mut origins, &t, &format!("--set {o}"))?;
+    }
+    let config: RunConfig = serde::Deserialize::deserialize(toml::Value::Table(unflatten(&values)))
+        .map_err(|e| ConfigError::Parse {
+            origin: "the merged configuration".into(),
+            message: e.to_string(),
+        })?;
+    config.validate()?;
+    Ok(Layered {
+        config,
+        origins,
+        values,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layers_override_in_order_and_remember_origins() {
+        let dir = tempfile::tempdir().unwrap();
+        let system = dir.path().join("system.toml");
+        let file = dir.path().join("robot.toml");
+        std::fs::write(&system, "rate_hz = 20.0\n[policy]\nkind = \"frontier\"\n").unwrap();
+        std::fs::write(&file, "rate_hz = 30.0\n").unwrap();
+        let l = load(Some(&system), Some(&file), &["seconds=5".into()]).unwrap();
+        assert_eq!(l.config.rate_hz, 30.0);
+        assert_eq!(l.config.seconds, 5.0);
+        assert_eq!(l.config.policy.kind, crate::config::PolicyKind::Frontier);
+        assert!(l.origins["rate_hz"].contains("robot.toml"));
+        assert!(l.origins["policy.kind"].contains("system file"));
+        assert!(l.origins["seconds"].contains("--set"));
+        let shown = l.show();
+        assert!(shown.contains("reward.keyframe.min_inliers"), "{shown}");
+        assert!(shown
+            .lines()
+            .any(|s| s.starts_with("rate_hz") && s.contains("robot.toml")));
+    }
+
+    #[test]
+    fn unknown_keys_name_the_file_and_the_nearest_key() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("robot.toml");
+        std::fs::write(&file, "[reward]\nmin_inlier = 20\n").unwrap();
+        let e = load(None, Some(&file), &[]).unwrap_err().to_string();
+        assert!(e.contains("robot.toml"), "{e}");
+        assert!(e.contains("`reward.min_inlier`"), "{e}");
+        assert!(
+            e.contains("did you mean `reward.keyframe.min_inliers`"),
+            "{e}"
+        );
+        let e = load(None, None, &["rate_hx=3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("did you mean `rate_hz`"), "{e}");
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
+    }
+}
