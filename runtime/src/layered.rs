@@ -11,10 +11,14 @@ use std::path::{Path, PathBuf};
 /// The system file's default location.
 pub const SYSTEM_CONFIG: &str = "/etc/vantage/config.toml";
 
-/// The system file to read: `$VANTAGE_CONFIG` (which must exist), else
+/// The system file to read: `$VANTAGE_CONFIG` (which must exist; set but empty means
+/// none, which keeps tests hermetic on a machine with the package installed), else
 /// [`SYSTEM_CONFIG`] if it exists.
 pub fn system_config() -> Result<Option<PathBuf>, ConfigError> {
     if let Some(p) = std::env::var_os("VANTAGE_CONFIG") {
+        if p.is_empty() {
+            return Ok(None);
+        }
         let p = PathBuf::from(p);
         if !p.exists() {
             return Err(ConfigError::Invalid(format!(

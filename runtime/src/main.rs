@@ -176,6 +176,32 @@ enum BenchWhich {
         #[arg(short, long, default_value = "bench-mapper.json")]
         output: PathBuf,
     },
+    /// Frame transport between processes: iceoryx2 ipc vs a Unix socket vs a crossbeam
+    /// channel (threads), 64 B to 4 MiB, payload untouched and touched; ratio to iceoryx2.
+    Transport {
+        /// Ping-pongs per size (a quarter of it for ≥ 1 MiB).
+        #[arg(long, default_value_t = 2000)]
+        iterations: usize,
+        /// Two sizes, few iterations: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-transport.json")]
+        output: PathBuf,
+    },
+    /// The other end of `bench transport` (started by it).
+    #[command(hide = true)]
+    TransportPeer {
+        #[arg(long, value_enum)]
+        kind: vantage_runtime::bench::transport::Transport,
+        #[arg(long)]
+        name: String,
+        #[arg(long)]
+        bytes: usize,
+        #[arg(long)]
+        iterations: usize,
+        #[arg(long)]
+        touched: bool,
+    },
 }
 
 #[derive(clap::Args)]
@@ -460,6 +486,40 @@ fn real_main() -> Result<()> {
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
             println!("written to {}", output.display());
         }
+        Command::Bench {
+            which:
+                BenchWhich::Transport {
+                    iterations,
+                    quick,
+                    output,
+                },
+        } => {
+            use vantage_runtime::bench::transport;
+            let sizes: &[usize] = if quick {
+                &[64, 4 << 20]
+            } else {
+                &[64, 1 << 10, 16 << 10, 64 << 10, 256 << 10, 1 << 20, 4 << 20]
+            };
+            let b = transport::run(sizes, if quick { 40 } else { iterations })?;
+            print!("{}", transport::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            transport::plot(&output.with_extension("png"), &b)?;
+            println!(
+                "written to {} and {}",
+                output.display(),
+                output.with_extension("png").display()
+            );
+        }
+        Command::Bench {
+            which:
+                BenchWhich::TransportPeer {
+                    kind,
+                    name,
+                    bytes,
+                    iterations,
+                    touched,
+                },
+        } => vantage_runtime::bench::transport::peer(kind, &name, bytes, iterations, touched)?,
         Command::Bench {
             which:
                 BenchWhich::Mapper {

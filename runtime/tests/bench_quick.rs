@@ -43,3 +43,28 @@ fn mapper_bench_quick_mode_writes_its_rows() {
     }
     assert!(rows[1]["gpu_buffer_bytes"].as_u64().unwrap() > 0);
 }
+
+#[test]
+fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("transport.json");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["bench", "transport", "--quick", "-o"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 12, "3 transports × 2 sizes × 2 modes");
+    for r in rows {
+        assert!(r["samples"].as_u64().unwrap() >= 18, "{r}");
+        assert!(r["p50_us"].as_f64().unwrap() > 0.0, "{r}");
+        if r["transport"] == "iceoryx2" {
+            assert_eq!(r["p50_vs_iceoryx2"].as_f64().unwrap(), 1.0);
+        }
+    }
+    assert!(out.with_extension("png").exists());
+}

@@ -3,6 +3,7 @@
 
 pub mod mapper;
 pub mod sift;
+pub mod transport;
 
 use serde::Serialize;
 
