@@ -299,9 +299,11 @@ mod tests {
         assert_eq!(c.status, Status::Fail);
         assert!(table(&checks).contains("FAIL  config"));
         // the services of a 640×480 loop need tens of MiB: more than Docker's default 64 MiB
-        let mut big = RunConfig::default();
-        big.width = 640;
-        big.height = 480;
+        let big = RunConfig {
+            width: 640,
+            height: 480,
+            ..RunConfig::default()
+        };
         assert!(shm_needed_bytes(&big) > 64 << 20);
     }
 }

@@ -224,9 +224,23 @@ fn experiment_smoke_resumes_and_reports() {
         example_scene: Some("procedural:100".into()),
         settings: small(12, true),
     };
+    // the command itself, on a TOML as a user writes it
+    let toml_path = tmp.path().join("smoke.toml");
+    std::fs::write(&toml_path, toml::to_string(&config).unwrap()).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["experiment", "--config"])
+        .arg(&toml_path)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("\"ran\": 6"), "{stdout}");
     let bar = indicatif::ProgressBar::hidden();
-    let s = experiment::run(&config, &AtomicBool::new(false), &bar).unwrap();
-    assert_eq!((s.cells, s.ran, s.already_done), (6, 6, 0));
     let rows = experiment::read_rows(&config.results).unwrap();
     assert_eq!(rows.len(), 6);
     assert!(rows.iter().all(|r| r.result.colmap.is_some()));

@@ -253,23 +253,23 @@ mod tests {
     #[test]
     fn nerfstudio_axes_on_a_hand_made_pose() {
         // camera at (1, 2, 3) looking along world +x: OpenCV z forward = world +x,
-        // y down = world −y, so x right = world −z
+        // y down = world −y, so x right = y × z = world +z
         let r = Quat::from_mat3(&glam::Mat3::from_cols(
-            Vec3::new(0.0, 0.0, -1.0),
+            Vec3::new(0.0, 0.0, 1.0),
             Vec3::new(0.0, -1.0, 0.0),
             Vec3::new(1.0, 0.0, 0.0),
         ));
         let pose = Pose::from_glam(Vec3::new(1.0, 2.0, 3.0), r);
         let m = to_nerfstudio(&pose);
-        // OpenGL: x right (world −z), y up (world +y), z backward (world −x)
+        // OpenGL: x right (world +z), y up (world +y), z backward (world −x)
         let col = |c: usize| Vec3::new(m[0][c], m[1][c], m[2][c]);
-        assert!(col(0).distance(Vec3::new(0.0, 0.0, -1.0)) < 1e-6);
+        assert!(col(0).distance(Vec3::new(0.0, 0.0, 1.0)) < 1e-6);
         assert!(col(1).distance(Vec3::new(0.0, 1.0, 0.0)) < 1e-6);
         assert!(col(2).distance(Vec3::new(-1.0, 0.0, 0.0)) < 1e-6);
         assert_eq!([m[0][3], m[1][3], m[2][3]], [1.0, 2.0, 3.0]);
         assert_eq!(m[3], [0.0, 0.0, 0.0, 1.0]);
         let back = from_nerfstudio(&m);
-        assert!(back.rotation().angle_between(pose.rotation()) < 1e-5);
+        assert!(back.rotation().dot(pose.rotation()).abs() > 1.0 - 1e-6);
         assert!(back.translation().distance(pose.translation()) < 1e-6);
     }
 }

@@ -181,7 +181,11 @@ impl EvalSettings {
     pub fn validate(&self) -> Result<(), EvalError> {
         let bad = |m: String| Err(EvalError::Invalid(m));
         let f = self.map.downsample.max(1);
-        if self.width == 0 || self.height == 0 || self.width % f != 0 || self.height % f != 0 {
+        if self.width == 0
+            || self.height == 0
+            || !self.width.is_multiple_of(f)
+            || !self.height.is_multiple_of(f)
+        {
             return bad(format!(
                 "frame size {}×{} must be positive and divisible by map.downsample = {f}",
                 self.width, self.height
@@ -342,7 +346,7 @@ pub fn evaluate(
     let policy = run
         .agent
         .make(derive_seed(run.seed, &[0x4147_454e]), settings.greedy)?;
-    let map_seed = derive_seed(run.seed, &[0x4d41_50]);
+    let map_seed = derive_seed(run.seed, &[0x004d_4150]);
     let mut fit = MapFit::new(settings.map, map_seed);
     let t0 = std::time::Instant::now();
     let (capture, sim) = capture::capture(

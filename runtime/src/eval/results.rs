@@ -45,13 +45,17 @@ fn colmap_psnr(r: &Row) -> Option<f32> {
     r.result.colmap.as_ref().map(|c| c.map.psnr_db)
 }
 
-/// Mean difference `a − b` over the (scene, seed) pairs both agents ran, and a's wins.
-fn paired(
-    rows: &[&Row],
-    a: &str,
-    b: &str,
-    f: impl Fn(&Row) -> Option<f32>,
-) -> Option<(f32, usize, usize)> {
+/// Paired differences `a − b` over the (scene, seed) pairs both agents ran.
+struct Paired {
+    mean: f32,
+    /// Standard error of the mean difference (sample std / √n).
+    se: f32,
+    higher: usize,
+    equal: usize,
+    n: usize,
+}
+
+fn paired(rows: &[&Row], a: &str, b: &str, f: impl Fn(&Row) -> Option<f32>) -> Option<Paired> {
     let mut diffs = Vec::new();
     for ra in rows.iter().filter(|r| r.result.agent == a) {
         if let Some(rb) = rows.iter().find(|r| {
@@ -64,15 +68,14 @@ fn paired(
             }
         }
     }
-    if diffs.is_empty() {
-        return None;
-    }
-    let wins = diffs.iter().filter(|&&d| d > 0.0).count();
-    Some((
-        diffs.iter().sum::<f32>() / diffs.len() as f32,
-        wins,
-        diffs.len(),
-    ))
+    let (mean, std) = mean_std(&diffs)?;
+    Some(Paired {
+        mean,
+        se: std / (diffs.len() as f32).sqrt(),
+        higher: diffs.iter().filter(|&&d| d > 1e-3).count(),
+        equal: diffs.iter().filter(|&&d| d.abs() <= 1e-3).count(),
+        n: diffs.len(),
+    })
 }
 
 pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
@@ -229,8 +232,12 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
             if base == best {
                 continue;
             }
-            if let Some((d, wins, n)) = paired(&rows, &best, base, f) {
-                let _ = writeln!(md, "  - {best} vs {base}: {d:+.2} dB on average over {n} paired runs (same scene and start), higher in {wins} of {n}.");
+            if let Some(p) = paired(&rows, &best, base, f) {
+                let _ = writeln!(
+                    md,
+                    "  - {best} vs {base}: {:+.2} ± {:.2} dB (mean paired difference ± its standard error) over {} runs on the same scene and start; higher in {}, equal in {}, lower in {}.",
+                    p.mean, p.se, p.n, p.higher, p.equal, p.n - p.higher - p.equal
+                );
             }
         }
         if config.study_ordering.len() >= 2 {
@@ -242,13 +249,17 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
             if means.iter().all(Option::is_some) {
                 let m: Vec<f32> = means.into_iter().flatten().collect();
                 let holds = m.windows(2).all(|w| w[0] < w[1]);
-                let chain = config
-                    .study_ordering
-                    .iter()
-                    .zip(&m)
-                    .map(|(a, v)| format!("{a} {v:.2}"))
-                    .collect::<Vec<_>>()
-                    .join(" < ");
+                let mut chain = format!("{} {:.2}", config.study_ordering[0], m[0]);
+                for (a, w) in config.study_ordering[1..].iter().zip(m.windows(2)) {
+                    let rel = if w[0] < w[1] {
+                        "<"
+                    } else if w[0] > w[1] {
+                        ">"
+                    } else {
+                        "="
+                    };
+                    chain.push_str(&format!(" {rel} {a} {:.2}", w[1]));
+                }
                 let _ = writeln!(
                     md,
                     "  - The study's ordering ({}) {} here: {chain} dB.",
@@ -262,7 +273,10 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
             }
         }
     }
-    let _ = writeln!(md);
+    let _ = writeln!(
+        md,
+        "\nA paired difference within about two standard errors of zero is not distinguishable from the run-to-run noise at this number of runs.\n"
+    );
     let _ = writeln!(
         md,
         "![held-out PSNR against steps]({assets}/psnr_vs_steps.png)\n"
