@@ -101,7 +101,7 @@ pub fn resolve_checkpoint(path: &std::path::Path) -> PathBuf {
 /// Keyframes kept for the report, in slots allocated before the loop starts.
 const KEYFRAME_SLOTS: usize = 48;
 
-struct ChildGuard(Child);
+pub(crate) struct ChildGuard(pub(crate) Child);
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {

@@ -188,6 +188,18 @@ enum BenchWhich {
         #[arg(short, long, default_value = "bench-transport.json")]
         output: PathBuf,
     },
+    /// The loop in real time against `vantage sim` over ipc at 128², 256², 640×480 and
+    /// 10/30/60 Hz, mapper off and on: stage latencies, timestamp-to-action, deadline misses.
+    Loop {
+        /// Seconds per row.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// 128² at 10 Hz for 1.5 s, mapper off and on: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-loop.json")]
+        output: PathBuf,
+    },
     /// The other end of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer {
@@ -509,6 +521,28 @@ fn real_main() -> Result<()> {
                 output.display(),
                 output.with_extension("png").display()
             );
+        }
+        Command::Bench {
+            which:
+                BenchWhich::Loop {
+                    seconds,
+                    quick,
+                    output,
+                },
+        } => {
+            use vantage_runtime::bench::loop_rates;
+            let b = if quick {
+                loop_rates::run(&[(128, 128)], &[10.0], 1.5)?
+            } else {
+                loop_rates::run(
+                    &[(128, 128), (256, 256), (640, 480)],
+                    &[10.0, 30.0, 60.0],
+                    seconds,
+                )?
+            };
+            print!("{}", loop_rates::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
         }
         Command::Bench {
             which:

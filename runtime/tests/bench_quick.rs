@@ -68,3 +68,33 @@ fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
     }
     assert!(out.with_extension("png").exists());
 }
+
+#[test]
+fn loop_bench_quick_mode_runs_against_the_simulator_process() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("loop.json");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["bench", "loop", "--quick", "-o"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "mapper off and on");
+    for r in rows {
+        assert!(r["ticks"].as_u64().unwrap() > 5, "{r}");
+        assert!(r["frames"].as_u64().unwrap() > 0, "{r}");
+        let stages: Vec<&str> = r["stages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["stage"].as_str().unwrap())
+            .collect();
+        for s in ["capture", "inference", "reward", "publish", "tick"] {
+            assert!(stages.contains(&s), "{s} in {stages:?}");
+        }
+    }
+}

@@ -1,6 +1,7 @@
 //! `vantage bench`: system-level benchmarks that print a table and write JSON. Times are
 //! measured here and reported; tests only check that the benchmarks run.
 
+pub mod loop_rates;
 pub mod mapper;
 pub mod sift;
 pub mod transport;
