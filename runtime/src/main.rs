@@ -200,6 +200,21 @@ enum BenchWhich {
         #[arg(short, long, default_value = "bench-loop.json")]
         output: PathBuf,
     },
+    /// Simulator frames/s at 128², 256², 640×480 and lock-step environment steps/s (sim,
+    /// bridge, loop, policy, reward; no PPO) for each per-step reward.
+    Sim {
+        /// Frames per size.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// Environment steps per reward.
+        #[arg(long, default_value_t = 256)]
+        steps: u32,
+        /// A few frames and steps: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-sim.json")]
+        output: PathBuf,
+    },
     /// The other end of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer {
@@ -541,6 +556,25 @@ fn real_main() -> Result<()> {
                 )?
             };
             print!("{}", loop_rates::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+        Command::Bench {
+            which:
+                BenchWhich::Sim {
+                    frames,
+                    steps,
+                    quick,
+                    output,
+                },
+        } => {
+            use vantage_runtime::bench::sim;
+            let b = if quick {
+                sim::run(&[(128, 128)], 5, 6)?
+            } else {
+                sim::run(&[(128, 128), (256, 256), (640, 480)], frames, steps)?
+            };
+            print!("{}", sim::table(&b));
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
             println!("written to {}", output.display());
         }

@@ -98,3 +98,24 @@ fn loop_bench_quick_mode_runs_against_the_simulator_process() {
         }
     }
 }
+
+#[test]
+fn sim_bench_quick_mode_writes_render_and_step_rows() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sim.json");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .args(["bench", "sim", "--quick", "-o"])
+        .arg(&out)
+        .env("RUST_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(json["render"].as_array().unwrap().len(), 1);
+    let steps = json["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 4, "one row per per-step reward");
+    for r in steps {
+        assert!(r["steps_per_s"].as_f64().unwrap() > 0.0, "{r}");
+    }
+}

@@ -4,6 +4,7 @@
 pub mod loop_rates;
 pub mod mapper;
 pub mod sift;
+pub mod sim;
 pub mod transport;
 
 use serde::Serialize;
