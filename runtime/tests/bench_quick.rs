@@ -1,18 +1,24 @@
 //! The benchmarks run (quick mode) and write well-formed JSON; no time is asserted.
 
-#[test]
-fn sift_bench_quick_mode_writes_its_rows() {
+/// Runs `vantage bench NAME --quick` into a temp dir; its JSON and the dir (kept alive).
+fn quick(name: &str) -> (serde_json::Value, tempfile::TempDir) {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("sift.json");
+    let out = dir.path().join(format!("{name}.json"));
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["bench", "sift", "--quick", "-o"])
+        .args(["bench", name, "--quick", "-o"])
         .arg(&out)
         .env("RUST_LOG", "warn")
         .status()
         .unwrap();
-    assert!(status.success());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert!(status.success(), "vantage bench {name} --quick failed");
+    let json = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    (json, dir)
+}
+
+#[test]
+fn sift_bench_quick_mode_writes_its_rows() {
+    let (json, _dir) = quick("sift");
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 8, "4 sizes × (1 thread, default)");
     for r in rows {
@@ -24,17 +30,7 @@ fn sift_bench_quick_mode_writes_its_rows() {
 
 #[test]
 fn mapper_bench_quick_mode_writes_its_rows() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("mapper.json");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["bench", "mapper", "--quick", "-o"])
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let (json, _dir) = quick("mapper");
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2, "CPU reference and GPU kernels");
     for r in rows {
@@ -46,17 +42,7 @@ fn mapper_bench_quick_mode_writes_its_rows() {
 
 #[test]
 fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("transport.json");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["bench", "transport", "--quick", "-o"])
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let (json, dir) = quick("transport");
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 12, "3 transports × 2 sizes × 2 modes");
     for r in rows {
@@ -66,22 +52,12 @@ fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
             assert_eq!(r["p50_vs_iceoryx2"].as_f64().unwrap(), 1.0);
         }
     }
-    assert!(out.with_extension("png").exists());
+    assert!(dir.path().join("transport.png").exists());
 }
 
 #[test]
 fn loop_bench_quick_mode_runs_against_the_simulator_process() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("loop.json");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["bench", "loop", "--quick", "-o"])
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let (json, _dir) = quick("loop");
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 2, "mapper off and on");
     for r in rows {
@@ -101,17 +77,7 @@ fn loop_bench_quick_mode_runs_against_the_simulator_process() {
 
 #[test]
 fn sim_bench_quick_mode_writes_render_and_step_rows() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("sim.json");
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["bench", "sim", "--quick", "-o"])
-        .arg(&out)
-        .env("RUST_LOG", "warn")
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let (json, _dir) = quick("sim");
     assert_eq!(json["render"].as_array().unwrap().len(), 1);
     let steps = json["steps"].as_array().unwrap();
     assert_eq!(steps.len(), 4, "one row per per-step reward");

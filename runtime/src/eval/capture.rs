@@ -45,20 +45,6 @@ impl Capture {
     }
 }
 
-fn unique_names() -> ServiceNames {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static N: AtomicU64 = AtomicU64::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    ServiceNames::with_prefix(&format!(
-        "vantage-eval/{}-{}-{nanos}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ))
-}
-
 fn depth_m(frame: &FrameView, out: &mut Vec<f32>) {
     out.clear();
     if let Some(d) = frame.depth_mm {
@@ -87,7 +73,7 @@ pub fn capture(
 ) -> Result<(Capture, Simulator), EvalError> {
     let (w, h) = (sim.config.width, sim.config.height);
     let k = sim.config.intrinsics();
-    let names = unique_names();
+    let names = ServiceNames::with_prefix(&crate::train::unique_prefix("eval"));
     let mut server = BridgeServer::<local::Service>::new(
         sim,
         BridgeConfig {

@@ -264,13 +264,13 @@ pub fn run_worker(
         }
     }
     let done = |rows: &[Row], cell: &Cell, label: &str| {
+        let scene = resolve_scene(&cell.scene)
+            .map(|s| s.to_string())
+            .unwrap_or_default();
         rows.iter().any(|r| {
             r.fingerprint == fingerprint
                 && r.result.agent == label
-                && r.result.scene
-                    == resolve_scene(&cell.scene)
-                        .map(|s| s.to_string())
-                        .unwrap_or_default()
+                && r.result.scene == scene
                 && r.result.seed == cell.seed
         })
     };

@@ -321,15 +321,13 @@ pub fn held_out_views(
     })
 }
 
-/// Runs one evaluation; `colmap_workspace` keeps COLMAP's files there (else a temp dir).
-pub fn evaluate(
+/// The run's simulator at the settings' frame size.
+fn simulator(
     gpu: Arc<Gpu>,
     run: &EvalRun,
     settings: &EvalSettings,
-    colmap_workspace: Option<&Path>,
-) -> Result<Evaluated, EvalError> {
-    settings.validate()?;
-    let mut sim = Simulator::with_gpu(
+) -> Result<Simulator, EvalError> {
+    Ok(Simulator::with_gpu(
         gpu,
         &run.scene,
         SimConfig {
@@ -338,14 +336,30 @@ pub fn evaluate(
             ..SimConfig::default()
         },
         run.seed,
-    )?;
+    )?)
+}
+
+/// The run's agent, its sampling seeded from the start seed (so an export captures exactly
+/// what the evaluation of the same run saw).
+fn agent(run: &EvalRun, settings: &EvalSettings) -> Result<Box<dyn Policy>, EvalError> {
+    run.agent
+        .make(derive_seed(run.seed, &[0x4147_454e]), settings.greedy)
+}
+
+/// Runs one evaluation; `colmap_workspace` keeps COLMAP's files there (else a temp dir).
+pub fn evaluate(
+    gpu: Arc<Gpu>,
+    run: &EvalRun,
+    settings: &EvalSettings,
+    colmap_workspace: Option<&Path>,
+) -> Result<Evaluated, EvalError> {
+    settings.validate()?;
+    let mut sim = simulator(gpu, run, settings)?;
     // the start pose `new_episode` will give, for the held-out poses
     sim.reset(run.seed);
     let held_out = held_out_views(&sim, settings, run.seed)?;
     let surface = sample_surface(&sim.scene, settings.coverage_points, 0);
-    let policy = run
-        .agent
-        .make(derive_seed(run.seed, &[0x4147_454e]), settings.greedy)?;
+    let policy = agent(run, settings)?;
     let map_seed = derive_seed(run.seed, &[0x004d_4150]);
     let mut fit = MapFit::new(settings.map, map_seed);
     let t0 = std::time::Instant::now();
@@ -494,21 +508,10 @@ pub fn capture_keyframes(
     settings: &EvalSettings,
 ) -> Result<Vec<crate::train::episode_rewards::KeptFrame>, EvalError> {
     settings.validate()?;
-    let sim = Simulator::new(
-        &run.scene,
-        SimConfig {
-            width: settings.width,
-            height: settings.height,
-            ..SimConfig::default()
-        },
-        run.seed,
-    )?;
-    let policy = run
-        .agent
-        .make(derive_seed(run.seed, &[0x4147_454e]), settings.greedy)?;
+    let gpu = Arc::new(Gpu::new()?);
     let (capture, _) = capture::capture(
-        sim,
-        policy,
+        simulator(gpu, run, settings)?,
+        agent(run, settings)?,
         &CaptureSpec {
             steps: settings.steps,
             seed: run.seed,

@@ -165,26 +165,14 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
             .iter()
             .filter_map(|r| r.result.colmap.as_ref().map(|c| c.registration_rate))
             .collect();
-        let ce: Vec<f32> = rs
-            .iter()
-            .filter_map(|r| {
-                r.result
-                    .colmap
-                    .as_ref()
-                    .filter(|c| c.registered > 0)
-                    .map(|c| c.centre_error_m)
-            })
-            .collect();
-        let re: Vec<f32> = rs
-            .iter()
-            .filter_map(|r| {
-                r.result
-                    .colmap
-                    .as_ref()
-                    .filter(|c| c.registered > 0)
-                    .map(|c| c.rotation_error_deg)
-            })
-            .collect();
+        // pose errors only where COLMAP registered something
+        let registered = |f: fn(&super::ColmapResult) -> f32| -> Vec<f32> {
+            rs.iter()
+                .filter_map(|r| r.result.colmap.as_ref().filter(|c| c.registered > 0).map(f))
+                .collect()
+        };
+        let ce = registered(|c| c.centre_error_m);
+        let re = registered(|c| c.rotation_error_deg);
         let _ = writeln!(
             md,
             "| {a} | {} | {} | {} | {} | {} | {} | {} | {} / {} |",

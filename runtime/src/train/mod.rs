@@ -155,7 +155,9 @@ pub struct Trainer {
     pub history: Vec<UpdateLog>,
 }
 
-fn unique_prefix() -> String {
+/// A service prefix `vantage-{owner}/…` unique to this process and call, so in-process
+/// environments (training, evaluation) never share iceoryx2 resources.
+pub(crate) fn unique_prefix(owner: &str) -> String {
     use std::sync::atomic::AtomicU64;
     static N: AtomicU64 = AtomicU64::new(0);
     let nanos = std::time::SystemTime::now()
@@ -163,7 +165,7 @@ fn unique_prefix() -> String {
         .map(|d| d.subsec_nanos())
         .unwrap_or(0);
     format!(
-        "vantage-train/{}-{}-{nanos}",
+        "vantage-{owner}/{}-{}-{nanos}",
         std::process::id(),
         N.fetch_add(1, Ordering::Relaxed)
     )
@@ -297,7 +299,7 @@ impl Trainer {
         let (w, h) = (self.config.width, self.config.height);
         let params = self.net.values()?;
         for i in 0..self.config.envs {
-            let names = ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix()));
+            let names = ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix("train")));
             let scene = i % self.scenes.len();
             let sim = self.simulator(scene)?;
             let server = BridgeServer::<local::Service>::new(
