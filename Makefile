@@ -13,6 +13,7 @@ demo: deps
 test: deps
 	$(CARGO) build --workspace --all-targets
 	$(CARGO) test --workspace -- --test-threads=2
+	$(CARGO) test --workspace --benches
 
 lint:
 	$(CARGO) fmt --all -- --check

@@ -27,6 +27,10 @@ pub struct MapperConfig {
     pub final_iterations: u32,
     /// Half of the iterations use the last `window` keyframes, half any earlier one.
     pub window: usize,
+    /// Keyframes kept for optimisation; beyond this an older one (outside the recent window)
+    /// is forgotten at random, so a long deploy run holds bounded memory and a spread of
+    /// old views.
+    pub max_keyframes: usize,
     pub learning_rates: LearningRates,
     pub loss: LossConfig,
     /// Every n-th pixel (in x and y) may seed a Gaussian.
@@ -52,6 +56,7 @@ impl Default for MapperConfig {
             iterations_per_keyframe: 30,
             final_iterations: 100,
             window: 8,
+            max_keyframes: 64,
             learning_rates: LearningRates::default(),
             loss: LossConfig::default(),
             insert_stride: 1,
@@ -85,6 +90,8 @@ pub struct MapperStats {
     pub diverged: u64,
     /// Insertions refused because the map was full.
     pub full: u64,
+    /// Keyframes dropped from the optimisation set (`max_keyframes`).
+    pub forgotten: u64,
 }
 
 pub struct Mapper {
@@ -269,7 +276,20 @@ impl Mapper {
         self.stats.inserted += added as u64;
         self.stats.keyframes += 1;
         self.keyframes.push(Keyframe { camera, rgb, depth });
+        self.forget_old_keyframes();
         added
+    }
+
+    /// Drops random keyframes older than the recent window while more than `max_keyframes`
+    /// are held.
+    fn forget_old_keyframes(&mut self) {
+        let keep = self.config.max_keyframes.max(self.config.window).max(1);
+        while self.keyframes.len() > keep {
+            let older = self.keyframes.len() - self.config.window.min(self.keyframes.len() - 1);
+            let i = self.rng.random_range(0..older);
+            self.keyframes.remove(i);
+            self.stats.forgotten += 1;
+        }
     }
 
     fn pick_keyframe(&mut self) -> usize {
@@ -383,5 +403,32 @@ impl Mapper {
     /// Lets a test or a fault injector corrupt a parameter (the divergence guard's test).
     pub fn gaussians_mut(&mut self) -> &mut Gaussians {
         &mut self.gaussians
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keeps_at_most_max_keyframes_and_always_the_recent_window() {
+        let mut m = Mapper::new(MapperConfig {
+            max_keyframes: 4,
+            window: 2,
+            capacity: 10_000,
+            ..MapperConfig::default()
+        });
+        let (w, h) = (8, 8);
+        for k in 0..10 {
+            let eye = Vec3::new(k as f32, 0.0, 0.0);
+            let camera = Camera::look_at(eye, eye + Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
+            m.insert_keyframe(&vec![100; (w * h * 3) as usize], None, camera);
+            assert!(m.keyframes.len() <= 4);
+        }
+        assert_eq!(m.keyframes.len(), 4);
+        assert_eq!(m.stats.forgotten, 6);
+        assert_eq!(m.stats.keyframes, 10);
+        let last: Vec<f32> = m.keyframes[2..].iter().map(|k| k.camera.centre.x).collect();
+        assert_eq!(last, vec![8.0, 9.0], "the recent window is never forgotten");
     }
 }

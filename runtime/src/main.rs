@@ -200,6 +200,21 @@ enum BenchWhich {
         #[arg(short, long, default_value = "bench-loop.json")]
         output: PathBuf,
     },
+    /// Resident memory of the loop (and the simulator) over a long real-time run, mapper off
+    /// and on: samples, peak, and the slope after warm-up (flat = no leak); JSON and PNG.
+    Memory {
+        /// Minutes per run.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Seconds between RSS samples.
+        #[arg(long, default_value_t = 5.0)]
+        every: f64,
+        /// 3 s per run, sampled every 0.25 s: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-memory.json")]
+        output: PathBuf,
+    },
     /// Simulator frames/s at 128², 256², 640×480 and lock-step environment steps/s (sim,
     /// bridge, loop, policy, reward; no PPO) for each per-step reward.
     Sim {
@@ -546,6 +561,7 @@ fn real_main() -> Result<()> {
                 },
         } => {
             use vantage_runtime::bench::loop_rates;
+            vantage_runtime::bench::preload_malloc_count()?;
             let b = if quick {
                 loop_rates::run(&[(128, 128)], &[10.0], 1.5)?
             } else {
@@ -557,7 +573,33 @@ fn real_main() -> Result<()> {
             };
             print!("{}", loop_rates::table(&b));
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
-            println!("written to {}", output.display());
+            let png = output.with_file_name(format!(
+                "{}-stages.png",
+                output.file_stem().unwrap_or_default().to_string_lossy()
+            ));
+            loop_rates::plot_stages(&png, &b, 10.0)?;
+            println!("written to {} and {}", output.display(), png.display());
+        }
+        Command::Bench {
+            which:
+                BenchWhich::Memory {
+                    minutes,
+                    every,
+                    quick,
+                    output,
+                },
+        } => {
+            use vantage_runtime::bench::memory;
+            let b = if quick {
+                memory::run((128, 128), 10.0, 3.0, 0.25, &[false, true])?
+            } else {
+                memory::run((128, 128), 10.0, minutes * 60.0, every, &[false, true])?
+            };
+            print!("{}", memory::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            let png = output.with_extension("png");
+            memory::plot(&png, &b)?;
+            println!("written to {} and {}", output.display(), png.display());
         }
         Command::Bench {
             which:

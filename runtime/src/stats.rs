@@ -24,6 +24,8 @@ pub struct StageSummary {
     pub p99_us: f64,
     pub p999_us: f64,
     pub max_us: f64,
+    /// Log-2 buckets: (upper bound µs, count), from 1 µs to the largest value recorded.
+    pub histogram: Vec<[f64; 2]>,
 }
 
 impl StageHistograms {
@@ -57,6 +59,18 @@ impl StageHistograms {
                 p99_us: h.value_at_quantile(0.99) as f64 / 1e3,
                 p999_us: h.value_at_quantile(0.999) as f64 / 1e3,
                 max_us: h.max() as f64 / 1e3,
+                histogram: if h.is_empty() {
+                    Vec::new()
+                } else {
+                    h.iter_log(1_000, 2.0)
+                        .map(|v| {
+                            [
+                                v.value_iterated_to() as f64 / 1e3,
+                                v.count_since_last_iteration() as f64,
+                            ]
+                        })
+                        .collect()
+                },
             })
             .collect()
     }

@@ -72,7 +72,41 @@ fn loop_bench_quick_mode_runs_against_the_simulator_process() {
         for s in ["capture", "inference", "reward", "publish", "tick"] {
             assert!(stages.contains(&s), "{s} in {stages:?}");
         }
+        for s in r["stages"].as_array().unwrap() {
+            assert!(s["histogram"].as_array().unwrap().len() > 1, "{s}");
+        }
+        // `make test` builds the interposer beside the binary, so the bench preloads it:
+        // OpenCV's SIFT (reward) allocates, capture and publish do not
+        if lib_beside_binary() {
+            let [capture, _inference, reward, publish] =
+                serde_json::from_value::<[u64; 4]>(r["c_allocs_by_stage"].clone()).unwrap();
+            assert!(reward > 0, "{r}");
+            assert_eq!((capture, publish), (0, 0), "{r}");
+        }
     }
+}
+
+fn lib_beside_binary() -> bool {
+    std::path::Path::new(env!("CARGO_BIN_EXE_vantage"))
+        .with_file_name("libvantage_malloc_count.so")
+        .exists()
+}
+
+#[test]
+fn memory_bench_quick_mode_samples_both_processes() {
+    let (json, dir) = quick("memory");
+    let runs = json["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2, "mapper off and on");
+    for r in runs {
+        let samples = r["samples"].as_array().unwrap();
+        assert!(samples.len() >= 8, "3 s at 0.25 s: {r}");
+        for s in samples.iter().skip(2) {
+            assert!(s[1].as_f64().unwrap() > 1.0, "loop RSS {s}");
+            assert!(s[2].as_f64().unwrap() > 1.0, "simulator RSS {s}");
+        }
+        assert!(r["loop_slope_mib_per_min"].as_f64().unwrap().is_finite());
+    }
+    assert!(dir.path().join("memory.png").exists());
 }
 
 #[test]
