@@ -31,7 +31,7 @@ pub struct Grads {
 }
 
 /// Keeps `v[i]` where `keep[i]`, in order; entries beyond `keep` are dropped.
-fn retain_by<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
+pub(crate) fn retain_by<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
     let mut j = 0;
     for (i, &kept) in keep.iter().enumerate().take(v.len()) {
         if kept {
@@ -135,6 +135,19 @@ impl Gaussians {
         self.opacity_logits.push(logit(s.opacity));
         self.sh_dc.push((s.colour - Vec3::splat(0.5)) / SH_C0);
         true
+    }
+
+    /// Appends a copy of Gaussian `i`; its index, or `None` when the map is full.
+    pub fn duplicate(&mut self, i: usize) -> Option<usize> {
+        if self.len() >= self.capacity {
+            return None;
+        }
+        self.means.push(self.means[i]);
+        self.log_scales.push(self.log_scales[i]);
+        self.rotations.push(self.rotations[i]);
+        self.opacity_logits.push(self.opacity_logits[i]);
+        self.sh_dc.push(self.sh_dc[i]);
+        Some(self.len() - 1)
     }
 
     /// Removes Gaussian `i` by moving the last one into its slot.

@@ -45,6 +45,14 @@ pub struct MapperConfig {
     /// Gaussians with opacity below this are pruned (their slots reused).
     pub prune_opacity: f32,
     pub prune_every: u32,
+    /// Every n steps (0 = never), Gaussians whose mean screen-space positional gradient
+    /// (|∂L/∂mean| · depth / focal, per pixel moved) exceeds `densify_grad_px` are cloned,
+    /// or split in two smaller ones when wider than `split_px` (σ in pixels), at most
+    /// `densify_fraction` of the map per round and only into free capacity.
+    pub densify_every: u32,
+    pub densify_grad_px: f32,
+    pub densify_fraction: f32,
+    pub split_px: f32,
     pub background: Vec3,
     pub seed: u64,
 }
@@ -66,6 +74,10 @@ impl Default for MapperConfig {
             insert_opacity: 0.9,
             prune_opacity: 0.005,
             prune_every: 50,
+            densify_every: 100,
+            densify_grad_px: 2e-6,
+            densify_fraction: 0.05,
+            split_px: 1.5,
             background: Vec3::ZERO,
             seed: 0,
         }
@@ -92,6 +104,11 @@ pub struct MapperStats {
     pub full: u64,
     /// Keyframes dropped from the optimisation set (`max_keyframes`).
     pub forgotten: u64,
+    /// Gaussians added by densification: cloned, and split (each split adds one).
+    pub cloned: u64,
+    pub split: u64,
+    /// Weakest Gaussians moved out of a full map to make room for a new view's seeds.
+    pub relocated: u64,
 }
 
 pub struct Mapper {
@@ -108,6 +125,11 @@ pub struct Mapper {
     rendered: Rendered,
     pixel_grads: PixelGrads,
     grads: Grads,
+    /// Per Gaussian since the last densification: summed screen-space positional gradient,
+    /// summed footprint (σ in pixels), and the steps it was seen in.
+    densify_grad: Vec<f32>,
+    densify_px: Vec<f32>,
+    densify_seen: Vec<u32>,
     /// When set, render and backward run on the GPU kernels instead of the CPU reference.
     gpu: Option<GpuSplatter>,
 }
@@ -150,6 +172,9 @@ impl Mapper {
             rendered: Rendered::default(),
             pixel_grads: PixelGrads::default(),
             grads: Grads::default(),
+            densify_grad: Vec::new(),
+            densify_px: Vec::new(),
+            densify_seen: Vec::new(),
             gpu: None,
             config,
         }
@@ -231,7 +256,7 @@ impl Mapper {
         let depth = depth_m.map(|d| d.to_vec());
         self.render(&camera);
         let stride = self.config.insert_stride.max(1);
-        let mut added = 0;
+        let mut seeds = Vec::new();
         for y in (stride / 2..h).step_by(stride as usize) {
             for x in (stride / 2..w).step_by(stride as usize) {
                 let i = (y * w + x) as usize;
@@ -257,26 +282,119 @@ impl Mapper {
                     (y as f32 - camera.cy) / camera.fy,
                     1.0,
                 );
-                let mean = camera.centre + camera.rotation * (ray * z);
                 let radius = z / camera.fx * stride as f32 * self.config.insert_radius_px;
-                let ok = self.gaussians.push(Splat {
-                    mean,
+                seeds.push(Splat {
+                    mean: camera.centre + camera.rotation * (ray * z),
                     scale: Vec3::splat(radius),
                     rotation: Quat::IDENTITY,
                     opacity: self.config.insert_opacity,
                     colour: rgb[i],
                 });
-                if !ok {
-                    self.stats.full += 1;
-                    break;
-                }
-                added += 1;
             }
+        }
+        self.make_room(seeds.len());
+        let mut added = 0;
+        for seed in seeds {
+            if !self.gaussians.push(seed) {
+                self.stats.full += 1;
+                break;
+            }
+            added += 1;
         }
         self.stats.inserted += added as u64;
         self.stats.keyframes += 1;
         self.keyframes.push(Keyframe { camera, rgb, depth });
         self.forget_old_keyframes();
+        added
+    }
+
+    /// Relocation for a full map: removes the least opaque Gaussians (at most a quarter of the
+    /// map) so that `wanted` new seeds fit, so a long run keeps mapping new places.
+    fn make_room(&mut self, wanted: usize) {
+        let n = self.gaussians.len();
+        let free = self.gaussians.capacity.saturating_sub(n);
+        if wanted <= free || n == 0 {
+            return;
+        }
+        let evict = (wanted - free).min(n / 4);
+        if evict == 0 {
+            return;
+        }
+        let mut order: Vec<(f32, usize)> = (0..n)
+            .map(|i| (self.gaussians.opacity_logits[i], i))
+            .collect();
+        order.select_nth_unstable_by(evict - 1, |a, b| a.0.total_cmp(&b.0));
+        let mut keep = vec![true; n];
+        for &(_, i) in &order[..evict] {
+            keep[i] = false;
+        }
+        self.stats.relocated += self.remove_unkept(&keep);
+    }
+
+    /// Adds this step's screen-space positional gradients to the densification statistics.
+    fn accumulate_densify_stats(&mut self, camera: &Camera) {
+        let n = self.gaussians.len();
+        self.densify_grad.resize(n, 0.0);
+        self.densify_px.resize(n, 0.0);
+        self.densify_seen.resize(n, 0);
+        for i in 0..n.min(self.grads.means.len()) {
+            let g = self.grads.means[i].length();
+            if g == 0.0 {
+                continue;
+            }
+            let z = camera
+                .camera_from_world(self.gaussians.means[i])
+                .z
+                .max(1e-3);
+            let sigma = self.gaussians.log_scales[i].max_element().exp();
+            self.densify_grad[i] += g * z / camera.fx;
+            self.densify_px[i] += sigma * camera.fx / z;
+            self.densify_seen[i] += 1;
+        }
+    }
+
+    /// Clones (small) or splits (wide) the Gaussians the loss pulls hardest on; see
+    /// [`MapperConfig::densify_every`]. Returns how many were added.
+    pub fn densify(&mut self) -> usize {
+        let n = self.gaussians.len().min(self.densify_seen.len());
+        let free = self.gaussians.capacity.saturating_sub(self.gaussians.len());
+        let budget = ((n as f32 * self.config.densify_fraction) as usize).min(free);
+        let mut candidates: Vec<(f32, usize)> = (0..n)
+            .filter(|&i| self.densify_seen[i] > 0)
+            .map(|i| (self.densify_grad[i] / self.densify_seen[i] as f32, i))
+            .filter(|(g, _)| *g > self.config.densify_grad_px)
+            .collect();
+        candidates.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut added = 0;
+        for &(_, i) in candidates.iter().take(budget) {
+            let wide = self.densify_px[i] / self.densify_seen[i] as f32 > self.config.split_px;
+            let Some(j) = self.gaussians.duplicate(i) else {
+                break;
+            };
+            // both halves sampled from the original's distribution; a split also shrinks
+            let scales = self.gaussians.log_scales[i].exp();
+            let rotation = crate::gaussians::rotation_matrix(self.gaussians.rotations[i]);
+            for k in [i, j] {
+                let offset = Vec3::new(
+                    self.rng.random_range(-1.0..1.0),
+                    self.rng.random_range(-1.0..1.0),
+                    self.rng.random_range(-1.0..1.0),
+                ) * scales;
+                self.gaussians.means[k] += rotation * offset;
+                if wide {
+                    self.gaussians.log_scales[k] -= Vec3::splat(1.6f32.ln());
+                }
+            }
+            if wide {
+                self.stats.split += 1;
+            } else {
+                self.stats.cloned += 1;
+            }
+            added += 1;
+        }
+        self.densify_grad.iter_mut().for_each(|v| *v = 0.0);
+        self.densify_px.iter_mut().for_each(|v| *v = 0.0);
+        self.densify_seen.iter_mut().for_each(|v| *v = 0);
         added
     }
 
@@ -341,9 +459,16 @@ impl Mapper {
                 &mut self.grads,
             );
         }
+        if self.config.densify_every > 0 {
+            self.accumulate_densify_stats(&camera);
+        }
         self.adam.step(&mut self.gaussians, &self.grads);
         self.guard();
         self.stats.iterations += 1;
+        let every = self.config.densify_every as u64;
+        if every > 0 && self.stats.iterations.is_multiple_of(every) {
+            self.densify();
+        }
         if self
             .stats
             .iterations
@@ -396,6 +521,13 @@ impl Mapper {
         if removed > 0 {
             self.gaussians.retain(keep);
             self.adam.retain(keep);
+            // the statistics cover every Gaussian before they follow `keep`
+            for v in [&mut self.densify_grad, &mut self.densify_px] {
+                v.resize(keep.len(), 0.0);
+                crate::gaussians::retain_by(v, keep);
+            }
+            self.densify_seen.resize(keep.len(), 0);
+            crate::gaussians::retain_by(&mut self.densify_seen, keep);
         }
         removed as u64
     }
@@ -430,5 +562,103 @@ mod tests {
         assert_eq!(m.stats.keyframes, 10);
         let last: Vec<f32> = m.keyframes[2..].iter().map(|k| k.camera.centre.x).collect();
         assert_eq!(last, vec![8.0, 9.0], "the recent window is never forgotten");
+    }
+
+    fn two_gaussians(capacity: usize) -> Mapper {
+        let (w, h) = (16, 16);
+        let camera = Camera::look_at(Vec3::ZERO, Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
+        let mut m = Mapper::new(MapperConfig {
+            capacity,
+            densify_every: 1,
+            densify_grad_px: 0.0,
+            densify_fraction: 1.0,
+            split_px: 1.5,
+            ..MapperConfig::default()
+        });
+        // zero depth everywhere: nothing to seed from, the map is only what is pushed; the
+        // view brightens from left to right, so moving a Gaussian changes the loss
+        let none = vec![0.0; (w * h) as usize];
+        let rgb: Vec<u8> = (0..w * h).flat_map(|i| [(i % w * 16) as u8; 3]).collect();
+        assert_eq!(m.insert_keyframe(&rgb, Some(&none), camera), 0);
+        let splat = |x: f32, scale: f32| Splat {
+            mean: Vec3::new(x, 0.0, 2.0),
+            scale: Vec3::splat(scale),
+            rotation: Quat::IDENTITY,
+            opacity: 0.8,
+            colour: Vec3::splat(0.6),
+        };
+        assert!(m.gaussians.push(splat(-0.3, 0.5))); // σ 2 px at fx 8: wide
+        assert!(m.gaussians.push(splat(0.3, 0.05))); // σ 0.2 px: small
+        m
+    }
+
+    #[test]
+    fn densify_splits_wide_and_clones_small_gaussians() {
+        let mut m = two_gaussians(10);
+        let wide_before = m.gaussians.log_scales[0];
+        m.step().unwrap();
+        assert_eq!(m.gaussians.len(), 4);
+        assert_eq!((m.stats.split, m.stats.cloned), (1, 1));
+        // the split's halves (slot 0 and the first copy) are 1.6× narrower, the clone is not;
+        // Adam's one step moves a log-scale by at most ~3 × 2e-2
+        let split_copy = (2..4)
+            .find(|&j| (m.gaussians.means[j].x + 0.3).abs() < 1.0 && m.gaussians.means[j].x < 0.0)
+            .unwrap();
+        for k in [0, split_copy] {
+            let d = wide_before - m.gaussians.log_scales[k];
+            assert!(
+                (d - Vec3::splat(1.6f32.ln())).abs().max_element() < 0.1,
+                "{d}"
+            );
+        }
+        let clone = 5 - split_copy; // slots 2 and 3 hold the two copies
+        assert!(
+            (m.gaussians.log_scales[clone] - m.gaussians.log_scales[1])
+                .abs()
+                .max_element()
+                < 0.1
+        );
+        // copies are sampled within the original's extent
+        assert!(
+            (m.gaussians.means[split_copy] - Vec3::new(-0.3, 0.0, 2.0))
+                .abs()
+                .max_element()
+                <= 0.5 + 1e-3
+        );
+    }
+
+    #[test]
+    fn densify_stays_within_capacity_and_relocation_makes_room() {
+        let mut m = two_gaussians(3);
+        m.step().unwrap();
+        assert_eq!(m.gaussians.len(), 3, "one copy fits");
+        assert_eq!(m.stats.split + m.stats.cloned, 1);
+        // a full map asked to seed a new view moves its weakest Gaussians out (≤ a quarter)
+        m.gaussians.opacity_logits[2] = -8.0;
+        m.make_room(5);
+        assert_eq!(
+            (m.gaussians.len(), m.stats.relocated),
+            (3, 0),
+            "3 / 4 rounds down to 0"
+        );
+        let mut big = Mapper::new(MapperConfig {
+            capacity: 8,
+            ..MapperConfig::default()
+        });
+        for k in 0..8 {
+            big.gaussians.push(Splat {
+                mean: Vec3::new(0.0, 0.0, 2.0 + k as f32),
+                scale: Vec3::splat(0.1),
+                rotation: Quat::IDENTITY,
+                opacity: 0.1 + 0.1 * k as f32,
+                colour: Vec3::ONE,
+            });
+        }
+        big.make_room(1);
+        assert_eq!((big.gaussians.len(), big.stats.relocated), (7, 1));
+        assert!(
+            big.gaussians.means.iter().all(|p| p.z > 2.5),
+            "the least opaque went"
+        );
     }
 }
