@@ -74,8 +74,10 @@ impl Default for MapperConfig {
             insert_opacity: 0.9,
             prune_opacity: 0.005,
             prune_every: 50,
-            densify_every: 100,
-            densify_grad_px: 2e-6,
+            // off by default: at the lock-step budgets measured (300 iterations over 8
+            // keyframes) cloning and splitting cost 0.4–0.6 dB (recon/README.md)
+            densify_every: 0,
+            densify_grad_px: 2e-4,
             densify_fraction: 0.05,
             split_px: 1.5,
             background: Vec3::ZERO,
@@ -371,17 +373,22 @@ impl Mapper {
             let Some(j) = self.gaussians.duplicate(i) else {
                 break;
             };
-            // both halves sampled from the original's distribution; a split also shrinks
+            // the pair keeps the original's opacity where they overlap (1 − (1 − o')² = o, as
+            // MCMC-style relocation does); a split's halves are sampled from the original's
+            // distribution and shrunk, a clone sits on the original
+            let o = self.gaussians.opacity(i);
+            let shared = crate::gaussians::logit(1.0 - (1.0 - o).max(0.0).sqrt());
             let scales = self.gaussians.log_scales[i].exp();
             let rotation = crate::gaussians::rotation_matrix(self.gaussians.rotations[i]);
             for k in [i, j] {
-                let offset = Vec3::new(
-                    self.rng.random_range(-1.0..1.0),
-                    self.rng.random_range(-1.0..1.0),
-                    self.rng.random_range(-1.0..1.0),
-                ) * scales;
-                self.gaussians.means[k] += rotation * offset;
+                self.gaussians.opacity_logits[k] = shared;
                 if wide {
+                    let offset = Vec3::new(
+                        self.rng.random_range(-1.0..1.0),
+                        self.rng.random_range(-1.0..1.0),
+                        self.rng.random_range(-1.0..1.0),
+                    ) * scales;
+                    self.gaussians.means[k] += rotation * offset;
                     self.gaussians.log_scales[k] -= Vec3::splat(1.6f32.ln());
                 }
             }

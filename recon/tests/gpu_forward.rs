@@ -150,3 +150,47 @@ fn gpu_gradients_match_the_cpu_reference() {
         println!("seed {seed}: {n} Gaussians, worst |gpu − cpu| / (|cpu| + 1e-4·max|cpu|) = {worst:.2e} (max |cpu| {scale:.3})");
     }
 }
+
+/// The sort is sized on the GPU (indirect dispatch, no mid-frame read-back); a frame with
+/// more intersections than the splatter was built for is refused with a clear error, and the
+/// next frame that fits renders as the CPU reference does.
+#[test]
+fn too_many_intersections_are_refused_and_the_splatter_recovers() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let mut gpu = GpuSplatter::new(2000, 64, 64, 256).unwrap();
+    let cam = Camera::look_at(
+        Vec3::new(0.4, 0.3, 4.0),
+        Vec3::ZERO,
+        64,
+        64,
+        70f32.to_radians(),
+    );
+    let cutoffs = Cutoffs::default();
+    let mut out = Rendered::default();
+    let big = random_scene(2, 1000);
+    let err = gpu
+        .render(&big, &cam, &cutoffs, Vec3::ZERO, &mut out)
+        .unwrap_err();
+    assert!(
+        matches!(err, vantage_recon::gpu::GpuError::Intersections { capacity: 256, got } if got > 256),
+        "{err}"
+    );
+    assert!(err.to_string().contains("max_intersections"), "{err}");
+    let small = random_scene(3, 50);
+    let mut splats = Vec::new();
+    project(&small, &cam, &cutoffs, &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, 64, 64, &mut tiles);
+    assert!(tiles.lists.len() <= 256, "{}", tiles.lists.len());
+    let mut cpu = Rendered::default();
+    rasterize(&splats, &tiles, 64, 64, Vec3::ZERO, &cutoffs, &mut cpu);
+    gpu.render(&small, &cam, &cutoffs, Vec3::ZERO, &mut out)
+        .unwrap();
+    for i in 0..64 * 64 {
+        assert!(
+            (out.colour[i] - cpu.colour[i]).abs().max_element() < 1e-4,
+            "pixel {i}"
+        );
+        assert_eq!(out.last[i], cpu.last[i], "pixel {i}");
+    }
+}

@@ -2,7 +2,8 @@
 //! keyframes at 128², depth on), lock-step N iterations per keyframe and M at the end, then
 //! PSNR and SSIM on the training views and on seeded held-out poses, with renders beside
 //! ground truth as PNG:
-//! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf] [final] [log-scale lr]`.
+//! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf]
+//! [final] [log-scale lr] [insert stride] [densify every] [depth|no-depth]`.
 
 use glam::Vec3;
 use vantage_recon::loss::ssim_rgb;
@@ -20,6 +21,9 @@ fn main() -> anyhow::Result<()> {
     let per_kf: u32 = args.get(1).map_or(Ok(10), |s| s.parse())?;
     let final_its: u32 = args.get(2).map_or(Ok(200), |s| s.parse())?;
     let scale_lr: Option<f32> = args.get(3).map(|s| s.parse()).transpose()?;
+    let stride: u32 = args.get(4).map_or(Ok(1), |s| s.parse())?;
+    let densify_every: u32 = args.get(5).map_or(Ok(0), |s| s.parse())?;
+    let with_depth = args.get(6).is_none_or(|s| s != "no-depth");
     let size = 128u32;
     std::fs::create_dir_all(&out)?;
     let sim = Simulator::new(
@@ -52,7 +56,8 @@ fn main() -> anyhow::Result<()> {
         capacity: 200_000,
         iterations_per_keyframe: per_kf,
         final_iterations: final_its,
-        insert_stride: 1,
+        insert_stride: stride,
+        densify_every,
         ..MapperConfig::default()
     };
     let mut config = config;
@@ -65,7 +70,7 @@ fn main() -> anyhow::Result<()> {
         let obs = sim.render_at(p)?;
         mapper.insert_keyframe(
             &obs.rgb,
-            Some(&obs.depth_m),
+            with_depth.then_some(obs.depth_m.as_slice()),
             camera_of(p, &k, size, size, 1),
         );
         mapper.iterate(per_kf);
@@ -105,7 +110,7 @@ fn main() -> anyhow::Result<()> {
     let (tp, ts) = eval(&poses, "train")?;
     let (hp, hs) = eval(&held_out, "held_out")?;
     let line = format!(
-        "60 keyframes at {size}², {per_kf} iterations each + {final_its}: {} Gaussians, {:.0} s ({:.1} iterations/s, {}); training views PSNR {tp:.2} dB SSIM {ts:.3}; {} held-out poses PSNR {hp:.2} dB SSIM {hs:.3}",
+        "60 keyframes at {size}² (stride {stride}, densify every {densify_every}, depth {with_depth}), {per_kf} iterations each + {final_its}: {} Gaussians, {:.0} s ({:.1} iterations/s, {}); training views PSNR {tp:.2} dB SSIM {ts:.3}; {} held-out poses PSNR {hp:.2} dB SSIM {hs:.3}",
         mapper.gaussians.len(), seconds, mapper.stats.iterations as f64 / seconds, mapper.backend(), held_out.len()
     );
     println!("{line}");

@@ -2,8 +2,8 @@
 //! procedural room at 64², lock-step 300 iterations in all. The initial map is every keyframe
 //! inserted (Gaussians seeded from depth and colour at every pixel) before any optimisation;
 //! measured: 15.98 dB → 24.85 dB. The floor asserted is +8 dB and 24 dB — short of the +10 dB
-//! the mapper issue asks for, which this CPU mapper does not reach yet. Also: `.ply` round
-//! trip and the divergence guard.
+//! the mapper issue asks for, which this CPU mapper does not reach yet. Also: the same budget
+//! without depth, `.ply` round trip and the divergence guard.
 
 use glam::Vec3;
 use vantage_recon::gaussians::Camera;
@@ -54,8 +54,10 @@ fn mean_psnr(mapper: &mut Mapper, sim: &Simulator, obs: &[Observation]) -> f32 {
         / obs.len() as f32
 }
 
-#[test]
-fn training_views_gain_eight_db_over_the_initial_map() {
+/// The initial map (every keyframe inserted, nothing optimised) and the map after the
+/// lock-step budget (25 iterations after each keyframe, 100 at the end = 300): mean PSNR at
+/// the training views, the mapper, and iterations/s including insertion.
+fn fit(with_depth: bool) -> (f32, f32, Mapper, f64) {
     let (sim, obs) = views();
     let k = sim.config.intrinsics();
     let config = MapperConfig {
@@ -63,39 +65,58 @@ fn training_views_gain_eight_db_over_the_initial_map() {
         final_iterations: 100,
         ..MapperConfig::default()
     };
-    // the initial map: every keyframe inserted, nothing optimised
+    fn depth(o: &Observation, with_depth: bool) -> Option<&[f32]> {
+        with_depth.then_some(o.depth_m.as_slice())
+    }
     let mut initial = Mapper::new(config);
     for o in &obs {
         initial.insert_keyframe(
             &o.rgb,
-            Some(&o.depth_m),
+            depth(o, with_depth),
             camera_of(&o.world_from_camera, &k, 64, 64),
         );
     }
     let before = mean_psnr(&mut initial, &sim, &obs);
-    // lock-step: 25 iterations after each of the 8 keyframes, 100 at the end = 300
     let mut mapper = Mapper::new(config);
     let started = std::time::Instant::now();
     for o in &obs {
         mapper.insert_keyframe(
             &o.rgb,
-            Some(&o.depth_m),
+            depth(o, with_depth),
             camera_of(&o.world_from_camera, &k, 64, 64),
         );
         mapper.iterate(config.iterations_per_keyframe);
     }
     mapper.iterate(config.final_iterations);
-    let seconds = started.elapsed().as_secs_f64();
+    let per_s = 300.0 / started.elapsed().as_secs_f64();
+    assert_eq!(mapper.stats.iterations, 300);
     let after = mean_psnr(&mut mapper, &sim, &obs);
+    (before, after, mapper, per_s)
+}
+
+#[test]
+fn training_views_gain_eight_db_over_the_initial_map() {
+    let (before, after, mapper, per_s) = fit(true);
     println!(
-        "training-view PSNR: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians, {:?}); {:.1} iterations/s including insertion (a figure, not asserted)",
+        "training-view PSNR: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians, {:?}); {per_s:.1} iterations/s including insertion (a figure, not asserted)",
         mapper.gaussians.len(),
         mapper.stats,
-        300.0 / seconds
     );
-    assert_eq!(mapper.stats.iterations, 300);
     assert!(after >= before + 8.0, "{before:.2} → {after:.2} dB");
     assert!(after >= 24.0, "{before:.2} → {after:.2} dB");
+}
+
+/// Without depth the seeds start at random depths (1–5 m) and the map converges slower:
+/// measured 15.45 → 21.70 dB after the same 300 iterations (24.85 with depth); 23.07 dB
+/// after 600 and 24.42 after 1,200 (figures in recon/README.md).
+#[test]
+fn without_depth_the_same_budget_still_gains_five_db() {
+    let (before, after, mapper, _) = fit(false);
+    println!(
+        "without depth: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians)",
+        mapper.gaussians.len()
+    );
+    assert!(after >= before + 5.0, "{before:.2} → {after:.2} dB");
 }
 
 #[test]

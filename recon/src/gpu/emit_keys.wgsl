@@ -21,8 +21,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var o = offsets[i];
     for (var y = tb.y; y <= tb.w; y = y + 1u) {
         for (var x = tb.x; x <= tb.z; x = x + 1u) {
-            keys[o] = vec2<u32>(y * cam.size.z + x, bitcast<u32>(q.z));
-            values[o] = i;
+            // past the key buffer the frame is refused after read-back (count > capacity)
+            if (o < arrayLength(&values)) {
+                keys[o] = vec2<u32>(y * cam.size.z + x, bitcast<u32>(q.z));
+                values[o] = i;
+            }
             o = o + 1u;
         }
     }

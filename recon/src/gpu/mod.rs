@@ -1,7 +1,9 @@
 //! The forward splatting pipeline as WGSL compute kernels on wgpu, one file each: project,
 //! prefix sum (one workgroup), key emission, bitonic sort, tile ranges, rasterize (one
-//! 16×16 workgroup per tile). Buffers are sized for a capacity and reused. The only read-back
-//! before the outputs is the 4-byte intersection count, which sizes the sort's passes.
+//! 16×16 workgroup per tile). Buffers are sized for a capacity and reused. Nothing is read
+//! back before the outputs: `sort_args` turns the GPU-side intersection count into the
+//! workgroup counts of the sort passes (recorded once for the largest sort), the key padding
+//! and the tile ranges, all dispatched indirectly; the count comes back with the outputs.
 //! Backward: rasterize backward (per tile, back to front, per-splat sums in shared memory,
 //! one compare-and-swap accumulation per splat and tile) and project backward (per Gaussian,
 //! to the stored parameters).
@@ -23,6 +25,11 @@ pub enum GpuError {
     Readback(String),
     #[error("{got} Gaussians exceed the capacity {capacity}")]
     Capacity { got: usize, capacity: usize },
+    #[error(
+        "{got} tile intersections exceed the {capacity} the splatter was built for; build it \
+         with a larger max_intersections (about 16 per Gaussian) or hold fewer, smaller Gaussians"
+    )]
+    Intersections { got: usize, capacity: usize },
 }
 
 const COMMON: &str = include_str!("common.wgsl");
@@ -43,8 +50,7 @@ struct CameraUniform {
 struct PassUniform {
     j: u32,
     k: u32,
-    n: u32,
-    _pad: u32,
+    _pad: [u32; 2],
 }
 
 struct Kernel {
@@ -102,6 +108,8 @@ pub struct GpuSplatter {
     scan: Kernel,
     emit: Kernel,
     sort: Kernel,
+    sort_args: Kernel,
+    pad_keys: Kernel,
     ranges_k: Kernel,
     raster: Kernel,
     raster_bw: Kernel,
@@ -123,6 +131,15 @@ pub struct GpuSplatter {
     colour: wgpu::Buffer,
     extra: wgpu::Buffer,
     readback: wgpu::Buffer,
+    /// `k` of every bitonic pass of the largest sort, and one uniform (j, k) per pass.
+    pass_k: wgpu::Buffer,
+    pass_uniforms: Vec<wgpu::Buffer>,
+    /// One bind group per sort pass (fixed buffers: made once).
+    sort_groups: Vec<wgpu::BindGroup>,
+    /// Indirect workgroup counts: 3 per sort pass, then padding, then tile ranges.
+    indirect: wgpu::Buffer,
+    /// [intersections, sort length, key capacity, raw count], written on the GPU.
+    lengths: wgpu::Buffer,
 }
 
 fn storage(device: &wgpu::Device, label: &str, size: usize) -> wgpu::Buffer {
@@ -167,8 +184,56 @@ impl GpuSplatter {
         .map_err(|e| GpuError::Device(e.to_string()))?;
         let max_pixels = (max_width * max_height) as usize;
         let tiles = (max_width.div_ceil(TILE) * max_height.div_ceil(TILE)) as usize;
-        let sort_len = max_intersections.next_power_of_two();
-        Ok(GpuSplatter {
+        let sort_len = max_intersections.next_power_of_two().max(2);
+        let mut passes = Vec::new();
+        let mut k = 2;
+        while k <= sort_len {
+            let mut j = k / 2;
+            while j > 0 {
+                passes.push(PassUniform {
+                    j: j as u32,
+                    k: k as u32,
+                    _pad: [0; 2],
+                });
+                j /= 2;
+            }
+            k *= 2;
+        }
+        let pass_k: Vec<u32> = passes.iter().map(|p| p.k).collect();
+        let pass_uniforms = passes
+            .iter()
+            .map(|p| {
+                device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some("sort pass"),
+                    contents: bytemuck::bytes_of(p),
+                    usage: wgpu::BufferUsages::UNIFORM,
+                })
+            })
+            .collect();
+        let indirect = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("indirect dispatch"),
+            size: ((passes.len() + 2) * 12) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::INDIRECT,
+            mapped_at_creation: false,
+        });
+        let lengths = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("lengths"),
+            contents: bytemuck::cast_slice(&[0u32, 0, sort_len as u32, 0]),
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        });
+        let pass_k = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("sort pass k"),
+            contents: bytemuck::cast_slice(&pass_k),
+            usage: wgpu::BufferUsages::STORAGE,
+        });
+        let mut splatter = GpuSplatter {
+            sort_groups: Vec::new(),
+            pass_k,
+            pass_uniforms,
+            indirect,
+            lengths,
+            sort_args: Kernel::new(&device, "sort_args", include_str!("sort_args.wgsl"), false),
+            pad_keys: Kernel::new(&device, "pad_keys", include_str!("pad_keys.wgsl"), false),
             project: Kernel::new(&device, "project", include_str!("project.wgsl"), true),
             scan: Kernel::new(&device, "prefix_sum", include_str!("prefix_sum.wgsl"), true),
             emit: Kernel::new(&device, "emit_keys", include_str!("emit_keys.wgsl"), true),
@@ -224,7 +289,18 @@ impl GpuSplatter {
             max_intersections,
             device,
             queue,
-        })
+        };
+        splatter.sort_groups = splatter
+            .pass_uniforms
+            .iter()
+            .map(|u| {
+                splatter.sort.bind(
+                    &splatter.device,
+                    &[u, &splatter.keys, &splatter.values, &splatter.lengths],
+                )
+            })
+            .collect();
+        Ok(splatter)
     }
 
     /// Bytes of the GPU buffers this splatter holds.
@@ -241,6 +317,8 @@ impl GpuSplatter {
             &self.colour,
             &self.extra,
             &self.readback,
+            &self.indirect,
+            &self.lengths,
         ]
         .iter()
         .map(|b| b.size())
@@ -336,70 +414,19 @@ impl GpuSplatter {
         }
         let dev = &self.device;
         let mut encoder = dev.create_command_encoder(&Default::default());
-        {
-            let bg_project = self.project.bind(
-                dev,
-                &[&self.camera, &self.params, &self.projected, &self.counts],
-            );
-            let bg_scan = self.scan.bind(
-                dev,
-                &[&self.camera, &self.counts, &self.offsets, &self.total],
-            );
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.project.pipeline);
-            pass.set_bind_group(0, &bg_project, &[]);
-            pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
-            pass.set_pipeline(&self.scan.pipeline);
-            pass.set_bind_group(0, &bg_scan, &[]);
-            pass.dispatch_workgroups(1, 1, 1);
-        }
-        self.queue.submit([encoder.finish()]);
-        let total = u32::from_le_bytes(self.read(&self.total, 4)?[..4].try_into().expect("4 bytes"))
-            as usize;
-        if total > self.max_intersections {
-            return Err(GpuError::Capacity {
-                got: total,
-                capacity: self.max_intersections,
-            });
-        }
-        let sort_len = total.next_power_of_two().max(1);
-        let mut encoder = dev.create_command_encoder(&Default::default());
-        // padding sorts last: (tile u32::MAX, depth u32::MAX)
-        let pad: Vec<u32> = vec![u32::MAX; 2 * (sort_len - total)];
-        if !pad.is_empty() {
-            self.queue
-                .write_buffer(&self.keys, (total * 8) as u64, bytemuck::cast_slice(&pad));
-        }
         encoder.clear_buffer(&self.ranges, 0, None);
-        let mut passes = Vec::new();
-        let mut k = 2;
-        while k <= sort_len {
-            let mut j = k / 2;
-            while j > 0 {
-                passes.push(PassUniform {
-                    j: j as u32,
-                    k: k as u32,
-                    n: sort_len as u32,
-                    _pad: 0,
-                });
-                j /= 2;
-            }
-            k *= 2;
-        }
-        let pass_buffers: Vec<wgpu::Buffer> = passes
-            .iter()
-            .map(|p| {
-                dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("sort pass"),
-                    contents: bytemuck::bytes_of(p),
-                    usage: wgpu::BufferUsages::UNIFORM,
-                })
-            })
-            .collect();
-        let sort_groups: Vec<wgpu::BindGroup> = pass_buffers
-            .iter()
-            .map(|b| self.sort.bind(dev, &[b, &self.keys, &self.values]))
-            .collect();
+        let bg_project = self.project.bind(
+            dev,
+            &[&self.camera, &self.params, &self.projected, &self.counts],
+        );
+        let bg_scan = self.scan.bind(
+            dev,
+            &[&self.camera, &self.counts, &self.offsets, &self.total],
+        );
+        let bg_args = self.sort_args.bind(
+            dev,
+            &[&self.total, &self.pass_k, &self.indirect, &self.lengths],
+        );
         let bg_emit = self.emit.bind(
             dev,
             &[
@@ -411,9 +438,11 @@ impl GpuSplatter {
                 &self.values,
             ],
         );
+        let bg_pad = self.pad_keys.bind(dev, &[&self.lengths, &self.keys]);
+        // tile ranges read the clamped intersection count, lengths[0]
         let bg_ranges = self
             .ranges_k
-            .bind(dev, &[&self.keys, &self.total, &self.ranges]);
+            .bind(dev, &[&self.keys, &self.lengths, &self.ranges]);
         let bg_raster = self.raster.bind(
             dev,
             &[
@@ -425,24 +454,45 @@ impl GpuSplatter {
                 &self.extra,
             ],
         );
+        let passes = self.pass_uniforms.len() as u64;
         {
             let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.project.pipeline);
+            pass.set_bind_group(0, &bg_project, &[]);
+            pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
+            pass.set_pipeline(&self.scan.pipeline);
+            pass.set_bind_group(0, &bg_scan, &[]);
+            pass.dispatch_workgroups(1, 1, 1);
+            pass.set_pipeline(&self.sort_args.pipeline);
+            pass.set_bind_group(0, &bg_args, &[]);
+            pass.dispatch_workgroups((passes as u32).div_ceil(64).max(1), 1, 1);
             pass.set_pipeline(&self.emit.pipeline);
             pass.set_bind_group(0, &bg_emit, &[]);
             pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
+            pass.set_pipeline(&self.pad_keys.pipeline);
+            pass.set_bind_group(0, &bg_pad, &[]);
+            pass.dispatch_workgroups_indirect(&self.indirect, passes * 12);
             pass.set_pipeline(&self.sort.pipeline);
-            for bg in &sort_groups {
+            for (p, bg) in self.sort_groups.iter().enumerate() {
                 pass.set_bind_group(0, bg, &[]);
-                pass.dispatch_workgroups((sort_len as u32).div_ceil(256), 1, 1);
+                pass.dispatch_workgroups_indirect(&self.indirect, p as u64 * 12);
             }
             pass.set_pipeline(&self.ranges_k.pipeline);
             pass.set_bind_group(0, &bg_ranges, &[]);
-            pass.dispatch_workgroups((total as u32).div_ceil(256).max(1), 1, 1);
+            pass.dispatch_workgroups_indirect(&self.indirect, passes * 12 + 12);
             pass.set_pipeline(&self.raster.pipeline);
             pass.set_bind_group(0, &bg_raster, &[]);
             pass.dispatch_workgroups(tx, ty, 1);
         }
         self.queue.submit([encoder.finish()]);
+        let lengths: Vec<u32> = bytemuck::cast_slice(&self.read(&self.lengths, 16)?).to_vec();
+        let total = lengths[3] as usize;
+        if total > self.max_intersections {
+            return Err(GpuError::Intersections {
+                got: total,
+                capacity: self.max_intersections,
+            });
+        }
         let colour: Vec<f32> =
             bytemuck::cast_slice(&self.read(&self.colour, pixels * 16)?).to_vec();
         let extra: Vec<f32> = bytemuck::cast_slice(&self.read(&self.extra, pixels * 16)?).to_vec();

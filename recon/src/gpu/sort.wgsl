@@ -1,16 +1,19 @@
 // sort: one bitonic compare-exchange pass (j, k) over a power-of-two key array, keys
-// compared lexicographically (tile, then depth bits); the host dispatches every pass.
+// compared lexicographically (tile, then depth bits). Every pass for the largest sort is
+// recorded once; `sort_args` gives the ones this frame needs their workgroups (indirect).
 
 struct Pass {
     j: u32,
     k: u32,
-    n: u32,
-    _pad: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> pass_: Pass;
 @group(0) @binding(1) var<storage, read_write> keys: array<vec2<u32>>;
 @group(0) @binding(2) var<storage, read_write> values: array<u32>;
+// [intersections, sort length, key capacity, raw count]
+@group(0) @binding(3) var<storage, read> lengths: array<u32>;
 
 fn less(a: vec2<u32>, b: vec2<u32>) -> bool {
     return a.x < b.x || (a.x == b.x && a.y < b.y);
@@ -19,7 +22,7 @@ fn less(a: vec2<u32>, b: vec2<u32>) -> bool {
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
-    if (i >= pass_.n) {
+    if (i >= lengths[1]) {
         return;
     }
     let l = i ^ pass_.j;
