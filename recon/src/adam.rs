@@ -96,6 +96,16 @@ impl Adam {
         self.v.retain(keep);
     }
 
+    /// Counts one step taken elsewhere (the GPU kernel) and returns its bias corrections
+    /// `(1 − β1^t, 1 − β2^t)`.
+    pub fn advance(&mut self) -> (f32, f32) {
+        self.step += 1;
+        (
+            1.0 - self.beta1.powi(self.step),
+            1.0 - self.beta2.powi(self.step),
+        )
+    }
+
     pub fn step(&mut self, g: &mut Gaussians, grads: &Grads) {
         let n = g.len();
         self.fit(n);

@@ -1,6 +1,8 @@
 //! The incremental mapper: keyframes in, Gaussians added where the map does not explain the
 //! view, a bounded window of keyframes optimised, renders out. Runs on the CPU reference
-//! pipeline (`crate::cpu`); the GPU kernels slot in behind the same calls.
+//! pipeline (`crate::cpu`) or on the GPU kernels behind the same calls (render, backward and
+//! Adam on the GPU; the map's CPU copy is read back after each step for insertion, pruning
+//! and the divergence guard).
 //!
 //! Two schedules over the same code: lock-step ([`Mapper::iterate`] exactly N times per
 //! keyframe and M at the end, the same budget for every agent whatever the machine's load) and
@@ -443,13 +445,24 @@ impl Mapper {
             &self.config.loss,
             &mut self.pixel_grads,
         );
+        // on the GPU: backward and Adam there (moments resident), parameters read back
+        let densify = self.config.densify_every > 0;
         let on_gpu = match self.gpu.as_mut() {
-            Some(gpu) => gpu.backward(&self.pixel_grads, &mut self.grads).is_ok(),
+            Some(gpu) => gpu
+                .backward_adam(
+                    &self.pixel_grads,
+                    &mut self.adam,
+                    &mut self.gaussians,
+                    densify.then_some(&mut self.grads),
+                )
+                .is_ok(),
             None => false,
         };
         if !on_gpu {
             if self.gpu.is_some() {
-                // the GPU failed mid-step: finish on the CPU from a fresh forward pass
+                // the GPU failed mid-step: finish on the CPU from a fresh forward pass (Adam's
+                // moments restart from zero there)
+                report_gpu_fallback("backward or Adam step");
                 self.gpu = None;
                 self.forward(&camera);
             }
@@ -466,10 +479,12 @@ impl Mapper {
                 &mut self.grads,
             );
         }
-        if self.config.densify_every > 0 {
+        if densify {
             self.accumulate_densify_stats(&camera);
         }
-        self.adam.step(&mut self.gaussians, &self.grads);
+        if !on_gpu {
+            self.adam.step(&mut self.gaussians, &self.grads);
+        }
         self.guard();
         self.stats.iterations += 1;
         let every = self.config.densify_every as u64;
@@ -528,6 +543,12 @@ impl Mapper {
         if removed > 0 {
             self.gaussians.retain(keep);
             self.adam.retain(keep);
+            if let Some(gpu) = self.gpu.as_mut() {
+                if let Err(e) = gpu.retain_moments(keep) {
+                    report_gpu_fallback(&e.to_string());
+                    self.gpu = None;
+                }
+            }
             // the statistics cover every Gaussian before they follow `keep`
             for v in [&mut self.densify_grad, &mut self.densify_px] {
                 v.resize(keep.len(), 0.0);

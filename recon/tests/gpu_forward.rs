@@ -194,3 +194,76 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
         assert_eq!(out.last[i], cpu.last[i], "pixel {i}");
     }
 }
+
+/// Adam on the GPU against the CPU Adam fed the same (GPU) gradients, over four steps with
+/// Gaussians removed after the second (moments follow) and added after the third (their
+/// moments start at zero): every parameter within 1e-5.
+#[test]
+fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
+    use vantage_recon::adam::{Adam, LearningRates};
+    use vantage_recon::gaussians::Grads;
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let mut gpu = GpuSplatter::new(400, 48, 48, 1 << 15).unwrap();
+    let mut on_gpu = random_scene(6, 300);
+    on_gpu.capacity = 400;
+    let mut on_cpu = on_gpu.clone();
+    let (mut adam_gpu, mut adam_cpu) = (
+        Adam::new(LearningRates::default()),
+        Adam::new(LearningRates::default()),
+    );
+    let cam = Camera::look_at(
+        Vec3::new(0.4, 0.3, 4.0),
+        Vec3::ZERO,
+        48,
+        48,
+        70f32.to_radians(),
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut out = Rendered::default();
+    let mut grads = Grads::default();
+    let mut worst = 0.0f32;
+    for step in 0..4 {
+        gpu.render(&on_gpu, &cam, &Cutoffs::default(), Vec3::ZERO, &mut out)
+            .unwrap();
+        let dl = PixelGrads {
+            colour: (0..48 * 48)
+                .map(|_| Vec3::new(rng.random_range(-1.0..1.0), rng.random(), -0.5) / 2304.0)
+                .collect(),
+            depth: (0..48 * 48)
+                .map(|_| rng.random_range(-1e-4..1e-4))
+                .collect(),
+        };
+        gpu.backward_adam(&dl, &mut adam_gpu, &mut on_gpu, Some(&mut grads))
+            .unwrap();
+        adam_cpu.step(&mut on_cpu, &grads);
+        assert!(
+            grads.means.iter().any(|g| g.length() > 0.0),
+            "step {step} has gradients"
+        );
+        for k in 0..on_cpu.parameter_count() {
+            let (a, b) = (*on_gpu.parameter_mut(k), *on_cpu.parameter_mut(k));
+            worst = worst.max((a - b).abs());
+        }
+        assert!(worst <= 1e-5, "step {step}: {worst}");
+        if step == 1 {
+            let keep: Vec<bool> = (0..on_gpu.len()).map(|i| i % 3 != 0).collect();
+            on_gpu.retain(&keep);
+            on_cpu.retain(&keep);
+            adam_cpu.retain(&keep);
+            gpu.retain_moments(&keep).unwrap();
+        }
+        if step == 2 {
+            for s in 0..20 {
+                let splat = Splat {
+                    mean: Vec3::new(s as f32 * 0.1 - 1.0, 0.2, 0.0),
+                    scale: Vec3::splat(0.1),
+                    rotation: Quat::IDENTITY,
+                    opacity: 0.7,
+                    colour: Vec3::new(0.9, 0.1, 0.2),
+                };
+                assert!(on_gpu.push(splat) && on_cpu.push(splat));
+            }
+        }
+    }
+    println!("GPU Adam vs CPU Adam on the same gradients, 4 steps: worst |Δ| {worst:.2e}");
+}

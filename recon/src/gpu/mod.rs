@@ -8,6 +8,7 @@
 //! one compare-and-swap accumulation per splat and tile) and project backward (per Gaussian,
 //! to the stored parameters).
 
+use crate::adam::Adam;
 use crate::cpu::{Cutoffs, PixelGrads, Rendered, TILE};
 use crate::gaussians::Grads;
 use crate::gaussians::{Camera, Gaussians};
@@ -43,6 +44,14 @@ struct CameraUniform {
     size: [u32; 4],
     params: [u32; 4],
     background: [f32; 4],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct AdamUniform {
+    lr: [[f32; 4]; 4],
+    betas: [f32; 4],
+    eps_n: [f32; 4],
 }
 
 #[repr(C)]
@@ -110,6 +119,12 @@ pub struct GpuSplatter {
     sort: Kernel,
     sort_args: Kernel,
     pad_keys: Kernel,
+    adam: Kernel,
+    adam_hyper: wgpu::Buffer,
+    /// Adam's moments in the parameters' packed layout; valid for the first `moments_len`.
+    adam_m: wgpu::Buffer,
+    adam_v: wgpu::Buffer,
+    moments_len: usize,
     ranges_k: Kernel,
     raster: Kernel,
     raster_bw: Kernel,
@@ -227,6 +242,16 @@ impl GpuSplatter {
             usage: wgpu::BufferUsages::STORAGE,
         });
         let mut splatter = GpuSplatter {
+            adam: Kernel::new(&device, "adam", include_str!("adam.wgsl"), false),
+            adam_hyper: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("adam hyper-parameters"),
+                size: std::mem::size_of::<AdamUniform>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            adam_m: storage(&device, "adam m", capacity * 64),
+            adam_v: storage(&device, "adam v", capacity * 64),
+            moments_len: 0,
             sort_groups: Vec::new(),
             pass_k,
             pass_uniforms,
@@ -319,6 +344,8 @@ impl GpuSplatter {
             &self.readback,
             &self.indirect,
             &self.lengths,
+            &self.adam_m,
+            &self.adam_v,
         ]
         .iter()
         .map(|b| b.size())
@@ -512,7 +539,8 @@ impl GpuSplatter {
 
     /// Gradients of the last render with respect to every stored parameter, given
     /// `∂L/∂(colour, depth)` per pixel; written into `grads` (resized to the Gaussians).
-    pub fn backward(&mut self, dl: &PixelGrads, grads: &mut Grads) -> Result<(), GpuError> {
+    /// Records the backward pass of the last render into a new encoder.
+    fn record_backward(&mut self, dl: &PixelGrads) -> wgpu::CommandEncoder {
         let (n, w, h) = self.last;
         let pixels = (w * h) as usize;
         let (tx, ty) = (w.div_ceil(TILE), h.div_ceil(TILE));
@@ -562,7 +590,18 @@ impl GpuSplatter {
             pass.set_bind_group(0, &bg_project, &[]);
             pass.dispatch_workgroups((n as u32).div_ceil(64).max(1), 1, 1);
         }
+        encoder
+    }
+
+    pub fn backward(&mut self, dl: &PixelGrads, grads: &mut Grads) -> Result<(), GpuError> {
+        let encoder = self.record_backward(dl);
         self.queue.submit([encoder.finish()]);
+        self.read_grads(grads)
+    }
+
+    /// The last backward's gradients, unpacked.
+    fn read_grads(&self, grads: &mut Grads) -> Result<(), GpuError> {
+        let n = self.last.0;
         let raw: Vec<f32> =
             bytemuck::cast_slice(&self.read(&self.param_grads, (n * 64).max(16))?).to_vec();
         grads.clear(n);
@@ -574,6 +613,109 @@ impl GpuSplatter {
             grads.rotations[i] = [v[8], v[9], v[10], v[11]];
             grads.sh_dc[i] = Vec3::new(v[12], v[13], v[14]);
         }
+        Ok(())
+    }
+}
+
+impl GpuSplatter {
+    /// Backward of the last render, then one Adam step on the GPU on the parameters it
+    /// rendered (moments kept on the GPU), then the updated parameters read back into `g`
+    /// (the map's CPU copy, which insertion, pruning and the divergence guard work on).
+    /// `grads`, when given, also receives the gradients (densification statistics).
+    pub fn backward_adam(
+        &mut self,
+        dl: &PixelGrads,
+        adam: &mut Adam,
+        g: &mut Gaussians,
+        grads: Option<&mut Grads>,
+    ) -> Result<(), GpuError> {
+        let n = self.last.0;
+        if n != g.len() {
+            return Err(GpuError::Device(format!(
+                "the last render had {n} Gaussians, the map {}",
+                g.len()
+            )));
+        }
+        let (c1, c2) = adam.advance();
+        let lr = adam.lr;
+        let uniform = AdamUniform {
+            lr: [
+                [lr.means, lr.means, lr.means, lr.opacity_logits],
+                [lr.log_scales, lr.log_scales, lr.log_scales, 0.0],
+                [lr.rotations; 4],
+                [lr.sh_dc, lr.sh_dc, lr.sh_dc, 0.0],
+            ],
+            betas: [adam.beta1, adam.beta2, c1, c2],
+            eps_n: [adam.eps, (n * 16) as f32, 0.0, 0.0],
+        };
+        self.queue
+            .write_buffer(&self.adam_hyper, 0, bytemuck::bytes_of(&uniform));
+        let mut encoder = self.record_backward(dl);
+        if n > self.moments_len {
+            // Gaussians added since the last step start with zero moments
+            let (from, bytes) = (
+                (self.moments_len * 64) as u64,
+                ((n - self.moments_len) * 64) as u64,
+            );
+            encoder.clear_buffer(&self.adam_m, from, Some(bytes));
+            encoder.clear_buffer(&self.adam_v, from, Some(bytes));
+        }
+        let bg = self.adam.bind(
+            &self.device,
+            &[
+                &self.adam_hyper,
+                &self.params,
+                &self.param_grads,
+                &self.adam_m,
+                &self.adam_v,
+            ],
+        );
+        {
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.adam.pipeline);
+            pass.set_bind_group(0, &bg, &[]);
+            pass.dispatch_workgroups(((n * 16) as u32).div_ceil(256).max(1), 1, 1);
+        }
+        self.queue.submit([encoder.finish()]);
+        self.moments_len = n;
+        if let Some(grads) = grads {
+            self.read_grads(grads)?;
+        }
+        let raw: Vec<f32> =
+            bytemuck::cast_slice(&self.read(&self.params, (n * 64).max(16))?).to_vec();
+        for i in 0..n {
+            let v = &raw[i * 16..i * 16 + 16];
+            g.means[i] = Vec3::new(v[0], v[1], v[2]);
+            g.opacity_logits[i] = v[3];
+            g.log_scales[i] = Vec3::new(v[4], v[5], v[6]);
+            g.rotations[i] = [v[8], v[9], v[10], v[11]];
+            g.sh_dc[i] = Vec3::new(v[12], v[13], v[14]);
+        }
+        Ok(())
+    }
+
+    /// Adam's moments follow the Gaussians kept (same `keep` as [`Gaussians::retain`]).
+    pub fn retain_moments(&mut self, keep: &[bool]) -> Result<(), GpuError> {
+        let len = self.moments_len.min(keep.len());
+        if len == 0 {
+            self.moments_len = 0;
+            return Ok(());
+        }
+        let mut kept = 0;
+        for buffer in [&self.adam_m, &self.adam_v] {
+            let raw = self.read(buffer, len * 64)?;
+            let packed: Vec<u8> = raw
+                .chunks_exact(64)
+                .zip(keep)
+                .filter(|(_, k)| **k)
+                .flat_map(|(c, _)| c.iter().copied())
+                .collect();
+            kept = packed.len() / 64;
+            if !packed.is_empty() {
+                self.queue.write_buffer(buffer, 0, &packed);
+            }
+        }
+        self.moments_len = kept;
         Ok(())
     }
 }
