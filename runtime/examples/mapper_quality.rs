@@ -3,7 +3,7 @@
 //! PSNR and SSIM on the training views and on seeded held-out poses, with renders beside
 //! ground truth as PNG:
 //! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf]
-//! [final] [log-scale lr] [insert stride] [densify every] [depth|no-depth]`.
+//! [final] [log-scale lr] [insert stride] [densify every] [depth|no-depth] [supersample]`.
 
 use glam::Vec3;
 use vantage_recon::loss::ssim_rgb;
@@ -24,6 +24,7 @@ fn main() -> anyhow::Result<()> {
     let stride: u32 = args.get(4).map_or(Ok(1), |s| s.parse())?;
     let densify_every: u32 = args.get(5).map_or(Ok(0), |s| s.parse())?;
     let with_depth = args.get(6).is_none_or(|s| s != "no-depth");
+    let supersample: u32 = args.get(7).map_or(Ok(1), |s| s.parse())?;
     let size = 128u32;
     std::fs::create_dir_all(&out)?;
     let sim = Simulator::new(
@@ -31,6 +32,7 @@ fn main() -> anyhow::Result<()> {
         SimConfig {
             width: size,
             height: size,
+            supersample,
             ..SimConfig::default()
         },
         2,
@@ -110,7 +112,7 @@ fn main() -> anyhow::Result<()> {
     let (tp, ts) = eval(&poses, "train")?;
     let (hp, hs) = eval(&held_out, "held_out")?;
     let line = format!(
-        "60 keyframes at {size}² (stride {stride}, densify every {densify_every}, depth {with_depth}), {per_kf} iterations each + {final_its}: {} Gaussians, {:.0} s ({:.1} iterations/s, {}); training views PSNR {tp:.2} dB SSIM {ts:.3}; {} held-out poses PSNR {hp:.2} dB SSIM {hs:.3}",
+        "60 keyframes at {size}² (stride {stride}, densify every {densify_every}, depth {with_depth}, supersample {supersample}), {per_kf} iterations each + {final_its}: {} Gaussians, {:.0} s ({:.1} iterations/s, {}); training views PSNR {tp:.2} dB SSIM {ts:.3}; {} held-out poses PSNR {hp:.2} dB SSIM {hs:.3}",
         mapper.gaussians.len(), seconds, mapper.stats.iterations as f64 / seconds, mapper.backend(), held_out.len()
     );
     println!("{line}");

@@ -351,3 +351,74 @@ fn make_glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
     out.extend(&bin);
     out
 }
+
+/// Supersampling renders at s× the size and box-filters: the 32² view with `supersample: 2`
+/// is exactly the 2×2 average of the 64² view at the same pose (colour rounded, depth over
+/// valid samples), and it is smoother than the point-sampled 32² view.
+#[test]
+fn supersampled_frames_are_the_box_filtered_large_render() {
+    let source = SceneSource::Procedural(7);
+    let large = Simulator::with_gpu(gpu(), &source, small(), 3).unwrap();
+    let ss = Simulator::with_gpu(
+        gpu(),
+        &source,
+        SimConfig {
+            width: 32,
+            height: 32,
+            supersample: 2,
+            ..SimConfig::default()
+        },
+        3,
+    )
+    .unwrap();
+    let plain = Simulator::with_gpu(
+        gpu(),
+        &source,
+        SimConfig {
+            width: 32,
+            height: 32,
+            ..SimConfig::default()
+        },
+        3,
+    )
+    .unwrap();
+    let pose = large.pose();
+    assert_eq!(pose, ss.pose(), "same seed, same start");
+    let (big, small_ss, small_plain) = (
+        large.render_at(&pose).unwrap(),
+        ss.render_at(&pose).unwrap(),
+        plain.render_at(&pose).unwrap(),
+    );
+    for y in 0..32usize {
+        for x in 0..32usize {
+            let taps =
+                [(0, 0), (1, 0), (0, 1), (1, 1)].map(|(dx, dy)| (2 * y + dy) * 64 + 2 * x + dx);
+            for c in 0..3 {
+                let sum: u32 = taps.iter().map(|&i| big.rgb[3 * i + c] as u32).sum();
+                assert_eq!(
+                    small_ss.rgb[3 * (y * 32 + x) + c] as u32,
+                    (sum + 2) / 4,
+                    "({x}, {y})"
+                );
+            }
+            let valid: Vec<f32> = taps
+                .iter()
+                .map(|&i| big.depth_m[i])
+                .filter(|d| *d > 0.0)
+                .collect();
+            let want = if valid.is_empty() {
+                0.0
+            } else {
+                valid.iter().sum::<f32>() / valid.len() as f32
+            };
+            assert!((small_ss.depth_m[y * 32 + x] - want).abs() < 1e-5);
+        }
+    }
+    // neighbouring-pixel differences: the filtered view has less high-frequency energy
+    let roughness = |rgb: &[u8]| -> f64 {
+        (0..32 * 31)
+            .map(|i| (rgb[3 * i] as f64 - rgb[3 * (i + 1)] as f64).abs())
+            .sum()
+    };
+    assert!(roughness(&small_ss.rgb) < roughness(&small_plain.rgb));
+}

@@ -1,8 +1,9 @@
-//! The incremental mapper on simulator keyframes (CPU reference pipeline): 8 views of a
-//! procedural room at 64², lock-step 300 iterations in all. The initial map is every keyframe
-//! inserted (Gaussians seeded from depth and colour at every pixel) before any optimisation;
-//! measured: 15.98 dB → 24.85 dB. The floor asserted is +8 dB and 24 dB — short of the +10 dB
-//! the mapper issue asks for, which this CPU mapper does not reach yet. Also: the same budget
+//! The incremental mapper on simulator keyframes (CPU reference pipeline): 8 anti-aliased
+//! views (the simulator 4× supersampled) of a procedural room at 64², lock-step 300
+//! iterations in all. The initial map is every keyframe inserted (Gaussians seeded from depth
+//! and colour at every pixel) before any optimisation; measured: 18.09 dB → 30.99 dB; asserted
+//! +10 dB and ≥ 29 dB. (On point-sampled views, which alias at 64² so that no one scene
+//! explains them all, the same mapper reached only 15.98 → 24.85 dB.) Also: the same budget
 //! without depth, `.ply` round trip and the divergence guard.
 
 use glam::Vec3;
@@ -25,6 +26,8 @@ fn views() -> (Simulator, Vec<Observation>) {
         SimConfig {
             width: 64,
             height: 64,
+            // anti-aliased views (4× supersampled), as a camera integrates over each pixel
+            supersample: 4,
             ..SimConfig::default()
         },
         2,
@@ -95,28 +98,28 @@ fn fit(with_depth: bool) -> (f32, f32, Mapper, f64) {
 }
 
 #[test]
-fn training_views_gain_eight_db_over_the_initial_map() {
+fn training_views_gain_ten_db_over_the_initial_map() {
     let (before, after, mapper, per_s) = fit(true);
     println!(
         "training-view PSNR: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians, {:?}); {per_s:.1} iterations/s including insertion (a figure, not asserted)",
         mapper.gaussians.len(),
         mapper.stats,
     );
-    assert!(after >= before + 8.0, "{before:.2} → {after:.2} dB");
-    assert!(after >= 24.0, "{before:.2} → {after:.2} dB");
+    assert!(after >= before + 10.0, "{before:.2} → {after:.2} dB");
+    assert!(after >= 29.0, "{before:.2} → {after:.2} dB");
 }
 
 /// Without depth the seeds start at random depths (1–5 m) and the map converges slower:
-/// measured 15.45 → 21.70 dB after the same 300 iterations (24.85 with depth); 23.07 dB
-/// after 600 and 24.42 after 1,200 (figures in recon/README.md).
+/// measured 17.60 → 25.23 dB after the same 300 iterations (30.99 with depth; figures in
+/// recon/README.md).
 #[test]
-fn without_depth_the_same_budget_still_gains_five_db() {
+fn without_depth_the_same_budget_still_gains_six_db() {
     let (before, after, mapper, _) = fit(false);
     println!(
         "without depth: initial {before:.2} dB, after 300 iterations {after:.2} dB ({} Gaussians)",
         mapper.gaussians.len()
     );
-    assert!(after >= before + 5.0, "{before:.2} → {after:.2} dB");
+    assert!(after >= before + 6.0, "{before:.2} → {after:.2} dB");
 }
 
 #[test]

@@ -93,6 +93,11 @@ pub struct SimConfig {
     pub height: u32,
     pub hfov_rad: f32,
     pub agent: AgentConfig,
+    /// Render at this many times the size in each axis and box-filter down (1 = off): a
+    /// camera integrates light over each pixel, while the rasteriser point-samples textures
+    /// without mipmaps, so small frames alias and no single 3D scene explains all views of
+    /// them exactly. 4 makes 64² views a 3DGS map can fit to > 30 dB (recon/README.md).
+    pub supersample: u32,
 }
 
 impl Default for SimConfig {
@@ -102,6 +107,7 @@ impl Default for SimConfig {
             height: 256,
             hfov_rad: 90f32.to_radians(),
             agent: AgentConfig::default(),
+            supersample: 1,
         }
     }
 }
@@ -109,6 +115,44 @@ impl Default for SimConfig {
 impl SimConfig {
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics::from_hfov(self.width, self.height, self.hfov_rad)
+    }
+}
+
+/// Box-filters a `ss`× larger RGB8 + depth render to `width × height`: colour averaged,
+/// depth averaged over the valid (> 0) samples, 0 where none is.
+fn box_filter(
+    big_rgb: &[u8],
+    big_depth: &[f32],
+    width: u32,
+    height: u32,
+    ss: u32,
+    rgb: &mut [u8],
+    depth_m: &mut [f32],
+) {
+    let (w, ss) = (width as usize, ss as usize);
+    let big_w = w * ss;
+    for y in 0..height as usize {
+        for x in 0..w {
+            let (mut acc, mut d, mut nd) = ([0u32; 3], 0.0f32, 0u32);
+            for dy in 0..ss {
+                for dx in 0..ss {
+                    let i = (y * ss + dy) * big_w + x * ss + dx;
+                    for (a, v) in acc.iter_mut().zip(&big_rgb[3 * i..3 * i + 3]) {
+                        *a += *v as u32;
+                    }
+                    if big_depth[i] > 0.0 {
+                        d += big_depth[i];
+                        nd += 1;
+                    }
+                }
+            }
+            let o = y * w + x;
+            let n = (ss * ss) as u32;
+            for (c, a) in rgb[3 * o..3 * o + 3].iter_mut().zip(acc) {
+                *c = ((a + n / 2) / n) as u8;
+            }
+            depth_m[o] = if nd > 0 { d / nd as f32 } else { 0.0 };
+        }
     }
 }
 
@@ -128,6 +172,8 @@ pub struct Simulator {
     pub source: SceneSource,
     renderer: Renderer,
     episode_seed: u64,
+    /// Full-size colour and depth when supersampling.
+    scratch: std::sync::Mutex<(Vec<u8>, Vec<f32>)>,
 }
 
 impl Simulator {
@@ -147,13 +193,20 @@ impl Simulator {
         if free.free_area_m2() <= 0.0 {
             return Err(SimError::NoFreeSpace(source.to_string()));
         }
+        let ss = config.supersample.max(1);
         let renderer = Renderer::new(
             gpu,
             &scene,
-            config.width,
-            config.height,
+            config.width * ss,
+            config.height * ss,
             source.detail_seed(),
         )?;
+        let big = (config.width * ss * config.height * ss) as usize;
+        let scratch = if ss > 1 {
+            (vec![0u8; big * 3], vec![0f32; big])
+        } else {
+            (Vec::new(), Vec::new())
+        };
         let mut sim = Simulator {
             agent: AgentState {
                 position_xz: glam::Vec2::ZERO,
@@ -165,6 +218,7 @@ impl Simulator {
             source: source.clone(),
             renderer,
             episode_seed: seed,
+            scratch: std::sync::Mutex::new(scratch),
         };
         sim.reset(seed);
         Ok(sim)
@@ -232,8 +286,19 @@ impl Simulator {
         rgb: &mut [u8],
         depth_m: &mut [f32],
     ) -> Result<(), RenderError> {
-        self.renderer
-            .render(pose, &self.config.intrinsics(), rgb, depth_m)
+        let ss = self.config.supersample.max(1);
+        if ss == 1 {
+            return self
+                .renderer
+                .render(pose, &self.config.intrinsics(), rgb, depth_m);
+        }
+        let c = &self.config;
+        let k = Intrinsics::from_hfov(c.width * ss, c.height * ss, c.hfov_rad);
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        let (big_rgb, big_depth) = &mut *scratch;
+        self.renderer.render(pose, &k, big_rgb, big_depth)?;
+        box_filter(big_rgb, big_depth, c.width, c.height, ss, rgb, depth_m);
+        Ok(())
     }
 
     pub fn render_at(&self, pose: &Pose) -> Result<Observation, RenderError> {
