@@ -60,6 +60,10 @@ enum Command {
         /// Leave the depth plane out of the frames.
         #[arg(long)]
         no_depth: bool,
+        /// Render at N× the size and box-filter down (anti-aliased frames, as a camera's;
+        /// 1 = point-sampled, what the committed policies were trained on).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=8))]
+        supersample: u32,
     },
     /// Render one view of a scene to PNG (ground truth at any pose).
     Render {
@@ -411,11 +415,13 @@ fn real_main() -> Result<()> {
             linear_mps,
             angular_dps,
             no_depth,
+            supersample,
         } => {
             let source: SceneSource = scene.parse()?;
             let config = SimConfig {
                 width,
                 height,
+                supersample,
                 ..SimConfig::default()
             };
             let sim = Simulator::new(&source, config, seed)
