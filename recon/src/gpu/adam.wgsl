@@ -7,8 +7,10 @@ struct Hyper {
     lr: array<vec4<f32>, 4>,
     // beta1, beta2, 1 - beta1^t, 1 - beta2^t
     betas: vec4<f32>,
-    // epsilon, floats to update (16 per Gaussian), unused, unused
-    eps_n: vec4<f32>,
+    // epsilon, unused × 3
+    eps: vec4<f32>,
+    // floats to update (16 per Gaussian), unused × 3
+    count: vec4<u32>,
 }
 
 @group(0) @binding(0) var<uniform> h: Hyper;
@@ -20,7 +22,7 @@ struct Hyper {
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let e = gid.x;
-    if (e >= u32(h.eps_n.y)) {
+    if (e >= h.count.x) {
         return;
     }
     let lane = e % 16u;
@@ -33,5 +35,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let vi = h.betas.y * v[e] + (1.0 - h.betas.y) * g * g;
     m[e] = mi;
     v[e] = vi;
-    params[e] = params[e] - lr * (mi / h.betas.z) / (sqrt(vi / h.betas.w) + h.eps_n.x);
+    params[e] = params[e] - lr * (mi / h.betas.z) / (sqrt(vi / h.betas.w) + h.eps.x);
 }

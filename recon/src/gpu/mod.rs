@@ -51,7 +51,9 @@ struct CameraUniform {
 struct AdamUniform {
     lr: [[f32; 4]; 4],
     betas: [f32; 4],
-    eps_n: [f32; 4],
+    eps: [f32; 4],
+    /// Floats to update (16 per Gaussian), then padding.
+    count: [u32; 4],
 }
 
 #[repr(C)]
@@ -60,6 +62,28 @@ struct PassUniform {
     j: u32,
     k: u32,
     _pad: [u32; 2],
+}
+
+/// One Gaussian's 16 floats as `params` and `param_grads` store them: mean.xyz, opacity
+/// logit | log-scale.xyz, pad | quaternion | SH DC.rgb, pad.
+struct Packed {
+    mean: Vec3,
+    opacity_logit: f32,
+    log_scale: Vec3,
+    rotation: [f32; 4],
+    sh_dc: Vec3,
+}
+
+impl Packed {
+    fn of(v: &[f32]) -> Packed {
+        Packed {
+            mean: Vec3::new(v[0], v[1], v[2]),
+            opacity_logit: v[3],
+            log_scale: Vec3::new(v[4], v[5], v[6]),
+            rotation: [v[8], v[9], v[10], v[11]],
+            sh_dc: Vec3::new(v[12], v[13], v[14]),
+        }
+    }
 }
 
 struct Kernel {
@@ -537,8 +561,6 @@ impl GpuSplatter {
         Ok(())
     }
 
-    /// Gradients of the last render with respect to every stored parameter, given
-    /// `∂L/∂(colour, depth)` per pixel; written into `grads` (resized to the Gaussians).
     /// Records the backward pass of the last render into a new encoder.
     fn record_backward(&mut self, dl: &PixelGrads) -> wgpu::CommandEncoder {
         let (n, w, h) = self.last;
@@ -593,6 +615,8 @@ impl GpuSplatter {
         encoder
     }
 
+    /// Gradients of the last render with respect to every stored parameter, given
+    /// `∂L/∂(colour, depth)` per pixel; written into `grads` (resized to the Gaussians).
     pub fn backward(&mut self, dl: &PixelGrads, grads: &mut Grads) -> Result<(), GpuError> {
         let encoder = self.record_backward(dl);
         self.queue.submit([encoder.finish()]);
@@ -605,19 +629,17 @@ impl GpuSplatter {
         let raw: Vec<f32> =
             bytemuck::cast_slice(&self.read(&self.param_grads, (n * 64).max(16))?).to_vec();
         grads.clear(n);
-        for i in 0..n {
-            let v = &raw[i * 16..i * 16 + 16];
-            grads.means[i] = Vec3::new(v[0], v[1], v[2]);
-            grads.opacity_logits[i] = v[3];
-            grads.log_scales[i] = Vec3::new(v[4], v[5], v[6]);
-            grads.rotations[i] = [v[8], v[9], v[10], v[11]];
-            grads.sh_dc[i] = Vec3::new(v[12], v[13], v[14]);
+        for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
+            let p = Packed::of(v);
+            grads.means[i] = p.mean;
+            grads.opacity_logits[i] = p.opacity_logit;
+            grads.log_scales[i] = p.log_scale;
+            grads.rotations[i] = p.rotation;
+            grads.sh_dc[i] = p.sh_dc;
         }
         Ok(())
     }
-}
 
-impl GpuSplatter {
     /// Backward of the last render, then one Adam step on the GPU on the parameters it
     /// rendered (moments kept on the GPU), then the updated parameters read back into `g`
     /// (the map's CPU copy, which insertion, pruning and the divergence guard work on).
@@ -646,7 +668,8 @@ impl GpuSplatter {
                 [lr.sh_dc, lr.sh_dc, lr.sh_dc, 0.0],
             ],
             betas: [adam.beta1, adam.beta2, c1, c2],
-            eps_n: [adam.eps, (n * 16) as f32, 0.0, 0.0],
+            eps: [adam.eps, 0.0, 0.0, 0.0],
+            count: [(n * 16) as u32, 0, 0, 0],
         };
         self.queue
             .write_buffer(&self.adam_hyper, 0, bytemuck::bytes_of(&uniform));
@@ -683,13 +706,13 @@ impl GpuSplatter {
         }
         let raw: Vec<f32> =
             bytemuck::cast_slice(&self.read(&self.params, (n * 64).max(16))?).to_vec();
-        for i in 0..n {
-            let v = &raw[i * 16..i * 16 + 16];
-            g.means[i] = Vec3::new(v[0], v[1], v[2]);
-            g.opacity_logits[i] = v[3];
-            g.log_scales[i] = Vec3::new(v[4], v[5], v[6]);
-            g.rotations[i] = [v[8], v[9], v[10], v[11]];
-            g.sh_dc[i] = Vec3::new(v[12], v[13], v[14]);
+        for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
+            let p = Packed::of(v);
+            g.means[i] = p.mean;
+            g.opacity_logits[i] = p.opacity_logit;
+            g.log_scales[i] = p.log_scale;
+            g.rotations[i] = p.rotation;
+            g.sh_dc[i] = p.sh_dc;
         }
         Ok(())
     }
