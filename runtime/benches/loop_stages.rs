@@ -12,24 +12,22 @@ use vantage_runtime::reward::novelty::{grey_thumbnail, THUMB};
 use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
-use vantage_sim_bridge::wire::{frame_layout, DepthFormat, FrameHeader, FrameView, PixelFormat};
+use vantage_sim_bridge::wire::{
+    frame_layout, write_depth_mm, DepthFormat, FrameHeader, FrameView, PixelFormat,
+};
 
 const SIZE: u32 = 256;
 
 /// A frame as the bridge publishes it: colour, then depth in u16 millimetres.
 fn frame(sim: &Simulator, yaw_deg: f32) -> (FrameHeader, Vec<u8>) {
-    let p = sim.pose();
-    let forward = p.rotation() * glam::Vec3::Z;
-    let yaw = (-forward.x).atan2(-forward.z) + yaw_deg.to_radians();
-    let obs = sim.render_at(&camera_pose(p.translation(), yaw)).unwrap();
+    let yaw = sim.agent.yaw_rad + yaw_deg.to_radians();
+    let obs = sim
+        .render_at(&camera_pose(sim.pose().translation(), yaw))
+        .unwrap();
     let (len, off) = frame_layout(SIZE, SIZE, true);
     let mut payload = vec![0u8; len];
     payload[..obs.rgb.len()].copy_from_slice(&obs.rgb);
-    for (k, d) in obs.depth_m.iter().enumerate() {
-        let mm = (d * 1000.0).round().clamp(0.0, 65535.0) as u16;
-        let at = off as usize + 2 * k;
-        payload[at..at + 2].copy_from_slice(&mm.to_ne_bytes());
-    }
+    write_depth_mm(&obs.depth_m, &mut payload[off as usize..]);
     let header = FrameHeader {
         width: SIZE,
         height: SIZE,

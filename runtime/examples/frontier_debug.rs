@@ -32,15 +32,10 @@ fn main() -> anyhow::Result<()> {
     for step in 0..steps {
         let obs = sim.observe()?;
         payload[..obs.rgb.len()].copy_from_slice(&obs.rgb);
-        for (k, d) in obs.depth_m.iter().enumerate() {
-            let mm = if *d > 0.0 {
-                (d * 1000.0).round().clamp(1.0, 65535.0) as u16
-            } else {
-                0
-            };
-            let o = depth_offset as usize + 2 * k;
-            payload[o..o + 2].copy_from_slice(&mm.to_ne_bytes());
-        }
+        vantage_sim_bridge::wire::write_depth_mm(
+            &obs.depth_m,
+            &mut payload[depth_offset as usize..],
+        );
         let header = FrameHeader {
             sequence: step + 1,
             episode_id: 1,

@@ -13,3 +13,13 @@ pub fn c_heap_counter() -> Option<Counter> {
         (!p.is_null()).then(|| std::mem::transmute::<*mut libc::c_void, Counter>(p))
     }
 }
+
+/// `libvantage_malloc_count.so` as cargo builds it beside `exe`: in the same directory (a
+/// binary in `target/<profile>/`) or the one above (a test in `target/<profile>/deps/`).
+pub fn interposer_beside(exe: &std::path::Path) -> Option<std::path::PathBuf> {
+    let dir = exe.parent()?;
+    [dir, dir.parent()?]
+        .into_iter()
+        .map(|d| d.join("libvantage_malloc_count.so"))
+        .find(|p| p.exists())
+}

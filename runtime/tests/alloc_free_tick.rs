@@ -205,16 +205,13 @@ fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
         return; // we are the child of this very test
     }
     let exe = std::env::current_exe().unwrap();
-    let lib = exe
-        .parent()
-        .and_then(|deps| deps.parent())
-        .unwrap()
-        .join("libvantage_malloc_count.so");
-    assert!(
-        lib.exists(),
-        "{} is missing: build it with `cargo build -p vantage-malloc-count` (make test does)",
-        lib.display()
-    );
+    let lib = vantage_runtime::alloc_probe::interposer_beside(&exe).unwrap_or_else(|| {
+        panic!(
+            "libvantage_malloc_count.so is missing beside {}: build it with `cargo build -p \
+             vantage-malloc-count` (make test does)",
+            exe.display()
+        )
+    });
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("alloc.json");
     let out = std::process::Command::new(&exe)

@@ -87,9 +87,8 @@ fn loop_bench_quick_mode_runs_against_the_simulator_process() {
 }
 
 fn lib_beside_binary() -> bool {
-    std::path::Path::new(env!("CARGO_BIN_EXE_vantage"))
-        .with_file_name("libvantage_malloc_count.so")
-        .exists()
+    let exe = std::path::Path::new(env!("CARGO_BIN_EXE_vantage"));
+    vantage_runtime::alloc_probe::interposer_beside(exe).is_some()
 }
 
 #[test]

@@ -200,15 +200,10 @@ impl<S: Service> BridgeServer<S> {
             self.sim
                 .render_into(&mut payload[..colour_len], &mut self.depth_scratch)?;
             if self.config.with_depth {
-                let start = self.depth_offset as usize;
-                for (k, d) in self.depth_scratch.iter().enumerate() {
-                    let mm = if *d > 0.0 {
-                        (d * 1000.0).round().clamp(1.0, 65535.0) as u16
-                    } else {
-                        0
-                    };
-                    payload[start + 2 * k..start + 2 * k + 2].copy_from_slice(&mm.to_ne_bytes());
-                }
+                write_depth_mm(
+                    &self.depth_scratch,
+                    &mut payload[self.depth_offset as usize..],
+                );
             }
         }
         self.sequence += 1;

@@ -302,6 +302,20 @@ pub fn frame_layout(width: u32, height: u32, with_depth: bool) -> (usize, u32) {
     )
 }
 
+/// Writes depth in metres as the depth plane ([`DepthFormat::U16Millimetres`], native byte
+/// order) into `out` (2 bytes per pixel): rounded to millimetres, at least 1 mm where there is
+/// depth (0 means none), saturating at 65.535 m.
+pub fn write_depth_mm(depth_m: &[f32], out: &mut [u8]) {
+    for (d, o) in depth_m.iter().zip(out.chunks_exact_mut(2)) {
+        let mm = if *d > 0.0 {
+            (d * 1000.0).round().clamp(1.0, 65535.0) as u16
+        } else {
+            0
+        };
+        o.copy_from_slice(&mm.to_ne_bytes());
+    }
+}
+
 /// A validated, borrowed view of one frame: header plus the planes inside the payload.
 /// Borrowing keeps the pixels in shared memory (zero copy).
 #[derive(Debug, Clone, Copy)]

@@ -61,17 +61,7 @@ pub fn preload_malloc_count() -> anyhow::Result<()> {
         return Ok(());
     }
     let exe = std::env::current_exe()?;
-    let dir = exe
-        .parent()
-        .map(std::path::Path::to_path_buf)
-        .unwrap_or_default();
-    let lib = [
-        dir.join("libvantage_malloc_count.so"),
-        dir.join("../libvantage_malloc_count.so"),
-    ]
-    .into_iter()
-    .find(|p| p.exists());
-    let Some(lib) = lib else {
+    let Some(lib) = crate::alloc_probe::interposer_beside(&exe) else {
         eprintln!(
             "note: libvantage_malloc_count.so not found beside {}; C heap allocations per tick \
              are not counted (build it: cargo build --release -p vantage-malloc-count)",

@@ -51,10 +51,8 @@ pub fn run(repetitions: usize) -> Result<SiftBench> {
         .context("starting the simulator for the SIFT benchmark")?;
         let k = sim.config.intrinsics();
         let a = sim.observe()?;
-        let p = a.world_from_camera;
-        let forward = p.rotation() * glam::Vec3::Z;
-        let yaw = (-forward.x).atan2(-forward.z);
-        let b = sim.render_at(&camera_pose(p.translation(), yaw + 10f32.to_radians()))?;
+        let yaw = sim.agent.yaw_rad + 10f32.to_radians();
+        let b = sim.render_at(&camera_pose(a.world_from_camera.translation(), yaw))?;
         for threads in [1, default_threads] {
             opencv::core::set_num_threads(threads)?;
             let mut engine = SiftEngine::new(SiftConfig {
