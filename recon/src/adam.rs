@@ -10,6 +10,8 @@ pub struct LearningRates {
     pub rotations: f32,
     pub opacity_logits: f32,
     pub sh_dc: f32,
+    /// SH bands 1–3 (3DGS: the DC rate / 20).
+    pub sh_rest: f32,
 }
 
 impl Default for LearningRates {
@@ -21,6 +23,7 @@ impl Default for LearningRates {
             rotations: 1e-3,
             opacity_logits: 5e-2,
             sh_dc: 0.05,
+            sh_rest: 0.05 / 20.0,
         }
     }
 }
@@ -87,6 +90,7 @@ impl Adam {
             s.rotations.resize(n, [0.0; 4]);
             s.opacity_logits.resize(n, 0.0);
             s.sh_dc.resize(n, Vec3::ZERO);
+            s.sh_rest.resize(n, [Vec3::ZERO; crate::sh::MAX_REST]);
         }
     }
 
@@ -94,6 +98,11 @@ impl Adam {
     pub fn retain(&mut self, keep: &[bool]) {
         self.m.retain(keep);
         self.v.retain(keep);
+    }
+
+    /// Steps taken so far (0 for a fresh optimiser).
+    pub fn steps(&self) -> i32 {
+        self.step
     }
 
     /// Counts one step taken elsewhere (the GPU kernel) and returns its bias corrections
@@ -132,6 +141,18 @@ impl Adam {
         hyper
             .with_lr(lr.sh_dc)
             .vec3(&mut g.sh_dc, &grads.sh_dc, &mut m.sh_dc, &mut v.sh_dc);
+        let rest = g.sh_degree.rest();
+        if rest > 0 {
+            let h = hyper.with_lr(lr.sh_rest);
+            for i in 0..n {
+                h.vec3(
+                    &mut g.sh_rest[i][..rest],
+                    &grads.sh_rest[i][..rest],
+                    &mut m.sh_rest[i][..rest],
+                    &mut v.sh_rest[i][..rest],
+                );
+            }
+        }
         let h = hyper.with_lr(lr.opacity_logits);
         for i in 0..n {
             h.scalar(

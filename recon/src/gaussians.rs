@@ -1,10 +1,10 @@
 //! The map's parameters, structure of arrays with a fixed capacity (slots are reused, never
 //! reallocated in steady state), and their activations.
 
+use crate::sh::{ShDegree, MAX_REST};
 use glam::{Mat3, Quat, Vec3};
 
-/// SH band-0 constant: colour = 0.5 + C0 · dc.
-pub const SH_C0: f32 = 0.282_094_8;
+pub use crate::sh::SH_C0;
 
 /// Parameters of up to `capacity` Gaussians; `len` are live. Unconstrained forms are stored
 /// (log-scale, opacity logit, raw quaternion, SH DC) so every optimiser step is valid.
@@ -18,6 +18,11 @@ pub struct Gaussians {
     pub opacity_logits: Vec<f32>,
     /// Band-0 spherical-harmonic coefficient per colour channel.
     pub sh_dc: Vec<Vec3>,
+    /// Bands 1–3 (`sh_degree.rest()` of the 15 are used, the others stay zero), per
+    /// coefficient an RGB triple.
+    pub sh_rest: Vec<[Vec3; MAX_REST]>,
+    /// The highest band colour is evaluated with.
+    pub sh_degree: ShDegree,
 }
 
 /// Gradients with the same layout as [`Gaussians`].
@@ -28,6 +33,7 @@ pub struct Grads {
     pub rotations: Vec<[f32; 4]>,
     pub opacity_logits: Vec<f32>,
     pub sh_dc: Vec<Vec3>,
+    pub sh_rest: Vec<[Vec3; MAX_REST]>,
 }
 
 /// Keeps `v[i]` where `keep[i]`, in order; entries beyond `keep` are dropped.
@@ -51,6 +57,7 @@ impl Grads {
         retain_by(&mut self.rotations, keep);
         retain_by(&mut self.opacity_logits, keep);
         retain_by(&mut self.sh_dc, keep);
+        retain_by(&mut self.sh_rest, keep);
     }
 
     pub fn zeros(n: usize) -> Self {
@@ -60,6 +67,7 @@ impl Grads {
             rotations: vec![[0.0; 4]; n],
             opacity_logits: vec![0.0; n],
             sh_dc: vec![Vec3::ZERO; n],
+            sh_rest: vec![[Vec3::ZERO; MAX_REST]; n],
         }
     }
 
@@ -72,6 +80,8 @@ impl Grads {
         self.rotations.resize(n, [0.0; 4]);
         self.opacity_logits.clear();
         self.opacity_logits.resize(n, 0.0);
+        self.sh_rest.clear();
+        self.sh_rest.resize(n, [Vec3::ZERO; MAX_REST]);
     }
 }
 
@@ -101,7 +111,12 @@ pub fn rotation_matrix(q: [f32; 4]) -> Mat3 {
 }
 
 impl Gaussians {
+    /// An empty map with view-independent colour (SH degree 0).
     pub fn with_capacity(capacity: usize) -> Self {
+        Gaussians::with_sh_degree(capacity, ShDegree::ZERO)
+    }
+
+    pub fn with_sh_degree(capacity: usize, sh_degree: ShDegree) -> Self {
         Gaussians {
             capacity,
             means: Vec::with_capacity(capacity),
@@ -109,6 +124,8 @@ impl Gaussians {
             rotations: Vec::with_capacity(capacity),
             opacity_logits: Vec::with_capacity(capacity),
             sh_dc: Vec::with_capacity(capacity),
+            sh_rest: Vec::with_capacity(capacity),
+            sh_degree,
         }
     }
 
@@ -134,6 +151,7 @@ impl Gaussians {
         self.rotations.push(s.rotation.normalize().to_array());
         self.opacity_logits.push(logit(s.opacity));
         self.sh_dc.push((s.colour - Vec3::splat(0.5)) / SH_C0);
+        self.sh_rest.push([Vec3::ZERO; MAX_REST]);
         true
     }
 
@@ -147,6 +165,7 @@ impl Gaussians {
         self.rotations.push(self.rotations[i]);
         self.opacity_logits.push(self.opacity_logits[i]);
         self.sh_dc.push(self.sh_dc[i]);
+        self.sh_rest.push(self.sh_rest[i]);
         Some(self.len() - 1)
     }
 
@@ -157,6 +176,7 @@ impl Gaussians {
         self.rotations.swap_remove(i);
         self.opacity_logits.swap_remove(i);
         self.sh_dc.swap_remove(i);
+        self.sh_rest.swap_remove(i);
     }
 
     /// Keeps the Gaussians for which `keep` is true, in order.
@@ -166,10 +186,13 @@ impl Gaussians {
         retain_by(&mut self.rotations, keep);
         retain_by(&mut self.opacity_logits, keep);
         retain_by(&mut self.sh_dc, keep);
+        retain_by(&mut self.sh_rest, keep);
     }
 
-    pub fn colour(&self, i: usize) -> Vec3 {
-        (Vec3::splat(0.5) + self.sh_dc[i] * SH_C0).max(Vec3::ZERO)
+    /// Colour of Gaussian `i` seen from `camera_centre` (view-dependent above degree 0).
+    pub fn colour(&self, i: usize, camera_centre: Vec3) -> Vec3 {
+        let (d, _) = crate::sh::view_direction(self.means[i], camera_centre);
+        crate::sh::raw_colour(self.sh_dc[i], &self.sh_rest[i], self.sh_degree, d).max(Vec3::ZERO)
     }
 
     pub fn opacity(&self, i: usize) -> f32 {
@@ -183,34 +206,47 @@ impl Gaussians {
             && self.rotations[i].iter().all(|v| v.is_finite())
             && self.opacity_logits[i].is_finite()
             && self.sh_dc[i].is_finite()
+            && self.sh_rest[i][..self.sh_degree.rest()]
+                .iter()
+                .all(|c| c.is_finite())
+    }
+
+    /// Scalars per Gaussian the degree uses: 14, plus 3 per SH coefficient beyond band 0.
+    pub fn parameters_per_gaussian(&self) -> usize {
+        14 + 3 * self.sh_degree.rest()
     }
 
     /// Every scalar parameter, in a fixed order (finite-difference tests, checksums).
     pub fn parameter_count(&self) -> usize {
-        self.len() * 14
+        self.len() * self.parameters_per_gaussian()
     }
 
     pub fn parameter_mut(&mut self, k: usize) -> &mut f32 {
-        let (i, f) = (k / 14, k % 14);
+        let per = self.parameters_per_gaussian();
+        let (i, f) = (k / per, k % per);
         match f {
             0..=2 => &mut self.means[i][f],
             3..=5 => &mut self.log_scales[i][f - 3],
             6..=9 => &mut self.rotations[i][f - 6],
             10 => &mut self.opacity_logits[i],
-            _ => &mut self.sh_dc[i][f - 11],
+            11..=13 => &mut self.sh_dc[i][f - 11],
+            _ => &mut self.sh_rest[i][(f - 14) / 3][(f - 14) % 3],
         }
     }
 }
 
 impl Grads {
-    pub fn parameter(&self, k: usize) -> f32 {
-        let (i, f) = (k / 14, k % 14);
+    /// Parameter `k` in the order of [`Gaussians::parameter_mut`] for a map of `per`
+    /// scalars per Gaussian ([`Gaussians::parameters_per_gaussian`]).
+    pub fn parameter(&self, k: usize, per: usize) -> f32 {
+        let (i, f) = (k / per, k % per);
         match f {
             0..=2 => self.means[i][f],
             3..=5 => self.log_scales[i][f - 3],
             6..=9 => self.rotations[i][f - 6],
             10 => self.opacity_logits[i],
-            _ => self.sh_dc[i][f - 11],
+            11..=13 => self.sh_dc[i][f - 11],
+            _ => self.sh_rest[i][(f - 14) / 3][(f - 14) % 3],
         }
     }
 }

@@ -8,3 +8,4 @@ pub mod loss;
 pub mod mapper;
 pub mod metrics;
 pub mod ply;
+pub mod sh;

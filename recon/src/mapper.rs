@@ -15,6 +15,7 @@ use crate::cpu::{
 use crate::gaussians::{Camera, Gaussians, Grads, Splat};
 use crate::gpu::GpuSplatter;
 use crate::loss::{loss, LossConfig, LossValue};
+use crate::sh::ShDegree;
 use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -56,6 +57,9 @@ pub struct MapperConfig {
     pub densify_fraction: f32,
     pub split_px: f32,
     pub background: Vec3,
+    /// Highest SH band of the map's colour: 0 (view-independent, the cheapest) to 3 (what
+    /// 3DGS trains; 48 floats of colour per Gaussian instead of 3).
+    pub sh_degree: ShDegree,
     pub seed: u64,
 }
 
@@ -83,6 +87,7 @@ impl Default for MapperConfig {
             densify_fraction: 0.05,
             split_px: 1.5,
             background: Vec3::ZERO,
+            sh_degree: ShDegree::ZERO,
             seed: 0,
         }
     }
@@ -164,7 +169,7 @@ pub fn rgb_to_u8(rgb: &[Vec3]) -> Vec<u8> {
 impl Mapper {
     pub fn new(config: MapperConfig) -> Self {
         Mapper {
-            gaussians: Gaussians::with_capacity(config.capacity),
+            gaussians: Gaussians::with_sh_degree(config.capacity, config.sh_degree),
             adam: Adam::new(config.learning_rates),
             keyframes: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(config.seed),
@@ -197,9 +202,10 @@ impl Mapper {
         self.gpu.as_ref().map_or(0, |g| g.buffer_bytes())
     }
 
-    /// Bytes of the parameters and Adam's two moments at capacity (14 floats each).
+    /// Bytes of the parameters and Adam's two moments at capacity (14 floats each, plus 3
+    /// per SH coefficient beyond band 0).
     pub fn parameter_bytes(&self) -> u64 {
-        (self.gaussians.capacity * 14 * 4 * 3) as u64
+        (self.gaussians.capacity * self.gaussians.parameters_per_gaussian() * 4 * 3) as u64
     }
 
     /// "cpu" or the GPU adapter's name.

@@ -1,8 +1,12 @@
 //! The standard 3DGS `.ply` layout (binary little-endian: x, y, z, nx, ny, nz, f_dc_0..2,
 //! f_rest_*, opacity, scale_0..2, rot_0..3 with rot_0 = w), as splat viewers and trainers
-//! read it. Stored values are the unconstrained ones (log-scale, opacity logit, SH).
+//! read it. Stored values are the unconstrained ones (log-scale, opacity logit, SH). The
+//! `f_rest_*` count gives the SH degree (0, 9, 24 or 45 properties for degrees 0–3), channel
+//! major as 3DGS writes them: `f_rest_{c · R + k}` is coefficient `k + 1` of channel `c`, `R`
+//! the coefficients per channel beyond band 0.
 
 use crate::gaussians::Gaussians;
+use crate::sh::ShDegree;
 use glam::Vec3;
 use thiserror::Error;
 
@@ -16,11 +20,15 @@ pub enum PlyError {
     Truncated(usize),
     #[error("PLY holds {got} Gaussians, more than the capacity {capacity}")]
     Capacity { got: usize, capacity: usize },
+    #[error("PLY has {0} f_rest_* properties; the 3DGS layout has 0, 9, 24 or 45 (SH degree 0-3)")]
+    ShRest(usize),
 }
 
-const PROPS: [&str; 17] = [
-    "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1",
-    "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+const HEAD: [&str; 9] = [
+    "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+];
+const TAIL: [&str; 8] = [
+    "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
 ];
 
 pub fn write(g: &Gaussians) -> Vec<u8> {
@@ -29,13 +37,19 @@ pub fn write(g: &Gaussians) -> Vec<u8> {
         g.len()
     )
     .into_bytes();
-    for p in PROPS {
+    let rest = g.sh_degree.rest();
+    let names = HEAD
+        .iter()
+        .map(|p| p.to_string())
+        .chain((0..3 * rest).map(|k| format!("f_rest_{k}")))
+        .chain(TAIL.iter().map(|p| p.to_string()));
+    for p in names {
         out.extend_from_slice(format!("property float {p}\n").as_bytes());
     }
     out.extend_from_slice(b"end_header\n");
     for i in 0..g.len() {
         let r = g.rotations[i];
-        let values = [
+        let head = [
             g.means[i].x,
             g.means[i].y,
             g.means[i].z,
@@ -45,6 +59,9 @@ pub fn write(g: &Gaussians) -> Vec<u8> {
             g.sh_dc[i].x,
             g.sh_dc[i].y,
             g.sh_dc[i].z,
+        ];
+        let f_rest = (0..3).flat_map(|c| (0..rest).map(move |k| g.sh_rest[i][k][c]));
+        let tail = [
             g.opacity_logits[i],
             g.log_scales[i].x,
             g.log_scales[i].y,
@@ -54,7 +71,7 @@ pub fn write(g: &Gaussians) -> Vec<u8> {
             r[1],
             r[2],
         ];
-        for v in values {
+        for v in head.into_iter().chain(f_rest).chain(tail) {
             out.extend_from_slice(&v.to_le_bytes());
         }
     }
@@ -62,7 +79,7 @@ pub fn write(g: &Gaussians) -> Vec<u8> {
 }
 
 /// Reads any binary little-endian PLY with float properties that include the 3DGS ones
-/// (extra properties such as `f_rest_*` are skipped).
+/// (other extra properties are skipped); the SH degree follows from the `f_rest_*` count.
 pub fn read(bytes: &[u8], capacity: usize) -> Result<Gaussians, PlyError> {
     let end = bytes
         .windows(11)
@@ -105,18 +122,43 @@ pub fn read(bytes: &[u8], capacity: usize) -> Result<Gaussians, PlyError> {
             .position(|p| p == name)
             .ok_or(PlyError::Missing(name))
     };
-    let idx: Vec<usize> = PROPS.iter().map(|p| col(p)).collect::<Result<_, _>>()?;
+    let idx: Vec<usize> = HEAD
+        .iter()
+        .chain(&TAIL)
+        .map(|p| col(p))
+        .collect::<Result<_, _>>()?;
+    let rest_count = props.iter().filter(|p| p.starts_with("f_rest_")).count();
+    let degree = ShDegree::from_rest(rest_count / 3)
+        .filter(|_| rest_count % 3 == 0)
+        .ok_or(PlyError::ShRest(rest_count))?;
+    let rest = degree.rest();
+    let rest_idx: Vec<usize> = (0..3 * rest)
+        .map(|k| {
+            props
+                .iter()
+                .position(|p| *p == format!("f_rest_{k}"))
+                .ok_or(PlyError::ShRest(rest_count))
+        })
+        .collect::<Result<_, _>>()?;
     let stride = props.len() * 4;
     let data = &bytes[end + 11..];
     if data.len() < n * stride {
         return Err(PlyError::Truncated(n));
     }
-    let mut g = Gaussians::with_capacity(capacity);
+    let mut g = Gaussians::with_sh_degree(capacity, degree);
     for v in 0..n {
-        let f = |k: usize| {
-            let o = v * stride + idx[k] * 4;
+        let at = |column: usize| {
+            let o = v * stride + column * 4;
             f32::from_le_bytes([data[o], data[o + 1], data[o + 2], data[o + 3]])
         };
+        let f = |k: usize| at(idx[k]);
+        let mut sh_rest = [Vec3::ZERO; crate::sh::MAX_REST];
+        for (c, channel) in rest_idx.chunks(rest.max(1)).enumerate() {
+            for (k, &column) in channel.iter().enumerate() {
+                sh_rest[k][c] = at(column);
+            }
+        }
+        g.sh_rest.push(sh_rest);
         g.means.push(Vec3::new(f(0), f(1), f(2)));
         g.sh_dc.push(Vec3::new(f(6), f(7), f(8)));
         g.opacity_logits.push(f(9));
@@ -124,4 +166,78 @@ pub fn read(bytes: &[u8], capacity: usize) -> Result<Gaussians, PlyError> {
         g.rotations.push([f(14), f(15), f(16), f(13)]);
     }
     Ok(g)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gaussians::Splat;
+    use glam::Quat;
+
+    fn map(degree: u32) -> Gaussians {
+        let mut g = Gaussians::with_sh_degree(4, ShDegree::new(degree).unwrap());
+        for k in 0..3 {
+            g.push(Splat {
+                mean: Vec3::new(k as f32, 0.5, -1.0),
+                scale: Vec3::new(0.1, 0.2, 0.3),
+                rotation: Quat::from_rotation_y(0.3 * k as f32),
+                opacity: 0.6,
+                colour: Vec3::new(0.2, 0.4, 0.8),
+            });
+        }
+        let rest = g.sh_degree.rest();
+        for (i, coeffs) in g.sh_rest.iter_mut().enumerate() {
+            for (k, c) in coeffs[..rest].iter_mut().enumerate() {
+                *c = Vec3::new(1.0, 2.0, 3.0) * (100 * i + k) as f32;
+            }
+        }
+        g
+    }
+
+    #[test]
+    fn every_sh_degree_round_trips_with_the_3dgs_property_names() {
+        for degree in 0..=3 {
+            let g = map(degree);
+            let bytes = write(&g);
+            let header = String::from_utf8_lossy(&bytes[..bytes.len().min(2000)]).to_string();
+            let rest = 3 * g.sh_degree.rest();
+            assert_eq!(header.matches("property float f_rest_").count(), rest);
+            let back = read(&bytes, 4).unwrap();
+            assert_eq!(back, g, "degree {degree}");
+        }
+    }
+
+    #[test]
+    fn f_rest_is_channel_major_as_3dgs_writes_it() {
+        let g = map(1);
+        let bytes = write(&g);
+        let end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap()
+            + 11;
+        let first: Vec<f32> = bytes[end..end + 18 * 4]
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        // f_rest_0..2: red of coefficients 1..3, then green, then blue (Gaussian 0: k · (1,2,3))
+        assert_eq!(
+            &first[9..18],
+            &[0.0, 1.0, 2.0, 0.0, 2.0, 4.0, 0.0, 3.0, 6.0]
+        );
+    }
+
+    #[test]
+    fn an_f_rest_count_of_no_sh_degree_is_refused() {
+        let bytes = write(&map(1));
+        let end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap();
+        let header = std::str::from_utf8(&bytes[..end]).unwrap();
+        let mut edited = header.replace("f_rest_8", "f_other_8").into_bytes();
+        edited.extend_from_slice(&bytes[end..]);
+        let err = read(&edited, 4);
+        assert!(matches!(err, Err(PlyError::ShRest(8))), "{err:?}");
+    }
 }

@@ -5,17 +5,19 @@
 //! sums), a step that fails is retried once with h = 5e-5. Run with `Cutoffs::smooth()` (no
 //! 1/255 alpha cut-off, 7σ footprints): with 3DGS's cut-offs the forward pass jumps by ~1e-3
 //! where an alpha crosses 1/255, which a difference step can straddle; the backward pass is
-//! the same code either way.
+//! the same code either way. Scenes at SH degree 0 and 3 (random bands 1–3: the colour then
+//! depends on the view direction, so the means' gradients include that path).
 
 use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
+use vantage_recon::sh::ShDegree;
 
-fn scene(seed: u64, n: usize) -> (Gaussians, Camera) {
+fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_capacity(n);
+    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
     for _ in 0..n {
         g.push(Splat {
             mean: Vec3::new(
@@ -44,6 +46,16 @@ fn scene(seed: u64, n: usize) -> (Gaussians, Camera) {
     }
     // a non-unit quaternion exercises the normalisation's gradient
     g.rotations[0] = [0.3, -0.2, 0.1, 1.4];
+    let rest = g.sh_degree.rest();
+    for coeffs in &mut g.sh_rest {
+        for c in &mut coeffs[..rest] {
+            *c = Vec3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+            );
+        }
+    }
     let cam = Camera::look_at(
         Vec3::new(0.3, -0.2, 3.0),
         Vec3::ZERO,
@@ -88,8 +100,9 @@ fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
 
 #[test]
 fn cpu_gradients_match_central_finite_differences() {
-    for seed in 0..3u64 {
-        let (g, cam) = scene(seed, 6);
+    for (seed, degree) in [(0u64, 0u32), (1, 0), (2, 0), (3, 3), (4, 1)] {
+        let (g, cam) = scene(seed, 6, degree);
+        let per = g.parameters_per_gaussian();
         let n = (cam.width * cam.height) as usize;
         let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
         let w = Weights {
@@ -145,7 +158,7 @@ fn cpu_gradients_match_central_finite_differences() {
         };
         let mut worst = 0.0f32;
         for k in 0..g.parameter_count() {
-            let an = grads.parameter(k);
+            let an = grads.parameter(k, per);
             let rel = |fd: f32| (fd - an).abs() / an.abs().max(1.0);
             let mut fd = central(k, 2e-4);
             if rel(fd) > 2e-2 {
@@ -156,20 +169,20 @@ fn cpu_gradients_match_central_finite_differences() {
             if std::env::var_os("FD_DEBUG").is_some() {
                 println!(
                     "{k:3} g{} f{:2}: fd {fd:10.4} an {an:10.4} err {err:.3}",
-                    k / 14,
-                    k % 14
+                    k / per,
+                    k % per
                 );
                 continue;
             }
             assert!(
                 err <= 2e-2,
-                "seed {seed}, parameter {k} (gaussian {}, field {}): finite difference {fd}, analytic {an}",
-                k / 14,
-                k % 14
+                "seed {seed}, SH degree {degree}, parameter {k} (gaussian {}, field {}): finite difference {fd}, analytic {an}",
+                k / per,
+                k % per
             );
         }
         println!(
-            "seed {seed}: worst relative error {worst:.2e} over {} parameters",
+            "seed {seed}, SH degree {degree}: worst relative error {worst:.2e} over {} parameters",
             g.parameter_count()
         );
     }

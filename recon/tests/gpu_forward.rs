@@ -1,6 +1,7 @@
 //! The GPU forward kernels against the CPU reference on random scenes (lavapipe here, any
 //! adapter elsewhere): colour, depth, alpha and final transmittance agree within 1e-4
-//! relative (|gpu − cpu| ≤ 1e-4 · max(1, |cpu|)), and the last contributor is the same.
+//! relative (|gpu − cpu| ≤ 1e-4 · max(1, |cpu|)), and the last contributor is the same;
+//! gradients and Adam likewise. Scenes at SH degree 0 (view-independent colour) and 3.
 
 use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
@@ -8,10 +9,12 @@ use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
+use vantage_recon::sh::ShDegree;
 
-fn random_scene(seed: u64, n: usize) -> Gaussians {
+/// `n` random Gaussians; above degree 0 the SH bands 1–3 are random too (±0.3).
+fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_capacity(n);
+    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
     for _ in 0..n {
         g.push(Splat {
             mean: Vec3::new(
@@ -34,6 +37,16 @@ fn random_scene(seed: u64, n: usize) -> Gaussians {
             colour: Vec3::new(rng.random(), rng.random(), rng.random()),
         });
     }
+    let rest = g.sh_degree.rest();
+    for coeffs in &mut g.sh_rest {
+        for c in &mut coeffs[..rest] {
+            *c = Vec3::new(
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+                rng.random_range(-0.3..0.3),
+            );
+        }
+    }
     g
 }
 
@@ -43,12 +56,14 @@ fn gpu_forward_matches_the_cpu_reference() {
     let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
     println!("adapter: {}", gpu.adapter);
     let bg = Vec3::new(0.1, 0.2, 0.3);
-    for (seed, n, w, h) in [
-        (1u64, 300usize, 64u32, 48u32),
-        (2, 1000, 64, 64),
-        (3, 50, 40, 24),
+    for (seed, n, w, h, degree) in [
+        (1u64, 300usize, 64u32, 48u32, 0u32),
+        (2, 1000, 64, 64, 0),
+        (3, 50, 40, 24, 0),
+        (7, 300, 64, 48, 3),
+        (8, 300, 48, 48, 1),
     ] {
-        let g = random_scene(seed, n);
+        let g = random_scene(seed, n, degree);
         let cam = Camera::look_at(
             Vec3::new(0.4, 0.3, 4.0),
             Vec3::ZERO,
@@ -80,7 +95,7 @@ fn gpu_forward_matches_the_cpu_reference() {
             );
         }
         println!(
-            "seed {seed}: {n} Gaussians, {} intersections, worst relative difference {worst:.2e}",
+            "seed {seed}: {n} Gaussians, SH degree {degree}, {} intersections, worst relative difference {worst:.2e}",
             tiles.lists.len()
         );
         assert!(worst <= 1e-4, "seed {seed}: {worst}");
@@ -94,8 +109,13 @@ fn gpu_gradients_match_the_cpu_reference() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
     let bg = Vec3::new(0.1, 0.2, 0.3);
-    for (seed, n, w, h) in [(4u64, 200usize, 48u32, 40u32), (5, 800, 64, 64)] {
-        let g = random_scene(seed, n);
+    for (seed, n, w, h, degree) in [
+        (4u64, 200usize, 48u32, 40u32, 0u32),
+        (5, 800, 64, 64, 0),
+        (9, 200, 48, 40, 3),
+        (10, 200, 48, 40, 2),
+    ] {
+        let g = random_scene(seed, n, degree);
         let cam = Camera::look_at(
             Vec3::new(-0.3, 0.2, 4.0),
             Vec3::ZERO,
@@ -132,22 +152,29 @@ fn gpu_gradients_match_the_cpu_reference() {
         gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
         let mut got = Grads::default();
         gpu.backward(&dl, &mut got).unwrap();
+        let per = g.parameters_per_gaussian();
         let scale = (0..g.parameter_count())
-            .map(|k| cpu.parameter(k).abs())
+            .map(|k| cpu.parameter(k, per).abs())
             .fold(0.0f32, f32::max);
         let mut worst = 0.0f32;
         for k in 0..g.parameter_count() {
-            let (a, b) = (got.parameter(k), cpu.parameter(k));
+            let (a, b) = (got.parameter(k, per), cpu.parameter(k, per));
             let err = (a - b).abs() / (b.abs() + 1e-4 * scale);
             worst = worst.max(err);
             assert!(
                 err <= 1e-3,
                 "seed {seed}, parameter {k} (gaussian {}, field {}): gpu {a}, cpu {b}",
-                k / 14,
-                k % 14
+                k / per,
+                k % per
             );
         }
-        println!("seed {seed}: {n} Gaussians, worst |gpu − cpu| / (|cpu| + 1e-4·max|cpu|) = {worst:.2e} (max |cpu| {scale:.3})");
+        if degree > 0 {
+            assert!(
+                cpu.sh_rest.iter().any(|c| c[0].length() > 0.0),
+                "seed {seed}: SH bands get gradients"
+            );
+        }
+        println!("seed {seed}: {n} Gaussians, SH degree {degree}, worst |gpu − cpu| / (|cpu| + 1e-4·max|cpu|) = {worst:.2e} (max |cpu| {scale:.3})");
     }
 }
 
@@ -167,7 +194,7 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
     );
     let cutoffs = Cutoffs::default();
     let mut out = Rendered::default();
-    let big = random_scene(2, 1000);
+    let big = random_scene(2, 1000, 0);
     let err = gpu
         .render(&big, &cam, &cutoffs, Vec3::ZERO, &mut out)
         .unwrap_err();
@@ -176,7 +203,7 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
         "{err}"
     );
     assert!(err.to_string().contains("max_intersections"), "{err}");
-    let small = random_scene(3, 50);
+    let small = random_scene(3, 50, 0);
     let mut splats = Vec::new();
     project(&small, &cam, &cutoffs, &mut splats);
     let mut tiles = Tiles::default();
@@ -197,14 +224,22 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
 
 /// Adam on the GPU against the CPU Adam fed the same (GPU) gradients, over four steps with
 /// Gaussians removed after the second (moments follow) and added after the third (their
-/// moments start at zero): every parameter within 1e-5.
+/// moments start at zero): every parameter within 1e-5, at SH degree 0 and 3 (one splatter
+/// for both: the SH buffers grow, and the second map's fresh optimiser starts from zero
+/// moments, not the first map's).
 #[test]
 fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
-    use vantage_recon::adam::{Adam, LearningRates};
-    use vantage_recon::gaussians::Grads;
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     let mut gpu = GpuSplatter::new(400, 48, 48, 1 << 15).unwrap();
-    let mut on_gpu = random_scene(6, 300);
+    for degree in [0, 3] {
+        adam_steps_match(&mut gpu, degree);
+    }
+}
+
+fn adam_steps_match(gpu: &mut GpuSplatter, degree: u32) {
+    use vantage_recon::adam::{Adam, LearningRates};
+    use vantage_recon::gaussians::Grads;
+    let mut on_gpu = random_scene(6, 300, degree);
     on_gpu.capacity = 400;
     let mut on_cpu = on_gpu.clone();
     let (mut adam_gpu, mut adam_cpu) = (
@@ -244,7 +279,7 @@ fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
             let (a, b) = (*on_gpu.parameter_mut(k), *on_cpu.parameter_mut(k));
             worst = worst.max((a - b).abs());
         }
-        assert!(worst <= 1e-5, "step {step}: {worst}");
+        assert!(worst <= 1e-5, "degree {degree}, step {step}: {worst}");
         if step == 1 {
             let keep: Vec<bool> = (0..on_gpu.len()).map(|i| i % 3 != 0).collect();
             on_gpu.retain(&keep);
@@ -265,5 +300,7 @@ fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
             }
         }
     }
-    println!("GPU Adam vs CPU Adam on the same gradients, 4 steps: worst |Δ| {worst:.2e}");
+    println!(
+        "GPU Adam vs CPU Adam on the same gradients, SH degree {degree}, 4 steps: worst |Δ| {worst:.2e}"
+    );
 }

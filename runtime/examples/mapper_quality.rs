@@ -3,7 +3,8 @@
 //! PSNR and SSIM on the training views and on seeded held-out poses, with renders beside
 //! ground truth as PNG:
 //! `cargo run --release -p vantage-runtime --example mapper_quality -- [out-dir] [iters/kf]
-//! [final] [log-scale lr] [insert stride] [densify every] [depth|no-depth] [supersample]`.
+//! [final] [log-scale lr] [insert stride] [densify every] [depth|no-depth] [supersample]
+//! [SH degree]`.
 
 use glam::Vec3;
 use vantage_recon::loss::ssim_rgb;
@@ -25,6 +26,7 @@ fn main() -> anyhow::Result<()> {
     let densify_every: u32 = args.get(5).map_or(Ok(0), |s| s.parse())?;
     let with_depth = args.get(6).is_none_or(|s| s != "no-depth");
     let supersample: u32 = args.get(7).map_or(Ok(1), |s| s.parse())?;
+    let sh_degree = vantage_recon::sh::ShDegree::new(args.get(8).map_or(Ok(0), |s| s.parse())?)?;
     let size = 128u32;
     std::fs::create_dir_all(&out)?;
     let sim = Simulator::new(
@@ -60,6 +62,7 @@ fn main() -> anyhow::Result<()> {
         final_iterations: final_its,
         insert_stride: stride,
         densify_every,
+        sh_degree,
         ..MapperConfig::default()
     };
     let mut config = config;

@@ -177,6 +177,10 @@ enum BenchWhich {
         /// Leave out the GPU rows.
         #[arg(long)]
         no_gpu: bool,
+        /// SH degrees of the map's colour (0-3), each a set of rows: `--sh-degrees 0,3`
+        /// compares view-independent colour with 3DGS's degree 3 in the same run.
+        #[arg(long, value_delimiter = ',', default_value = "0")]
+        sh_degrees: Vec<u32>,
         #[arg(short, long, default_value = "bench-mapper.json")]
         output: PathBuf,
     },
@@ -642,9 +646,15 @@ fn real_main() -> Result<()> {
                     iterations,
                     quick,
                     no_gpu,
+                    sh_degrees,
                     output,
                 },
         } => {
+            let sh_degrees = sh_degrees
+                .into_iter()
+                .map(vantage_recon::sh::ShDegree::new)
+                .collect::<Result<Vec<_>, _>>()
+                .context("--sh-degrees")?;
             let rows: &[(u32, usize)] = if quick {
                 &[(64, 1000)]
             } else {
@@ -654,6 +664,7 @@ fn real_main() -> Result<()> {
                 rows,
                 if quick { 1 } else { iterations },
                 !no_gpu,
+                &sh_degrees,
             )?;
             print!("{}", vantage_runtime::bench::mapper::table(&b));
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;

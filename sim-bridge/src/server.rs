@@ -4,6 +4,10 @@
 //! Lock-step mode: one frame per action, the frame answers the action (training, evaluation).
 //! Real-time mode: frames at a fixed camera rate while a primitive executes at configured
 //! speeds; an action whose time-to-live expires stops the agent (deadman).
+//!
+//! Either way it answers control requests (`<prefix>/sim/control`): a new seeded episode,
+//! or a view rendered at a given pose (published on `<prefix>/sim/views`), so evaluation and
+//! training can drive a simulator in another process — this one, or the Python bridge.
 
 use crate::sim::Simulator;
 use crate::wire::*;
@@ -53,6 +57,9 @@ pub struct BridgeStats {
     pub rejected: u64,
     pub collisions: u64,
     pub expired: u64,
+    /// Control requests done, and refused (bad version, kind or pose).
+    pub control: u64,
+    pub control_refused: u64,
 }
 
 #[derive(Debug, Error)]
@@ -82,6 +89,13 @@ pub struct BridgeServer<S: Service> {
     frames: iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>,
     actions: iceoryx2::port::subscriber::Subscriber<S, Action, ()>,
     results: iceoryx2::port::publisher::Publisher<S, StepResult, ()>,
+    control: iceoryx2::port::subscriber::Subscriber<S, ControlRequest, ()>,
+    replies: iceoryx2::port::publisher::Publisher<S, ControlReply, ()>,
+    views: iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>,
+    view_sequence: u64,
+    /// The last control reply: a repeated request (the driver re-sends until answered)
+    /// gets it again instead of a second reset or render.
+    last_reply: Option<ControlReply>,
     depth_scratch: Vec<f32>,
     frame_len: usize,
     depth_offset: u32,
@@ -122,6 +136,20 @@ impl<S: Service> BridgeServer<S> {
             .publisher_builder()
             .create()
             .map_err(port)?;
+        let control = open_control_service(&node, &config.names.control)?
+            .subscriber_builder()
+            .create()
+            .map_err(port)?;
+        let replies = open_control_reply_service(&node, &config.names.control_replies)?
+            .publisher_builder()
+            .create()
+            .map_err(port)?;
+        let views = open_frame_service(&node, &config.names.views)?
+            .publisher_builder()
+            .initial_max_slice_len(frame_len)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(port)?;
         Ok(BridgeServer {
             depth_scratch: vec![0.0; (w * h) as usize],
             sim,
@@ -129,6 +157,11 @@ impl<S: Service> BridgeServer<S> {
             frames,
             actions,
             results,
+            control,
+            replies,
+            views,
+            view_sequence: 0,
+            last_reply: None,
             frame_len,
             depth_offset,
             sequence: 0,
@@ -192,29 +225,83 @@ impl<S: Service> BridgeServer<S> {
         clock: ClockDomain,
         now_ns: u64,
     ) -> Result<u64, BridgeError> {
-        let (w, h) = (self.sim.config.width, self.sim.config.height);
-        let mut sample = self.frames.loan_slice(self.frame_len).map_err(port)?;
-        let colour_len = (w * h * 3) as usize;
-        {
-            let payload = sample.payload_mut();
-            self.sim
-                .render_into(&mut payload[..colour_len], &mut self.depth_scratch)?;
-            if self.config.with_depth {
-                write_depth_mm(
-                    &self.depth_scratch,
-                    &mut payload[self.depth_offset as usize..],
-                );
-            }
-        }
+        let pose = self.sim.pose();
         self.sequence += 1;
-        *sample.user_header_mut() = FrameHeader {
+        let header = self.header(self.sequence, answers_action, clock, now_ns, pose);
+        let mut sample = self.frames.loan_slice(self.frame_len).map_err(port)?;
+        Self::render_payload(
+            &self.sim,
+            None,
+            self.config.with_depth,
+            self.depth_offset,
+            &mut self.depth_scratch,
+            sample.payload_mut(),
+        )?;
+        *sample.user_header_mut() = header;
+        sample.send().map_err(port)?;
+        self.stats.frames += 1;
+        Ok(self.sequence)
+    }
+
+    /// The view at `pose` (the agent stays where it is) on the view service; its sequence.
+    pub fn publish_view(&mut self, pose: Pose, now_ns: u64) -> Result<u64, BridgeError> {
+        self.view_sequence += 1;
+        let clock = match self.config.mode {
+            Mode::LockStep => ClockDomain::Virtual,
+            Mode::RealTime { .. } => ClockDomain::Monotonic,
+        };
+        let header = self.header(self.view_sequence, 0, clock, now_ns, pose);
+        let mut sample = self.views.loan_slice(self.frame_len).map_err(port)?;
+        Self::render_payload(
+            &self.sim,
+            Some(&pose),
+            self.config.with_depth,
+            self.depth_offset,
+            &mut self.depth_scratch,
+            sample.payload_mut(),
+        )?;
+        *sample.user_header_mut() = header;
+        sample.send().map_err(port)?;
+        Ok(self.view_sequence)
+    }
+
+    /// Colour (and depth) of the agent's view, or of `pose`, into a frame payload.
+    fn render_payload(
+        sim: &Simulator,
+        pose: Option<&Pose>,
+        with_depth: bool,
+        depth_offset: u32,
+        depth_scratch: &mut [f32],
+        payload: &mut [u8],
+    ) -> Result<(), BridgeError> {
+        let colour_len = (sim.config.width * sim.config.height * 3) as usize;
+        match pose {
+            Some(p) => sim.render_at_into(p, &mut payload[..colour_len], depth_scratch)?,
+            None => sim.render_into(&mut payload[..colour_len], depth_scratch)?,
+        }
+        if with_depth {
+            write_depth_mm(depth_scratch, &mut payload[depth_offset as usize..]);
+        }
+        Ok(())
+    }
+
+    fn header(
+        &self,
+        sequence: u64,
+        answers_action: u64,
+        clock: ClockDomain,
+        now_ns: u64,
+        pose: Pose,
+    ) -> FrameHeader {
+        let (w, h) = (self.sim.config.width, self.sim.config.height);
+        FrameHeader {
             protocol_version: PROTOCOL_VERSION,
             clock_domain: clock as u32,
-            sequence: self.sequence,
+            sequence,
             capture_timestamp_ns: now_ns,
             answers_action,
             episode_id: self.episode_id,
-            world_from_camera: self.sim.pose(),
+            world_from_camera: pose,
             pose_quality: PoseQuality::GroundTruth as u32,
             intrinsics: self.sim.config.intrinsics(),
             width: w,
@@ -226,10 +313,46 @@ impl<S: Service> BridgeServer<S> {
                 DepthFormat::None as u32
             },
             depth_offset: self.depth_offset,
-        };
-        sample.send().map_err(port)?;
-        self.stats.frames += 1;
-        Ok(self.sequence)
+        }
+    }
+
+    /// Answers every pending control request; returns how many were done (refusals — a
+    /// bad version, kind or pose — are answered and counted, never fatal).
+    pub fn serve_control(&mut self, now_ns: u64) -> Result<usize, BridgeError> {
+        let mut done = 0;
+        while let Some(sample) = self.control.receive().map_err(port)? {
+            let request = *sample.payload();
+            drop(sample);
+            if let Some(last) = self
+                .last_reply
+                .filter(|r| r.request_id == request.request_id)
+            {
+                self.replies.send_copy(last).map_err(port)?;
+                continue;
+            }
+            let reply = match request.decode() {
+                Ok(ControlKind::NewEpisode) => {
+                    self.new_episode(None, request.seed, now_ns)?;
+                    ControlReply::done(request.request_id, self.episode_id, self.sequence)
+                }
+                Ok(ControlKind::RenderAtPose) => {
+                    let view = self.publish_view(request.world_from_camera, now_ns)?;
+                    ControlReply::done(request.request_id, self.episode_id, view)
+                }
+                Err(e) => {
+                    tracing::warn!("refused control request {}: {e}", request.request_id);
+                    self.stats.control_refused += 1;
+                    ControlReply::refused(request.request_id, self.episode_id, &e.to_string())
+                }
+            };
+            self.replies.send_copy(reply).map_err(port)?;
+            self.last_reply = Some(reply);
+            if reply.status == ControlStatus::Done as u32 {
+                self.stats.control += 1;
+                done += 1;
+            }
+        }
+        Ok(done)
     }
 
     fn publish_result(
@@ -401,7 +524,7 @@ impl<S: Service> BridgeServer<S> {
                 self.publish_frame(0, ClockDomain::Virtual, now)?;
                 let mut idle = 0u32;
                 while !stop.load(Ordering::Relaxed) {
-                    if self.step_lock_step(now)? > 0 {
+                    if self.step_lock_step(now)? + self.serve_control(now)? > 0 {
                         now += 100_000_000;
                         idle = 0;
                     } else {
@@ -418,6 +541,7 @@ impl<S: Service> BridgeServer<S> {
                 let period = (1e9 / camera_hz as f64) as u64;
                 let mut next = monotonic_ns();
                 while !stop.load(Ordering::Relaxed) {
+                    self.serve_control(monotonic_ns())?;
                     self.step_real_time(1.0 / camera_hz, monotonic_ns())?;
                     next += period;
                     let now = monotonic_ns();

@@ -229,6 +229,8 @@ wire_enum_decode!(
     "motion_state",
     [Done, InProgress, Expired, Rejected]
 );
+wire_enum_decode!(ControlKind, "control kind", [NewEpisode, RenderAtPose]);
+wire_enum_decode!(ControlStatus, "control status", [Done, Refused]);
 
 /// The user header of the camera-frame slice service (`[u8]` payload).
 ///
@@ -465,6 +467,133 @@ impl StepResult {
     }
 }
 
+/// What a driver (evaluation, training) asks a simulator bridge for besides motion.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlKind {
+    /// Reset to the seeded start pose of a new episode; the bridge publishes the episode's
+    /// first frame (answering no action) on the frame service.
+    NewEpisode = 1,
+    /// Render the view at `world_from_camera` without moving the agent (held-out views);
+    /// the frame goes on the view service, not the frame service.
+    RenderAtPose = 2,
+}
+
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlStatus {
+    Done = 0,
+    /// Not done; `reason` says why.
+    Refused = 1,
+}
+
+/// A request on the control service (driver → bridge).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::ControlRequest")]
+pub struct ControlRequest {
+    pub protocol_version: u32,
+    /// [`ControlKind`].
+    pub kind: u32,
+    /// Increasing per driver and unique across drivers (the client starts at its clock);
+    /// the reply names it, and a repeated id is answered without acting twice.
+    pub request_id: u64,
+    /// `NewEpisode`: the seed of the start pose.
+    pub seed: u64,
+    /// `RenderAtPose`: the view wanted.
+    pub world_from_camera: Pose,
+    pub _reserved: [u8; 4],
+}
+
+impl ControlRequest {
+    pub fn new_episode(request_id: u64, seed: u64) -> Self {
+        ControlRequest {
+            protocol_version: PROTOCOL_VERSION,
+            kind: ControlKind::NewEpisode as u32,
+            request_id,
+            seed,
+            world_from_camera: Pose::IDENTITY,
+            _reserved: [0; 4],
+        }
+    }
+
+    pub fn render_at(request_id: u64, world_from_camera: Pose) -> Self {
+        ControlRequest {
+            kind: ControlKind::RenderAtPose as u32,
+            world_from_camera,
+            ..ControlRequest::new_episode(request_id, 0)
+        }
+    }
+
+    /// The request's kind, after the version check (and, to render, a valid pose).
+    pub fn decode(&self) -> Result<ControlKind, WireError> {
+        if self.protocol_version != PROTOCOL_VERSION {
+            return Err(WireError::Version {
+                got: self.protocol_version,
+            });
+        }
+        let kind = ControlKind::try_from(self.kind)?;
+        if kind == ControlKind::RenderAtPose {
+            self.world_from_camera.validate()?;
+        }
+        Ok(kind)
+    }
+}
+
+/// Bytes of a refusal's reason (UTF-8, NUL-padded).
+pub const CONTROL_REASON_BYTES: usize = 112;
+
+/// The bridge's answer to one [`ControlRequest`] (bridge → driver).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vantage::ControlReply")]
+pub struct ControlReply {
+    pub protocol_version: u32,
+    /// [`ControlStatus`].
+    pub status: u32,
+    pub request_id: u64,
+    /// The episode now running (after a `NewEpisode`, the new one).
+    pub episode_id: u64,
+    /// `NewEpisode`: the sequence of the episode's first frame (frame service);
+    /// `RenderAtPose`: the sequence of the view (view service).
+    pub frame_sequence: u64,
+    pub reason: [u8; CONTROL_REASON_BYTES],
+}
+
+impl ControlReply {
+    pub fn done(request_id: u64, episode_id: u64, frame_sequence: u64) -> Self {
+        ControlReply {
+            protocol_version: PROTOCOL_VERSION,
+            status: ControlStatus::Done as u32,
+            request_id,
+            episode_id,
+            frame_sequence,
+            reason: [0; CONTROL_REASON_BYTES],
+        }
+    }
+
+    /// A refusal; `reason` is cut at a character boundary to fit.
+    pub fn refused(request_id: u64, episode_id: u64, reason: &str) -> Self {
+        let mut r = ControlReply::done(request_id, episode_id, 0);
+        r.status = ControlStatus::Refused as u32;
+        let mut end = reason.len().min(CONTROL_REASON_BYTES);
+        while !reason.is_char_boundary(end) {
+            end -= 1;
+        }
+        r.reason[..end].copy_from_slice(&reason.as_bytes()[..end]);
+        r
+    }
+
+    pub fn reason(&self) -> String {
+        let end = self
+            .reason
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(CONTROL_REASON_BYTES);
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+}
+
 /// The user header of the keyframe slice service (runtime → mapper). The payload has the
 /// frame's layout (colour, then depth at `frame.depth_offset`).
 #[repr(C)]
@@ -604,6 +733,11 @@ pub struct ServiceNames {
     pub keyframes: String,
     pub keyframe_event: String,
     pub telemetry: String,
+    /// Driver → simulator bridge: new episodes and views at given poses.
+    pub control: String,
+    pub control_replies: String,
+    /// Views rendered at requested poses (the frame service's types).
+    pub views: String,
 }
 
 impl ServiceNames {
@@ -615,6 +749,9 @@ impl ServiceNames {
             keyframes: format!("{prefix}/mapper/keyframes"),
             keyframe_event: format!("{prefix}/mapper/keyframe_event"),
             telemetry: format!("{prefix}/runtime/telemetry"),
+            control: format!("{prefix}/sim/control"),
+            control_replies: format!("{prefix}/sim/control_replies"),
+            views: format!("{prefix}/sim/views"),
         }
     }
 }
@@ -724,6 +861,25 @@ pub fn open_step_result_service<S: iceoryx2::service::Service>(
     open_fixed_size(node, name, CONTROL_BUFFER)
 }
 
+pub type ControlRequestService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlRequest, ()>;
+pub type ControlReplyService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlReply, ()>;
+
+pub fn open_control_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<ControlRequestService<S>, ServiceError> {
+    open_fixed_size(node, name, CONTROL_BUFFER)
+}
+
+pub fn open_control_reply_service<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<ControlReplyService<S>, ServiceError> {
+    open_fixed_size(node, name, CONTROL_BUFFER)
+}
+
 pub type KeyframeService<S> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], KeyframeHeader>;
 pub type TelemetryService<S> =
@@ -824,6 +980,42 @@ mod tests {
         assert_eq!(offset_of!(StepResult, collided), 40);
         assert_eq!(offset_of!(StepResult, reset), 41);
         assert_eq!(size_of::<StepResult>(), 48);
+    }
+
+    #[test]
+    fn control_layout_is_fixed() {
+        assert_eq!(offset_of!(ControlRequest, kind), 4);
+        assert_eq!(offset_of!(ControlRequest, request_id), 8);
+        assert_eq!(offset_of!(ControlRequest, seed), 16);
+        assert_eq!(offset_of!(ControlRequest, world_from_camera), 24);
+        assert_eq!(size_of::<ControlRequest>(), 56);
+        assert_eq!(offset_of!(ControlReply, status), 4);
+        assert_eq!(offset_of!(ControlReply, request_id), 8);
+        assert_eq!(offset_of!(ControlReply, episode_id), 16);
+        assert_eq!(offset_of!(ControlReply, frame_sequence), 24);
+        assert_eq!(offset_of!(ControlReply, reason), 32);
+        assert_eq!(size_of::<ControlReply>(), 144);
+    }
+
+    #[test]
+    fn control_requests_decode_and_refusals_carry_their_reason() {
+        let mut r = ControlRequest::render_at(3, Pose::IDENTITY);
+        assert_eq!(r.decode(), Ok(ControlKind::RenderAtPose));
+        r.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
+        assert!(matches!(r.decode(), Err(WireError::NonUnitRotation { .. })));
+        let mut e = ControlRequest::new_episode(4, 9);
+        e.protocol_version = 7;
+        assert_eq!(e.decode(), Err(WireError::Version { got: 7 }));
+        e = ControlRequest::new_episode(4, 9);
+        e.kind = 99;
+        assert!(matches!(
+            e.decode(),
+            Err(WireError::UnknownEnum { value: 99, .. })
+        ));
+        let long = "é".repeat(100);
+        let reply = ControlReply::refused(4, 2, &long);
+        assert_eq!(reply.status, ControlStatus::Refused as u32);
+        assert_eq!(reply.reason(), "é".repeat(CONTROL_REASON_BYTES / 2));
     }
 
     #[test]

@@ -35,6 +35,12 @@ fn rust_layout() -> Value {
             protocol_version, motion_state, action_sequence, frame_sequence, episode_id,
             timestamp_ns, collided, reset, _reserved,
         ]),
+        "ControlRequest": layout_of!(ControlRequest, [
+            protocol_version, kind, request_id, seed, world_from_camera, _reserved,
+        ]),
+        "ControlReply": layout_of!(ControlReply, [
+            protocol_version, status, request_id, episode_id, frame_sequence, reason,
+        ]),
         "KeyframeHeader": layout_of!(KeyframeHeader, [
             frame, keyframe_index, reward, keypoints, inliers, _reserved,
         ]),

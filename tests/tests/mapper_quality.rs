@@ -126,13 +126,21 @@ fn without_depth_the_same_budget_still_gains_six_db() {
 fn ply_round_trip_and_divergence_guard() {
     let (sim, obs) = views();
     let k = sim.config.intrinsics();
-    let mut mapper = Mapper::new(MapperConfig::default());
+    // at SH degree 3, so the 45 f_rest_* travel too
+    let mut mapper = Mapper::new(MapperConfig {
+        sh_degree: vantage_recon::sh::ShDegree::MAX,
+        ..MapperConfig::default()
+    });
     mapper.insert_keyframe(
         &obs[0].rgb,
         Some(&obs[0].depth_m),
         camera_of(&obs[0].world_from_camera, &k, 64, 64),
     );
     mapper.iterate(5);
+    assert!(
+        mapper.gaussians.sh_rest.iter().any(|c| c[14] != Vec3::ZERO),
+        "five steps move the third band"
+    );
     let bytes = ply::write(&mapper.gaussians);
     let back = ply::read(&bytes, mapper.gaussians.capacity).unwrap();
     assert_eq!(back.len(), mapper.gaussians.len());
@@ -140,6 +148,8 @@ fn ply_round_trip_and_divergence_guard() {
     assert_eq!(back.means, mapper.gaussians.means);
     assert_eq!(back.rotations, mapper.gaussians.rotations);
     assert_eq!(back.sh_dc, mapper.gaussians.sh_dc);
+    assert_eq!(back.sh_rest, mapper.gaussians.sh_rest);
+    assert_eq!(back.sh_degree, mapper.gaussians.sh_degree);
     assert_eq!(back.opacity_logits, mapper.gaussians.opacity_logits);
     assert_eq!(back.log_scales, mapper.gaussians.log_scales);
     assert!(

@@ -5,44 +5,14 @@
 //! Python side's own unit tests in the venv `scripts/install-deps` makes.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 use vantage_runtime::clock::SimClock;
 use vantage_runtime::config::{RewardConfig, RewardKind};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::policy::RandomPolicy;
 use vantage_sim_bridge::wire::{frame_layout, Primitive, ServiceNames};
-use vantage_tests::unique_prefix;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn python() -> PathBuf {
-    let p = root().join(".venv/bin/python");
-    assert!(
-        p.exists(),
-        "{} is missing: run scripts/install-deps (it makes the venv with iceoryx2==0.10.0)",
-        p.display()
-    );
-    p
-}
-
-fn xdg() -> PathBuf {
-    let dir = std::env::temp_dir().join("vantage-xdg");
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-struct Kill(Child);
-
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use vantage_tests::{python, root, spawn_python_bridge, unique_prefix, xdg};
 
 #[test]
 fn python_unit_tests_pass_in_the_venv() {
@@ -66,25 +36,21 @@ fn the_loop_runs_against_the_python_bridge_over_ipc() {
     let (w, h) = (64u32, 48u32);
     let prefix = unique_prefix("python-bridge");
     let names = ServiceNames::with_prefix(&prefix);
-    let child = Command::new(python())
-        .args([
-            "-m",
-            "vantage_bridge",
-            "--sim",
-            "standin",
+    let _child = spawn_python_bridge(
+        &prefix,
+        &[
             "--lock-step",
             "--watermark",
-        ])
-        .args([
-            "--prefix", &prefix, "--width", "64", "--height", "48", "--seed", "4",
-        ])
-        .args(["--max-seconds", "120"])
-        .env("PYTHONPATH", root().join("sim-bridge/python"))
-        .env("XDG_RUNTIME_DIR", xdg())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
-    let _child = Kill(child);
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--seed",
+            "4",
+            "--max-seconds",
+            "120",
+        ],
+    );
     let reward = RewardConfig {
         kind: RewardKind::Novelty,
         ..RewardConfig::default()

@@ -5,7 +5,7 @@
 use super::rasterize::{power, Rendered, Tiles, TILE};
 use super::{Cutoffs, Projected, ALPHA_MAX};
 use crate::cpu::project::{covariance_world, projection_jacobian};
-use crate::gaussians::{rotation_matrix, Camera, Gaussians, Grads, SH_C0};
+use crate::gaussians::{rotation_matrix, Camera, Gaussians, Grads};
 use glam::{Mat3, Quat, Vec2, Vec3};
 
 /// Gradient of the loss with respect to the rendered outputs, per pixel.
@@ -106,13 +106,20 @@ pub fn backward(
 
 fn chain_to_parameters(g: &Gaussians, cam: &Camera, s: &Projected, d: &SplatGrad, out: &mut Grads) {
     let i = s.index as usize;
-    // colour = max(0, 0.5 + C0·dc)
-    let raw = Vec3::splat(0.5) + g.sh_dc[i] * SH_C0;
-    for c in 0..3 {
-        if raw[c] > 0.0 {
-            out.sh_dc[i][c] += SH_C0 * d.colour[c];
-        }
+    // colour = max(0, 0.5 + Σ c_k Y_k(view direction))
+    let colour = crate::sh::colour_backward(
+        g.sh_dc[i],
+        &g.sh_rest[i],
+        g.sh_degree,
+        g.means[i],
+        cam.centre,
+        d.colour,
+    );
+    out.sh_dc[i] += colour.dc;
+    for (o, c) in out.sh_rest[i].iter_mut().zip(&colour.rest) {
+        *o += *c;
     }
+    out.means[i] += colour.mean;
     // opacity = σ(logit)
     out.opacity_logits[i] += d.opacity * s.opacity * (1.0 - s.opacity);
 

@@ -82,7 +82,7 @@ pub fn project(g: &Gaussians, cam: &Camera, cutoffs: &Cutoffs, out: &mut Vec<Pro
             depth: p.z,
             conic,
             radius,
-            colour: g.colour(i),
+            colour: g.colour(i, cam.centre),
             opacity: g.opacity(i),
         });
     }

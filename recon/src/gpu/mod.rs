@@ -6,7 +6,8 @@
 //! and the tile ranges, all dispatched indirectly; the count comes back with the outputs.
 //! Backward: rasterize backward (per tile, back to front, per-splat sums in shared memory,
 //! one compare-and-swap accumulation per splat and tile) and project backward (per Gaussian,
-//! to the stored parameters).
+//! to the stored parameters). SH bands 1–3 live in buffers of their own, sized for the
+//! degree of the first map that needs them (none at degree 0).
 
 use crate::adam::Adam;
 use crate::cpu::{Cutoffs, PixelGrads, Rendered, TILE};
@@ -86,6 +87,16 @@ impl Packed {
     }
 }
 
+/// SH bands 1–3 as the GPU stores them (`stride` floats per Gaussian, coefficient k's RGB at
+/// 3k) into the map's layout; `out` keeps its length, entries beyond the stride untouched.
+fn unpack_sh_rest(raw: &[f32], stride: usize, out: &mut [[Vec3; crate::sh::MAX_REST]]) {
+    for (dst, src) in out.iter_mut().zip(raw.chunks_exact(stride)) {
+        for (d, s) in dst.iter_mut().zip(src.chunks_exact(3)) {
+            *d = Vec3::new(s[0], s[1], s[2]);
+        }
+    }
+}
+
 struct Kernel {
     pipeline: wgpu::ComputePipeline,
 }
@@ -149,6 +160,16 @@ pub struct GpuSplatter {
     adam_m: wgpu::Buffer,
     adam_v: wgpu::Buffer,
     moments_len: usize,
+    /// The same for SH bands 1–3: hyper-parameters, moments, and the Gaussians and floats
+    /// per Gaussian they hold.
+    adam_hyper_sh: wgpu::Buffer,
+    adam_sh_m: wgpu::Buffer,
+    adam_sh_v: wgpu::Buffer,
+    sh_moments: (usize, usize),
+    /// SH bands 1–3 and their gradients, `sh_stride` floats per Gaussian at capacity.
+    sh_rest: wgpu::Buffer,
+    sh_rest_grads: wgpu::Buffer,
+    sh_stride: usize,
     ranges_k: Kernel,
     raster: Kernel,
     raster_bw: Kernel,
@@ -157,8 +178,10 @@ pub struct GpuSplatter {
     dl_dpixel: wgpu::Buffer,
     splat_grads: wgpu::Buffer,
     param_grads: wgpu::Buffer,
-    /// Gaussians and pixels of the last render (what `backward` differentiates).
+    /// Gaussians, pixels and SH floats per Gaussian of the last render (what `backward`
+    /// differentiates).
     last: (usize, u32, u32),
+    last_sh_stride: usize,
     params: wgpu::Buffer,
     projected: wgpu::Buffer,
     counts: wgpu::Buffer,
@@ -276,6 +299,19 @@ impl GpuSplatter {
             adam_m: storage(&device, "adam m", capacity * 64),
             adam_v: storage(&device, "adam v", capacity * 64),
             moments_len: 0,
+            adam_hyper_sh: device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("adam hyper-parameters, SH bands 1-3"),
+                size: std::mem::size_of::<AdamUniform>() as u64,
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            }),
+            adam_sh_m: storage(&device, "adam m, SH", 0),
+            adam_sh_v: storage(&device, "adam v, SH", 0),
+            sh_moments: (0, 0),
+            sh_rest: storage(&device, "SH bands 1-3", 0),
+            sh_rest_grads: storage(&device, "SH bands 1-3 gradients", 0),
+            sh_stride: 0,
+            last_sh_stride: 0,
             sort_groups: Vec::new(),
             pass_k,
             pass_uniforms,
@@ -370,10 +406,38 @@ impl GpuSplatter {
             &self.lengths,
             &self.adam_m,
             &self.adam_v,
+            &self.adam_sh_m,
+            &self.adam_sh_v,
+            &self.sh_rest,
+            &self.sh_rest_grads,
         ]
         .iter()
         .map(|b| b.size())
         .sum()
+    }
+
+    /// Buffers for SH bands 1–3 at `stride` floats per Gaussian (made once, when a map of a
+    /// higher degree than any before is first rendered).
+    fn ensure_sh_buffers(&mut self, stride: usize) {
+        if stride <= self.sh_stride {
+            return;
+        }
+        let bytes = self.capacity * stride * 4;
+        let dev = &self.device;
+        self.sh_rest = storage(dev, "SH bands 1-3", bytes);
+        self.sh_rest_grads = storage(dev, "SH bands 1-3 gradients", bytes);
+        self.adam_sh_m = storage(dev, "adam m, SH", bytes);
+        self.adam_sh_v = storage(dev, "adam v, SH", bytes);
+        self.sh_moments = (0, 0);
+        self.sh_stride = stride;
+        if (self.readback.size() as usize) < bytes {
+            self.readback = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("readback"),
+                size: bytes as u64,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+        }
     }
 
     fn read(&self, buffer: &wgpu::Buffer, bytes: usize) -> Result<Vec<u8>, GpuError> {
@@ -431,7 +495,7 @@ impl GpuSplatter {
                 n as u32,
                 cutoffs.sigma_extent.to_bits(),
                 cutoffs.alpha_min.to_bits(),
-                0,
+                g.sh_degree.get(),
             ],
             background: background.extend(0.0).to_array(),
         };
@@ -463,12 +527,30 @@ impl GpuSplatter {
             self.queue
                 .write_buffer(&self.params, 0, bytemuck::cast_slice(&packed));
         }
+        let rest = g.sh_degree.rest();
+        let sh_stride = 3 * rest;
+        self.ensure_sh_buffers(sh_stride);
+        if n > 0 && rest > 0 {
+            let flat: Vec<f32> = g
+                .sh_rest
+                .iter()
+                .flat_map(|c| c[..rest].iter().flat_map(|v| v.to_array()))
+                .collect();
+            self.queue
+                .write_buffer(&self.sh_rest, 0, bytemuck::cast_slice(&flat));
+        }
         let dev = &self.device;
         let mut encoder = dev.create_command_encoder(&Default::default());
         encoder.clear_buffer(&self.ranges, 0, None);
         let bg_project = self.project.bind(
             dev,
-            &[&self.camera, &self.params, &self.projected, &self.counts],
+            &[
+                &self.camera,
+                &self.params,
+                &self.projected,
+                &self.counts,
+                &self.sh_rest,
+            ],
         );
         let bg_scan = self.scan.bind(
             dev,
@@ -558,6 +640,7 @@ impl GpuSplatter {
         out.final_t = extra.chunks_exact(4).map(|e| e[1]).collect();
         out.last = extra.chunks_exact(4).map(|e| e[2] as u32).collect();
         self.last = (n, cam.width, cam.height);
+        self.last_sh_stride = sh_stride;
         Ok(())
     }
 
@@ -601,6 +684,8 @@ impl GpuSplatter {
                 &self.counts,
                 &self.splat_grads,
                 &self.param_grads,
+                &self.sh_rest,
+                &self.sh_rest_grads,
             ],
         );
         {
@@ -637,6 +722,12 @@ impl GpuSplatter {
             grads.rotations[i] = p.rotation;
             grads.sh_dc[i] = p.sh_dc;
         }
+        let stride = self.last_sh_stride;
+        if stride > 0 && n > 0 {
+            let raw: Vec<f32> =
+                bytemuck::cast_slice(&self.read(&self.sh_rest_grads, n * stride * 4)?).to_vec();
+            unpack_sh_rest(&raw, stride, &mut grads.sh_rest);
+        }
         Ok(())
     }
 
@@ -658,6 +749,11 @@ impl GpuSplatter {
                 g.len()
             )));
         }
+        if adam.steps() == 0 {
+            // a fresh optimiser (a new map on this splatter): no moments carry over
+            self.moments_len = 0;
+            self.sh_moments = (0, 0);
+        }
         let (c1, c2) = adam.advance();
         let lr = adam.lr;
         let uniform = AdamUniform {
@@ -673,6 +769,16 @@ impl GpuSplatter {
         };
         self.queue
             .write_buffer(&self.adam_hyper, 0, bytemuck::bytes_of(&uniform));
+        let stride = self.last_sh_stride;
+        if stride > 0 {
+            let sh_uniform = AdamUniform {
+                lr: [[lr.sh_rest; 4]; 4],
+                count: [(n * stride) as u32, 0, 0, 0],
+                ..uniform
+            };
+            self.queue
+                .write_buffer(&self.adam_hyper_sh, 0, bytemuck::bytes_of(&sh_uniform));
+        }
         let mut encoder = self.record_backward(dl);
         if n > self.moments_len {
             // Gaussians added since the last step start with zero moments
@@ -682,6 +788,19 @@ impl GpuSplatter {
             );
             encoder.clear_buffer(&self.adam_m, from, Some(bytes));
             encoder.clear_buffer(&self.adam_v, from, Some(bytes));
+        }
+        if stride > 0 {
+            // moments of another stride (a map of another degree) are not this map's
+            let kept = if self.sh_moments.1 == stride {
+                self.sh_moments.0.min(n)
+            } else {
+                0
+            };
+            if n > kept {
+                let (from, bytes) = ((kept * stride * 4) as u64, ((n - kept) * stride * 4) as u64);
+                encoder.clear_buffer(&self.adam_sh_m, from, Some(bytes));
+                encoder.clear_buffer(&self.adam_sh_v, from, Some(bytes));
+            }
         }
         let bg = self.adam.bind(
             &self.device,
@@ -699,8 +818,27 @@ impl GpuSplatter {
             pass.set_bind_group(0, &bg, &[]);
             pass.dispatch_workgroups(((n * 16) as u32).div_ceil(256).max(1), 1, 1);
         }
+        if stride > 0 {
+            let bg = self.adam.bind(
+                &self.device,
+                &[
+                    &self.adam_hyper_sh,
+                    &self.sh_rest,
+                    &self.sh_rest_grads,
+                    &self.adam_sh_m,
+                    &self.adam_sh_v,
+                ],
+            );
+            let mut pass = encoder.begin_compute_pass(&Default::default());
+            pass.set_pipeline(&self.adam.pipeline);
+            pass.set_bind_group(0, &bg, &[]);
+            pass.dispatch_workgroups(((n * stride) as u32).div_ceil(256).max(1), 1, 1);
+        }
         self.queue.submit([encoder.finish()]);
         self.moments_len = n;
+        if stride > 0 {
+            self.sh_moments = (n, stride);
+        }
         if let Some(grads) = grads {
             self.read_grads(grads)?;
         }
@@ -714,6 +852,11 @@ impl GpuSplatter {
             g.rotations[i] = p.rotation;
             g.sh_dc[i] = p.sh_dc;
         }
+        if stride > 0 && n > 0 {
+            let raw: Vec<f32> =
+                bytemuck::cast_slice(&self.read(&self.sh_rest, n * stride * 4)?).to_vec();
+            unpack_sh_rest(&raw, stride, &mut g.sh_rest);
+        }
         Ok(())
     }
 
@@ -722,6 +865,7 @@ impl GpuSplatter {
         let len = self.moments_len.min(keep.len());
         if len == 0 {
             self.moments_len = 0;
+            self.sh_moments.0 = 0;
             return Ok(());
         }
         let mut kept = 0;
@@ -739,6 +883,25 @@ impl GpuSplatter {
             }
         }
         self.moments_len = kept;
+        let (len, stride) = self.sh_moments;
+        let len = len.min(keep.len());
+        if stride > 0 && len > 0 {
+            let bytes = stride * 4;
+            for buffer in [&self.adam_sh_m, &self.adam_sh_v] {
+                let raw = self.read(buffer, len * bytes)?;
+                let packed: Vec<u8> = raw
+                    .chunks_exact(bytes)
+                    .zip(keep)
+                    .filter(|(_, k)| **k)
+                    .flat_map(|(c, _)| c.iter().copied())
+                    .collect();
+                kept = packed.len() / bytes;
+                if !packed.is_empty() {
+                    self.queue.write_buffer(buffer, 0, &packed);
+                }
+            }
+            self.sh_moments = (kept, stride);
+        }
         Ok(())
     }
 }

@@ -7,6 +7,8 @@
 // 3 × vec4 per Gaussian: (u, v, depth, radius), (conic a, b, c, opacity), (colour, _)
 @group(0) @binding(2) var<storage, read_write> projected: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> tile_counts: array<u32>;
+// SH bands 1–3: 3 · sh_rest_count(degree) floats per Gaussian (common.wgsl)
+@group(0) @binding(4) var<storage, read> sh_rest: array<f32>;
 
 fn quat_to_mat(q: vec4<f32>) -> mat3x3<f32> {
     let n = normalize(q);
@@ -62,7 +64,18 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let tb = tile_bounds(uv, radius, cam.size);
     let opacity = 1.0 / (1.0 + exp(-p0.w));
-    let colour = max(vec3<f32>(0.5) + params[4u * i + 3u].xyz * SH_C0, vec3<f32>(0.0));
+    var raw = vec3<f32>(0.5) + params[4u * i + 3u].xyz * SH_C0;
+    let rest = sh_rest_count(cam.params.w);
+    if (rest > 0u) {
+        // p.z ≥ NEAR, so the mean is away from the camera centre
+        var y = sh_basis(normalize(mean - cam.centre.xyz));
+        let base = 3u * rest * i;
+        for (var k = 0u; k < rest; k = k + 1u) {
+            let o = base + 3u * k;
+            raw = raw + vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]) * y[k + 1u];
+        }
+    }
+    let colour = max(raw, vec3<f32>(0.0));
     projected[3u * i] = vec4<f32>(uv, p.z, radius);
     projected[3u * i + 1u] = vec4<f32>(conic, opacity);
     projected[3u * i + 2u] = vec4<f32>(colour, 0.0);

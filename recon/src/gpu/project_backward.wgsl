@@ -1,7 +1,7 @@
 // project backward: one thread per Gaussian; the chain from the splat's screen-space
 // gradients (uv, conic, opacity, colour, depth) through the 2D covariance, the projection's
 // Jacobian, the camera-space covariance, R·S, to the stored parameters. The same maths as
-// `cpu/backward.rs::chain_to_parameters`.
+// `cpu/backward.rs::chain_to_parameters`, with the colour's SH (`sh.rs::colour_backward`).
 
 @group(0) @binding(0) var<uniform> cam: Camera;
 @group(0) @binding(1) var<storage, read> params: array<vec4<f32>>;
@@ -11,6 +11,9 @@
 @group(0) @binding(4) var<storage, read> splat_grads: array<f32>;
 // 4 × vec4 per Gaussian: (mean, opacity logit), (log-scale, _), (quaternion xyzw), (SH DC, _)
 @group(0) @binding(5) var<storage, read_write> param_grads: array<vec4<f32>>;
+// SH bands 1–3 and their gradients: 3 · sh_rest_count(degree) floats per Gaussian
+@group(0) @binding(6) var<storage, read> sh_rest: array<f32>;
+@group(0) @binding(7) var<storage, read_write> sh_rest_grads: array<f32>;
 
 fn outer(a: vec3<f32>, b: vec3<f32>) -> mat3x3<f32> {
     return mat3x3<f32>(a * b.x, a * b.y, a * b.z);
@@ -26,6 +29,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     param_grads[4u * i + 1u] = vec4<f32>(0.0);
     param_grads[4u * i + 2u] = vec4<f32>(0.0);
     param_grads[4u * i + 3u] = vec4<f32>(0.0);
+    let rest = sh_rest_count(cam.params.w);
+    let sh_base = 3u * rest * i;
+    for (var k = 0u; k < 3u * rest; k = k + 1u) {
+        sh_rest_grads[sh_base + k] = 0.0;
+    }
     if (tile_counts[i] == 0u) {
         return;
     }
@@ -40,8 +48,33 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     let p0 = params[4u * i];
     let dc = params[4u * i + 3u].xyz;
-    let raw_col = vec3<f32>(0.5) + dc * SH_C0;
-    let g_dc = select(vec3<f32>(0.0), g_col * SH_C0, raw_col > vec3<f32>(0.0));
+    let view = p0.xyz - cam.centre.xyz;
+    let view_len = length(view);
+    let dir = view / view_len;
+    var raw_col = vec3<f32>(0.5) + dc * SH_C0;
+    var sh_y = sh_basis(dir);
+    for (var k = 0u; k < rest; k = k + 1u) {
+        let o = sh_base + 3u * k;
+        raw_col = raw_col + vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]) * sh_y[k + 1u];
+    }
+    let g_raw = select(vec3<f32>(0.0), g_col, raw_col > vec3<f32>(0.0));
+    let g_dc = g_raw * SH_C0;
+    // through the view direction d = v / |v|: ∂d/∂v = (I − d dᵀ) / |v|
+    var g_view = vec3<f32>(0.0);
+    if (rest > 0u) {
+        var sh_dy = sh_basis_gradient(dir);
+        var g_dir = vec3<f32>(0.0);
+        for (var k = 0u; k < rest; k = k + 1u) {
+            let o = sh_base + 3u * k;
+            let c = vec3<f32>(sh_rest[o], sh_rest[o + 1u], sh_rest[o + 2u]);
+            let g_c = g_raw * sh_y[k + 1u];
+            sh_rest_grads[o] = g_c.x;
+            sh_rest_grads[o + 1u] = g_c.y;
+            sh_rest_grads[o + 2u] = g_c.z;
+            g_dir = g_dir + sh_dy[k + 1u] * dot(c, g_raw);
+        }
+        g_view = (g_dir - dir * dot(dir, g_dir)) / view_len;
+    }
     let q1 = projected[3u * i + 1u];
     let opacity = q1.w;
     let g_logit = g_op * opacity * (1.0 - opacity);
@@ -83,7 +116,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     g_p.x = g_p.x + dj0.z * (-fx / z2);
     g_p.y = g_p.y + dj1.z * (-fy / z2);
     g_p.z = g_p.z + dj0.x * (-fx / z2) + dj0.z * (2.0 * fx * p.x / z3) + dj1.y * (-fy / z2) + dj1.z * (2.0 * fy * p.y / z3);
-    let g_mean = rot * g_p;
+    let g_mean = rot * g_p + g_view;
 
     let g_cov_w = transpose(w) * g_cov_c * w;
     let g_m = (g_cov_w + transpose(g_cov_w)) * m;

@@ -14,11 +14,14 @@ use std::time::Instant;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
 use vantage_recon::mapper::{rgb_to_u8, Mapper, MapperConfig};
+use vantage_recon::sh::ShDegree;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct MapperRow {
     pub size: u32,
     pub gaussians: usize,
+    /// SH degree of the map's colour (0: view-independent).
+    pub sh_degree: u32,
     pub backend: String,
     pub iteration: Timing,
     pub iterations_per_s: f64,
@@ -52,9 +55,9 @@ fn rss_mib() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-fn synthetic(n: usize, seed: u64) -> Gaussians {
+fn synthetic(n: usize, capacity: usize, degree: ShDegree, seed: u64) -> Gaussians {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_capacity(n);
+    let mut g = Gaussians::with_sh_degree(capacity, degree);
     for _ in 0..n {
         g.push(Splat {
             mean: Vec3::new(
@@ -68,13 +71,32 @@ fn synthetic(n: usize, seed: u64) -> Gaussians {
             colour: Vec3::new(rng.random(), rng.random(), rng.random()),
         });
     }
+    let rest = degree.rest();
+    for coeffs in &mut g.sh_rest {
+        for c in &mut coeffs[..rest] {
+            *c = Vec3::new(
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+                rng.random_range(-0.2..0.2),
+            );
+        }
+    }
     g
 }
 
-/// `rows`: (size, Gaussians); `iterations` timed per row.
-pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<MapperBench> {
+/// `rows`: (size, Gaussians), each at every degree of `sh_degrees`; `iterations` timed per
+/// row.
+pub fn run(
+    rows: &[(u32, usize)],
+    iterations: usize,
+    gpu: bool,
+    sh_degrees: &[ShDegree],
+) -> Result<MapperBench> {
     let mut out = Vec::new();
-    for &(size, n) in rows {
+    let cases = rows
+        .iter()
+        .flat_map(|&(size, n)| sh_degrees.iter().map(move |&d| (size, n, d)));
+    for (size, n, sh_degree) in cases {
         let cam = Camera::look_at(
             Vec3::new(0.0, 0.0, 5.0),
             Vec3::ZERO,
@@ -87,6 +109,7 @@ pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<Mapper
             let config = MapperConfig {
                 capacity: n * 2,
                 prune_every: u32::MAX,
+                sh_degree,
                 ..MapperConfig::default()
             };
             let mut mapper = if on_gpu {
@@ -96,9 +119,9 @@ pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<Mapper
             };
             // target: the map perturbed, rendered; then the map itself
             let mut target_map = Mapper::new(config);
-            *target_map.gaussians_mut() = synthetic(n, 1);
+            *target_map.gaussians_mut() = synthetic(n, n * 2, sh_degree, 1);
             let target = rgb_to_u8(&target_map.render(&cam).colour);
-            *mapper.gaussians_mut() = synthetic(n, 2);
+            *mapper.gaussians_mut() = synthetic(n, n * 2, sh_degree, 2);
             let t0 = Instant::now();
             mapper.insert_keyframe(&target, None, cam);
             mapper.iterate(10);
@@ -113,6 +136,7 @@ pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<Mapper
             out.push(MapperRow {
                 size,
                 gaussians: mapper.gaussians.len(),
+                sh_degree: sh_degree.get(),
                 backend: mapper.backend(),
                 iterations_per_s: 1e3 / iteration.mean_ms.max(1e-9),
                 iteration,
@@ -132,9 +156,10 @@ pub fn run(rows: &[(u32, usize)], iterations: usize, gpu: bool) -> Result<Mapper
 pub fn table(b: &MapperBench) -> String {
     let mut s = format!("Mapper, {}\n", b.machine);
     s += &format!(
-        "{:<6} {:>9} {:<44} {:>10} {:>10} {:>12} {:>9} {:>9} {:>8}\n",
+        "{:<6} {:>9} {:>3} {:<44} {:>10} {:>10} {:>12} {:>9} {:>9} {:>8}\n",
         "size",
         "gaussians",
+        "SH",
         "backend",
         "ms/iter",
         "iter/s",
@@ -145,9 +170,10 @@ pub fn table(b: &MapperBench) -> String {
     );
     for r in &b.rows {
         s += &format!(
-            "{:<6} {:>9} {:<44} {:>10.1} {:>10.2} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
+            "{:<6} {:>9} {:>3} {:<44} {:>10.1} {:>10.2} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
             format!("{}²", r.size),
             r.gaussians,
+            r.sh_degree,
             r.backend,
             r.iteration.mean_ms,
             r.iterations_per_s,

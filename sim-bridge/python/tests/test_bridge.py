@@ -11,6 +11,7 @@ import uuid
 import numpy as np
 
 from vantage_bridge import wire
+from vantage_bridge.conventions import quat_mul, yaw_quat
 from vantage_bridge.sims import StandInSim
 
 try:
@@ -38,6 +39,17 @@ class StandIn(unittest.TestCase):
         self.assertTrue(collided)
         self.assertLessEqual(math.hypot(sim.x, sim.z), 2.8 + 1e-6)
 
+    def test_render_at_the_agents_pose_is_its_view_and_moves_nothing(self):
+        sim = StandInSim(32, 24)
+        sim.reset(5)
+        rgb, depth, t, q = sim.observe()
+        again, again_depth = sim.render_at(t, q)
+        self.assertTrue(np.array_equal(rgb, again) and np.array_equal(depth, again_depth))
+        turned = quat_mul(yaw_quat(1.0), q)
+        other, _ = sim.render_at(t, turned)
+        self.assertFalse(np.array_equal(rgb, other))
+        self.assertEqual(sim.pose(), (t, q))
+
 
 @unittest.skipIf(iox is None, "iceoryx2 (Python) not installed")
 class BridgeLocal(unittest.TestCase):
@@ -49,10 +61,29 @@ class BridgeLocal(unittest.TestCase):
         self.sim = StandInSim(16, 12)
         self.bridge = Bridge(self.sim, prefix=self.prefix, lock_step=True,
                              service_type=iox.ServiceType.Local)
-        frames, actions, results = open_services(self.bridge.node, ServiceNames(self.prefix))
+        frames, actions, results, control, replies, views = open_services(
+            self.bridge.node, ServiceNames(self.prefix))
         self.frames = frames.subscriber_builder().create()
         self.actions = actions.publisher_builder().create()
         self.results = results.subscriber_builder().create()
+        self.control = control.publisher_builder().create()
+        self.replies = replies.subscriber_builder().create()
+        self.views = views.subscriber_builder().create()
+
+    def request(self, kind, request_id, seed=0, pose=None, version=wire.PROTOCOL_VERSION):
+        r = wire.ControlRequest()
+        r.protocol_version = version
+        r.kind = kind
+        r.request_id = request_id
+        r.seed = seed
+        t, q = pose if pose is not None else ((0.0, 1.5, 0.0), (0.0, 0.0, 0.0, 1.0))
+        r.world_from_camera.translation_m[:] = list(t)
+        r.world_from_camera.rotation_xyzw[:] = list(q)
+        self.control.send_copy(r)
+        self.bridge.poll_control()
+        s = self.replies.receive()
+        self.assertIsNotNone(s, "a reply")
+        return wire.ControlReply.from_buffer_copy(s.payload().contents)
 
     def frame(self):
         s = self.frames.receive()
@@ -93,6 +124,37 @@ class BridgeLocal(unittest.TestCase):
         r = wire.StepResult.from_buffer_copy(self.results.receive().payload().contents)
         self.assertEqual(r.motion_state, wire.MOTION_REJECTED)
         self.assertEqual(self.bridge.stats["rejected"], 1)
+
+    def test_control_new_episode_and_views_at_poses(self):
+        r = self.request(wire.CONTROL_NEW_EPISODE, 10, seed=5)
+        self.assertEqual((r.status, r.request_id, r.episode_id, r.frame_sequence),
+                         (wire.CONTROL_DONE, 10, 1, 1))
+        h, _ = self.frame()
+        self.assertEqual((h.sequence, h.episode_id, h.answers_action), (1, 1, 0))
+        # a repeated request is answered again without a second reset
+        again = self.request(wire.CONTROL_NEW_EPISODE, 10, seed=5)
+        self.assertEqual((again.episode_id, again.frame_sequence), (1, 1))
+        self.assertIsNone(self.frames.receive())
+        rgb, depth, t, q = self.sim.observe()
+        v = self.request(wire.CONTROL_RENDER_AT_POSE, 11, pose=(t, q))
+        self.assertEqual((v.status, v.frame_sequence), (wire.CONTROL_DONE, 1))
+        s = self.views.receive()
+        vh = wire.FrameHeader.from_buffer_copy(s.user_header().contents)
+        self.assertEqual(bytes(s.payload().as_memory_view())[: rgb.nbytes], rgb.tobytes())
+        self.assertEqual(vh.sequence, 1)
+        self.assertTrue(np.allclose(list(vh.world_from_camera.rotation_xyzw), q, atol=1e-6))
+
+    def test_control_refusals_say_why(self):
+        bad = self.request(wire.CONTROL_RENDER_AT_POSE, 1,
+                           pose=((0.0, 1.5, 0.0), (0.0, 0.0, 0.0, 2.0)))
+        self.assertEqual(bad.status, wire.CONTROL_REFUSED)
+        self.assertIn("unit quaternion", bytes(bad.reason).rstrip(b"\0").decode())
+        old = self.request(wire.CONTROL_NEW_EPISODE, 2, version=wire.PROTOCOL_VERSION + 1)
+        self.assertIn("protocol version", bytes(old.reason).rstrip(b"\0").decode())
+        unknown = self.request(77, 3)
+        self.assertEqual(unknown.status, wire.CONTROL_REFUSED)
+        self.assertEqual(self.bridge.stats["control_refused"], 3)
+        self.assertEqual(self.bridge.episode_id, 0, "nothing was reset")
 
     def test_a_service_with_other_types_is_a_clear_error(self):
         from vantage_bridge.services import BridgeError, _open

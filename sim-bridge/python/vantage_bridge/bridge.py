@@ -6,7 +6,13 @@ step result); the first frame of an episode answers no action. Real-time: frames
 at a fixed rate and each action is executed whole as it arrives (Habitat's actions are
 discrete), answered by a step result. Frames are written into loaned shared-memory
 slices with one `memmove` per plane, never element by element.
+
+Control requests (`<prefix>/sim/control`, as the Rust `BridgeServer` answers them): a new
+seeded episode, or the view at a pose, published on `<prefix>/sim/views` without moving the
+agent. Evaluation and training drive a bridge in another process with them.
 """
+
+import math
 
 import ctypes
 import sys
@@ -35,7 +41,8 @@ class Bridge:
         self.node = iox.NodeBuilder.new().create(
             service_type if service_type is not None else iox.ServiceType.Ipc
         )
-        frames, actions, results = open_services(self.node, ServiceNames(prefix))
+        frames, actions, results, control, replies, views = open_services(
+            self.node, ServiceNames(prefix))
         self.frame_len, self.depth_offset = wire.frame_layout(sim.width, sim.height, with_depth)
         self.publisher = (
             frames.publisher_builder()
@@ -45,12 +52,25 @@ class Bridge:
         )
         self.actions = actions.subscriber_builder().create()
         self.results = results.publisher_builder().create()
+        self.control = control.subscriber_builder().create()
+        self.replies = replies.publisher_builder().create()
+        self.views = (
+            views.publisher_builder()
+            .initial_max_slice_len(self.frame_len)
+            .allocation_strategy(iox.AllocationStrategy.Static)
+            .create()
+        )
+        self.view_sequence = 0
+        # a repeated request (the driver re-sends until answered) gets the last reply again
+        # instead of a second reset or render
+        self.last_reply = None
         self.intrinsics = wire.intrinsics_from_hfov(sim.width, sim.height, sim.hfov_rad)
         self.sequence = 0
         self.episode_id = 0
         self.last_answered = 0
         self.virtual_ns = 0
-        self.stats = {"frames": 0, "actions": 0, "rejected": 0, "collisions": 0}
+        self.stats = {"frames": 0, "actions": 0, "rejected": 0, "collisions": 0,
+                      "control": 0, "control_refused": 0}
 
     def now_ns(self):
         return self.virtual_ns if self.lock_step else time.monotonic_ns()
@@ -62,28 +82,43 @@ class Bridge:
 
     def publish_frame(self, answers_action):
         rgb, depth_m, translation, rotation = self.sim.observe()
+        self.sequence += 1
+        self._publish(self.publisher, self.sequence, answers_action, rgb, depth_m,
+                      translation, rotation, self.watermark)
+        self.stats["frames"] += 1
+        return self.sequence
+
+    def publish_view(self, translation, rotation):
+        """The view at a pose on the view service (the agent stays); its sequence."""
+        rgb, depth_m = self.sim.render_at(translation, rotation)
+        self.view_sequence += 1
+        self._publish(self.views, self.view_sequence, 0, rgb, depth_m, translation, rotation,
+                      False)
+        return self.view_sequence
+
+    def _publish(self, publisher, sequence, answers_action, rgb, depth_m, translation,
+                 rotation, watermark):
         w, h = self.sim.width, self.sim.height
         if rgb.shape != (h, w, 3) or rgb.dtype != np.uint8:
             raise BridgeError(f"simulator returned rgb {rgb.shape} {rgb.dtype}; expected ({h}, {w}, 3) uint8")
         rgb = np.ascontiguousarray(rgb)
-        sample = self.publisher.loan_slice_uninit(self.frame_len)
+        sample = publisher.loan_slice_uninit(self.frame_len)
         base = sample.payload_ptr
         ctypes.memmove(base, rgb.ctypes.data, rgb.nbytes)
-        self.sequence += 1
         if self.with_depth:
             mm = np.asarray(depth_m, dtype=np.float32) * 1000.0
             # beyond the u16 range or not finite: no depth (0)
             mm = np.where(np.isfinite(mm) & (mm > 0) & (mm < 65535.5), np.rint(mm), 0)
             depth_mm = np.ascontiguousarray(mm.astype(np.uint16))
-            if self.watermark:
-                depth_mm.flat[0] = 1 + self.sequence % 60000
+            if watermark:
+                depth_mm.flat[0] = 1 + sequence % 60000
             ctypes.memmove(base + self.depth_offset, depth_mm.ctypes.data, depth_mm.nbytes)
-        if self.watermark:
-            ctypes.memmove(base, ctypes.byref(ctypes.c_uint64(self.sequence)), 8)
+        if watermark:
+            ctypes.memmove(base, ctypes.byref(ctypes.c_uint64(sequence)), 8)
         hdr = sample.user_header().contents
         hdr.protocol_version = wire.PROTOCOL_VERSION
         hdr.clock_domain = wire.CLOCK_VIRTUAL if self.lock_step else wire.CLOCK_MONOTONIC
-        hdr.sequence = self.sequence
+        hdr.sequence = sequence
         hdr.capture_timestamp_ns = self.now_ns()
         hdr.answers_action = answers_action
         hdr.episode_id = self.episode_id
@@ -96,8 +131,6 @@ class Bridge:
         hdr.depth_format = wire.DEPTH_U16_MM if self.with_depth else wire.DEPTH_NONE
         hdr.depth_offset = self.depth_offset
         sample.assume_init().send()
-        self.stats["frames"] += 1
-        return self.sequence
 
     def publish_result(self, action, state, collided, frame_sequence=None):
         r = wire.StepResult()
@@ -135,6 +168,62 @@ class Bridge:
         self.stats["actions"] += 1
         return action.primitive
 
+    def _control_reply(self, request, status=wire.CONTROL_DONE, frame_sequence=0, reason=""):
+        r = wire.ControlReply()
+        r.protocol_version = wire.PROTOCOL_VERSION
+        r.status = status
+        r.request_id = request.request_id
+        r.episode_id = self.episode_id
+        r.frame_sequence = frame_sequence
+        r.set_reason(reason)
+        return r
+
+    def answer(self, request):
+        """The reply to one control request (acting on it first); refusals say why."""
+        def refuse(reason):
+            print(f"vantage_bridge: refused control request {request.request_id}: {reason}",
+                  file=sys.stderr)
+            self.stats["control_refused"] += 1
+            return self._control_reply(request, wire.CONTROL_REFUSED, reason=reason)
+
+        if request.protocol_version != wire.PROTOCOL_VERSION:
+            return refuse(
+                f"protocol version {request.protocol_version} does not match ours "
+                f"({wire.PROTOCOL_VERSION}); update vantage_bridge or the runtime")
+        if request.kind == wire.CONTROL_NEW_EPISODE:
+            self.new_episode(request.seed)
+            self.stats["control"] += 1
+            return self._control_reply(request, frame_sequence=self.sequence)
+        if request.kind == wire.CONTROL_RENDER_AT_POSE:
+            t = [float(c) for c in request.world_from_camera.translation_m]
+            q = [float(c) for c in request.world_from_camera.rotation_xyzw]
+            if not all(math.isfinite(c) for c in t + q):
+                return refuse("pose contains NaN or infinity")
+            norm = math.sqrt(sum(c * c for c in q))
+            if abs(norm - 1.0) > wire.UNIT_QUATERNION_TOLERANCE:
+                return refuse(f"pose rotation is not a unit quaternion (norm {norm:.4g}); "
+                              "normalise it before asking")
+            view = self.publish_view(t, q)
+            self.stats["control"] += 1
+            return self._control_reply(request, frame_sequence=view)
+        return refuse(f"unknown control kind value {request.kind}; the peer speaks a newer "
+                      "protocol or sent garbage")
+
+    def poll_control(self):
+        """Answers every pending control request; returns how many."""
+        handled = 0
+        while True:
+            sample = self.control.receive()
+            if sample is None:
+                return handled
+            request = wire.ControlRequest.from_buffer_copy(sample.payload().contents)
+            del sample
+            last = self.last_reply
+            if last is None or last.request_id != request.request_id:
+                self.last_reply = self.answer(request)
+            self.replies.send_copy(self.last_reply)
+            handled += 1
+
     def poll(self):
         """Executes every pending action; returns how many."""
         executed = 0
@@ -167,6 +256,7 @@ class Bridge:
         next_frame = start + period
         try:
             while True:
+                self.poll_control()
                 self.poll()
                 now = time.monotonic()
                 if max_seconds is not None and now - start > max_seconds:

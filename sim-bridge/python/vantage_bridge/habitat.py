@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from . import wire
-from .conventions import ours_from_habitat
+from .conventions import habitat_from_ours, ours_from_habitat, quat_rotate
 from .services import BridgeError
 
 # our primitive -> Habitat's action name (registered in the agent config below)
@@ -58,6 +58,7 @@ class HabitatSim:
             "turn_right": habitat_sim.agent.ActionSpec(
                 "turn_right", habitat_sim.agent.ActuationSpec(amount=turn_deg)),
         }
+        self.camera_height_m = camera_height_m
         self.sim = habitat_sim.Simulator(habitat_sim.Configuration(backend, [agent]))
         self.agent = self.sim.initialize_agent(0)
         self._obs = None
@@ -88,3 +89,19 @@ class HabitatSim:
         q = s.rotation  # numpy-quaternion: w, x, y, z
         t, r = ours_from_habitat(s.position, (q.w, q.x, q.y, q.z))
         return rgb, depth, t, r
+
+    def render_at(self, translation, rotation_xyzw):
+        """The sensors' view from our camera pose: the agent is placed so that its sensor
+        (at `camera_height_m` above the agent's origin, no relative rotation) sits at the
+        pose, observed, then put back."""
+        saved = self.agent.get_state()
+        position, (w, x, y, z) = habitat_from_ours(translation, rotation_xyzw)
+        offset = quat_rotate((x, y, z, w), (0.0, self.camera_height_m, 0.0))
+        state = self._hs.AgentState()
+        state.position = np.array(position) - np.array(offset)
+        state.rotation = np.quaternion(w, x, y, z)
+        self.agent.set_state(state, reset_sensors=True)
+        obs = self.sim.get_sensor_observations()
+        self.agent.set_state(saved, reset_sensors=True)
+        rgb = np.ascontiguousarray(obs["rgb"][..., :3], dtype=np.uint8)
+        return rgb, np.asarray(obs["depth"], dtype=np.float32)

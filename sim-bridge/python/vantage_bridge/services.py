@@ -43,6 +43,9 @@ class ServiceNames:
         self.frames = f"{prefix}/camera/frames"
         self.actions = f"{prefix}/motion/actions"
         self.step_results = f"{prefix}/motion/step_results"
+        self.control = f"{prefix}/sim/control"
+        self.control_replies = f"{prefix}/sim/control_replies"
+        self.views = f"{prefix}/sim/views"
 
 
 def _open(name, build):
@@ -58,16 +61,11 @@ def _open(name, build):
         ) from e
 
 
-def open_services(node, names):
-    """(frames, actions, step_results) port factories."""
+def _frame_service(node, name):
     iox = iceoryx2()
-
-    def svc(name):
-        return node.service_builder(iox.ServiceName.new(name))
-
-    frames = _open(
-        names.frames,
-        lambda: svc(names.frames)
+    return _open(
+        name,
+        lambda: node.service_builder(iox.ServiceName.new(name))
         .publish_subscribe(iox.Slice[ctypes.c_uint8])
         .user_header(wire.FrameHeader)
         .payload_alignment(iox.Alignment.new(PAYLOAD_ALIGNMENT_BYTES))
@@ -77,6 +75,14 @@ def open_services(node, names):
         .max_publishers(2)
         .max_subscribers(8),
     )
+
+
+def open_services(node, names):
+    """(frames, actions, step_results, control, control_replies, views) port factories."""
+    iox = iceoryx2()
+
+    def svc(name):
+        return node.service_builder(iox.ServiceName.new(name))
 
     def control(name, ty):
         return _open(
@@ -91,7 +97,10 @@ def open_services(node, names):
         )
 
     return (
-        frames,
+        _frame_service(node, names.frames),
         control(names.actions, wire.Action),
         control(names.step_results, wire.StepResult),
+        control(names.control, wire.ControlRequest),
+        control(names.control_replies, wire.ControlReply),
+        _frame_service(node, names.views),
     )

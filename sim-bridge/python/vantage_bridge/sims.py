@@ -7,6 +7,9 @@
         rgb: uint8 (height, width, 3), C-contiguous; depth_m: float32 (height, width) of
         z-depth in metres (0 = none); the pose is world_from_camera in our convention
         (OpenCV camera axes, y-up world).
+    render_at(translation, rotation_xyzw) -> (rgb, depth_m)
+        the view from another camera pose (our convention), without moving the agent:
+        held-out views for evaluation.
 
 `StandInSim` renders with numpy and needs nothing else: it is what the tests run where
 Habitat-Sim cannot be installed. `vantage_bridge.habitat.HabitatSim` wraps Habitat-Sim.
@@ -17,7 +20,7 @@ import math
 import numpy as np
 
 from . import wire
-from .conventions import X_180, quat_mul, yaw_quat
+from .conventions import X_180, quat_mul, quat_rotate, yaw_quat
 
 # Habitat's defaults (design.md): move_forward 0.25 m, turns 10 degrees, camera 1.5 m.
 FORWARD_M = 0.25
@@ -72,17 +75,21 @@ class StandInSim:
         return (self.x, CAMERA_HEIGHT_M, self.z), q
 
     def observe(self):
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        t, q = self.pose()
+        rgb, depth = self.render_at(t, q)
+        return rgb, depth, t, q
+
+    def render_at(self, translation, rotation_xyzw):
         # world directions of the camera axes: x right, y down, z forward
-        right = np.array([c, 0.0, -s])
-        forward = np.array([-s, 0.0, -c])
-        down = np.array([0.0, -1.0, 0.0])
+        right = np.array(quat_rotate(rotation_xyzw, (1.0, 0.0, 0.0)))
+        down = np.array(quat_rotate(rotation_xyzw, (0.0, 1.0, 0.0)))
+        forward = np.array(quat_rotate(rotation_xyzw, (0.0, 0.0, 1.0)))
         d = (
             self._u[..., None] * right
             + self._v[..., None] * down
             + forward
         )  # (h, w, 3), z-component along the optical axis is 1
-        ox, oy, oz = self.x, CAMERA_HEIGHT_M, self.z
+        ox, oy, oz = (float(c) for c in translation)
         dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
         # wall: |(ox, oz) + t (dx, dz)| = R
         a = dx * dx + dz * dz
@@ -107,4 +114,4 @@ class StandInSim:
         )
         rgb[...] = np.where(on_wall[..., None], wall, flat).astype(np.uint8)
         depth = t.astype(np.float32)  # t is z-depth: the ray's forward component is 1
-        return rgb, depth, self.pose()[0], self.pose()[1]
+        return rgb, depth

@@ -13,6 +13,8 @@ import json
 import sys
 
 PROTOCOL_VERSION = 1
+# tolerance on |q| - 1 for a pose's rotation, as `wire::UNIT_QUATERNION_TOLERANCE`
+UNIT_QUATERNION_TOLERANCE = 1e-3
 
 # enumerations travel as u32
 CLOCK_MONOTONIC, CLOCK_VIRTUAL = 1, 2
@@ -105,6 +107,50 @@ class StepResult(ctypes.Structure):
     ]
 
 
+CONTROL_NEW_EPISODE, CONTROL_RENDER_AT_POSE = 1, 2
+CONTROL_DONE, CONTROL_REFUSED = 0, 1
+CONTROL_REASON_BYTES = 112
+
+
+class ControlRequest(ctypes.Structure):
+    """Driver -> bridge: a new episode (seed) or a view at a pose (world_from_camera)."""
+
+    @staticmethod
+    def type_name():
+        return "vantage::ControlRequest"
+
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("kind", ctypes.c_uint32),
+        ("request_id", ctypes.c_uint64),
+        ("seed", ctypes.c_uint64),
+        ("world_from_camera", Pose),
+        ("_reserved", ctypes.c_uint8 * 4),
+    ]
+
+
+class ControlReply(ctypes.Structure):
+    @staticmethod
+    def type_name():
+        return "vantage::ControlReply"
+
+    _fields_ = [
+        ("protocol_version", ctypes.c_uint32),
+        ("status", ctypes.c_uint32),
+        ("request_id", ctypes.c_uint64),
+        ("episode_id", ctypes.c_uint64),
+        ("frame_sequence", ctypes.c_uint64),
+        ("reason", ctypes.c_uint8 * CONTROL_REASON_BYTES),
+    ]
+
+    def set_reason(self, text):
+        """UTF-8, cut at a character boundary to fit, NUL-padded."""
+        data = text.encode("utf-8")[:CONTROL_REASON_BYTES]
+        data = data.decode("utf-8", errors="ignore").encode("utf-8")
+        ctypes.memset(self.reason, 0, CONTROL_REASON_BYTES)
+        ctypes.memmove(self.reason, data, len(data))
+
+
 class KeyframeHeader(ctypes.Structure):
     @staticmethod
     def type_name():
@@ -147,7 +193,8 @@ class Telemetry(ctypes.Structure):
     ]
 
 
-ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, KeyframeHeader, Telemetry]
+ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, ControlRequest, ControlReply,
+             KeyframeHeader, Telemetry]
 
 
 def intrinsics_from_hfov(width, height, hfov_rad):

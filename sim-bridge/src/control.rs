@@ -1,0 +1,215 @@
+//! The driver's side of the control service: ask a simulator bridge in another process —
+//! [`crate::server::BridgeServer`] (`vantage sim`) or the Python bridge (Habitat-Sim) — for a
+//! new seeded episode or for the view at a pose, and wait for the answer.
+//!
+//! Not for the loop's critical path: calls block (polling, with a timeout) and allocate the
+//! view they return. A request is re-sent every [`RESEND`] until answered, because a bridge
+//! that is still starting has no subscriber yet and iceoryx2 keeps no history on control
+//! services; bridges answer a repeated request id without acting twice.
+
+use crate::wire::*;
+use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
+use std::time::{Duration, Instant};
+use thiserror::Error;
+
+/// How often an unanswered request is sent again.
+pub const RESEND: Duration = Duration::from_millis(100);
+
+#[derive(Debug, Error)]
+pub enum ControlError {
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("iceoryx2 port: {0}")]
+    Port(String),
+    #[error(
+        "no answer to {what} on {service:?} within {waited_ms} ms: is a bridge serving this \
+         prefix (`vantage sim --prefix …` or `python -m vantage_bridge --prefix …`), and does \
+         it speak wire protocol {PROTOCOL_VERSION}?"
+    )]
+    Timeout {
+        what: &'static str,
+        service: String,
+        waited_ms: u64,
+    },
+    #[error("the bridge refused {what}: {reason}")]
+    Refused { what: &'static str, reason: String },
+    #[error("the bridge's view {sequence} is malformed: {error}")]
+    BadView { sequence: u64, error: WireError },
+}
+
+fn port<E: std::fmt::Debug>(e: E) -> ControlError {
+    ControlError::Port(format!("{e:?}"))
+}
+
+/// A new episode, as the bridge reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeStarted {
+    pub episode_id: u64,
+    /// Sequence of the episode's first frame on the frame service.
+    pub first_frame: u64,
+}
+
+/// A view rendered at a requested pose.
+#[derive(Debug, Clone)]
+pub struct View {
+    pub header: FrameHeader,
+    pub rgb: Vec<u8>,
+    /// Metres, 0 = none; `None` when the bridge sends no depth.
+    pub depth_m: Option<Vec<f32>>,
+}
+
+pub struct SimControl<S: Service> {
+    names: ServiceNames,
+    requests: iceoryx2::port::publisher::Publisher<S, ControlRequest, ()>,
+    replies: iceoryx2::port::subscriber::Subscriber<S, ControlReply, ()>,
+    views: iceoryx2::port::subscriber::Subscriber<S, [u8], FrameHeader>,
+    next_id: u64,
+    // kept last so the ports above drop before the node
+    _node: Node<S>,
+}
+
+impl<S: Service> SimControl<S> {
+    pub fn new(names: &ServiceNames) -> Result<Self, ControlError> {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<S>()
+            .map_err(port)?;
+        let requests = open_control_service(&node, &names.control)?
+            .publisher_builder()
+            .create()
+            .map_err(port)?;
+        let replies = open_control_reply_service(&node, &names.control_replies)?
+            .subscriber_builder()
+            .create()
+            .map_err(port)?;
+        let views = open_frame_service(&node, &names.views)?
+            .subscriber_builder()
+            .create()
+            .map_err(port)?;
+        Ok(SimControl {
+            names: names.clone(),
+            requests,
+            replies,
+            views,
+            // unique across drivers (a bridge re-answers a repeated id without acting twice)
+            next_id: monotonic_ns().max(1),
+            _node: node,
+        })
+    }
+
+    /// Sends `request` (again every [`RESEND`]) until the reply naming it arrives.
+    fn call(
+        &mut self,
+        request: ControlRequest,
+        what: &'static str,
+        timeout: Duration,
+    ) -> Result<ControlReply, ControlError> {
+        let start = Instant::now();
+        let mut sent: Option<Instant> = None;
+        loop {
+            if sent.is_none_or(|t| t.elapsed() >= RESEND) {
+                self.requests.send_copy(request).map_err(port)?;
+                sent = Some(Instant::now());
+            }
+            while let Some(sample) = self.replies.receive().map_err(port)? {
+                let reply = *sample.payload();
+                if reply.request_id != request.request_id {
+                    continue; // an answer to an earlier, repeated request
+                }
+                if reply.protocol_version != PROTOCOL_VERSION {
+                    return Err(ControlError::Refused {
+                        what,
+                        reason: WireError::Version {
+                            got: reply.protocol_version,
+                        }
+                        .to_string(),
+                    });
+                }
+                if reply.status != ControlStatus::Done as u32 {
+                    return Err(ControlError::Refused {
+                        what,
+                        reason: reply.reason(),
+                    });
+                }
+                return Ok(reply);
+            }
+            if start.elapsed() > timeout {
+                return Err(ControlError::Timeout {
+                    what,
+                    service: self.names.control.clone(),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+
+    fn next_request_id(&mut self) -> u64 {
+        let id = self.next_id;
+        self.next_id += 1;
+        id
+    }
+
+    /// Resets the bridge to the seeded start of a new episode.
+    pub fn new_episode(
+        &mut self,
+        seed: u64,
+        timeout: Duration,
+    ) -> Result<EpisodeStarted, ControlError> {
+        let id = self.next_request_id();
+        let reply = self.call(
+            ControlRequest::new_episode(id, seed),
+            "a new episode",
+            timeout,
+        )?;
+        Ok(EpisodeStarted {
+            episode_id: reply.episode_id,
+            first_frame: reply.frame_sequence,
+        })
+    }
+
+    /// The view at `world_from_camera`; the agent does not move.
+    pub fn render_at(
+        &mut self,
+        world_from_camera: Pose,
+        timeout: Duration,
+    ) -> Result<View, ControlError> {
+        let start = Instant::now();
+        let id = self.next_request_id();
+        let reply = self.call(
+            ControlRequest::render_at(id, world_from_camera),
+            "a view at a pose",
+            timeout,
+        )?;
+        loop {
+            while let Some(sample) = self.views.receive().map_err(port)? {
+                if sample.user_header().sequence != reply.frame_sequence {
+                    continue; // an older view (or one rendered for a repeated request)
+                }
+                let view =
+                    FrameView::new(sample.user_header(), sample.payload()).map_err(|error| {
+                        ControlError::BadView {
+                            sequence: reply.frame_sequence,
+                            error,
+                        }
+                    })?;
+                return Ok(View {
+                    header: *sample.user_header(),
+                    rgb: view.rgb.to_vec(),
+                    depth_m: view
+                        .depth_mm
+                        .map(|d| d.iter().map(|&mm| mm as f32 / 1000.0).collect()),
+                });
+            }
+            if start.elapsed() > timeout {
+                return Err(ControlError::Timeout {
+                    what: "the view itself",
+                    service: self.names.views.clone(),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+}

@@ -1,0 +1,170 @@
+//! The control service (new seeded episodes, views at poses), as evaluation and training
+//! drive a simulator in another process: one conformance test, written once, run against
+//! both bridges over `ipc` — the Rust `BridgeServer` (serving in a thread, as `vantage sim`
+//! does) and the Python bridge (a child process, the path Habitat-Sim takes).
+
+use iceoryx2::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use vantage_sim_bridge::control::{ControlError, SimControl};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::{open_frame_service, FrameHeader, FrameView, Pose, ServiceNames};
+use vantage_tests::{spawn_python_bridge, unique_prefix};
+
+/// The first bridge answer may wait for a Python interpreter to start.
+const FIRST: Duration = Duration::from_secs(60);
+const NEXT: Duration = Duration::from_secs(10);
+
+type Frames = iceoryx2::port::subscriber::Subscriber<ipc::Service, [u8], FrameHeader>;
+
+/// The frame with `sequence` from the frame service (header and colour bytes).
+fn frame(frames: &Frames, sequence: u64) -> (FrameHeader, Vec<u8>) {
+    let deadline = Instant::now() + NEXT;
+    while Instant::now() < deadline {
+        while let Some(s) = frames.receive().unwrap() {
+            if s.user_header().sequence == sequence {
+                let view = FrameView::new(s.user_header(), s.payload()).unwrap();
+                return (*s.user_header(), view.rgb.to_vec());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    panic!("frame {sequence} never arrived");
+}
+
+fn conformance(prefix: &str, bridge: &str) {
+    let names = ServiceNames::with_prefix(prefix);
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap();
+    let frames: Frames = open_frame_service(&node, &names.frames)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut control = SimControl::<ipc::Service>::new(&names).unwrap();
+
+    // a new episode: its first frame answers no action and carries the new episode id
+    let a = control.new_episode(3, FIRST).unwrap();
+    let (first, _) = frame(&frames, a.first_frame);
+    assert_eq!(
+        (first.episode_id, first.answers_action),
+        (a.episode_id, 0),
+        "{bridge}"
+    );
+    // the same seed starts at the same pose, another seed elsewhere
+    let b = control.new_episode(3, NEXT).unwrap();
+    assert_eq!(b.episode_id, a.episode_id + 1, "{bridge}");
+    let (second, _) = frame(&frames, b.first_frame);
+    assert_eq!(
+        second.world_from_camera, first.world_from_camera,
+        "{bridge}"
+    );
+    let c = control.new_episode(4, NEXT).unwrap();
+    let (third, third_rgb) = frame(&frames, c.first_frame);
+    assert_ne!(third.world_from_camera, first.world_from_camera, "{bridge}");
+
+    // the view at the agent's pose is its frame; nothing moves, no frame is published
+    let view = control.render_at(third.world_from_camera, NEXT).unwrap();
+    assert_eq!(
+        view.header.world_from_camera, third.world_from_camera,
+        "{bridge}"
+    );
+    assert_eq!(view.header.episode_id, c.episode_id, "{bridge}");
+    let same = view
+        .rgb
+        .iter()
+        .zip(&third_rgb)
+        .filter(|(x, y)| x == y)
+        .count();
+    // the Python side renders from the f32 pose on the wire, its own frame from f64
+    assert!(
+        same as f64 >= 0.99 * third_rgb.len() as f64,
+        "{bridge}: {same} of {} colour bytes agree",
+        third_rgb.len()
+    );
+    assert!(view
+        .depth_m
+        .as_ref()
+        .is_some_and(|d| d.iter().any(|&m| m > 0.0)));
+    let turned = Pose::from_glam(
+        third.world_from_camera.translation(),
+        glam::Quat::from_rotation_y(1.2) * third.world_from_camera.rotation(),
+    );
+    let other = control.render_at(turned, NEXT).unwrap();
+    assert_ne!(other.rgb, view.rgb, "{bridge}: another pose, another view");
+    assert!(
+        frames.receive().unwrap().is_none(),
+        "{bridge}: views go on the view service only"
+    );
+
+    // a bad pose is refused with the reason, and the bridge keeps serving
+    let mut bad = third.world_from_camera;
+    bad.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
+    match control.render_at(bad, NEXT) {
+        Err(ControlError::Refused { reason, .. }) => {
+            assert!(reason.contains("unit quaternion"), "{bridge}: {reason}")
+        }
+        other => panic!("{bridge}: a non-unit quaternion was not refused: {other:?}"),
+    }
+    let d = control.new_episode(3, NEXT).unwrap();
+    assert_eq!(d.episode_id, c.episode_id + 1, "{bridge}");
+}
+
+#[test]
+fn the_rust_bridge_server_answers_control_requests() {
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let prefix = unique_prefix("control-rust");
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let (prefix, stop) = (prefix.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let sim = Simulator::new(
+                &SceneSource::Procedural(3),
+                SimConfig {
+                    width: 64,
+                    height: 48,
+                    ..SimConfig::default()
+                },
+                0,
+            )
+            .unwrap();
+            let mut server = BridgeServer::<ipc::Service>::new(
+                sim,
+                BridgeConfig {
+                    names: ServiceNames::with_prefix(&prefix),
+                    mode: Mode::LockStep,
+                    with_depth: true,
+                },
+            )
+            .unwrap();
+            server.serve(&stop).unwrap();
+            server.stats
+        })
+    };
+    conformance(&prefix, "rust");
+    stop.store(true, Ordering::Relaxed);
+    let stats = server.join().unwrap();
+    assert_eq!((stats.control, stats.control_refused), (6, 1), "{stats:?}");
+}
+
+#[test]
+fn the_python_bridge_answers_control_requests() {
+    let prefix = unique_prefix("control-python");
+    let _bridge = spawn_python_bridge(
+        &prefix,
+        &[
+            "--lock-step",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--max-seconds",
+            "120",
+        ],
+    );
+    conformance(&prefix, "python");
+}
