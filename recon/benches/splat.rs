@@ -1,6 +1,8 @@
 //! Micro-benchmarks of the CPU reference pipeline, one kernel at a time, at the sizes the
 //! mapper runs in the demo (64²) and in evaluation (128²), 2,000 seeded Gaussians in front of
 //! the camera. `cargo bench -p vantage-recon`; `cargo test --benches` runs each once.
+//! Rasterize and backward run in `cpu::BANDS` bands on threads; `…_1band` is the same kernel
+//! on one thread, the baseline in the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::{Quat, Vec3};
@@ -9,7 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use vantage_recon::adam::{Adam, LearningRates};
 use vantage_recon::cpu::{
-    backward, bin_tiles, project, rasterize, Cutoffs, PixelGrads, Projected, Rendered, Tiles,
+    backward, backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs,
+    PixelGrads, Projected, Rendered, Tiles,
 };
 use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
 use vantage_recon::loss::{loss, LossConfig};
@@ -43,6 +46,18 @@ fn kernels(c: &mut Criterion) {
             Tiles::default(),
             Rendered::default(),
         );
+        // the inputs of the later kernels, whichever of the benchmarks a filter selects
+        project(&g, &camera, &cutoffs, &mut splats);
+        bin_tiles(&splats, size, size, &mut tiles);
+        rasterize(
+            &splats,
+            &tiles,
+            size,
+            size,
+            Vec3::ZERO,
+            &cutoffs,
+            &mut rendered,
+        );
         let mut group = c.benchmark_group(format!("splat_cpu_{size}px_2000g"));
         group.sample_size(20);
         group.bench_function(BenchmarkId::from_parameter("project"), |b| {
@@ -52,16 +67,39 @@ fn kernels(c: &mut Criterion) {
             b.iter(|| bin_tiles(black_box(&splats), size, size, &mut tiles))
         });
         let bg = Vec3::ZERO;
+        group.bench_function(BenchmarkId::from_parameter("rasterize_1band"), |b| {
+            b.iter(|| {
+                rasterize_in_bands(&splats, &tiles, size, size, bg, &cutoffs, 1, &mut rendered)
+            })
+        });
         group.bench_function(BenchmarkId::from_parameter("rasterize"), |b| {
             b.iter(|| rasterize(&splats, &tiles, size, size, bg, &cutoffs, &mut rendered))
         });
         let target = vec![Vec3::splat(0.5); (size * size) as usize];
         let mut pixel_grads = PixelGrads::default();
         let config = LossConfig::default();
+        loss(&rendered, &target, None, &config, &mut pixel_grads);
         group.bench_function(BenchmarkId::from_parameter("loss_l1_dssim"), |b| {
             b.iter(|| loss(&rendered, &target, None, &config, &mut pixel_grads))
         });
         let mut grads = Grads::default();
+        group.bench_function(BenchmarkId::from_parameter("backward_1band"), |b| {
+            b.iter(|| {
+                grads.clear(g.len());
+                backward_in_bands(
+                    &g,
+                    &camera,
+                    &splats,
+                    &tiles,
+                    &rendered,
+                    bg,
+                    &cutoffs,
+                    &pixel_grads,
+                    1,
+                    &mut grads,
+                )
+            })
+        });
         group.bench_function(BenchmarkId::from_parameter("backward"), |b| {
             b.iter(|| {
                 grads.clear(g.len());

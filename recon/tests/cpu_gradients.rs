@@ -187,3 +187,56 @@ fn cpu_gradients_match_central_finite_differences() {
         );
     }
 }
+
+/// Rasterize and backward run in bands of tile rows on threads: the image is bit-identical
+/// for any band count, the gradients equal up to rounding (the bands' sums are added in
+/// another order than one thread's).
+#[test]
+fn bands_change_the_image_not_at_all_and_the_gradients_only_by_rounding() {
+    let (g, _) = scene(9, 40, 0);
+    let cam = Camera::look_at(Vec3::new(0.2, 0.1, 2.5), Vec3::ZERO, 72, 56, 1.2);
+    let cutoffs = Cutoffs::default();
+    let mut splats = Vec::new();
+    project(&g, &cam, &cutoffs, &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
+    let bg = Vec3::new(0.1, 0.2, 0.3);
+    let n = (cam.width * cam.height) as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let dl = PixelGrads {
+        colour: (0..n)
+            .map(|_| Vec3::new(rng.random(), rng.random_range(-1.0..1.0), 0.3))
+            .collect(),
+        depth: (0..n).map(|_| rng.random_range(-0.1..0.1)).collect(),
+    };
+    let run = |bands: usize| {
+        let mut r = Rendered::default();
+        rasterize_in_bands(
+            &splats, &tiles, cam.width, cam.height, bg, &cutoffs, bands, &mut r,
+        );
+        let mut grads = Grads::zeros(g.len());
+        backward_in_bands(
+            &g, &cam, &splats, &tiles, &r, bg, &cutoffs, &dl, bands, &mut grads,
+        );
+        (r, grads)
+    };
+    let (one, one_g) = run(1);
+    let per = g.parameters_per_gaussian();
+    let scale = (0..g.parameter_count())
+        .map(|k| one_g.parameter(k, per).abs())
+        .fold(0.0f32, f32::max);
+    assert!(scale > 0.0 && one.alpha.iter().any(|a| *a > 0.5));
+    for bands in [2, 3, 4, 16] {
+        let (r, grads) = run(bands);
+        assert_eq!(r.colour, one.colour, "{bands} bands");
+        assert_eq!(r.last, one.last, "{bands} bands");
+        assert_eq!(r.final_t, one.final_t, "{bands} bands");
+        for k in 0..g.parameter_count() {
+            let (a, b) = (grads.parameter(k, per), one_g.parameter(k, per));
+            assert!(
+                (a - b).abs() <= 1e-5 * scale,
+                "{bands} bands, parameter {k}: {a} vs {b}"
+            );
+        }
+    }
+}

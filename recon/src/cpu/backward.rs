@@ -25,6 +25,16 @@ struct SplatGrad {
     depth: f32,
 }
 
+impl SplatGrad {
+    fn add(&mut self, o: &SplatGrad) {
+        self.uv += o.uv;
+        self.conic += o.conic;
+        self.opacity += o.opacity;
+        self.colour += o.colour;
+        self.depth += o.depth;
+    }
+}
+
 fn outer(a: Vec3, b: Vec3) -> Mat3 {
     Mat3::from_cols(a * b.x, a * b.y, a * b.z)
 }
@@ -33,7 +43,8 @@ fn at(m: &Mat3, i: usize, j: usize) -> f32 {
     m.col(j)[i]
 }
 
-/// Accumulates `∂L/∂parameters` into `grads` (which must have `g.len()` entries).
+/// Accumulates `∂L/∂parameters` into `grads` (which must have `g.len()` entries), in
+/// [`super::BANDS`] bands of tile rows, one thread each.
 #[allow(clippy::too_many_arguments)]
 pub fn backward(
     g: &Gaussians,
@@ -46,61 +57,134 @@ pub fn backward(
     dl: &PixelGrads,
     grads: &mut Grads,
 ) {
+    backward_in_bands(
+        g,
+        cam,
+        splats,
+        tiles,
+        rendered,
+        background,
+        cutoffs,
+        dl,
+        super::BANDS,
+        grads,
+    );
+}
+
+/// [`backward`] with the band count given (1 = one thread; the benchmark's baseline). Each
+/// band sums its pixels' contributions per splat; the bands' sums are added in band order,
+/// so the result depends on `bands` only at rounding level and not on the machine.
+#[allow(clippy::too_many_arguments)]
+pub fn backward_in_bands(
+    g: &Gaussians,
+    cam: &Camera,
+    splats: &[Projected],
+    tiles: &Tiles,
+    rendered: &Rendered,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    dl: &PixelGrads,
+    bands: usize,
+    grads: &mut Grads,
+) {
     let (w, h) = (rendered.width, rendered.height);
-    let mut sg = vec![SplatGrad::default(); splats.len()];
-    for y in 0..h {
-        for x in 0..w {
-            let i = (y * w + x) as usize;
-            let (dc, dd) = (dl.colour[i], dl.depth[i]);
-            let tile = (y / TILE) * tiles.tiles_x + x / TILE;
-            let (start, _) = tiles.ranges[tile as usize];
-            let last = rendered.last[i];
-            let final_t = rendered.final_t[i];
-            let mut t = final_t;
-            let (mut accum_c, mut accum_d) = (Vec3::ZERO, 0.0f32);
-            let (mut last_alpha, mut last_colour, mut last_depth) = (0.0f32, Vec3::ZERO, 0.0f32);
-            let bg_dot = background.dot(dc);
-            for k in (0..last).rev() {
-                let j = tiles.lists[(start + k) as usize] as usize;
-                let s = &splats[j];
-                let (dx, dy) = (x as f32 - s.uv.x, y as f32 - s.uv.y);
-                let p = power(s.conic, dx, dy);
-                if p > 0.0 {
-                    continue;
-                }
-                let gauss = p.exp();
-                let raw = s.opacity * gauss;
-                let alpha = raw.min(ALPHA_MAX);
-                if alpha < cutoffs.alpha_min {
-                    continue;
-                }
-                t /= 1.0 - alpha;
-                let weight = alpha * t;
-                sg[j].colour += dc * weight;
-                sg[j].depth += dd * weight;
-                accum_c = last_colour * last_alpha + accum_c * (1.0 - last_alpha);
-                accum_d = last_depth * last_alpha + accum_d * (1.0 - last_alpha);
-                last_alpha = alpha;
-                last_colour = s.colour;
-                last_depth = s.depth;
-                let mut dl_dalpha = ((s.colour - accum_c).dot(dc) + (s.depth - accum_d) * dd) * t;
-                dl_dalpha += -final_t / (1.0 - alpha) * bg_dot;
-                if raw > ALPHA_MAX {
-                    continue; // clamped: no gradient through alpha
-                }
-                sg[j].opacity += gauss * dl_dalpha;
-                let dl_dp = s.opacity * gauss * dl_dalpha;
-                sg[j].conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
-                sg[j].uv += dl_dp
-                    * Vec2::new(
-                        s.conic.x * dx + s.conic.y * dy,
-                        s.conic.y * dx + s.conic.z * dy,
-                    );
-            }
+    let rows = super::rasterize::band_rows(tiles.tiles_y, bands);
+    let per_band: Vec<Vec<SplatGrad>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..h.div_ceil(rows.max(1)))
+            .map(|b| {
+                let (y0, y1) = (b * rows, ((b + 1) * rows).min(h));
+                scope.spawn(move || {
+                    let mut sg = vec![SplatGrad::default(); splats.len()];
+                    for y in y0..y1 {
+                        for x in 0..w {
+                            pixel_backward(
+                                splats, tiles, rendered, background, cutoffs, dl, x, y, &mut sg,
+                            );
+                        }
+                    }
+                    sg
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|handle| handle.join().expect("a backward band panicked"))
+            .collect()
+    });
+    let mut bands_iter = per_band.into_iter();
+    let Some(mut sg) = bands_iter.next() else {
+        return;
+    };
+    for band in bands_iter {
+        for (total, part) in sg.iter_mut().zip(&band) {
+            total.add(part);
         }
     }
     for (s, d) in splats.iter().zip(&sg) {
         chain_to_parameters(g, cam, s, d, grads);
+    }
+}
+
+/// One pixel back to front: its contributions to the splats' screen-space gradients.
+#[allow(clippy::too_many_arguments)]
+fn pixel_backward(
+    splats: &[Projected],
+    tiles: &Tiles,
+    rendered: &Rendered,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    dl: &PixelGrads,
+    x: u32,
+    y: u32,
+    sg: &mut [SplatGrad],
+) {
+    let w = rendered.width;
+    let i = (y * w + x) as usize;
+    let (dc, dd) = (dl.colour[i], dl.depth[i]);
+    let tile = (y / TILE) * tiles.tiles_x + x / TILE;
+    let (start, _) = tiles.ranges[tile as usize];
+    let last = rendered.last[i];
+    let final_t = rendered.final_t[i];
+    let mut t = final_t;
+    let (mut accum_c, mut accum_d) = (Vec3::ZERO, 0.0f32);
+    let (mut last_alpha, mut last_colour, mut last_depth) = (0.0f32, Vec3::ZERO, 0.0f32);
+    let bg_dot = background.dot(dc);
+    for k in (0..last).rev() {
+        let j = tiles.lists[(start + k) as usize] as usize;
+        let s = &splats[j];
+        let (dx, dy) = (x as f32 - s.uv.x, y as f32 - s.uv.y);
+        let p = power(s.conic, dx, dy);
+        if p > 0.0 {
+            continue;
+        }
+        let gauss = p.exp();
+        let raw = s.opacity * gauss;
+        let alpha = raw.min(ALPHA_MAX);
+        if alpha < cutoffs.alpha_min {
+            continue;
+        }
+        t /= 1.0 - alpha;
+        let weight = alpha * t;
+        sg[j].colour += dc * weight;
+        sg[j].depth += dd * weight;
+        accum_c = last_colour * last_alpha + accum_c * (1.0 - last_alpha);
+        accum_d = last_depth * last_alpha + accum_d * (1.0 - last_alpha);
+        last_alpha = alpha;
+        last_colour = s.colour;
+        last_depth = s.depth;
+        let mut dl_dalpha = ((s.colour - accum_c).dot(dc) + (s.depth - accum_d) * dd) * t;
+        dl_dalpha += -final_t / (1.0 - alpha) * bg_dot;
+        if raw > ALPHA_MAX {
+            continue; // clamped: no gradient through alpha
+        }
+        sg[j].opacity += gauss * dl_dalpha;
+        let dl_dp = s.opacity * gauss * dl_dalpha;
+        sg[j].conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
+        sg[j].uv += dl_dp
+            * Vec2::new(
+                s.conic.x * dx + s.conic.y * dy,
+                s.conic.y * dx + s.conic.z * dy,
+            );
     }
 }
 

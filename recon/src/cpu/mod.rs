@@ -7,9 +7,15 @@ pub mod backward;
 pub mod project;
 pub mod rasterize;
 
+pub use backward::backward_in_bands;
 pub use backward::{backward, PixelGrads};
 pub use project::{project, Projected};
-pub use rasterize::{bin_tiles, rasterize, Rendered, Tiles, TILE};
+pub use rasterize::{bin_tiles, rasterize, rasterize_in_bands, Rendered, Tiles, TILE};
+
+/// Rasterize and backward split the image into this many bands of tile rows, one thread
+/// each. Fixed (not the machine's core count) so that backward's per-band sums, added in
+/// band order, give the same gradients on every machine.
+pub const BANDS: usize = 4;
 
 /// Splats with alpha below this are skipped (as in 3DGS).
 pub const ALPHA_MIN: f32 = 1.0 / 255.0;

@@ -74,6 +74,7 @@ pub fn power(conic: Vec3, dx: f32, dy: f32) -> f32 {
     -0.5 * (conic.x * dx * dx + conic.z * dy * dy) - conic.y * dx * dy
 }
 
+/// Rasterizes in [`super::BANDS`] bands of tile rows, each on its own thread.
 pub fn rasterize(
     splats: &[Projected],
     tiles: &Tiles,
@@ -81,6 +82,36 @@ pub fn rasterize(
     height: u32,
     background: Vec3,
     cutoffs: &Cutoffs,
+    out: &mut Rendered,
+) {
+    rasterize_in_bands(
+        splats,
+        tiles,
+        width,
+        height,
+        background,
+        cutoffs,
+        super::BANDS,
+        out,
+    );
+}
+
+/// Pixel rows per band when `tile_rows` rows of tiles are split into `bands` bands.
+pub(crate) fn band_rows(tile_rows: u32, bands: usize) -> u32 {
+    tile_rows.div_ceil(bands.max(1) as u32).max(1) * TILE
+}
+
+/// [`rasterize`] with the band count given (1 = one thread; the benchmark's baseline).
+/// Pixels are independent, so the output does not depend on `bands`.
+#[allow(clippy::too_many_arguments)]
+pub fn rasterize_in_bands(
+    splats: &[Projected],
+    tiles: &Tiles,
+    width: u32,
+    height: u32,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    bands: usize,
     out: &mut Rendered,
 ) {
     let n = (width * height) as usize;
@@ -96,37 +127,66 @@ pub fn rasterize(
     out.final_t.resize(n, 1.0);
     out.last.clear();
     out.last.resize(n, 0);
-    for y in 0..height {
-        for x in 0..width {
-            let tile = (y / TILE) * tiles.tiles_x + x / TILE;
-            let (start, end) = tiles.ranges[tile as usize];
-            let (mut t, mut c, mut d) = (1.0f32, Vec3::ZERO, 0.0f32);
-            let mut last = 0;
-            for (k, &j) in tiles.lists[start as usize..end as usize].iter().enumerate() {
-                let s = &splats[j as usize];
-                let p = power(s.conic, x as f32 - s.uv.x, y as f32 - s.uv.y);
-                if p > 0.0 {
-                    continue;
-                }
-                let alpha = (s.opacity * p.exp()).min(ALPHA_MAX);
-                if alpha < cutoffs.alpha_min {
-                    continue;
-                }
-                let next = t * (1.0 - alpha);
-                if next < T_MIN {
-                    break;
-                }
-                c += s.colour * (alpha * t);
-                d += s.depth * alpha * t;
-                t = next;
-                last = k as u32 + 1;
-            }
-            let i = (y * width + x) as usize;
-            out.colour[i] = c + background * t;
-            out.depth[i] = d;
-            out.alpha[i] = 1.0 - t;
-            out.final_t[i] = t;
-            out.last[i] = last;
-        }
+    if n == 0 {
+        return;
     }
+    let rows = band_rows(tiles.tiles_y, bands);
+    let band_px = (rows * width) as usize;
+    let chunks = out
+        .colour
+        .chunks_mut(band_px)
+        .zip(out.depth.chunks_mut(band_px))
+        .zip(out.alpha.chunks_mut(band_px))
+        .zip(out.final_t.chunks_mut(band_px))
+        .zip(out.last.chunks_mut(band_px));
+    std::thread::scope(|scope| {
+        for (b, ((((colour, depth), alpha), final_t), last)) in chunks.enumerate() {
+            let y0 = b as u32 * rows;
+            scope.spawn(move || {
+                for k in 0..colour.len() {
+                    let (x, y) = (k as u32 % width, y0 + k as u32 / width);
+                    let (c, d, t, l) = shade(splats, tiles, x, y, cutoffs);
+                    colour[k] = c + background * t;
+                    depth[k] = d;
+                    alpha[k] = 1.0 - t;
+                    final_t[k] = t;
+                    last[k] = l;
+                }
+            });
+        }
+    });
+}
+
+/// One pixel front to back: (colour without background, depth, final T, last contributor).
+fn shade(
+    splats: &[Projected],
+    tiles: &Tiles,
+    x: u32,
+    y: u32,
+    cutoffs: &Cutoffs,
+) -> (Vec3, f32, f32, u32) {
+    let tile = (y / TILE) * tiles.tiles_x + x / TILE;
+    let (start, end) = tiles.ranges[tile as usize];
+    let (mut t, mut c, mut d) = (1.0f32, Vec3::ZERO, 0.0f32);
+    let mut last = 0;
+    for (k, &j) in tiles.lists[start as usize..end as usize].iter().enumerate() {
+        let s = &splats[j as usize];
+        let p = power(s.conic, x as f32 - s.uv.x, y as f32 - s.uv.y);
+        if p > 0.0 {
+            continue;
+        }
+        let alpha = (s.opacity * p.exp()).min(ALPHA_MAX);
+        if alpha < cutoffs.alpha_min {
+            continue;
+        }
+        let next = t * (1.0 - alpha);
+        if next < T_MIN {
+            break;
+        }
+        c += s.colour * (alpha * t);
+        d += s.depth * alpha * t;
+        t = next;
+        last = k as u32 + 1;
+    }
+    (c, d, t, last)
 }
