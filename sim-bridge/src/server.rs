@@ -214,8 +214,16 @@ impl<S: Service> BridgeServer<S> {
         self.running = None;
         self.sim.reset(seed);
         self.episode_id += 1;
-        self.publish_frame(0, ClockDomain::Virtual, now_ns)?;
+        self.publish_frame(0, self.clock_domain(), now_ns)?;
         Ok(old)
+    }
+
+    /// The clock the mode's frames are stamped with: virtual in lock-step, monotonic live.
+    fn clock_domain(&self) -> ClockDomain {
+        match self.config.mode {
+            Mode::LockStep => ClockDomain::Virtual,
+            Mode::RealTime { .. } => ClockDomain::Monotonic,
+        }
     }
 
     /// Renders the current view into a loaned sample and publishes it.
@@ -246,11 +254,7 @@ impl<S: Service> BridgeServer<S> {
     /// The view at `pose` (the agent stays where it is) on the view service; its sequence.
     pub fn publish_view(&mut self, pose: Pose, now_ns: u64) -> Result<u64, BridgeError> {
         self.view_sequence += 1;
-        let clock = match self.config.mode {
-            Mode::LockStep => ClockDomain::Virtual,
-            Mode::RealTime { .. } => ClockDomain::Monotonic,
-        };
-        let header = self.header(self.view_sequence, 0, clock, now_ns, pose);
+        let header = self.header(self.view_sequence, 0, self.clock_domain(), now_ns, pose);
         let mut sample = self.views.loan_slice(self.frame_len).map_err(port)?;
         Self::render_payload(
             &self.sim,

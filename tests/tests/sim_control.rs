@@ -168,3 +168,59 @@ fn the_python_bridge_answers_control_requests() {
     );
     conformance(&prefix, "python");
 }
+
+/// A real-time bridge stamps a new episode's first frame (and views) with the monotonic
+/// clock, as its other frames, so a live loop never sees a virtual-clock frame.
+#[test]
+fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
+    use vantage_sim_bridge::wire::{monotonic_ns, ClockDomain};
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let names = ServiceNames::with_prefix(&unique_prefix("control-real-time"));
+    let sim = Simulator::new(
+        &SceneSource::Procedural(3),
+        SimConfig {
+            width: 32,
+            height: 24,
+            ..SimConfig::default()
+        },
+        0,
+    )
+    .unwrap();
+    let mut server = BridgeServer::<local::Service>::new(
+        sim,
+        BridgeConfig {
+            names: names.clone(),
+            mode: Mode::real_time_default(),
+            with_depth: false,
+        },
+    )
+    .unwrap();
+    let node = NodeBuilder::new().create::<local::Service>().unwrap();
+    let frames = open_frame_service(&node, &names.frames)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let views = open_frame_service(&node, &names.views)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    server.new_episode(None, 3, monotonic_ns()).unwrap();
+    let first = frames
+        .receive()
+        .unwrap()
+        .expect("the episode's first frame");
+    assert_eq!(
+        first.user_header().clock_domain,
+        ClockDomain::Monotonic as u32
+    );
+    server
+        .publish_view(server.sim.pose(), monotonic_ns())
+        .unwrap();
+    let view = views.receive().unwrap().expect("the view");
+    assert_eq!(
+        view.user_header().clock_domain,
+        ClockDomain::Monotonic as u32
+    );
+}

@@ -144,6 +144,15 @@ class BridgeLocal(unittest.TestCase):
         self.assertEqual(vh.sequence, 1)
         self.assertTrue(np.allclose(list(vh.world_from_camera.rotation_xyzw), q, atol=1e-6))
 
+    def test_a_new_episode_drops_the_old_episodes_queued_actions(self):
+        self.bridge.new_episode(1)
+        self.frame()
+        self.send(wire.TURN_LEFT, 1, 1)
+        r = self.request(wire.CONTROL_NEW_EPISODE, 20, seed=2)
+        self.assertEqual(r.status, wire.CONTROL_DONE)
+        self.assertEqual(self.bridge.poll(), 0, "the queued action was dropped")
+        self.assertEqual(self.bridge.stats["actions"], 0)
+
     def test_control_refusals_say_why(self):
         bad = self.request(wire.CONTROL_RENDER_AT_POSE, 1,
                            pose=((0.0, 1.5, 0.0), (0.0, 0.0, 0.0, 2.0)))

@@ -76,6 +76,14 @@ class Bridge:
         return self.virtual_ns if self.lock_step else time.monotonic_ns()
 
     def new_episode(self, seed):
+        # actions still queued belong to the old episode: dropped, as the Rust server does
+        while True:
+            sample = self.actions.receive()
+            if sample is None:
+                break
+            action = wire.Action.from_buffer_copy(sample.payload().contents)
+            del sample
+            self.last_answered = max(self.last_answered, action.sequence)
         self.sim.reset(seed)
         self.episode_id += 1
         self.publish_frame(0)
