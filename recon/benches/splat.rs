@@ -11,8 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use vantage_recon::adam::{Adam, LearningRates};
 use vantage_recon::cpu::{
-    backward, backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs,
-    PixelGrads, Projected, Rendered, Tiles,
+    backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs, PixelGrads,
+    Projected, Rendered, Tiles, BANDS,
 };
 use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
 use vantage_recon::loss::{loss, LossConfig};
@@ -67,14 +67,22 @@ fn kernels(c: &mut Criterion) {
             b.iter(|| bin_tiles(black_box(&splats), size, size, &mut tiles))
         });
         let bg = Vec3::ZERO;
-        group.bench_function(BenchmarkId::from_parameter("rasterize_1band"), |b| {
-            b.iter(|| {
-                rasterize_in_bands(&splats, &tiles, size, size, bg, &cutoffs, 1, &mut rendered)
-            })
-        });
-        group.bench_function(BenchmarkId::from_parameter("rasterize"), |b| {
-            b.iter(|| rasterize(&splats, &tiles, size, size, bg, &cutoffs, &mut rendered))
-        });
+        for (name, bands) in [("rasterize_1band", 1), ("rasterize", BANDS)] {
+            group.bench_function(BenchmarkId::from_parameter(name), |b| {
+                b.iter(|| {
+                    rasterize_in_bands(
+                        &splats,
+                        &tiles,
+                        size,
+                        size,
+                        bg,
+                        &cutoffs,
+                        bands,
+                        &mut rendered,
+                    )
+                })
+            });
+        }
         let target = vec![Vec3::splat(0.5); (size * size) as usize];
         let mut pixel_grads = PixelGrads::default();
         let config = LossConfig::default();
@@ -83,39 +91,25 @@ fn kernels(c: &mut Criterion) {
             b.iter(|| loss(&rendered, &target, None, &config, &mut pixel_grads))
         });
         let mut grads = Grads::default();
-        group.bench_function(BenchmarkId::from_parameter("backward_1band"), |b| {
-            b.iter(|| {
-                grads.clear(g.len());
-                backward_in_bands(
-                    &g,
-                    &camera,
-                    &splats,
-                    &tiles,
-                    &rendered,
-                    bg,
-                    &cutoffs,
-                    &pixel_grads,
-                    1,
-                    &mut grads,
-                )
-            })
-        });
-        group.bench_function(BenchmarkId::from_parameter("backward"), |b| {
-            b.iter(|| {
-                grads.clear(g.len());
-                backward(
-                    &g,
-                    &camera,
-                    &splats,
-                    &tiles,
-                    &rendered,
-                    bg,
-                    &cutoffs,
-                    &pixel_grads,
-                    &mut grads,
-                )
-            })
-        });
+        for (name, bands) in [("backward_1band", 1), ("backward", BANDS)] {
+            group.bench_function(BenchmarkId::from_parameter(name), |b| {
+                b.iter(|| {
+                    grads.clear(g.len());
+                    backward_in_bands(
+                        &g,
+                        &camera,
+                        &splats,
+                        &tiles,
+                        &rendered,
+                        bg,
+                        &cutoffs,
+                        &pixel_grads,
+                        bands,
+                        &mut grads,
+                    )
+                })
+            });
+        }
         let mut params = g.clone();
         let mut adam = Adam::new(LearningRates::default());
         group.bench_function(BenchmarkId::from_parameter("adam_step"), |b| {

@@ -76,6 +76,20 @@ fn port<E: std::fmt::Debug>(e: E) -> BridgeError {
     BridgeError::Port(format!("{e:?}"))
 }
 
+/// A publisher of whole frames (the frame service's types), slices preallocated.
+fn frame_publisher<S: Service>(
+    node: &Node<S>,
+    name: &str,
+    frame_len: usize,
+) -> Result<iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>, BridgeError> {
+    open_frame_service(node, name)?
+        .publisher_builder()
+        .initial_max_slice_len(frame_len)
+        .allocation_strategy(AllocationStrategy::Static)
+        .create()
+        .map_err(port)
+}
+
 struct Running {
     action: Action,
     primitive: Primitive,
@@ -122,12 +136,7 @@ impl<S: Service> BridgeServer<S> {
         }
         let (w, h) = (sim.config.width, sim.config.height);
         let (frame_len, depth_offset) = frame_layout(w, h, config.with_depth);
-        let frames = open_frame_service(&node, &config.names.frames)?
-            .publisher_builder()
-            .initial_max_slice_len(frame_len)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(port)?;
+        let frames = frame_publisher(&node, &config.names.frames, frame_len)?;
         let actions = open_action_service(&node, &config.names.actions)?
             .subscriber_builder()
             .create()
@@ -144,12 +153,7 @@ impl<S: Service> BridgeServer<S> {
             .publisher_builder()
             .create()
             .map_err(port)?;
-        let views = open_frame_service(&node, &config.names.views)?
-            .publisher_builder()
-            .initial_max_slice_len(frame_len)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(port)?;
+        let views = frame_publisher(&node, &config.names.views, frame_len)?;
         Ok(BridgeServer {
             depth_scratch: vec![0.0; (w * h) as usize],
             sim,

@@ -34,6 +34,16 @@ fn frame(frames: &Frames, sequence: u64) -> (FrameHeader, Vec<u8>) {
     panic!("frame {sequence} never arrived");
 }
 
+/// Procedural room 3 at `w × h`.
+fn small_sim(w: u32, h: u32) -> Simulator {
+    let config = SimConfig {
+        width: w,
+        height: h,
+        ..SimConfig::default()
+    };
+    Simulator::new(&SceneSource::Procedural(3), config, 0).unwrap()
+}
+
 fn conformance(prefix: &str, bridge: &str) {
     let names = ServiceNames::with_prefix(prefix);
     let node = NodeBuilder::new()
@@ -122,18 +132,8 @@ fn the_rust_bridge_server_answers_control_requests() {
     let server = {
         let (prefix, stop) = (prefix.clone(), stop.clone());
         std::thread::spawn(move || {
-            let sim = Simulator::new(
-                &SceneSource::Procedural(3),
-                SimConfig {
-                    width: 64,
-                    height: 48,
-                    ..SimConfig::default()
-                },
-                0,
-            )
-            .unwrap();
             let mut server = BridgeServer::<ipc::Service>::new(
-                sim,
+                small_sim(64, 48),
                 BridgeConfig {
                     names: ServiceNames::with_prefix(&prefix),
                     mode: Mode::LockStep,
@@ -176,18 +176,8 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
     use vantage_sim_bridge::wire::{monotonic_ns, ClockDomain};
     std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
     let names = ServiceNames::with_prefix(&unique_prefix("control-real-time"));
-    let sim = Simulator::new(
-        &SceneSource::Procedural(3),
-        SimConfig {
-            width: 32,
-            height: 24,
-            ..SimConfig::default()
-        },
-        0,
-    )
-    .unwrap();
     let mut server = BridgeServer::<local::Service>::new(
-        sim,
+        small_sim(32, 24),
         BridgeConfig {
             names: names.clone(),
             mode: Mode::real_time_default(),

@@ -28,6 +28,17 @@ PRIMITIVES = {wire.STOP, wire.MOVE_FORWARD, wire.TURN_LEFT, wire.TURN_RIGHT}
 STEP_NS = 100_000_000
 
 
+def _received(subscriber, ty):
+    """Copies of every pending message, each sample released before the next is taken."""
+    while True:
+        sample = subscriber.receive()
+        if sample is None:
+            return
+        message = ty.from_buffer_copy(sample.payload().contents)
+        del sample
+        yield message
+
+
 class Bridge:
     def __init__(self, sim, prefix="vantage", lock_step=True, with_depth=True,
                  service_type=None, watermark=False):
@@ -77,12 +88,7 @@ class Bridge:
 
     def new_episode(self, seed):
         # actions still queued belong to the old episode: dropped, as the Rust server does
-        while True:
-            sample = self.actions.receive()
-            if sample is None:
-                break
-            action = wire.Action.from_buffer_copy(sample.payload().contents)
-            del sample
+        for action in _received(self.actions, wire.Action):
             self.last_answered = max(self.last_answered, action.sequence)
         self.sim.reset(seed)
         self.episode_id += 1
@@ -220,27 +226,18 @@ class Bridge:
     def poll_control(self):
         """Answers every pending control request; returns how many."""
         handled = 0
-        while True:
-            sample = self.control.receive()
-            if sample is None:
-                return handled
-            request = wire.ControlRequest.from_buffer_copy(sample.payload().contents)
-            del sample
+        for request in _received(self.control, wire.ControlRequest):
             last = self.last_reply
             if last is None or last.request_id != request.request_id:
                 self.last_reply = self.answer(request)
             self.replies.send_copy(self.last_reply)
             handled += 1
+        return handled
 
     def poll(self):
         """Executes every pending action; returns how many."""
         executed = 0
-        while True:
-            sample = self.actions.receive()
-            if sample is None:
-                return executed
-            action = wire.Action.from_buffer_copy(sample.payload().contents)
-            del sample
+        for action in _received(self.actions, wire.Action):
             primitive = self.accept(action)
             if primitive is None:
                 continue
@@ -255,6 +252,7 @@ class Bridge:
             else:
                 self.publish_result(action, wire.MOTION_DONE, collided)
             executed += 1
+        return executed
 
     def run(self, seed=0, max_seconds=None, rate_hz=10.0, max_actions=None):
         """Serves until interrupted, `max_seconds` pass, or `max_actions` are executed."""
