@@ -212,9 +212,10 @@ impl<S: Service> BridgeServer<S> {
             }
             None => None,
         };
-        while let Some(sample) = self.actions.receive().map_err(port)? {
-            self.last_answered = self.last_answered.max(sample.payload().sequence);
-        }
+        // actions still queued belong to the old episode; the new one may come from another
+        // driver whose action sequence starts again at 1
+        while self.actions.receive().map_err(port)?.is_some() {}
+        self.last_answered = 0;
         self.running = None;
         self.sim.reset(seed);
         self.episode_id += 1;

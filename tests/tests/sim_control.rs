@@ -214,3 +214,88 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
         ClockDomain::Monotonic as u32
     );
 }
+
+/// `vantage eval --external`: the loop captures through a bridge in another process and the
+/// map is scored on views the bridge renders at in-place headings, for both bridges.
+fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
+    use vantage_runtime::eval::external::{evaluate_external, Timeouts};
+    use vantage_runtime::eval::{AgentSpec, EvalRun, EvalSettings};
+    let settings = EvalSettings {
+        width,
+        height,
+        steps: 16,
+        held_out_poses: 4,
+        colmap: false,
+        trace_every: 0,
+        map: vantage_runtime::eval::fit::MapBudget {
+            iterations: 60,
+            ..Default::default()
+        },
+        ..EvalSettings::default()
+    };
+    let run = EvalRun {
+        agent: AgentSpec::Random,
+        scene: SceneSource::Procedural(3),
+        seed: 5,
+    };
+    let r = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();
+    assert_eq!(r.frames, 17, "{bridge}: the start frame and one per step");
+    assert!(r.keyframes >= 1, "{bridge}: {r:?}");
+    assert_eq!(r.psnr_per_view_db.len(), 4, "{bridge}");
+    assert!(r.psnr_db.is_finite() && r.psnr_db > 5.0, "{bridge}: {r:?}");
+    // the same seed gives the same capture (lock-step, seeded agent and start)
+    let again = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();
+    assert_eq!(
+        (again.keyframes, again.path_length_m, again.psnr_db),
+        (r.keyframes, r.path_length_m, r.psnr_db),
+        "{bridge}"
+    );
+    eprintln!("{bridge}: {r:?}");
+}
+
+#[test]
+fn eval_runs_against_the_rust_bridge_server() {
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let prefix = unique_prefix("eval-external-rust");
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = {
+        let (prefix, stop) = (prefix.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut server = BridgeServer::<ipc::Service>::new(
+                small_sim(64, 48),
+                BridgeConfig {
+                    names: ServiceNames::with_prefix(&prefix),
+                    mode: Mode::LockStep,
+                    with_depth: true,
+                },
+            )
+            .unwrap();
+            server.serve(&stop).unwrap();
+            server.stats
+        })
+    };
+    let result = std::panic::catch_unwind(|| evaluates_against(&prefix, "rust", (64, 48)));
+    stop.store(true, Ordering::Relaxed);
+    let stats = server.join().unwrap();
+    eprintln!("server: {stats:?}");
+    result.unwrap();
+}
+
+#[test]
+fn eval_runs_against_the_python_bridge() {
+    // the stand-in room's stripes give SIFT too little at 64×48 for a keyframe
+    let prefix = unique_prefix("eval-external-python");
+    let _bridge = spawn_python_bridge(
+        &prefix,
+        &[
+            "--lock-step",
+            "--width",
+            "128",
+            "--height",
+            "96",
+            "--max-seconds",
+            "300",
+        ],
+    );
+    evaluates_against(&prefix, "python", (128, 96));
+}

@@ -69,6 +69,50 @@ pub struct EvalArgs {
     /// Print the effective settings as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
+    /// Evaluate against the simulator a bridge serves under this service prefix, in
+    /// lock-step (`vantage sim --lock-step --prefix P`, or the Python bridge with Habitat:
+    /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
+    /// embedded one; `--scene` is then the bridge's. Held-out views are in-place headings at
+    /// the start; no coverage, no COLMAP (see `eval::external`).
+    #[arg(long, value_name = "PREFIX")]
+    pub external: Option<String>,
+}
+
+fn eval_external(
+    prefix: &str,
+    run: &EvalRun,
+    settings: &EvalSettings,
+    out: &std::path::Path,
+) -> Result<()> {
+    eprintln!(
+        "evaluating {} against the bridge on {prefix:?} (seed {}, {} steps, {} map iterations \
+         at 1/{} size, {} held-out headings at the start)",
+        run.agent.label(),
+        run.seed,
+        settings.steps,
+        settings.map.iterations,
+        settings.map.downsample,
+        settings.held_out_poses
+    );
+    let r = super::external::evaluate_external(
+        prefix,
+        run,
+        settings,
+        super::external::Timeouts::default(),
+    )?;
+    let path = out.join("result.json");
+    crate::report::write_atomic(&path, serde_json::to_string_pretty(&r)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "{:<22} {:>9} {:>9} {:>9} {:>8} {:>10}",
+        "agent", "keyframes", "path m", "collided", "PSNR", "SSIM"
+    );
+    println!(
+        "{:<22} {:>9} {:>9.2} {:>9} {:>8.2} {:>10.3}",
+        r.agent, r.keyframes, r.path_length_m, r.collisions, r.psnr_db, r.ssim
+    );
+    println!("result: {}", path.display());
+    Ok(())
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
@@ -85,6 +129,9 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         return Ok(());
     }
     let run = args.capture.run()?;
+    if let Some(prefix) = &args.external {
+        return eval_external(prefix, &run, &settings, &args.out);
+    }
     let gpu = Arc::new(Gpu::new()?);
     eprintln!(
         "evaluating {} on {} (seed {}, {} steps, {} map iterations at 1/{} size){}",

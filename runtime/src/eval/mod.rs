@@ -11,6 +11,7 @@ pub mod capture;
 pub mod cli;
 pub mod experiment;
 pub mod export;
+pub mod external;
 pub mod fit;
 pub mod report;
 pub mod results;
@@ -341,7 +342,7 @@ fn simulator(
 
 /// The run's agent, its sampling seeded from the start seed (so an export captures exactly
 /// what the evaluation of the same run saw).
-fn agent(run: &EvalRun, settings: &EvalSettings) -> Result<Box<dyn Policy>, EvalError> {
+pub(crate) fn agent(run: &EvalRun, settings: &EvalSettings) -> Result<Box<dyn Policy>, EvalError> {
     run.agent
         .make(derive_seed(run.seed, &[0x4147_454e]), settings.greedy)
 }

@@ -87,9 +87,11 @@ class Bridge:
         return self.virtual_ns if self.lock_step else time.monotonic_ns()
 
     def new_episode(self, seed):
-        # actions still queued belong to the old episode: dropped, as the Rust server does
-        for action in _received(self.actions, wire.Action):
-            self.last_answered = max(self.last_answered, action.sequence)
+        # actions still queued belong to the old episode: dropped, as the Rust server does;
+        # the new one may come from another driver whose action sequence starts again at 1
+        for _ in _received(self.actions, wire.Action):
+            pass
+        self.last_answered = 0
         self.sim.reset(seed)
         self.episode_id += 1
         self.publish_frame(0)

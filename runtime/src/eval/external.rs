@@ -1,0 +1,187 @@
+//! Evaluation against a simulator in another process — `vantage sim --lock-step` or the
+//! Python bridge serving Habitat-Sim — over `ipc` and the control service: a new seeded
+//! episode, the agent's capture through the real loop (each step waits for the frame that
+//! answers its action), the keyframes fitted by the same map budget, held-out views rendered
+//! by the bridge at requested poses.
+//!
+//! What differs from [`super::evaluate`], because the bridge shares no scene geometry: the
+//! held-out poses are in-place headings at the start (evenly spaced turns about the world's
+//! y axis, valid wherever the agent can stand), not free positions away from it; there is no
+//! surface coverage and no COLMAP condition.
+
+use super::fit::{HeldOut, MapFit, ViewScores};
+use super::{agent, EvalError, EvalRun, EvalSettings};
+use crate::clock::SimClock;
+use crate::onboard::{LoopSettings, OnboardLoop};
+use crate::train::derive_seed;
+use crate::train::episode_rewards::KeptFrame;
+use glam::Quat;
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
+use vantage_sim_bridge::control::SimControl;
+use vantage_sim_bridge::wire::{frame_layout, FrameHeader, Pose, ServiceNames};
+
+/// What an external evaluation measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExternalResult {
+    pub agent: String,
+    /// The service prefix the bridge served.
+    pub prefix: String,
+    pub seed: u64,
+    pub steps: u32,
+    /// Frames the loop consumed (the start frame and one per answered action).
+    pub frames: u32,
+    pub keyframes: usize,
+    pub path_length_m: f32,
+    pub collisions: u32,
+    pub held_out_headings: usize,
+    pub psnr_db: f32,
+    pub ssim: f32,
+    pub psnr_per_view_db: Vec<f32>,
+    pub seconds: f64,
+}
+
+/// How long one answer of the bridge may take (a Python bridge's first one included).
+#[derive(Debug, Clone, Copy)]
+pub struct Timeouts {
+    pub first: Duration,
+    pub step: Duration,
+}
+
+impl Default for Timeouts {
+    fn default() -> Self {
+        Timeouts {
+            first: Duration::from_secs(60),
+            step: Duration::from_secs(10),
+        }
+    }
+}
+
+fn control_error(e: vantage_sim_bridge::control::ControlError) -> EvalError {
+    EvalError::Invalid(e.to_string())
+}
+
+/// `n` views at the start position, turned by k·360°/n about the world's y axis.
+pub fn headings_at(start: &Pose, n: usize) -> Vec<Pose> {
+    (1..=n)
+        .map(|k| {
+            let turn = Quat::from_rotation_y(k as f32 * std::f32::consts::TAU / n as f32);
+            Pose::from_glam(start.translation(), turn * start.rotation())
+        })
+        .collect()
+}
+
+/// Runs one evaluation against the bridge serving `prefix` (lock-step).
+pub fn evaluate_external(
+    prefix: &str,
+    run: &EvalRun,
+    settings: &EvalSettings,
+    timeouts: Timeouts,
+) -> Result<ExternalResult, EvalError> {
+    settings.validate()?;
+    let t0 = Instant::now();
+    let names = ServiceNames::with_prefix(prefix);
+    let mut control = SimControl::<ipc::Service>::new(&names).map_err(control_error)?;
+    let mut lp = OnboardLoop::<ipc::Service>::new(
+        &names,
+        agent(run, settings)?,
+        settings.reward.make_scorer()?,
+        LoopSettings {
+            action_ttl_ns: 0,
+            source_timeout_ns: u64::MAX,
+            expect_size: Some((settings.width, settings.height)),
+            keyframe_slot_bytes: frame_layout(settings.width, settings.height, true).0,
+        },
+    )?;
+    let episode = control
+        .new_episode(run.seed, timeouts.first)
+        .map_err(control_error)?;
+    let mut fit = MapFit::new(settings.map, derive_seed(run.seed, &[0x004d_4150]));
+    let mut clock = SimClock::default();
+    let mut trajectory: Vec<Pose> = Vec::new();
+    let mut keyframes: Vec<KeptFrame> = Vec::new();
+    let mut start_header: Option<FrameHeader> = None;
+    let (mut collisions, mut frames) = (0u32, 0u32);
+    for step in 0..=settings.steps {
+        // one frame per step: the episode's first, then the one answering the last action
+        let deadline = Instant::now() + timeouts.step;
+        let before = keyframes.len();
+        loop {
+            let out = lp.tick(&clock, |frame, score| {
+                if frame.header.episode_id != episode.episode_id {
+                    return;
+                }
+                start_header.get_or_insert(*frame.header);
+                trajectory.push(frame.header.world_from_camera);
+                if score.keyframe {
+                    keyframes.push(KeptFrame::of(frame));
+                }
+            })?;
+            if out.frame.is_some() && out.episode == episode.episode_id {
+                collisions += out.collided as u32;
+                frames += 1;
+                break;
+            }
+            if Instant::now() > deadline {
+                return Err(EvalError::Invalid(format!(
+                    "step {step}: no frame from the bridge on {:?} within {} s; is it serving \
+                     in lock-step (`vantage sim --lock-step` or `python -m vantage_bridge \
+                     --lock-step`) at {}×{}? (loop: {:?})",
+                    names.frames,
+                    timeouts.step.as_secs(),
+                    settings.width,
+                    settings.height,
+                    lp.counters
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        for kf in &keyframes[before..] {
+            fit.add(&kf.view(), &kf.header.world_from_camera);
+        }
+        clock.advance(100_000_000);
+    }
+    let start = start_header.ok_or_else(|| EvalError::Invalid("no start frame".into()))?;
+    let poses = headings_at(&start.world_from_camera, settings.held_out_poses);
+    let f = settings.map.downsample.max(1);
+    let mut truth = Vec::with_capacity(poses.len());
+    for p in &poses {
+        let view = control
+            .render_at(*p, timeouts.step)
+            .map_err(control_error)?;
+        truth.push(super::fit::downsample_rgb(
+            &view.rgb,
+            settings.width,
+            settings.height,
+            f,
+        ));
+    }
+    let held_out = HeldOut {
+        poses,
+        truth,
+        intrinsics: start.intrinsics,
+        frame_size: (settings.width, settings.height),
+        downsample: f,
+    };
+    fit.finish();
+    let (scores, _renders): (ViewScores, _) = fit.score(&held_out);
+    Ok(ExternalResult {
+        agent: run.agent.label(),
+        prefix: prefix.to_string(),
+        seed: run.seed,
+        steps: settings.steps,
+        frames,
+        keyframes: keyframes.len(),
+        path_length_m: trajectory
+            .windows(2)
+            .map(|w| w[0].translation().distance(w[1].translation()))
+            .sum(),
+        collisions,
+        held_out_headings: held_out.poses.len(),
+        psnr_db: scores.psnr_db,
+        ssim: scores.ssim,
+        psnr_per_view_db: scores.psnr_per_view_db,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
