@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use vantage_sim_bridge::control::{ControlError, SimControl};
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{open_frame_service, FrameHeader, FrameView, Pose, ServiceNames};
 use vantage_tests::{spawn_python_bridge, unique_prefix};
@@ -42,6 +42,48 @@ fn small_sim(w: u32, h: u32) -> Simulator {
         ..SimConfig::default()
     };
     Simulator::new(&SceneSource::Procedural(3), config, 0).unwrap()
+}
+
+/// The Rust `BridgeServer` serving room 3 at 64×48 in lock-step over `ipc` in a thread, as
+/// `vantage sim` does; stopped (and its counters returned) by [`RustBridge::stop`] or on drop.
+struct RustBridge {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<BridgeStats>>,
+}
+
+impl RustBridge {
+    fn serve(prefix: &str) -> RustBridge {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (names, flag) = (ServiceNames::with_prefix(prefix), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let config = BridgeConfig {
+                names,
+                mode: Mode::LockStep,
+                with_depth: true,
+            };
+            let mut server = BridgeServer::<ipc::Service>::new(small_sim(64, 48), config).unwrap();
+            server.serve(&flag).unwrap();
+            server.stats
+        });
+        RustBridge {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn stop(mut self) -> BridgeStats {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+impl Drop for RustBridge {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 fn conformance(prefix: &str, bridge: &str) {
@@ -128,26 +170,9 @@ fn conformance(prefix: &str, bridge: &str) {
 fn the_rust_bridge_server_answers_control_requests() {
     std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
     let prefix = unique_prefix("control-rust");
-    let stop = Arc::new(AtomicBool::new(false));
-    let server = {
-        let (prefix, stop) = (prefix.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let mut server = BridgeServer::<ipc::Service>::new(
-                small_sim(64, 48),
-                BridgeConfig {
-                    names: ServiceNames::with_prefix(&prefix),
-                    mode: Mode::LockStep,
-                    with_depth: true,
-                },
-            )
-            .unwrap();
-            server.serve(&stop).unwrap();
-            server.stats
-        })
-    };
+    let server = RustBridge::serve(&prefix);
     conformance(&prefix, "rust");
-    stop.store(true, Ordering::Relaxed);
-    let stats = server.join().unwrap();
+    let stats = server.stop();
     assert_eq!((stats.control, stats.control_refused), (6, 1), "{stats:?}");
 }
 
@@ -257,28 +282,9 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
 fn eval_runs_against_the_rust_bridge_server() {
     std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
     let prefix = unique_prefix("eval-external-rust");
-    let stop = Arc::new(AtomicBool::new(false));
-    let server = {
-        let (prefix, stop) = (prefix.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let mut server = BridgeServer::<ipc::Service>::new(
-                small_sim(64, 48),
-                BridgeConfig {
-                    names: ServiceNames::with_prefix(&prefix),
-                    mode: Mode::LockStep,
-                    with_depth: true,
-                },
-            )
-            .unwrap();
-            server.serve(&stop).unwrap();
-            server.stats
-        })
-    };
-    let result = std::panic::catch_unwind(|| evaluates_against(&prefix, "rust", (64, 48)));
-    stop.store(true, Ordering::Relaxed);
-    let stats = server.join().unwrap();
-    eprintln!("server: {stats:?}");
-    result.unwrap();
+    let server = RustBridge::serve(&prefix);
+    evaluates_against(&prefix, "rust", (64, 48));
+    eprintln!("server: {:?}", server.stop());
 }
 
 #[test]
