@@ -70,7 +70,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub print_config: bool,
     /// Evaluate against the simulator a bridge serves under this service prefix, in
-    /// lock-step (`vantage sim --lock-step --prefix P`, or the Python bridge with Habitat:
+    /// lock-step (`vantage sim --mode lock-step --prefix P`, or the Python bridge with Habitat:
     /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
     /// embedded one; `--scene` is then the bridge's. Held-out views are in-place headings at
     /// the start; no coverage, no COLMAP (see `eval::external`).

@@ -1,4 +1,4 @@
-//! Evaluation against a simulator in another process — `vantage sim --lock-step` or the
+//! Evaluation against a simulator in another process — `vantage sim --mode lock-step` or the
 //! Python bridge serving Habitat-Sim — over `ipc` and the control service: a new seeded
 //! episode, the agent's capture through the real loop (each step waits for the frame that
 //! answers its action), the keyframes fitted by the same map budget, held-out views rendered
@@ -126,7 +126,7 @@ pub fn evaluate_external(
             if Instant::now() > deadline {
                 return Err(EvalError::Invalid(format!(
                     "step {step}: no frame from the bridge on {:?} within {} s; is it serving \
-                     in lock-step (`vantage sim --lock-step` or `python -m vantage_bridge \
+                     in lock-step (`vantage sim --mode lock-step` or `python -m vantage_bridge \
                      --lock-step`) at {}×{}? (loop: {:?})",
                     names.frames,
                     timeouts.step.as_secs(),
