@@ -90,6 +90,15 @@ fn frame_publisher<S: Service>(
         .map_err(port)
 }
 
+/// The two frame streams a bridge publishes.
+#[derive(Clone, Copy)]
+enum Stream {
+    /// The agent's camera (`<prefix>/camera/frames`).
+    Frames,
+    /// Views at requested poses (`<prefix>/sim/views`).
+    Views,
+}
+
 struct Running {
     action: Action,
     primitive: Primitive,
@@ -241,17 +250,7 @@ impl<S: Service> BridgeServer<S> {
         let pose = self.sim.pose();
         self.sequence += 1;
         let header = self.header(self.sequence, answers_action, clock, now_ns, pose);
-        let mut sample = self.frames.loan_slice(self.frame_len).map_err(port)?;
-        Self::render_payload(
-            &self.sim,
-            None,
-            self.config.with_depth,
-            self.depth_offset,
-            &mut self.depth_scratch,
-            sample.payload_mut(),
-        )?;
-        *sample.user_header_mut() = header;
-        sample.send().map_err(port)?;
+        self.send_rendered(Stream::Frames, header)?;
         self.stats.frames += 1;
         Ok(self.sequence)
     }
@@ -260,37 +259,33 @@ impl<S: Service> BridgeServer<S> {
     pub fn publish_view(&mut self, pose: Pose, now_ns: u64) -> Result<u64, BridgeError> {
         self.view_sequence += 1;
         let header = self.header(self.view_sequence, 0, self.clock_domain(), now_ns, pose);
-        let mut sample = self.views.loan_slice(self.frame_len).map_err(port)?;
-        Self::render_payload(
-            &self.sim,
-            Some(&pose),
-            self.config.with_depth,
-            self.depth_offset,
-            &mut self.depth_scratch,
-            sample.payload_mut(),
-        )?;
-        *sample.user_header_mut() = header;
-        sample.send().map_err(port)?;
+        self.send_rendered(Stream::Views, header)?;
         Ok(self.view_sequence)
     }
 
-    /// Colour (and depth) of the agent's view, or of `pose`, into a frame payload.
-    fn render_payload(
-        sim: &Simulator,
-        pose: Option<&Pose>,
-        with_depth: bool,
-        depth_offset: u32,
-        depth_scratch: &mut [f32],
-        payload: &mut [u8],
-    ) -> Result<(), BridgeError> {
-        let colour_len = (sim.config.width * sim.config.height * 3) as usize;
-        match pose {
-            Some(p) => sim.render_at_into(p, &mut payload[..colour_len], depth_scratch)?,
-            None => sim.render_into(&mut payload[..colour_len], depth_scratch)?,
+    /// Renders the view at `header.world_from_camera` (colour, and depth when configured)
+    /// straight into a loaned sample of `stream` and sends it with `header`.
+    fn send_rendered(&mut self, stream: Stream, header: FrameHeader) -> Result<(), BridgeError> {
+        let publisher = match stream {
+            Stream::Frames => &self.frames,
+            Stream::Views => &self.views,
+        };
+        let mut sample = publisher.loan_slice(self.frame_len).map_err(port)?;
+        let payload = sample.payload_mut();
+        let colour_len = (header.width * header.height * 3) as usize;
+        self.sim.render_at_into(
+            &header.world_from_camera,
+            &mut payload[..colour_len],
+            &mut self.depth_scratch,
+        )?;
+        if self.config.with_depth {
+            write_depth_mm(
+                &self.depth_scratch,
+                &mut payload[self.depth_offset as usize..],
+            );
         }
-        if with_depth {
-            write_depth_mm(depth_scratch, &mut payload[depth_offset as usize..]);
-        }
+        *sample.user_header_mut() = header;
+        sample.send().map_err(port)?;
         Ok(())
     }
 

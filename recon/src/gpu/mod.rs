@@ -155,17 +155,9 @@ pub struct GpuSplatter {
     sort_args: Kernel,
     pad_keys: Kernel,
     adam: Kernel,
-    adam_hyper: wgpu::Buffer,
-    /// Adam's moments in the parameters' packed layout; valid for the first `moments_len`.
-    adam_m: wgpu::Buffer,
-    adam_v: wgpu::Buffer,
-    moments_len: usize,
-    /// The same for SH bands 1–3: hyper-parameters, moments, and the Gaussians and floats
-    /// per Gaussian they hold.
-    adam_hyper_sh: wgpu::Buffer,
-    adam_sh_m: wgpu::Buffer,
-    adam_sh_v: wgpu::Buffer,
-    sh_moments: (usize, usize),
+    /// Adam over the packed 16-float parameters, and over SH bands 1–3.
+    adam_params: AdamGroup,
+    adam_sh: AdamGroup,
     /// SH bands 1–3 and their gradients, `sh_stride` floats per Gaussian at capacity.
     sh_rest: wgpu::Buffer,
     sh_rest_grads: wgpu::Buffer,
@@ -202,6 +194,71 @@ pub struct GpuSplatter {
     indirect: wgpu::Buffer,
     /// [intersections, sort length, key capacity, raw count], written on the GPU.
     lengths: wgpu::Buffer,
+}
+
+/// A uniform buffer of `size` bytes the host writes each use.
+fn uniform(device: &wgpu::Device, label: &str, size: usize) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(label),
+        size: size as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+fn readback_buffer(device: &wgpu::Device, size: usize) -> wgpu::Buffer {
+    device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("readback"),
+        size: size.max(16) as u64,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    })
+}
+
+/// Adam's state on the GPU for one parameter buffer: its hyper-parameters and the two
+/// moments, in the buffer's layout of `row_floats` floats per Gaussian; the first `rows`
+/// Gaussians' moments are valid.
+struct AdamGroup {
+    hyper: wgpu::Buffer,
+    m: wgpu::Buffer,
+    v: wgpu::Buffer,
+    rows: usize,
+    row_floats: usize,
+}
+
+impl AdamGroup {
+    fn new(device: &wgpu::Device, label: &str, bytes: usize) -> AdamGroup {
+        AdamGroup {
+            hyper: uniform(
+                device,
+                &format!("adam hyper-parameters, {label}"),
+                std::mem::size_of::<AdamUniform>(),
+            ),
+            m: storage(device, &format!("adam m, {label}"), bytes),
+            v: storage(device, &format!("adam v, {label}"), bytes),
+            rows: 0,
+            row_floats: 0,
+        }
+    }
+
+    /// Before a step over `n` Gaussians of `row_floats`: zeroes the moments of Gaussians
+    /// added since the last step (all of them when the layout changed) and counts all `n`
+    /// valid from then on.
+    fn start_step(&mut self, encoder: &mut wgpu::CommandEncoder, n: usize, row_floats: usize) {
+        let kept = if self.row_floats == row_floats {
+            self.rows.min(n)
+        } else {
+            0
+        };
+        if n > kept {
+            let row = (row_floats * 4) as u64;
+            let (from, bytes) = (kept as u64 * row, (n - kept) as u64 * row);
+            encoder.clear_buffer(&self.m, from, Some(bytes));
+            encoder.clear_buffer(&self.v, from, Some(bytes));
+        }
+        self.rows = n;
+        self.row_floats = row_floats;
+    }
 }
 
 fn storage(device: &wgpu::Device, label: &str, size: usize) -> wgpu::Buffer {
@@ -290,24 +347,8 @@ impl GpuSplatter {
         });
         let mut splatter = GpuSplatter {
             adam: Kernel::new(&device, "adam", include_str!("adam.wgsl"), false),
-            adam_hyper: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("adam hyper-parameters"),
-                size: std::mem::size_of::<AdamUniform>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
-            adam_m: storage(&device, "adam m", capacity * 64),
-            adam_v: storage(&device, "adam v", capacity * 64),
-            moments_len: 0,
-            adam_hyper_sh: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("adam hyper-parameters, SH bands 1-3"),
-                size: std::mem::size_of::<AdamUniform>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
-            adam_sh_m: storage(&device, "adam m, SH", 0),
-            adam_sh_v: storage(&device, "adam v, SH", 0),
-            sh_moments: (0, 0),
+            adam_params: AdamGroup::new(&device, "parameters", capacity * 64),
+            adam_sh: AdamGroup::new(&device, "SH bands 1-3", 0),
             sh_rest: storage(&device, "SH bands 1-3", 0),
             sh_rest_grads: storage(&device, "SH bands 1-3 gradients", 0),
             sh_stride: 0,
@@ -346,12 +387,7 @@ impl GpuSplatter {
             splat_grads: storage(&device, "splat gradients", capacity * 40),
             param_grads: storage(&device, "parameter gradients", capacity * 64),
             last: (0, 0, 0),
-            camera: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("camera"),
-                size: std::mem::size_of::<CameraUniform>() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
+            camera: uniform(&device, "camera", std::mem::size_of::<CameraUniform>()),
             params: storage(&device, "params", capacity * 64),
             projected: storage(&device, "projected", capacity * 48),
             counts: storage(&device, "tile counts", capacity * 4),
@@ -362,12 +398,7 @@ impl GpuSplatter {
             ranges: storage(&device, "ranges", tiles * 8),
             colour: storage(&device, "colour", max_pixels * 16),
             extra: storage(&device, "extra", max_pixels * 16),
-            readback: device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("readback"),
-                size: (max_pixels * 16).max(capacity * 64).max(16) as u64,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            }),
+            readback: readback_buffer(&device, (max_pixels * 16).max(capacity * 64)),
             adapter: format!("{} ({:?}, {:?})", info.name, info.device_type, info.backend),
             capacity,
             max_pixels,
@@ -404,10 +435,10 @@ impl GpuSplatter {
             &self.readback,
             &self.indirect,
             &self.lengths,
-            &self.adam_m,
-            &self.adam_v,
-            &self.adam_sh_m,
-            &self.adam_sh_v,
+            &self.adam_params.m,
+            &self.adam_params.v,
+            &self.adam_sh.m,
+            &self.adam_sh.v,
             &self.sh_rest,
             &self.sh_rest_grads,
         ]
@@ -426,17 +457,10 @@ impl GpuSplatter {
         let dev = &self.device;
         self.sh_rest = storage(dev, "SH bands 1-3", bytes);
         self.sh_rest_grads = storage(dev, "SH bands 1-3 gradients", bytes);
-        self.adam_sh_m = storage(dev, "adam m, SH", bytes);
-        self.adam_sh_v = storage(dev, "adam v, SH", bytes);
-        self.sh_moments = (0, 0);
+        self.adam_sh = AdamGroup::new(dev, "SH bands 1-3", bytes);
         self.sh_stride = stride;
         if (self.readback.size() as usize) < bytes {
-            self.readback = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("readback"),
-                size: bytes as u64,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            self.readback = readback_buffer(dev, bytes);
         }
     }
 
@@ -751,8 +775,8 @@ impl GpuSplatter {
         }
         if adam.steps() == 0 {
             // a fresh optimiser (a new map on this splatter): no moments carry over
-            self.moments_len = 0;
-            self.sh_moments = (0, 0);
+            self.adam_params.rows = 0;
+            self.adam_sh.rows = 0;
         }
         let (c1, c2) = adam.advance();
         let lr = adam.lr;
@@ -768,7 +792,7 @@ impl GpuSplatter {
             count: [(n * 16) as u32, 0, 0, 0],
         };
         self.queue
-            .write_buffer(&self.adam_hyper, 0, bytemuck::bytes_of(&uniform));
+            .write_buffer(&self.adam_params.hyper, 0, bytemuck::bytes_of(&uniform));
         let stride = self.last_sh_stride;
         if stride > 0 {
             let sh_uniform = AdamUniform {
@@ -777,68 +801,29 @@ impl GpuSplatter {
                 ..uniform
             };
             self.queue
-                .write_buffer(&self.adam_hyper_sh, 0, bytemuck::bytes_of(&sh_uniform));
+                .write_buffer(&self.adam_sh.hyper, 0, bytemuck::bytes_of(&sh_uniform));
         }
         let mut encoder = self.record_backward(dl);
-        if n > self.moments_len {
-            // Gaussians added since the last step start with zero moments
-            let (from, bytes) = (
-                (self.moments_len * 64) as u64,
-                ((n - self.moments_len) * 64) as u64,
-            );
-            encoder.clear_buffer(&self.adam_m, from, Some(bytes));
-            encoder.clear_buffer(&self.adam_v, from, Some(bytes));
-        }
+        self.adam_params.start_step(&mut encoder, n, 16);
+        self.record_adam(
+            &mut encoder,
+            &self.adam_params,
+            &self.params,
+            &self.param_grads,
+            n,
+        );
         if stride > 0 {
             // moments of another stride (a map of another degree) are not this map's
-            let kept = if self.sh_moments.1 == stride {
-                self.sh_moments.0.min(n)
-            } else {
-                0
-            };
-            if n > kept {
-                let (from, bytes) = ((kept * stride * 4) as u64, ((n - kept) * stride * 4) as u64);
-                encoder.clear_buffer(&self.adam_sh_m, from, Some(bytes));
-                encoder.clear_buffer(&self.adam_sh_v, from, Some(bytes));
-            }
-        }
-        let bg = self.adam.bind(
-            &self.device,
-            &[
-                &self.adam_hyper,
-                &self.params,
-                &self.param_grads,
-                &self.adam_m,
-                &self.adam_v,
-            ],
-        );
-        {
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.adam.pipeline);
-            pass.set_bind_group(0, &bg, &[]);
-            pass.dispatch_workgroups(((n * 16) as u32).div_ceil(256).max(1), 1, 1);
-        }
-        if stride > 0 {
-            let bg = self.adam.bind(
-                &self.device,
-                &[
-                    &self.adam_hyper_sh,
-                    &self.sh_rest,
-                    &self.sh_rest_grads,
-                    &self.adam_sh_m,
-                    &self.adam_sh_v,
-                ],
+            self.adam_sh.start_step(&mut encoder, n, stride);
+            self.record_adam(
+                &mut encoder,
+                &self.adam_sh,
+                &self.sh_rest,
+                &self.sh_rest_grads,
+                n,
             );
-            let mut pass = encoder.begin_compute_pass(&Default::default());
-            pass.set_pipeline(&self.adam.pipeline);
-            pass.set_bind_group(0, &bg, &[]);
-            pass.dispatch_workgroups(((n * stride) as u32).div_ceil(256).max(1), 1, 1);
         }
         self.queue.submit([encoder.finish()]);
-        self.moments_len = n;
-        if stride > 0 {
-            self.sh_moments = (n, stride);
-        }
         if let Some(grads) = grads {
             self.read_grads(grads)?;
         }
@@ -860,48 +845,54 @@ impl GpuSplatter {
         Ok(())
     }
 
-    /// Adam's moments follow the Gaussians kept (same `keep` as [`Gaussians::retain`]).
-    pub fn retain_moments(&mut self, keep: &[bool]) -> Result<(), GpuError> {
-        let len = self.moments_len.min(keep.len());
-        if len == 0 {
-            self.moments_len = 0;
-            self.sh_moments.0 = 0;
-            return Ok(());
+    /// One Adam dispatch over the first `n` Gaussians of `params` (layout `group.row_floats`).
+    fn record_adam(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        group: &AdamGroup,
+        params: &wgpu::Buffer,
+        grads: &wgpu::Buffer,
+        n: usize,
+    ) {
+        let bg = self.adam.bind(
+            &self.device,
+            &[&group.hyper, params, grads, &group.m, &group.v],
+        );
+        let mut pass = encoder.begin_compute_pass(&Default::default());
+        pass.set_pipeline(&self.adam.pipeline);
+        pass.set_bind_group(0, &bg, &[]);
+        let floats = (n * group.row_floats) as u32;
+        pass.dispatch_workgroups(floats.div_ceil(256).max(1), 1, 1);
+    }
+
+    /// Compacts a group's moments to the Gaussians kept; returns how many rows remain valid.
+    fn compact_moments(&self, group: &AdamGroup, keep: &[bool]) -> Result<usize, GpuError> {
+        let len = group.rows.min(keep.len());
+        let row = group.row_floats * 4;
+        if len == 0 || row == 0 {
+            return Ok(0);
         }
         let mut kept = 0;
-        for buffer in [&self.adam_m, &self.adam_v] {
-            let raw = self.read(buffer, len * 64)?;
+        for buffer in [&group.m, &group.v] {
+            let raw = self.read(buffer, len * row)?;
             let packed: Vec<u8> = raw
-                .chunks_exact(64)
+                .chunks_exact(row)
                 .zip(keep)
                 .filter(|(_, k)| **k)
                 .flat_map(|(c, _)| c.iter().copied())
                 .collect();
-            kept = packed.len() / 64;
+            kept = packed.len() / row;
             if !packed.is_empty() {
                 self.queue.write_buffer(buffer, 0, &packed);
             }
         }
-        self.moments_len = kept;
-        let (len, stride) = self.sh_moments;
-        let len = len.min(keep.len());
-        if stride > 0 && len > 0 {
-            let bytes = stride * 4;
-            for buffer in [&self.adam_sh_m, &self.adam_sh_v] {
-                let raw = self.read(buffer, len * bytes)?;
-                let packed: Vec<u8> = raw
-                    .chunks_exact(bytes)
-                    .zip(keep)
-                    .filter(|(_, k)| **k)
-                    .flat_map(|(c, _)| c.iter().copied())
-                    .collect();
-                kept = packed.len() / bytes;
-                if !packed.is_empty() {
-                    self.queue.write_buffer(buffer, 0, &packed);
-                }
-            }
-            self.sh_moments = (kept, stride);
-        }
+        Ok(kept)
+    }
+
+    /// Adam's moments follow the Gaussians kept (same `keep` as [`Gaussians::retain`]).
+    pub fn retain_moments(&mut self, keep: &[bool]) -> Result<(), GpuError> {
+        self.adam_params.rows = self.compact_moments(&self.adam_params, keep)?;
+        self.adam_sh.rows = self.compact_moments(&self.adam_sh, keep)?;
         Ok(())
     }
 }
