@@ -64,6 +64,19 @@ impl Default for LoopSettings {
     }
 }
 
+impl LoopSettings {
+    /// A lock-step driver's loop (training, evaluation, tests): the driver steps the source,
+    /// so no deadman and no source timeout; frames of exactly `width × height` with depth.
+    pub fn lock_step(width: u32, height: u32) -> Self {
+        LoopSettings {
+            action_ttl_ns: 0,
+            source_timeout_ns: u64::MAX,
+            expect_size: Some((width, height)),
+            keyframe_slot_bytes: frame_layout(width, height, true).0,
+        }
+    }
+}
+
 /// Counters of one run.
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct LoopCounters {

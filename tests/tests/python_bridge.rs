@@ -11,7 +11,7 @@ use vantage_runtime::clock::SimClock;
 use vantage_runtime::config::{RewardConfig, RewardKind};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::policy::RandomPolicy;
-use vantage_sim_bridge::wire::{frame_layout, Primitive, ServiceNames};
+use vantage_sim_bridge::wire::{Primitive, ServiceNames};
 use vantage_tests::{python, root, spawn_python_bridge, unique_prefix, xdg};
 
 #[test]
@@ -59,12 +59,7 @@ fn the_loop_runs_against_the_python_bridge_over_ipc() {
         &names,
         Box::new(RandomPolicy::new(11)),
         reward.make_scorer().unwrap(),
-        LoopSettings {
-            action_ttl_ns: 0,
-            source_timeout_ns: u64::MAX,
-            expect_size: Some((w, h)),
-            keyframe_slot_bytes: frame_layout(w, h, true).0,
-        },
+        LoopSettings::lock_step(w, h),
     )
     .unwrap();
     let mut clock = SimClock::default();

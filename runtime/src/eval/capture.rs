@@ -14,7 +14,7 @@ use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
 use vantage_sim_bridge::sim::{mark_visible, Simulator};
-use vantage_sim_bridge::wire::{frame_layout, FrameView, Pose, ServiceNames};
+use vantage_sim_bridge::wire::{FrameView, Pose, ServiceNames};
 
 /// The map's held-out PSNR while the capture runs (before the final iterations).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -38,11 +38,16 @@ pub struct Capture {
 
 impl Capture {
     pub fn path_length_m(&self) -> f32 {
-        self.trajectory
-            .windows(2)
-            .map(|w| w[0].translation().distance(w[1].translation()))
-            .sum()
+        path_length_m(&self.trajectory)
     }
+}
+
+/// Metres travelled along a trajectory of camera poses.
+pub fn path_length_m(trajectory: &[Pose]) -> f32 {
+    trajectory
+        .windows(2)
+        .map(|w| w[0].translation().distance(w[1].translation()))
+        .sum()
 }
 
 fn depth_m(frame: &FrameView, out: &mut Vec<f32>) {
@@ -86,12 +91,7 @@ pub fn capture(
         &names,
         policy,
         spec.reward.make_scorer()?,
-        LoopSettings {
-            action_ttl_ns: 0,
-            source_timeout_ns: u64::MAX,
-            expect_size: Some((w, h)),
-            keyframe_slot_bytes: frame_layout(w, h, true).0,
-        },
+        LoopSettings::lock_step(w, h),
     )?;
     let mut clock = SimClock::default();
     server.new_episode(None, spec.seed, clock.now_ns())?;

@@ -20,7 +20,7 @@ use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
 use vantage_sim_bridge::control::SimControl;
-use vantage_sim_bridge::wire::{frame_layout, FrameHeader, Pose, ServiceNames};
+use vantage_sim_bridge::wire::{FrameHeader, Pose, ServiceNames};
 
 /// What an external evaluation measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -87,12 +87,7 @@ pub fn evaluate_external(
         &names,
         agent(run, settings)?,
         settings.reward.make_scorer()?,
-        LoopSettings {
-            action_ttl_ns: 0,
-            source_timeout_ns: u64::MAX,
-            expect_size: Some((settings.width, settings.height)),
-            keyframe_slot_bytes: frame_layout(settings.width, settings.height, true).0,
-        },
+        LoopSettings::lock_step(settings.width, settings.height),
     )?;
     let episode = control
         .new_episode(run.seed, timeouts.first)
@@ -173,10 +168,7 @@ pub fn evaluate_external(
         steps: settings.steps,
         frames,
         keyframes: keyframes.len(),
-        path_length_m: trajectory
-            .windows(2)
-            .map(|w| w[0].translation().distance(w[1].translation()))
-            .sum(),
+        path_length_m: super::capture::path_length_m(&trajectory),
         collisions,
         held_out_headings: held_out.poses.len(),
         psnr_db: scores.psnr_db,

@@ -38,7 +38,7 @@ use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer, Mode};
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, SimError, Simulator};
-use vantage_sim_bridge::wire::{frame_layout, ServiceNames};
+use vantage_sim_bridge::wire::ServiceNames;
 
 #[derive(Debug, Error)]
 pub enum TrainError {
@@ -320,12 +320,7 @@ impl Trainer {
                 &names,
                 Box::new(policy),
                 scorer,
-                LoopSettings {
-                    action_ttl_ns: 0,
-                    source_timeout_ns: u64::MAX,
-                    expect_size: Some((w, h)),
-                    keyframe_slot_bytes: frame_layout(w, h, true).0,
-                },
+                LoopSettings::lock_step(w, h),
             )?;
             self.envs.push(Env {
                 server,
