@@ -58,10 +58,6 @@ impl Default for Timeouts {
     }
 }
 
-fn control_error(e: vantage_sim_bridge::control::ControlError) -> EvalError {
-    EvalError::Invalid(e.to_string())
-}
-
 /// `n` views at the start position, turned by k·360°/n about the world's y axis.
 pub fn headings_at(start: &Pose, n: usize) -> Vec<Pose> {
     (1..=n)
@@ -82,16 +78,14 @@ pub fn evaluate_external(
     settings.validate()?;
     let t0 = Instant::now();
     let names = ServiceNames::with_prefix(prefix);
-    let mut control = SimControl::<ipc::Service>::new(&names).map_err(control_error)?;
+    let mut control = SimControl::<ipc::Service>::new(&names)?;
     let mut lp = OnboardLoop::<ipc::Service>::new(
         &names,
         agent(run, settings)?,
         settings.reward.make_scorer()?,
         LoopSettings::lock_step(settings.width, settings.height),
     )?;
-    let episode = control
-        .new_episode(run.seed, timeouts.first)
-        .map_err(control_error)?;
+    let episode = control.new_episode(run.seed, timeouts.first)?;
     let mut fit = MapFit::new(settings.map, derive_seed(run.seed, &[0x004d_4150]));
     let mut clock = SimClock::default();
     let mut trajectory: Vec<Pose> = Vec::new();
@@ -142,9 +136,7 @@ pub fn evaluate_external(
     let f = settings.map.downsample.max(1);
     let mut truth = Vec::with_capacity(poses.len());
     for p in &poses {
-        let view = control
-            .render_at(*p, timeouts.step)
-            .map_err(control_error)?;
+        let view = control.render_at(*p, timeouts.step)?;
         truth.push(super::fit::downsample_rgb(
             &view.rgb,
             settings.width,

@@ -39,6 +39,8 @@ pub enum EvalError {
     #[error(transparent)]
     Bridge(#[from] vantage_sim_bridge::server::BridgeError),
     #[error(transparent)]
+    Control(#[from] vantage_sim_bridge::control::ControlError),
+    #[error(transparent)]
     Sim(#[from] vantage_sim_bridge::sim::SimError),
     #[error(transparent)]
     Render(#[from] vantage_sim_bridge::sim::render::RenderError),
