@@ -105,9 +105,9 @@ impl<S: Service> SimControl<S> {
         what: &'static str,
         timeout: Duration,
     ) -> Result<ControlReply, ControlError> {
-        let start = Instant::now();
         let mut sent: Option<Instant> = None;
-        loop {
+        let service = self.names.control.clone();
+        poll_until(what, service, Instant::now() + timeout, || {
             if sent.is_none_or(|t| t.elapsed() >= RESEND) {
                 self.requests.send_copy(request).map_err(port)?;
                 sent = Some(Instant::now());
@@ -132,17 +132,10 @@ impl<S: Service> SimControl<S> {
                         reason: reply.reason(),
                     });
                 }
-                return Ok(reply);
+                return Ok(Some(reply));
             }
-            if start.elapsed() > timeout {
-                return Err(ControlError::Timeout {
-                    what,
-                    service: self.names.control.clone(),
-                    waited_ms: start.elapsed().as_millis() as u64,
-                });
-            }
-            std::thread::sleep(Duration::from_micros(500));
-        }
+            Ok(None)
+        })
     }
 
     fn next_request_id(&mut self) -> u64 {
@@ -175,14 +168,15 @@ impl<S: Service> SimControl<S> {
         world_from_camera: Pose,
         timeout: Duration,
     ) -> Result<View, ControlError> {
-        let start = Instant::now();
+        let deadline = Instant::now() + timeout;
         let id = self.next_request_id();
         let reply = self.call(
             ControlRequest::render_at(id, world_from_camera),
             "a view at a pose",
             timeout,
         )?;
-        loop {
+        let service = self.names.views.clone();
+        poll_until("the view itself", service, deadline, || {
             while let Some(sample) = self.views.receive().map_err(port)? {
                 if sample.user_header().sequence != reply.frame_sequence {
                     continue; // an older view (or one rendered for a repeated request)
@@ -194,22 +188,39 @@ impl<S: Service> SimControl<S> {
                             error,
                         }
                     })?;
-                return Ok(View {
+                return Ok(Some(View {
                     header: *sample.user_header(),
                     rgb: view.rgb.to_vec(),
                     depth_m: view
                         .depth_mm
                         .map(|d| d.iter().map(|&mm| mm as f32 / 1000.0).collect()),
-                });
+                }));
             }
-            if start.elapsed() > timeout {
-                return Err(ControlError::Timeout {
-                    what: "the view itself",
-                    service: self.names.views.clone(),
-                    waited_ms: start.elapsed().as_millis() as u64,
-                });
-            }
-            std::thread::sleep(Duration::from_micros(500));
+            Ok(None)
+        })
+    }
+}
+
+/// Calls `attempt` every 0.5 ms until it yields a value, fails, or `deadline` passes (a
+/// timeout naming `what` and `service`).
+fn poll_until<T>(
+    what: &'static str,
+    service: String,
+    deadline: Instant,
+    mut attempt: impl FnMut() -> Result<Option<T>, ControlError>,
+) -> Result<T, ControlError> {
+    let start = Instant::now();
+    loop {
+        if let Some(value) = attempt()? {
+            return Ok(value);
         }
+        if Instant::now() > deadline {
+            return Err(ControlError::Timeout {
+                what,
+                service,
+                waited_ms: start.elapsed().as_millis() as u64,
+            });
+        }
+        std::thread::sleep(Duration::from_micros(500));
     }
 }
