@@ -506,6 +506,14 @@ impl<S: Service> OnboardLoop<S> {
         t.flags |= telemetry_flags::FRAME;
         self.add_c_allocs(0, m0);
 
+        // a new episode voids the old one's running primitive (its answer may never come:
+        // bridges drop the old episode's actions on a reset) and starts the scorer afresh
+        let new_episode = self.episode != Some(header.episode_id);
+        if new_episode {
+            self.pending = None;
+            self.last_collided = false;
+        }
+
         // inference: only when the previous primitive is done (real-time), otherwise hold
         let t_inf = clock.now_ns();
         let m1 = self.c_heap();
@@ -545,9 +553,9 @@ impl<S: Service> OnboardLoop<S> {
         t.stage_ns[1] = t_reward - t_inf;
         self.add_c_allocs(1, m1);
 
-        // reward / keyframe (per episode: a reset starts the scorer afresh)
+        // reward / keyframe
         let m2 = self.c_heap();
-        if self.episode != Some(header.episode_id) {
+        if new_episode {
             if self.episode.is_some() {
                 self.scorer.reset();
             }

@@ -332,3 +332,57 @@ fn the_mapper_thread_is_woken_for_every_keyframe() {
     let log = sink.as_any().downcast_ref::<PoseLog>().unwrap();
     assert_eq!(log.poses.len(), 20);
 }
+
+#[test]
+fn a_new_episode_voids_the_old_episodes_unanswered_action() {
+    let names = ServiceNames::with_prefix(&unique_prefix("reset"));
+    let sim = Simulator::new(
+        &SceneSource::Procedural(7),
+        SimConfig {
+            width: 32,
+            height: 32,
+            ..SimConfig::default()
+        },
+        3,
+    )
+    .unwrap();
+    let mut server = BridgeServer::<local::Service>::new(
+        sim,
+        BridgeConfig {
+            names: names.clone(),
+            mode: Mode::LockStep,
+            with_depth: true,
+        },
+    )
+    .unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(Sequence(vec![Primitive::MoveForward], 0)),
+        Box::new(Moved::default()),
+        LoopSettings::lock_step(32, 32),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
+    let first = lp.tick(&clock, |_, _| {}).unwrap();
+    assert!(first.action.is_some());
+    // the bridge resets before answering: it drops the queued action, so no result comes
+    clock.advance(PERIOD_NS);
+    server.new_episode(None, 9, clock.now_ns()).unwrap();
+    let second = lp.tick(&clock, |_, _| {}).unwrap();
+    assert_ne!(second.episode, first.episode);
+    assert!(
+        second.action.is_some(),
+        "the loop decides on the new episode's first frame instead of holding: {:?}",
+        lp.counters
+    );
+    assert_eq!(lp.counters.held_ticks, 0);
+    // and the new action is answered and credited as usual
+    server.step_lock_step(clock.now_ns()).unwrap();
+    clock.advance(PERIOD_NS);
+    let third = lp.tick(&clock, |_, _| {}).unwrap();
+    assert_eq!(
+        third.credit.map(|c| c.action_sequence),
+        Some(second.action_sequence)
+    );
+}

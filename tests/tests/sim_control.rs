@@ -1,12 +1,16 @@
 //! The control service (new seeded episodes, views at poses), as evaluation and training
 //! drive a simulator in another process: one conformance test, written once, run against
 //! both bridges over `ipc` — the Rust `BridgeServer` (serving in a thread, as `vantage sim`
-//! does) and the Python bridge (a child process, the path Habitat-Sim takes).
+//! does) and the Python bridge (a child process, the path Habitat-Sim takes) — and the
+//! evaluation and training that drive them.
 
 use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use vantage_runtime::train::config::TrainConfig;
+use vantage_runtime::train::log::{read_history, UpdateLog};
+use vantage_runtime::train::Trainer;
 use vantage_sim_bridge::control::{ControlError, SimControl};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
@@ -304,4 +308,163 @@ fn eval_runs_against_the_python_bridge() {
         ],
     );
     evaluates_against(&prefix, "python", (128, 96));
+}
+
+/// `vantage train --external`: a tiny run (one environment, two updates of 16 steps) on room
+/// 3, embedded or against a bridge serving `prefix`.
+fn tiny_training(prefix: Option<&str>, reward: &str, (width, height): (u32, u32)) -> TrainConfig {
+    let mut c = TrainConfig {
+        reward: reward.into(),
+        scenes: "procedural:3".into(),
+        steps: 32,
+        envs: 1,
+        episode_steps: 16,
+        width,
+        height,
+        seed: 7,
+        checkpoint_every: 1,
+        ..TrainConfig::default()
+    };
+    c.net.obs_width = 16;
+    c.net.obs_height = 16;
+    c.ppo.minibatches = 2;
+    c.external.prefixes = prefix.map(String::from).into_iter().collect();
+    c
+}
+
+fn train(c: TrainConfig, out: &std::path::Path) -> Vec<UpdateLog> {
+    let mut t = Trainer::open(c, out, None, false).unwrap();
+    let summary = t
+        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
+        .unwrap();
+    assert_eq!((summary.updates, summary.steps), (2, 32), "{summary:?}");
+    read_history(&out.join("log.jsonl"))
+        .unwrap()
+        .iter()
+        .map(|h| h.without_timing())
+        .collect()
+}
+
+#[test]
+fn training_against_the_rust_bridge_matches_embedded_training() {
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let prefix = unique_prefix("train-external-rust");
+    let server = RustBridge::serve(&prefix);
+    let reward = "sift_keyframe+0.5*novelty";
+    let (embedded, external) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let want = train(tiny_training(None, reward, (64, 48)), embedded.path());
+    let got = train(
+        tiny_training(Some(&prefix), reward, (64, 48)),
+        external.path(),
+    );
+    // the same seeded starts, frames, samples and rewards, so the same updates: the loop and
+    // the trainer cannot tell a bridge in another process from the embedded simulator
+    assert_eq!(got, want);
+    eprintln!("embedded and external: {want:?}");
+    assert!(want.iter().all(|u| u.mean_return != 0.0), "{want:?}");
+    let weights = |d: &tempfile::TempDir| std::fs::read(d.path().join("policy.safetensors"));
+    assert!(weights(&embedded).unwrap() == weights(&external).unwrap());
+    let meta = std::fs::read_to_string(external.path().join("policy.json")).unwrap();
+    assert!(meta.contains(&format!("external:{prefix}")), "{meta}");
+    let stats = server.stop();
+    // two episodes, each reset through the control service, 16 decisions and the stop
+    assert_eq!((stats.control, stats.control_refused), (2, 0), "{stats:?}");
+    assert_eq!(stats.actions, 2 * 17, "{stats:?}");
+}
+
+#[test]
+fn training_against_the_python_bridge_scores_psnr_on_its_views() {
+    let prefix = unique_prefix("train-external-python");
+    let _bridge = spawn_python_bridge(
+        &prefix,
+        &[
+            "--lock-step",
+            "--width",
+            "128",
+            "--height",
+            "96",
+            "--max-seconds",
+            "300",
+        ],
+    );
+    let mut c = tiny_training(Some(&prefix), "sift_keyframe+psnr", (128, 96));
+    c.episode_rewards.psnr_every = 1;
+    c.episode_rewards.mapper_final_iterations = 30;
+    c.bc.episodes = 1;
+    c.bc.epochs = 1;
+    let out = tempfile::tempdir().unwrap();
+    let log = train(c, out.path());
+    for u in &log {
+        let db = u.psnr_db.expect("the psnr term ran on every update");
+        assert!(db.is_finite() && db > 0.0, "{u:?}");
+    }
+    // behaviour cloning recorded the frontier explorer through the same bridge
+    let bc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("bc.json")).unwrap())
+            .unwrap();
+    assert_eq!(bc["samples"], 16, "{bc}");
+    eprintln!("python: {log:?}");
+}
+
+#[test]
+fn training_without_a_bridge_names_the_service_and_the_commands() {
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let prefix = unique_prefix("train-external-nobody");
+    let mut c = tiny_training(Some(&prefix), "progress", (64, 48));
+    c.external.first_timeout_s = 0.3;
+    let out = tempfile::tempdir().unwrap();
+    let mut t = Trainer::open(c, out.path(), None, false).unwrap();
+    let e = t
+        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&prefix) && e.contains("vantage sim") && e.contains("vantage_bridge"),
+        "{e}"
+    );
+    assert!(
+        !out.path().join("state.json").exists(),
+        "no update, no checkpoint"
+    );
+    eprintln!("{e}");
+}
+
+#[test]
+fn training_refuses_a_real_time_bridge() {
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    let prefix = unique_prefix("train-external-live");
+    let (stop, names) = (
+        Arc::new(AtomicBool::new(false)),
+        ServiceNames::with_prefix(&prefix),
+    );
+    let flag = stop.clone();
+    let server = std::thread::spawn(move || {
+        let config = BridgeConfig {
+            names,
+            mode: Mode::real_time_default(),
+            with_depth: true,
+        };
+        BridgeServer::<ipc::Service>::new(small_sim(64, 48), config)
+            .unwrap()
+            .serve(&flag)
+            .unwrap();
+    });
+    let out = tempfile::tempdir().unwrap();
+    let mut t = Trainer::open(
+        tiny_training(Some(&prefix), "progress", (64, 48)),
+        out.path(),
+        None,
+        false,
+    )
+    .unwrap();
+    let e = t
+        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
+        .unwrap_err()
+        .to_string();
+    stop.store(true, Ordering::Relaxed);
+    server.join().unwrap();
+    assert!(
+        e.contains("real time") && e.contains("--mode lock-step"),
+        "{e}"
+    );
 }

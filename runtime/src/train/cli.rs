@@ -27,6 +27,12 @@ pub struct TrainArgs {
     /// procedural:A..B (end exclusive), scene files, comma-separated.
     #[arg(long)]
     pub scenes: Option<String>,
+    /// Train against simulator bridges in other processes instead of the embedded
+    /// simulator: service prefixes, comma-separated, one environment each (sets --envs),
+    /// each served in lock-step by `vantage sim --mode lock-step --prefix P` or
+    /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`. --scenes is not read.
+    #[arg(long, value_name = "PREFIX[,PREFIX…]", conflicts_with = "scenes")]
+    pub external: Option<String>,
     /// Environment steps to train for (all environments together).
     #[arg(long)]
     pub steps: Option<u64>,
@@ -60,6 +66,19 @@ impl TrainArgs {
         }
         if let Some(v) = self.steps {
             o.push(format!("steps={v}"));
+        }
+        if let Some(v) = &self.external {
+            let prefixes: Vec<toml::Value> = v
+                .split(',')
+                .map(|p| toml::Value::String(p.trim().to_string()))
+                .collect();
+            o.push(format!(
+                "external.prefixes={}",
+                toml::Value::Array(prefixes.clone())
+            ));
+            if self.envs.is_none() {
+                o.push(format!("envs={}", prefixes.len()));
+            }
         }
         if let Some(v) = self.envs {
             o.push(format!("envs={v}"));
@@ -98,7 +117,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     eprintln!(
         "training {:?} on {} ({} envs, {} steps/episode, batch {}, {} updates, {} parameters) → {}",
         c.reward,
-        c.scenes,
+        trainer.source(),
         c.envs,
         c.episode_steps,
         c.batch(),

@@ -86,6 +86,40 @@ impl Default for EpisodeRewardConfig {
     }
 }
 
+/// Simulator bridges in other processes to train against instead of embedded simulators
+/// (`vantage sim --mode lock-step`, or the Python bridge serving Habitat-Sim with
+/// `--lock-step`): one environment per prefix, each bridge serving its own scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExternalConfig {
+    /// Service prefixes (empty: the embedded simulator and `scenes`).
+    pub prefixes: Vec<String>,
+    /// The first answer of each bridge may wait for it to start (a Python interpreter,
+    /// Habitat loading its scene), seconds.
+    pub first_timeout_s: f64,
+    /// Every later answer (a new episode, a frame, a view), seconds.
+    pub step_timeout_s: f64,
+}
+
+impl Default for ExternalConfig {
+    fn default() -> Self {
+        ExternalConfig {
+            prefixes: Vec::new(),
+            first_timeout_s: 60.0,
+            step_timeout_s: 10.0,
+        }
+    }
+}
+
+impl ExternalConfig {
+    pub fn timeouts(&self) -> crate::eval::external::Timeouts {
+        crate::eval::external::Timeouts {
+            first: std::time::Duration::from_secs_f64(self.first_timeout_s),
+            step: std::time::Duration::from_secs_f64(self.step_timeout_s),
+        }
+    }
+}
+
 /// The per-step terms' settings (as `[reward]` of `vantage run`, without its choice of terms).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -139,7 +173,8 @@ pub struct TrainConfig {
     pub scenes: String,
     /// Environment steps (decisions) to train for, over all environments.
     pub steps: u64,
-    /// Environments (each a lock-step simulator and a loop over `local::Service`).
+    /// Environments (each a lock-step simulator and a loop over `local::Service`; with
+    /// `external.prefixes`, one per bridge).
     pub envs: usize,
     /// Decisions per episode (the episode then ends; start poses are seeded).
     pub episode_steps: u32,
@@ -161,6 +196,7 @@ pub struct TrainConfig {
     pub terms: TermSettings,
     /// The behaviour-cloning teacher.
     pub frontier: FrontierConfig,
+    pub external: ExternalConfig,
 }
 
 impl Default for TrainConfig {
@@ -183,6 +219,7 @@ impl Default for TrainConfig {
             episode_rewards: EpisodeRewardConfig::default(),
             terms: TermSettings::default(),
             frontier: FrontierConfig::default(),
+            external: ExternalConfig::default(),
         }
     }
 }
@@ -239,8 +276,38 @@ impl TrainConfig {
             .map_err(|e| ConfigError::Invalid(format!("net: {e}")))?;
         super::mix::RewardMix::parse(&self.reward)
             .map_err(|e| ConfigError::Invalid(format!("reward: {e}")))?;
-        super::scenes::parse_scenes(&self.scenes)
-            .map_err(|e| ConfigError::Invalid(format!("scenes: {e}")))?;
+        let x = &self.external;
+        if x.prefixes.is_empty() {
+            super::scenes::parse_scenes(&self.scenes)
+                .map_err(|e| ConfigError::Invalid(format!("scenes: {e}")))?;
+        } else {
+            if x.prefixes.len() != self.envs {
+                return bad(format!(
+                    "envs = {} but external.prefixes names {} bridge(s): each environment is \
+                     one bridge (`vantage train --external A,B` sets envs to match)",
+                    self.envs,
+                    x.prefixes.len()
+                ));
+            }
+            if let Some(p) = x.prefixes.iter().find(|p| p.trim().is_empty()) {
+                return bad(format!("external.prefixes: {p:?} is empty"));
+            }
+            let mut seen = std::collections::HashSet::new();
+            if let Some(p) = x.prefixes.iter().find(|p| !seen.insert(p.as_str())) {
+                return bad(format!(
+                    "external.prefixes names {p:?} twice: two environments cannot drive one \
+                     bridge"
+                ));
+            }
+            let ok = |t: f64| t.is_finite() && t > 0.0;
+            if !ok(x.first_timeout_s) || !ok(x.step_timeout_s) {
+                return bad(format!(
+                    "external timeouts must be positive seconds (first_timeout_s = {}, \
+                     step_timeout_s = {})",
+                    x.first_timeout_s, x.step_timeout_s
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -270,6 +337,30 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("ppo.minibatches"));
+        let c: TrainConfig = crate::config::load_layered(
+            None,
+            &["external.prefixes=[\"a\", \"b\"]".into(), "envs=3".into()],
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("envs = 3") && e.contains("2 bridge"), "{e}");
+        let c: TrainConfig = crate::config::load_layered(
+            None,
+            &["external.prefixes=[\"a\", \"a\"]".into(), "envs=2".into()],
+        )
+        .unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("twice"));
+        let c: TrainConfig = crate::config::load_layered(
+            None,
+            &[
+                "external.prefixes=[\"a\"]".into(),
+                "envs=1".into(),
+                "scenes=\"\"".into(),
+            ],
+        )
+        .unwrap();
+        c.validate()
+            .expect("scenes are not read with external bridges");
         let c: TrainConfig = crate::config::load_layered(None, &["reward=\"nov\"".into()]).unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("\"nov\""));
     }

@@ -58,7 +58,31 @@ impl ViewRenderer for MapView<'_> {
     }
 }
 
-struct TruthView<'a>(&'a Simulator);
+/// The scene's ground truth an episode's PSNR term is scored against: the embedded
+/// [`Simulator`], or a bridge in another process asked through the control service.
+pub trait GroundTruth {
+    /// `count` held-out poses for the episode that started at `start` (seeded by `seed`).
+    fn held_out_poses(&mut self, count: usize, seed: u64, start: &Pose) -> Vec<Pose>;
+    /// The RGB8 view at `world_from_camera`, at the frames' size.
+    fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String>;
+}
+
+impl GroundTruth for &Simulator {
+    /// Free positions at least 1 m from the start (the free-space map is the simulator's).
+    fn held_out_poses(&mut self, count: usize, seed: u64, start: &Pose) -> Vec<Pose> {
+        let t = start.translation();
+        Simulator::held_out_poses(self, count, seed, glam::Vec2::new(t.x, t.z), 1.0)
+    }
+
+    fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String> {
+        Ok(self
+            .render_at(world_from_camera)
+            .map_err(|e| e.to_string())?
+            .rgb)
+    }
+}
+
+struct TruthView<'a>(&'a mut dyn GroundTruth);
 
 impl ViewRenderer for TruthView<'_> {
     fn render(
@@ -69,8 +93,15 @@ impl ViewRenderer for TruthView<'_> {
         _h: u32,
         rgb: &mut [u8],
     ) -> Result<(), String> {
-        let obs = self.0.render_at(pose).map_err(|e| e.to_string())?;
-        rgb.copy_from_slice(&obs.rgb);
+        let view = self.0.render(pose)?;
+        if view.len() != rgb.len() {
+            return Err(format!(
+                "the ground-truth view has {} bytes, the frames {} (another frame size?)",
+                view.len(),
+                rgb.len()
+            ));
+        }
+        rgb.copy_from_slice(&view);
         Ok(())
     }
 }
@@ -120,18 +151,19 @@ impl EpisodeRewards {
             || (self.psnr.is_some() && on(update, self.config.psnr_every))
     }
 
-    /// The weighted sum of the terms due on `update` over one episode's keyframes.
+    /// The weighted sum of the terms due on `update` over one episode's keyframes; `start`
+    /// is the episode's first frame (its pose, size and intrinsics).
     pub fn evaluate(
         &mut self,
         update: u64,
-        sim: &Simulator,
-        start: Pose,
+        truth: &mut dyn GroundTruth,
+        start: &FrameHeader,
         seed: u64,
         frames: &[KeptFrame],
     ) -> Result<EpisodeTerms, RewardError> {
         let mut out = EpisodeTerms::default();
         let every = |k: u32| on(update, k);
-        let (w, h) = (sim.config.width, sim.config.height);
+        let (w, h) = (start.width, start.height);
         if let Some((weight, colmap)) = self
             .colmap
             .as_mut()
@@ -140,7 +172,7 @@ impl EpisodeRewards {
             let capture = EpisodeCapture {
                 width: w,
                 height: h,
-                intrinsics: sim.config.intrinsics(),
+                intrinsics: start.intrinsics,
                 frames: frames
                     .iter()
                     .map(|f| CapturedFrame {
@@ -172,26 +204,18 @@ impl EpisodeRewards {
                 mapper.iterate(c.mapper_iterations_per_keyframe);
             }
             mapper.iterate(c.mapper_final_iterations);
-            let held_out = sim.held_out_poses(
-                c.held_out_poses,
-                seed,
-                {
-                    let t = start.translation();
-                    glam::Vec2::new(t.x, t.z)
-                },
-                1.0,
-            );
+            let held_out = truth.held_out_poses(c.held_out_poses, seed, &start.world_from_camera);
             let score = if frames.is_empty() {
                 crate::reward::episode::EpisodeScore {
                     raw: 0.0,
                     normalised: 0.0,
                 }
             } else {
-                let mut psnr = PsnrReward::new(MapView(&mut mapper), TruthView(sim), held_out);
+                let mut psnr = PsnrReward::new(MapView(&mut mapper), TruthView(truth), held_out);
                 psnr.evaluate(&EpisodeCapture {
                     width: w,
                     height: h,
-                    intrinsics: sim.config.intrinsics(),
+                    intrinsics: start.intrinsics,
                     frames: Vec::new(),
                 })?
             };

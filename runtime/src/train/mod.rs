@@ -1,6 +1,8 @@
 //! Offline training through the very loop that deploys: N environments, each an embedded
 //! simulator in lock-step behind a [`BridgeServer`] and an [`OnboardLoop`] over
-//! `local::Service` with the virtual clock; the [`LearnedPolicy`] in the loop records each
+//! `local::Service` with the virtual clock — or a lock-step bridge in another process
+//! (`vantage sim`, the Python bridge serving Habitat-Sim) driven over `ipc` and the control
+//! service, see [`env`]; the [`LearnedPolicy`] in the loop records each
 //! decision, rewards come back through the loop's credit, and PPO (or behaviour cloning
 //! from the frontier explorer) updates the network between rollouts.
 //!
@@ -10,6 +12,7 @@
 
 pub mod cli;
 pub mod config;
+pub mod env;
 pub mod episode_rewards;
 pub mod log;
 pub mod mix;
@@ -20,6 +23,7 @@ use crate::onboard::{LoopError, LoopSettings, OnboardLoop};
 use crate::policy::learned::{Choice, LearnedPolicy};
 use crate::policy::{FrontierPolicy, Policy};
 use config::TrainConfig;
+use env::{Embedded, Env, External, Simulators};
 use episode_rewards::{EpisodeRewards, EpisodeTerms, KeptFrame};
 use iceoryx2::prelude::*;
 use log::{LogWriter, UpdateLog};
@@ -27,7 +31,6 @@ use mix::RewardMix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -35,9 +38,10 @@ use thiserror::Error;
 use vantage_policy::adam::Adam;
 use vantage_policy::ppo::{self, Batch};
 use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
+use vantage_sim_bridge::control::SimControl;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer, Mode};
 use vantage_sim_bridge::sim::render::Gpu;
-use vantage_sim_bridge::sim::{SceneSource, SimConfig, SimError, Simulator};
+use vantage_sim_bridge::sim::{SimConfig, SimError};
 use vantage_sim_bridge::wire::ServiceNames;
 
 #[derive(Debug, Error)]
@@ -63,6 +67,9 @@ pub enum TrainError {
         path: PathBuf,
         error: std::io::Error,
     },
+    /// A simulator bridge in another process did not answer, or answered wrongly.
+    #[error("external simulator: {0}")]
+    External(String),
     #[error("{0}")]
     Run(String),
 }
@@ -99,13 +106,6 @@ pub struct RunState {
     pub bc_done: bool,
 }
 
-/// One environment: a simulator behind a lock-step bridge and the onboard loop.
-struct Env {
-    server: BridgeServer<local::Service>,
-    lp: OnboardLoop<local::Service>,
-    scene: Option<usize>,
-}
-
 /// One episode's transitions.
 #[derive(Default)]
 struct Episode {
@@ -117,6 +117,8 @@ struct Episode {
     rewards: Vec<f32>,
     sequences: Vec<u64>,
     keyframes: Vec<KeptFrame>,
+    /// The episode's first frame (its start pose, size and intrinsics).
+    start: Option<vantage_sim_bridge::wire::FrameHeader>,
     collisions: u32,
     terms: EpisodeTerms,
 }
@@ -142,9 +144,8 @@ pub struct Trainer {
     pub config: TrainConfig,
     pub out: PathBuf,
     mix: RewardMix,
-    scenes: Vec<SceneSource>,
-    gpu: Arc<Gpu>,
-    cache: HashMap<usize, Simulator>,
+    /// The embedded simulators' scenes (`None` when training against external bridges).
+    sims: Option<Simulators>,
     envs: Vec<Env>,
     pub net: ActorCritic,
     adam: Adam,
@@ -215,7 +216,11 @@ impl Trainer {
             let _ = opencv::core::set_num_threads(config.opencv_threads);
         }
         let mix = RewardMix::parse(&config.reward).map_err(TrainError::Run)?;
-        let scenes = scenes::parse_scenes(&config.scenes).map_err(TrainError::Run)?;
+        let scenes = if config.external.prefixes.is_empty() {
+            scenes::parse_scenes(&config.scenes).map_err(TrainError::Run)?
+        } else {
+            Vec::new()
+        };
         let arch = config.arch();
         let net = match (init, &state) {
             (_, Some(_)) => {
@@ -252,13 +257,22 @@ impl Trainer {
         };
         let log = LogWriter::open(out, state.log_lines)?;
         let history = log::read_history(&out.join("log.jsonl"))?;
-        let gpu = Arc::new(Gpu::new()?);
+        let sims = match scenes.is_empty() {
+            true => None,
+            false => Some(Simulators::new(
+                Arc::new(Gpu::new()?),
+                scenes,
+                SimConfig {
+                    width: config.width,
+                    height: config.height,
+                    ..SimConfig::default()
+                },
+            )),
+        };
         let episode_rewards = EpisodeRewards::new(&mix, config.episode_rewards.clone());
         let mut t = Trainer {
             mix,
-            scenes,
-            gpu,
-            cache: HashMap::new(),
+            sims,
             envs: Vec::new(),
             net,
             adam,
@@ -278,64 +292,62 @@ impl Trainer {
         out.join("resume").join("policy")
     }
 
-    fn simulator(&mut self, scene: usize) -> Result<Simulator, TrainError> {
-        if let Some(sim) = self.cache.remove(&scene) {
-            return Ok(sim);
-        }
-        let c = &self.config;
-        Ok(Simulator::with_gpu(
-            self.gpu.clone(),
-            &self.scenes[scene],
-            SimConfig {
-                width: c.width,
-                height: c.height,
-                ..SimConfig::default()
-            },
-            0,
-        )?)
-    }
-
     fn make_envs(&mut self) -> Result<(), TrainError> {
         let (w, h) = (self.config.width, self.config.height);
         let params = self.net.values()?;
         for i in 0..self.config.envs {
-            let names = ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix("train")));
-            let scene = i % self.scenes.len();
-            let sim = self.simulator(scene)?;
-            let server = BridgeServer::<local::Service>::new(
-                sim,
-                BridgeConfig {
-                    names: names.clone(),
-                    mode: Mode::LockStep,
-                    with_depth: true,
-                },
-            )?;
             let policy =
                 LearnedPolicy::new(self.net.arch.clone(), params.clone(), Choice::Sample, 0)?;
             let scorer = self.mix.scorer(
                 &self.config.terms.reward_config(),
                 self.config.episode_steps,
             )?;
-            let lp = OnboardLoop::<local::Service>::new(
-                &names,
-                Box::new(policy),
-                scorer,
-                LoopSettings::lock_step(w, h),
-            )?;
-            self.envs.push(Env {
-                server,
-                lp,
-                scene: Some(scene),
-            });
+            let settings = LoopSettings::lock_step(w, h);
+            let env = if let Some(prefix) = self.config.external.prefixes.get(i) {
+                let names = ServiceNames::with_prefix(prefix);
+                let control = SimControl::<ipc::Service>::new(&names)
+                    .map_err(|e| TrainError::External(format!("{prefix}: {e}")))?;
+                let lp =
+                    OnboardLoop::<ipc::Service>::new(&names, Box::new(policy), scorer, settings)?;
+                let mut env = External::new(control, lp);
+                env.timeouts = self.config.external.timeouts();
+                Env::External(env)
+            } else {
+                let names =
+                    ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix("train")));
+                let sims = self
+                    .sims
+                    .as_mut()
+                    .expect("embedded environments have scenes");
+                let scene = i % sims.len();
+                let sim = sims.take(scene)?;
+                let server = BridgeServer::<local::Service>::new(
+                    sim,
+                    BridgeConfig {
+                        names: names.clone(),
+                        mode: Mode::LockStep,
+                        with_depth: true,
+                    },
+                )?;
+                let lp =
+                    OnboardLoop::<local::Service>::new(&names, Box::new(policy), scorer, settings)?;
+                Env::Embedded(Embedded {
+                    server,
+                    lp,
+                    scene: Some(scene),
+                })
+            };
+            self.envs.push(env);
         }
         Ok(())
     }
 
-    fn learned(lp: &mut OnboardLoop<local::Service>) -> &mut LearnedPolicy {
-        lp.policy
-            .as_any_mut()
-            .and_then(|a| a.downcast_mut::<LearnedPolicy>())
-            .expect("training environments run the learned policy")
+    /// Where this run's episodes come from, for the log line and checkpoint metadata.
+    pub fn source(&self) -> String {
+        match self.config.external.prefixes.as_slice() {
+            [] => self.config.scenes.clone(),
+            p => format!("external:{}", p.join(",")),
+        }
     }
 
     /// Runs one episode in environment `e`: `episode_steps` decisions, the terminal frame
@@ -352,35 +364,32 @@ impl Trainer {
         let steps = c.episode_steps;
         let per_update = c.envs as u64 * c.episodes_per_update as u64;
         let slot = update * per_update + e as u64 * c.episodes_per_update as u64 + k;
-        let scene = (slot % self.scenes.len() as u64) as usize;
         let seed = derive_seed(c.seed, &[update, e as u64, k, 1]);
         let sample_seed = derive_seed(c.seed, &[update, e as u64, k, 2]);
         let obs_len = self.net.arch.obs.len();
-        let replacement = if self.envs[e].scene != Some(scene) {
-            Some(self.simulator(scene)?)
-        } else {
-            None
-        };
-        let env = &mut self.envs[e];
-        if let Some(old) = env
-            .server
-            .new_episode(replacement, seed, self.clock.now_ns())?
-        {
-            if let Some(s) = env.scene {
-                self.cache.insert(s, old);
+        match &mut self.envs[e] {
+            Env::External(env) => env.new_episode(seed)?,
+            Env::Embedded(env) => {
+                let sims = self
+                    .sims
+                    .as_mut()
+                    .expect("embedded environments have scenes");
+                let scene = (slot % sims.len() as u64) as usize;
+                env.new_episode(sims, scene, seed, self.clock.now_ns())?;
             }
         }
-        env.scene = Some(scene);
-        let start = env.server.sim.pose();
-        Self::learned(&mut env.lp).set_training(Some(steps), sample_seed, teacher);
+        let env = &mut self.envs[e];
+        env.learned()
+            .set_training(Some(steps), sample_seed, teacher);
         let mut ep = Episode::default();
         let collect = with_terms;
         // T decisions and the terminal tick; a teacher's stops add ticks (capped)
         let cap = 4 * steps as usize + 16;
         let mut ticks = 0;
         loop {
-            let keyframes = &mut ep.keyframes;
-            let out = env.lp.tick(&self.clock, |frame, score| {
+            let (keyframes, start) = (&mut ep.keyframes, &mut ep.start);
+            let out = env.tick(&mut self.clock, |frame, score| {
+                start.get_or_insert(*frame.header);
                 if collect && score.keyframe {
                     keyframes.push(KeptFrame::of(frame));
                 }
@@ -395,7 +404,7 @@ impl Trainer {
                 }
             }
             ep.collisions += out.collided as u32;
-            let policy = Self::learned(&mut env.lp);
+            let policy = env.learned();
             if let Some(d) = policy.take_decision() {
                 ep.obs.extend_from_slice(&policy.observation()[..obs_len]);
                 ep.features.extend_from_slice(&d.features);
@@ -407,18 +416,20 @@ impl Trainer {
             }
             let done = out.action == Some(vantage_sim_bridge::wire::Primitive::Stop)
                 && ep.actions.len() >= steps as usize;
-            env.server.step_lock_step(self.clock.now_ns())?;
-            self.clock.advance(100_000_000);
             ticks += 1;
             if done || ticks >= cap {
                 break;
             }
         }
-        if with_terms && !ep.rewards.is_empty() {
-            let sim = &self.envs[e].server.sim;
-            ep.terms = self
-                .episode_rewards
-                .evaluate(update, sim, start, seed, &ep.keyframes)?;
+        if let (true, false, Some(start)) = (with_terms, ep.rewards.is_empty(), ep.start) {
+            let mut truth = self.envs[e].ground_truth();
+            ep.terms = self.episode_rewards.evaluate(
+                update,
+                truth.as_mut(),
+                &start,
+                seed,
+                &ep.keyframes,
+            )?;
             *ep.rewards.last_mut().expect("non-empty") += ep.terms.total;
         }
         ep.keyframes.clear();
@@ -428,7 +439,7 @@ impl Trainer {
     fn push_params(&mut self) -> Result<(), TrainError> {
         let params = self.net.values()?;
         for env in &mut self.envs {
-            Self::learned(&mut env.lp).set_params(&params)?;
+            env.learned().set_params(&params)?;
         }
         Ok(())
     }
@@ -480,7 +491,7 @@ impl Trainer {
         let values = self.net.values()?;
         let meta = serde_json::json!({
             "reward": self.config.reward,
-            "scenes": self.config.scenes,
+            "scenes": self.source(),
             "steps": self.state.steps,
             "updates": self.state.update,
             "run": self.out.display().to_string(),
@@ -623,7 +634,7 @@ impl Trainer {
             Agent::Random => Choice::Sample,
         };
         for env in &mut self.envs {
-            Self::learned(&mut env.lp).set_choice(choice);
+            env.learned().set_choice(choice);
         }
         for e in 0..self.envs.len() {
             for k in 0..episodes {
@@ -638,7 +649,7 @@ impl Trainer {
             }
         }
         for env in &mut self.envs {
-            Self::learned(&mut env.lp).set_choice(Choice::Sample);
+            env.learned().set_choice(Choice::Sample);
         }
         Ok(out)
     }
