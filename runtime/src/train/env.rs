@@ -45,7 +45,7 @@ impl Simulators {
     }
 
     /// Scenes to choose from (at least one).
-    pub fn len(&self) -> usize {
+    pub fn scene_count(&self) -> usize {
         self.scenes.len()
     }
 
@@ -53,12 +53,7 @@ impl Simulators {
     pub fn take(&mut self, scene: usize) -> Result<Simulator, SimError> {
         match self.idle.remove(&scene) {
             Some(sim) => Ok(sim),
-            None => Simulator::with_gpu(
-                self.gpu.clone(),
-                &self.scenes[scene],
-                self.config.clone(),
-                0,
-            ),
+            None => Simulator::with_gpu(self.gpu.clone(), &self.scenes[scene], self.config, 0),
         }
     }
 }
@@ -133,9 +128,10 @@ impl External {
     }
 }
 
+/// Boxed: each holds a loop's ports (kilobytes), moved once when made.
 pub enum Env {
-    Embedded(Embedded),
-    External(External),
+    Embedded(Box<Embedded>),
+    External(Box<External>),
 }
 
 impl Env {

@@ -311,7 +311,7 @@ impl Trainer {
                     OnboardLoop::<ipc::Service>::new(&names, Box::new(policy), scorer, settings)?;
                 let mut env = External::new(control, lp);
                 env.timeouts = self.config.external.timeouts();
-                Env::External(env)
+                Env::External(Box::new(env))
             } else {
                 let names =
                     ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix("train")));
@@ -319,7 +319,7 @@ impl Trainer {
                     .sims
                     .as_mut()
                     .expect("embedded environments have scenes");
-                let scene = i % sims.len();
+                let scene = i % sims.scene_count();
                 let sim = sims.take(scene)?;
                 let server = BridgeServer::<local::Service>::new(
                     sim,
@@ -331,11 +331,11 @@ impl Trainer {
                 )?;
                 let lp =
                     OnboardLoop::<local::Service>::new(&names, Box::new(policy), scorer, settings)?;
-                Env::Embedded(Embedded {
+                Env::Embedded(Box::new(Embedded {
                     server,
                     lp,
                     scene: Some(scene),
-                })
+                }))
             };
             self.envs.push(env);
         }
@@ -374,7 +374,7 @@ impl Trainer {
                     .sims
                     .as_mut()
                     .expect("embedded environments have scenes");
-                let scene = (slot % sims.len() as u64) as usize;
+                let scene = (slot % sims.scene_count() as u64) as usize;
                 env.new_episode(sims, scene, seed, self.clock.now_ns())?;
             }
         }
