@@ -13,6 +13,9 @@ use iceoryx2::service::Service;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
+/// Draws of a navigable pose per held-out view before the farthest is taken.
+pub const HELD_OUT_TRIES: u64 = 8;
+
 /// How often an unanswered request is sent again.
 pub const RESEND: Duration = Duration::from_millis(100);
 
@@ -168,13 +171,64 @@ impl<S: Service> SimControl<S> {
         world_from_camera: Pose,
         timeout: Duration,
     ) -> Result<View, ControlError> {
-        let deadline = Instant::now() + timeout;
         let id = self.next_request_id();
-        let reply = self.call(
-            ControlRequest::render_at(id, world_from_camera),
-            "a view at a pose",
-            timeout,
-        )?;
+        let request = ControlRequest::render_at(id, world_from_camera);
+        self.view(request, "a view at a pose", timeout)
+    }
+
+    /// The view at a pose drawn with `seed` where the agent could stand (the pose is the
+    /// view's `world_from_camera`); the agent does not move.
+    pub fn render_at_navigable(
+        &mut self,
+        seed: u64,
+        timeout: Duration,
+    ) -> Result<View, ControlError> {
+        let id = self.next_request_id();
+        let request = ControlRequest::render_at_navigable(id, seed);
+        self.view(request, "a view at a navigable pose", timeout)
+    }
+
+    /// `count` held-out views at navigable poses drawn from `seed`, each at least
+    /// `min_distance_m` from `away_from` in the floor plane — or, where the free space is
+    /// too small for that, the farthest of [`HELD_OUT_TRIES`] draws.
+    pub fn held_out_views(
+        &mut self,
+        count: usize,
+        seed: u64,
+        away_from: &Pose,
+        min_distance_m: f32,
+        timeout: Duration,
+    ) -> Result<Vec<View>, ControlError> {
+        let floor_xz = |p: &Pose| glam::Vec2::new(p.translation_m[0], p.translation_m[2]);
+        let origin = floor_xz(away_from);
+        let mut views = Vec::with_capacity(count);
+        for i in 0..count as u64 {
+            let mut best: Option<(f32, View)> = None;
+            for t in 0..HELD_OUT_TRIES {
+                let draw = seed ^ (i * HELD_OUT_TRIES + t + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                let view = self.render_at_navigable(draw, timeout)?;
+                let d = floor_xz(&view.header.world_from_camera).distance(origin);
+                if best.as_ref().is_none_or(|(b, _)| d > *b) {
+                    best = Some((d, view));
+                }
+                if d >= min_distance_m {
+                    break;
+                }
+            }
+            views.push(best.expect("at least one draw").1);
+        }
+        Ok(views)
+    }
+
+    /// Sends a request for a view and waits for the reply and then the view it names.
+    fn view(
+        &mut self,
+        request: ControlRequest,
+        what: &'static str,
+        timeout: Duration,
+    ) -> Result<View, ControlError> {
+        let deadline = Instant::now() + timeout;
+        let reply = self.call(request, what, timeout)?;
         let service = self.names.views.clone();
         poll_until("the view itself", service, deadline, || {
             while let Some(sample) = self.views.receive().map_err(port)? {

@@ -343,6 +343,11 @@ impl<S: Service> BridgeServer<S> {
                     let view = self.publish_view(request.world_from_camera, now_ns)?;
                     ControlReply::done(request.request_id, self.episode_id, view)
                 }
+                Ok(ControlKind::RenderAtNavigablePose) => {
+                    let pose = self.sim.navigable_pose(request.seed);
+                    let view = self.publish_view(pose, now_ns)?;
+                    ControlReply::done(request.request_id, self.episode_id, view)
+                }
                 Err(e) => {
                     tracing::warn!("refused control request {}: {e}", request.request_id);
                     self.stats.control_refused += 1;

@@ -229,7 +229,11 @@ wire_enum_decode!(
     "motion_state",
     [Done, InProgress, Expired, Rejected]
 );
-wire_enum_decode!(ControlKind, "control kind", [NewEpisode, RenderAtPose]);
+wire_enum_decode!(
+    ControlKind,
+    "control kind",
+    [NewEpisode, RenderAtPose, RenderAtNavigablePose]
+);
 wire_enum_decode!(ControlStatus, "control status", [Done, Refused]);
 
 /// The user header of the camera-frame slice service (`[u8]` payload).
@@ -477,6 +481,11 @@ pub enum ControlKind {
     /// Render the view at `world_from_camera` without moving the agent (held-out views);
     /// the frame goes on the view service, not the frame service.
     RenderAtPose = 2,
+    /// Render the view at a pose drawn with `seed` where the agent could stand (a navigable
+    /// position at camera height, a uniform heading), without moving the agent: held-out
+    /// views away from the start, from a bridge whose free space the driver does not know.
+    /// The pose is the view's `world_from_camera`.
+    RenderAtNavigablePose = 3,
 }
 
 #[repr(u32)]
@@ -498,7 +507,7 @@ pub struct ControlRequest {
     /// Increasing per driver and unique across drivers (the client starts at its clock);
     /// the reply names it, and a repeated id is answered without acting twice.
     pub request_id: u64,
-    /// `NewEpisode`: the seed of the start pose.
+    /// `NewEpisode`: the seed of the start pose; `RenderAtNavigablePose`: of the pose.
     pub seed: u64,
     /// `RenderAtPose`: the view wanted.
     pub world_from_camera: Pose,
@@ -522,6 +531,13 @@ impl ControlRequest {
             kind: ControlKind::RenderAtPose as u32,
             world_from_camera,
             ..ControlRequest::new_episode(request_id, 0)
+        }
+    }
+
+    pub fn render_at_navigable(request_id: u64, seed: u64) -> Self {
+        ControlRequest {
+            kind: ControlKind::RenderAtNavigablePose as u32,
+            ..ControlRequest::new_episode(request_id, seed)
         }
     }
 
@@ -1001,6 +1017,11 @@ mod tests {
     fn control_requests_decode_and_refusals_carry_their_reason() {
         let mut r = ControlRequest::render_at(3, Pose::IDENTITY);
         assert_eq!(r.decode(), Ok(ControlKind::RenderAtPose));
+        let n = ControlRequest::render_at_navigable(5, 42);
+        assert_eq!(
+            (n.decode(), n.seed, n.request_id),
+            (Ok(ControlKind::RenderAtNavigablePose), 42, 5)
+        );
         r.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 2.0];
         assert!(matches!(r.decode(), Err(WireError::NonUnitRotation { .. })));
         let mut e = ControlRequest::new_episode(4, 9);

@@ -213,6 +213,23 @@ fn held_out_poses_are_free_seeded_and_away_from_start() {
 }
 
 #[test]
+fn navigable_poses_are_free_seeded_and_leave_the_agent_alone() {
+    let sim = Simulator::with_gpu(gpu(), &SceneSource::Procedural(4), small(), 0).unwrap();
+    let before = sim.pose();
+    let poses: Vec<_> = (0..16).map(|s| sim.navigable_pose(s)).collect();
+    assert_eq!(poses[3], sim.navigable_pose(3));
+    for p in &poses {
+        let t = p.translation();
+        assert!(sim.free.is_free(t.x, t.z));
+        assert!((t.y - (sim.free.floor_y + 1.5)).abs() < 1e-5);
+        assert!(p.validate().is_ok());
+    }
+    let distinct = (1..16).filter(|&i| poses[i] != poses[0]).count();
+    assert_eq!(distinct, 15);
+    assert_eq!(sim.pose(), before);
+}
+
+#[test]
 fn procedural_scenes_meet_the_spec_for_seeds_0_to_31() {
     for seed in 0..32u64 {
         let (scene, layout) = procedural::generate(seed);

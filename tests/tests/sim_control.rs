@@ -152,6 +152,48 @@ fn conformance(prefix: &str, bridge: &str) {
     );
     let other = control.render_at(turned, NEXT).unwrap();
     assert_ne!(other.rgb, view.rgb, "{bridge}: another pose, another view");
+
+    // views at seeded navigable poses: on the floor at camera height, the same seed the
+    // same pose, the view what a camera there sees; the agent stays where it was
+    let a = control.render_at_navigable(21, NEXT).unwrap();
+    let b = control.render_at_navigable(21, NEXT).unwrap();
+    let c2 = control.render_at_navigable(22, NEXT).unwrap();
+    let (pa, pc) = (a.header.world_from_camera, c2.header.world_from_camera);
+    assert_eq!(pa, b.header.world_from_camera, "{bridge}");
+    assert_ne!(pa, pc, "{bridge}");
+    for p in [pa, pc] {
+        let height = p.translation_m[1] - third.world_from_camera.translation_m[1];
+        assert!(
+            height.abs() < 1e-4,
+            "{bridge}: {p:?} is not at camera height"
+        );
+    }
+    let there = control.render_at(pa, NEXT).unwrap();
+    let agree = there.rgb.iter().zip(&a.rgb).filter(|(x, y)| x == y).count();
+    assert!(
+        agree as f64 >= 0.99 * a.rgb.len() as f64,
+        "{bridge}: {agree} of {} colour bytes agree",
+        a.rgb.len()
+    );
+    let again = control.render_at(third.world_from_camera, NEXT).unwrap();
+    assert_eq!(again.rgb, view.rgb, "{bridge}: the agent did not move");
+    // held-out views away from the start (the farthest draw where none is far enough)
+    let held = control
+        .held_out_views(3, 5, &third.world_from_camera, 1.0, NEXT)
+        .unwrap();
+    assert_eq!(held.len(), 3);
+    for v in &held {
+        let (p, s) = (v.header.world_from_camera, third.world_from_camera);
+        let d = glam::Vec2::new(
+            p.translation_m[0] - s.translation_m[0],
+            p.translation_m[2] - s.translation_m[2],
+        )
+        .length();
+        assert!(
+            d >= 1.0,
+            "{bridge}: a held-out view {d:.2} m from the start"
+        );
+    }
     assert!(
         frames.receive().unwrap().is_none(),
         "{bridge}: views go on the view service only"
@@ -177,7 +219,9 @@ fn the_rust_bridge_server_answers_control_requests() {
     let server = RustBridge::serve(&prefix);
     conformance(&prefix, "rust");
     let stats = server.stop();
-    assert_eq!((stats.control, stats.control_refused), (6, 1), "{stats:?}");
+    // 4 episodes, 4 views at poses, 3 at navigable ones, 3 held-out draws (in room 3 each
+    // first draw is over 1 m from the start)
+    assert_eq!((stats.control, stats.control_refused), (14, 1), "{stats:?}");
 }
 
 #[test]
@@ -245,7 +289,7 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
 }
 
 /// `vantage eval --external`: the loop captures through a bridge in another process and the
-/// map is scored on views the bridge renders at in-place headings, for both bridges.
+/// map is scored on held-out views the bridge draws at navigable poses, for both bridges.
 fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
     use vantage_runtime::eval::external::{evaluate_external, Timeouts};
     use vantage_runtime::eval::{AgentSpec, EvalRun, EvalSettings};
@@ -271,6 +315,7 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
     assert_eq!(r.frames, 17, "{bridge}: the start frame and one per step");
     assert!(r.keyframes >= 1, "{bridge}: {r:?}");
     assert_eq!(r.psnr_per_view_db.len(), 4, "{bridge}");
+    assert!(r.held_out_mean_distance_m >= 1.0, "{bridge}: {r:?}");
     assert!(r.psnr_db.is_finite() && r.psnr_db > 5.0, "{bridge}: {r:?}");
     // the same seed gives the same capture (lock-step, seeded agent and start)
     let again = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();

@@ -72,8 +72,9 @@ pub struct EvalArgs {
     /// Evaluate against the simulator a bridge serves under this service prefix, in
     /// lock-step (`vantage sim --mode lock-step --prefix P`, or the Python bridge with Habitat:
     /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
-    /// embedded one; `--scene` is then the bridge's. Held-out views are in-place headings at
-    /// the start; no coverage, no COLMAP (see `eval::external`).
+    /// embedded one; `--scene` is then the bridge's. Held-out views are drawn by the bridge
+    /// at navigable poses at least 1 m from the start; no coverage, no COLMAP (see
+    /// `eval::external`).
     #[arg(long, value_name = "PREFIX")]
     pub external: Option<String>,
 }
@@ -86,7 +87,7 @@ fn eval_external(
 ) -> Result<()> {
     eprintln!(
         "evaluating {} against the bridge on {prefix:?} (seed {}, {} steps, {} map iterations \
-         at 1/{} size, {} held-out headings at the start)",
+         at 1/{} size, {} held-out views the bridge draws ≥ 1 m from the start)",
         run.agent.label(),
         run.seed,
         settings.steps,

@@ -2,12 +2,12 @@
 //! Python bridge serving Habitat-Sim — over `ipc` and the control service: a new seeded
 //! episode, the agent's capture through the real loop (each step waits for the frame that
 //! answers its action), the keyframes fitted by the same map budget, held-out views rendered
-//! by the bridge at requested poses.
+//! by the bridge at seeded navigable poses at least [`HELD_OUT_MIN_DISTANCE_M`] from the
+//! start (the bridge draws them: the driver knows nothing of its free space), as
+//! [`super::evaluate`] draws them from the embedded simulator.
 //!
-//! What differs from [`super::evaluate`], because the bridge shares no scene geometry: the
-//! held-out poses are in-place headings at the start (evenly spaced turns about the world's
-//! y axis, valid wherever the agent can stand), not free positions away from it; there is no
-//! surface coverage and no COLMAP condition.
+//! What differs from [`super::evaluate`], because the bridge shares no scene geometry: there
+//! is no surface coverage and no COLMAP condition.
 
 use super::fit::{HeldOut, MapFit, ViewScores};
 use super::{agent, EvalError, EvalRun, EvalSettings};
@@ -15,7 +15,6 @@ use crate::clock::SimClock;
 use crate::onboard::{LoopSettings, OnboardLoop};
 use crate::train::derive_seed;
 use crate::train::episode_rewards::KeptFrame;
-use glam::Quat;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::{Duration, Instant};
@@ -35,7 +34,9 @@ pub struct ExternalResult {
     pub keyframes: usize,
     pub path_length_m: f32,
     pub collisions: u32,
-    pub held_out_headings: usize,
+    pub held_out_views: usize,
+    /// Mean distance of the held-out views from the start in the floor plane, metres.
+    pub held_out_mean_distance_m: f32,
     pub psnr_db: f32,
     pub ssim: f32,
     pub psnr_per_view_db: Vec<f32>,
@@ -58,14 +59,14 @@ impl Default for Timeouts {
     }
 }
 
-/// `n` views at the start position, turned by k·360°/n about the world's y axis.
-pub fn headings_at(start: &Pose, n: usize) -> Vec<Pose> {
-    (1..=n)
-        .map(|k| {
-            let turn = Quat::from_rotation_y(k as f32 * std::f32::consts::TAU / n as f32);
-            Pose::from_glam(start.translation(), turn * start.rotation())
-        })
-        .collect()
+/// Held-out views are drawn at least this far from the start (as the embedded evaluation).
+pub const HELD_OUT_MIN_DISTANCE_M: f32 = 1.0;
+
+/// Mean floor-plane distance of `poses` from `start`, metres.
+fn mean_distance_m(poses: &[Pose], start: &Pose) -> f32 {
+    let xz = |p: &Pose| glam::Vec2::new(p.translation_m[0], p.translation_m[2]);
+    let d: f32 = poses.iter().map(|p| xz(p).distance(xz(start))).sum();
+    d / poses.len().max(1) as f32
 }
 
 /// Runs one evaluation against the bridge serving `prefix` (lock-step).
@@ -132,18 +133,19 @@ pub fn evaluate_external(
         clock.advance(100_000_000);
     }
     let start = start_header.ok_or_else(|| EvalError::Invalid("no start frame".into()))?;
-    let poses = headings_at(&start.world_from_camera, settings.held_out_poses);
+    let views = control.held_out_views(
+        settings.held_out_poses,
+        derive_seed(run.seed, &[0x4845_4c44]),
+        &start.world_from_camera,
+        HELD_OUT_MIN_DISTANCE_M,
+        timeouts.step,
+    )?;
     let f = settings.map.downsample.max(1);
-    let mut truth = Vec::with_capacity(poses.len());
-    for p in &poses {
-        let view = control.render_at(*p, timeouts.step)?;
-        truth.push(super::fit::downsample_rgb(
-            &view.rgb,
-            settings.width,
-            settings.height,
-            f,
-        ));
-    }
+    let poses: Vec<Pose> = views.iter().map(|v| v.header.world_from_camera).collect();
+    let truth = views
+        .iter()
+        .map(|v| super::fit::downsample_rgb(&v.rgb, settings.width, settings.height, f))
+        .collect();
     let held_out = HeldOut {
         poses,
         truth,
@@ -162,7 +164,8 @@ pub fn evaluate_external(
         keyframes: keyframes.len(),
         path_length_m: super::capture::path_length_m(&trajectory),
         collisions,
-        held_out_headings: held_out.poses.len(),
+        held_out_views: held_out.poses.len(),
+        held_out_mean_distance_m: mean_distance_m(&held_out.poses, &start.world_from_camera),
         psnr_db: scores.psnr_db,
         ssim: scores.ssim,
         psnr_per_view_db: scores.psnr_per_view_db,

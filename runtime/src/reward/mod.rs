@@ -38,6 +38,9 @@ pub enum RewardError {
     Render(String),
     #[error("invalid reward input: {0}")]
     Input(String),
+    /// The simulator could not give the held-out views (a bridge that stopped answering).
+    #[error("ground truth: {0}")]
+    GroundTruth(String),
 }
 
 /// A per-step reward. Zero keypoints (black, saturated, textureless frames) is a valid

@@ -8,7 +8,7 @@
 use super::episode_rewards::GroundTruth;
 use super::TrainError;
 use crate::clock::{Clock, SimClock};
-use crate::eval::external::{headings_at, Timeouts};
+use crate::eval::external::{Timeouts, HELD_OUT_MIN_DISTANCE_M};
 use crate::onboard::{OnboardLoop, TickOutcome};
 use crate::policy::learned::LearnedPolicy;
 use crate::reward::Score;
@@ -215,24 +215,43 @@ impl Env {
             Env::External(e) => Box::new(BridgeTruth {
                 control: &mut e.control,
                 timeout: e.timeouts.step,
+                views: Vec::new(),
             }),
         }
     }
 }
 
-/// Ground truth a bridge renders on request. It shares no free-space map, so the held-out
-/// poses are in-place headings at the start, as `vantage eval --external` scores.
+/// Ground truth a bridge renders on request. It shares no free-space map, so it draws the
+/// held-out poses itself (seeded navigable poses away from the start, as `vantage eval
+/// --external` scores) and the views drawn are kept as their ground truth.
 struct BridgeTruth<'a> {
     control: &'a mut SimControl<ipc::Service>,
     timeout: Duration,
+    views: Vec<(Pose, Vec<u8>)>,
 }
 
 impl GroundTruth for BridgeTruth<'_> {
-    fn held_out_poses(&mut self, count: usize, _seed: u64, start: &Pose) -> Vec<Pose> {
-        headings_at(start, count)
+    fn held_out_poses(
+        &mut self,
+        count: usize,
+        seed: u64,
+        start: &Pose,
+    ) -> Result<Vec<Pose>, String> {
+        let views = self
+            .control
+            .held_out_views(count, seed, start, HELD_OUT_MIN_DISTANCE_M, self.timeout)
+            .map_err(|e| e.to_string())?;
+        self.views = views
+            .into_iter()
+            .map(|v| (v.header.world_from_camera, v.rgb))
+            .collect();
+        Ok(self.views.iter().map(|(p, _)| *p).collect())
     }
 
     fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String> {
+        if let Some((_, rgb)) = self.views.iter().find(|(p, _)| p == world_from_camera) {
+            return Ok(rgb.clone());
+        }
         self.control
             .render_at(*world_from_camera, self.timeout)
             .map(|v| v.rgb)

@@ -62,16 +62,32 @@ impl ViewRenderer for MapView<'_> {
 /// [`Simulator`], or a bridge in another process asked through the control service.
 pub trait GroundTruth {
     /// `count` held-out poses for the episode that started at `start` (seeded by `seed`).
-    fn held_out_poses(&mut self, count: usize, seed: u64, start: &Pose) -> Vec<Pose>;
+    fn held_out_poses(
+        &mut self,
+        count: usize,
+        seed: u64,
+        start: &Pose,
+    ) -> Result<Vec<Pose>, String>;
     /// The RGB8 view at `world_from_camera`, at the frames' size.
     fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String>;
 }
 
 impl GroundTruth for &Simulator {
     /// Free positions at least 1 m from the start (the free-space map is the simulator's).
-    fn held_out_poses(&mut self, count: usize, seed: u64, start: &Pose) -> Vec<Pose> {
+    fn held_out_poses(
+        &mut self,
+        count: usize,
+        seed: u64,
+        start: &Pose,
+    ) -> Result<Vec<Pose>, String> {
         let t = start.translation();
-        Simulator::held_out_poses(self, count, seed, glam::Vec2::new(t.x, t.z), 1.0)
+        Ok(Simulator::held_out_poses(
+            self,
+            count,
+            seed,
+            glam::Vec2::new(t.x, t.z),
+            1.0,
+        ))
     }
 
     fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String> {
@@ -204,7 +220,9 @@ impl EpisodeRewards {
                 mapper.iterate(c.mapper_iterations_per_keyframe);
             }
             mapper.iterate(c.mapper_final_iterations);
-            let held_out = truth.held_out_poses(c.held_out_poses, seed, &start.world_from_camera);
+            let held_out = truth
+                .held_out_poses(c.held_out_poses, seed, &start.world_from_camera)
+                .map_err(RewardError::GroundTruth)?;
             let score = if frames.is_empty() {
                 crate::reward::episode::EpisodeScore {
                     raw: 0.0,

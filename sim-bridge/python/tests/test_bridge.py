@@ -144,6 +144,31 @@ class BridgeLocal(unittest.TestCase):
         self.assertEqual(vh.sequence, 1)
         self.assertTrue(np.allclose(list(vh.world_from_camera.rotation_xyzw), q, atol=1e-6))
 
+    def test_control_views_at_seeded_navigable_poses(self):
+        self.bridge.new_episode(4)
+        self.frame()
+        start = self.sim.pose()
+        poses = []
+        for request_id, seed in ((30, 8), (31, 8), (32, 9)):
+            r = self.request(wire.CONTROL_RENDER_AT_NAVIGABLE_POSE, request_id, seed=seed)
+            self.assertEqual(r.status, wire.CONTROL_DONE)
+            s = self.views.receive()
+            vh = wire.FrameHeader.from_buffer_copy(s.user_header().contents)
+            self.assertEqual(vh.sequence, r.frame_sequence)
+            t = tuple(vh.world_from_camera.translation_m)
+            q = tuple(vh.world_from_camera.rotation_xyzw)
+            # where the agent could stand, at camera height, and what the camera sees there
+            self.assertAlmostEqual(t[1], 1.5, places=5)
+            self.assertLess(math.hypot(t[0], t[2]), self.sim.ROOM_RADIUS_M - 1.0 + 1e-6)
+            rgb, _ = self.sim.render_at(t, q)
+            got = np.frombuffer(bytes(s.payload().as_memory_view())[: rgb.nbytes], np.uint8)
+            self.assertGreater(np.mean(got == rgb.reshape(-1)), 0.99)
+            poses.append((t, q))
+        self.assertEqual(poses[0], poses[1], "the same seed draws the same pose")
+        self.assertNotEqual(poses[0], poses[2])
+        self.assertEqual(self.sim.pose(), start, "the agent did not move")
+        self.assertIsNone(self.frames.receive(), "views are not frames")
+
     def test_a_new_episode_drops_the_old_episodes_queued_actions(self):
         self.bridge.new_episode(1)
         self.frame()

@@ -56,3 +56,19 @@ class Conventions(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class HabitatSensorPose(unittest.TestCase):
+    """`habitat.sensor_pose`, the navigable views' pose (importable without Habitat-Sim)."""
+
+    def test_sensor_above_the_agent_looking_along_its_heading(self):
+        from vantage_bridge.habitat import sensor_pose
+
+        t, q = sensor_pose((2.0, 0.1, -1.0), 0.0, 1.5)
+        self.assertTrue(close(t, (2.0, 1.6, -1.0)))
+        self.assertTrue(close(quat_rotate(q, (0, 0, 1)), (0, 0, -1)))
+        self.assertTrue(close(quat_rotate(q, (0, 1, 0)), (0, -1, 0)))
+        # turned left a quarter: looks down -x, as the agent after turn_left ×9
+        _, q = sensor_pose((0.0, 0.0, 0.0), math.pi / 2, 1.5)
+        self.assertTrue(close(quat_rotate(q, (0, 0, 1)), (-1, 0, 0)))
+        self.assertTrue(close(quat_rotate(q, (1, 0, 0)), (0, 0, -1)))

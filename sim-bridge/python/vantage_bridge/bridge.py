@@ -8,8 +8,8 @@ discrete), answered by a step result. Frames are written into loaned shared-memo
 slices with one `memmove` per plane, never element by element.
 
 Control requests (`<prefix>/sim/control`, as the Rust `BridgeServer` answers them): a new
-seeded episode, or the view at a pose, published on `<prefix>/sim/views` without moving the
-agent. Evaluation and training drive a bridge in another process with them.
+seeded episode, or the view at a pose (given, or a seeded navigable one), published on
+`<prefix>/sim/views` without moving the agent. Evaluation and training drive a bridge in another process with them.
 """
 
 import math
@@ -219,6 +219,11 @@ class Bridge:
             if abs(norm - 1.0) > wire.UNIT_QUATERNION_TOLERANCE:
                 return refuse(f"pose rotation is not a unit quaternion (norm {norm:.4g}); "
                               "normalise it before asking")
+            view = self.publish_view(t, q)
+            self.stats["control"] += 1
+            return self._control_reply(request, frame_sequence=view)
+        if request.kind == wire.CONTROL_RENDER_AT_NAVIGABLE_POSE:
+            t, q = self.sim.navigable_pose(request.seed)
             view = self.publish_view(t, q)
             self.stats["control"] += 1
             return self._control_reply(request, frame_sequence=view)

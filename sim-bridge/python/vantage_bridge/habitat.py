@@ -22,6 +22,15 @@ ACTIONS = {
 }
 
 
+def sensor_pose(agent_position, yaw_rad, camera_height_m):
+    """Our camera pose (translation, rotation_xyzw) of the sensor of an agent standing at
+    `agent_position` (Habitat's world), turned by `yaw_rad` about +y (left-handed turns are
+    positive, as `turn_left`): the sensor sits `camera_height_m` above, unrotated."""
+    w, y = math.cos(yaw_rad / 2.0), math.sin(yaw_rad / 2.0)
+    sensor = np.asarray(agent_position, dtype=np.float64) + np.array([0.0, camera_height_m, 0.0])
+    return ours_from_habitat(sensor, (w, 0.0, y, 0.0))
+
+
 class HabitatSim:
     def __init__(self, scene, width=256, height=256, hfov_deg=90.0,
                  forward_m=0.25, turn_deg=10.0, camera_height_m=1.5):
@@ -89,6 +98,14 @@ class HabitatSim:
         q = s.rotation  # numpy-quaternion: w, x, y, z
         t, r = ours_from_habitat(s.position, (q.w, q.x, q.y, q.z))
         return rgb, depth, t, r
+
+    def navigable_pose(self, seed):
+        """A navigable point from Habitat's pathfinder (seeded) with a uniform heading: the
+        sensor's pose there, in our convention; the agent does not move."""
+        self.sim.pathfinder.seed(int(seed))
+        position = self.sim.pathfinder.get_random_navigable_point()
+        yaw = np.random.default_rng(seed).uniform(-math.pi, math.pi)
+        return sensor_pose(position, yaw, self.camera_height_m)
 
     def render_at(self, translation, rotation_xyzw):
         """The sensors' view from our camera pose: the agent is placed so that its sensor

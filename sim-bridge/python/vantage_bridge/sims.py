@@ -10,6 +10,9 @@
     render_at(translation, rotation_xyzw) -> (rgb, depth_m)
         the view from another camera pose (our convention), without moving the agent:
         held-out views for evaluation.
+    navigable_pose(seed) -> (translation, rotation_xyzw)
+        a camera pose drawn with `seed` where the agent could stand (camera height, a
+        uniform heading), without moving the agent: held-out views away from the start.
 
 `StandInSim` renders with numpy and needs nothing else: it is what the tests run where
 Habitat-Sim cannot be installed. `vantage_bridge.habitat.HabitatSim` wraps Habitat-Sim.
@@ -47,12 +50,21 @@ class StandInSim:
         self._u, self._v = np.meshgrid(u, v)
         self.reset(0)
 
-    def reset(self, seed):
+    @classmethod
+    def _draw(cls, seed):
+        """(x, z, yaw): uniform by area within 1 m of the wall's inside, a uniform heading."""
         rng = np.random.default_rng(seed)
-        r = (self.ROOM_RADIUS_M - 1.0) * math.sqrt(rng.random())
+        r = (cls.ROOM_RADIUS_M - 1.0) * math.sqrt(rng.random())
         a = rng.random() * 2.0 * math.pi
-        self.x, self.z = r * math.cos(a), r * math.sin(a)
-        self.yaw = (rng.random() * 2.0 - 1.0) * math.pi
+        return r * math.cos(a), r * math.sin(a), (rng.random() * 2.0 - 1.0) * math.pi
+
+    def reset(self, seed):
+        self.x, self.z, self.yaw = self._draw(seed)
+
+    def navigable_pose(self, seed):
+        # another stream than reset's, so a seed's held-out view is not its start
+        x, z, yaw = self._draw((int(seed) ^ 0x4E415649) & 0xFFFFFFFFFFFFFFFF)
+        return (x, CAMERA_HEIGHT_M, z), quat_mul(yaw_quat(yaw), X_180)
 
     def step(self, primitive):
         if primitive == wire.TURN_LEFT:
@@ -71,8 +83,7 @@ class StandInSim:
 
     def pose(self):
         """(translation, rotation_xyzw): yaw about +y, then the camera's 180 degrees about x."""
-        q = quat_mul(yaw_quat(self.yaw), X_180)
-        return (self.x, CAMERA_HEIGHT_M, self.z), q
+        return (self.x, CAMERA_HEIGHT_M, self.z), quat_mul(yaw_quat(self.yaw), X_180)
 
     def observe(self):
         t, q = self.pose()

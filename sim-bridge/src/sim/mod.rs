@@ -316,6 +316,22 @@ impl Simulator {
         self.render_at(&self.pose())
     }
 
+    /// A camera pose drawn with `seed` where the agent could stand: a free position at
+    /// camera height, a uniform heading (the control service's navigable views).
+    pub fn navigable_pose(&self, seed: u64) -> Pose {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x004e_4156_4947_4142);
+        let p = self
+            .free
+            .sample_free(&mut rng)
+            .expect("non-empty free space");
+        let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        AgentState {
+            position_xz: p,
+            yaw_rad: yaw,
+        }
+        .world_from_camera(self.free.floor_y, &self.config.agent)
+    }
+
     /// A seeded set of held-out poses: free positions at camera height, random yaw, at least
     /// `min_distance_m` from `start` (relaxed step by step if the scene is too small).
     pub fn held_out_poses(
