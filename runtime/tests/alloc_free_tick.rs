@@ -27,7 +27,7 @@ use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
 use vantage_runtime::reward::weighted::Weighted;
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, ServiceNames};
 
@@ -109,15 +109,8 @@ fn measure(policy: Box<dyn vantage_runtime::policy::Policy>, label: &str) {
         2,
     )
     .unwrap();
-    let mut server = BridgeServer::<local::Service>::new(
-        sim,
-        BridgeConfig {
-            names: names.clone(),
-            mode: Mode::LockStep,
-            with_depth: true,
-        },
-    )
-    .unwrap();
+    let mut server =
+        BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
     let config = RunConfig {
         width: w,
         height: h,

@@ -8,7 +8,7 @@ use iceoryx2::prelude::*;
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{mark_visible, sample_surface, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
 
@@ -34,15 +34,8 @@ fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run 
     .unwrap();
     let points = sample_surface(&sim.scene, 4000, 1);
     let mut seen = vec![false; points.len()];
-    let mut server = BridgeServer::<local::Service>::new(
-        sim,
-        BridgeConfig {
-            names: names.clone(),
-            mode: Mode::LockStep,
-            with_depth: true,
-        },
-    )
-    .unwrap();
+    let mut server =
+        BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
     let mut lp = OnboardLoop::<local::Service>::new(
         &names,
         policy,

@@ -11,46 +11,51 @@ use vantage_runtime::clock::{Clock, FixedRate, SimClock};
 use vantage_runtime::mapper::{KeyframeConsumer, MapperThread, PoseLog};
 use vantage_runtime::onboard::{LoopError, LoopSettings, OnboardLoop};
 use vantage_runtime::policy::RandomPolicy;
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
 
 const PERIOD_NS: u64 = 100_000_000;
 
+/// Procedural room 7 at `size`² behind a lock-step bridge, and a loop running `policy` with
+/// the [`Moved`] scorer, over `local` services named for `test`.
+fn room_7(
+    test: &str,
+    size: u32,
+    policy: Sequence,
+    settings: LoopSettings,
+) -> (
+    ServiceNames,
+    BridgeServer<local::Service>,
+    OnboardLoop<local::Service>,
+) {
+    let names = ServiceNames::with_prefix(&unique_prefix(test));
+    let config = SimConfig {
+        width: size,
+        height: size,
+        ..SimConfig::default()
+    };
+    let sim = Simulator::new(&SceneSource::Procedural(7), config, 3).unwrap();
+    let server =
+        BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
+    let lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(policy),
+        Box::new(Moved::default()),
+        settings,
+    )
+    .unwrap();
+    (names, server, lp)
+}
+
 #[test]
 fn reward_is_credited_to_the_action_that_produced_the_frame() {
-    let names = ServiceNames::with_prefix(&unique_prefix("credit"));
-    let sim = Simulator::new(
-        &SceneSource::Procedural(7),
-        SimConfig {
-            width: 64,
-            height: 64,
-            ..SimConfig::default()
-        },
-        3,
-    )
-    .unwrap();
-    let mut server = BridgeServer::<local::Service>::new(
-        sim,
-        BridgeConfig {
-            names: names.clone(),
-            mode: Mode::LockStep,
-            with_depth: true,
-        },
-    )
-    .unwrap();
     use Primitive::*;
     let policy = Sequence(
         vec![MoveForward, TurnLeft, MoveForward, TurnRight, TurnLeft],
         0,
     );
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(policy),
-        Box::new(Moved::default()),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let (names, mut server, mut lp) = room_7("credit", 64, policy, LoopSettings::default());
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
     let telemetry = open_telemetry_service(&node, &names.telemetry)
         .unwrap()
@@ -335,33 +340,8 @@ fn the_mapper_thread_is_woken_for_every_keyframe() {
 
 #[test]
 fn a_new_episode_voids_the_old_episodes_unanswered_action() {
-    let names = ServiceNames::with_prefix(&unique_prefix("reset"));
-    let sim = Simulator::new(
-        &SceneSource::Procedural(7),
-        SimConfig {
-            width: 32,
-            height: 32,
-            ..SimConfig::default()
-        },
-        3,
-    )
-    .unwrap();
-    let mut server = BridgeServer::<local::Service>::new(
-        sim,
-        BridgeConfig {
-            names: names.clone(),
-            mode: Mode::LockStep,
-            with_depth: true,
-        },
-    )
-    .unwrap();
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(Sequence(vec![Primitive::MoveForward], 0)),
-        Box::new(Moved::default()),
-        LoopSettings::lock_step(32, 32),
-    )
-    .unwrap();
+    let policy = Sequence(vec![Primitive::MoveForward], 0);
+    let (_, mut server, mut lp) = room_7("reset", 32, policy, LoopSettings::lock_step(32, 32));
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
     let first = lp.tick(&clock, |_, _| {}).unwrap();

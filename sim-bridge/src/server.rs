@@ -47,6 +47,17 @@ pub struct BridgeConfig {
     pub with_depth: bool,
 }
 
+impl BridgeConfig {
+    /// Lock-step with depth: what the training, evaluation and test drivers serve.
+    pub fn lock_step(names: ServiceNames) -> Self {
+        BridgeConfig {
+            names,
+            mode: Mode::LockStep,
+            with_depth: true,
+        }
+    }
+}
+
 /// Counters a test or an operator reads.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeStats {

@@ -6,7 +6,7 @@ use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
 use vantage_tests::unique_prefix;
@@ -57,15 +57,8 @@ fn frames_match_an_in_process_render_and_lock_step_answers_actions() {
         let (names, source, stop) = (names.clone(), source.clone(), stop.clone());
         std::thread::spawn(move || {
             let sim = Simulator::new(&source, config(), 3).unwrap();
-            let mut server = BridgeServer::<ipc::Service>::new(
-                sim,
-                BridgeConfig {
-                    names,
-                    mode: Mode::LockStep,
-                    with_depth: true,
-                },
-            )
-            .unwrap();
+            let mut server =
+                BridgeServer::<ipc::Service>::new(sim, BridgeConfig::lock_step(names)).unwrap();
             server.serve(&stop).unwrap();
             server.stats
         })

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use vantage_runtime::train::config::TrainConfig;
 use vantage_runtime::train::log::{read_history, UpdateLog};
-use vantage_runtime::train::Trainer;
+use vantage_runtime::train::{TrainSummary, Trainer};
 use vantage_sim_bridge::control::{ControlError, SimControl};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
@@ -57,13 +57,16 @@ struct RustBridge {
 
 impl RustBridge {
     fn serve(prefix: &str) -> RustBridge {
+        Self::serve_in(prefix, Mode::LockStep)
+    }
+
+    fn serve_in(prefix: &str, mode: Mode) -> RustBridge {
         let stop = Arc::new(AtomicBool::new(false));
         let (names, flag) = (ServiceNames::with_prefix(prefix), stop.clone());
         let thread = std::thread::spawn(move || {
             let config = BridgeConfig {
-                names,
-                mode: Mode::LockStep,
-                with_depth: true,
+                mode,
+                ..BridgeConfig::lock_step(names)
             };
             let mut server = BridgeServer::<ipc::Service>::new(small_sim(64, 48), config).unwrap();
             server.serve(&flag).unwrap();
@@ -377,11 +380,15 @@ fn tiny_training(prefix: Option<&str>, reward: &str, (width, height): (u32, u32)
     c
 }
 
+/// Opens and runs a training; its summary, or the error as the user reads it.
+fn try_train(c: TrainConfig, out: &std::path::Path) -> Result<TrainSummary, String> {
+    let mut t = Trainer::open(c, out, None, false).map_err(|e| e.to_string())?;
+    t.run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
+        .map_err(|e| e.to_string())
+}
+
 fn train(c: TrainConfig, out: &std::path::Path) -> Vec<UpdateLog> {
-    let mut t = Trainer::open(c, out, None, false).unwrap();
-    let summary = t
-        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
-        .unwrap();
+    let summary = try_train(c, out).unwrap();
     assert_eq!((summary.updates, summary.steps), (2, 32), "{summary:?}");
     read_history(&out.join("log.jsonl"))
         .unwrap()
@@ -458,11 +465,7 @@ fn training_without_a_bridge_names_the_service_and_the_commands() {
     let mut c = tiny_training(Some(&prefix), "progress", (64, 48));
     c.external.first_timeout_s = 0.3;
     let out = tempfile::tempdir().unwrap();
-    let mut t = Trainer::open(c, out.path(), None, false).unwrap();
-    let e = t
-        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
-        .unwrap_err()
-        .to_string();
+    let e = try_train(c, out.path()).unwrap_err();
     assert!(
         e.contains(&prefix) && e.contains("vantage sim") && e.contains("vantage_bridge"),
         "{e}"
@@ -478,36 +481,11 @@ fn training_without_a_bridge_names_the_service_and_the_commands() {
 fn training_refuses_a_real_time_bridge() {
     std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
     let prefix = unique_prefix("train-external-live");
-    let (stop, names) = (
-        Arc::new(AtomicBool::new(false)),
-        ServiceNames::with_prefix(&prefix),
-    );
-    let flag = stop.clone();
-    let server = std::thread::spawn(move || {
-        let config = BridgeConfig {
-            names,
-            mode: Mode::real_time_default(),
-            with_depth: true,
-        };
-        BridgeServer::<ipc::Service>::new(small_sim(64, 48), config)
-            .unwrap()
-            .serve(&flag)
-            .unwrap();
-    });
+    let server = RustBridge::serve_in(&prefix, Mode::real_time_default());
     let out = tempfile::tempdir().unwrap();
-    let mut t = Trainer::open(
-        tiny_training(Some(&prefix), "progress", (64, 48)),
-        out.path(),
-        None,
-        false,
-    )
-    .unwrap();
-    let e = t
-        .run(&AtomicBool::new(false), &indicatif::ProgressBar::hidden())
-        .unwrap_err()
-        .to_string();
-    stop.store(true, Ordering::Relaxed);
-    server.join().unwrap();
+    let c = tiny_training(Some(&prefix), "progress", (64, 48));
+    let e = try_train(c, out.path()).unwrap_err();
+    server.stop();
     assert!(
         e.contains("real time") && e.contains("--mode lock-step"),
         "{e}"

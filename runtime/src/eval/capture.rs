@@ -12,7 +12,7 @@ use crate::train::episode_rewards::KeptFrame;
 use glam::Vec3;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
-use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{mark_visible, Simulator};
 use vantage_sim_bridge::wire::{FrameView, Pose, ServiceNames};
 
@@ -79,14 +79,8 @@ pub fn capture(
     let (w, h) = (sim.config.width, sim.config.height);
     let k = sim.config.intrinsics();
     let names = ServiceNames::with_prefix(&crate::train::unique_prefix("eval"));
-    let mut server = BridgeServer::<local::Service>::new(
-        sim,
-        BridgeConfig {
-            names: names.clone(),
-            mode: Mode::LockStep,
-            with_depth: true,
-        },
-    )?;
+    let mut server =
+        BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone()))?;
     let mut lp = OnboardLoop::<local::Service>::new(
         &names,
         policy,

@@ -39,7 +39,7 @@ use vantage_policy::adam::Adam;
 use vantage_policy::ppo::{self, Batch};
 use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
 use vantage_sim_bridge::control::SimControl;
-use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer, Mode};
+use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer};
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{SimConfig, SimError};
 use vantage_sim_bridge::wire::ServiceNames;
@@ -323,11 +323,7 @@ impl Trainer {
                 let sim = sims.take(scene)?;
                 let server = BridgeServer::<local::Service>::new(
                     sim,
-                    BridgeConfig {
-                        names: names.clone(),
-                        mode: Mode::LockStep,
-                        with_depth: true,
-                    },
+                    BridgeConfig::lock_step(names.clone()),
                 )?;
                 let lp =
                     OnboardLoop::<local::Service>::new(&names, Box::new(policy), scorer, settings)?;
