@@ -93,6 +93,22 @@ impl Drop for RustBridge {
     }
 }
 
+/// The Python bridge (the stand-in room) serving `prefix` in lock-step at `w × h` for at most
+/// `max_seconds`, as a child process killed on drop.
+fn python_lock_step(prefix: &str, (w, h): (u32, u32), max_seconds: u32) -> vantage_tests::Kill {
+    let (w, h, max) = (w.to_string(), h.to_string(), max_seconds.to_string());
+    let args = [
+        "--lock-step",
+        "--width",
+        &w,
+        "--height",
+        &h,
+        "--max-seconds",
+        &max,
+    ];
+    spawn_python_bridge(prefix, &args)
+}
+
 fn conformance(prefix: &str, bridge: &str) {
     let names = ServiceNames::with_prefix(prefix);
     let node = NodeBuilder::new()
@@ -230,18 +246,7 @@ fn the_rust_bridge_server_answers_control_requests() {
 #[test]
 fn the_python_bridge_answers_control_requests() {
     let prefix = unique_prefix("control-python");
-    let _bridge = spawn_python_bridge(
-        &prefix,
-        &[
-            "--lock-step",
-            "--width",
-            "64",
-            "--height",
-            "48",
-            "--max-seconds",
-            "120",
-        ],
-    );
+    let _bridge = python_lock_step(&prefix, (64, 48), 120);
     conformance(&prefix, "python");
 }
 
@@ -343,18 +348,7 @@ fn eval_runs_against_the_rust_bridge_server() {
 fn eval_runs_against_the_python_bridge() {
     // the stand-in room's stripes give SIFT too little at 64×48 for a keyframe
     let prefix = unique_prefix("eval-external-python");
-    let _bridge = spawn_python_bridge(
-        &prefix,
-        &[
-            "--lock-step",
-            "--width",
-            "128",
-            "--height",
-            "96",
-            "--max-seconds",
-            "300",
-        ],
-    );
+    let _bridge = python_lock_step(&prefix, (128, 96), 300);
     evaluates_against(&prefix, "python", (128, 96));
 }
 
@@ -427,18 +421,7 @@ fn training_against_the_rust_bridge_matches_embedded_training() {
 #[test]
 fn training_against_the_python_bridge_scores_psnr_on_its_views() {
     let prefix = unique_prefix("train-external-python");
-    let _bridge = spawn_python_bridge(
-        &prefix,
-        &[
-            "--lock-step",
-            "--width",
-            "128",
-            "--height",
-            "96",
-            "--max-seconds",
-            "300",
-        ],
-    );
+    let _bridge = python_lock_step(&prefix, (128, 96), 300);
     let mut c = tiny_training(Some(&prefix), "sift_keyframe+psnr", (128, 96));
     c.episode_rewards.psnr_every = 1;
     c.episode_rewards.mapper_final_iterations = 30;
