@@ -4,11 +4,13 @@
 //! (`vantage sim`, the Python bridge serving Habitat-Sim) driven over `ipc` and the control
 //! service, see [`env`]; the [`LearnedPolicy`] in the loop records each
 //! decision, rewards come back through the loop's credit, and PPO (or behaviour cloning
-//! from the frontier explorer) updates the network between rollouts.
+//! from the frontier explorer) updates the network between rollouts. The environments roll
+//! out at once, each on its own thread ([`workers`]).
 //!
 //! Every update boundary is also an episode boundary, and every random choice (start
 //! poses, scenes, action samples, minibatches) is derived from `(seed, update, env,
-//! episode)`: a run resumed from its folder writes the same log as one never interrupted.
+//! episode)`, and episodes are gathered in environment order: a run resumed from its folder
+//! writes the same log as one never interrupted, and the threads' timing changes nothing.
 
 pub mod cli;
 pub mod config;
@@ -17,15 +19,13 @@ pub mod episode_rewards;
 pub mod log;
 pub mod mix;
 pub mod scenes;
+pub mod workers;
 
-use crate::clock::{Clock, SimClock};
-use crate::onboard::{LoopError, LoopSettings, OnboardLoop};
-use crate::policy::learned::{Choice, LearnedPolicy};
-use crate::policy::{FrontierPolicy, Policy};
+use crate::onboard::LoopError;
+use crate::policy::learned::Choice;
 use config::TrainConfig;
-use env::{Embedded, Env, External, Simulators};
-use episode_rewards::{EpisodeRewards, EpisodeTerms, KeptFrame};
-use iceoryx2::prelude::*;
+use env::Simulators;
+use episode_rewards::{EpisodeRewards, EpisodeTerms};
 use log::{LogWriter, UpdateLog};
 use mix::RewardMix;
 use rand::SeedableRng;
@@ -33,16 +33,15 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use thiserror::Error;
 use vantage_policy::adam::Adam;
 use vantage_policy::ppo::{self, Batch};
 use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
-use vantage_sim_bridge::control::SimControl;
-use vantage_sim_bridge::server::{BridgeConfig, BridgeError, BridgeServer};
+use vantage_sim_bridge::server::BridgeError;
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{SimConfig, SimError};
-use vantage_sim_bridge::wire::ServiceNames;
+use workers::{Episode, Job, Recipe, Teacher, Worker};
 
 #[derive(Debug, Error)]
 pub enum TrainError {
@@ -106,29 +105,6 @@ pub struct RunState {
     pub bc_done: bool,
 }
 
-/// One episode's transitions.
-#[derive(Default)]
-struct Episode {
-    obs: Vec<f32>,
-    features: Vec<f32>,
-    actions: Vec<u32>,
-    log_probs: Vec<f32>,
-    values: Vec<f32>,
-    rewards: Vec<f32>,
-    sequences: Vec<u64>,
-    keyframes: Vec<KeptFrame>,
-    /// The episode's first frame (its start pose, size and intrinsics).
-    start: Option<vantage_sim_bridge::wire::FrameHeader>,
-    collisions: u32,
-    terms: EpisodeTerms,
-}
-
-impl Episode {
-    fn ret(&self) -> f32 {
-        self.rewards.iter().sum()
-    }
-}
-
 /// What [`Trainer::run`] ends with.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainSummary {
@@ -144,14 +120,13 @@ pub struct Trainer {
     pub config: TrainConfig,
     pub out: PathBuf,
     mix: RewardMix,
-    /// The embedded simulators' scenes (`None` when training against external bridges).
-    sims: Option<Simulators>,
-    envs: Vec<Env>,
+    /// One per environment, each running its rollouts on its own thread.
+    workers: Vec<Worker>,
     pub net: ActorCritic,
     adam: Adam,
     pub state: RunState,
+    /// The episode-end terms' schedule (each worker evaluates its own episodes').
     episode_rewards: EpisodeRewards,
-    clock: SimClock,
     log: LogWriter,
     pub history: Vec<UpdateLog>,
 }
@@ -259,7 +234,7 @@ impl Trainer {
         let history = log::read_history(&out.join("log.jsonl"))?;
         let sims = match scenes.is_empty() {
             true => None,
-            false => Some(Simulators::new(
+            false => Some(Arc::new(Mutex::new(Simulators::new(
                 Arc::new(Gpu::new()?),
                 scenes,
                 SimConfig {
@@ -267,24 +242,22 @@ impl Trainer {
                     height: config.height,
                     ..SimConfig::default()
                 },
-            )),
+            )))),
         };
         let episode_rewards = EpisodeRewards::new(&mix, config.episode_rewards.clone());
         let mut t = Trainer {
             mix,
-            sims,
-            envs: Vec::new(),
+            workers: Vec::new(),
             net,
             adam,
             state,
             episode_rewards,
-            clock: SimClock::default(),
             log,
             history,
             out: out.to_owned(),
             config,
         };
-        t.make_envs()?;
+        t.start_workers(sims)?;
         Ok(t)
     }
 
@@ -292,50 +265,46 @@ impl Trainer {
         out.join("resume").join("policy")
     }
 
-    fn make_envs(&mut self) -> Result<(), TrainError> {
-        let (w, h) = (self.config.width, self.config.height);
-        let params = self.net.values()?;
-        for i in 0..self.config.envs {
-            let policy =
-                LearnedPolicy::new(self.net.arch.clone(), params.clone(), Choice::Sample, 0)?;
-            let scorer = self.mix.scorer(
-                &self.config.terms.reward_config(),
-                self.config.episode_steps,
-            )?;
-            let settings = LoopSettings::lock_step(w, h);
-            let env = if let Some(prefix) = self.config.external.prefixes.get(i) {
-                let names = ServiceNames::with_prefix(prefix);
-                let control = SimControl::<ipc::Service>::new(&names)
-                    .map_err(|e| TrainError::External(format!("{prefix}: {e}")))?;
-                let lp =
-                    OnboardLoop::<ipc::Service>::new(&names, Box::new(policy), scorer, settings)?;
-                let mut env = External::new(control, lp);
-                env.timeouts = self.config.external.timeouts();
-                Env::External(Box::new(env))
-            } else {
-                let names =
-                    ServiceNames::with_prefix(&format!("{}/env{i}", unique_prefix("train")));
-                let sims = self
-                    .sims
-                    .as_mut()
-                    .expect("embedded environments have scenes");
-                let scene = i % sims.scene_count();
-                let sim = sims.take(scene)?;
-                let server = BridgeServer::<local::Service>::new(
-                    sim,
-                    BridgeConfig::lock_step(names.clone()),
-                )?;
-                let lp =
-                    OnboardLoop::<local::Service>::new(&names, Box::new(policy), scorer, settings)?;
-                Env::Embedded(Box::new(Embedded {
-                    server,
-                    lp,
-                    scene: Some(scene),
-                }))
-            };
-            self.envs.push(env);
+    fn start_workers(&mut self, sims: Option<Arc<Mutex<Simulators>>>) -> Result<(), TrainError> {
+        let params = Arc::new(self.net.values()?);
+        for index in 0..self.config.envs {
+            self.workers.push(Worker::spawn(Recipe {
+                index,
+                config: self.config.clone(),
+                mix: self.mix.clone(),
+                arch: self.net.arch.clone(),
+                params: params.clone(),
+                sims: sims.clone(),
+            })?);
         }
         Ok(())
+    }
+
+    /// Sends each `(env, job)` to its worker (all run at once), then collects the answers
+    /// in the order given: what the jobs give does not depend on which finishes first.
+    fn dispatch(&mut self, jobs: Vec<(usize, Job)>) -> Result<Vec<Vec<Episode>>, TrainError> {
+        let order: Vec<usize> = jobs.iter().map(|(e, _)| *e).collect();
+        for (e, job) in jobs {
+            self.workers[e].send(job)?;
+        }
+        // every reply is read, so a failed job leaves no answer queued for the next one
+        let mut first_error = None;
+        let mut out = Vec::with_capacity(order.len());
+        for e in order {
+            match self.workers[e].reply() {
+                Ok(episodes) => out.push(episodes),
+                Err(err) => {
+                    first_error.get_or_insert(err);
+                }
+            }
+        }
+        first_error.map_or(Ok(out), Err)
+    }
+
+    /// [`Self::dispatch`] of `job(e)` to every environment.
+    fn on_every_env(&mut self, job: impl Fn(usize) -> Job) -> Result<Vec<Episode>, TrainError> {
+        let jobs = (0..self.workers.len()).map(|e| (e, job(e))).collect();
+        Ok(self.dispatch(jobs)?.into_iter().flatten().collect())
     }
 
     /// Where this run's episodes come from, for the log line and checkpoint metadata.
@@ -346,97 +315,9 @@ impl Trainer {
         }
     }
 
-    /// Runs one episode in environment `e`: `episode_steps` decisions, the terminal frame
-    /// scored, then the episode-end terms when `with_terms`.
-    fn run_episode(
-        &mut self,
-        e: usize,
-        update: u64,
-        k: u64,
-        teacher: Option<Box<dyn Policy>>,
-        with_terms: bool,
-    ) -> Result<Episode, TrainError> {
-        let c = &self.config;
-        let steps = c.episode_steps;
-        let per_update = c.envs as u64 * c.episodes_per_update as u64;
-        let slot = update * per_update + e as u64 * c.episodes_per_update as u64 + k;
-        let seed = derive_seed(c.seed, &[update, e as u64, k, 1]);
-        let sample_seed = derive_seed(c.seed, &[update, e as u64, k, 2]);
-        let obs_len = self.net.arch.obs.len();
-        match &mut self.envs[e] {
-            Env::External(env) => env.new_episode(seed)?,
-            Env::Embedded(env) => {
-                let sims = self
-                    .sims
-                    .as_mut()
-                    .expect("embedded environments have scenes");
-                let scene = (slot % sims.scene_count() as u64) as usize;
-                env.new_episode(sims, scene, seed, self.clock.now_ns())?;
-            }
-        }
-        let env = &mut self.envs[e];
-        env.learned()
-            .set_training(Some(steps), sample_seed, teacher);
-        let mut ep = Episode::default();
-        let collect = with_terms;
-        // T decisions and the terminal tick; a teacher's stops add ticks (capped)
-        let cap = 4 * steps as usize + 16;
-        let mut ticks = 0;
-        loop {
-            let (keyframes, start) = (&mut ep.keyframes, &mut ep.start);
-            let out = env.tick(&mut self.clock, |frame, score| {
-                start.get_or_insert(*frame.header);
-                if collect && score.keyframe {
-                    keyframes.push(KeptFrame::of(frame));
-                }
-            })?;
-            if let (Some(credit), Some(score)) = (out.credit, out.score) {
-                if let Some(i) = ep
-                    .sequences
-                    .iter()
-                    .rposition(|&s| s == credit.action_sequence)
-                {
-                    ep.rewards[i] += score.reward;
-                }
-            }
-            ep.collisions += out.collided as u32;
-            let policy = env.learned();
-            if let Some(d) = policy.take_decision() {
-                ep.obs.extend_from_slice(&policy.observation()[..obs_len]);
-                ep.features.extend_from_slice(&d.features);
-                ep.actions.push(d.action as u32);
-                ep.log_probs.push(d.log_prob);
-                ep.values.push(d.value);
-                ep.rewards.push(0.0);
-                ep.sequences.push(out.action_sequence);
-            }
-            let done = out.action == Some(vantage_sim_bridge::wire::Primitive::Stop)
-                && ep.actions.len() >= steps as usize;
-            ticks += 1;
-            if done || ticks >= cap {
-                break;
-            }
-        }
-        if let (true, false, Some(start)) = (with_terms, ep.rewards.is_empty(), ep.start) {
-            let mut truth = self.envs[e].ground_truth();
-            ep.terms = self.episode_rewards.evaluate(
-                update,
-                truth.as_mut(),
-                &start,
-                seed,
-                &ep.keyframes,
-            )?;
-            *ep.rewards.last_mut().expect("non-empty") += ep.terms.total;
-        }
-        ep.keyframes.clear();
-        Ok(ep)
-    }
-
     fn push_params(&mut self) -> Result<(), TrainError> {
-        let params = self.net.values()?;
-        for env in &mut self.envs {
-            env.learned().set_params(&params)?;
-        }
+        let params = Arc::new(self.net.values()?);
+        self.on_every_env(|_| Job::Params(params.clone()))?;
         Ok(())
     }
 
@@ -445,14 +326,27 @@ impl Trainer {
         let c = self.config.clone();
         let (mut obs, mut features, mut actions) = (Vec::new(), Vec::new(), Vec::new());
         progress.set_message("behaviour cloning: recording the frontier explorer");
-        for i in 0..c.bc.episodes as u64 {
-            let e = (i % c.envs as u64) as usize;
-            let teacher: Box<dyn Policy> = Box::new(FrontierPolicy::new(c.frontier));
+        // episode i runs in environment i mod envs, all environments at once
+        let teachers: Vec<u64> = (0..c.bc.episodes as u64).collect();
+        for round in teachers.chunks(c.envs) {
             // teacher episodes use update index u64::MAX − i: never a PPO update's seeds
-            let ep = self.run_episode(e, u64::MAX - i, 0, Some(teacher), false)?;
-            obs.extend_from_slice(&ep.obs);
-            features.extend_from_slice(&ep.features);
-            actions.extend_from_slice(&ep.actions);
+            let jobs = round
+                .iter()
+                .map(|&i| {
+                    let job = Job::Episodes {
+                        update: u64::MAX - i,
+                        ks: 0..1,
+                        teacher: Some(Teacher::Frontier(c.frontier)),
+                        with_terms: false,
+                    };
+                    ((i % c.envs as u64) as usize, job)
+                })
+                .collect();
+            for ep in self.dispatch(jobs)?.iter().flatten() {
+                obs.extend_from_slice(&ep.obs);
+                features.extend_from_slice(&ep.features);
+                actions.extend_from_slice(&ep.actions);
+            }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(c.seed, &[u64::MAX, 3]));
         let mut adam = Adam::new(&self.net.vars, c.ppo.adam_eps)?;
@@ -547,18 +441,16 @@ impl Trainer {
             let u = self.state.update;
             let tu = std::time::Instant::now();
             let with_terms = !self.episode_rewards.is_empty() && self.episode_rewards.due(u);
-            let mut episodes = Vec::new();
-            'rollout: for e in 0..c.envs {
-                for k in 0..c.episodes_per_update as u64 {
-                    if stop.load(Ordering::Relaxed) {
-                        interrupted = true;
-                        break 'rollout;
-                    }
-                    episodes.push(self.run_episode(e, u, k, None, with_terms)?);
-                    progress.inc(c.episode_steps as u64);
-                }
-            }
-            if interrupted {
+            // the environments run their episodes at once; a stop drops the partial rollout
+            let episodes = self.on_every_env(|_| Job::Episodes {
+                update: u,
+                ks: 0..c.episodes_per_update as u64,
+                teacher: None,
+                with_terms,
+            })?;
+            progress.inc(episodes.len() as u64 * c.episode_steps as u64);
+            if stop.load(Ordering::Relaxed) {
+                interrupted = true;
                 break;
             }
             let batch = assemble(&episodes, &c);
@@ -624,30 +516,20 @@ impl Trainer {
         episodes: u64,
         agent: Agent,
     ) -> Result<Vec<f32>, TrainError> {
-        let mut out = Vec::new();
         let choice = match agent {
             Agent::Learned(c) => c,
             Agent::Random => Choice::Sample,
         };
-        for env in &mut self.envs {
-            env.learned().set_choice(choice);
-        }
-        for e in 0..self.envs.len() {
-            for k in 0..episodes {
-                let teacher: Option<Box<dyn Policy>> = (agent == Agent::Random).then(|| {
-                    Box::new(crate::policy::RandomPolicy::new(derive_seed(
-                        update_tag,
-                        &[e as u64, k],
-                    ))) as Box<dyn Policy>
-                });
-                let ep = self.run_episode(e, update_tag, k, teacher, false)?;
-                out.push(ep.ret());
-            }
-        }
-        for env in &mut self.envs {
-            env.learned().set_choice(Choice::Sample);
-        }
-        Ok(out)
+        self.on_every_env(|_| Job::Choice(choice))?;
+        let teacher = (agent == Agent::Random).then_some(Teacher::Random { tag: update_tag });
+        let returns = self.on_every_env(|_| Job::Episodes {
+            update: update_tag,
+            ks: 0..episodes,
+            teacher,
+            with_terms: false,
+        });
+        self.on_every_env(|_| Job::Choice(Choice::Sample))?;
+        Ok(returns?.iter().map(Episode::ret).collect())
     }
 }
 
