@@ -127,7 +127,7 @@ impl Worker {
                 }
             })
             .map_err(|e| TrainError::Run(format!("starting an environment thread: {e}")))?;
-        let w = Worker {
+        let mut w = Worker {
             jobs: Some(jobs),
             replies,
             thread: Some(thread),
@@ -136,18 +136,33 @@ impl Worker {
         Ok(w)
     }
 
-    pub fn send(&self, job: Job) -> Result<(), TrainError> {
-        self.jobs
-            .as_ref()
-            .and_then(|j| j.send(job).ok())
-            .ok_or_else(|| TrainError::Run("an environment thread has stopped".into()))
+    pub fn send(&mut self, job: Job) -> Result<(), TrainError> {
+        match self.jobs.as_ref().map(|j| j.send(job)) {
+            Some(Ok(())) => Ok(()),
+            _ => Err(self.stopped()),
+        }
     }
 
     /// The answer to the oldest job not yet answered.
-    pub fn reply(&self) -> Reply {
-        self.replies
-            .recv()
-            .map_err(|_| TrainError::Run("an environment thread has stopped".into()))?
+    pub fn reply(&mut self) -> Reply {
+        match self.replies.recv() {
+            Ok(reply) => reply,
+            Err(_) => Err(self.stopped()),
+        }
+    }
+
+    /// Why the thread is gone: its panic message, which the trainer reports instead of
+    /// panicking itself.
+    fn stopped(&mut self) -> TrainError {
+        let why = match self.thread.take().map(|t| t.join()) {
+            Some(Err(payload)) => payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic without a message".into()),
+            _ => "it ended".into(),
+        };
+        TrainError::Run(format!("an environment thread has stopped: {why}"))
     }
 }
 
