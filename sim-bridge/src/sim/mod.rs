@@ -325,9 +325,14 @@ impl Simulator {
             .sample_free(&mut rng)
             .expect("non-empty free space");
         let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        self.camera_standing_at(p, yaw)
+    }
+
+    /// The camera of an agent standing at `position_xz` (on the floor) turned by `yaw_rad`.
+    fn camera_standing_at(&self, position_xz: glam::Vec2, yaw_rad: f32) -> Pose {
         AgentState {
-            position_xz: p,
-            yaw_rad: yaw,
+            position_xz,
+            yaw_rad,
         }
         .world_from_camera(self.free.floor_y, &self.config.agent)
     }
@@ -358,13 +363,7 @@ impl Simulator {
                 continue;
             }
             let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
-            poses.push(
-                AgentState {
-                    position_xz: p,
-                    yaw_rad: yaw,
-                }
-                .world_from_camera(self.free.floor_y, &self.config.agent),
-            );
+            poses.push(self.camera_standing_at(p, yaw));
         }
         poses
     }
