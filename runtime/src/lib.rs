@@ -4,6 +4,7 @@ pub mod adapters;
 pub mod alloc;
 pub mod alloc_probe;
 pub mod bench;
+pub mod bridge_driver;
 pub mod chart;
 pub mod clock;
 pub mod config;

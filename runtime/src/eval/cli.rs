@@ -73,7 +73,8 @@ pub struct EvalArgs {
     /// lock-step (`vantage sim --mode lock-step --prefix P`, or the Python bridge with Habitat:
     /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
     /// embedded one; `--scene` is then the bridge's. Held-out views are drawn by the bridge
-    /// at navigable poses at least 1 m from the start; no coverage, no COLMAP (see
+    /// at navigable poses at least `held_out_min_distance_m` from the start; no coverage,
+    /// no COLMAP (see
     /// `eval::external`).
     #[arg(long, value_name = "PREFIX")]
     pub external: Option<String>,
@@ -87,13 +88,14 @@ fn eval_external(
 ) -> Result<()> {
     eprintln!(
         "evaluating {} against the bridge on {prefix:?} (seed {}, {} steps, {} map iterations \
-         at 1/{} size, {} held-out views the bridge draws ≥ 1 m from the start)",
+         at 1/{} size, {} held-out views the bridge draws ≥ {} m from the start)",
         run.agent.label(),
         run.seed,
         settings.steps,
         settings.map.iterations,
         settings.map.downsample,
-        settings.held_out_poses
+        settings.held_out_poses,
+        settings.held_out_min_distance_m
     );
     let r = super::external::evaluate_external(
         prefix,

@@ -2,7 +2,7 @@
 //! Python bridge serving Habitat-Sim — over `ipc` and the control service: a new seeded
 //! episode, the agent's capture through the real loop (each step waits for the frame that
 //! answers its action), the keyframes fitted by the same map budget, held-out views rendered
-//! by the bridge at seeded navigable poses at least [`HELD_OUT_MIN_DISTANCE_M`] from the
+//! by the bridge at seeded navigable poses at least `held_out_min_distance_m` from the
 //! start (the bridge draws them: the driver knows nothing of its free space), as
 //! [`super::evaluate`] draws them from the embedded simulator.
 //!
@@ -11,14 +11,14 @@
 
 use super::fit::{HeldOut, MapFit, ViewScores};
 use super::{agent, EvalError, EvalRun, EvalSettings};
+pub use crate::bridge_driver::Timeouts;
+use crate::bridge_driver::{BridgeDriver, TICK_NS};
 use crate::clock::SimClock;
-use crate::onboard::{LoopSettings, OnboardLoop};
+use crate::onboard::LoopSettings;
 use crate::train::derive_seed;
 use crate::train::episode_rewards::KeptFrame;
-use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
-use std::time::{Duration, Instant};
-use vantage_sim_bridge::control::SimControl;
+use std::time::Instant;
 use vantage_sim_bridge::wire::{FrameHeader, Pose, ServiceNames};
 
 /// What an external evaluation measured.
@@ -43,25 +43,6 @@ pub struct ExternalResult {
     pub seconds: f64,
 }
 
-/// How long one answer of the bridge may take (a Python bridge's first one included).
-#[derive(Debug, Clone, Copy)]
-pub struct Timeouts {
-    pub first: Duration,
-    pub step: Duration,
-}
-
-impl Default for Timeouts {
-    fn default() -> Self {
-        Timeouts {
-            first: Duration::from_secs(60),
-            step: Duration::from_secs(10),
-        }
-    }
-}
-
-/// Held-out views are drawn at least this far from the start (as the embedded evaluation).
-pub const HELD_OUT_MIN_DISTANCE_M: f32 = 1.0;
-
 /// Mean floor-plane distance of `poses` from `start`, metres.
 fn mean_distance_m(poses: &[Pose], start: &Pose) -> f32 {
     let xz = |p: &Pose| glam::Vec2::new(p.translation_m[0], p.translation_m[2]);
@@ -78,66 +59,43 @@ pub fn evaluate_external(
 ) -> Result<ExternalResult, EvalError> {
     settings.validate()?;
     let t0 = Instant::now();
-    let names = ServiceNames::with_prefix(prefix);
-    let mut control = SimControl::<ipc::Service>::new(&names)?;
-    let mut lp = OnboardLoop::<ipc::Service>::new(
-        &names,
+    let mut bridge = BridgeDriver::new(
+        &ServiceNames::with_prefix(prefix),
         agent(run, settings)?,
         settings.reward.make_scorer()?,
         LoopSettings::lock_step(settings.width, settings.height),
+        timeouts,
     )?;
-    let episode = control.new_episode(run.seed, timeouts.first)?;
+    bridge.new_episode(run.seed)?;
     let mut fit = MapFit::new(settings.map, derive_seed(run.seed, &[0x004d_4150]));
     let mut clock = SimClock::default();
     let mut trajectory: Vec<Pose> = Vec::new();
     let mut keyframes: Vec<KeptFrame> = Vec::new();
     let mut start_header: Option<FrameHeader> = None;
     let (mut collisions, mut frames) = (0u32, 0u32);
-    for step in 0..=settings.steps {
-        // one frame per step: the episode's first, then the one answering the last action
-        let deadline = Instant::now() + timeouts.step;
+    // one frame per step: the episode's first, then the one answering the last action
+    for _ in 0..=settings.steps {
         let before = keyframes.len();
-        loop {
-            let out = lp.tick(&clock, |frame, score| {
-                if frame.header.episode_id != episode.episode_id {
-                    return;
-                }
-                start_header.get_or_insert(*frame.header);
-                trajectory.push(frame.header.world_from_camera);
-                if score.keyframe {
-                    keyframes.push(KeptFrame::of(frame));
-                }
-            })?;
-            if out.frame.is_some() && out.episode == episode.episode_id {
-                collisions += out.collided as u32;
-                frames += 1;
-                break;
+        let out = bridge.tick(&clock, |frame, score| {
+            start_header.get_or_insert(*frame.header);
+            trajectory.push(frame.header.world_from_camera);
+            if score.keyframe {
+                keyframes.push(KeptFrame::of(frame));
             }
-            if Instant::now() > deadline {
-                return Err(EvalError::Invalid(format!(
-                    "step {step}: no frame from the bridge on {:?} within {} s; is it serving \
-                     in lock-step (`vantage sim --mode lock-step` or `python -m vantage_bridge \
-                     --lock-step`) at {}×{}? (loop: {:?})",
-                    names.frames,
-                    timeouts.step.as_secs(),
-                    settings.width,
-                    settings.height,
-                    lp.counters
-                )));
-            }
-            std::thread::sleep(Duration::from_micros(500));
-        }
+        })?;
+        collisions += out.collided as u32;
+        frames += 1;
         for kf in &keyframes[before..] {
             fit.add(&kf.view(), &kf.header.world_from_camera);
         }
-        clock.advance(100_000_000);
+        clock.advance(TICK_NS);
     }
     let start = start_header.ok_or_else(|| EvalError::Invalid("no start frame".into()))?;
-    let views = control.held_out_views(
+    let views = bridge.control.held_out_views(
         settings.held_out_poses,
         derive_seed(run.seed, &[0x4845_4c44]),
         &start.world_from_camera,
-        HELD_OUT_MIN_DISTANCE_M,
+        settings.held_out_min_distance_m,
         timeouts.step,
     )?;
     let f = settings.map.downsample.max(1);

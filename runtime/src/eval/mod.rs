@@ -40,6 +40,8 @@ pub enum EvalError {
     Bridge(#[from] vantage_sim_bridge::server::BridgeError),
     #[error(transparent)]
     Control(#[from] vantage_sim_bridge::control::ControlError),
+    #[error("external simulator: {0}")]
+    External(#[from] crate::bridge_driver::DriverError),
     #[error(transparent)]
     Sim(#[from] vantage_sim_bridge::sim::SimError),
     #[error(transparent)]

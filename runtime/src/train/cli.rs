@@ -72,12 +72,13 @@ impl TrainArgs {
                 .split(',')
                 .map(|p| toml::Value::String(p.trim().to_string()))
                 .collect();
+            let n = prefixes.len();
             o.push(format!(
                 "external.prefixes={}",
-                toml::Value::Array(prefixes.clone())
+                toml::Value::Array(prefixes)
             ));
             if self.envs.is_none() {
-                o.push(format!("envs={}", prefixes.len()));
+                o.push(format!("envs={n}"));
             }
         }
         if let Some(v) = self.envs {

@@ -112,8 +112,8 @@ impl Default for ExternalConfig {
 }
 
 impl ExternalConfig {
-    pub fn timeouts(&self) -> crate::eval::external::Timeouts {
-        crate::eval::external::Timeouts {
+    pub fn timeouts(&self) -> crate::bridge_driver::Timeouts {
+        crate::bridge_driver::Timeouts {
             first: std::time::Duration::from_secs_f64(self.first_timeout_s),
             step: std::time::Duration::from_secs_f64(self.step_timeout_s),
         }

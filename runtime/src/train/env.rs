@@ -7,31 +7,29 @@
 
 use super::episode_rewards::GroundTruth;
 use super::TrainError;
+use crate::bridge_driver::{BridgeDriver, HELD_OUT_MIN_DISTANCE_M, TICK_NS};
 use crate::clock::{Clock, SimClock};
-use crate::eval::external::{Timeouts, HELD_OUT_MIN_DISTANCE_M};
 use crate::onboard::{OnboardLoop, TickOutcome};
 use crate::policy::learned::LearnedPolicy;
 use crate::reward::Score;
 use iceoryx2::prelude::*;
 use std::collections::HashMap;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
 use vantage_sim_bridge::control::SimControl;
 use vantage_sim_bridge::server::BridgeServer;
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, SimError, Simulator};
-use vantage_sim_bridge::wire::{ClockDomain, FrameView, Pose, ServiceNames};
+use vantage_sim_bridge::wire::{FrameView, Pose};
 
-/// Virtual time per tick (the 10 Hz of the lock-step drivers).
-pub const TICK_NS: u64 = 100_000_000;
-
-/// The embedded simulators not in use, by scene: switching an environment's scene keeps
-/// the old simulator (its scene loaded, its renderer set up) for the next episode there.
+/// The embedded simulators, shared by the environments: switching an environment's scene
+/// keeps the old simulator (its scene loaded, its renderer set up) for the next episode
+/// there. Only the idle set is locked; a simulator is built outside the lock.
 pub struct Simulators {
     gpu: Arc<Gpu>,
     scenes: Vec<SceneSource>,
     config: SimConfig,
-    idle: HashMap<usize, Simulator>,
+    idle: Mutex<HashMap<usize, Simulator>>,
 }
 
 impl Simulators {
@@ -40,7 +38,7 @@ impl Simulators {
             gpu,
             scenes,
             config,
-            idle: HashMap::new(),
+            idle: Mutex::new(HashMap::new()),
         }
     }
 
@@ -49,12 +47,24 @@ impl Simulators {
         self.scenes.len()
     }
 
+    fn idle(&self) -> std::sync::MutexGuard<'_, HashMap<usize, Simulator>> {
+        self.idle
+            .lock()
+            .expect("no worker panicked holding the simulators")
+    }
+
     /// A simulator of `scene`: an idle one, or a new one.
-    pub fn take(&mut self, scene: usize) -> Result<Simulator, SimError> {
-        match self.idle.remove(&scene) {
+    pub fn take(&self, scene: usize) -> Result<Simulator, SimError> {
+        let idle = self.idle().remove(&scene);
+        match idle {
             Some(sim) => Ok(sim),
             None => Simulator::with_gpu(self.gpu.clone(), &self.scenes[scene], self.config, 0),
         }
+    }
+
+    /// Keeps `sim` (of `scene`) for whichever environment needs that scene next.
+    fn put(&self, scene: usize, sim: Simulator) {
+        self.idle().insert(scene, sim);
     }
 }
 
@@ -62,8 +72,8 @@ impl Simulators {
 pub struct Embedded {
     pub server: BridgeServer<local::Service>,
     pub lp: OnboardLoop<local::Service>,
-    /// The scene the simulator holds (`None` before the first episode).
-    pub scene: Option<usize>,
+    /// The scene the simulator holds.
+    pub scene: usize,
 }
 
 impl Embedded {
@@ -71,59 +81,19 @@ impl Embedded {
     /// the scene changes.
     pub fn new_episode(
         &mut self,
-        sims: &mut Simulators,
+        sims: &Simulators,
         scene: usize,
         seed: u64,
         now_ns: u64,
     ) -> Result<(), TrainError> {
-        let replacement = match self.scene == Some(scene) {
+        let replacement = match self.scene == scene {
             true => None,
             false => Some(sims.take(scene)?),
         };
         if let Some(old) = self.server.new_episode(replacement, seed, now_ns)? {
-            if let Some(s) = self.scene {
-                sims.idle.insert(s, old);
-            }
+            sims.put(self.scene, old);
         }
-        self.scene = Some(scene);
-        Ok(())
-    }
-}
-
-/// A lock-step bridge in another process: `vantage sim` or the Python bridge.
-pub struct External {
-    pub control: SimControl<ipc::Service>,
-    pub lp: OnboardLoop<ipc::Service>,
-    pub names: ServiceNames,
-    pub timeouts: Timeouts,
-    /// The episode the bridge runs for us (`None` before the first).
-    episode: Option<u64>,
-}
-
-impl External {
-    pub fn new(control: SimControl<ipc::Service>, lp: OnboardLoop<ipc::Service>) -> Self {
-        let names = lp.names().clone();
-        External {
-            control,
-            lp,
-            names,
-            timeouts: Timeouts::default(),
-            episode: None,
-        }
-    }
-
-    /// Resets the bridge to the seeded start of a new episode (the first call may wait for
-    /// the bridge to start).
-    pub fn new_episode(&mut self, seed: u64) -> Result<(), TrainError> {
-        let timeout = match self.episode {
-            None => self.timeouts.first,
-            Some(_) => self.timeouts.step,
-        };
-        let started = self
-            .control
-            .new_episode(seed, timeout)
-            .map_err(|e| TrainError::External(e.to_string()))?;
-        self.episode = Some(started.episode_id);
+        self.scene = scene;
         Ok(())
     }
 }
@@ -131,7 +101,8 @@ impl External {
 /// Boxed: each holds a loop's ports (kilobytes), moved once when made.
 pub enum Env {
     Embedded(Box<Embedded>),
-    External(Box<External>),
+    /// A lock-step bridge in another process: `vantage sim` or the Python bridge.
+    External(Box<BridgeDriver>),
 }
 
 impl Env {
@@ -152,7 +123,7 @@ impl Env {
     pub fn tick(
         &mut self,
         clock: &mut SimClock,
-        mut on_frame: impl FnMut(&FrameView, &Score),
+        on_frame: impl FnMut(&FrameView, &Score),
     ) -> Result<TickOutcome, TrainError> {
         let out = match self {
             Env::Embedded(e) => {
@@ -160,49 +131,7 @@ impl Env {
                 e.server.step_lock_step(clock.now_ns())?;
                 out
             }
-            Env::External(e) => {
-                let episode = e.episode.expect("an episode was started");
-                let deadline = Instant::now() + e.timeouts.step;
-                let mut real_time = false;
-                loop {
-                    let out = e.lp.tick(clock, |frame, score| {
-                        real_time |= frame.header.clock_domain != ClockDomain::Virtual as u32;
-                        on_frame(frame, score)
-                    })?;
-                    if real_time {
-                        // frames would not answer actions one for one: rewards and
-                        // samples would depend on timing
-                        return Err(TrainError::External(format!(
-                            "{:?} is served in real time; training needs a lock-step \
-                             bridge (`vantage sim --mode lock-step` or `python -m \
-                             vantage_bridge --lock-step`)",
-                            e.names.frames
-                        )));
-                    }
-                    if out.frame.is_some() {
-                        if out.episode != episode {
-                            return Err(TrainError::External(format!(
-                                "{:?}: a frame of episode {} arrived during episode \
-                                 {episode}: is another driver using this bridge?",
-                                e.names.frames, out.episode
-                            )));
-                        }
-                        break out;
-                    }
-                    if Instant::now() > deadline {
-                        return Err(TrainError::External(format!(
-                            "no frame on {:?} within {} s: is the bridge still serving in \
-                             lock-step, at {}×{}? (loop: {:?})",
-                            e.names.frames,
-                            e.timeouts.step.as_secs_f64(),
-                            e.lp.settings.expect_size.map_or(0, |s| s.0),
-                            e.lp.settings.expect_size.map_or(0, |s| s.1),
-                            e.lp.counters
-                        )));
-                    }
-                    std::thread::sleep(Duration::from_micros(500));
-                }
-            }
+            Env::External(e) => e.tick(clock, on_frame)?,
         };
         clock.advance(TICK_NS);
         Ok(out)

@@ -73,7 +73,8 @@ pub trait GroundTruth {
 }
 
 impl GroundTruth for &Simulator {
-    /// Free positions at least 1 m from the start (the free-space map is the simulator's).
+    /// Free positions at least [`HELD_OUT_MIN_DISTANCE_M`](crate::bridge_driver::HELD_OUT_MIN_DISTANCE_M)
+    /// from the start (the free-space map is the simulator's).
     fn held_out_poses(
         &mut self,
         count: usize,
@@ -86,7 +87,7 @@ impl GroundTruth for &Simulator {
             count,
             seed,
             glam::Vec2::new(t.x, t.z),
-            1.0,
+            crate::bridge_driver::HELD_OUT_MIN_DISTANCE_M,
         ))
     }
 

@@ -33,7 +33,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use thiserror::Error;
 use vantage_policy::adam::Adam;
 use vantage_policy::ppo::{self, Batch};
@@ -68,7 +68,7 @@ pub enum TrainError {
     },
     /// A simulator bridge in another process did not answer, or answered wrongly.
     #[error("external simulator: {0}")]
-    External(String),
+    External(#[from] crate::bridge_driver::DriverError),
     #[error("{0}")]
     Run(String),
 }
@@ -234,7 +234,7 @@ impl Trainer {
         let history = log::read_history(&out.join("log.jsonl"))?;
         let sims = match scenes.is_empty() {
             true => None,
-            false => Some(Arc::new(Mutex::new(Simulators::new(
+            false => Some(Arc::new(Simulators::new(
                 Arc::new(Gpu::new()?),
                 scenes,
                 SimConfig {
@@ -242,7 +242,7 @@ impl Trainer {
                     height: config.height,
                     ..SimConfig::default()
                 },
-            )))),
+            ))),
         };
         let episode_rewards = EpisodeRewards::new(&mix, config.episode_rewards.clone());
         let mut t = Trainer {
@@ -265,7 +265,7 @@ impl Trainer {
         out.join("resume").join("policy")
     }
 
-    fn start_workers(&mut self, sims: Option<Arc<Mutex<Simulators>>>) -> Result<(), TrainError> {
+    fn start_workers(&mut self, sims: Option<Arc<Simulators>>) -> Result<(), TrainError> {
         let params = Arc::new(self.net.values()?);
         for index in 0..self.config.envs {
             self.workers.push(Worker::spawn(Recipe {
@@ -276,6 +276,10 @@ impl Trainer {
                 params: params.clone(),
                 sims: sims.clone(),
             })?);
+        }
+        // the environments are built at once; each reports when it is ready
+        for w in &mut self.workers {
+            w.reply()?;
         }
         Ok(())
     }

@@ -6,10 +6,11 @@
 //! finishes first: the log and the weights are those of running the environments in turn.
 
 use super::config::TrainConfig;
-use super::env::{Embedded, Env, External, Simulators};
+use super::env::{Embedded, Env, Simulators};
 use super::episode_rewards::{EpisodeRewards, EpisodeTerms, KeptFrame};
 use super::mix::RewardMix;
 use super::{derive_seed, unique_prefix, TrainError};
+use crate::bridge_driver::BridgeDriver;
 use crate::clock::{Clock, SimClock};
 use crate::onboard::{LoopSettings, OnboardLoop};
 use crate::policy::learned::{Choice, LearnedPolicy};
@@ -17,9 +18,8 @@ use crate::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
 use iceoryx2::prelude::*;
 use std::ops::Range;
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use vantage_policy::Arch;
-use vantage_sim_bridge::control::SimControl;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::wire::{FrameHeader, Primitive, ServiceNames};
 
@@ -99,11 +99,12 @@ pub struct Recipe {
     pub params: Arc<Vec<Vec<f32>>>,
     /// The embedded simulators (shared: a scene's simulator serves whichever environment
     /// holds it); `None` with external bridges.
-    pub sims: Option<Arc<Mutex<Simulators>>>,
+    pub sims: Option<Arc<Simulators>>,
 }
 
 impl Worker {
-    /// Starts the worker and waits until its environment is built (or failed to be).
+    /// Starts the worker, which builds its environment and answers (the first reply) when it
+    /// is built or failed to be.
     pub fn spawn(recipe: Recipe) -> Result<Worker, TrainError> {
         let (jobs, job_rx) = mpsc::channel::<Job>();
         let (reply_tx, replies) = mpsc::channel::<Reply>();
@@ -127,13 +128,11 @@ impl Worker {
                 }
             })
             .map_err(|e| TrainError::Run(format!("starting an environment thread: {e}")))?;
-        let mut w = Worker {
+        Ok(Worker {
             jobs: Some(jobs),
             replies,
             thread: Some(thread),
-        };
-        w.reply()?;
-        Ok(w)
+        })
     }
 
     pub fn send(&mut self, job: Job) -> Result<(), TrainError> {
@@ -181,7 +180,7 @@ struct Rollout {
     env: Env,
     config: TrainConfig,
     obs_len: usize,
-    sims: Option<Arc<Mutex<Simulators>>>,
+    sims: Option<Arc<Simulators>>,
     episode_rewards: EpisodeRewards,
     clock: SimClock,
 }
@@ -193,32 +192,24 @@ impl Rollout {
         let scorer = r.mix.scorer(&c.terms.reward_config(), c.episode_steps)?;
         let settings = LoopSettings::lock_step(c.width, c.height);
         let env = if let Some(prefix) = c.external.prefixes.get(r.index) {
-            let names = ServiceNames::with_prefix(prefix);
-            let control = SimControl::<ipc::Service>::new(&names)
-                .map_err(|e| TrainError::External(format!("{prefix}: {e}")))?;
-            let lp = OnboardLoop::<ipc::Service>::new(&names, Box::new(policy), scorer, settings)?;
-            let mut env = External::new(control, lp);
-            env.timeouts = c.external.timeouts();
-            Env::External(Box::new(env))
+            Env::External(Box::new(BridgeDriver::new(
+                &ServiceNames::with_prefix(prefix),
+                Box::new(policy),
+                scorer,
+                settings,
+                c.external.timeouts(),
+            )?))
         } else {
             let names =
                 ServiceNames::with_prefix(&format!("{}/env{}", unique_prefix("train"), r.index));
             let sims = r.sims.as_ref().expect("embedded environments have scenes");
-            let mut sims = sims
-                .lock()
-                .expect("no worker panicked holding the simulators");
             let scene = r.index % sims.scene_count();
             let sim = sims.take(scene)?;
-            drop(sims);
             let server =
                 BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone()))?;
             let lp =
                 OnboardLoop::<local::Service>::new(&names, Box::new(policy), scorer, settings)?;
-            Env::Embedded(Box::new(Embedded {
-                server,
-                lp,
-                scene: Some(scene),
-            }))
+            Env::Embedded(Box::new(Embedded { server, lp, scene }))
         };
         Ok(Rollout {
             index: r.index,
@@ -279,11 +270,8 @@ impl Rollout {
                     .sims
                     .as_ref()
                     .expect("embedded environments have scenes");
-                let mut sims = sims
-                    .lock()
-                    .expect("no worker panicked holding the simulators");
                 let scene = (slot % sims.scene_count() as u64) as usize;
-                env.new_episode(&mut sims, scene, seed, self.clock.now_ns())?;
+                env.new_episode(sims, scene, seed, self.clock.now_ns())?;
             }
         }
         let env = &mut self.env;
