@@ -54,10 +54,6 @@ class Conventions(unittest.TestCase):
             ours_from_habitat((0, 0, 0), (0.0, 0.0, 0.0, 0.0))
 
 
-if __name__ == "__main__":
-    unittest.main()
-
-
 class HabitatSensorPose(unittest.TestCase):
     """`habitat.sensor_pose`, the navigable views' pose (importable without Habitat-Sim)."""
 
@@ -72,3 +68,7 @@ class HabitatSensorPose(unittest.TestCase):
         _, q = sensor_pose((0.0, 0.0, 0.0), math.pi / 2, 1.5)
         self.assertTrue(close(quat_rotate(q, (0, 0, 1)), (-1, 0, 0)))
         self.assertTrue(close(quat_rotate(q, (1, 0, 0)), (0, 0, -1)))
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -9,7 +9,8 @@ slices with one `memmove` per plane, never element by element.
 
 Control requests (`<prefix>/sim/control`, as the Rust `BridgeServer` answers them): a new
 seeded episode, or the view at a pose (given, or a seeded navigable one), published on
-`<prefix>/sim/views` without moving the agent. Evaluation and training drive a bridge in another process with them.
+`<prefix>/sim/views` without moving the agent. Evaluation and training drive a bridge in
+another process with them.
 """
 
 import math
