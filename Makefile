@@ -8,7 +8,7 @@ deps:
 	bash scripts/install-deps
 
 demo: deps
-	$(CARGO) run --release -p vantage-runtime --bin vantage -- demo
+	$(CARGO) run --release -p vantage-cli --bin vantage -- demo
 
 test: deps
 	$(CARGO) build --workspace --all-targets

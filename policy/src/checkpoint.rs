@@ -2,12 +2,18 @@
 //! (architecture, observation settings, training metadata and the weights file's checksum,
 //! so a JSON never describes another save's weights). Both written atomically (temp file,
 //! then rename), weights first.
+//!
+//! [`load`] reads the weights with the `safetensors` crate alone, so the robot's build needs
+//! no candle; [`save`] (feature `train`) writes them through candle, as training holds them.
 
 use crate::{Arch, PolicyError, Result};
-use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+#[cfg(feature = "train")]
+use {
+    candle_core::{Device, Tensor},
+    std::collections::HashMap,
+};
 
 pub const FORMAT: &str = "vantage-policy/1";
 
@@ -64,6 +70,7 @@ fn temp_beside(path: &Path) -> PathBuf {
 }
 
 /// Writes tensors to `path` through a temp file in the same folder.
+#[cfg(feature = "train")]
 pub fn save_tensors_atomic(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
@@ -84,6 +91,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Saves weights (`values` in [`Arch::params`] order) and their description.
+#[cfg(feature = "train")]
 pub fn save(path: &Path, arch: &Arch, values: &[Vec<f32>], meta: serde_json::Value) -> Result<()> {
     let (weights, json) = paths(path);
     let shapes = arch.params();
@@ -133,33 +141,51 @@ pub fn load(path: &Path) -> Result<(Checkpoint, Vec<Vec<f32>>)> {
             ),
         });
     }
-    let mut map = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
-    let mut values = Vec::new();
-    for p in ck.arch.params() {
-        let t = map.remove(&p.name).ok_or_else(|| PolicyError::Mismatch {
-            path: weights.clone(),
-            what: format!("no tensor {:?}", p.name),
-        })?;
-        if t.dims() != p.shape.as_slice() {
-            return Err(PolicyError::Mismatch {
-                path: weights.clone(),
-                what: format!(
-                    "{} is {:?}, the architecture in the JSON wants {:?}",
-                    p.name,
-                    t.dims(),
-                    p.shape
-                ),
-            });
-        }
-        values.push(t.flatten_all()?.to_vec1::<f32>()?);
-    }
-    if let Some(extra) = map.keys().next() {
-        return Err(PolicyError::Mismatch {
-            path: weights,
-            what: format!("unexpected tensor {extra:?}"),
-        });
-    }
+    let values = read_weights(&weights, &bytes, &ck.arch)?;
     Ok((ck, values))
+}
+
+/// The tensors of a safetensors file in [`Arch::params`] order, each checked for its name,
+/// shape and dtype (f32, little-endian), with no tensor missing and none left over.
+fn read_weights(path: &Path, bytes: &[u8], arch: &Arch) -> Result<Vec<Vec<f32>>> {
+    let mismatch = |what: String| PolicyError::Mismatch {
+        path: path.to_owned(),
+        what,
+    };
+    let file = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| mismatch(format!("not a safetensors file: {e}")))?;
+    let params = arch.params();
+    let mut values = Vec::with_capacity(params.len());
+    for p in &params {
+        let t = file
+            .tensor(&p.name)
+            .map_err(|_| mismatch(format!("no tensor {:?}", p.name)))?;
+        if t.shape() != p.shape.as_slice() {
+            return Err(mismatch(format!(
+                "{} is {:?}, the architecture in the JSON wants {:?}",
+                p.name,
+                t.shape(),
+                p.shape
+            )));
+        }
+        if t.dtype() != safetensors::Dtype::F32 {
+            return Err(mismatch(format!("{} is {:?}, not F32", p.name, t.dtype())));
+        }
+        values.push(
+            t.data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+        );
+    }
+    if let Some(extra) = file
+        .names()
+        .into_iter()
+        .find(|n| !params.iter().any(|p| p.name == *n))
+    {
+        return Err(mismatch(format!("unexpected tensor {extra:?}")));
+    }
+    Ok(values)
 }
 
 impl Checkpoint {

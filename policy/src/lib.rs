@@ -1,29 +1,36 @@
-//! The learned camera policy: a small actor-critic CNN, its observation encoding, PPO and
-//! behaviour cloning on `candle`, an allocation-free forward for the onboard loop, and
-//! checkpoints.
+//! The learned camera policy: a small actor-critic CNN, its observation encoding, an
+//! allocation-free forward for the onboard loop, and checkpoints; with the `train` feature,
+//! PPO and behaviour cloning on `candle`. The robot's build leaves `train` out: inference
+//! and [`checkpoint::load`] are plain Rust.
 //!
 //! A plain library: it knows nothing of iceoryx2, the simulator or the loop. The runtime
 //! turns frames into observations with [`obs::encode`] and drives training.
 
+#[cfg(feature = "train")]
 pub mod adam;
 pub mod arch;
+#[cfg(feature = "train")]
 pub mod bc;
 pub mod checkpoint;
 pub mod infer;
 pub mod init;
+#[cfg(feature = "train")]
 pub mod net;
 pub mod obs;
+#[cfg(feature = "train")]
 pub mod ppo;
 
 pub use arch::{Arch, ObsSpec, ACTIONS, FEATURES};
 pub use checkpoint::Checkpoint;
 pub use infer::Inference;
+#[cfg(feature = "train")]
 pub use net::ActorCritic;
 
 use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum PolicyError {
+    #[cfg(feature = "train")]
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
     #[error("{path}: {error}")]

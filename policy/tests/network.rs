@@ -248,3 +248,40 @@ fn checkpoint_round_trip_and_mismatches() {
         .to_string();
     assert!(e.contains("nothing.json"), "{e}");
 }
+
+#[test]
+fn the_candle_free_loader_reads_what_candle_wrote() {
+    // the committed policy's weights were written by candle at training time
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../policies/sift_keyframe_novelty");
+    let (ck, values) = checkpoint::load(&path).unwrap();
+    let (weights, _) = checkpoint::paths(&path);
+    let by_candle = candle_core::safetensors::load(&weights, &Device::Cpu).unwrap();
+    assert_eq!(by_candle.len(), values.len());
+    for (p, v) in ck.arch.params().iter().zip(&values) {
+        let t = by_candle[&p.name]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(&t, v, "{}", p.name);
+    }
+    // a cut-off weights file is refused with its path, not a panic
+    let dir = tempfile::tempdir().unwrap();
+    let stem = dir.path().join("cut");
+    checkpoint::save(&stem, &ck.arch, &values, serde_json::Value::Null).unwrap();
+    let (w, json) = checkpoint::paths(&stem);
+    let bytes = std::fs::read(&w).unwrap();
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    // keep the checksum consistent so the parser, not the checksum, sees the cut
+    let mut desc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    desc["weights_fnv1a64"] =
+        format!("{:016x}", checkpoint::fnv1a64(&bytes[..bytes.len() / 2])).into();
+    std::fs::write(&json, desc.to_string()).unwrap();
+    let err = checkpoint::load(&stem).unwrap_err().to_string();
+    assert!(
+        err.contains("not a safetensors file") && err.contains("cut.safetensors"),
+        "{err}"
+    );
+}

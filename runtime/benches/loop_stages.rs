@@ -6,8 +6,8 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
-use vantage_runtime::policy::learned::{Choice, LearnedPolicy};
-use vantage_runtime::policy::Policy;
+use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
+use vantage_runtime::agents::Policy;
 use vantage_runtime::reward::novelty::{grey_thumbnail, THUMB};
 use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_sim_bridge::sim::agent::camera_pose;
@@ -65,7 +65,7 @@ fn stages(c: &mut Criterion) {
         })
     });
     let view = FrameView::new(&ha, &pa).unwrap();
-    let checkpoint = vantage_runtime::demo::resolve_checkpoint(std::path::Path::new(
+    let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(std::path::Path::new(
         "policies/sift_keyframe_novelty",
     ));
     let mut policy = LearnedPolicy::from_checkpoint(&checkpoint, Choice::Greedy, 0)

@@ -1,7 +1,7 @@
 //! Runs the frontier policy on the embedded simulator without IPC and prints its grid:
 //! `cargo run -p vantage-runtime --example frontier_debug -- [scene-seed] [start-seed] [steps]`.
 
-use vantage_runtime::policy::{FrontierConfig, FrontierPolicy, Policy};
+use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
 

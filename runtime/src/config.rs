@@ -1,11 +1,9 @@
 //! The runtime's configuration: every knob of `vantage run` in one TOML file, with
 //! command-line overrides applied on top (`--set section.key=value`, or the named flags).
 
+use crate::agents::learned::Choice;
+use crate::agents::{AgentOptions, AgentSpec, FrontierConfig, Policy};
 use crate::onboard::LoopSettings;
-use crate::policy::learned::Choice;
-use crate::policy::{
-    FrontierConfig, FrontierPolicy, LearnedPolicy, Policy, RandomPolicy, ScriptedPolicy,
-};
 use crate::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use crate::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use crate::reward::sift::{SiftConfig, SiftError};
@@ -13,7 +11,7 @@ use crate::reward::sift_matches::SiftMatchesScorer;
 use crate::reward::weighted::Weighted;
 use crate::reward::Scorer;
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use thiserror::Error;
 use vantage_sim_bridge::wire::{frame_layout, ServiceNames};
 
@@ -416,27 +414,27 @@ impl RunConfig {
         }
     }
 
+    /// The agent the settings name (`policy.kind`, and `policy.checkpoint` when learned).
+    pub fn agent(&self) -> AgentSpec {
+        match self.policy.kind {
+            PolicyKind::Random => AgentSpec::Random,
+            PolicyKind::Scripted => AgentSpec::Scripted,
+            PolicyKind::Frontier => AgentSpec::Frontier,
+            PolicyKind::Learned => AgentSpec::Learned(PathBuf::from(&self.policy.checkpoint)),
+        }
+    }
+
     pub fn make_policy(&self) -> Result<Box<dyn Policy>, vantage_policy::PolicyError> {
-        Ok(match self.policy.kind {
-            PolicyKind::Random => Box::new(RandomPolicy::new(self.policy.seed)),
-            PolicyKind::Scripted => {
-                let mut p = ScriptedPolicy::new();
-                p.clearance_m = self.policy.clearance_m;
-                Box::new(p)
-            }
-            PolicyKind::Frontier => Box::new(FrontierPolicy::new(self.policy.frontier)),
-            PolicyKind::Learned => {
-                let choice = if self.policy.greedy {
-                    Choice::Greedy
-                } else {
-                    Choice::Sample
-                };
-                Box::new(LearnedPolicy::from_checkpoint(
-                    Path::new(&self.policy.checkpoint),
-                    choice,
-                    self.policy.seed,
-                )?)
-            }
+        let choice = if self.policy.greedy {
+            Choice::Greedy
+        } else {
+            Choice::Sample
+        };
+        self.agent().make(&AgentOptions {
+            seed: self.policy.seed,
+            choice,
+            clearance_m: self.policy.clearance_m,
+            frontier: self.policy.frontier,
         })
     }
 

@@ -6,11 +6,11 @@
 //! the mapper's service (safe overflow: a slow mapper loses its oldest) and sends telemetry.
 //! Everything it touches is allocated in [`OnboardLoop::new`] or during warm-up.
 
+use crate::agents::Policy;
 use crate::alloc_probe;
 use crate::clock::{Clock, FixedRate};
-use crate::policy::Policy;
 use crate::reward::{Score, Scorer};
-use crate::stats::StageHistograms;
+use crate::stats::{Stage, StageHistograms};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::Service;
@@ -27,6 +27,17 @@ pub enum LoopError {
     Port(String),
     #[error("no camera source publishes on {service:?} (waited {waited_s:.1} s): start the robot's camera driver or `vantage sim --prefix <prefix>`, check that both use the same service prefix, or set `source.on_missing = \"wait\"`")]
     SourceAbsent { service: String, waited_s: f64 },
+    /// `tick` outside `start` … `stop`: a driver that skipped the lifecycle.
+    #[error("the loop on {service:?} is {state:?}: call `start` before ticking, and tick no more after `stop`")]
+    NotRunning { service: String, state: Lifecycle },
+}
+
+/// Where a loop is in its lifecycle: new → start → ticks → stop, as a copper-rs task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lifecycle {
+    New,
+    Running,
+    Stopped,
 }
 
 /// Logs the 1st, 2nd, 4th, 8th… occurrence only: a flood of bad input must not turn the
@@ -165,6 +176,7 @@ pub struct OnboardLoop<S: Service> {
     /// Episode of the last accepted frame (the scorer is reset when it changes).
     episode: Option<u64>,
     c_malloc: Option<alloc_probe::Counter>,
+    lifecycle: Lifecycle,
     _node: Node<S>,
 }
 
@@ -237,6 +249,7 @@ impl<S: Service> OnboardLoop<S> {
             keyframe_index: 0,
             episode: None,
             c_malloc,
+            lifecycle: Lifecycle::New,
             _node: node,
         })
     }
@@ -279,6 +292,73 @@ impl<S: Service> OnboardLoop<S> {
         Ok(())
     }
 
+    pub fn lifecycle(&self) -> Lifecycle {
+        self.lifecycle
+    }
+
+    /// Brings a real-time loop up: waits for a publisher on the camera service
+    /// (`wait_ns: None` waits forever, logging every 5 s), ticks until the first frame
+    /// arrives (the source may still be loading its scene), then resets the statistics so
+    /// they hold the run alone. `stop` ends the wait early (Ctrl-C). Ticks are refused
+    /// before a start.
+    pub fn start<C: Clock>(
+        &mut self,
+        clock: &mut C,
+        wait_ns: Option<u64>,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<(), LoopError> {
+        if self.lifecycle != Lifecycle::New {
+            return Err(self.not_running());
+        }
+        self.wait_for_source(clock, wait_ns, stop)?;
+        self.lifecycle = Lifecycle::Running;
+        let start = clock.now_ns();
+        while self.counters.frames == 0 {
+            let now = clock.now_ns();
+            if stop.load(std::sync::atomic::Ordering::Relaxed)
+                || wait_ns.is_some_and(|t| now - start > t)
+            {
+                self.lifecycle = Lifecycle::New;
+                return Err(LoopError::SourceAbsent {
+                    service: self.names.frames.clone(),
+                    waited_s: (now - start) as f64 / 1e9,
+                });
+            }
+            self.tick(clock, |_, _| {})?;
+            clock.sleep_until(now + 20_000_000);
+        }
+        self.reset_stats();
+        Ok(())
+    }
+
+    /// Brings a lock-step loop up: the driver steps the source itself and each episode's
+    /// first frame is its first observation, so nothing is waited for or consumed here.
+    pub fn start_lock_step(&mut self) -> Result<(), LoopError> {
+        if self.lifecycle != Lifecycle::New {
+            return Err(self.not_running());
+        }
+        self.lifecycle = Lifecycle::Running;
+        Ok(())
+    }
+
+    /// Takes the loop down: publishes `stop` to the motion side (the robot halts instead of
+    /// running out its last action's time-to-live) and refuses further ticks. Counters,
+    /// histograms, the policy and the scorer stay readable for the report.
+    pub fn stop<C: Clock>(&mut self, clock: &C) -> Result<(), LoopError> {
+        if self.lifecycle == Lifecycle::Stopped {
+            return Ok(());
+        }
+        self.lifecycle = Lifecycle::Stopped;
+        self.publish_stop(clock)
+    }
+
+    fn not_running(&self) -> LoopError {
+        LoopError::NotRunning {
+            service: self.names.frames.clone(),
+            state: self.lifecycle,
+        }
+    }
+
     /// Clears counters and histograms (after warm-up).
     pub fn reset_stats(&mut self) {
         self.counters = LoopCounters {
@@ -289,7 +369,7 @@ impl<S: Service> OnboardLoop<S> {
     }
 
     /// Publishes `stop` (on shutdown, or when the camera source is gone).
-    pub fn publish_stop<C: Clock>(&mut self, clock: &C) -> Result<(), LoopError> {
+    fn publish_stop<C: Clock>(&mut self, clock: &C) -> Result<(), LoopError> {
         self.action_sequence += 1;
         let mut a = Action::new(
             self.action_sequence,
@@ -320,10 +400,10 @@ impl<S: Service> OnboardLoop<S> {
         self.c_malloc.map_or(0, |f| f())
     }
 
-    fn add_c_allocs(&mut self, stage: usize, since: u64) {
+    fn add_c_allocs(&mut self, stage: Stage, since: u64) {
         let now = self.c_heap();
         if let Some(c) = self.counters.c_allocs.as_mut() {
-            c[stage] += now - since;
+            c[stage as usize] += now - since;
         }
     }
 
@@ -375,7 +455,7 @@ impl<S: Service> OnboardLoop<S> {
             t.flags |= telemetry_flags::SOURCE_LOST;
         }
         let tick_ns = clock.now_ns() - t0;
-        self.histograms.record(4, tick_ns);
+        self.histograms.record(Stage::Tick, tick_ns);
         t.stage_ns[4] = tick_ns;
         t.timestamp_ns = t0;
         self.send_telemetry(clock, t);
@@ -394,6 +474,9 @@ impl<S: Service> OnboardLoop<S> {
         clock: &C,
         mut on_frame: impl FnMut(&FrameView, &Score),
     ) -> Result<TickOutcome, LoopError> {
+        if self.lifecycle != Lifecycle::Running {
+            return Err(self.not_running());
+        }
         let t0 = clock.now_ns();
         let m0 = self.c_heap();
         self.counters.ticks += 1;
@@ -430,10 +513,10 @@ impl<S: Service> OnboardLoop<S> {
             newest = Some(sample);
         }
         let t_capture = clock.now_ns();
-        self.histograms.record(0, t_capture - t0);
+        self.histograms.record(Stage::Capture, t_capture - t0);
         t.stage_ns[0] = t_capture - t0;
         let Some(sample) = newest else {
-            self.add_c_allocs(0, m0);
+            self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.on_stale(clock, t0, t));
         };
         let header = sample.user_header();
@@ -447,7 +530,7 @@ impl<S: Service> OnboardLoop<S> {
                         self.counters.rejected_frames + 1
                     );
                 }
-                self.add_c_allocs(0, m0);
+                self.add_c_allocs(Stage::Capture, m0);
                 return Ok(self.reject(clock, t0, t));
             }
         };
@@ -461,7 +544,7 @@ impl<S: Service> OnboardLoop<S> {
                         header.height
                     );
                 }
-                self.add_c_allocs(0, m0);
+                self.add_c_allocs(Stage::Capture, m0);
                 return Ok(self.reject(clock, t0, t));
             }
         }
@@ -473,7 +556,7 @@ impl<S: Service> OnboardLoop<S> {
             self.last_frame_sequence = 0;
         }
         if header.sequence == self.last_frame_sequence {
-            self.add_c_allocs(0, m0);
+            self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.on_stale(clock, t0, t));
         }
         if header.capture_timestamp_ns < self.last_timestamp_ns {
@@ -486,7 +569,7 @@ impl<S: Service> OnboardLoop<S> {
                     self.last_timestamp_ns
                 );
             }
-            self.add_c_allocs(0, m0);
+            self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.reject(clock, t0, t));
         }
         self.last_timestamp_ns = header.capture_timestamp_ns;
@@ -504,7 +587,7 @@ impl<S: Service> OnboardLoop<S> {
         t.frame_sequence = header.sequence;
         t.rewarded_action = out.credit.map_or(0, |c| c.action_sequence);
         t.flags |= telemetry_flags::FRAME;
-        self.add_c_allocs(0, m0);
+        self.add_c_allocs(Stage::Capture, m0);
 
         // a new episode voids the old one's running primitive (its answer may never come:
         // bridges drop the old episode's actions on a reset) and starts the scorer afresh
@@ -542,16 +625,18 @@ impl<S: Service> OnboardLoop<S> {
             t.flags |= telemetry_flags::ACTION;
             let sent = clock.now_ns();
             if clock.domain() as u32 == header.clock_domain {
-                self.histograms
-                    .record(5, sent.saturating_sub(header.capture_timestamp_ns));
+                self.histograms.record(
+                    Stage::FrameToAction,
+                    sent.saturating_sub(header.capture_timestamp_ns),
+                );
             }
         } else {
             self.counters.held_ticks += 1;
         }
         let t_reward = clock.now_ns();
-        self.histograms.record(1, t_reward - t_inf);
+        self.histograms.record(Stage::Inference, t_reward - t_inf);
         t.stage_ns[1] = t_reward - t_inf;
-        self.add_c_allocs(1, m1);
+        self.add_c_allocs(Stage::Inference, m1);
 
         // reward / keyframe
         let m2 = self.c_heap();
@@ -580,9 +665,9 @@ impl<S: Service> OnboardLoop<S> {
             }
         }
         let t_publish = clock.now_ns();
-        self.histograms.record(2, t_publish - t_reward);
+        self.histograms.record(Stage::Reward, t_publish - t_reward);
         t.stage_ns[2] = t_publish - t_reward;
-        self.add_c_allocs(2, m2);
+        self.add_c_allocs(Stage::Reward, m2);
 
         // publish: a keyframe copy for the mapper (woken by the event), then telemetry
         let m3 = self.c_heap();
@@ -601,13 +686,13 @@ impl<S: Service> OnboardLoop<S> {
         }
         drop(sample);
         let t_end = clock.now_ns();
-        self.histograms.record(3, t_end - t_publish);
+        self.histograms.record(Stage::Publish, t_end - t_publish);
         t.stage_ns[3] = t_end - t_publish;
         t.stage_ns[4] = t_end - t0;
         t.timestamp_ns = t0;
         self.send_telemetry(clock, t);
-        self.add_c_allocs(3, m3);
-        self.histograms.record(4, clock.now_ns() - t0);
+        self.add_c_allocs(Stage::Publish, m3);
+        self.histograms.record(Stage::Tick, clock.now_ns() - t0);
         Ok(out)
     }
 

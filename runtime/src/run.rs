@@ -4,7 +4,7 @@
 
 use crate::clock::{Clock, FixedRate, RealClock};
 use crate::config::{OnMissingSource, RunConfig};
-use crate::mapper::{ConsumerStats, KeyframeSink, MapperThread};
+use crate::keyframes::consumer::{ConsumerStats, KeyframeSink, MapperThread};
 use crate::onboard::{LoopCounters, LoopError, OnboardLoop, TickOutcome};
 use crate::reward::Score;
 use crate::stats::StageSummary;
@@ -105,7 +105,7 @@ pub fn run_real_time<S: Service + 'static>(
         OnMissingSource::Wait => None,
         OnMissingSource::Exit => Some(wait_ns),
     };
-    lp.wait_for_source(&mut clock, timeout, stop)?;
+    // the consumer attaches first, so the warm-up frame's keyframe reaches the map too
     let mapper = match sink {
         Some(sink) if config.mapper.enabled => Some(MapperThread::spawn::<S>(
             &names,
@@ -114,21 +114,13 @@ pub fn run_real_time<S: Service + 'static>(
         )?),
         _ => None,
     };
-
-    // warm-up: the first frame (the source may still be loading its scene)
-    let start = clock.now_ns();
-    while lp.counters.frames == 0 {
-        let now = clock.now_ns();
-        if stop.load(Ordering::Relaxed) || timeout.is_some_and(|t| now - start > t) {
-            return Err(LoopError::SourceAbsent {
-                service: names.frames.clone(),
-                waited_s: (now - start) as f64 / 1e9,
-            });
+    let started = lp.start(&mut clock, timeout, stop);
+    if let Err(e) = started {
+        if let Some(m) = mapper {
+            let _ = m.finish();
         }
-        lp.tick(&clock, |_, _| {})?;
-        clock.sleep_until(now + 20_000_000);
+        return Err(e);
     }
-    lp.reset_stats();
 
     let ticks = if config.seconds > 0.0 {
         Some((config.seconds * config.rate_hz).ceil() as u64)
@@ -175,7 +167,7 @@ pub fn run_real_time<S: Service + 'static>(
         }
     }
     bar.finish_and_clear();
-    lp.publish_stop(&clock)?;
+    lp.stop(&clock)?;
     let (mapper, sink) = match mapper {
         Some(m) => {
             let (stats, sink) = m.finish()?;

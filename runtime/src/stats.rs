@@ -3,14 +3,40 @@
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
-pub const STAGES: [&str; 6] = [
-    "capture",
-    "inference",
-    "reward",
-    "publish",
-    "tick",
-    "frame_to_action",
-];
+/// What the loop times: its four stages in tick order, the whole tick, and the latency from a
+/// frame's capture timestamp to the action decided on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Capture,
+    Inference,
+    Reward,
+    Publish,
+    Tick,
+    FrameToAction,
+}
+
+impl Stage {
+    pub const ALL: [Stage; 6] = [
+        Stage::Capture,
+        Stage::Inference,
+        Stage::Reward,
+        Stage::Publish,
+        Stage::Tick,
+        Stage::FrameToAction,
+    ];
+
+    /// The name in tables, JSON and telemetry.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Capture => "capture",
+            Stage::Inference => "inference",
+            Stage::Reward => "reward",
+            Stage::Publish => "publish",
+            Stage::Tick => "tick",
+            Stage::FrameToAction => "frame_to_action",
+        }
+    }
+}
 
 pub struct StageHistograms {
     hist: [Histogram<u64>; 6],
@@ -37,9 +63,9 @@ impl StageHistograms {
         }
     }
 
-    /// Records `ns` for stage `i` (index into [`STAGES`]); saturates instead of failing.
-    pub fn record(&mut self, stage: usize, ns: u64) {
-        self.hist[stage].saturating_record(ns.max(1));
+    /// Records `ns` for `stage`; saturates instead of failing.
+    pub fn record(&mut self, stage: Stage, ns: u64) {
+        self.hist[stage as usize].saturating_record(ns.max(1));
     }
 
     pub fn clear(&mut self) {
@@ -49,11 +75,11 @@ impl StageHistograms {
     }
 
     pub fn summary(&self) -> Vec<StageSummary> {
-        STAGES
+        Stage::ALL
             .iter()
             .zip(&self.hist)
             .map(|(&stage, h)| StageSummary {
-                stage,
+                stage: stage.name(),
                 count: h.len(),
                 p50_us: h.value_at_quantile(0.5) as f64 / 1e3,
                 p99_us: h.value_at_quantile(0.99) as f64 / 1e3,

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use vantage_runtime::alloc::PoolAllocator;
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::config::{PolicyKind, RunConfig};
-use vantage_runtime::mapper::{MapperThread, PoseLog};
+use vantage_runtime::keyframes::consumer::{MapperThread, PoseLog};
 use vantage_runtime::onboard::OnboardLoop;
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
@@ -86,17 +86,17 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
 fn a_tick_with_the_learned_policy_allocates_nothing() {
     let arch = vantage_policy::Arch::default();
     let params = vantage_policy::init::initial_values(&arch, 1);
-    let policy = vantage_runtime::policy::LearnedPolicy::new(
+    let policy = vantage_runtime::agents::LearnedPolicy::new(
         arch,
         params,
-        vantage_runtime::policy::learned::Choice::Sample,
+        vantage_runtime::agents::learned::Choice::Sample,
         4,
     )
     .unwrap();
     measure(Box::new(policy), "learned");
 }
 
-fn measure(policy: Box<dyn vantage_runtime::policy::Policy>, label: &str) {
+fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
     let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
     let (w, h) = (128, 128);
     let sim = Simulator::new(
@@ -138,6 +138,7 @@ fn measure(policy: Box<dyn vantage_runtime::policy::Policy>, label: &str) {
         config.loop_settings(),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
     let (mut measured_allocs, mut pool_calls) = (0, 0);

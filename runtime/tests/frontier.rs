@@ -5,9 +5,9 @@ mod common;
 
 use common::unique_prefix;
 use iceoryx2::prelude::*;
+use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
-use vantage_runtime::policy::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{mark_visible, sample_surface, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
@@ -43,6 +43,7 @@ fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run 
         LoopSettings::default(),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
     let mut depth_m = vec![0f32; (w * h) as usize];

@@ -7,10 +7,10 @@ mod common;
 use common::*;
 use iceoryx2::prelude::*;
 use std::sync::atomic::AtomicBool;
+use vantage_runtime::agents::RandomPolicy;
 use vantage_runtime::clock::{Clock, FixedRate, SimClock};
-use vantage_runtime::mapper::{KeyframeConsumer, MapperThread, PoseLog};
-use vantage_runtime::onboard::{LoopError, LoopSettings, OnboardLoop};
-use vantage_runtime::policy::RandomPolicy;
+use vantage_runtime::keyframes::consumer::{KeyframeConsumer, MapperThread, PoseLog};
+use vantage_runtime::onboard::{Lifecycle, LoopError, LoopSettings, OnboardLoop};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
@@ -38,13 +38,14 @@ fn room_7(
     let sim = Simulator::new(&SceneSource::Procedural(7), config, 3).unwrap();
     let server =
         BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
-    let lp = OnboardLoop::<local::Service>::new(
+    let mut lp = OnboardLoop::<local::Service>::new(
         &names,
         Box::new(policy),
         Box::new(Moved::default()),
         settings,
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     (names, server, lp)
 }
 
@@ -126,6 +127,7 @@ fn bad_frames_are_rejected_and_counted_without_a_panic() {
         },
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let clock = SimClock::default();
     let tick = |lp: &mut OnboardLoop<local::Service>| lp.tick(&clock, |_, _| {}).unwrap();
 
@@ -221,6 +223,7 @@ fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
         LoopSettings::default(),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     let mut rate = FixedRate::new(PERIOD_NS, 0);
     let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
@@ -286,6 +289,7 @@ fn a_mapper_that_never_reads_loses_only_the_oldest_keyframes() {
         LoopSettings::default(),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
     let mut clock = SimClock::default();
     let mut rate = FixedRate::new(PERIOD_NS, 0);
@@ -325,6 +329,7 @@ fn the_mapper_thread_is_woken_for_every_keyframe() {
         LoopSettings::default(),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
     let clock = SimClock::default();
     for i in 0..20u64 {
@@ -364,5 +369,107 @@ fn a_new_episode_voids_the_old_episodes_unanswered_action() {
     assert_eq!(
         third.credit.map(|c| c.action_sequence),
         Some(second.action_sequence)
+    );
+}
+
+#[test]
+fn the_lifecycle_is_new_start_ticks_stop() {
+    let names = ServiceNames::with_prefix(&unique_prefix("lifecycle"));
+    let node = NodeBuilder::new().create::<local::Service>().unwrap();
+    let actions = open_action_service(&node, &names.actions)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    assert_eq!(lp.lifecycle(), Lifecycle::New);
+    let early = lp.tick(&clock, |_, _| {}).unwrap_err();
+    assert!(
+        matches!(
+            early,
+            LoopError::NotRunning {
+                state: Lifecycle::New,
+                ..
+            }
+        ),
+        "{early}"
+    );
+    assert!(early.to_string().contains("call `start`"), "{early}");
+
+    // real-time start: the source is there, the warm-up tick consumes its first frame, and
+    // the statistics start afterwards
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    cam.publish(cam.header(clock.now_ns(), 0.0));
+    lp.start(&mut clock, Some(1_000_000_000), &AtomicBool::new(false))
+        .unwrap();
+    assert_eq!(lp.lifecycle(), Lifecycle::Running);
+    assert_eq!(
+        (lp.counters.ticks, lp.counters.frames),
+        (0, 0),
+        "reset after warm-up"
+    );
+    assert!(
+        lp.start(&mut clock, None, &AtomicBool::new(false)).is_err(),
+        "started once"
+    );
+    for _ in 0..3 {
+        clock.advance(PERIOD_NS);
+        cam.publish(cam.header(clock.now_ns(), 0.0));
+        lp.tick(&clock, |_, _| {}).unwrap();
+    }
+    assert_eq!(lp.counters.frames, 3);
+
+    lp.stop(&clock).unwrap();
+    lp.stop(&clock).unwrap(); // idempotent: one stop on the wire
+    assert_eq!(lp.lifecycle(), Lifecycle::Stopped);
+    assert!(matches!(
+        lp.tick(&clock, |_, _| {}),
+        Err(LoopError::NotRunning {
+            state: Lifecycle::Stopped,
+            ..
+        })
+    ));
+    let mut primitives = Vec::new();
+    while let Some(a) = actions.receive().unwrap() {
+        primitives.push(a.payload().decode().unwrap());
+    }
+    assert_eq!(primitives.last(), Some(&Primitive::Stop), "{primitives:?}");
+    assert_eq!(
+        primitives.iter().filter(|p| **p == Primitive::Stop).count(),
+        1
+    );
+    assert_eq!(
+        lp.counters.frames, 3,
+        "counters stay readable for the report"
+    );
+}
+
+#[test]
+fn a_real_time_start_without_a_source_names_the_service() {
+    let names = ServiceNames::with_prefix(&unique_prefix("nostart"));
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings::default(),
+    )
+    .unwrap();
+    let mut clock = SimClock::default();
+    let e = lp
+        .start(&mut clock, Some(500_000_000), &AtomicBool::new(false))
+        .unwrap_err();
+    assert!(matches!(e, LoopError::SourceAbsent { .. }), "{e}");
+    assert!(e.to_string().contains(&names.frames), "{e}");
+    assert_eq!(
+        lp.lifecycle(),
+        Lifecycle::New,
+        "a failed start can be retried"
     );
 }

@@ -1,21 +1,19 @@
-//! The rewards on simulator frames: SIFT matching near and far, SSIM, pose novelty, the
-//! keyframe rule (spinning versus walking), zero-keypoint frames, COLMAP registration of a
-//! smooth walk versus random jumps, the PSNR reward and the episode schedule.
+//! The per-step rewards on simulator frames: SIFT matching near and far, SSIM, pose novelty,
+//! the keyframe rule (spinning versus walking), zero-keypoint frames. The episode-end
+//! rewards are tested in vantage-lab (`tests/episode_rewards.rs`).
 
 mod common;
 
 use common::frame_of;
 use vantage_recon::metrics::ssim_grey;
-use vantage_runtime::reward::colmap::ColmapReward;
-use vantage_runtime::reward::episode::*;
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{grey_thumbnail, NoveltyConfig, NoveltyScorer, THUMB};
 use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
-use vantage_runtime::reward::{RewardError, Scorer};
+use vantage_runtime::reward::Scorer;
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
-use vantage_sim_bridge::wire::{FrameView, Intrinsics, Pose, Primitive};
+use vantage_sim_bridge::wire::{FrameView, Pose, Primitive};
 
 fn sim(scene: u64, seed: u64, size: u32) -> Simulator {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
@@ -205,167 +203,6 @@ fn black_saturated_and_flat_frames_score_zero_without_error() {
             assert!(!score.keyframe, "{}", sc.name());
         }
     }
-}
-
-fn capture(s: &Simulator, poses: &[Pose]) -> EpisodeCapture {
-    EpisodeCapture {
-        width: s.config.width,
-        height: s.config.height,
-        intrinsics: s.config.intrinsics(),
-        frames: poses
-            .iter()
-            .map(|p| CapturedFrame {
-                rgb: s.render_at(p).unwrap().rgb,
-                world_from_camera: *p,
-            })
-            .collect(),
-    }
-}
-
-#[test]
-fn colmap_registers_most_of_a_smooth_walk_and_few_random_jumps() {
-    let mut s = sim(7, 2, 256);
-    let mut smooth = Vec::new();
-    let script = [
-        Primitive::MoveForward,
-        Primitive::TurnLeft,
-        Primitive::MoveForward,
-        Primitive::TurnRight,
-    ];
-    for i in 0..12 {
-        smooth.push(s.pose());
-        s.step(script[i % script.len()]);
-    }
-    let jumps = s.held_out_poses(12, 99, glam::Vec2::ZERO, 0.0);
-    let mut colmap = ColmapReward {
-        keep_workspace: std::env::var_os("VANTAGE_COLMAP_WORKSPACE").map(Into::into),
-        ..ColmapReward::default()
-    };
-    let walk = colmap.evaluate(&capture(&s, &smooth)).unwrap();
-    let random = colmap.evaluate(&capture(&s, &jumps)).unwrap();
-    println!(
-        "COLMAP registered: smooth walk {}/12, random jumps {}/12",
-        walk.raw, random.raw
-    );
-    assert!(walk.normalised >= 0.75, "smooth walk: {walk:?}");
-    assert!(random.normalised <= 0.5, "random jumps: {random:?}");
-}
-
-#[test]
-fn a_missing_colmap_names_the_package() {
-    let s = sim(7, 2, 64);
-    let mut colmap = ColmapReward {
-        binary: "/nonexistent/colmap".into(),
-        ..ColmapReward::default()
-    };
-    let err = colmap.evaluate(&capture(&s, &[s.pose()])).unwrap_err();
-    assert!(matches!(err, RewardError::Colmap(_)));
-    assert!(err.to_string().contains("apt-get install colmap"), "{err}");
-}
-
-/// Ground truth from the simulator; the "map" adds a fixed ±amplitude pattern to it.
-struct Truth(Simulator);
-impl ViewRenderer for Truth {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        _k: &Intrinsics,
-        _w: u32,
-        _h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
-        rgb.copy_from_slice(&self.0.render_at(pose).map_err(|e| e.to_string())?.rgb);
-        Ok(())
-    }
-}
-struct NoisyMap(Simulator, u8);
-impl ViewRenderer for NoisyMap {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        _k: &Intrinsics,
-        _w: u32,
-        _h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
-        let obs = self.0.render_at(pose).map_err(|e| e.to_string())?;
-        for (i, (o, t)) in rgb.iter_mut().zip(&obs.rgb).enumerate() {
-            *o = if i % 2 == 0 {
-                t.saturating_add(self.1)
-            } else {
-                t.saturating_sub(self.1)
-            };
-        }
-        Ok(())
-    }
-}
-
-#[test]
-fn psnr_reward_follows_map_quality() {
-    let held_out = sim(7, 2, 64).held_out_poses(4, 5, glam::Vec2::ZERO, 0.0);
-    let episode = capture(&sim(7, 2, 64), &[]);
-    let mut good = PsnrReward::new(
-        NoisyMap(sim(7, 2, 64), 2),
-        Truth(sim(7, 2, 64)),
-        held_out.clone(),
-    );
-    let mut bad = PsnrReward::new(NoisyMap(sim(7, 2, 64), 20), Truth(sim(7, 2, 64)), held_out);
-    let (g, b) = (
-        good.evaluate(&episode).unwrap(),
-        bad.evaluate(&episode).unwrap(),
-    );
-    println!("PSNR: ±2 map {:.2} dB, ±20 map {:.2} dB", g.raw, b.raw);
-    // ±a on every byte is MSE a² (less where saturation clips): PSNR ≥ 20·log10(255/a)
-    assert!(
-        g.raw >= 20.0 * (255.0f32 / 2.0).log10() - 0.01 && g.raw < 50.0,
-        "{g:?}"
-    );
-    assert!(
-        b.raw >= 20.0 * (255.0f32 / 20.0).log10() - 0.01 && b.raw < 25.0,
-        "{b:?}"
-    );
-    assert!(g.normalised > b.normalised);
-}
-
-struct Counting(&'static str, u32, f32);
-impl EpisodeReward for Counting {
-    fn name(&self) -> &'static str {
-        self.0
-    }
-    fn evaluate(&mut self, _e: &EpisodeCapture) -> Result<EpisodeScore, RewardError> {
-        self.1 += 1;
-        Ok(EpisodeScore {
-            raw: self.2,
-            normalised: self.2,
-        })
-    }
-}
-
-#[test]
-fn the_study_schedule_runs_colmap_every_episode_and_psnr_every_25() {
-    let episode = capture(&sim(7, 2, 64), &[]);
-    let mut schedule = EpisodeSchedule {
-        terms: vec![
-            Scheduled {
-                weight: 1.0,
-                every: 1,
-                reward: Box::new(Counting("colmap", 0, 0.5)),
-            },
-            Scheduled {
-                weight: 1.0,
-                every: 25,
-                reward: Box::new(Counting("psnr", 0, 0.25)),
-            },
-        ],
-    };
-    let mut totals = Vec::new();
-    for e in 0..50 {
-        totals.push(schedule.evaluate(e, &episode).unwrap().0);
-    }
-    assert_eq!(totals[0], 0.75);
-    assert_eq!(totals[1], 0.5);
-    assert_eq!(totals[25], 0.75);
-    assert_eq!(totals.iter().filter(|t| **t == 0.75).count(), 2);
 }
 
 /// Measures the mean raw per-step reward of each term under the seeded random walk, the

@@ -2,6 +2,7 @@
 //! bridge server that publishes its frames and takes actions, and the control client that
 //! drives a bridge in another process.
 
+pub mod assets;
 pub mod control;
 pub mod server;
 pub mod sim;

@@ -393,6 +393,42 @@ impl<'a> FrameView<'a> {
     }
 }
 
+/// An owned copy of one frame, for work after the loop has let the sample go: an episode's
+/// keyframes kept for its end-of-episode rewards, evaluation and export. The payload is held
+/// in 16-bit words so the depth plane is always aligned for [`FrameView`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct OwnedFrame {
+    pub header: FrameHeader,
+    words: Vec<u16>,
+    len: usize,
+}
+
+impl OwnedFrame {
+    /// Copies a validated frame (its colour and depth planes at [`frame_layout`]'s offsets).
+    pub fn of(frame: &FrameView) -> Self {
+        let mut header = *frame.header;
+        let (len, depth_offset) =
+            frame_layout(header.width, header.height, frame.depth_mm.is_some());
+        let mut words = vec![0u16; len.div_ceil(2)];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        bytes[..frame.rgb.len()].copy_from_slice(frame.rgb);
+        if let Some(d) = frame.depth_mm {
+            let o = depth_offset as usize;
+            bytes[o..o + 2 * d.len()].copy_from_slice(bytemuck::cast_slice(d));
+            header.depth_offset = depth_offset;
+        }
+        OwnedFrame { header, words, len }
+    }
+
+    pub fn payload(&self) -> &[u8] {
+        &bytemuck::cast_slice(&self.words)[..self.len]
+    }
+
+    pub fn view(&self) -> FrameView<'_> {
+        FrameView::new(&self.header, self.payload()).expect("validated when it was copied")
+    }
+}
+
 /// A motion command from the runtime to the camera/motion side.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]

@@ -10,9 +10,7 @@ use vantage_sim_bridge::sim::{
 use vantage_sim_bridge::wire::Primitive;
 
 fn shared(file: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/scenes")
-        .join(file)
+    vantage_sim_bridge::assets::find(format!("scenes/{file}")).unwrap()
 }
 
 fn gpu() -> Arc<Gpu> {
@@ -177,10 +175,10 @@ fn walking_into_a_wall_slides_stays_free_and_sets_collided() {
 
 #[test]
 fn sliding_keeps_the_tangential_motion() {
-    let scene = procedural::generate(0).0;
+    let scene = procedural::generate(0).unwrap().0;
     let free = FreeSpace::build(&scene, 0.1);
     // from the middle of the first room, aim at the front wall (z = 0) at 30° off its normal
-    let (_, layout) = procedural::generate(0);
+    let (_, layout) = procedural::generate(0).unwrap();
     let c = layout.rooms[0].centre();
     let start = glam::Vec2::new(c.x, 0.3);
     assert!(free.is_free(start.x, start.y));
@@ -232,7 +230,7 @@ fn navigable_poses_are_free_seeded_and_leave_the_agent_alone() {
 #[test]
 fn procedural_scenes_meet_the_spec_for_seeds_0_to_31() {
     for seed in 0..32u64 {
-        let (scene, layout) = procedural::generate(seed);
+        let (scene, layout) = procedural::generate(seed).unwrap();
         let area: f32 = layout.rooms.iter().map(|r| r.area()).sum();
         assert!((15.0..=80.0).contains(&area), "seed {seed}: area {area}");
         assert!((1..=4).contains(&layout.rooms.len()));
@@ -251,19 +249,17 @@ fn procedural_scenes_meet_the_spec_for_seeds_0_to_31() {
                 .any(|p| p.x > r.x0 + 0.2 && p.x < r.x1 - 0.2 && p.y > 0.2 && p.y < r.depth - 0.2);
             assert!(inside, "seed {seed}: a room is not reachable");
         }
-        let again = procedural::generate(seed).0;
+        let again = procedural::generate(seed).unwrap().0;
         assert_eq!(
             again.positions, scene.positions,
             "seed {seed} not deterministic"
         );
     }
-    // the shared objects are used when the assets are present
+    // the scanned objects are placed (they are required assets)
     let names: Vec<String> = (0..32)
-        .flat_map(|s| procedural::generate(s).1.furniture)
+        .flat_map(|s| procedural::generate(s).unwrap().1.furniture)
         .collect();
-    if procedural::assets_dir().is_some() {
-        assert!(names.iter().any(|n| n == "chair") && names.iter().any(|n| n == "fridge"));
-    }
+    assert!(names.iter().any(|n| n == "chair") && names.iter().any(|n| n == "fridge"));
 }
 
 #[test]

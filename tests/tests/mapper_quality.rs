@@ -16,7 +16,7 @@ use vantage_sim_bridge::wire::{Intrinsics, Pose, Primitive};
 
 /// The mapper's camera for a full-size simulator view.
 fn camera_of(pose: &Pose, k: &Intrinsics, width: u32, height: u32) -> Camera {
-    vantage_runtime::mapping::camera_of(pose, k, width, height, 1)
+    vantage_runtime::keyframes::splat::camera_of(pose, k, width, height, 1)
 }
 
 fn views() -> (Simulator, Vec<Observation>) {

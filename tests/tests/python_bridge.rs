@@ -7,10 +7,10 @@
 use std::collections::HashMap;
 use std::process::Command;
 use std::time::{Duration, Instant};
+use vantage_runtime::agents::RandomPolicy;
 use vantage_runtime::clock::SimClock;
 use vantage_runtime::config::{RewardConfig, RewardKind};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
-use vantage_runtime::policy::RandomPolicy;
 use vantage_sim_bridge::wire::{Primitive, ServiceNames};
 use vantage_tests::{python, root, spawn_python_bridge, unique_prefix, xdg};
 
@@ -62,6 +62,7 @@ fn the_loop_runs_against_the_python_bridge_over_ipc() {
         LoopSettings::lock_step(w, h),
     )
     .unwrap();
+    lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     let mut sent: HashMap<u64, Primitive> = HashMap::new();
     let mut last: Option<(u64, vantage_sim_bridge::wire::Pose)> = None;

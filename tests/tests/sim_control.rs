@@ -8,9 +8,9 @@ use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use vantage_runtime::train::config::TrainConfig;
-use vantage_runtime::train::log::{read_history, UpdateLog};
-use vantage_runtime::train::{TrainSummary, Trainer};
+use vantage_lab::train::config::TrainConfig;
+use vantage_lab::train::log::{read_history, UpdateLog};
+use vantage_lab::train::{TrainSummary, Trainer};
 use vantage_sim_bridge::control::{ControlError, SimControl};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
@@ -299,8 +299,8 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
 /// `vantage eval --external`: the loop captures through a bridge in another process and the
 /// map is scored on held-out views the bridge draws at navigable poses, for both bridges.
 fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
-    use vantage_runtime::eval::external::{evaluate_external, Timeouts};
-    use vantage_runtime::eval::{AgentSpec, EvalRun, EvalSettings};
+    use vantage_lab::eval::external::{evaluate_external, Timeouts};
+    use vantage_lab::eval::{AgentSpec, EvalRun, EvalSettings};
     let settings = EvalSettings {
         width,
         height,
@@ -308,7 +308,7 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
         held_out_poses: 4,
         colmap: false,
         trace_every: 0,
-        map: vantage_runtime::eval::fit::MapBudget {
+        map: vantage_lab::eval::fit::MapBudget {
             iterations: 60,
             ..Default::default()
         },

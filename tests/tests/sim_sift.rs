@@ -1,21 +1,20 @@
 //! Simulator frames are SIFT-friendly: ≥ 300 keypoints at 256² on ≥ 90 % of the frames of a
 //! scripted walk, and frames 10° apart keep ≥ 50 essential-matrix RANSAC inliers.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_sim_bridge::sim::{render::Gpu, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::Primitive;
 
 fn scenes() -> Vec<SceneSource> {
-    let shared = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes");
+    let scenes = vantage_sim_bridge::assets::find("scenes").unwrap();
     let mut s: Vec<SceneSource> = (0..8).map(SceneSource::Procedural).collect();
     for f in [
         "godot-living-room.glb",
         "godot-room.glb",
         "habitat-simple-room.glb",
     ] {
-        s.push(SceneSource::File(shared.join(f)));
+        s.push(SceneSource::File(scenes.join(f)));
     }
     s
 }

@@ -1,13 +1,10 @@
-//! Rewards and keyframe selection: the study's per-step rewards (SIFT matches, novelty), ours
-//! (SIFT keyframe overlap), weighted combinations, and the episode-end rewards (COLMAP
-//! registration, PSNR of the map at held-out poses).
+//! Per-step rewards and keyframe selection: the study's per-step rewards (SIFT matches,
+//! novelty), ours (SIFT keyframe overlap) and weighted combinations of them.
 //!
-//! Per-step rewards implement [`Scorer`]: bounded, allocation-free after warm-up, called by
-//! the loop on every accepted frame. Episode rewards implement [`episode::EpisodeReward`] and
-//! run beside the loop, after an episode.
+//! Each implements [`Scorer`]: bounded, allocation-free after warm-up, called by the loop on
+//! every accepted frame. The episode-end rewards (COLMAP registration, PSNR of the map at
+//! held-out poses) run offline, after an episode: they live in `vantage-lab`'s `episode`.
 
-pub mod colmap;
-pub mod episode;
 pub mod keyframe;
 pub mod novelty;
 pub mod progress;
@@ -32,15 +29,8 @@ pub struct Score {
 pub enum RewardError {
     #[error(transparent)]
     Sift(#[from] sift::SiftError),
-    #[error("{0}")]
-    Colmap(String),
-    #[error("map render: {0}")]
-    Render(String),
     #[error("invalid reward input: {0}")]
     Input(String),
-    /// The simulator could not give the held-out views (a bridge that stopped answering).
-    #[error("ground truth: {0}")]
-    GroundTruth(String),
 }
 
 /// A per-step reward. Zero keypoints (black, saturated, textureless frames) is a valid

@@ -5,7 +5,7 @@
 use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
 use std::sync::atomic::{AtomicU64, Ordering};
-use vantage_runtime::policy::Policy;
+use vantage_runtime::agents::Policy;
 use vantage_runtime::reward::{RewardError, Score, Scorer};
 use vantage_sim_bridge::wire::*;
 

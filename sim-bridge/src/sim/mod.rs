@@ -52,8 +52,8 @@ impl std::fmt::Display for SceneSource {
 impl SceneSource {
     pub fn load(&self) -> Result<Scene, SimError> {
         match self {
-            SceneSource::File(p) => Ok(gltf_load::load_room(p)?),
-            SceneSource::Procedural(seed) => Ok(procedural::generate(*seed).0),
+            SceneSource::File(p) => Ok(gltf_load::load_room(&crate::assets::resolve(p))?),
+            SceneSource::Procedural(seed) => Ok(procedural::generate(*seed)?.0),
         }
     }
 
@@ -81,6 +81,8 @@ pub enum SimError {
     SceneSpec(String),
     #[error(transparent)]
     Load(#[from] gltf_load::LoadError),
+    #[error(transparent)]
+    Procedural(#[from] procedural::ProceduralError),
     #[error(transparent)]
     Render(#[from] RenderError),
     #[error("scene {0} has no walkable free space at camera height (is it a room, with a floor?)")]

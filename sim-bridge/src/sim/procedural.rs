@@ -1,6 +1,7 @@
 //! Seeded procedural indoor scenes: 1–4 rooms in a row, a doorway in each shared wall,
-//! furniture (boxes, and the shared chair and fridge when their files are found), floor area
-//! 15–80 m², free space connected.
+//! furniture (boxes, and the scanned chair and fridge of `assets/scenes/`), floor area
+//! 15–80 m², free space connected. The chair and fridge are required: without them
+//! `procedural:N` would be a different scene, so a missing file is an error.
 //!
 //! Surfaces carry no image textures; the renderer gives each material seeded procedural
 //! detail (value-noise fbm over world position, five octaves from 1.5 to 24 cycles per metre, amplitude falling by 0.85 per octave,
@@ -12,24 +13,14 @@
 use super::gltf_load;
 use super::navmesh::FreeSpace;
 use super::scene::{Detail, Material, Scene};
+use crate::assets::{self, AssetError};
 use glam::{Mat4, Quat, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::PathBuf;
 
 const WALL_T: f32 = 0.1;
 const DOOR_W: f32 = 0.9;
 const DOOR_H: f32 = 2.1;
-
-/// Where the shared scene assets live: `$VANTAGE_ASSETS`, else `shared/scenes` beside the
-/// repository (as in a checkout), else none (furniture falls back to boxes).
-pub fn assets_dir() -> Option<PathBuf> {
-    if let Ok(dir) = std::env::var("VANTAGE_ASSETS") {
-        return Some(PathBuf::from(dir));
-    }
-    let guess = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenes");
-    guess.is_dir().then_some(guess)
-}
 
 /// A room on the floor plane: x in [x0, x1], z in [0, depth].
 #[derive(Debug, Clone, Copy)]
@@ -58,31 +49,46 @@ pub struct Layout {
 }
 
 struct Objects {
-    chair: Option<Scene>,
-    fridge: Option<Scene>,
+    chair: Scene,
+    fridge: Scene,
 }
 
-/// The shared objects, read from disk once per process.
-fn objects() -> &'static Objects {
-    static OBJECTS: std::sync::OnceLock<Objects> = std::sync::OnceLock::new();
-    OBJECTS.get_or_init(load_objects)
+/// The scanned objects, read from the assets once per process.
+fn objects() -> Result<&'static Objects, ProceduralError> {
+    static OBJECTS: std::sync::OnceLock<Result<Objects, ProceduralError>> =
+        std::sync::OnceLock::new();
+    OBJECTS
+        .get_or_init(load_objects)
+        .as_ref()
+        .map_err(Clone::clone)
 }
 
-fn load_objects() -> Objects {
-    let load = |file: &str| {
-        let dir = assets_dir()?;
-        match gltf_load::load_file(&dir.join(file)) {
-            Ok(s) => Some(upright(s)),
-            Err(e) => {
-                tracing::warn!("procedural scenes: {file} not usable ({e}); using box furniture");
-                None
-            }
-        }
+/// Why a procedural scene could not be built.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum ProceduralError {
+    #[error("procedural scenes need their furniture: {0}")]
+    Asset(#[from] AssetError),
+    #[error("procedural scenes: {file} is not usable: {error}")]
+    Load {
+        file: std::path::PathBuf,
+        error: String,
+    },
+}
+
+fn load_objects() -> Result<Objects, ProceduralError> {
+    let load = |file: &str| -> Result<Scene, ProceduralError> {
+        let path = assets::find(format!("scenes/{file}"))?;
+        gltf_load::load_file(&path)
+            .map(upright)
+            .map_err(|e| ProceduralError::Load {
+                file: path,
+                error: e.to_string(),
+            })
     };
-    Objects {
-        chair: load("habitat-chair.glb"),
-        fridge: load("habitat-fridge-body.glb"),
-    }
+    Ok(Objects {
+        chair: load("habitat-chair.glb")?,
+        fridge: load("habitat-fridge-body.glb")?,
+    })
 }
 
 /// Objects exported z-up (the fridge comes from a URDF) stand on their tallest axis.
@@ -110,12 +116,12 @@ fn colour<R: Rng>(rng: &mut R, lo: f32, hi: f32) -> [f32; 4] {
 type Placer = Box<dyn Fn(&mut Scene, Vec2)>;
 
 /// Generates scene `seed`. Deterministic: the same seed gives the same scene.
-pub fn generate(seed: u64) -> (Scene, Layout) {
-    let objects = objects();
+pub fn generate(seed: u64) -> Result<(Scene, Layout), ProceduralError> {
+    let objects = objects()?;
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0076_616e_7461_6765);
     for _attempt in 0..64 {
         if let Some(out) = try_generate(seed, &mut rng, objects) {
-            return out;
+            return Ok(out);
         }
     }
     // unreachable in practice (tested for seeds 0..32); fall back to a bare room
@@ -130,14 +136,14 @@ pub fn generate(seed: u64) -> (Scene, Layout) {
         ..Default::default()
     };
     build_shell(&mut scene, &rooms, &[], &mut rng);
-    (
+    Ok((
         scene,
         Layout {
             rooms,
             doors: vec![],
             furniture: vec![],
         },
-    )
+    ))
 }
 
 fn try_generate(seed: u64, rng: &mut ChaCha8Rng, objects: &Objects) -> Option<(Scene, Layout)> {
@@ -182,8 +188,8 @@ fn try_generate(seed: u64, rng: &mut ChaCha8Rng, objects: &Objects) -> Option<(S
         let room = rooms[rng.random_range(0..rooms.len())];
         let kind = item % 5;
         let (object, size) = match kind {
-            0 if objects.chair.is_some() => (objects.chair.as_ref(), Vec3::ZERO),
-            1 if objects.fridge.is_some() => (objects.fridge.as_ref(), Vec3::ZERO),
+            0 => (Some(&objects.chair), Vec3::ZERO),
+            1 => (Some(&objects.fridge), Vec3::ZERO),
             2 => (
                 None,
                 Vec3::new(rng.random_range(0.8..1.6), 0.75, rng.random_range(0.6..1.0)),
@@ -266,8 +272,8 @@ fn try_generate(seed: u64, rng: &mut ChaCha8Rng, objects: &Objects) -> Option<(S
         placed.push((fmin, fmax));
         names.push(
             match kind {
-                0 if object.is_some() => "chair",
-                1 if object.is_some() => "fridge",
+                0 => "chair",
+                1 => "fridge",
                 2 => "table",
                 3 => "shelf",
                 _ => "crate",

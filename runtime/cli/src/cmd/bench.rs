@@ -1,0 +1,238 @@
+//! `vantage bench`: each benchmark prints a table and writes JSON (some a PNG beside it).
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use std::path::PathBuf;
+use vantage_runtime::files::write_atomic;
+
+#[derive(Subcommand)]
+pub enum BenchWhich {
+    /// SIFT detect + match at 128², 256², 640×480, OpenCV single-threaded and default.
+    Sift {
+        /// Timed repetitions per row.
+        #[arg(long, default_value_t = 30)]
+        repetitions: usize,
+        /// Three repetitions: checks that the benchmark runs (CI), times mean little.
+        #[arg(long)]
+        quick: bool,
+        /// JSON output.
+        #[arg(short, long, default_value = "bench-sift.json")]
+        output: PathBuf,
+    },
+    /// Mapper iterations/s and keyframe integration, CPU reference and GPU kernels.
+    Mapper {
+        /// Timed iterations per row.
+        #[arg(long, default_value_t = 5)]
+        iterations: usize,
+        /// One small row, one iteration: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        /// Leave out the GPU rows.
+        #[arg(long)]
+        no_gpu: bool,
+        /// SH degrees of the map's colour (0-3), each a set of rows: `--sh-degrees 0,3`
+        /// compares view-independent colour with 3DGS's degree 3 in the same run.
+        #[arg(long, value_delimiter = ',', default_value = "0")]
+        sh_degrees: Vec<u32>,
+        #[arg(short, long, default_value = "bench-mapper.json")]
+        output: PathBuf,
+    },
+    /// Frame transport between processes: iceoryx2 ipc vs a Unix socket vs a crossbeam
+    /// channel (threads), 64 B to 4 MiB, payload untouched and touched; ratio to iceoryx2.
+    Transport {
+        /// Ping-pongs per size (a quarter of it for ≥ 1 MiB).
+        #[arg(long, default_value_t = 2000)]
+        iterations: usize,
+        /// Two sizes, few iterations: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-transport.json")]
+        output: PathBuf,
+    },
+    /// The loop in real time against `vantage sim` over ipc at 128², 256², 640×480 and
+    /// 10/30/60 Hz, mapper off and on: stage latencies, timestamp-to-action, deadline misses.
+    Loop {
+        /// Seconds per row.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// 128² at 10 Hz for 1.5 s, mapper off and on: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-loop.json")]
+        output: PathBuf,
+    },
+    /// Resident memory of the loop (and the simulator) over a long real-time run, mapper off
+    /// and on: samples, peak, and the slope after warm-up (flat = no leak); JSON and PNG.
+    Memory {
+        /// Minutes per run.
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        /// Seconds between RSS samples.
+        #[arg(long, default_value_t = 5.0)]
+        every: f64,
+        /// 3 s per run, sampled every 0.25 s: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-memory.json")]
+        output: PathBuf,
+    },
+    /// Simulator frames/s at 128², 256², 640×480 and lock-step environment steps/s (sim,
+    /// bridge, loop, policy, reward; no PPO) for each per-step reward.
+    Sim {
+        /// Frames per size.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// Environment steps per reward.
+        #[arg(long, default_value_t = 256)]
+        steps: u32,
+        /// A few frames and steps: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-sim.json")]
+        output: PathBuf,
+    },
+    /// The other end of `bench transport` (started by it).
+    #[command(hide = true)]
+    TransportPeer {
+        #[arg(long, value_enum)]
+        kind: vantage_lab::bench::transport::Transport,
+        #[arg(long)]
+        name: String,
+        #[arg(long)]
+        bytes: usize,
+        #[arg(long)]
+        iterations: usize,
+        #[arg(long)]
+        touched: bool,
+    },
+}
+
+pub fn run(which: BenchWhich) -> Result<()> {
+    match which {
+        BenchWhich::Sift {
+            repetitions,
+            quick,
+            output,
+        } => {
+            let b = vantage_lab::bench::sift::run(if quick { 3 } else { repetitions })?;
+            print!("{}", vantage_lab::bench::sift::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+        BenchWhich::Transport {
+            iterations,
+            quick,
+            output,
+        } => {
+            use vantage_lab::bench::transport;
+            let sizes: &[usize] = if quick {
+                &[64, 4 << 20]
+            } else {
+                &[64, 1 << 10, 16 << 10, 64 << 10, 256 << 10, 1 << 20, 4 << 20]
+            };
+            let b = transport::run(sizes, if quick { 40 } else { iterations })?;
+            print!("{}", transport::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            transport::plot(&output.with_extension("png"), &b)?;
+            println!(
+                "written to {} and {}",
+                output.display(),
+                output.with_extension("png").display()
+            );
+        }
+        BenchWhich::Loop {
+            seconds,
+            quick,
+            output,
+        } => {
+            use vantage_lab::bench::loop_rates;
+            vantage_lab::bench::preload_malloc_count()?;
+            let b = if quick {
+                loop_rates::run(&[(128, 128)], &[10.0], 1.5)?
+            } else {
+                loop_rates::run(
+                    &[(128, 128), (256, 256), (640, 480)],
+                    &[10.0, 30.0, 60.0],
+                    seconds,
+                )?
+            };
+            print!("{}", loop_rates::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            let png = output.with_file_name(format!(
+                "{}-stages.png",
+                output.file_stem().unwrap_or_default().to_string_lossy()
+            ));
+            loop_rates::plot_stages(&png, &b, 10.0)?;
+            println!("written to {} and {}", output.display(), png.display());
+        }
+        BenchWhich::Memory {
+            minutes,
+            every,
+            quick,
+            output,
+        } => {
+            use vantage_lab::bench::memory;
+            let b = if quick {
+                memory::run((128, 128), 10.0, 3.0, 0.25, &[false, true])?
+            } else {
+                memory::run((128, 128), 10.0, minutes * 60.0, every, &[false, true])?
+            };
+            print!("{}", memory::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            let png = output.with_extension("png");
+            memory::plot(&png, &b)?;
+            println!("written to {} and {}", output.display(), png.display());
+        }
+        BenchWhich::Sim {
+            frames,
+            steps,
+            quick,
+            output,
+        } => {
+            use vantage_lab::bench::sim;
+            let b = if quick {
+                sim::run(&[(128, 128)], 5, 6)?
+            } else {
+                sim::run(&[(128, 128), (256, 256), (640, 480)], frames, steps)?
+            };
+            print!("{}", sim::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+        BenchWhich::TransportPeer {
+            kind,
+            name,
+            bytes,
+            iterations,
+            touched,
+        } => vantage_lab::bench::transport::peer(kind, &name, bytes, iterations, touched)?,
+        BenchWhich::Mapper {
+            iterations,
+            quick,
+            no_gpu,
+            sh_degrees,
+            output,
+        } => {
+            let sh_degrees = sh_degrees
+                .into_iter()
+                .map(vantage_recon::sh::ShDegree::new)
+                .collect::<Result<Vec<_>, _>>()
+                .context("--sh-degrees")?;
+            let rows: &[(u32, usize)] = if quick {
+                &[(64, 1000)]
+            } else {
+                &[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)]
+            };
+            let b = vantage_lab::bench::mapper::run(
+                rows,
+                if quick { 1 } else { iterations },
+                !no_gpu,
+                &sh_degrees,
+            )?;
+            print!("{}", vantage_lab::bench::mapper::table(&b));
+            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+    }
+    Ok(())
+}

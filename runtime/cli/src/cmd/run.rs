@@ -1,0 +1,107 @@
+//! `vantage run`: the onboard loop in real time against whatever publishes on the camera
+//! service (a robot's camera driver, or `vantage sim`).
+
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use vantage_runtime::files::write_atomic;
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// TOML file with any of the settings `--print-config` shows; every key is documented
+    /// in runtime/config/vantage.toml.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override one setting: `section.key=value`, e.g. `--set policy.kind=frontier`,
+    /// `--set reward.keyframe.min_inliers=20`, `--set source.on_missing=wait`. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Loop rate, Hz (rate_hz).
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Run this long, seconds; 0 = until Ctrl-C (seconds).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    /// Service prefix shared with the camera source (prefix).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// random | scripted | frontier (policy.kind).
+    #[arg(long)]
+    pub policy: Option<String>,
+    /// Seed of the random policy (policy.seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Write summary.json and latency.txt here at the end.
+    #[arg(long, short)]
+    pub output: Option<PathBuf>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+impl RunArgs {
+    /// Named flags become `--set` overrides, applied after the file and the `--set`s.
+    fn overrides(&self) -> Vec<String> {
+        let mut o = self.sets.clone();
+        if let Some(v) = self.rate_hz {
+            o.push(format!("rate_hz={v:?}"));
+        }
+        if let Some(v) = self.seconds {
+            o.push(format!("seconds={v:?}"));
+        }
+        if let Some(v) = &self.prefix {
+            o.push(format!("prefix={}", toml::Value::String(v.clone())));
+        }
+        if let Some(v) = &self.policy {
+            o.push(format!("policy.kind={}", toml::Value::String(v.clone())));
+        }
+        if let Some(v) = self.seed {
+            o.push(format!("policy.seed={v}"));
+        }
+        o
+    }
+}
+
+pub fn run(args: RunArgs) -> Result<()> {
+    let system = vantage_runtime::layered::system_config()?;
+    let config = vantage_runtime::layered::load(
+        system.as_deref(),
+        args.config.as_deref(),
+        &args.overrides(),
+    )?
+    .config;
+    if args.print_config {
+        print!("{}", config.to_toml());
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("installing the SIGINT/SIGTERM handler")?;
+    tracing::info!(
+        "loop at {} Hz on {:?}, policy {:?}, reward {:?}",
+        config.rate_hz,
+        config.names().frames,
+        config.policy.kind,
+        config.reward.kind
+    );
+    let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
+        &config,
+        Some(Box::new(
+            vantage_runtime::keyframes::consumer::PoseLog::default(),
+        )),
+        &stop,
+        std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        |_, _| {},
+    )?;
+    let text = summary.text();
+    println!("{text}");
+    if let Some(dir) = &args.output {
+        let json = serde_json::to_string_pretty(&summary.json(&config))?;
+        write_atomic(&dir.join("summary.json"), json.as_bytes())?;
+        write_atomic(&dir.join("latency.txt"), text.as_bytes())?;
+        println!("report written to {}", dir.display());
+    }
+    Ok(())
+}

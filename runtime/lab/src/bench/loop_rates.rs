@@ -1,0 +1,213 @@
+//! The loop in real time against `vantage sim` in another process over `ipc`, at each frame
+//! size and loop rate, with and without the 3DGS mapper consuming keyframes beside it: the
+//! per-stage latency histograms, camera-timestamp-to-action, and deadline misses.
+
+use crate::demo::ChildGuard;
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+use vantage_runtime::config::{PolicyKind, RunConfig};
+use vantage_runtime::keyframes::splat::SplatMapperSink;
+use vantage_runtime::stats::StageSummary;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopRow {
+    pub width: u32,
+    pub height: u32,
+    pub rate_hz: f64,
+    pub mapper: bool,
+    pub seconds: f64,
+    pub ticks: u64,
+    pub frames: u64,
+    pub keyframes: u64,
+    pub deadline_misses: u64,
+    pub worst_overrun_ms: f64,
+    /// C heap allocations (malloc/calloc/realloc/posix_memalign, OpenCV's included) per tick,
+    /// all stages; `None` when the counting interposer was not preloaded.
+    pub c_allocs_per_tick: Option<f64>,
+    /// The same totals by stage: capture, inference, reward, publish.
+    pub c_allocs_by_stage: Option<[u64; 4]>,
+    pub stages: Vec<StageSummary>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoopBench {
+    pub machine: String,
+    pub policy: String,
+    pub rows: Vec<LoopRow>,
+}
+
+/// `vantage sim` (procedural:7, real time at `rate` Hz) in another process on `prefix`.
+pub(crate) fn spawn_sim(prefix: &str, (w, h): (u32, u32), rate: f64) -> Result<ChildGuard> {
+    let exe = std::env::current_exe()?;
+    Ok(ChildGuard(
+        Command::new(&exe)
+            .args(["sim", "--mode", "real-time", "--prefix", prefix])
+            .args(["--width", &w.to_string(), "--height", &h.to_string()])
+            .args(["--scene", "procedural:7", "--camera-hz", &rate.to_string()])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .context("spawning `vantage sim`")?,
+    ))
+}
+
+/// The committed SIFT-keyframe policy (greedy) at `rate` Hz for `seconds` on `prefix`.
+pub(crate) fn loop_config(
+    prefix: String,
+    (width, height): (u32, u32),
+    rate_hz: f64,
+    seconds: f64,
+    mapper: bool,
+) -> RunConfig {
+    let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(std::path::Path::new(
+        "policies/sift_keyframe_novelty",
+    ));
+    let mut config = RunConfig {
+        rate_hz,
+        seconds,
+        width,
+        height,
+        prefix,
+        ..RunConfig::default()
+    };
+    config.policy.kind = PolicyKind::Learned;
+    config.policy.checkpoint = checkpoint.display().to_string();
+    config.policy.greedy = true;
+    config.mapper.enabled = mapper;
+    config.source.wait_s = 30.0;
+    config
+}
+
+/// The 3DGS mapper thread as the demo runs it (CPU reference, keyframes at 1/4 size).
+pub(crate) fn mapper_sink(
+    on: bool,
+) -> Option<Box<dyn vantage_runtime::keyframes::consumer::KeyframeSink>> {
+    on.then(|| {
+        Box::new(SplatMapperSink::new(
+            vantage_recon::mapper::MapperConfig {
+                iterations_per_keyframe: 20,
+                ..Default::default()
+            },
+            4,
+        )) as Box<dyn vantage_runtime::keyframes::consumer::KeyframeSink>
+    })
+}
+
+pub fn run(sizes: &[(u32, u32)], rates: &[f64], seconds: f64) -> Result<LoopBench> {
+    let mut rows = Vec::new();
+    let mut policy = String::new();
+    for &(w, h) in sizes {
+        for &rate in rates {
+            for mapper in [false, true] {
+                let prefix = format!(
+                    "vantage-bench/loop/{}-{w}x{h}-{rate}-{mapper}",
+                    std::process::id()
+                );
+                let _sim = spawn_sim(&prefix, (w, h), rate)?;
+                let config = loop_config(prefix, (w, h), rate, seconds, mapper);
+                policy.clone_from(&config.policy.checkpoint);
+                let s = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
+                    &config,
+                    mapper_sink(mapper),
+                    &AtomicBool::new(false),
+                    false,
+                    |_, _| {},
+                )
+                .with_context(|| format!("the loop at {w}×{h}, {rate} Hz"))?;
+                let c_allocs_per_tick = s
+                    .counters
+                    .c_allocs
+                    .map(|a| a.iter().sum::<u64>() as f64 / s.counters.ticks.max(1) as f64);
+                rows.push(LoopRow {
+                    width: w,
+                    height: h,
+                    rate_hz: rate,
+                    mapper,
+                    seconds,
+                    ticks: s.counters.ticks,
+                    frames: s.counters.frames,
+                    keyframes: s.counters.keyframes,
+                    deadline_misses: s.counters.deadline_misses,
+                    worst_overrun_ms: s.counters.worst_overrun_ns as f64 / 1e6,
+                    c_allocs_per_tick,
+                    c_allocs_by_stage: s.counters.c_allocs,
+                    stages: s.stages,
+                });
+            }
+        }
+    }
+    Ok(LoopBench {
+        machine: super::machine(),
+        policy,
+        rows,
+    })
+}
+
+fn stage<'a>(r: &'a LoopRow, name: &str) -> Option<&'a StageSummary> {
+    r.stages.iter().find(|s| s.stage == name)
+}
+
+pub fn table(b: &LoopBench) -> String {
+    let mut s = format!(
+        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}\n",
+        b.machine, b.policy, "size", "Hz", "mapper", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
+        "reward p99", "infer p99", "f→a p99 ms", "C allocs/t"
+    );
+    for r in &b.rows {
+        let us = |name: &str, f: fn(&StageSummary) -> f64| stage(r, name).map_or(f64::NAN, f);
+        s.push_str(&format!(
+            "{:<9} {:>4} {:>6} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>10.1} {:>11}\n",
+            format!("{}x{}", r.width, r.height),
+            r.rate_hz,
+            if r.mapper { "on" } else { "off" },
+            r.ticks,
+            r.deadline_misses,
+            r.worst_overrun_ms,
+            us("tick", |s| s.p50_us),
+            us("tick", |s| s.p99_us),
+            us("tick", |s| s.max_us),
+            us("reward", |s| s.p99_us),
+            us("inference", |s| s.p99_us),
+            us("frame_to_action", |s| s.p99_us) / 1000.0,
+            r.c_allocs_per_tick
+                .map_or("-".to_string(), |a| format!("{a:.1}")),
+        ));
+    }
+    s.push_str("µs unless marked; f→a = camera timestamp to action published, across processes;\n");
+    s.push_str("C allocs/t = C heap allocations per tick (OpenCV's included), with the interposer preloaded\n");
+    s
+}
+
+/// Per-stage latency histograms, one panel per row at `rate_hz`: x = log10 of the bucket's
+/// upper bound in µs, y = share of the stage's samples in that (log-2) bucket.
+pub fn plot_stages(path: &std::path::Path, b: &LoopBench, rate_hz: f64) -> Result<()> {
+    let panels: Vec<crate::chart::Panel> = b
+        .rows
+        .iter()
+        .filter(|r| r.rate_hz == rate_hz)
+        .map(|r| crate::chart::Panel {
+            title: format!(
+                "{}x{} {} Hz mapper {}: share vs log10 us",
+                r.width,
+                r.height,
+                r.rate_hz,
+                if r.mapper { "on" } else { "off" }
+            ),
+            lines: ["inference", "reward", "publish", "tick"]
+                .iter()
+                .filter_map(|name| {
+                    let st = stage(r, name)?;
+                    let n = st.count.max(1) as f64;
+                    let pts = st
+                        .histogram
+                        .iter()
+                        .map(|[us, c]| (us.max(1.0).log10(), c / n))
+                        .collect();
+                    Some((name.to_string(), pts))
+                })
+                .collect(),
+        })
+        .collect();
+    crate::chart::multi_png(path, &panels, 2)
+}

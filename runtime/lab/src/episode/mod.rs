@@ -1,0 +1,32 @@
+//! Episode-end rewards — sparse, expensive, run after an episode on its keyframes: the
+//! study's COLMAP registration ([`colmap`]), the PSNR of the 3DGS map at held-out poses and
+//! the study's schedule of them ([`schedule`]), and the terms training adds to an episode's
+//! last step ([`terms`]).
+
+pub mod colmap;
+pub mod schedule;
+pub mod terms;
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum EpisodeError {
+    #[error("{0}")]
+    Colmap(String),
+    #[error("map render: {0}")]
+    Render(String),
+    #[error("invalid episode: {0}")]
+    Input(String),
+    /// The simulator could not give the held-out views (a bridge that stopped answering).
+    #[error("ground truth: {0}")]
+    GroundTruth(String),
+}
+
+/// An episode-end term of a training reward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeTerm {
+    /// Images COLMAP registers / images captured.
+    Colmap,
+    /// PSNR of the map fitted to the keyframes at held-out poses.
+    Psnr,
+}

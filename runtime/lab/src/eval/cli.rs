@@ -1,0 +1,276 @@
+//! `vantage eval` and `vantage export`.
+
+use super::export::ExportFormat;
+use super::{EvalRun, EvalSettings};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::sync::Arc;
+use vantage_sim_bridge::sim::render::Gpu;
+use vantage_sim_bridge::sim::SceneSource;
+
+/// What both commands share: who explores where, for how long.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CaptureArgs {
+    /// `random`, `frontier`, or a checkpoint (a run folder or its policy.json, e.g.
+    /// policies/sift_keyframe_novelty).
+    #[arg(long)]
+    pub agent: String,
+    /// A .glb/.gltf room or procedural:SEED.
+    #[arg(long, default_value = "procedural:100")]
+    pub scene: String,
+    /// Control steps (default: the settings' `steps`, 128).
+    #[arg(long)]
+    pub steps: Option<u32>,
+    /// The start pose (and the agent's sampling seed).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// TOML with any `vantage eval --print-config` key.
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override one setting, e.g. `--set map.iterations=300`. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+impl CaptureArgs {
+    fn settings(&self, extra: &[String]) -> Result<EvalSettings> {
+        let mut o = self.sets.clone();
+        if let Some(s) = self.steps {
+            o.push(format!("steps={s}"));
+        }
+        o.extend_from_slice(extra);
+        let s: EvalSettings = vantage_runtime::config::load_layered(self.config.as_deref(), &o)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    fn run(&self) -> Result<EvalRun> {
+        Ok(EvalRun {
+            agent: self.agent.parse()?,
+            scene: self.scene.parse::<SceneSource>()?,
+            seed: self.seed,
+        })
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    pub capture: CaptureArgs,
+    /// Skip the COLMAP pose condition.
+    #[arg(long)]
+    pub no_colmap: bool,
+    /// Learned agents act greedily instead of sampling.
+    #[arg(long)]
+    pub greedy: bool,
+    /// Report folder: result.json, renders/, trajectory.png (and colmap/ workspace).
+    #[arg(long, short, default_value = "eval-report")]
+    pub out: PathBuf,
+    /// Print the effective settings as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+    /// Evaluate against the simulator a bridge serves under this service prefix, in
+    /// lock-step (`vantage sim --mode lock-step --prefix P`, or the Python bridge with Habitat:
+    /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
+    /// embedded one; `--scene` is then the bridge's. Held-out views are drawn by the bridge
+    /// at navigable poses at least `held_out_min_distance_m` from the start; no coverage,
+    /// no COLMAP (see
+    /// `eval::external`).
+    #[arg(long, value_name = "PREFIX")]
+    pub external: Option<String>,
+}
+
+fn eval_external(
+    prefix: &str,
+    run: &EvalRun,
+    settings: &EvalSettings,
+    out: &std::path::Path,
+) -> Result<()> {
+    eprintln!(
+        "evaluating {} against the bridge on {prefix:?} (seed {}, {} steps, {} map iterations \
+         at 1/{} size, {} held-out views the bridge draws ≥ {} m from the start)",
+        run.agent.label(),
+        run.seed,
+        settings.steps,
+        settings.map.iterations,
+        settings.map.downsample,
+        settings.held_out_poses,
+        settings.held_out_min_distance_m
+    );
+    let r = super::external::evaluate_external(
+        prefix,
+        run,
+        settings,
+        super::external::Timeouts::default(),
+    )?;
+    let path = out.join("result.json");
+    vantage_runtime::files::write_atomic(&path, serde_json::to_string_pretty(&r)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "{:<22} {:>9} {:>9} {:>9} {:>8} {:>10}",
+        "agent", "keyframes", "path m", "collided", "PSNR", "SSIM"
+    );
+    println!(
+        "{:<22} {:>9} {:>9.2} {:>9} {:>8.2} {:>10.3}",
+        r.agent, r.keyframes, r.path_length_m, r.collisions, r.psnr_db, r.ssim
+    );
+    println!("result: {}", path.display());
+    Ok(())
+}
+
+pub fn eval(args: EvalArgs) -> Result<()> {
+    let mut extra = Vec::new();
+    if args.no_colmap {
+        extra.push("colmap=false".to_string());
+    }
+    if args.greedy {
+        extra.push("greedy=true".to_string());
+    }
+    let settings = args.capture.settings(&extra)?;
+    if args.print_config {
+        print!("{}", toml::to_string_pretty(&settings)?);
+        return Ok(());
+    }
+    let run = args.capture.run()?;
+    if let Some(prefix) = &args.external {
+        return eval_external(prefix, &run, &settings, &args.out);
+    }
+    let gpu = Arc::new(Gpu::new()?);
+    eprintln!(
+        "evaluating {} on {} (seed {}, {} steps, {} map iterations at 1/{} size){}",
+        run.agent.label(),
+        run.scene,
+        run.seed,
+        settings.steps,
+        settings.map.iterations,
+        settings.map.downsample,
+        if settings.colmap {
+            ", ground-truth and COLMAP poses"
+        } else {
+            ", ground-truth poses"
+        }
+    );
+    let workspace = args.out.join("colmap");
+    if workspace.exists() {
+        std::fs::remove_dir_all(&workspace)
+            .with_context(|| format!("clearing {}", workspace.display()))?;
+    }
+    let e = super::evaluate(gpu, &run, &settings, Some(&workspace))?;
+    super::report::write(&args.out, &e)?;
+    let r = &e.result;
+    println!(
+        "{:<22} {:>9} {:>7} {:>9} {:>9} {:>8} {:>10}",
+        "agent", "keyframes", "cover", "path m", "collided", "GT PSNR", "GT SSIM"
+    );
+    println!(
+        "{:<22} {:>9} {:>7.3} {:>9.2} {:>9} {:>8.2} {:>10.3}",
+        r.agent,
+        r.keyframes,
+        r.coverage,
+        r.path_length_m,
+        r.collisions,
+        r.ground_truth.psnr_db,
+        r.ground_truth.ssim
+    );
+    if let Some(c) = &r.colmap {
+        println!(
+            "COLMAP: {}/{} registered ({:.0} %), pose error {:.3} m / {:.2}°, PSNR {:.2} dB, SSIM {:.3}",
+            c.registered,
+            r.keyframes,
+            100.0 * c.registration_rate,
+            c.centre_error_m,
+            c.rotation_error_deg,
+            c.map.psnr_db,
+            c.map.ssim
+        );
+    }
+    println!("report: {}", args.out.display());
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ExportArgs {
+    #[command(flatten)]
+    pub capture: CaptureArgs,
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    /// Output folder (images/ and the model or transforms.json).
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+pub fn export(args: ExportArgs) -> Result<()> {
+    let settings = args.capture.settings(&[])?;
+    let run = args.capture.run()?;
+    let frames = super::capture_keyframes(&run, &settings)?;
+    super::export::export(&args.out, &frames, args.format)?;
+    println!(
+        "{} keyframes of {} on {} exported as {:?} to {}",
+        frames.len(),
+        run.agent.label(),
+        run.scene,
+        args.format,
+        args.out.display()
+    );
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct ExperimentArgs {
+    /// The matrix and its budgets (e.g. experiments/table1.toml).
+    #[arg(long, short)]
+    pub config: PathBuf,
+    /// Override one setting, e.g. `--set settings.steps=64`. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Only rewrite the report from the results file.
+    #[arg(long)]
+    pub report_only: bool,
+    /// Run only cell i of every N (`K/N`): start N of these, one per core, on the same
+    /// results file.
+    #[arg(long, default_value = "0/1")]
+    pub worker: super::experiment::Worker,
+}
+
+pub fn experiment(args: ExperimentArgs) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let config = super::experiment::ExperimentConfig::load(&args.config, &args.sets)?;
+    if args.report_only {
+        let rows = super::experiment::read_rows(&config.results)?;
+        super::results::write(&config, &rows)?;
+        println!(
+            "{} written from {} rows",
+            config.report.display(),
+            rows.len()
+        );
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} runs (eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let summary = super::experiment::run_worker(&config, args.worker, &stop, &bar)?;
+    bar.finish();
+    // the report is written from every row there is, this worker's and the others'
+    super::results::write(&config, &super::experiment::read_rows(&config.results)?)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    println!(
+        "results: {}; report: {}",
+        config.results.display(),
+        config.report.display()
+    );
+    if summary.interrupted {
+        println!("interrupted after the last finished run: run the same command to continue");
+    }
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! `vantage train`: flags over the TOML settings, a progress bar, Ctrl-C keeps completed
+//! updates (checkpoint, log, curves), and resume from the run folder.
+
+use super::config::TrainConfig;
+use super::Trainer;
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(clap::Args, Debug)]
+pub struct TrainArgs {
+    /// TOML with any `vantage train --print-config` key (documented in
+    /// runtime/lab/config/train.toml).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override one setting, e.g. `--set ppo.entropy_coef=0`. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Reward: a term or a `+` mix of `[weight*]term` (sift_keyframe, sift_matches, novelty,
+    /// progress, colmap, psnr), e.g. "sift_keyframe+0.5*novelty".
+    #[arg(long)]
+    pub reward: Option<String>,
+    /// Start from this checkpoint's weights (a run folder or its policy.json).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// procedural:A..B (end exclusive), scene files, comma-separated.
+    #[arg(long)]
+    pub scenes: Option<String>,
+    /// Train against simulator bridges in other processes instead of the embedded
+    /// simulator: service prefixes, comma-separated, one environment each (sets --envs),
+    /// each served in lock-step by `vantage sim --mode lock-step --prefix P` or
+    /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`. --scenes is not read.
+    #[arg(long, value_name = "PREFIX[,PREFIX…]", conflicts_with = "scenes")]
+    pub external: Option<String>,
+    /// Environment steps to train for (all environments together).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub envs: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Behaviour-cloning episodes from the frontier explorer before PPO (bc.episodes).
+    #[arg(long)]
+    pub bc_episodes: Option<u32>,
+    /// The run folder: config.toml, log.jsonl/csv, policy.*, curves.png, resume state.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// Continue the run in --out (its saved settings; --steps may raise the budget).
+    #[arg(long)]
+    pub resume: bool,
+    /// Print the effective settings as TOML and exit.
+    #[arg(long)]
+    pub print_config: bool,
+}
+
+impl TrainArgs {
+    fn overrides(&self) -> Vec<String> {
+        let s = |v: &str| toml::Value::String(v.to_string()).to_string();
+        let mut o = self.sets.clone();
+        if let Some(v) = &self.reward {
+            o.push(format!("reward={}", s(v)));
+        }
+        if let Some(v) = &self.scenes {
+            o.push(format!("scenes={}", s(v)));
+        }
+        if let Some(v) = self.steps {
+            o.push(format!("steps={v}"));
+        }
+        if let Some(v) = &self.external {
+            let prefixes: Vec<toml::Value> = v
+                .split(',')
+                .map(|p| toml::Value::String(p.trim().to_string()))
+                .collect();
+            let n = prefixes.len();
+            o.push(format!(
+                "external.prefixes={}",
+                toml::Value::Array(prefixes)
+            ));
+            if self.envs.is_none() {
+                o.push(format!("envs={n}"));
+            }
+        }
+        if let Some(v) = self.envs {
+            o.push(format!("envs={v}"));
+        }
+        if let Some(v) = self.seed {
+            o.push(format!("seed={v}"));
+        }
+        if let Some(v) = self.bc_episodes {
+            o.push(format!("bc.episodes={v}"));
+        }
+        o
+    }
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let mut config: TrainConfig =
+        vantage_runtime::config::load_layered(args.config.as_deref(), &args.overrides())?;
+    if args.resume && args.steps.is_none() {
+        // keep the saved run's budget (and so its learning-rate schedule)
+        config.steps = 0;
+    }
+    config.validate()?;
+    if args.print_config {
+        print!("{}", toml::to_string_pretty(&config)?);
+        return Ok(());
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the Ctrl-C handler")?;
+    }
+    let mut trainer = Trainer::open(config, &args.out, args.init.as_deref(), args.resume)
+        .with_context(|| format!("opening the run in {}", args.out.display()))?;
+    let c = &trainer.config;
+    eprintln!(
+        "training {:?} on {} ({} envs, {} steps/episode, batch {}, {} updates, {} parameters) → {}",
+        c.reward,
+        trainer.source(),
+        c.envs,
+        c.episode_steps,
+        c.batch(),
+        c.updates(),
+        trainer.net.arch.param_count(),
+        args.out.display()
+    );
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let summary = trainer.run(&stop, &bar)?;
+    bar.finish();
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    if summary.interrupted {
+        println!(
+            "interrupted: completed updates are saved; continue with `vantage train --out {} --resume`",
+            args.out.display()
+        );
+    }
+    Ok(())
+}

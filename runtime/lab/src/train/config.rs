@@ -1,0 +1,343 @@
+//! `vantage train` settings: one TOML (`runtime/lab/config/train.toml` documents every key and
+//! equals these defaults), with `--set key=value` and the named flags on top.
+
+pub use crate::episode::terms::EpisodeRewardConfig;
+use serde::{Deserialize, Serialize};
+use vantage_policy::ppo::PpoConfig;
+use vantage_policy::{Arch, ObsSpec};
+use vantage_runtime::agents::FrontierConfig;
+use vantage_runtime::config::{ConfigError, RewardConfig};
+use vantage_runtime::reward::keyframe::KeyframeConfig;
+use vantage_runtime::reward::novelty::NoveltyConfig;
+
+/// The network's shape and what it sees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    pub obs_width: u32,
+    pub obs_height: u32,
+    /// Give the network the depth channel.
+    pub depth: bool,
+    pub conv_channels: Vec<usize>,
+    pub hidden: usize,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        let a = Arch::default();
+        NetConfig {
+            obs_width: a.obs.width,
+            obs_height: a.obs.height,
+            depth: a.obs.depth,
+            conv_channels: a.conv_channels,
+            hidden: a.hidden,
+        }
+    }
+}
+
+/// Behaviour cloning from the frontier explorer before PPO (0 episodes: off).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// Teacher episodes to record (each `episode_steps` long, spread over the scenes).
+    pub episodes: u32,
+    pub epochs: usize,
+    pub minibatch: usize,
+    pub learning_rate: f64,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        BcConfig {
+            episodes: 0,
+            epochs: 8,
+            minibatch: 64,
+            learning_rate: 1e-3,
+        }
+    }
+}
+
+/// Simulator bridges in other processes to train against instead of embedded simulators
+/// (`vantage sim --mode lock-step`, or the Python bridge serving Habitat-Sim with
+/// `--lock-step`): one environment per prefix, each bridge serving its own scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExternalConfig {
+    /// Service prefixes (empty: the embedded simulator and `scenes`).
+    pub prefixes: Vec<String>,
+    /// The first answer of each bridge may wait for it to start (a Python interpreter,
+    /// Habitat loading its scene), seconds.
+    pub first_timeout_s: f64,
+    /// Every later answer (a new episode, a frame, a view), seconds.
+    pub step_timeout_s: f64,
+}
+
+impl Default for ExternalConfig {
+    fn default() -> Self {
+        ExternalConfig {
+            prefixes: Vec::new(),
+            first_timeout_s: 60.0,
+            step_timeout_s: 10.0,
+        }
+    }
+}
+
+impl ExternalConfig {
+    pub fn timeouts(&self) -> crate::bridge_driver::Timeouts {
+        crate::bridge_driver::Timeouts {
+            first: std::time::Duration::from_secs_f64(self.first_timeout_s),
+            step: std::time::Duration::from_secs_f64(self.step_timeout_s),
+        }
+    }
+}
+
+/// The per-step terms' settings (as `[reward]` of `vantage run`, without its choice of terms).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TermSettings {
+    /// SIFT runs on frames resized to this width (0 = full size).
+    pub working_width: u32,
+    pub max_features: i32,
+    pub ratio: f32,
+    pub ransac_threshold_px: f64,
+    pub keyframe: KeyframeConfig,
+    pub novelty: NoveltyConfig,
+}
+
+impl Default for TermSettings {
+    fn default() -> Self {
+        let r = RewardConfig::default();
+        TermSettings {
+            working_width: r.working_width,
+            max_features: r.max_features,
+            ratio: r.ratio,
+            ransac_threshold_px: r.ransac_threshold_px,
+            keyframe: r.keyframe,
+            novelty: r.novelty,
+        }
+    }
+}
+
+impl TermSettings {
+    /// As the loop's reward settings (the terms themselves come from the mix).
+    pub fn reward_config(&self) -> RewardConfig {
+        RewardConfig {
+            working_width: self.working_width,
+            max_features: self.max_features,
+            ratio: self.ratio,
+            ransac_threshold_px: self.ransac_threshold_px,
+            keyframe: self.keyframe,
+            novelty: self.novelty,
+            ..RewardConfig::default()
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// The reward: a `+`-separated mix of `[weight*]term`, terms `sift_keyframe`,
+    /// `sift_matches`, `novelty`, `progress` (per step) and `colmap`, `psnr` (episode end),
+    /// e.g. `"sift_keyframe+0.5*novelty"` or `"novelty+colmap+psnr"`.
+    pub reward: String,
+    /// `procedural:A..B` (B exclusive), a glTF file, or a comma-separated list of either.
+    pub scenes: String,
+    /// Environment steps (decisions) to train for, over all environments.
+    pub steps: u64,
+    /// Environments (each a lock-step simulator and a loop over `local::Service`; with
+    /// `external.prefixes`, one per bridge).
+    pub envs: usize,
+    /// Decisions per episode (the episode then ends; start poses are seeded).
+    pub episode_steps: u32,
+    /// Episodes each environment runs per PPO update.
+    pub episodes_per_update: u32,
+    /// Rendered frame size.
+    pub width: u32,
+    pub height: u32,
+    pub seed: u64,
+    /// Write the checkpoint and resume state every this many updates (and at the end).
+    pub checkpoint_every: u32,
+    /// OpenCV threads (1 keeps SIFT's output independent of scheduling).
+    pub opencv_threads: i32,
+    pub net: NetConfig,
+    pub ppo: PpoConfig,
+    pub bc: BcConfig,
+    pub episode_rewards: EpisodeRewardConfig,
+    /// Settings of the per-step terms (SIFT, keyframe band, novelty).
+    pub terms: TermSettings,
+    /// The behaviour-cloning teacher.
+    pub frontier: FrontierConfig,
+    pub external: ExternalConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            reward: "sift_keyframe+0.5*novelty".into(),
+            scenes: "procedural:0..24".into(),
+            steps: 100_000,
+            envs: 4,
+            episode_steps: 128,
+            episodes_per_update: 1,
+            width: 128,
+            height: 128,
+            seed: 0,
+            checkpoint_every: 5,
+            opencv_threads: 1,
+            net: NetConfig::default(),
+            ppo: PpoConfig::default(),
+            bc: BcConfig::default(),
+            episode_rewards: EpisodeRewardConfig::default(),
+            terms: TermSettings::default(),
+            frontier: FrontierConfig::default(),
+            external: ExternalConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn arch(&self) -> Arch {
+        Arch {
+            obs: ObsSpec {
+                width: self.net.obs_width,
+                height: self.net.obs_height,
+                depth: self.net.depth,
+                episode_steps: self.episode_steps,
+            },
+            conv_channels: self.net.conv_channels.clone(),
+            hidden: self.net.hidden,
+        }
+    }
+
+    /// Decisions per update over all environments.
+    pub fn batch(&self) -> usize {
+        self.envs * self.episodes_per_update as usize * self.episode_steps as usize
+    }
+
+    pub fn updates(&self) -> u64 {
+        self.steps.div_ceil(self.batch() as u64).max(1)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if self.envs == 0 || self.envs > 64 {
+            return bad(format!("envs = {} must be in 1..=64", self.envs));
+        }
+        if self.episode_steps == 0 || self.episodes_per_update == 0 {
+            return bad("episode_steps and episodes_per_update must be > 0".into());
+        }
+        if self.width < 16 || self.height < 16 {
+            return bad(format!(
+                "frames of {}x{} are too small (16 px a side at least)",
+                self.width, self.height
+            ));
+        }
+        if self.ppo.minibatches == 0 || self.ppo.minibatches > self.batch() {
+            return bad(format!(
+                "ppo.minibatches = {} must be in 1..={} (the batch)",
+                self.ppo.minibatches,
+                self.batch()
+            ));
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every must be > 0".into());
+        }
+        self.arch()
+            .validate()
+            .map_err(|e| ConfigError::Invalid(format!("net: {e}")))?;
+        super::mix::RewardMix::parse(&self.reward)
+            .map_err(|e| ConfigError::Invalid(format!("reward: {e}")))?;
+        let x = &self.external;
+        if x.prefixes.is_empty() {
+            super::scenes::parse_scenes(&self.scenes)
+                .map_err(|e| ConfigError::Invalid(format!("scenes: {e}")))?;
+        } else {
+            if x.prefixes.len() != self.envs {
+                return bad(format!(
+                    "envs = {} but external.prefixes names {} bridge(s): each environment is \
+                     one bridge (`vantage train --external A,B` sets envs to match)",
+                    self.envs,
+                    x.prefixes.len()
+                ));
+            }
+            if let Some(p) = x.prefixes.iter().find(|p| p.trim().is_empty()) {
+                return bad(format!("external.prefixes: {p:?} is empty"));
+            }
+            let mut seen = std::collections::HashSet::new();
+            if let Some(p) = x.prefixes.iter().find(|p| !seen.insert(p.as_str())) {
+                return bad(format!(
+                    "external.prefixes names {p:?} twice: two environments cannot drive one \
+                     bridge"
+                ));
+            }
+            let ok = |t: f64| t.is_finite() && t > 0.0;
+            if !ok(x.first_timeout_s) || !ok(x.step_timeout_s) {
+                return bad(format!(
+                    "external timeouts must be positive seconds (first_timeout_s = {}, \
+                     step_timeout_s = {})",
+                    x.first_timeout_s, x.step_timeout_s
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_documented_file_equals_the_defaults() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train.toml");
+        let file: TrainConfig = vantage_runtime::config::load_layered(Some(&path), &[]).unwrap();
+        assert_eq!(file, TrainConfig::default());
+        file.validate().unwrap();
+    }
+
+    #[test]
+    fn bad_settings_name_the_key() {
+        let e = vantage_runtime::config::load_layered::<TrainConfig>(
+            None,
+            &["ppo.clip_range=0.1".into()],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("clip_range"), "{e}");
+        let c: TrainConfig =
+            vantage_runtime::config::load_layered(None, &["ppo.minibatches=100000".into()])
+                .unwrap();
+        assert!(c
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("ppo.minibatches"));
+        let c: TrainConfig = vantage_runtime::config::load_layered(
+            None,
+            &["external.prefixes=[\"a\", \"b\"]".into(), "envs=3".into()],
+        )
+        .unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("envs = 3") && e.contains("2 bridge"), "{e}");
+        let c: TrainConfig = vantage_runtime::config::load_layered(
+            None,
+            &["external.prefixes=[\"a\", \"a\"]".into(), "envs=2".into()],
+        )
+        .unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("twice"));
+        let c: TrainConfig = vantage_runtime::config::load_layered(
+            None,
+            &[
+                "external.prefixes=[\"a\"]".into(),
+                "envs=1".into(),
+                "scenes=\"\"".into(),
+            ],
+        )
+        .unwrap();
+        c.validate()
+            .expect("scenes are not read with external bridges");
+        let c: TrainConfig =
+            vantage_runtime::config::load_layered(None, &["reward=\"nov\"".into()]).unwrap();
+        assert!(c.validate().unwrap_err().to_string().contains("\"nov\""));
+    }
+}

@@ -1,0 +1,276 @@
+//! The training log: one JSON line and one CSV row per update (`log.jsonl`, `log.csv`),
+//! truncated to the last checkpoint on resume, and the learning curves as a PNG.
+
+use super::{io, RunState, TrainError};
+use crate::episode::terms::EpisodeTerms;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use vantage_policy::ppo::UpdateStats;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UpdateLog {
+    pub update: u64,
+    pub steps: u64,
+    pub episodes: u64,
+    pub mean_return: f32,
+    pub std_return: f32,
+    pub collisions_per_episode: f32,
+    pub policy_loss: f32,
+    pub value_loss: f32,
+    pub entropy: f32,
+    pub approx_kl: f32,
+    pub clip_fraction: f32,
+    pub explained_variance: f32,
+    pub grad_norm: f32,
+    pub learning_rate: f64,
+    /// Mean COLMAP registrations / PSNR over the update's episodes, when evaluated.
+    pub colmap_registered: Option<f32>,
+    pub psnr_db: Option<f32>,
+    /// Wall-clock: the only fields that differ between identical runs.
+    pub steps_per_s: f64,
+    pub update_seconds: f64,
+    /// Of which the PPO optimisation (the rest is the rollout).
+    pub ppo_seconds: f64,
+}
+
+/// Wall-clock of one update.
+#[derive(Debug, Clone, Copy)]
+pub struct Timing {
+    /// Steps in the update's batch.
+    pub batch: usize,
+    /// Rollout and optimisation, seconds.
+    pub seconds: f64,
+    pub ppo_seconds: f64,
+}
+
+pub use vantage_policy::ppo::mean_std;
+
+fn mean_of(x: impl Iterator<Item = Option<f32>>) -> Option<f32> {
+    let v: Vec<f32> = x.flatten().collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f32>() / v.len() as f32)
+}
+
+impl UpdateLog {
+    pub fn new(
+        state: &RunState,
+        returns: &[f32],
+        terms: &[EpisodeTerms],
+        collisions: &[u32],
+        s: &UpdateStats,
+        timing: Timing,
+    ) -> Self {
+        let Timing {
+            batch,
+            seconds,
+            ppo_seconds,
+        } = timing;
+        let (mean_return, std_return) = mean_std(returns);
+        UpdateLog {
+            update: state.update,
+            steps: state.steps,
+            episodes: state.episodes,
+            mean_return,
+            std_return,
+            collisions_per_episode: collisions.iter().sum::<u32>() as f32
+                / collisions.len().max(1) as f32,
+            policy_loss: s.policy_loss,
+            value_loss: s.value_loss,
+            entropy: s.entropy,
+            approx_kl: s.approx_kl,
+            clip_fraction: s.clip_fraction,
+            explained_variance: s.explained_variance,
+            grad_norm: s.grad_norm,
+            learning_rate: s.learning_rate,
+            colmap_registered: mean_of(terms.iter().map(|t| t.colmap_registered)),
+            psnr_db: mean_of(terms.iter().map(|t| t.psnr_db)),
+            steps_per_s: batch as f64 / seconds.max(1e-9),
+            update_seconds: seconds,
+            ppo_seconds,
+        }
+    }
+
+    /// The same record without its wall-clock fields (what a resumed run must reproduce).
+    pub fn without_timing(&self) -> Self {
+        UpdateLog {
+            steps_per_s: 0.0,
+            update_seconds: 0.0,
+            ppo_seconds: 0.0,
+            ..self.clone()
+        }
+    }
+
+    const CSV_HEADER: &'static str = "update,steps,episodes,mean_return,std_return,collisions_per_episode,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,grad_norm,learning_rate,colmap_registered,psnr_db,steps_per_s,update_seconds,ppo_seconds";
+
+    fn csv(&self) -> String {
+        let o = |v: Option<f32>| v.map(|x| x.to_string()).unwrap_or_default();
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.2},{:.3},{:.3}",
+            self.update,
+            self.steps,
+            self.episodes,
+            self.mean_return,
+            self.std_return,
+            self.collisions_per_episode,
+            self.policy_loss,
+            self.value_loss,
+            self.entropy,
+            self.approx_kl,
+            self.clip_fraction,
+            self.explained_variance,
+            self.grad_norm,
+            self.learning_rate,
+            o(self.colmap_registered),
+            o(self.psnr_db),
+            self.steps_per_s,
+            self.update_seconds,
+            self.ppo_seconds
+        )
+    }
+}
+
+pub struct LogWriter {
+    jsonl: PathBuf,
+    csv: PathBuf,
+    lines: usize,
+}
+
+/// Keeps the first `n` lines of a text file (missing file: nothing to keep).
+fn truncate_lines(path: &Path, n: usize) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: String = text.lines().take(n).map(|l| format!("{l}\n")).collect();
+    vantage_policy::checkpoint::write_atomic(path, kept.as_bytes())?;
+    Ok(())
+}
+
+impl LogWriter {
+    /// Opens the logs of `dir`, cut to `lines` updates (the last checkpoint's).
+    pub fn open(dir: &Path, lines: usize) -> Result<Self, TrainError> {
+        let w = LogWriter {
+            jsonl: dir.join("log.jsonl"),
+            csv: dir.join("log.csv"),
+            lines,
+        };
+        truncate_lines(&w.jsonl, lines)?;
+        truncate_lines(&w.csv, lines + 1)?;
+        if lines == 0 {
+            vantage_policy::checkpoint::write_atomic(
+                &w.csv,
+                format!("{}\n", UpdateLog::CSV_HEADER).as_bytes(),
+            )?;
+            vantage_policy::checkpoint::write_atomic(&w.jsonl, b"")?;
+        }
+        Ok(w)
+    }
+
+    pub fn lines(&self) -> usize {
+        self.lines
+    }
+
+    pub fn append(&mut self, entry: &UpdateLog) -> Result<(), TrainError> {
+        for (path, line) in [
+            (
+                &self.jsonl,
+                serde_json::to_string(entry).expect("log serialises"),
+            ),
+            (&self.csv, entry.csv()),
+        ] {
+            let mut f = std::fs::OpenOptions::new()
+                .append(true)
+                .create(true)
+                .open(path)
+                .map_err(io(path))?;
+            writeln!(f, "{line}").map_err(io(path))?;
+        }
+        self.lines += 1;
+        Ok(())
+    }
+}
+
+pub fn read_history(path: &Path) -> Result<Vec<UpdateLog>, TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(Vec::new());
+    };
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            serde_json::from_str(l).map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
+        })
+        .collect()
+}
+
+/// Six panels over steps: mean return (± std), entropy, policy loss, value loss, approx KL,
+/// explained variance; each titled.
+pub fn plot_curves(path: &Path, history: &[UpdateLog]) -> Result<(), TrainError> {
+    type Get = fn(&UpdateLog) -> f32;
+    let panels: [(&str, Get); 6] = [
+        ("mean return", |h| h.mean_return),
+        ("entropy", |h| h.entropy),
+        ("policy loss", |h| h.policy_loss),
+        ("value loss", |h| h.value_loss),
+        ("approx kl", |h| h.approx_kl),
+        ("explained variance", |h| h.explained_variance),
+    ];
+    let series: Vec<crate::chart::Series> = panels
+        .iter()
+        .map(|(title, get)| crate::chart::Series {
+            title: title.to_string(),
+            points: history
+                .iter()
+                .map(|h| (h.steps as f64, get(h) as f64))
+                .filter(|p| p.1.is_finite())
+                .collect(),
+        })
+        .collect();
+    crate::chart::panels_png(path, &series, 3)
+        .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
+}
+
+/// Overlays runs (labelled by folder name): mean return, entropy, approx KL, explained
+/// variance against steps — for comparisons such as BC vs none, or entropy 0 vs 0.01.
+pub fn compare_runs(path: &Path, runs: &[PathBuf]) -> Result<(), TrainError> {
+    type Get = fn(&UpdateLog) -> f32;
+    let metrics: [(&str, Get); 4] = [
+        ("mean return", |h| h.mean_return),
+        ("entropy", |h| h.entropy),
+        ("approx kl", |h| h.approx_kl),
+        ("explained variance", |h| h.explained_variance),
+    ];
+    let mut histories = Vec::new();
+    for r in runs {
+        let label = r
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| r.display().to_string());
+        let h = read_history(&r.join("log.jsonl"))?;
+        if h.is_empty() {
+            return Err(TrainError::Run(format!(
+                "{}: no log.jsonl entries (is it a run folder?)",
+                r.display()
+            )));
+        }
+        histories.push((label, h));
+    }
+    let panels: Vec<crate::chart::Panel> = metrics
+        .iter()
+        .map(|(title, get)| crate::chart::Panel {
+            title: title.to_string(),
+            lines: histories
+                .iter()
+                .map(|(label, h)| {
+                    (
+                        label.clone(),
+                        h.iter()
+                            .map(|e| (e.steps as f64, get(e) as f64))
+                            .filter(|p| p.1.is_finite())
+                            .collect(),
+                    )
+                })
+                .collect(),
+        })
+        .collect();
+    crate::chart::multi_png(path, &panels, 2)
+        .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
+}
