@@ -2,7 +2,8 @@
 //! mapper runs in the demo (64²) and in evaluation (128²), 2,000 seeded Gaussians in front of
 //! the camera. `cargo bench -p vantage-recon`; `cargo test --benches` runs each once.
 //! Rasterize and backward run in `cpu::BANDS` bands on threads; `…_1band` is the same kernel
-//! on one thread, the baseline in the same run.
+//! on one thread, the baseline in the same run; `…_footprint` is the fast path the mapper
+//! runs (`cpu::footprint`), against the reference in the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::{Quat, Vec3};
@@ -10,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use vantage_recon::adam::{Adam, LearningRates};
+use vantage_recon::cpu::footprint::{self, BackwardScratch};
 use vantage_recon::cpu::{
     backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs, PixelGrads,
     Projected, Rendered, Tiles, BANDS,
@@ -83,6 +85,11 @@ fn kernels(c: &mut Criterion) {
                 })
             });
         }
+        group.bench_function(BenchmarkId::from_parameter("rasterize_footprint"), |b| {
+            b.iter(|| {
+                footprint::rasterize(&splats, &tiles, size, size, bg, &cutoffs, &mut rendered)
+            })
+        });
         let target = vec![Vec3::splat(0.5); (size * size) as usize];
         let mut pixel_grads = PixelGrads::default();
         let config = LossConfig::default();
@@ -110,6 +117,24 @@ fn kernels(c: &mut Criterion) {
                 })
             });
         }
+        let mut scratch = BackwardScratch::default();
+        group.bench_function(BenchmarkId::from_parameter("backward_footprint"), |b| {
+            b.iter(|| {
+                grads.clear(g.len());
+                footprint::backward(
+                    &g,
+                    &camera,
+                    &splats,
+                    &tiles,
+                    &rendered,
+                    bg,
+                    &cutoffs,
+                    &pixel_grads,
+                    &mut scratch,
+                    &mut grads,
+                )
+            })
+        });
         let mut params = g.clone();
         let mut adam = Adam::new(LearningRates::default());
         group.bench_function(BenchmarkId::from_parameter("adam_step"), |b| {

@@ -47,41 +47,73 @@ fn kernel() -> [f32; WINDOW] {
 }
 
 /// Separable Gaussian blur with zero padding (its own adjoint: the kernel is symmetric).
+/// Interior pixels take the window without bounds checks, the border skips what falls
+/// outside; the terms are added in the same order everywhere, so the result does not
+/// depend on which branch a pixel took.
 pub fn blur(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, out: &mut Vec<f32>) {
     let k = kernel();
-    let r = (WINDOW / 2) as isize;
-    tmp.clear();
+    let r = WINDOW / 2;
     tmp.resize(w * h, 0.0);
-    out.clear();
     out.resize(w * h, 0.0);
     for y in 0..h {
-        for x in 0..w {
+        let row = &src[y * w..(y + 1) * w];
+        let dst = &mut tmp[y * w..(y + 1) * w];
+        for (x, d) in dst.iter_mut().enumerate() {
             let mut s = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let xx = x as isize + i as isize - r;
-                if xx >= 0 && (xx as usize) < w {
-                    s += kv * src[y * w + xx as usize];
+            if x >= r && x + r < w {
+                let win = &row[x - r..x + r + 1];
+                for i in 0..WINDOW {
+                    s += k[i] * win[i];
+                }
+            } else {
+                for (i, kv) in k.iter().enumerate() {
+                    let xx = x as isize + i as isize - r as isize;
+                    if xx >= 0 && (xx as usize) < w {
+                        s += kv * row[xx as usize];
+                    }
                 }
             }
-            tmp[y * w + x] = s;
+            *d = s;
         }
     }
+    // columns: a row of outputs at a time, accumulating the window's rows in order
     for y in 0..h {
-        for x in 0..w {
-            let mut s = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let yy = y as isize + i as isize - r;
-                if yy >= 0 && (yy as usize) < h {
-                    s += kv * tmp[yy as usize * w + x];
-                }
+        let dst = &mut out[y * w..(y + 1) * w];
+        dst.fill(0.0);
+        for (i, kv) in k.iter().enumerate() {
+            let yy = y as isize + i as isize - r as isize;
+            if yy < 0 || yy as usize >= h {
+                continue;
             }
-            out[y * w + x] = s;
+            let src_row = &tmp[yy as usize * w..(yy as usize + 1) * w];
+            for (d, v) in dst.iter_mut().zip(src_row) {
+                *d += kv * v;
+            }
         }
     }
 }
 
 const C1: f32 = 0.01 * 0.01;
 const C2: f32 = 0.03 * 0.03;
+
+/// The buffers of one channel's SSIM and its gradient, kept between calls so the loss
+/// allocates nothing once warm.
+#[derive(Debug, Clone, Default)]
+pub struct SsimScratch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    grad: Vec<f32>,
+    tmp: Vec<f32>,
+    products: Vec<f32>,
+    mx: Vec<f32>,
+    my: Vec<f32>,
+    exx: Vec<f32>,
+    eyy: Vec<f32>,
+    exy: Vec<f32>,
+    da: Vec<f32>,
+    db: Vec<f32>,
+    dc: Vec<f32>,
+}
 
 /// Mean SSIM of one channel; with `grad`, adds `scale · ∂SSIM/∂x` into it.
 pub fn ssim_channel(
@@ -91,20 +123,48 @@ pub fn ssim_channel(
     h: usize,
     grad: Option<(&mut [f32], f32)>,
 ) -> f32 {
+    ssim_channel_with(x, y, w, h, grad, &mut SsimScratch::default())
+}
+
+/// [`ssim_channel`] in the buffers of `sc`.
+pub fn ssim_channel_with(
+    x: &[f32],
+    y: &[f32],
+    w: usize,
+    h: usize,
+    grad: Option<(&mut [f32], f32)>,
+    sc: &mut SsimScratch,
+) -> f32 {
     let n = w * h;
-    let mut tmp = Vec::new();
-    let (mut mx, mut my, mut exx, mut eyy, mut exy) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    blur(x, w, h, &mut tmp, &mut mx);
-    blur(y, w, h, &mut tmp, &mut my);
-    let xx: Vec<f32> = x.iter().map(|v| v * v).collect();
-    let yy: Vec<f32> = y.iter().map(|v| v * v).collect();
-    let xy: Vec<f32> = x.iter().zip(y).map(|(a, b)| a * b).collect();
-    blur(&xx, w, h, &mut tmp, &mut exx);
-    blur(&yy, w, h, &mut tmp, &mut eyy);
-    blur(&xy, w, h, &mut tmp, &mut exy);
+    let SsimScratch {
+        tmp,
+        products,
+        mx,
+        my,
+        exx,
+        eyy,
+        exy,
+        da,
+        db,
+        dc,
+        ..
+    } = sc;
+    blur(x, w, h, tmp, mx);
+    blur(y, w, h, tmp, my);
+    products.clear();
+    products.extend(x.iter().map(|v| v * v));
+    blur(products, w, h, tmp, exx);
+    products.clear();
+    products.extend(y.iter().map(|v| v * v));
+    blur(products, w, h, tmp, eyy);
+    products.clear();
+    products.extend(x.iter().zip(y).map(|(a, b)| a * b));
+    blur(products, w, h, tmp, exy);
     let mut total = 0.0f64;
-    let (mut da, mut db, mut dc) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+    for v in [&mut *da, &mut *db, &mut *dc] {
+        v.clear();
+        v.resize(n, 0.0);
+    }
     for i in 0..n {
         let (ux, uy) = (mx[i], my[i]);
         let sx = exx[i] - ux * ux;
@@ -125,10 +185,11 @@ pub fn ssim_channel(
         dc[i] = ds_dsxy;
     }
     if let Some((g, scale)) = grad {
-        let (mut ba, mut bb, mut bc) = (Vec::new(), Vec::new(), Vec::new());
-        blur(&da, w, h, &mut tmp, &mut ba);
-        blur(&db, w, h, &mut tmp, &mut bb);
-        blur(&dc, w, h, &mut tmp, &mut bc);
+        // the blurred partials reuse the moments' buffers, no longer needed
+        let (ba, bb, bc) = (mx, my, exx);
+        blur(da, w, h, tmp, ba);
+        blur(db, w, h, tmp, bb);
+        blur(dc, w, h, tmp, bc);
         for i in 0..n {
             g[i] += scale * (ba[i] + 2.0 * x[i] * bb[i] + y[i] * bc[i]) / n as f32;
         }
@@ -148,12 +209,39 @@ pub fn ssim_rgb(a: &[Vec3], b: &[Vec3], w: usize, h: usize) -> f32 {
         / 3.0
 }
 
+/// The loss's buffers: one SSIM scratch per colour channel (the channels run on threads).
+#[derive(Debug, Clone, Default)]
+pub struct LossScratch {
+    channels: [SsimScratch; 3],
+}
+
 /// The loss of a render against a target, and `∂loss/∂(colour, depth)` into `grads`.
 pub fn loss(
     rendered: &Rendered,
     target: &[Vec3],
     target_depth: Option<&[f32]>,
     config: &LossConfig,
+    grads: &mut PixelGrads,
+) -> LossValue {
+    loss_with(
+        rendered,
+        target,
+        target_depth,
+        config,
+        &mut LossScratch::default(),
+        grads,
+    )
+}
+
+/// [`loss`] in the buffers of `scratch`: no allocation once warm, the three channels' SSIM
+/// on threads. The same value and gradients as [`loss`] (each channel's sums run in the same
+/// order; the channels are added in channel order).
+pub fn loss_with(
+    rendered: &Rendered,
+    target: &[Vec3],
+    target_depth: Option<&[f32]>,
+    config: &LossConfig,
+    scratch: &mut LossScratch,
     grads: &mut PixelGrads,
 ) -> LossValue {
     let (w, h) = (rendered.width as usize, rendered.height as usize);
@@ -174,14 +262,45 @@ pub fn loss(
         *g += d.signum() / (3 * n) as f32;
     }
     let l1 = (l1 / (3 * n) as f64) as f32;
+    let values: [f32; 3] = std::thread::scope(|scope| {
+        let handles: Vec<_> = scratch
+            .channels
+            .iter_mut()
+            .enumerate()
+            .map(|(c, sc)| {
+                scope.spawn(move || {
+                    sc.x.clear();
+                    sc.x.extend(rendered.colour.iter().map(|v| v[c]));
+                    sc.y.clear();
+                    sc.y.extend(target.iter().map(|v| v[c]));
+                    let mut g = std::mem::take(&mut sc.grad);
+                    g.clear();
+                    g.resize(n, 0.0);
+                    let (x, y) = (std::mem::take(&mut sc.x), std::mem::take(&mut sc.y));
+                    // loss term λ·(1 − mean over channels): ∂/∂x = −λ/3 · ∂SSIM_c/∂x
+                    let v = ssim_channel_with(
+                        &x,
+                        &y,
+                        w,
+                        h,
+                        Some((&mut g, -config.ssim_weight / 3.0)),
+                        sc,
+                    );
+                    (sc.x, sc.y, sc.grad) = (x, y, g);
+                    v
+                })
+            })
+            .collect();
+        let mut out = [0.0; 3];
+        for (o, handle) in out.iter_mut().zip(handles) {
+            *o = handle.join().expect("an SSIM channel panicked");
+        }
+        out
+    });
     let mut ssim = 0.0;
-    for c in 0..3 {
-        let x: Vec<f32> = rendered.colour.iter().map(|v| v[c]).collect();
-        let y: Vec<f32> = target.iter().map(|v| v[c]).collect();
-        let mut g = vec![0.0f32; n];
-        // loss term λ·(1 − mean over channels): ∂/∂x = −λ/3 · ∂SSIM_c/∂x
-        ssim += ssim_channel(&x, &y, w, h, Some((&mut g, -config.ssim_weight / 3.0))) / 3.0;
-        for (gc, gi) in grads.colour.iter_mut().zip(&g) {
+    for (c, v) in values.iter().enumerate() {
+        ssim += v / 3.0;
+        for (gc, gi) in grads.colour.iter_mut().zip(&scratch.channels[c].grad) {
             gc[c] += gi;
         }
     }
@@ -209,6 +328,90 @@ pub fn loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blur as first written: every tap bounds-checked, one output at a time.
+    fn naive_blur(src: &[f32], w: usize, h: usize) -> Vec<f32> {
+        let k = kernel();
+        let r = (WINDOW / 2) as isize;
+        let mut tmp = vec![0.0f32; w * h];
+        let mut out = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                for (i, kv) in k.iter().enumerate() {
+                    let xx = x as isize + i as isize - r;
+                    if xx >= 0 && (xx as usize) < w {
+                        s += kv * src[y * w + xx as usize];
+                    }
+                }
+                tmp[y * w + x] = s;
+            }
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                for (i, kv) in k.iter().enumerate() {
+                    let yy = y as isize + i as isize - r;
+                    if yy >= 0 && (yy as usize) < h {
+                        s += kv * tmp[yy as usize * w + x];
+                    }
+                }
+                out[y * w + x] = s;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_blur_equals_the_naive_one_to_the_bit_through_reused_buffers() {
+        let (mut tmp, mut out) = (Vec::new(), Vec::new());
+        for (w, h) in [(37, 29), (8, 5), (64, 64), (11, 30)] {
+            let src: Vec<f32> = (0..w * h)
+                .map(|i| ((i * 7919) % 101) as f32 / 101.0)
+                .collect();
+            blur(&src, w, h, &mut tmp, &mut out);
+            assert_eq!(out, naive_blur(&src, w, h), "{w}×{h}");
+        }
+    }
+
+    #[test]
+    fn the_threaded_loss_with_reused_buffers_equals_a_fresh_one() {
+        let (w, h) = (40u32, 24u32);
+        let n = (w * h) as usize;
+        let colour: Vec<Vec3> = (0..n)
+            .map(|i| Vec3::new((i % 13) as f32 / 13.0, (i % 7) as f32 / 7.0, 0.4))
+            .collect();
+        let target: Vec<Vec3> = (0..n)
+            .map(|i| Vec3::new((i % 5) as f32 / 5.0, 0.3, (i % 11) as f32 / 11.0))
+            .collect();
+        let rendered = Rendered {
+            width: w,
+            height: h,
+            colour,
+            depth: vec![1.0; n],
+            ..Rendered::default()
+        };
+        let depth: Vec<f32> = (0..n).map(|i| if i % 3 == 0 { 0.0 } else { 1.5 }).collect();
+        let config = LossConfig::default();
+        let mut fresh = PixelGrads::default();
+        let want = loss(&rendered, &target, Some(&depth), &config, &mut fresh);
+        let mut scratch = LossScratch::default();
+        let mut grads = PixelGrads::default();
+        for _ in 0..2 {
+            let got = loss_with(
+                &rendered,
+                &target,
+                Some(&depth),
+                &config,
+                &mut scratch,
+                &mut grads,
+            );
+            assert_eq!(got, want);
+            assert_eq!(grads.colour, fresh.colour);
+            assert_eq!(grads.depth, fresh.depth);
+        }
+        assert!(want.ssim < 0.9 && want.l1 > 0.1);
+    }
 
     #[test]
     fn ssim_gradient_matches_finite_differences() {

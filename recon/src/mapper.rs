@@ -9,12 +9,13 @@
 //! continuous ([`Mapper::optimise_for`] a wall-clock budget between keyframes, for deploy).
 
 use crate::adam::{Adam, LearningRates};
+use crate::cpu::footprint::{self, BackwardScratch};
 use crate::cpu::{
     backward, bin_tiles, project, rasterize, Cutoffs, PixelGrads, Projected, Rendered, Tiles,
 };
 use crate::gaussians::{Camera, Gaussians, Grads, Splat};
 use crate::gpu::GpuSplatter;
-use crate::loss::{loss, LossConfig, LossValue};
+use crate::loss::{loss_with, LossConfig, LossScratch, LossValue};
 use crate::sh::ShDegree;
 use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
@@ -61,6 +62,18 @@ pub struct MapperConfig {
     /// 3DGS trains; 48 floats of colour per Gaussian instead of 3).
     pub sh_degree: ShDegree,
     pub seed: u64,
+    /// Which CPU pipeline renders and differentiates when there is no GPU.
+    pub cpu_path: CpuPath,
+}
+
+/// The CPU pipelines: the same images (to the bit) and gradients (to rounding).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CpuPath {
+    /// Each pixel walks its tile's whole list ([`crate::cpu::rasterize`]): the oracle.
+    Reference,
+    /// Each splat walks its footprint in the tile ([`crate::cpu::footprint`]).
+    #[default]
+    Footprint,
 }
 
 impl Default for MapperConfig {
@@ -89,6 +102,7 @@ impl Default for MapperConfig {
             background: Vec3::ZERO,
             sh_degree: ShDegree::ZERO,
             seed: 0,
+            cpu_path: CpuPath::default(),
         }
     }
 }
@@ -134,6 +148,8 @@ pub struct Mapper {
     rendered: Rendered,
     pixel_grads: PixelGrads,
     grads: Grads,
+    backward_scratch: BackwardScratch,
+    loss_scratch: LossScratch,
     /// Per Gaussian since the last densification: summed screen-space positional gradient,
     /// summed footprint (σ in pixels), and the steps it was seen in.
     densify_grad: Vec<f32>,
@@ -181,6 +197,8 @@ impl Mapper {
             rendered: Rendered::default(),
             pixel_grads: PixelGrads::default(),
             grads: Grads::default(),
+            backward_scratch: BackwardScratch::default(),
+            loss_scratch: LossScratch::default(),
             densify_grad: Vec::new(),
             densify_px: Vec::new(),
             densify_seen: Vec::new(),
@@ -208,11 +226,13 @@ impl Mapper {
         (self.gaussians.capacity * self.gaussians.parameters_per_gaussian() * 4 * 3) as u64
     }
 
-    /// "cpu" or the GPU adapter's name.
+    /// "cpu footprint", "cpu reference" or the GPU adapter's name.
     pub fn backend(&self) -> String {
-        self.gpu
-            .as_ref()
-            .map_or("cpu reference".into(), |g| g.adapter.clone())
+        let cpu = match self.config.cpu_path {
+            CpuPath::Reference => "cpu reference",
+            CpuPath::Footprint => "cpu footprint",
+        };
+        self.gpu.as_ref().map_or(cpu.into(), |g| g.adapter.clone())
     }
 
     fn forward(&mut self, camera: &Camera) {
@@ -233,7 +253,11 @@ impl Mapper {
         }
         project(&self.gaussians, camera, &self.cutoffs, &mut self.splats);
         bin_tiles(&self.splats, camera.width, camera.height, &mut self.tiles);
-        rasterize(
+        let raster = match self.config.cpu_path {
+            CpuPath::Reference => rasterize,
+            CpuPath::Footprint => footprint::rasterize,
+        };
+        raster(
             &self.splats,
             &self.tiles,
             camera.width,
@@ -444,11 +468,12 @@ impl Mapper {
         let camera = self.keyframes[k].camera;
         self.forward(&camera);
         let kf = &self.keyframes[k];
-        let value = loss(
+        let value = loss_with(
             &self.rendered,
             &kf.rgb,
             kf.depth.as_deref(),
             &self.config.loss,
+            &mut self.loss_scratch,
             &mut self.pixel_grads,
         );
         // on the GPU: backward and Adam there (moments resident), parameters read back
@@ -473,17 +498,31 @@ impl Mapper {
                 self.forward(&camera);
             }
             self.grads.clear(self.gaussians.len());
-            backward(
-                &self.gaussians,
-                &camera,
-                &self.splats,
-                &self.tiles,
-                &self.rendered,
-                self.config.background,
-                &self.cutoffs,
-                &self.pixel_grads,
-                &mut self.grads,
-            );
+            match self.config.cpu_path {
+                CpuPath::Reference => backward(
+                    &self.gaussians,
+                    &camera,
+                    &self.splats,
+                    &self.tiles,
+                    &self.rendered,
+                    self.config.background,
+                    &self.cutoffs,
+                    &self.pixel_grads,
+                    &mut self.grads,
+                ),
+                CpuPath::Footprint => footprint::backward(
+                    &self.gaussians,
+                    &camera,
+                    &self.splats,
+                    &self.tiles,
+                    &self.rendered,
+                    self.config.background,
+                    &self.cutoffs,
+                    &self.pixel_grads,
+                    &mut self.backward_scratch,
+                    &mut self.grads,
+                ),
+            }
         }
         if densify {
             self.accumulate_densify_stats(&camera);

@@ -17,16 +17,16 @@ pub struct PixelGrads {
 
 /// Gradients in projected space, per projected splat.
 #[derive(Debug, Clone, Copy, Default)]
-struct SplatGrad {
-    uv: Vec2,
-    conic: Vec3,
-    opacity: f32,
-    colour: Vec3,
-    depth: f32,
+pub(crate) struct SplatGrad {
+    pub(crate) uv: Vec2,
+    pub(crate) conic: Vec3,
+    pub(crate) opacity: f32,
+    pub(crate) colour: Vec3,
+    pub(crate) depth: f32,
 }
 
 impl SplatGrad {
-    fn add(&mut self, o: &SplatGrad) {
+    pub(crate) fn add(&mut self, o: &SplatGrad) {
         self.uv += o.uv;
         self.conic += o.conic;
         self.opacity += o.opacity;
@@ -188,7 +188,13 @@ fn pixel_backward(
     }
 }
 
-fn chain_to_parameters(g: &Gaussians, cam: &Camera, s: &Projected, d: &SplatGrad, out: &mut Grads) {
+pub(crate) fn chain_to_parameters(
+    g: &Gaussians,
+    cam: &Camera,
+    s: &Projected,
+    d: &SplatGrad,
+    out: &mut Grads,
+) {
     let i = s.index as usize;
     // colour = max(0, 0.5 + Σ c_k Y_k(view direction))
     let colour = crate::sh::colour_backward(

@@ -1,9 +1,11 @@
 //! A plain CPU reference of the splatting pipeline — the same maths as the GPU kernels,
 //! simple loops: project → bin into 16×16 tiles (depth order kept) → rasterize front to back
 //! → backward back to front → chain to the parameters. Tests compare it against central
-//! finite differences; the GPU kernels are compared against it.
+//! finite differences; the GPU kernels are compared against it. [`footprint`] is the fast path
+//! the mapper runs on the CPU: the same outputs, each splat walked over its footprint only.
 
 pub mod backward;
+pub mod footprint;
 pub mod project;
 pub mod rasterize;
 

@@ -30,6 +30,10 @@ pub enum BenchWhich {
         /// Leave out the GPU rows.
         #[arg(long)]
         no_gpu: bool,
+        /// Rows as SIZExGAUSSIANS, e.g. `--rows 128x20000,256x100000` (default: 128² and
+        /// 256² at 10k and 100k).
+        #[arg(long, value_delimiter = ',', value_parser = parse_row)]
+        rows: Vec<(u32, usize)>,
         /// SH degrees of the map's colour (0-3), each a set of rows: `--sh-degrees 0,3`
         /// compares view-independent colour with 3DGS's degree 3 in the same run.
         #[arg(long, value_delimiter = ',', default_value = "0")]
@@ -210,6 +214,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             iterations,
             quick,
             no_gpu,
+            rows: asked,
             sh_degrees,
             output,
         } => {
@@ -220,6 +225,8 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 .context("--sh-degrees")?;
             let rows: &[(u32, usize)] = if quick {
                 &[(64, 1000)]
+            } else if !asked.is_empty() {
+                &asked
             } else {
                 &[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)]
             };
@@ -235,4 +242,16 @@ pub fn run(which: BenchWhich) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// `SIZExGAUSSIANS` (`128x20000`): a square frame of SIZE pixels and that many Gaussians.
+fn parse_row(s: &str) -> Result<(u32, usize), String> {
+    let bad = || format!("row {s:?}: expected SIZExGAUSSIANS, e.g. 128x20000");
+    let (size, n) = s.split_once('x').ok_or_else(bad)?;
+    let size: u32 = size.trim().parse().map_err(|_| bad())?;
+    let n: usize = n.trim().parse().map_err(|_| bad())?;
+    if size == 0 || n == 0 {
+        return Err(bad());
+    }
+    Ok((size, n))
 }

@@ -1,6 +1,7 @@
 //! The mapper's cost: optimisation iterations per second and the time to integrate a keyframe
-//! (insertion + 10 iterations) at 128² and 256² with 10k and 100k Gaussians, on the CPU
-//! reference and on the GPU kernels of the adapter present; buffer bytes and process RSS.
+//! (insertion + 10 iterations) at the rows asked for, on the CPU footprint path (the
+//! default), on the CPU reference as the baseline in the same run, and on the GPU kernels of
+//! the adapter present; buffer bytes and process RSS.
 //! The map is synthetic (random Gaussians in front of the camera); the target image is a
 //! render of a perturbed copy, so the optimiser has real gradients to follow.
 
@@ -13,7 +14,7 @@ use serde::Serialize;
 use std::time::Instant;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
-use vantage_recon::mapper::{rgb_to_u8, Mapper, MapperConfig};
+use vantage_recon::mapper::{rgb_to_u8, CpuPath, Mapper, MapperConfig};
 use vantage_recon::sh::ShDegree;
 
 #[derive(Debug, Clone, Serialize)]
@@ -23,6 +24,8 @@ pub struct MapperRow {
     /// SH degree of the map's colour (0: view-independent).
     pub sh_degree: u32,
     pub backend: String,
+    /// Iterations/s over the CPU reference's in the same run, on the same map and target.
+    pub speedup_vs_reference: Option<f64>,
     pub iteration: Timing,
     pub iterations_per_s: f64,
     /// Insert one keyframe + 10 iterations, milliseconds.
@@ -104,12 +107,17 @@ pub fn run(
             size,
             70f32.to_radians(),
         );
-        let backends: &[bool] = if gpu { &[false, true] } else { &[false] };
-        for &on_gpu in backends {
+        let mut backends = vec![(false, CpuPath::Reference), (false, CpuPath::Footprint)];
+        if gpu {
+            backends.push((true, CpuPath::Footprint));
+        }
+        let mut reference_ips = None;
+        for (on_gpu, cpu_path) in backends {
             let config = MapperConfig {
                 capacity: n * 2,
                 prune_every: u32::MAX,
                 sh_degree,
+                cpu_path,
                 ..MapperConfig::default()
             };
             let mut mapper = if on_gpu {
@@ -133,12 +141,20 @@ pub fn run(
                 samples.push(t.elapsed().as_secs_f64() * 1e3);
             }
             let iteration = Timing::of(samples);
+            let iterations_per_s = 1e3 / iteration.mean_ms.max(1e-9);
+            let is_reference = !on_gpu && cpu_path == CpuPath::Reference;
+            if is_reference {
+                reference_ips = Some(iterations_per_s);
+            }
             out.push(MapperRow {
                 size,
                 gaussians: mapper.gaussians.len(),
                 sh_degree: sh_degree.get(),
                 backend: mapper.backend(),
-                iterations_per_s: 1e3 / iteration.mean_ms.max(1e-9),
+                speedup_vs_reference: reference_ips
+                    .filter(|_| !is_reference)
+                    .map(|r| iterations_per_s / r),
+                iterations_per_s,
                 iteration,
                 keyframe_integration_ms: integration,
                 gpu_buffer_bytes: mapper.gpu_buffer_bytes(),
@@ -156,13 +172,14 @@ pub fn run(
 pub fn table(b: &MapperBench) -> String {
     let mut s = format!("Mapper, {}\n", b.machine);
     s += &format!(
-        "{:<6} {:>9} {:>3} {:<44} {:>10} {:>10} {:>12} {:>9} {:>9} {:>8}\n",
+        "{:<6} {:>9} {:>3} {:<44} {:>10} {:>10} {:>8} {:>12} {:>9} {:>9} {:>8}\n",
         "size",
         "gaussians",
         "SH",
         "backend",
         "ms/iter",
         "iter/s",
+        "vs ref",
         "keyframe ms",
         "GPU MiB",
         "map MiB",
@@ -170,13 +187,15 @@ pub fn table(b: &MapperBench) -> String {
     );
     for r in &b.rows {
         s += &format!(
-            "{:<6} {:>9} {:>3} {:<44} {:>10.1} {:>10.2} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
+            "{:<6} {:>9} {:>3} {:<44} {:>10.1} {:>10.2} {:>8} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
             format!("{}²", r.size),
             r.gaussians,
             r.sh_degree,
             r.backend,
             r.iteration.mean_ms,
             r.iterations_per_s,
+            r.speedup_vs_reference
+                .map_or("—".into(), |x| format!("{x:.1}×")),
             r.keyframe_integration_ms,
             r.gpu_buffer_bytes as f64 / 1048576.0,
             r.parameter_bytes as f64 / 1048576.0,

@@ -1,0 +1,356 @@
+//! The fast CPU path: rasterize and backward bounded by each splat's footprint in the tile.
+//!
+//! The reference ([`super::rasterize`], [`super::backward`]) walks a tile's whole
+//! depth-ordered list for every pixel, although each splat covers a few pixels of it: in the
+//! benchmark case only ~4.5 % of those pair evaluations blend. Here a tile keeps its 256
+//! pixels' blending state and walks its list once, front to back; each splat visits only the
+//! pixels of its opacity-aware box — where `opacity · exp(power)` can reach the alpha
+//! cut-off — and the walk ends when every pixel of the tile is saturated. Backward walks the
+//! same list once in reverse with the pixels' state, and each splat's screen-space gradient
+//! is summed over the tile before it is written, once.
+//!
+//! Per pixel the same operations run in the same order as the reference (outside a box no
+//! pixel could pass the cut-off, and the box has a pixel of margin), so the forward output is
+//! the reference's to the bit; backward differs only in the order its sums are added.
+
+use super::backward::{PixelGrads, SplatGrad};
+use super::rasterize::{band_rows, power, Rendered, Tiles, TILE};
+use super::{Cutoffs, Projected, ALPHA_MAX, T_MIN};
+use crate::gaussians::{Camera, Gaussians, Grads};
+use glam::{Vec2, Vec3};
+
+const TILE_PX: usize = (TILE * TILE) as usize;
+
+/// The pixel box (inclusive, in tile-local coordinates) where splat `s` can pass
+/// `cutoffs.alpha_min` inside the tile at `(x0, y0)` of `tw × th` pixels; `None` when no
+/// pixel can.
+#[inline]
+fn footprint(
+    s: &Projected,
+    cutoffs: &Cutoffs,
+    x0: u32,
+    y0: u32,
+    tw: u32,
+    th: u32,
+) -> Option<[u32; 4]> {
+    let full = Some([0, 0, tw - 1, th - 1]);
+    if cutoffs.alpha_min <= 0.0 {
+        return full;
+    }
+    // alpha ≥ alpha_min ⇔ opacity · exp(p) ≥ alpha_min ⇔ dᵀQd ≤ 2 ln(opacity / alpha_min)
+    let reach = 2.0 * (s.opacity / cutoffs.alpha_min).ln();
+    if reach.is_nan() || reach < 0.0 {
+        return None;
+    }
+    let (a, b, c) = (s.conic.x, s.conic.y, s.conic.z);
+    let det = a * c - b * b;
+    if det <= 0.0 || !det.is_finite() || !reach.is_finite() {
+        return full;
+    }
+    // the ellipse's bounding box: |dx| ≤ √(reach · Σxx), Σ = Q⁻¹; one pixel of margin
+    let ex = (reach * c / det).sqrt() + 1.0;
+    let ey = (reach * a / det).sqrt() + 1.0;
+    let (u, v) = (s.uv.x - x0 as f32, s.uv.y - y0 as f32);
+    let (lx, hx) = ((u - ex).ceil(), (u + ex).floor());
+    let (ly, hy) = ((v - ey).ceil(), (v + ey).floor());
+    if hx < 0.0 || hy < 0.0 || lx > (tw - 1) as f32 || ly > (th - 1) as f32 {
+        return None;
+    }
+    Some([
+        lx.max(0.0) as u32,
+        ly.max(0.0) as u32,
+        (hx as u32).min(tw - 1),
+        (hy as u32).min(th - 1),
+    ])
+}
+
+/// [`super::rasterize`]'s output, by the footprint-bounded walk (same bands of tile rows).
+pub fn rasterize(
+    splats: &[Projected],
+    tiles: &Tiles,
+    width: u32,
+    height: u32,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    out: &mut Rendered,
+) {
+    let n = (width * height) as usize;
+    out.width = width;
+    out.height = height;
+    out.colour.resize(n, Vec3::ZERO);
+    out.depth.resize(n, 0.0);
+    out.alpha.resize(n, 0.0);
+    out.final_t.resize(n, 1.0);
+    out.last.resize(n, 0);
+    if n == 0 {
+        return;
+    }
+    let rows = band_rows(tiles.tiles_y, super::BANDS);
+    let band_px = (rows * width) as usize;
+    let chunks = out
+        .colour
+        .chunks_mut(band_px)
+        .zip(out.depth.chunks_mut(band_px))
+        .zip(out.alpha.chunks_mut(band_px))
+        .zip(out.final_t.chunks_mut(band_px))
+        .zip(out.last.chunks_mut(band_px));
+    std::thread::scope(|scope| {
+        for (b, ((((colour, depth), alpha), final_t), last)) in chunks.enumerate() {
+            let y_band = b as u32 * rows;
+            scope.spawn(move || {
+                let band_h = colour.len() as u32 / width;
+                for ty in (0..band_h).step_by(TILE as usize) {
+                    for tx in (0..width).step_by(TILE as usize) {
+                        let (tw, th) = (TILE.min(width - tx), TILE.min(band_h - ty));
+                        let tile = ((y_band + ty) / TILE) * tiles.tiles_x + tx / TILE;
+                        let st = shade_tile(splats, tiles, tile, tx, y_band + ty, tw, th, cutoffs);
+                        for ly in 0..th {
+                            for lx in 0..tw {
+                                let (p, o) = (
+                                    (ly * TILE + lx) as usize,
+                                    ((ty + ly) * width + tx + lx) as usize,
+                                );
+                                colour[o] = st.c[p] + background * st.t[p];
+                                depth[o] = st.d[p];
+                                alpha[o] = 1.0 - st.t[p];
+                                final_t[o] = st.t[p];
+                                last[o] = st.last[p];
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+}
+
+/// A tile's blending state, pixel `ly · TILE + lx`.
+struct TileState {
+    t: [f32; TILE_PX],
+    c: [Vec3; TILE_PX],
+    d: [f32; TILE_PX],
+    last: [u32; TILE_PX],
+}
+
+#[allow(clippy::too_many_arguments)]
+fn shade_tile(
+    splats: &[Projected],
+    tiles: &Tiles,
+    tile: u32,
+    x0: u32,
+    y0: u32,
+    tw: u32,
+    th: u32,
+    cutoffs: &Cutoffs,
+) -> TileState {
+    let mut st = TileState {
+        t: [1.0; TILE_PX],
+        c: [Vec3::ZERO; TILE_PX],
+        d: [0.0; TILE_PX],
+        last: [0; TILE_PX],
+    };
+    let mut done = [false; TILE_PX];
+    let mut live = (tw * th) as usize;
+    let (start, end) = tiles.ranges[tile as usize];
+    for (k, &j) in tiles.lists[start as usize..end as usize].iter().enumerate() {
+        let s = &splats[j as usize];
+        let Some([bx0, by0, bx1, by1]) = footprint(s, cutoffs, x0, y0, tw, th) else {
+            continue;
+        };
+        for ly in by0..=by1 {
+            let dy = (y0 + ly) as f32 - s.uv.y;
+            for lx in bx0..=bx1 {
+                let p = (ly * TILE + lx) as usize;
+                if done[p] {
+                    continue;
+                }
+                let pw = power(s.conic, (x0 + lx) as f32 - s.uv.x, dy);
+                if pw > 0.0 {
+                    continue;
+                }
+                let alpha = (s.opacity * pw.exp()).min(ALPHA_MAX);
+                if alpha < cutoffs.alpha_min {
+                    continue;
+                }
+                let t = st.t[p];
+                let next = t * (1.0 - alpha);
+                if next < T_MIN {
+                    done[p] = true;
+                    live -= 1;
+                    continue;
+                }
+                st.c[p] += s.colour * (alpha * t);
+                st.d[p] += s.depth * alpha * t;
+                st.t[p] = next;
+                st.last[p] = k as u32 + 1;
+            }
+        }
+        if live == 0 {
+            break;
+        }
+    }
+    st
+}
+
+/// Per-band screen-space gradient sums, kept between calls so backward allocates nothing
+/// once warm.
+#[derive(Debug, Default)]
+pub struct BackwardScratch {
+    bands: Vec<Vec<SplatGrad>>,
+}
+
+/// [`super::backward`]'s gradients, by the footprint-bounded reverse walk. The bands' sums
+/// are added in band order, as the reference does.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    g: &Gaussians,
+    cam: &Camera,
+    splats: &[Projected],
+    tiles: &Tiles,
+    rendered: &Rendered,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    dl: &PixelGrads,
+    scratch: &mut BackwardScratch,
+    grads: &mut Grads,
+) {
+    let (w, h) = (rendered.width, rendered.height);
+    let rows = band_rows(tiles.tiles_y, super::BANDS);
+    let n_bands = h.div_ceil(rows.max(1)) as usize;
+    scratch.bands.resize_with(n_bands, Vec::new);
+    for band in &mut scratch.bands {
+        band.clear();
+        band.resize(splats.len(), SplatGrad::default());
+    }
+    std::thread::scope(|scope| {
+        for (b, sg) in scratch.bands.iter_mut().enumerate() {
+            let (y_band, y_end) = (b as u32 * rows, ((b as u32 + 1) * rows).min(h));
+            scope.spawn(move || {
+                for ty in (y_band..y_end).step_by(TILE as usize) {
+                    for tx in (0..w).step_by(TILE as usize) {
+                        let (tw, th) = (TILE.min(w - tx), TILE.min(y_end - ty));
+                        let tile = (ty / TILE) * tiles.tiles_x + tx / TILE;
+                        tile_backward(
+                            splats, tiles, rendered, background, cutoffs, dl, tile, tx, ty, tw, th,
+                            sg,
+                        );
+                    }
+                }
+            });
+        }
+    });
+    let (first, rest) = scratch.bands.split_at_mut(1.min(n_bands));
+    let Some(sg) = first.first_mut() else {
+        return;
+    };
+    for band in rest.iter() {
+        for (total, part) in sg.iter_mut().zip(band) {
+            total.add(part);
+        }
+    }
+    for (s, d) in splats.iter().zip(sg.iter()) {
+        super::backward::chain_to_parameters(g, cam, s, d, grads);
+    }
+}
+
+/// A tile's pixels back to front, each splat over its footprint; its tile sum is added to
+/// `sg` once.
+#[allow(clippy::too_many_arguments)]
+fn tile_backward(
+    splats: &[Projected],
+    tiles: &Tiles,
+    rendered: &Rendered,
+    background: Vec3,
+    cutoffs: &Cutoffs,
+    dl: &PixelGrads,
+    tile: u32,
+    x0: u32,
+    y0: u32,
+    tw: u32,
+    th: u32,
+    sg: &mut [SplatGrad],
+) {
+    let w = rendered.width;
+    let mut t = [0.0f32; TILE_PX];
+    let mut final_t = [0.0f32; TILE_PX];
+    let mut last = [0u32; TILE_PX];
+    let mut accum_c = [Vec3::ZERO; TILE_PX];
+    let mut accum_d = [0.0f32; TILE_PX];
+    let mut last_alpha = [0.0f32; TILE_PX];
+    let mut last_colour = [Vec3::ZERO; TILE_PX];
+    let mut last_depth = [0.0f32; TILE_PX];
+    let mut dc = [Vec3::ZERO; TILE_PX];
+    let mut dd = [0.0f32; TILE_PX];
+    let mut bg_dot = [0.0f32; TILE_PX];
+    let mut max_last = 0u32;
+    for ly in 0..th {
+        for lx in 0..tw {
+            let p = (ly * TILE + lx) as usize;
+            let i = ((y0 + ly) * w + x0 + lx) as usize;
+            t[p] = rendered.final_t[i];
+            final_t[p] = rendered.final_t[i];
+            last[p] = rendered.last[i];
+            dc[p] = dl.colour[i];
+            dd[p] = dl.depth[i];
+            bg_dot[p] = background.dot(dl.colour[i]);
+            max_last = max_last.max(last[p]);
+        }
+    }
+    let (start, _) = tiles.ranges[tile as usize];
+    for k in (0..max_last).rev() {
+        let j = tiles.lists[(start + k) as usize] as usize;
+        let s = &splats[j];
+        let Some([bx0, by0, bx1, by1]) = footprint(s, cutoffs, x0, y0, tw, th) else {
+            continue;
+        };
+        let mut sum = SplatGrad::default();
+        let mut touched = false;
+        for ly in by0..=by1 {
+            let dy = (y0 + ly) as f32 - s.uv.y;
+            for lx in bx0..=bx1 {
+                let p = (ly * TILE + lx) as usize;
+                if k >= last[p] {
+                    continue;
+                }
+                let dx = (x0 + lx) as f32 - s.uv.x;
+                let pw = power(s.conic, dx, dy);
+                if pw > 0.0 {
+                    continue;
+                }
+                let gauss = pw.exp();
+                let raw = s.opacity * gauss;
+                let alpha = raw.min(ALPHA_MAX);
+                if alpha < cutoffs.alpha_min {
+                    continue;
+                }
+                touched = true;
+                t[p] /= 1.0 - alpha;
+                let weight = alpha * t[p];
+                sum.colour += dc[p] * weight;
+                sum.depth += dd[p] * weight;
+                accum_c[p] = last_colour[p] * last_alpha[p] + accum_c[p] * (1.0 - last_alpha[p]);
+                accum_d[p] = last_depth[p] * last_alpha[p] + accum_d[p] * (1.0 - last_alpha[p]);
+                last_alpha[p] = alpha;
+                last_colour[p] = s.colour;
+                last_depth[p] = s.depth;
+                let mut dl_dalpha =
+                    ((s.colour - accum_c[p]).dot(dc[p]) + (s.depth - accum_d[p]) * dd[p]) * t[p];
+                dl_dalpha += -final_t[p] / (1.0 - alpha) * bg_dot[p];
+                if raw > ALPHA_MAX {
+                    continue;
+                }
+                sum.opacity += gauss * dl_dalpha;
+                let dl_dp = s.opacity * gauss * dl_dalpha;
+                sum.conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
+                sum.uv += dl_dp
+                    * Vec2::new(
+                        s.conic.x * dx + s.conic.y * dy,
+                        s.conic.y * dx + s.conic.z * dy,
+                    );
+            }
+        }
+        if touched {
+            sg[j].add(&sum);
+        }
+    }
+}

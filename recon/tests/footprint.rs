@@ -1,0 +1,137 @@
+//! The fast CPU path (`cpu::footprint`) against the plain reference: the same images to the
+//! bit and the same gradients within 1e-4 of the largest, on dense random scenes (many
+//! splats per tile, saturated pixels, splats straddling tile edges), frames whose sides are
+//! not multiples of the tile, 3DGS's cut-offs and the smooth ones of the gradient tests, at
+//! SH degree 0 and 3.
+
+use glam::{Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use vantage_recon::cpu::footprint::{self, BackwardScratch};
+use vantage_recon::cpu::*;
+use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
+use vantage_recon::sh::ShDegree;
+
+fn scene(seed: u64, n: usize, degree: u32) -> Gaussians {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
+    for _ in 0..n {
+        let s = rng.random_range(0.005..0.15f32);
+        g.push(Splat {
+            mean: Vec3::new(
+                rng.random_range(-1.2..1.2),
+                rng.random_range(-1.2..1.2),
+                rng.random_range(-0.8..0.8),
+            ),
+            scale: Vec3::new(
+                s,
+                s * rng.random_range(0.3..3.0),
+                s * rng.random_range(0.3..3.0),
+            ),
+            rotation: Quat::from_euler(
+                glam::EulerRot::XYZ,
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+            ),
+            opacity: rng.random_range(0.01..0.99),
+            colour: Vec3::new(rng.random(), rng.random(), rng.random()),
+        });
+    }
+    let rest = g.sh_degree.rest();
+    for coeffs in &mut g.sh_rest {
+        for c in &mut coeffs[..rest] {
+            *c = Vec3::splat(rng.random_range(-0.2..0.2));
+        }
+    }
+    g
+}
+
+/// Equal to the bit, or the first pixel that is not.
+fn same<T: PartialEq + std::fmt::Debug>(fast: &[T], reference: &[T], what: &str, plane: &str) {
+    assert_eq!(fast.len(), reference.len(), "{what}: {plane}");
+    if let Some(i) = (0..fast.len()).find(|&i| fast[i] != reference[i]) {
+        panic!(
+            "{what}: {plane} differs first at pixel {i}: fast {:?}, reference {:?}",
+            fast[i], reference[i]
+        );
+    }
+}
+
+fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: Cutoffs) {
+    let g = scene(seed, n, degree);
+    let cam = Camera::look_at(Vec3::new(0.2, -0.1, 3.0), Vec3::ZERO, width, height, 1.1);
+    let mut splats = Vec::new();
+    project(&g, &cam, &cutoffs, &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, width, height, &mut tiles);
+    let bg = Vec3::new(0.1, 0.2, 0.3);
+    let (mut reference, mut fast) = (Rendered::default(), Rendered::default());
+    rasterize(&splats, &tiles, width, height, bg, &cutoffs, &mut reference);
+    footprint::rasterize(&splats, &tiles, width, height, bg, &cutoffs, &mut fast);
+    let what = format!("seed {seed}, {n} splats, degree {degree}, {width}×{height}, {cutoffs:?}");
+    assert!(
+        reference.final_t.iter().filter(|t| **t < 0.01).count() > 0,
+        "{what}: no saturated pixel, the early stop is not exercised"
+    );
+    same(&fast.colour, &reference.colour, &what, "colour");
+    same(&fast.depth, &reference.depth, &what, "depth");
+    same(&fast.final_t, &reference.final_t, &what, "final T");
+    same(&fast.last, &reference.last, &what, "last contributor");
+
+    let px = (width * height) as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+    let dl = PixelGrads {
+        colour: (0..px)
+            .map(|_| Vec3::new(rng.random_range(-1.0..1.0), rng.random(), -0.4))
+            .collect(),
+        depth: (0..px).map(|_| rng.random_range(-0.1..0.1)).collect(),
+    };
+    let mut want = Grads::zeros(g.len());
+    backward(
+        &g, &cam, &splats, &tiles, &reference, bg, &cutoffs, &dl, &mut want,
+    );
+    let mut got = Grads::zeros(g.len());
+    let mut scratch = BackwardScratch::default();
+    // twice through the same scratch: what a reused buffer holds must not leak in
+    for _ in 0..2 {
+        got.clear(g.len());
+        footprint::backward(
+            &g,
+            &cam,
+            &splats,
+            &tiles,
+            &fast,
+            bg,
+            &cutoffs,
+            &dl,
+            &mut scratch,
+            &mut got,
+        );
+    }
+    let per = g.parameters_per_gaussian();
+    let scale = (0..g.parameter_count())
+        .map(|k| want.parameter(k, per).abs())
+        .fold(0.0f32, f32::max);
+    assert!(scale > 0.0, "{what}: no gradient");
+    for k in 0..g.parameter_count() {
+        let (a, b) = (got.parameter(k, per), want.parameter(k, per));
+        assert!(
+            (a - b).abs() <= 1e-4 * scale,
+            "{what}, parameter {k}: fast {a} vs reference {b} (largest {scale})"
+        );
+    }
+}
+
+#[test]
+fn the_footprint_path_renders_the_reference_image_and_its_gradients() {
+    for (seed, n, degree, w, h) in [
+        (1, 600, 0, 64, 64),
+        (2, 1500, 0, 72, 40),
+        (3, 400, 3, 33, 47),
+        (4, 3000, 0, 128, 96),
+    ] {
+        compare(seed, n, degree, w, h, Cutoffs::default());
+    }
+    compare(5, 300, 3, 40, 24, Cutoffs::smooth());
+}
