@@ -115,7 +115,15 @@ impl Adam {
         )
     }
 
+    /// One step over every Gaussian.
     pub fn step(&mut self, g: &mut Gaussians, grads: &Grads) {
+        self.step_where(g, grads, None);
+    }
+
+    /// One step over the Gaussians `visible` marks (gsplat's `visible_adam`): one that this
+    /// view did not see keeps its parameters *and* its moments, so it does not drift on the
+    /// momentum of earlier views. `None` steps them all.
+    pub fn step_where(&mut self, g: &mut Gaussians, grads: &Grads, visible: Option<&[bool]>) {
         let n = g.len();
         self.fit(n);
         self.step += 1;
@@ -129,43 +137,54 @@ impl Adam {
         };
         let lr = self.lr;
         let (m, v) = (&mut self.m, &mut self.v);
-        hyper
-            .with_lr(lr.means)
-            .vec3(&mut g.means, &grads.means, &mut m.means, &mut v.means);
-        hyper.with_lr(lr.log_scales).vec3(
-            &mut g.log_scales,
-            &grads.log_scales,
-            &mut m.log_scales,
-            &mut v.log_scales,
-        );
-        hyper
-            .with_lr(lr.sh_dc)
-            .vec3(&mut g.sh_dc, &grads.sh_dc, &mut m.sh_dc, &mut v.sh_dc);
         let rest = g.sh_degree.rest();
-        if rest > 0 {
-            let h = hyper.with_lr(lr.sh_rest);
-            for i in 0..n {
-                h.vec3(
+        let (hm, hs, hdc, hrest, ho, hr) = (
+            hyper.with_lr(lr.means),
+            hyper.with_lr(lr.log_scales),
+            hyper.with_lr(lr.sh_dc),
+            hyper.with_lr(lr.sh_rest),
+            hyper.with_lr(lr.opacity_logits),
+            hyper.with_lr(lr.rotations),
+        );
+        for i in 0..n {
+            if visible.is_some_and(|vis| !vis.get(i).copied().unwrap_or(false)) {
+                continue;
+            }
+            let r = i..i + 1;
+            hm.vec3(
+                &mut g.means[r.clone()],
+                &grads.means[r.clone()],
+                &mut m.means[r.clone()],
+                &mut v.means[r.clone()],
+            );
+            hs.vec3(
+                &mut g.log_scales[r.clone()],
+                &grads.log_scales[r.clone()],
+                &mut m.log_scales[r.clone()],
+                &mut v.log_scales[r.clone()],
+            );
+            hdc.vec3(
+                &mut g.sh_dc[r.clone()],
+                &grads.sh_dc[r.clone()],
+                &mut m.sh_dc[r.clone()],
+                &mut v.sh_dc[r],
+            );
+            if rest > 0 {
+                hrest.vec3(
                     &mut g.sh_rest[i][..rest],
                     &grads.sh_rest[i][..rest],
                     &mut m.sh_rest[i][..rest],
                     &mut v.sh_rest[i][..rest],
                 );
             }
-        }
-        let h = hyper.with_lr(lr.opacity_logits);
-        for i in 0..n {
-            h.scalar(
+            ho.scalar(
                 &mut g.opacity_logits[i],
                 grads.opacity_logits[i],
                 &mut m.opacity_logits[i],
                 &mut v.opacity_logits[i],
             );
-        }
-        let h = hyper.with_lr(lr.rotations);
-        for i in 0..n {
             for k in 0..4 {
-                h.scalar(
+                hr.scalar(
                     &mut g.rotations[i][k],
                     grads.rotations[i][k],
                     &mut m.rotations[i][k],
@@ -173,5 +192,47 @@ impl Adam {
                 );
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod visible_tests {
+    use super::*;
+    use crate::gaussians::Splat;
+
+    #[test]
+    fn an_unseen_gaussian_keeps_its_parameters_and_moments() {
+        let mut g = Gaussians::with_capacity(2);
+        for x in [0.0, 1.0] {
+            g.push(Splat {
+                mean: Vec3::new(x, 0.0, 3.0),
+                scale: Vec3::splat(0.1),
+                rotation: glam::Quat::IDENTITY,
+                opacity: 0.5,
+                colour: Vec3::splat(0.5),
+            });
+        }
+        let mut grads = Grads::zeros(2);
+        grads.means[0] = Vec3::ONE;
+        grads.means[1] = Vec3::ONE;
+        let mut all = Adam::new(LearningRates::default());
+        let mut masked = Adam::new(LearningRates::default());
+        let (mut ga, mut gm) = (g.clone(), g.clone());
+        all.step(&mut ga, &grads);
+        masked.step_where(&mut gm, &grads, Some(&[true, true]));
+        assert_eq!(ga.means, gm.means, "all visible is a plain step");
+        // the second Gaussian leaves the view: a plain step keeps moving it on momentum
+        grads.means[1] = Vec3::ZERO;
+        let before = gm.means[1];
+        all.step(&mut ga, &grads);
+        masked.step_where(&mut gm, &grads, Some(&[true, false]));
+        assert_eq!(gm.means[1], before, "unseen: not moved");
+        assert_ne!(ga.means[1], before, "a plain step drifts it");
+        assert_eq!(gm.means[0], ga.means[0], "the seen one steps alike");
+        assert_eq!(
+            masked.m.means[1],
+            all.m.means[1] / 0.9,
+            "its moment did not decay"
+        );
     }
 }

@@ -71,6 +71,24 @@ impl Grads {
         }
     }
 
+    /// [`Grads::clear`] for a map of `degree`: at degree 0 the SH bands 1–3 are never
+    /// written (backward skips them), so they are only sized, not zeroed again — 180 bytes a
+    /// Gaussian less to write per iteration.
+    pub fn clear_for(&mut self, n: usize, degree: crate::sh::ShDegree) {
+        if degree.rest() > 0 {
+            return self.clear(n);
+        }
+        for v in [&mut self.means, &mut self.log_scales, &mut self.sh_dc] {
+            v.clear();
+            v.resize(n, Vec3::ZERO);
+        }
+        self.rotations.clear();
+        self.rotations.resize(n, [0.0; 4]);
+        self.opacity_logits.clear();
+        self.opacity_logits.resize(n, 0.0);
+        self.sh_rest.resize(n, [Vec3::ZERO; MAX_REST]);
+    }
+
     pub fn clear(&mut self, n: usize) {
         for v in [&mut self.means, &mut self.log_scales, &mut self.sh_dc] {
             v.clear();

@@ -150,6 +150,8 @@ pub struct Mapper {
     grads: Grads,
     backward_scratch: BackwardScratch,
     loss_scratch: LossScratch,
+    /// The Gaussians the last CPU step's view projected (Adam steps only those).
+    visible: Vec<bool>,
     /// Per Gaussian since the last densification: summed screen-space positional gradient,
     /// summed footprint (σ in pixels), and the steps it was seen in.
     densify_grad: Vec<f32>,
@@ -199,6 +201,7 @@ impl Mapper {
             grads: Grads::default(),
             backward_scratch: BackwardScratch::default(),
             loss_scratch: LossScratch::default(),
+            visible: Vec::new(),
             densify_grad: Vec::new(),
             densify_px: Vec::new(),
             densify_seen: Vec::new(),
@@ -497,7 +500,8 @@ impl Mapper {
                 self.gpu = None;
                 self.forward(&camera);
             }
-            self.grads.clear(self.gaussians.len());
+            self.grads
+                .clear_for(self.gaussians.len(), self.gaussians.sh_degree);
             match self.config.cpu_path {
                 CpuPath::Reference => backward(
                     &self.gaussians,
@@ -528,7 +532,14 @@ impl Mapper {
             self.accumulate_densify_stats(&camera);
         }
         if !on_gpu {
-            self.adam.step(&mut self.gaussians, &self.grads);
+            // only what this view saw steps (the projected splats are exactly those)
+            self.visible.clear();
+            self.visible.resize(self.gaussians.len(), false);
+            for s in &self.splats {
+                self.visible[s.index as usize] = true;
+            }
+            self.adam
+                .step_where(&mut self.gaussians, &self.grads, Some(&self.visible));
         }
         self.guard();
         self.stats.iterations += 1;

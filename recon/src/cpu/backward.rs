@@ -206,8 +206,10 @@ pub(crate) fn chain_to_parameters(
         d.colour,
     );
     out.sh_dc[i] += colour.dc;
-    for (o, c) in out.sh_rest[i].iter_mut().zip(&colour.rest) {
-        *o += *c;
+    if g.sh_degree.rest() > 0 {
+        for (o, c) in out.sh_rest[i].iter_mut().zip(&colour.rest) {
+            *o += *c;
+        }
     }
     out.means[i] += colour.mean;
     // opacity = σ(logit)

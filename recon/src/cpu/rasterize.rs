@@ -15,39 +15,69 @@ pub struct Tiles {
     /// `ranges[t]` is the slice of `lists` for tile `t`.
     pub ranges: Vec<(u32, u32)>,
     pub lists: Vec<u32>,
+    /// Binning's scratch: (depth, splat) of the intersections, grouped by tile.
+    keys: Vec<(f32, u32)>,
 }
 
-/// Bins splats into the tiles their 3σ square touches; a stable sort by (tile, depth).
+/// The tile rectangle `(x0, y0, x1, y1)` (inclusive) that splat `s`'s radius square touches.
+#[inline]
+fn tile_rect(s: &Projected, width: u32, height: u32, tx: u32, ty: u32) -> (u32, u32, u32, u32) {
+    let x0 = ((s.uv.x - s.radius).max(0.0) / TILE as f32) as u32;
+    let y0 = ((s.uv.y - s.radius).max(0.0) / TILE as f32) as u32;
+    let x1 = (((s.uv.x + s.radius).min(width as f32 - 1.0)) / TILE as f32) as u32;
+    let y1 = (((s.uv.y + s.radius).min(height as f32 - 1.0)) / TILE as f32) as u32;
+    (x0, y0, x1.min(tx - 1), y1.min(ty - 1))
+}
+
+/// Bins splats into the tiles their 3σ square touches, each tile's list nearest first (ties
+/// in splat order): a counting sort by tile, then a stable sort by depth within each tile —
+/// the order of a stable sort by (tile, depth), without a comparison sort over all keys, and
+/// in buffers kept between calls.
 pub fn bin_tiles(splats: &[Projected], width: u32, height: u32, tiles: &mut Tiles) {
     let (tx, ty) = (width.div_ceil(TILE), height.div_ceil(TILE));
-    let mut keys: Vec<(u32, f32, u32)> = Vec::new();
-    for (k, s) in splats.iter().enumerate() {
-        let x0 = ((s.uv.x - s.radius).max(0.0) / TILE as f32) as u32;
-        let y0 = ((s.uv.y - s.radius).max(0.0) / TILE as f32) as u32;
-        let x1 = (((s.uv.x + s.radius).min(width as f32 - 1.0)) / TILE as f32) as u32;
-        let y1 = (((s.uv.y + s.radius).min(height as f32 - 1.0)) / TILE as f32) as u32;
-        for y in y0..=y1.min(ty - 1) {
-            for x in x0..=x1.min(tx - 1) {
-                keys.push((y * tx + x, s.depth, k as u32));
+    tiles.tiles_x = tx;
+    tiles.tiles_y = ty;
+    let n_tiles = (tx * ty) as usize;
+    // counts, then each tile's start (ranges.0 doubles as the write cursor)
+    tiles.ranges.clear();
+    tiles.ranges.resize(n_tiles, (0, 0));
+    for s in splats {
+        let (x0, y0, x1, y1) = tile_rect(s, width, height, tx, ty);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                tiles.ranges[(y * tx + x) as usize].1 += 1;
             }
         }
     }
-    keys.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
-    tiles.tiles_x = tx;
-    tiles.tiles_y = ty;
-    tiles.ranges.clear();
-    tiles.ranges.resize((tx * ty) as usize, (0, 0));
-    tiles.lists.clear();
-    let mut start = 0usize;
-    while start < keys.len() {
-        let tile = keys[start].0;
-        let mut end = start;
-        while end < keys.len() && keys[end].0 == tile {
-            tiles.lists.push(keys[end].2);
-            end += 1;
+    let mut start = 0u32;
+    for r in &mut tiles.ranges {
+        let count = r.1;
+        *r = (start, start);
+        start += count;
+    }
+    tiles.keys.clear();
+    tiles.keys.resize(start as usize, (0.0, 0));
+    for (k, s) in splats.iter().enumerate() {
+        let (x0, y0, x1, y1) = tile_rect(s, width, height, tx, ty);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let r = &mut tiles.ranges[(y * tx + x) as usize];
+                tiles.keys[r.1 as usize] = (s.depth, k as u32);
+                r.1 += 1;
+            }
         }
-        tiles.ranges[tile as usize] = (start as u32, end as u32);
-        start = end;
+    }
+    tiles.lists.clear();
+    for &(a, b) in &tiles.ranges {
+        let segment = &mut tiles.keys[a as usize..b as usize];
+        segment.sort_by(|p, q| p.0.total_cmp(&q.0));
+        tiles.lists.extend(segment.iter().map(|&(_, k)| k));
+    }
+    // tiles without splats keep (0, 0), as the reference binning left them
+    for r in &mut tiles.ranges {
+        if r.0 == r.1 {
+            *r = (0, 0);
+        }
     }
 }
 
@@ -189,4 +219,67 @@ fn shade(
         last = k as u32 + 1;
     }
     (c, d, t, last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec2;
+
+    /// The binning as first written: every intersection a key, one comparison sort.
+    fn naive(splats: &[Projected], width: u32, height: u32) -> (Vec<(u32, u32)>, Vec<u32>) {
+        let (tx, ty) = (width.div_ceil(TILE), height.div_ceil(TILE));
+        let mut keys: Vec<(u32, f32, u32)> = Vec::new();
+        for (k, s) in splats.iter().enumerate() {
+            let (x0, y0, x1, y1) = tile_rect(s, width, height, tx, ty);
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    keys.push((y * tx + x, s.depth, k as u32));
+                }
+            }
+        }
+        keys.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        let mut ranges = vec![(0u32, 0u32); (tx * ty) as usize];
+        let mut start = 0;
+        while start < keys.len() {
+            let mut end = start;
+            while end < keys.len() && keys[end].0 == keys[start].0 {
+                end += 1;
+            }
+            ranges[keys[start].0 as usize] = (start as u32, end as u32);
+            start = end;
+        }
+        (ranges, keys.iter().map(|k| k.2).collect())
+    }
+
+    #[test]
+    fn counting_sort_binning_gives_the_comparison_sorts_lists() {
+        let mut tiles = Tiles::default();
+        for (n, w, h) in [
+            (500usize, 100u32, 70u32),
+            (40, 16, 16),
+            (0, 32, 32),
+            (300, 33, 17),
+        ] {
+            let splats: Vec<Projected> = (0..n)
+                .map(|i| {
+                    let f = i as f32;
+                    Projected {
+                        index: i as u32,
+                        uv: Vec2::new((f * 37.3) % w as f32, (f * 11.7) % h as f32),
+                        // repeated depths: ties must keep splat order
+                        depth: 1.0 + (i % 17) as f32 * 0.25,
+                        conic: Vec3::new(1.0, 0.0, 1.0),
+                        radius: 1.0 + (i % 9) as f32 * 3.0,
+                        colour: Vec3::ONE,
+                        opacity: 0.5,
+                    }
+                })
+                .collect();
+            bin_tiles(&splats, w, h, &mut tiles);
+            let (ranges, lists) = naive(&splats, w, h);
+            assert_eq!(tiles.lists, lists, "{n} splats, {w}×{h}");
+            assert_eq!(tiles.ranges, ranges, "{n} splats, {w}×{h}");
+        }
+    }
 }

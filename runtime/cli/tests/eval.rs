@@ -99,6 +99,10 @@ fn eval_scores_both_pose_conditions_deterministically() {
     for f in ["trajectory.png", "renders/gt_0.png", "renders/colmap_2.png"] {
         assert!(tmp.path().join(f).exists(), "{f}");
     }
+    // the map, as 3DGS tools read it, with every Gaussian the fit ended with
+    let ply = std::fs::read(tmp.path().join("map.ply")).unwrap();
+    let map = vantage_recon::ply::read(&ply, 1 << 20).unwrap();
+    assert_eq!(map.len(), r.ground_truth.gaussians);
 }
 
 #[test]

@@ -386,6 +386,13 @@ pub fn run(args: DemoArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         },
     };
+    // the map itself, for 3DGS viewers and trainers
+    if let Some(sink) = &demo_sink {
+        write_atomic(
+            &dir.join("map.ply"),
+            &vantage_recon::ply::write(&sink.map.mapper.gaussians),
+        )?;
+    }
     let map_report = match (&scene, demo_sink) {
         (Some(scene), sink) => {
             let free = FreeSpace::build(scene, 0.1);

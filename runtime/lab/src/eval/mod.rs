@@ -248,6 +248,8 @@ pub struct Evaluated {
     pub held_out: HeldOut,
     pub renders_gt: Vec<Vec<u8>>,
     pub renders_colmap: Option<Vec<Vec<u8>>>,
+    /// The map fitted with ground-truth poses, as a 3DGS `.ply` (`map.ply` in the report).
+    pub map_ply: Vec<u8>,
     pub sim: Simulator,
 }
 
@@ -343,6 +345,7 @@ pub fn evaluate(
     fit.finish();
     let (scores, renders_gt) = fit.score(&held_out);
     let ground_truth = ConditionResult::of(scores, &mut fit);
+    let map_ply = vantage_recon::ply::write(&fit.mapper.gaussians);
     let map_s = t1.elapsed().as_secs_f64();
     let mut trace = capture.trace.clone();
     trace.push(TracePoint {
@@ -390,6 +393,7 @@ pub fn evaluate(
         held_out,
         renders_gt,
         renders_colmap,
+        map_ply,
         sim,
     })
 }

@@ -62,6 +62,7 @@ pub fn write(dir: &Path, e: &Evaluated) -> Result<(), EvalError> {
         &keyframe_poses,
     )
     .map_err(report_err)?;
+    vantage_runtime::files::write_atomic(&dir.join("map.ply"), &e.map_ply).map_err(report_err)?;
     let json = serde_json::to_string_pretty(&e.result).map_err(report_err)?;
     vantage_runtime::files::write_atomic(&dir.join("result.json"), json.as_bytes())
         .map_err(report_err)

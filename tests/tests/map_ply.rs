@@ -1,0 +1,125 @@
+//! `map.ply` as the 3DGS tools read it: written by `vantage_recon::ply::write`, read back by
+//! the Python `plyfile` package (the reader of the 3DGS reference code and its viewers) in
+//! the project's venv; every property, its order and every value checked, at SH degree 0
+//! and 3.
+
+use glam::{Quat, Vec3};
+use std::process::Command;
+use vantage_recon::gaussians::{Gaussians, Splat};
+use vantage_recon::sh::ShDegree;
+use vantage_tests::python;
+
+const READ: &str = r#"
+import json, sys
+from plyfile import PlyData
+ply = PlyData.read(sys.argv[1])
+v = ply["vertex"]
+print(json.dumps({
+    "format": ply.text and "ascii" or ply.byte_order,
+    "names": [p.name for p in v.properties],
+    "types": sorted({str(v.data.dtype[p.name]) for p in v.properties}),
+    "rows": [[float(x) for x in row] for row in v.data.tolist()],
+}))
+"#;
+
+fn map(degree: u32) -> Gaussians {
+    let mut g = Gaussians::with_sh_degree(3, ShDegree::new(degree).unwrap());
+    for i in 0..3 {
+        let f = i as f32;
+        g.push(Splat {
+            mean: Vec3::new(f, -f, 2.0 + f),
+            scale: Vec3::new(0.1, 0.2, 0.3) * (1.0 + f),
+            rotation: Quat::from_rotation_y(0.3 * f),
+            opacity: 0.2 + 0.3 * f,
+            colour: Vec3::new(0.1, 0.5, 0.9),
+        });
+    }
+    let rest = g.sh_degree.rest();
+    for (i, coeffs) in g.sh_rest.iter_mut().enumerate() {
+        for (k, c) in coeffs[..rest].iter_mut().enumerate() {
+            *c = Vec3::new(k as f32, 10.0 + i as f32, -(k as f32)) * 0.01;
+        }
+    }
+    g
+}
+
+#[test]
+fn plyfile_reads_every_3dgs_property_of_our_maps() {
+    let dir = tempfile::tempdir().unwrap();
+    for degree in [0u32, 3] {
+        let g = map(degree);
+        let path = dir.path().join(format!("map{degree}.ply"));
+        std::fs::write(&path, vantage_recon::ply::write(&g)).unwrap();
+        let out = Command::new(python())
+            .args(["-c", READ])
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "plyfile failed (is it in the venv? scripts/install-deps installs it): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rest = g.sh_degree.rest();
+        let mut names: Vec<String> = [
+            "x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        names.extend((0..3 * rest).map(|k| format!("f_rest_{k}")));
+        names.extend(
+            [
+                "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3",
+            ]
+            .iter()
+            .map(|s| s.to_string()),
+        );
+        assert_eq!(got["format"], "<", "binary little-endian");
+        assert_eq!(got["names"], serde_json::json!(names), "degree {degree}");
+        assert_eq!(got["types"], serde_json::json!(["float32"]));
+        let rows = got["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), g.len());
+        for (i, row) in rows.iter().enumerate() {
+            let row: Vec<f32> = row
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap() as f32)
+                .collect();
+            let q = g.rotations[i];
+            let mut want = vec![
+                g.means[i].x,
+                g.means[i].y,
+                g.means[i].z,
+                0.0,
+                0.0,
+                0.0,
+                g.sh_dc[i].x,
+                g.sh_dc[i].y,
+                g.sh_dc[i].z,
+            ];
+            // f_rest channel-major, as 3DGS writes it: all of red's bands, then green's, blue's
+            for c in 0..3 {
+                want.extend((0..rest).map(|k| g.sh_rest[i][k][c]));
+            }
+            // logit opacity, log scales, quaternion w first
+            want.extend([
+                g.opacity_logits[i],
+                g.log_scales[i].x,
+                g.log_scales[i].y,
+                g.log_scales[i].z,
+                q[3],
+                q[0],
+                q[1],
+                q[2],
+            ]);
+            assert_eq!(row, want, "degree {degree}, Gaussian {i}");
+        }
+        // and back through our own reader
+        let back = vantage_recon::ply::read(&std::fs::read(&path).unwrap(), 8).unwrap();
+        assert_eq!(back.means, g.means);
+        assert_eq!(back.sh_degree, g.sh_degree);
+    }
+}
