@@ -132,6 +132,9 @@ pub struct MapperStats {
     pub split: u64,
     /// Weakest Gaussians moved out of a full map to make room for a new view's seeds.
     pub relocated: u64,
+    /// Splat–pixel pairs the footprint rasterizer evaluated, and those that blended.
+    pub pairs_evaluated: u64,
+    pub pairs_blended: u64,
 }
 
 pub struct Mapper {
@@ -256,19 +259,31 @@ impl Mapper {
         }
         project(&self.gaussians, camera, &self.cutoffs, &mut self.splats);
         bin_tiles(&self.splats, camera.width, camera.height, &mut self.tiles);
-        let raster = match self.config.cpu_path {
-            CpuPath::Reference => rasterize,
-            CpuPath::Footprint => footprint::rasterize,
-        };
-        raster(
-            &self.splats,
-            &self.tiles,
-            camera.width,
-            camera.height,
-            self.config.background,
-            &self.cutoffs,
-            &mut self.rendered,
-        );
+        let (w, h, bg) = (camera.width, camera.height, self.config.background);
+        match self.config.cpu_path {
+            CpuPath::Reference => rasterize(
+                &self.splats,
+                &self.tiles,
+                w,
+                h,
+                bg,
+                &self.cutoffs,
+                &mut self.rendered,
+            ),
+            CpuPath::Footprint => {
+                let counts = footprint::rasterize(
+                    &self.splats,
+                    &self.tiles,
+                    w,
+                    h,
+                    bg,
+                    &self.cutoffs,
+                    &mut self.rendered,
+                );
+                self.stats.pairs_evaluated += counts.evaluated;
+                self.stats.pairs_blended += counts.blended;
+            }
+        }
     }
 
     /// Renders the map from `camera` (colour, depth, alpha).

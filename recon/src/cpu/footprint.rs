@@ -64,6 +64,14 @@ fn footprint(
     ])
 }
 
+/// How much work a footprint rasterize did: splat–pixel pairs whose Gaussian weight was
+/// evaluated, and those that blended (passed the alpha cut-off before saturation).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PairCounts {
+    pub evaluated: u64,
+    pub blended: u64,
+}
+
 /// [`super::rasterize`]'s output, by the footprint-bounded walk (same bands of tile rows).
 pub fn rasterize(
     splats: &[Projected],
@@ -73,7 +81,7 @@ pub fn rasterize(
     background: Vec3,
     cutoffs: &Cutoffs,
     out: &mut Rendered,
-) {
+) -> PairCounts {
     let n = (width * height) as usize;
     out.width = width;
     out.height = height;
@@ -83,7 +91,7 @@ pub fn rasterize(
     out.final_t.resize(n, 1.0);
     out.last.resize(n, 0);
     if n == 0 {
-        return;
+        return PairCounts::default();
     }
     let rows = band_rows(tiles.tiles_y, super::BANDS);
     let band_px = (rows * width) as usize;
@@ -95,33 +103,55 @@ pub fn rasterize(
         .zip(out.final_t.chunks_mut(band_px))
         .zip(out.last.chunks_mut(band_px));
     std::thread::scope(|scope| {
-        for (b, ((((colour, depth), alpha), final_t), last)) in chunks.enumerate() {
-            let y_band = b as u32 * rows;
-            scope.spawn(move || {
-                let band_h = colour.len() as u32 / width;
-                for ty in (0..band_h).step_by(TILE as usize) {
-                    for tx in (0..width).step_by(TILE as usize) {
-                        let (tw, th) = (TILE.min(width - tx), TILE.min(band_h - ty));
-                        let tile = ((y_band + ty) / TILE) * tiles.tiles_x + tx / TILE;
-                        let st = shade_tile(splats, tiles, tile, tx, y_band + ty, tw, th, cutoffs);
-                        for ly in 0..th {
-                            for lx in 0..tw {
-                                let (p, o) = (
-                                    (ly * TILE + lx) as usize,
-                                    ((ty + ly) * width + tx + lx) as usize,
-                                );
-                                colour[o] = st.c[p] + background * st.t[p];
-                                depth[o] = st.d[p];
-                                alpha[o] = 1.0 - st.t[p];
-                                final_t[o] = st.t[p];
-                                last[o] = st.last[p];
+        let handles: Vec<_> = chunks
+            .enumerate()
+            .map(|(b, ((((colour, depth), alpha), final_t), last))| {
+                let y_band = b as u32 * rows;
+                scope.spawn(move || {
+                    let mut counts = PairCounts::default();
+                    let band_h = colour.len() as u32 / width;
+                    for ty in (0..band_h).step_by(TILE as usize) {
+                        for tx in (0..width).step_by(TILE as usize) {
+                            let (tw, th) = (TILE.min(width - tx), TILE.min(band_h - ty));
+                            let tile = ((y_band + ty) / TILE) * tiles.tiles_x + tx / TILE;
+                            let st = shade_tile(
+                                splats,
+                                tiles,
+                                tile,
+                                tx,
+                                y_band + ty,
+                                tw,
+                                th,
+                                cutoffs,
+                                &mut counts,
+                            );
+                            for ly in 0..th {
+                                for lx in 0..tw {
+                                    let (p, o) = (
+                                        (ly * TILE + lx) as usize,
+                                        ((ty + ly) * width + tx + lx) as usize,
+                                    );
+                                    colour[o] = st.c[p] + background * st.t[p];
+                                    depth[o] = st.d[p];
+                                    alpha[o] = 1.0 - st.t[p];
+                                    final_t[o] = st.t[p];
+                                    last[o] = st.last[p];
+                                }
                             }
                         }
                     }
-                }
-            });
-        }
-    });
+                    counts
+                })
+            })
+            .collect();
+        handles.into_iter().fold(PairCounts::default(), |total, h| {
+            let c = h.join().expect("a rasterize band panicked");
+            PairCounts {
+                evaluated: total.evaluated + c.evaluated,
+                blended: total.blended + c.blended,
+            }
+        })
+    })
 }
 
 /// A tile's blending state, pixel `ly · TILE + lx`.
@@ -142,6 +172,7 @@ fn shade_tile(
     tw: u32,
     th: u32,
     cutoffs: &Cutoffs,
+    counts: &mut PairCounts,
 ) -> TileState {
     let mut st = TileState {
         t: [1.0; TILE_PX],
@@ -164,6 +195,7 @@ fn shade_tile(
                 if done[p] {
                     continue;
                 }
+                counts.evaluated += 1;
                 let pw = power(s.conic, (x0 + lx) as f32 - s.uv.x, dy);
                 if pw > 0.0 {
                     continue;
@@ -183,6 +215,7 @@ fn shade_tile(
                 st.d[p] += s.depth * alpha * t;
                 st.t[p] = next;
                 st.last[p] = k as u32 + 1;
+                counts.blended += 1;
             }
         }
         if live == 0 {

@@ -29,15 +29,35 @@ fn sift_bench_quick_mode_writes_its_rows() {
 }
 
 #[test]
+fn mapper_quality_bench_quick_mode_scores_every_view() {
+    let (json, _dir) = quick("mapper-quality");
+    let training = json["training"].as_array().unwrap();
+    assert_eq!(training.len(), json["keyframes"].as_u64().unwrap() as usize);
+    assert_eq!(json["interpolated"].as_array().unwrap().len(), 1, "every 8th of 12");
+    assert_eq!(json["scene"].as_array().unwrap().len(), 4);
+    let psnr = json["training_mean_psnr_db"].as_f64().unwrap();
+    assert!(psnr > 10.0 && psnr < 60.0, "{psnr}");
+    let observed = json["scene_mean_observed_fraction"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&observed), "{observed}");
+}
+
+#[test]
 fn mapper_bench_quick_mode_writes_its_rows() {
     let (json, _dir) = quick("mapper");
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 2, "CPU reference and GPU kernels");
+    assert_eq!(rows.len(), 3, "CPU reference, CPU footprint and GPU kernels");
     for r in rows {
         assert!(r["iterations_per_s"].as_f64().unwrap() > 0.0, "{r}");
         assert!(r["gaussians"].as_u64().unwrap() >= 1000, "{r}");
     }
-    assert!(rows[1]["gpu_buffer_bytes"].as_u64().unwrap() > 0);
+    assert_eq!(rows[0]["backend"], "cpu reference");
+    assert!(rows[0]["speedup_vs_reference"].is_null());
+    assert_eq!(rows[1]["backend"], "cpu footprint");
+    assert!(rows[1]["speedup_vs_reference"].as_f64().unwrap() > 0.0);
+    let share = rows[1]["blended_share"].as_f64().unwrap();
+    assert!(share > 0.0 && share <= 1.0, "{share}");
+    assert!(rows[1]["pair_evaluations_per_s"].as_f64().unwrap() > 0.0);
+    assert!(rows[2]["gpu_buffer_bytes"].as_u64().unwrap() > 0);
 }
 
 #[test]

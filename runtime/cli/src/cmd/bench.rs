@@ -41,6 +41,26 @@ pub enum BenchWhich {
         #[arg(short, long, default_value = "bench-mapper.json")]
         output: PathBuf,
     },
+    /// The mapper's fidelity and wall time on the dense capture of procedural room 7:
+    /// training views, interpolated views (every 8th held out of mapping), scene views
+    /// scored over observed pixels; JSON with every view.
+    MapperQuality {
+        #[arg(long, default_value_t = 10)]
+        iterations_per_keyframe: u32,
+        #[arg(long, default_value_t = 200)]
+        final_iterations: u32,
+        /// Frames rendered N× larger and box-filtered (anti-aliased; 1 = point-sampled).
+        #[arg(long, default_value_t = 1)]
+        supersample: u32,
+        /// Map on the CPU reference instead of the footprint path (the speed baseline).
+        #[arg(long)]
+        reference: bool,
+        /// 12 views at 64², 2 + 20 iterations: checks that the benchmark runs (CI).
+        #[arg(long)]
+        quick: bool,
+        #[arg(short, long, default_value = "bench-mapper-quality.json")]
+        output: PathBuf,
+    },
     /// Frame transport between processes: iceoryx2 ipc vs a Unix socket vs a crossbeam
     /// channel (threads), 64 B to 4 MiB, payload untouched and touched; ratio to iceoryx2.
     Transport {
@@ -121,6 +141,41 @@ pub fn run(which: BenchWhich) -> Result<()> {
             let b = vantage_lab::bench::sift::run(if quick { 3 } else { repetitions })?;
             print!("{}", vantage_lab::bench::sift::table(&b));
             write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            println!("written to {}", output.display());
+        }
+        BenchWhich::MapperQuality {
+            iterations_per_keyframe,
+            final_iterations,
+            supersample,
+            reference,
+            quick,
+            output,
+        } => {
+            use vantage_lab::bench::mapper_quality::{self, QualitySettings};
+            use vantage_recon::mapper::CpuPath;
+            let mut s = QualitySettings {
+                iterations_per_keyframe,
+                final_iterations,
+                supersample,
+                cpu_path: if reference {
+                    CpuPath::Reference
+                } else {
+                    CpuPath::Footprint
+                },
+                ..QualitySettings::default()
+            };
+            if quick {
+                (
+                    s.size,
+                    s.views,
+                    s.iterations_per_keyframe,
+                    s.final_iterations,
+                    s.scene_views,
+                ) = (64, 12, 2, 20, 4);
+            }
+            let q = mapper_quality::run(s)?;
+            print!("{}", mapper_quality::table(&q));
+            write_atomic(&output, serde_json::to_string_pretty(&q)?.as_bytes())?;
             println!("written to {}", output.display());
         }
         BenchWhich::Transport {

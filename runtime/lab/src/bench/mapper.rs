@@ -28,6 +28,10 @@ pub struct MapperRow {
     pub speedup_vs_reference: Option<f64>,
     pub iteration: Timing,
     pub iterations_per_s: f64,
+    /// Footprint path: splat–pixel pairs evaluated per second of iteration, and the share of
+    /// them that blended (the reference walks every pixel's whole tile list).
+    pub pair_evaluations_per_s: Option<f64>,
+    pub blended_share: Option<f64>,
     /// Insert one keyframe + 10 iterations, milliseconds.
     pub keyframe_integration_ms: f64,
     pub gpu_buffer_bytes: u64,
@@ -134,12 +138,17 @@ pub fn run(
             mapper.insert_keyframe(&target, None, cam);
             mapper.iterate(10);
             let integration = t0.elapsed().as_secs_f64() * 1e3;
+            let before = mapper.stats;
             let mut samples = Vec::new();
             for _ in 0..iterations {
                 let t = Instant::now();
                 mapper.step();
                 samples.push(t.elapsed().as_secs_f64() * 1e3);
             }
+            let timed_s: f64 = samples.iter().sum::<f64>() / 1e3;
+            let evaluated = mapper.stats.pairs_evaluated - before.pairs_evaluated;
+            let blended = mapper.stats.pairs_blended - before.pairs_blended;
+            let counted = !on_gpu && cpu_path == CpuPath::Footprint && evaluated > 0;
             let iteration = Timing::of(samples);
             let iterations_per_s = 1e3 / iteration.mean_ms.max(1e-9);
             let is_reference = !on_gpu && cpu_path == CpuPath::Reference;
@@ -155,6 +164,8 @@ pub fn run(
                     .filter(|_| !is_reference)
                     .map(|r| iterations_per_s / r),
                 iterations_per_s,
+                pair_evaluations_per_s: counted.then(|| evaluated as f64 / timed_s.max(1e-9)),
+                blended_share: counted.then(|| blended as f64 / evaluated as f64),
                 iteration,
                 keyframe_integration_ms: integration,
                 gpu_buffer_bytes: mapper.gpu_buffer_bytes(),

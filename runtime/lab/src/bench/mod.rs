@@ -3,6 +3,7 @@
 
 pub mod loop_rates;
 pub mod mapper;
+pub mod mapper_quality;
 pub mod memory;
 pub mod sift;
 pub mod sim;

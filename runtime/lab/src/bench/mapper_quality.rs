@@ -1,0 +1,308 @@
+//! How faithful the map is on what it saw, and how fast it gets there: the dense capture of
+//! procedural room 7 (60 views on a 0.6 m circle at 128², looking outward and sideways in
+//! turn, depth on, fixed seeds), every 8th view held out of mapping. The rest are mapped in
+//! lock-step (`iterations_per_keyframe` after each, `final_iterations` at the end); then:
+//! - **training views**: PSNR and SSIM at every mapped keyframe (mean and worst);
+//! - **interpolated views**: the held-out capture views, between mapped ones;
+//! - **scene views**: seeded free poses ≥ 1 m from the start, scored over *observed* pixels
+//!   only (a pixel is observed when its surface point, from the true depth, lies within
+//!   the depth of some keyframe that sees it), with the observed fraction beside it;
+//! - the wall time, the final Gaussian count and the capacity.
+
+use super::machine;
+use anyhow::Result;
+use glam::Vec3;
+use serde::Serialize;
+use std::time::Instant;
+use vantage_recon::loss::ssim_rgb;
+use vantage_recon::mapper::{rgb_from_u8, rgb_to_u8, CpuPath, Mapper, MapperConfig};
+use vantage_recon::metrics::psnr_u8;
+use vantage_runtime::keyframes::splat::camera_of;
+use vantage_sim_bridge::sim::agent::camera_pose;
+use vantage_sim_bridge::sim::{Observation, SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::{Intrinsics, Pose};
+
+/// What a run maps with.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct QualitySettings {
+    pub size: u32,
+    pub views: usize,
+    pub iterations_per_keyframe: u32,
+    pub final_iterations: u32,
+    /// Frames rendered at this many times the size and box-filtered (1: point-sampled).
+    pub supersample: u32,
+    pub scene_views: usize,
+    pub capacity: usize,
+    #[serde(skip)]
+    pub cpu_path: CpuPath,
+}
+
+impl Default for QualitySettings {
+    fn default() -> Self {
+        QualitySettings {
+            size: 128,
+            views: 60,
+            iterations_per_keyframe: 10,
+            final_iterations: 200,
+            supersample: 1,
+            scene_views: 16,
+            capacity: 200_000,
+            cpu_path: CpuPath::Footprint,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ViewScore {
+    pub psnr_db: f32,
+    pub ssim: f32,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SceneView {
+    /// PSNR over the observed pixels only.
+    pub masked_psnr_db: f32,
+    pub observed_fraction: f32,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MapperQuality {
+    pub machine: String,
+    pub settings: QualitySettings,
+    pub backend: String,
+    pub keyframes: usize,
+    pub iterations: u64,
+    pub gaussians: usize,
+    pub seconds: f64,
+    pub training: Vec<ViewScore>,
+    pub training_mean_psnr_db: f32,
+    pub training_worst_psnr_db: f32,
+    pub training_mean_ssim: f32,
+    pub interpolated: Vec<ViewScore>,
+    pub interpolated_mean_psnr_db: f32,
+    pub scene: Vec<SceneView>,
+    pub scene_mean_masked_psnr_db: f32,
+    pub scene_mean_observed_fraction: f32,
+}
+
+/// True when world point `x` lies on the surface a keyframe saw: in its image, in front of
+/// it, and within 5 cm + 2 % of its depth there.
+fn seen_by(x: Vec3, keyframes: &[Observation], k: &Intrinsics, w: u32, h: u32) -> bool {
+    keyframes.iter().any(|kf| {
+        let pose = &kf.world_from_camera;
+        let p = pose.rotation().inverse() * (x - pose.translation());
+        if p.z <= 0.05 {
+            return false;
+        }
+        let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
+        if u < -0.5 || v < -0.5 || u > w as f32 - 0.5 || v > h as f32 - 0.5 {
+            return false;
+        }
+        let (ui, vi) = ((u + 0.5) as u32, (v + 0.5) as u32);
+        let d = kf.depth_m[(vi.min(h - 1) * w + ui.min(w - 1)) as usize];
+        d > 0.0 && (d - p.z).abs() < 0.05 + 0.02 * p.z
+    })
+}
+
+/// The observed mask of a view from its true depth.
+fn observed(
+    view: &Observation,
+    keyframes: &[Observation],
+    k: &Intrinsics,
+    w: u32,
+    h: u32,
+) -> Vec<bool> {
+    let pose = &view.world_from_camera;
+    let (r, t) = (pose.rotation(), pose.translation());
+    (0..(w * h) as usize)
+        .map(|i| {
+            let z = view.depth_m[i];
+            if z <= 0.0 {
+                return false;
+            }
+            let (u, v) = ((i as u32 % w) as f32, (i as u32 / w) as f32);
+            let p = Vec3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z);
+            seen_by(r * p + t, keyframes, k, w, h)
+        })
+        .collect()
+}
+
+fn masked_psnr(a: &[u8], b: &[u8], mask: &[bool]) -> f32 {
+    let (mut se, mut n) = (0.0f64, 0usize);
+    for (i, &m) in mask.iter().enumerate() {
+        if m {
+            for c in 0..3 {
+                let d = a[i * 3 + c] as f64 - b[i * 3 + c] as f64;
+                se += d * d;
+            }
+            n += 3;
+        }
+    }
+    if n == 0 {
+        return 0.0;
+    }
+    let mse = se / n as f64;
+    if mse == 0.0 {
+        60.0
+    } else {
+        (10.0 * (255.0 * 255.0 / mse).log10()).min(60.0) as f32
+    }
+}
+
+pub fn run(s: QualitySettings) -> Result<MapperQuality> {
+    let size = s.size;
+    let sim = Simulator::new(
+        &SceneSource::Procedural(7),
+        SimConfig {
+            width: size,
+            height: size,
+            supersample: s.supersample,
+            ..SimConfig::default()
+        },
+        2,
+    )?;
+    let k = sim.config.intrinsics();
+    let c = sim.pose().translation();
+    let poses: Vec<Pose> = (0..s.views)
+        .map(|i| {
+            let a = i as f32 / s.views as f32 * std::f32::consts::TAU;
+            let p = c + Vec3::new(0.6 * a.cos(), 0.0, 0.6 * a.sin());
+            let p = if sim.free.is_free(p.x, p.z) { p } else { c };
+            camera_pose(p, a + if i % 2 == 0 { 0.0 } else { 1.2 })
+        })
+        .collect();
+    let views: Vec<Observation> = poses
+        .iter()
+        .map(|p| sim.render_at(p))
+        .collect::<Result<_, _>>()?;
+    let (mapped, interpolated): (Vec<usize>, Vec<usize>) =
+        (0..views.len()).partition(|i| i % 8 != 7);
+    let config = MapperConfig {
+        capacity: s.capacity,
+        iterations_per_keyframe: s.iterations_per_keyframe,
+        final_iterations: s.final_iterations,
+        cpu_path: s.cpu_path,
+        ..MapperConfig::default()
+    };
+    let mut mapper = Mapper::new(config);
+    let camera = |p: &Pose| camera_of(p, &k, size, size, 1);
+    let t0 = Instant::now();
+    for &i in &mapped {
+        let v = &views[i];
+        mapper.insert_keyframe(&v.rgb, Some(&v.depth_m), camera(&v.world_from_camera));
+        mapper.iterate(s.iterations_per_keyframe);
+    }
+    mapper.iterate(s.final_iterations);
+    let seconds = t0.elapsed().as_secs_f64();
+
+    let mut score = |v: &Observation| -> (ViewScore, Vec<u8>) {
+        let img = rgb_to_u8(&mapper.render(&camera(&v.world_from_camera)).colour);
+        let ssim = ssim_rgb(
+            &rgb_from_u8(&img),
+            &rgb_from_u8(&v.rgb),
+            size as usize,
+            size as usize,
+        );
+        (
+            ViewScore {
+                psnr_db: psnr_u8(&img, &v.rgb).min(60.0),
+                ssim,
+            },
+            img,
+        )
+    };
+    let training: Vec<ViewScore> = mapped.iter().map(|&i| score(&views[i]).0).collect();
+    let interpolated: Vec<ViewScore> = interpolated.iter().map(|&i| score(&views[i]).0).collect();
+    let keyframes: Vec<Observation> = mapped.iter().map(|&i| views[i].clone()).collect();
+    let scene_poses = sim.held_out_poses(s.scene_views, 17, glam::Vec2::new(c.x, c.z), 1.0);
+    let mut scene = Vec::new();
+    for p in &scene_poses {
+        let truth = sim.render_at(p)?;
+        let (_, img) = score(&truth);
+        let mask = observed(&truth, &keyframes, &k, size, size);
+        scene.push(SceneView {
+            masked_psnr_db: masked_psnr(&img, &truth.rgb, &mask),
+            observed_fraction: mask.iter().filter(|m| **m).count() as f32 / mask.len() as f32,
+        });
+    }
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len().max(1) as f32;
+    let tp: Vec<f32> = training.iter().map(|v| v.psnr_db).collect();
+    let observed_scene: Vec<&SceneView> =
+        scene.iter().filter(|v| v.observed_fraction > 0.0).collect();
+    Ok(MapperQuality {
+        machine: machine(),
+        settings: s,
+        backend: mapper.backend(),
+        keyframes: mapped.len(),
+        iterations: mapper.stats.iterations,
+        gaussians: mapper.gaussians.len(),
+        seconds,
+        training_mean_psnr_db: mean(&tp),
+        training_worst_psnr_db: tp.iter().copied().fold(f32::INFINITY, f32::min),
+        training_mean_ssim: mean(&training.iter().map(|v| v.ssim).collect::<Vec<_>>()),
+        interpolated_mean_psnr_db: mean(
+            &interpolated.iter().map(|v| v.psnr_db).collect::<Vec<_>>(),
+        ),
+        scene_mean_masked_psnr_db: mean(
+            &observed_scene
+                .iter()
+                .map(|v| v.masked_psnr_db)
+                .collect::<Vec<_>>(),
+        ),
+        scene_mean_observed_fraction: mean(
+            &scene
+                .iter()
+                .map(|v| v.observed_fraction)
+                .collect::<Vec<_>>(),
+        ),
+        training,
+        interpolated,
+        scene,
+    })
+}
+
+pub fn table(q: &MapperQuality) -> String {
+    format!(
+        "Mapper quality, {} ({}), procedural:7 dense circle at {}² (supersample {}): {} keyframes, {} + {} iterations ({} in all), {} Gaussians of {}, {:.1} s\n\
+         training views      PSNR {:.2} dB (worst {:.2})  SSIM {:.3}\n\
+         interpolated views  PSNR {:.2} dB ({} views)\n\
+         scene views         PSNR over observed pixels {:.2} dB, observed {:.0} % ({} views)\n",
+        q.machine,
+        q.backend,
+        q.settings.size,
+        q.settings.supersample,
+        q.keyframes,
+        q.settings.iterations_per_keyframe,
+        q.settings.final_iterations,
+        q.iterations,
+        q.gaussians,
+        q.settings.capacity,
+        q.seconds,
+        q.training_mean_psnr_db,
+        q.training_worst_psnr_db,
+        q.training_mean_ssim,
+        q.interpolated_mean_psnr_db,
+        q.interpolated.len(),
+        q.scene_mean_masked_psnr_db,
+        100.0 * q.scene_mean_observed_fraction,
+        q.scene.len()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_psnr_counts_only_the_observed_pixels() {
+        let a = [0u8, 0, 0, 100, 100, 100];
+        let b = [0u8, 0, 0, 0, 0, 0];
+        assert_eq!(
+            masked_psnr(&a, &b, &[true, false]),
+            60.0,
+            "identical where observed"
+        );
+        assert!(masked_psnr(&a, &b, &[true, true]) < 15.0);
+        assert_eq!(masked_psnr(&a, &b, &[false, false]), 0.0);
+    }
+}
