@@ -64,6 +64,9 @@ pub struct MapperConfig {
     pub seed: u64,
     /// Which CPU pipeline renders and differentiates when there is no GPU.
     pub cpu_path: CpuPath,
+    /// Adam steps only the Gaussians the step's view projected (gsplat's `visible_adam`);
+    /// false steps them all, as 3DGS's Adam does (CPU path; the GPU kernel steps all).
+    pub adam_visible_only: bool,
 }
 
 /// The CPU pipelines: the same images (to the bit) and gradients (to rounding).
@@ -103,6 +106,7 @@ impl Default for MapperConfig {
             sh_degree: ShDegree::ZERO,
             seed: 0,
             cpu_path: CpuPath::default(),
+            adam_visible_only: true,
         }
     }
 }
@@ -553,8 +557,11 @@ impl Mapper {
             for s in &self.splats {
                 self.visible[s.index as usize] = true;
             }
-            self.adam
-                .step_where(&mut self.gaussians, &self.grads, Some(&self.visible));
+            let only = self
+                .config
+                .adam_visible_only
+                .then_some(self.visible.as_slice());
+            self.adam.step_where(&mut self.gaussians, &self.grads, only);
         }
         self.guard();
         self.stats.iterations += 1;

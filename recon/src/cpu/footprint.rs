@@ -21,9 +21,14 @@ use glam::{Vec2, Vec3};
 
 const TILE_PX: usize = (TILE * TILE) as usize;
 
-/// The pixel box (inclusive, in tile-local coordinates) where splat `s` can pass
-/// `cutoffs.alpha_min` inside the tile at `(x0, y0)` of `tw × th` pixels; `None` when no
-/// pixel can.
+/// Below this Gaussian exponent a pair is certainly under the alpha cut-off: the exponent
+/// where `opacity · exp(p)` meets it, less a margin far above the rounding of `ln`, `exp`
+/// and the product, so skipping the `exp` there never changes a pixel.
+const P_MARGIN: f32 = 1e-4;
+
+/// Where splat `s` can pass `cutoffs.alpha_min` inside the tile at `(x0, y0)` of `tw × th`
+/// pixels: the pixel box (inclusive, tile-local) and the exponent below which no pair can;
+/// `None` when no pixel can.
 #[inline]
 fn footprint(
     s: &Projected,
@@ -32,8 +37,8 @@ fn footprint(
     y0: u32,
     tw: u32,
     th: u32,
-) -> Option<[u32; 4]> {
-    let full = Some([0, 0, tw - 1, th - 1]);
+) -> Option<([u32; 4], f32)> {
+    let full = Some(([0, 0, tw - 1, th - 1], f32::NEG_INFINITY));
     if cutoffs.alpha_min <= 0.0 {
         return full;
     }
@@ -47,6 +52,7 @@ fn footprint(
     if det <= 0.0 || !det.is_finite() || !reach.is_finite() {
         return full;
     }
+    let p_cut = -0.5 * reach - P_MARGIN;
     // the ellipse's bounding box: |dx| ≤ √(reach · Σxx), Σ = Q⁻¹; one pixel of margin
     let ex = (reach * c / det).sqrt() + 1.0;
     let ey = (reach * a / det).sqrt() + 1.0;
@@ -56,12 +62,15 @@ fn footprint(
     if hx < 0.0 || hy < 0.0 || lx > (tw - 1) as f32 || ly > (th - 1) as f32 {
         return None;
     }
-    Some([
-        lx.max(0.0) as u32,
-        ly.max(0.0) as u32,
-        (hx as u32).min(tw - 1),
-        (hy as u32).min(th - 1),
-    ])
+    Some((
+        [
+            lx.max(0.0) as u32,
+            ly.max(0.0) as u32,
+            (hx as u32).min(tw - 1),
+            (hy as u32).min(th - 1),
+        ],
+        p_cut,
+    ))
 }
 
 /// How much work a footprint rasterize did: splat–pixel pairs whose Gaussian weight was
@@ -185,7 +194,7 @@ fn shade_tile(
     let (start, end) = tiles.ranges[tile as usize];
     for (k, &j) in tiles.lists[start as usize..end as usize].iter().enumerate() {
         let s = &splats[j as usize];
-        let Some([bx0, by0, bx1, by1]) = footprint(s, cutoffs, x0, y0, tw, th) else {
+        let Some(([bx0, by0, bx1, by1], p_cut)) = footprint(s, cutoffs, x0, y0, tw, th) else {
             continue;
         };
         for ly in by0..=by1 {
@@ -197,7 +206,7 @@ fn shade_tile(
                 }
                 counts.evaluated += 1;
                 let pw = power(s.conic, (x0 + lx) as f32 - s.uv.x, dy);
-                if pw > 0.0 {
+                if pw > 0.0 || pw < p_cut {
                     continue;
                 }
                 let alpha = (s.opacity * pw.exp()).min(ALPHA_MAX);
@@ -333,7 +342,7 @@ fn tile_backward(
     for k in (0..max_last).rev() {
         let j = tiles.lists[(start + k) as usize] as usize;
         let s = &splats[j];
-        let Some([bx0, by0, bx1, by1]) = footprint(s, cutoffs, x0, y0, tw, th) else {
+        let Some(([bx0, by0, bx1, by1], p_cut)) = footprint(s, cutoffs, x0, y0, tw, th) else {
             continue;
         };
         let mut sum = SplatGrad::default();
@@ -347,7 +356,7 @@ fn tile_backward(
                 }
                 let dx = (x0 + lx) as f32 - s.uv.x;
                 let pw = power(s.conic, dx, dy);
-                if pw > 0.0 {
+                if pw > 0.0 || pw < p_cut {
                     continue;
                 }
                 let gauss = pw.exp();

@@ -33,7 +33,11 @@ fn mapper_quality_bench_quick_mode_scores_every_view() {
     let (json, _dir) = quick("mapper-quality");
     let training = json["training"].as_array().unwrap();
     assert_eq!(training.len(), json["keyframes"].as_u64().unwrap() as usize);
-    assert_eq!(json["interpolated"].as_array().unwrap().len(), 1, "every 8th of 12");
+    assert_eq!(
+        json["interpolated"].as_array().unwrap().len(),
+        1,
+        "every 8th of 12"
+    );
     assert_eq!(json["scene"].as_array().unwrap().len(), 4);
     let psnr = json["training_mean_psnr_db"].as_f64().unwrap();
     assert!(psnr > 10.0 && psnr < 60.0, "{psnr}");
@@ -45,7 +49,11 @@ fn mapper_quality_bench_quick_mode_scores_every_view() {
 fn mapper_bench_quick_mode_writes_its_rows() {
     let (json, _dir) = quick("mapper");
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 3, "CPU reference, CPU footprint and GPU kernels");
+    assert_eq!(
+        rows.len(),
+        3,
+        "CPU reference, CPU footprint and GPU kernels"
+    );
     for r in rows {
         assert!(r["iterations_per_s"].as_f64().unwrap() > 0.0, "{r}");
         assert!(r["gaussians"].as_u64().unwrap() >= 1000, "{r}");

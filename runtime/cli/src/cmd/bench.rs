@@ -55,6 +55,24 @@ pub enum BenchWhich {
         /// Map on the CPU reference instead of the footprint path (the speed baseline).
         #[arg(long)]
         reference: bool,
+        /// Adam steps every Gaussian, seen or not (3DGS), instead of the visible ones.
+        #[arg(long)]
+        adam_all: bool,
+        /// Learning rate of the log-scales (default: the mapper's).
+        #[arg(long)]
+        lr_log_scales: Option<f32>,
+        /// Learning rate of the colour (SH band 0).
+        #[arg(long)]
+        lr_colour: Option<f32>,
+        /// Learning rate of the means.
+        #[arg(long)]
+        lr_means: Option<f32>,
+        /// Seeding: a new Gaussian's σ in pixels of its keyframe.
+        #[arg(long)]
+        insert_radius_px: Option<f32>,
+        /// Seeding: a new Gaussian's opacity.
+        #[arg(long)]
+        insert_opacity: Option<f32>,
         /// 12 views at 64², 2 + 20 iterations: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
@@ -148,6 +166,12 @@ pub fn run(which: BenchWhich) -> Result<()> {
             final_iterations,
             supersample,
             reference,
+            adam_all,
+            lr_log_scales,
+            lr_colour,
+            lr_means,
+            insert_radius_px,
+            insert_opacity,
             quick,
             output,
         } => {
@@ -162,6 +186,12 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 } else {
                     CpuPath::Footprint
                 },
+                adam_visible_only: !adam_all,
+                lr_log_scales,
+                lr_colour,
+                lr_means,
+                insert_radius_px,
+                insert_opacity,
                 ..QualitySettings::default()
             };
             if quick {

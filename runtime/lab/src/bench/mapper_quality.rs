@@ -35,6 +35,14 @@ pub struct QualitySettings {
     pub capacity: usize,
     #[serde(skip)]
     pub cpu_path: CpuPath,
+    pub adam_visible_only: bool,
+    /// Learning rates (None: the mapper's defaults).
+    pub lr_log_scales: Option<f32>,
+    pub lr_colour: Option<f32>,
+    pub lr_means: Option<f32>,
+    /// Seeding: σ of a new Gaussian in pixels of its keyframe, and its opacity.
+    pub insert_radius_px: Option<f32>,
+    pub insert_opacity: Option<f32>,
 }
 
 impl Default for QualitySettings {
@@ -48,6 +56,12 @@ impl Default for QualitySettings {
             scene_views: 16,
             capacity: 200_000,
             cpu_path: CpuPath::Footprint,
+            adam_visible_only: MapperConfig::default().adam_visible_only,
+            lr_log_scales: None,
+            lr_colour: None,
+            lr_means: None,
+            insert_radius_px: None,
+            insert_opacity: None,
         }
     }
 }
@@ -182,8 +196,16 @@ pub fn run(s: QualitySettings) -> Result<MapperQuality> {
         iterations_per_keyframe: s.iterations_per_keyframe,
         final_iterations: s.final_iterations,
         cpu_path: s.cpu_path,
+        adam_visible_only: s.adam_visible_only,
         ..MapperConfig::default()
     };
+    let mut config = config;
+    let lr = &mut config.learning_rates;
+    lr.log_scales = s.lr_log_scales.unwrap_or(lr.log_scales);
+    lr.sh_dc = s.lr_colour.unwrap_or(lr.sh_dc);
+    lr.means = s.lr_means.unwrap_or(lr.means);
+    config.insert_radius_px = s.insert_radius_px.unwrap_or(config.insert_radius_px);
+    config.insert_opacity = s.insert_opacity.unwrap_or(config.insert_opacity);
     let mut mapper = Mapper::new(config);
     let camera = |p: &Pose| camera_of(p, &k, size, size, 1);
     let t0 = Instant::now();
