@@ -15,15 +15,19 @@ pub struct LearningRates {
 }
 
 impl Default for LearningRates {
-    /// 3DGS's rates, the means' for a scene scale of about 5 m.
+    /// 3DGS's rates for the means (1.6e-4, undecayed) and log-scales (5e-3), colour 1e-2
+    /// (between 3DGS's 2.5e-3, which learns too slowly at short budgets, and the earlier
+    /// 5e-2). On the dense 128² capture of `vantage bench mapper-quality` they beat the
+    /// earlier 8e-4 / 2e-2 / 5e-2 (tuned on the 64² floor test) on every figure, and the
+    /// floor test still passes (recon/README.md).
     fn default() -> Self {
         LearningRates {
-            means: 1.6e-4 * 5.0,
-            log_scales: 2e-2,
+            means: 1.6e-4,
+            log_scales: 5e-3,
             rotations: 1e-3,
             opacity_logits: 5e-2,
-            sh_dc: 0.05,
-            sh_rest: 0.05 / 20.0,
+            sh_dc: 1e-2,
+            sh_rest: 1e-2 / 20.0,
         }
     }
 }
