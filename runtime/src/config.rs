@@ -414,13 +414,17 @@ impl RunConfig {
         }
     }
 
-    /// The agent the settings name (`policy.kind`, and `policy.checkpoint` when learned).
+    /// The agent the settings name (`policy.kind`, and `policy.checkpoint` when learned: a
+    /// relative checkpoint missing from the working folder is looked up under the data root,
+    /// as [`crate::agents::learned::resolve_checkpoint`] does).
     pub fn agent(&self) -> AgentSpec {
         match self.policy.kind {
             PolicyKind::Random => AgentSpec::Random,
             PolicyKind::Scripted => AgentSpec::Scripted,
             PolicyKind::Frontier => AgentSpec::Frontier,
-            PolicyKind::Learned => AgentSpec::Learned(PathBuf::from(&self.policy.checkpoint)),
+            PolicyKind::Learned => AgentSpec::Learned(crate::agents::learned::resolve_checkpoint(
+                &PathBuf::from(&self.policy.checkpoint),
+            )),
         }
     }
 

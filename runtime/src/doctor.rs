@@ -224,8 +224,12 @@ fn policy(config: &RunConfig) -> Check {
             "",
         );
     }
-    let path = Path::new(&config.policy.checkpoint);
-    match crate::agents::learned::LearnedPolicy::from_checkpoint(path, crate::agents::learned::Choice::Greedy, 0) {
+    let path = &crate::agents::learned::resolve_checkpoint(Path::new(&config.policy.checkpoint));
+    match crate::agents::learned::LearnedPolicy::from_checkpoint(
+        path,
+        crate::agents::learned::Choice::Greedy,
+        0,
+    ) {
         Ok(p) => check("policy", Status::Ok,
                        format!("{} loads ({} parameters, {}×{} observation)", path.display(), p.arch().param_count(), p.arch().obs.width, p.arch().obs.height), ""),
         Err(e) => check("policy", Status::Fail, e.to_string(),
