@@ -75,9 +75,6 @@ impl Grads {
     /// written (backward skips them), so they are only sized, not zeroed again — 180 bytes a
     /// Gaussian less to write per iteration.
     pub fn clear_for(&mut self, n: usize, degree: crate::sh::ShDegree) {
-        if degree.rest() > 0 {
-            return self.clear(n);
-        }
         for v in [&mut self.means, &mut self.log_scales, &mut self.sh_dc] {
             v.clear();
             v.resize(n, Vec3::ZERO);
@@ -86,20 +83,15 @@ impl Grads {
         self.rotations.resize(n, [0.0; 4]);
         self.opacity_logits.clear();
         self.opacity_logits.resize(n, 0.0);
+        if degree.rest() > 0 {
+            self.sh_rest.clear();
+        }
         self.sh_rest.resize(n, [Vec3::ZERO; MAX_REST]);
     }
 
+    /// Zeroes every gradient of `n` Gaussians, SH bands 1–3 included.
     pub fn clear(&mut self, n: usize) {
-        for v in [&mut self.means, &mut self.log_scales, &mut self.sh_dc] {
-            v.clear();
-            v.resize(n, Vec3::ZERO);
-        }
-        self.rotations.clear();
-        self.rotations.resize(n, [0.0; 4]);
-        self.opacity_logits.clear();
-        self.opacity_logits.resize(n, 0.0);
-        self.sh_rest.clear();
-        self.sh_rest.resize(n, [Vec3::ZERO; MAX_REST]);
+        self.clear_for(n, crate::sh::ShDegree::MAX);
     }
 }
 

@@ -521,27 +521,19 @@ impl Mapper {
             }
             self.grads
                 .clear_for(self.gaussians.len(), self.gaussians.sh_degree);
+            let (g, s, t, r) = (&self.gaussians, &self.splats, &self.tiles, &self.rendered);
+            let (bg, cut, dl) = (self.config.background, &self.cutoffs, &self.pixel_grads);
             match self.config.cpu_path {
-                CpuPath::Reference => backward(
-                    &self.gaussians,
-                    &camera,
-                    &self.splats,
-                    &self.tiles,
-                    &self.rendered,
-                    self.config.background,
-                    &self.cutoffs,
-                    &self.pixel_grads,
-                    &mut self.grads,
-                ),
+                CpuPath::Reference => backward(g, &camera, s, t, r, bg, cut, dl, &mut self.grads),
                 CpuPath::Footprint => footprint::backward(
-                    &self.gaussians,
+                    g,
                     &camera,
-                    &self.splats,
-                    &self.tiles,
-                    &self.rendered,
-                    self.config.background,
-                    &self.cutoffs,
-                    &self.pixel_grads,
+                    s,
+                    t,
+                    r,
+                    bg,
+                    cut,
+                    dl,
                     &mut self.backward_scratch,
                     &mut self.grads,
                 ),
