@@ -207,22 +207,38 @@ fn an_absent_source_is_a_clear_error_naming_the_service() {
         .unwrap();
 }
 
-#[test]
-fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
-    let names = ServiceNames::with_prefix(&unique_prefix("lost"));
+type ActionSub = iceoryx2::port::subscriber::Subscriber<local::Service, Action, ()>;
+
+/// A new (not started) loop with a random policy and a scorer that keys every frame, and a
+/// subscriber to the actions it sends (its node returned to keep it alive).
+fn watched_loop(
+    test: &str,
+) -> (
+    ServiceNames,
+    Node<local::Service>,
+    ActionSub,
+    OnboardLoop<local::Service>,
+) {
+    let names = ServiceNames::with_prefix(&unique_prefix(test));
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
     let actions = open_action_service(&node, &names.actions)
         .unwrap()
         .subscriber_builder()
         .create()
         .unwrap();
-    let mut lp = OnboardLoop::<local::Service>::new(
+    let lp = OnboardLoop::<local::Service>::new(
         &names,
         Box::new(RandomPolicy::new(1)),
         Box::new(EveryFrame),
         LoopSettings::default(),
     )
     .unwrap();
+    (names, node, actions, lp)
+}
+
+#[test]
+fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
+    let (names, _node, actions, mut lp) = watched_loop("lost");
     lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     let mut rate = FixedRate::new(PERIOD_NS, 0);
@@ -374,20 +390,7 @@ fn a_new_episode_voids_the_old_episodes_unanswered_action() {
 
 #[test]
 fn the_lifecycle_is_new_start_ticks_stop() {
-    let names = ServiceNames::with_prefix(&unique_prefix("lifecycle"));
-    let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let actions = open_action_service(&node, &names.actions)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let (names, _node, actions, mut lp) = watched_loop("lifecycle");
     let mut clock = SimClock::default();
     assert_eq!(lp.lifecycle(), Lifecycle::New);
     let early = lp.tick(&clock, |_, _| {}).unwrap_err();
