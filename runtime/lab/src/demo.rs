@@ -107,8 +107,9 @@ impl Drop for ChildGuard {
     }
 }
 
-/// The mapper works on keyframes downsampled by this factor (the CPU mapper's cost).
-const MAP_DOWNSAMPLE: u32 = 4;
+/// The mapper works on keyframes downsampled by this factor: half the frame's size (128² of
+/// the default 256²), which the CPU footprint path maps in the demo's idle time.
+const MAP_DOWNSAMPLE: u32 = 2;
 
 #[derive(serde::Serialize)]
 struct MapReport {
@@ -338,6 +339,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         map: SplatMapperSink::new(
             vantage_recon::mapper::MapperConfig {
                 iterations_per_keyframe: 20,
+                // 128² keyframes seed up to 16k Gaussians each
+                capacity: 60_000,
                 ..Default::default()
             },
             MAP_DOWNSAMPLE,
