@@ -159,6 +159,8 @@ pub struct Mapper {
     loss_scratch: LossScratch,
     /// The Gaussians the last CPU step's view projected (Adam steps only those).
     visible: Vec<bool>,
+    /// [`Mapper::refine`] is running: keyframes drawn uniformly.
+    uniform: bool,
     /// Per Gaussian since the last densification: summed screen-space positional gradient,
     /// summed footprint (σ in pixels), and the steps it was seen in.
     densify_grad: Vec<f32>,
@@ -209,6 +211,7 @@ impl Mapper {
             backward_scratch: BackwardScratch::default(),
             loss_scratch: LossScratch::default(),
             visible: Vec::new(),
+            uniform: false,
             densify_grad: Vec::new(),
             densify_px: Vec::new(),
             densify_seen: Vec::new(),
@@ -473,6 +476,9 @@ impl Mapper {
 
     fn pick_keyframe(&mut self) -> usize {
         let n = self.keyframes.len();
+        if self.uniform {
+            return self.rng.random_range(0..n);
+        }
         let recent = n.saturating_sub(self.config.window);
         if recent == 0 || self.rng.random_bool(0.5) {
             self.rng.random_range(recent..n)
@@ -579,6 +585,14 @@ impl Mapper {
                 break;
             }
         }
+    }
+
+    /// `n` steps with the keyframe drawn uniformly from all kept ones — a final refinement
+    /// (as MonoGS ends), where [`Mapper::iterate`] favours the recent window.
+    pub fn refine(&mut self, n: u32) {
+        self.uniform = true;
+        self.iterate(n);
+        self.uniform = false;
     }
 
     /// Steps until `budget` has passed (continuous schedule, between keyframes).

@@ -73,6 +73,9 @@ pub enum BenchWhich {
         /// Seeding: a new Gaussian's opacity.
         #[arg(long)]
         insert_opacity: Option<f32>,
+        /// The final iterations draw keyframes uniformly instead of favouring the last ones.
+        #[arg(long)]
+        refine_uniform: bool,
         /// 12 views at 64², 2 + 20 iterations: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
@@ -172,6 +175,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             lr_means,
             insert_radius_px,
             insert_opacity,
+            refine_uniform,
             quick,
             output,
         } => {
@@ -192,6 +196,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 lr_means,
                 insert_radius_px,
                 insert_opacity,
+                refine_uniform,
                 ..QualitySettings::default()
             };
             if quick {

@@ -43,6 +43,8 @@ pub struct QualitySettings {
     /// Seeding: σ of a new Gaussian in pixels of its keyframe, and its opacity.
     pub insert_radius_px: Option<f32>,
     pub insert_opacity: Option<f32>,
+    /// The final iterations draw keyframes uniformly ([`Mapper::refine`]).
+    pub refine_uniform: bool,
 }
 
 impl Default for QualitySettings {
@@ -62,6 +64,7 @@ impl Default for QualitySettings {
             lr_means: None,
             insert_radius_px: None,
             insert_opacity: None,
+            refine_uniform: false,
         }
     }
 }
@@ -214,7 +217,11 @@ pub fn run(s: QualitySettings) -> Result<MapperQuality> {
         mapper.insert_keyframe(&v.rgb, Some(&v.depth_m), camera(&v.world_from_camera));
         mapper.iterate(s.iterations_per_keyframe);
     }
-    mapper.iterate(s.final_iterations);
+    if s.refine_uniform {
+        mapper.refine(s.final_iterations);
+    } else {
+        mapper.iterate(s.final_iterations);
+    }
     let seconds = t0.elapsed().as_secs_f64();
 
     let mut score = |v: &Observation| -> (ViewScore, Vec<u8>) {
