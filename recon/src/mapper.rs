@@ -676,6 +676,38 @@ mod tests {
         assert_eq!(last, vec![8.0, 9.0], "the recent window is never forgotten");
     }
 
+    #[test]
+    fn refinement_draws_keyframes_uniformly_and_iterate_favours_the_window() {
+        let mut m = Mapper::new(MapperConfig {
+            window: 2,
+            capacity: 10_000,
+            ..MapperConfig::default()
+        });
+        let (w, h) = (8, 8);
+        for k in 0..10 {
+            let eye = Vec3::new(k as f32, 0.0, 0.0);
+            let camera = Camera::look_at(eye, eye + Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
+            m.insert_keyframe(&vec![100; (w * h * 3) as usize], None, camera);
+        }
+        let share_of_window =
+            |m: &mut Mapper| (0..4000).filter(|_| m.pick_keyframe() >= 8).count() as f32 / 4000.0;
+        let favoured = share_of_window(&mut m);
+        m.uniform = true;
+        let uniform = share_of_window(&mut m);
+        m.uniform = false;
+        assert!(
+            (0.45..0.55).contains(&favoured),
+            "iterate: half from the window, {favoured}"
+        );
+        assert!(
+            (0.15..0.25).contains(&uniform),
+            "refine: 2 of 10, {uniform}"
+        );
+        m.refine(3);
+        assert!(!m.uniform, "refine restores the window's preference");
+        assert_eq!(m.stats.iterations, 3);
+    }
+
     fn two_gaussians(capacity: usize) -> Mapper {
         let (w, h) = (16, 16);
         let camera = Camera::look_at(Vec3::ZERO, Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
