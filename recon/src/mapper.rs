@@ -654,6 +654,17 @@ impl Mapper {
 mod tests {
     use super::*;
 
+    /// Ten flat 8×8 keyframes, one metre apart along x; `after` runs after each insertion.
+    fn insert_ten_keyframes(m: &mut Mapper, after: impl Fn(&Mapper)) {
+        let (w, h) = (8, 8);
+        for k in 0..10 {
+            let eye = Vec3::new(k as f32, 0.0, 0.0);
+            let camera = Camera::look_at(eye, eye + Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
+            m.insert_keyframe(&vec![100; (w * h * 3) as usize], None, camera);
+            after(m);
+        }
+    }
+
     #[test]
     fn keeps_at_most_max_keyframes_and_always_the_recent_window() {
         let mut m = Mapper::new(MapperConfig {
@@ -662,13 +673,7 @@ mod tests {
             capacity: 10_000,
             ..MapperConfig::default()
         });
-        let (w, h) = (8, 8);
-        for k in 0..10 {
-            let eye = Vec3::new(k as f32, 0.0, 0.0);
-            let camera = Camera::look_at(eye, eye + Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
-            m.insert_keyframe(&vec![100; (w * h * 3) as usize], None, camera);
-            assert!(m.keyframes.len() <= 4);
-        }
+        insert_ten_keyframes(&mut m, |m| assert!(m.keyframes.len() <= 4));
         assert_eq!(m.keyframes.len(), 4);
         assert_eq!(m.stats.forgotten, 6);
         assert_eq!(m.stats.keyframes, 10);
@@ -683,12 +688,7 @@ mod tests {
             capacity: 10_000,
             ..MapperConfig::default()
         });
-        let (w, h) = (8, 8);
-        for k in 0..10 {
-            let eye = Vec3::new(k as f32, 0.0, 0.0);
-            let camera = Camera::look_at(eye, eye + Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
-            m.insert_keyframe(&vec![100; (w * h * 3) as usize], None, camera);
-        }
+        insert_ten_keyframes(&mut m, |_| {});
         let share_of_window =
             |m: &mut Mapper| (0..4000).filter(|_| m.pick_keyframe() >= 8).count() as f32 / 4000.0;
         let favoured = share_of_window(&mut m);
