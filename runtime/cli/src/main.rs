@@ -39,7 +39,7 @@ enum Command {
     Curves(cmd::curves::CurvesArgs),
     /// Evaluate an agent (protocol of docs/design.md): explore for --steps, fit the 3DGS map
     /// to the keyframes, score PSNR/SSIM at held-out poses with ground-truth and COLMAP
-    /// poses. Writes result.json, renders and the trajectory to --out.
+    /// poses. Writes result.json, renders, the trajectory and map.ply to --out.
     #[cfg(feature = "lab")]
     Eval(vantage_lab::eval::cli::EvalArgs),
     /// Capture as `eval` does and export the keyframes for other reconstruction systems
