@@ -89,7 +89,7 @@ pub fn backward_in_bands(
 ) {
     let (w, h) = (rendered.width, rendered.height);
     let rows = super::rasterize::band_rows(tiles.tiles_y, bands);
-    let per_band: Vec<Vec<SplatGrad>> = std::thread::scope(|scope| {
+    let mut per_band: Vec<Vec<SplatGrad>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..h.div_ceil(rows.max(1)))
             .map(|b| {
                 let (y0, y1) = (b * rows, ((b + 1) * rows).min(h));
@@ -111,18 +111,87 @@ pub fn backward_in_bands(
             .map(|handle| handle.join().expect("a backward band panicked"))
             .collect()
     });
-    let mut bands_iter = per_band.into_iter();
-    let Some(mut sg) = bands_iter.next() else {
-        return;
-    };
-    for band in bands_iter {
-        for (total, part) in sg.iter_mut().zip(&band) {
-            total.add(part);
+    sum_bands_and_chain(g, cam, splats, &mut per_band, grads);
+}
+
+/// One pixel's back-to-front state (3DGS's recurrence) and the loss gradient at it.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Unblending {
+    t: f32,
+    accum_c: Vec3,
+    accum_d: f32,
+    last_alpha: f32,
+    last_colour: Vec3,
+    last_depth: f32,
+    dc: Vec3,
+    dd: f32,
+    final_t: f32,
+    bg_dot: f32,
+}
+
+impl Unblending {
+    /// The state at the back of a pixel that ended with transmittance `final_t`, whose
+    /// colour and depth have loss gradients `dc`, `dd`.
+    pub(crate) fn new(final_t: f32, dc: Vec3, dd: f32, background: Vec3) -> Self {
+        Unblending {
+            t: final_t,
+            dc,
+            dd,
+            final_t,
+            bg_dot: background.dot(dc),
+            ..Default::default()
         }
     }
-    for (s, d) in splats.iter().zip(&sg) {
-        chain_to_parameters(g, cam, s, d, grads);
+}
+
+/// Takes splat `s` at pixel offset `(dx, dy)` back out of `px`, adding its screen-space
+/// gradient into `g` — the one back-to-front step the reference and the footprint path
+/// share. `p_cut` as in [`super::rasterize::blend`]. False when the pair is under the cut-off
+/// (nothing changed).
+#[inline(always)]
+pub(crate) fn unblend(
+    px: &mut Unblending,
+    s: &Projected,
+    dx: f32,
+    dy: f32,
+    cutoffs: &Cutoffs,
+    p_cut: f32,
+    g: &mut SplatGrad,
+) -> bool {
+    let p = power(s.conic, dx, dy);
+    if p > 0.0 || p < p_cut {
+        return false;
     }
+    let gauss = p.exp();
+    let raw = s.opacity * gauss;
+    let alpha = raw.min(ALPHA_MAX);
+    if alpha < cutoffs.alpha_min {
+        return false;
+    }
+    px.t /= 1.0 - alpha;
+    let weight = alpha * px.t;
+    g.colour += px.dc * weight;
+    g.depth += px.dd * weight;
+    px.accum_c = px.last_colour * px.last_alpha + px.accum_c * (1.0 - px.last_alpha);
+    px.accum_d = px.last_depth * px.last_alpha + px.accum_d * (1.0 - px.last_alpha);
+    px.last_alpha = alpha;
+    px.last_colour = s.colour;
+    px.last_depth = s.depth;
+    let mut dl_dalpha =
+        ((s.colour - px.accum_c).dot(px.dc) + (s.depth - px.accum_d) * px.dd) * px.t;
+    dl_dalpha += -px.final_t / (1.0 - alpha) * px.bg_dot;
+    if raw > ALPHA_MAX {
+        return true; // clamped: no gradient through alpha
+    }
+    g.opacity += gauss * dl_dalpha;
+    let dl_dp = s.opacity * gauss * dl_dalpha;
+    g.conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
+    g.uv += dl_dp
+        * Vec2::new(
+            s.conic.x * dx + s.conic.y * dy,
+            s.conic.y * dx + s.conic.z * dy,
+        );
+    true
 }
 
 /// One pixel back to front: its contributions to the splats' screen-space gradients.
@@ -138,53 +207,37 @@ fn pixel_backward(
     y: u32,
     sg: &mut [SplatGrad],
 ) {
-    let w = rendered.width;
-    let i = (y * w + x) as usize;
-    let (dc, dd) = (dl.colour[i], dl.depth[i]);
+    let i = (y * rendered.width + x) as usize;
     let tile = (y / TILE) * tiles.tiles_x + x / TILE;
     let (start, _) = tiles.ranges[tile as usize];
-    let last = rendered.last[i];
-    let final_t = rendered.final_t[i];
-    let mut t = final_t;
-    let (mut accum_c, mut accum_d) = (Vec3::ZERO, 0.0f32);
-    let (mut last_alpha, mut last_colour, mut last_depth) = (0.0f32, Vec3::ZERO, 0.0f32);
-    let bg_dot = background.dot(dc);
-    for k in (0..last).rev() {
+    let mut px = Unblending::new(rendered.final_t[i], dl.colour[i], dl.depth[i], background);
+    for k in (0..rendered.last[i]).rev() {
         let j = tiles.lists[(start + k) as usize] as usize;
         let s = &splats[j];
         let (dx, dy) = (x as f32 - s.uv.x, y as f32 - s.uv.y);
-        let p = power(s.conic, dx, dy);
-        if p > 0.0 {
-            continue;
+        unblend(&mut px, s, dx, dy, cutoffs, f32::NEG_INFINITY, &mut sg[j]);
+    }
+}
+
+/// Adds the bands' screen-space sums into the first, in band order (so the result does not
+/// depend on the machine), and chains the total to the parameters.
+pub(crate) fn sum_bands_and_chain(
+    g: &Gaussians,
+    cam: &Camera,
+    splats: &[Projected],
+    bands: &mut [Vec<SplatGrad>],
+    grads: &mut Grads,
+) {
+    let Some((total, rest)) = bands.split_first_mut() else {
+        return;
+    };
+    for band in rest.iter() {
+        for (t, part) in total.iter_mut().zip(band) {
+            t.add(part);
         }
-        let gauss = p.exp();
-        let raw = s.opacity * gauss;
-        let alpha = raw.min(ALPHA_MAX);
-        if alpha < cutoffs.alpha_min {
-            continue;
-        }
-        t /= 1.0 - alpha;
-        let weight = alpha * t;
-        sg[j].colour += dc * weight;
-        sg[j].depth += dd * weight;
-        accum_c = last_colour * last_alpha + accum_c * (1.0 - last_alpha);
-        accum_d = last_depth * last_alpha + accum_d * (1.0 - last_alpha);
-        last_alpha = alpha;
-        last_colour = s.colour;
-        last_depth = s.depth;
-        let mut dl_dalpha = ((s.colour - accum_c).dot(dc) + (s.depth - accum_d) * dd) * t;
-        dl_dalpha += -final_t / (1.0 - alpha) * bg_dot;
-        if raw > ALPHA_MAX {
-            continue; // clamped: no gradient through alpha
-        }
-        sg[j].opacity += gauss * dl_dalpha;
-        let dl_dp = s.opacity * gauss * dl_dalpha;
-        sg[j].conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
-        sg[j].uv += dl_dp
-            * Vec2::new(
-                s.conic.x * dx + s.conic.y * dy,
-                s.conic.y * dx + s.conic.z * dy,
-            );
+    }
+    for (s, d) in splats.iter().zip(total.iter()) {
+        chain_to_parameters(g, cam, s, d, grads);
     }
 }
 

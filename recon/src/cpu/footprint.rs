@@ -9,15 +9,16 @@
 //! same list once in reverse with the pixels' state, and each splat's screen-space gradient
 //! is summed over the tile before it is written, once.
 //!
-//! Per pixel the same operations run in the same order as the reference (outside a box no
-//! pixel could pass the cut-off, and the box has a pixel of margin), so the forward output is
-//! the reference's to the bit; backward differs only in the order its sums are added.
+//! Per pixel the same steps run in the same order as the reference — the one `blend` and
+//! `unblend` both call; outside a box no pixel could pass the cut-off, and the box has a pixel
+//! of margin — so the forward output is the reference's to the bit; backward differs only in
+//! the order its sums are added.
 
-use super::backward::{PixelGrads, SplatGrad};
-use super::rasterize::{band_rows, power, Rendered, Tiles, TILE};
-use super::{Cutoffs, Projected, ALPHA_MAX, T_MIN};
+use super::backward::{sum_bands_and_chain, unblend, PixelGrads, SplatGrad, Unblending};
+use super::rasterize::{band_rows, blend, Blend, Blending, Rendered, Tiles, TILE};
+use super::{Cutoffs, Projected};
 use crate::gaussians::{Camera, Gaussians, Grads};
-use glam::{Vec2, Vec3};
+use glam::Vec3;
 
 const TILE_PX: usize = (TILE * TILE) as usize;
 
@@ -140,10 +141,11 @@ pub fn rasterize(
                                         (ly * TILE + lx) as usize,
                                         ((ty + ly) * width + tx + lx) as usize,
                                     );
-                                    colour[o] = st.c[p] + background * st.t[p];
-                                    depth[o] = st.d[p];
-                                    alpha[o] = 1.0 - st.t[p];
-                                    final_t[o] = st.t[p];
+                                    let px = &st.px[p];
+                                    colour[o] = px.c + background * px.t;
+                                    depth[o] = px.d;
+                                    alpha[o] = 1.0 - px.t;
+                                    final_t[o] = px.t;
                                     last[o] = st.last[p];
                                 }
                             }
@@ -165,9 +167,7 @@ pub fn rasterize(
 
 /// A tile's blending state, pixel `ly · TILE + lx`.
 struct TileState {
-    t: [f32; TILE_PX],
-    c: [Vec3; TILE_PX],
-    d: [f32; TILE_PX],
+    px: [Blending; TILE_PX],
     last: [u32; TILE_PX],
 }
 
@@ -184,9 +184,7 @@ fn shade_tile(
     counts: &mut PairCounts,
 ) -> TileState {
     let mut st = TileState {
-        t: [1.0; TILE_PX],
-        c: [Vec3::ZERO; TILE_PX],
-        d: [0.0; TILE_PX],
+        px: [Blending::EMPTY; TILE_PX],
         last: [0; TILE_PX],
     };
     let mut done = [false; TILE_PX];
@@ -205,26 +203,18 @@ fn shade_tile(
                     continue;
                 }
                 counts.evaluated += 1;
-                let pw = power(s.conic, (x0 + lx) as f32 - s.uv.x, dy);
-                if pw > 0.0 || pw < p_cut {
-                    continue;
+                let dx = (x0 + lx) as f32 - s.uv.x;
+                match blend(&mut st.px[p], s, dx, dy, cutoffs, p_cut) {
+                    Blend::Skipped => {}
+                    Blend::Blended => {
+                        st.last[p] = k as u32 + 1;
+                        counts.blended += 1;
+                    }
+                    Blend::Saturated => {
+                        done[p] = true;
+                        live -= 1;
+                    }
                 }
-                let alpha = (s.opacity * pw.exp()).min(ALPHA_MAX);
-                if alpha < cutoffs.alpha_min {
-                    continue;
-                }
-                let t = st.t[p];
-                let next = t * (1.0 - alpha);
-                if next < T_MIN {
-                    done[p] = true;
-                    live -= 1;
-                    continue;
-                }
-                st.c[p] += s.colour * (alpha * t);
-                st.d[p] += s.depth * alpha * t;
-                st.t[p] = next;
-                st.last[p] = k as u32 + 1;
-                counts.blended += 1;
             }
         }
         if live == 0 {
@@ -281,18 +271,7 @@ pub fn backward(
             });
         }
     });
-    let (first, rest) = scratch.bands.split_at_mut(1.min(n_bands));
-    let Some(sg) = first.first_mut() else {
-        return;
-    };
-    for band in rest.iter() {
-        for (total, part) in sg.iter_mut().zip(band) {
-            total.add(part);
-        }
-    }
-    for (s, d) in splats.iter().zip(sg.iter()) {
-        super::backward::chain_to_parameters(g, cam, s, d, grads);
-    }
+    sum_bands_and_chain(g, cam, splats, &mut scratch.bands, grads);
 }
 
 /// A tile's pixels back to front, each splat over its footprint; its tile sum is added to
@@ -313,28 +292,15 @@ fn tile_backward(
     sg: &mut [SplatGrad],
 ) {
     let w = rendered.width;
-    let mut t = [0.0f32; TILE_PX];
-    let mut final_t = [0.0f32; TILE_PX];
+    let mut px = [Unblending::default(); TILE_PX];
     let mut last = [0u32; TILE_PX];
-    let mut accum_c = [Vec3::ZERO; TILE_PX];
-    let mut accum_d = [0.0f32; TILE_PX];
-    let mut last_alpha = [0.0f32; TILE_PX];
-    let mut last_colour = [Vec3::ZERO; TILE_PX];
-    let mut last_depth = [0.0f32; TILE_PX];
-    let mut dc = [Vec3::ZERO; TILE_PX];
-    let mut dd = [0.0f32; TILE_PX];
-    let mut bg_dot = [0.0f32; TILE_PX];
     let mut max_last = 0u32;
     for ly in 0..th {
         for lx in 0..tw {
             let p = (ly * TILE + lx) as usize;
             let i = ((y0 + ly) * w + x0 + lx) as usize;
-            t[p] = rendered.final_t[i];
-            final_t[p] = rendered.final_t[i];
+            px[p] = Unblending::new(rendered.final_t[i], dl.colour[i], dl.depth[i], background);
             last[p] = rendered.last[i];
-            dc[p] = dl.colour[i];
-            dd[p] = dl.depth[i];
-            bg_dot[p] = background.dot(dl.colour[i]);
             max_last = max_last.max(last[p]);
         }
     }
@@ -351,44 +317,10 @@ fn tile_backward(
             let dy = (y0 + ly) as f32 - s.uv.y;
             for lx in bx0..=bx1 {
                 let p = (ly * TILE + lx) as usize;
-                if k >= last[p] {
-                    continue;
+                if k < last[p] {
+                    let dx = (x0 + lx) as f32 - s.uv.x;
+                    touched |= unblend(&mut px[p], s, dx, dy, cutoffs, p_cut, &mut sum);
                 }
-                let dx = (x0 + lx) as f32 - s.uv.x;
-                let pw = power(s.conic, dx, dy);
-                if pw > 0.0 || pw < p_cut {
-                    continue;
-                }
-                let gauss = pw.exp();
-                let raw = s.opacity * gauss;
-                let alpha = raw.min(ALPHA_MAX);
-                if alpha < cutoffs.alpha_min {
-                    continue;
-                }
-                touched = true;
-                t[p] /= 1.0 - alpha;
-                let weight = alpha * t[p];
-                sum.colour += dc[p] * weight;
-                sum.depth += dd[p] * weight;
-                accum_c[p] = last_colour[p] * last_alpha[p] + accum_c[p] * (1.0 - last_alpha[p]);
-                accum_d[p] = last_depth[p] * last_alpha[p] + accum_d[p] * (1.0 - last_alpha[p]);
-                last_alpha[p] = alpha;
-                last_colour[p] = s.colour;
-                last_depth[p] = s.depth;
-                let mut dl_dalpha =
-                    ((s.colour - accum_c[p]).dot(dc[p]) + (s.depth - accum_d[p]) * dd[p]) * t[p];
-                dl_dalpha += -final_t[p] / (1.0 - alpha) * bg_dot[p];
-                if raw > ALPHA_MAX {
-                    continue;
-                }
-                sum.opacity += gauss * dl_dalpha;
-                let dl_dp = s.opacity * gauss * dl_dalpha;
-                sum.conic += dl_dp * Vec3::new(-0.5 * dx * dx, -dx * dy, -0.5 * dy * dy);
-                sum.uv += dl_dp
-                    * Vec2::new(
-                        s.conic.x * dx + s.conic.y * dy,
-                        s.conic.y * dx + s.conic.z * dy,
-                    );
             }
         }
         if touched {

@@ -187,6 +187,62 @@ pub fn rasterize_in_bands(
     });
 }
 
+/// One pixel's front-to-back blending state: transmittance, colour and depth so far.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Blending {
+    pub t: f32,
+    pub c: Vec3,
+    pub d: f32,
+}
+
+impl Blending {
+    pub const EMPTY: Blending = Blending {
+        t: 1.0,
+        c: Vec3::ZERO,
+        d: 0.0,
+    };
+}
+
+/// What one splat did to one pixel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Blend {
+    /// Under the alpha cut-off: the pixel is unchanged.
+    Skipped,
+    Blended,
+    /// Transmittance would drop below [`T_MIN`]: the pixel is done, unchanged.
+    Saturated,
+}
+
+/// Blends splat `s` at pixel offset `(dx, dy)` into `px` — the one front-to-back step the
+/// reference and the footprint path share. `p_cut` is an exponent below which the pair is
+/// certainly under the cut-off (skipping the `exp`); `f32::NEG_INFINITY` skips nothing.
+#[inline(always)]
+pub(crate) fn blend(
+    px: &mut Blending,
+    s: &Projected,
+    dx: f32,
+    dy: f32,
+    cutoffs: &Cutoffs,
+    p_cut: f32,
+) -> Blend {
+    let p = power(s.conic, dx, dy);
+    if p > 0.0 || p < p_cut {
+        return Blend::Skipped;
+    }
+    let alpha = (s.opacity * p.exp()).min(ALPHA_MAX);
+    if alpha < cutoffs.alpha_min {
+        return Blend::Skipped;
+    }
+    let next = px.t * (1.0 - alpha);
+    if next < T_MIN {
+        return Blend::Saturated;
+    }
+    px.c += s.colour * (alpha * px.t);
+    px.d += s.depth * alpha * px.t;
+    px.t = next;
+    Blend::Blended
+}
+
 /// One pixel front to back: (colour without background, depth, final T, last contributor).
 fn shade(
     splats: &[Projected],
@@ -197,28 +253,24 @@ fn shade(
 ) -> (Vec3, f32, f32, u32) {
     let tile = (y / TILE) * tiles.tiles_x + x / TILE;
     let (start, end) = tiles.ranges[tile as usize];
-    let (mut t, mut c, mut d) = (1.0f32, Vec3::ZERO, 0.0f32);
+    let mut px = Blending::EMPTY;
     let mut last = 0;
     for (k, &j) in tiles.lists[start as usize..end as usize].iter().enumerate() {
         let s = &splats[j as usize];
-        let p = power(s.conic, x as f32 - s.uv.x, y as f32 - s.uv.y);
-        if p > 0.0 {
-            continue;
+        match blend(
+            &mut px,
+            s,
+            x as f32 - s.uv.x,
+            y as f32 - s.uv.y,
+            cutoffs,
+            f32::NEG_INFINITY,
+        ) {
+            Blend::Skipped => {}
+            Blend::Blended => last = k as u32 + 1,
+            Blend::Saturated => break,
         }
-        let alpha = (s.opacity * p.exp()).min(ALPHA_MAX);
-        if alpha < cutoffs.alpha_min {
-            continue;
-        }
-        let next = t * (1.0 - alpha);
-        if next < T_MIN {
-            break;
-        }
-        c += s.colour * (alpha * t);
-        d += s.depth * alpha * t;
-        t = next;
-        last = k as u32 + 1;
     }
-    (c, d, t, last)
+    (px.c, px.d, px.t, last)
 }
 
 #[cfg(test)]
