@@ -456,7 +456,7 @@ impl<S: Service> OnboardLoop<S> {
         }
         let tick_ns = clock.now_ns() - t0;
         self.histograms.record(Stage::Tick, tick_ns);
-        t.stage_ns[4] = tick_ns;
+        t.stage_ns[Stage::Tick as usize] = tick_ns;
         t.timestamp_ns = t0;
         self.send_telemetry(clock, t);
         TickOutcome::default()
@@ -514,7 +514,7 @@ impl<S: Service> OnboardLoop<S> {
         }
         let t_capture = clock.now_ns();
         self.histograms.record(Stage::Capture, t_capture - t0);
-        t.stage_ns[0] = t_capture - t0;
+        t.stage_ns[Stage::Capture as usize] = t_capture - t0;
         let Some(sample) = newest else {
             self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.on_stale(clock, t0, t));
@@ -635,7 +635,7 @@ impl<S: Service> OnboardLoop<S> {
         }
         let t_reward = clock.now_ns();
         self.histograms.record(Stage::Inference, t_reward - t_inf);
-        t.stage_ns[1] = t_reward - t_inf;
+        t.stage_ns[Stage::Inference as usize] = t_reward - t_inf;
         self.add_c_allocs(Stage::Inference, m1);
 
         // reward / keyframe
@@ -666,7 +666,7 @@ impl<S: Service> OnboardLoop<S> {
         }
         let t_publish = clock.now_ns();
         self.histograms.record(Stage::Reward, t_publish - t_reward);
-        t.stage_ns[2] = t_publish - t_reward;
+        t.stage_ns[Stage::Reward as usize] = t_publish - t_reward;
         self.add_c_allocs(Stage::Reward, m2);
 
         // publish: a keyframe copy for the mapper (woken by the event), then telemetry
@@ -687,8 +687,8 @@ impl<S: Service> OnboardLoop<S> {
         drop(sample);
         let t_end = clock.now_ns();
         self.histograms.record(Stage::Publish, t_end - t_publish);
-        t.stage_ns[3] = t_end - t_publish;
-        t.stage_ns[4] = t_end - t0;
+        t.stage_ns[Stage::Publish as usize] = t_end - t_publish;
+        t.stage_ns[Stage::Tick as usize] = t_end - t0;
         t.timestamp_ns = t0;
         self.send_telemetry(clock, t);
         self.add_c_allocs(Stage::Publish, m3);

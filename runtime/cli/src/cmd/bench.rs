@@ -2,6 +2,8 @@
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
+use serde::Serialize;
+use std::path::Path;
 use std::path::PathBuf;
 use vantage_runtime::files::write_atomic;
 
@@ -160,8 +162,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             output,
         } => {
             let b = vantage_lab::bench::sift::run(if quick { 3 } else { repetitions })?;
-            print!("{}", vantage_lab::bench::sift::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&vantage_lab::bench::sift::table(&b), &b, &output)?;
             println!("written to {}", output.display());
         }
         BenchWhich::MapperQuality {
@@ -209,8 +210,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 ) = (64, 12, 2, 20, 4);
             }
             let q = mapper_quality::run(s)?;
-            print!("{}", mapper_quality::table(&q));
-            write_atomic(&output, serde_json::to_string_pretty(&q)?.as_bytes())?;
+            emit(&mapper_quality::table(&q), &q, &output)?;
             println!("written to {}", output.display());
         }
         BenchWhich::Transport {
@@ -225,8 +225,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 &[64, 1 << 10, 16 << 10, 64 << 10, 256 << 10, 1 << 20, 4 << 20]
             };
             let b = transport::run(sizes, if quick { 40 } else { iterations })?;
-            print!("{}", transport::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&transport::table(&b), &b, &output)?;
             transport::plot(&output.with_extension("png"), &b)?;
             println!(
                 "written to {} and {}",
@@ -250,8 +249,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                     seconds,
                 )?
             };
-            print!("{}", loop_rates::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&loop_rates::table(&b), &b, &output)?;
             let png = output.with_file_name(format!(
                 "{}-stages.png",
                 output.file_stem().unwrap_or_default().to_string_lossy()
@@ -271,8 +269,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             } else {
                 memory::run((128, 128), 10.0, minutes * 60.0, every, &[false, true])?
             };
-            print!("{}", memory::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&memory::table(&b), &b, &output)?;
             let png = output.with_extension("png");
             memory::plot(&png, &b)?;
             println!("written to {} and {}", output.display(), png.display());
@@ -289,8 +286,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             } else {
                 sim::run(&[(128, 128), (256, 256), (640, 480)], frames, steps)?
             };
-            print!("{}", sim::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&sim::table(&b), &b, &output)?;
             println!("written to {}", output.display());
         }
         BenchWhich::TransportPeer {
@@ -326,8 +322,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 !no_gpu,
                 &sh_degrees,
             )?;
-            print!("{}", vantage_lab::bench::mapper::table(&b));
-            write_atomic(&output, serde_json::to_string_pretty(&b)?.as_bytes())?;
+            emit(&vantage_lab::bench::mapper::table(&b), &b, &output)?;
             println!("written to {}", output.display());
         }
     }
@@ -344,4 +339,10 @@ fn parse_row(s: &str) -> Result<(u32, usize), String> {
         return Err(bad());
     }
     Ok((size, n))
+}
+
+/// Prints a benchmark's table and writes its JSON to `output` (atomically).
+fn emit<T: Serialize>(table: &str, bench: &T, output: &Path) -> Result<()> {
+    print!("{table}");
+    write_atomic(output, serde_json::to_string_pretty(bench)?.as_bytes())
 }
