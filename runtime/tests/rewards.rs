@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::frame_of;
+use common::{frame_of, sim};
 use vantage_recon::metrics::ssim_grey;
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{grey_thumbnail, NoveltyConfig, NoveltyScorer, THUMB};
@@ -12,22 +12,7 @@ use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
 use vantage_runtime::reward::Scorer;
 use vantage_sim_bridge::sim::agent::camera_pose;
-use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{FrameView, Pose, Primitive};
-
-fn sim(scene: u64, seed: u64, size: u32) -> Simulator {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    Simulator::new(
-        &SceneSource::Procedural(scene),
-        SimConfig {
-            width: size,
-            height: size,
-            ..SimConfig::default()
-        },
-        seed,
-    )
-    .unwrap()
-}
 
 fn turned(p: &Pose, degrees: f32) -> Pose {
     let t = glam::Vec3::from_array(p.translation_m);

@@ -1,25 +1,15 @@
 //! The episode-end rewards on simulator frames: COLMAP registration of a smooth walk versus
 //! random jumps, a missing COLMAP, the PSNR reward against map quality, the study's schedule.
 
+#[path = "../../tests/common/mod.rs"]
+mod common;
+
+use common::sim;
 use vantage_lab::episode::colmap::ColmapReward;
 use vantage_lab::episode::schedule::*;
 use vantage_lab::episode::EpisodeError;
-use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::sim::Simulator;
 use vantage_sim_bridge::wire::{Intrinsics, Pose, Primitive};
-
-fn sim(scene: u64, seed: u64, size: u32) -> Simulator {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    Simulator::new(
-        &SceneSource::Procedural(scene),
-        SimConfig {
-            width: size,
-            height: size,
-            ..SimConfig::default()
-        },
-        seed,
-    )
-    .unwrap()
-}
 
 fn capture(s: &Simulator, poses: &[Pose]) -> EpisodeCapture {
     EpisodeCapture {

@@ -176,3 +176,19 @@ pub fn frame_of(
     };
     (header, payload)
 }
+
+/// The embedded simulator on procedural scene `scene`, `size`² frames, start pose `seed`.
+pub fn sim(scene: u64, seed: u64, size: u32) -> vantage_sim_bridge::sim::Simulator {
+    use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    Simulator::new(
+        &SceneSource::Procedural(scene),
+        SimConfig {
+            width: size,
+            height: size,
+            ..SimConfig::default()
+        },
+        seed,
+    )
+    .unwrap()
+}
