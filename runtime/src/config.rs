@@ -429,14 +429,9 @@ impl RunConfig {
     }
 
     pub fn make_policy(&self) -> Result<Box<dyn Policy>, vantage_policy::PolicyError> {
-        let choice = if self.policy.greedy {
-            Choice::Greedy
-        } else {
-            Choice::Sample
-        };
         self.agent().make(&AgentOptions {
             seed: self.policy.seed,
-            choice,
+            choice: Choice::greedy_if(self.policy.greedy),
             clearance_m: self.policy.clearance_m,
             frontier: self.policy.frontier,
         })

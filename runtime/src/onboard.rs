@@ -311,14 +311,28 @@ impl<S: Service> OnboardLoop<S> {
             return Err(self.not_running());
         }
         self.wait_for_source(clock, wait_ns, stop)?;
+        // the warm-up ticks run the loop; a failed start leaves it new, to be started again
         self.lifecycle = Lifecycle::Running;
+        let warmed = self.warm_up(clock, wait_ns, stop);
+        if warmed.is_err() {
+            self.lifecycle = Lifecycle::New;
+        }
+        warmed
+    }
+
+    /// Ticks until the first frame arrives, then resets the statistics.
+    fn warm_up<C: Clock>(
+        &mut self,
+        clock: &mut C,
+        wait_ns: Option<u64>,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> Result<(), LoopError> {
         let start = clock.now_ns();
         while self.counters.frames == 0 {
             let now = clock.now_ns();
             if stop.load(std::sync::atomic::Ordering::Relaxed)
                 || wait_ns.is_some_and(|t| now - start > t)
             {
-                self.lifecycle = Lifecycle::New;
                 return Err(LoopError::SourceAbsent {
                     service: self.names.frames.clone(),
                     waited_s: (now - start) as f64 / 1e9,

@@ -19,6 +19,17 @@ pub enum Choice {
     Greedy,
 }
 
+impl Choice {
+    /// `Greedy` when `greedy` (the settings' boolean), else `Sample`.
+    pub fn greedy_if(greedy: bool) -> Choice {
+        if greedy {
+            Choice::Greedy
+        } else {
+            Choice::Sample
+        }
+    }
+}
+
 /// What the policy decided on one frame, for the trainer (the observation is
 /// [`LearnedPolicy::observation`] until the next decision).
 #[derive(Debug, Clone, Copy, PartialEq)]

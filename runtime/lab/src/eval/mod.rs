@@ -82,14 +82,9 @@ pub fn make_agent(
     seed: u64,
     greedy: bool,
 ) -> Result<Box<dyn Policy>, EvalError> {
-    let choice = if greedy {
-        Choice::Greedy
-    } else {
-        Choice::Sample
-    };
     Ok(agent.make(&AgentOptions {
         seed,
-        choice,
+        choice: Choice::greedy_if(greedy),
         ..AgentOptions::default()
     })?)
 }
