@@ -100,9 +100,6 @@ const C2: f32 = 0.03 * 0.03;
 /// allocates nothing once warm.
 #[derive(Debug, Clone, Default)]
 pub struct SsimScratch {
-    x: Vec<f32>,
-    y: Vec<f32>,
-    grad: Vec<f32>,
     tmp: Vec<f32>,
     products: Vec<f32>,
     mx: Vec<f32>,
@@ -147,7 +144,6 @@ pub fn ssim_channel_with(
         da,
         db,
         dc,
-        ..
     } = sc;
     blur(x, w, h, tmp, mx);
     blur(y, w, h, tmp, my);
@@ -212,7 +208,17 @@ pub fn ssim_rgb(a: &[Vec3], b: &[Vec3], w: usize, h: usize) -> f32 {
 /// The loss's buffers: one SSIM scratch per colour channel (the channels run on threads).
 #[derive(Debug, Clone, Default)]
 pub struct LossScratch {
-    channels: [SsimScratch; 3],
+    channels: [ChannelScratch; 3],
+}
+
+/// One colour channel of the loss: the render's and the target's plane, the SSIM gradient
+/// with respect to the render, and the SSIM's own buffers.
+#[derive(Debug, Clone, Default)]
+struct ChannelScratch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    grad: Vec<f32>,
+    ssim: SsimScratch,
 }
 
 /// The loss of a render against a target, and `∂loss/∂(colour, depth)` into `grads`.
@@ -273,21 +279,17 @@ pub fn loss_with(
                     sc.x.extend(rendered.colour.iter().map(|v| v[c]));
                     sc.y.clear();
                     sc.y.extend(target.iter().map(|v| v[c]));
-                    let mut g = std::mem::take(&mut sc.grad);
-                    g.clear();
-                    g.resize(n, 0.0);
-                    let (x, y) = (std::mem::take(&mut sc.x), std::mem::take(&mut sc.y));
+                    sc.grad.clear();
+                    sc.grad.resize(n, 0.0);
                     // loss term λ·(1 − mean over channels): ∂/∂x = −λ/3 · ∂SSIM_c/∂x
-                    let v = ssim_channel_with(
-                        &x,
-                        &y,
+                    ssim_channel_with(
+                        &sc.x,
+                        &sc.y,
                         w,
                         h,
-                        Some((&mut g, -config.ssim_weight / 3.0)),
-                        sc,
-                    );
-                    (sc.x, sc.y, sc.grad) = (x, y, g);
-                    v
+                        Some((&mut sc.grad, -config.ssim_weight / 3.0)),
+                        &mut sc.ssim,
+                    )
                 })
             })
             .collect();
