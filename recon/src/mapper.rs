@@ -159,8 +159,6 @@ pub struct Mapper {
     loss_scratch: LossScratch,
     /// The Gaussians the last CPU step's view projected (Adam steps only those).
     visible: Vec<bool>,
-    /// [`Mapper::refine`] is running: keyframes drawn uniformly.
-    uniform: bool,
     /// Per Gaussian since the last densification: summed screen-space positional gradient,
     /// summed footprint (σ in pixels), and the steps it was seen in.
     densify_grad: Vec<f32>,
@@ -211,7 +209,6 @@ impl Mapper {
             backward_scratch: BackwardScratch::default(),
             loss_scratch: LossScratch::default(),
             visible: Vec::new(),
-            uniform: false,
             densify_grad: Vec::new(),
             densify_px: Vec::new(),
             densify_seen: Vec::new(),
@@ -474,9 +471,11 @@ impl Mapper {
         }
     }
 
-    fn pick_keyframe(&mut self) -> usize {
+    /// A keyframe to step on: uniformly from all (`uniform`), else half the time from the
+    /// recent window and half from the older ones.
+    fn pick_keyframe(&mut self, uniform: bool) -> usize {
         let n = self.keyframes.len();
-        if self.uniform {
+        if uniform {
             return self.rng.random_range(0..n);
         }
         let recent = n.saturating_sub(self.config.window);
@@ -489,10 +488,15 @@ impl Mapper {
 
     /// One optimisation step on one keyframe of the window; returns its loss.
     pub fn step(&mut self) -> Option<LossValue> {
+        self.step_on(false)
+    }
+
+    /// [`Mapper::step`] on a keyframe drawn as [`Mapper::pick_keyframe`] does.
+    fn step_on(&mut self, uniform: bool) -> Option<LossValue> {
         if self.keyframes.is_empty() || self.gaussians.is_empty() {
             return None;
         }
-        let k = self.pick_keyframe();
+        let k = self.pick_keyframe(uniform);
         let camera = self.keyframes[k].camera;
         self.forward(&camera);
         let kf = &self.keyframes[k];
@@ -580,19 +584,21 @@ impl Mapper {
 
     /// Exactly `n` steps (lock-step schedule).
     pub fn iterate(&mut self, n: u32) {
-        for _ in 0..n {
-            if self.step().is_none() {
-                break;
-            }
-        }
+        self.steps_on(n, false);
     }
 
     /// `n` steps with the keyframe drawn uniformly from all kept ones — a final refinement
     /// (as MonoGS ends), where [`Mapper::iterate`] favours the recent window.
     pub fn refine(&mut self, n: u32) {
-        self.uniform = true;
-        self.iterate(n);
-        self.uniform = false;
+        self.steps_on(n, true);
+    }
+
+    fn steps_on(&mut self, n: u32, uniform: bool) {
+        for _ in 0..n {
+            if self.step_on(uniform).is_none() {
+                break;
+            }
+        }
     }
 
     /// Steps until `budget` has passed (continuous schedule, between keyframes).
@@ -689,12 +695,11 @@ mod tests {
             ..MapperConfig::default()
         });
         insert_ten_keyframes(&mut m, |_| {});
-        let share_of_window =
-            |m: &mut Mapper| (0..4000).filter(|_| m.pick_keyframe() >= 8).count() as f32 / 4000.0;
-        let favoured = share_of_window(&mut m);
-        m.uniform = true;
-        let uniform = share_of_window(&mut m);
-        m.uniform = false;
+        let share_of_window = |m: &mut Mapper, uniform: bool| {
+            (0..4000).filter(|_| m.pick_keyframe(uniform) >= 8).count() as f32 / 4000.0
+        };
+        let favoured = share_of_window(&mut m, false);
+        let uniform = share_of_window(&mut m, true);
         assert!(
             (0.45..0.55).contains(&favoured),
             "iterate: half from the window, {favoured}"
@@ -704,7 +709,6 @@ mod tests {
             "refine: 2 of 10, {uniform}"
         );
         m.refine(3);
-        assert!(!m.uniform, "refine restores the window's preference");
         assert_eq!(m.stats.iterations, 3);
     }
 
