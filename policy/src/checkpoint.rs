@@ -64,30 +64,18 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> PolicyError + '_ {
     }
 }
 
-fn temp_beside(path: &Path) -> PathBuf {
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("file");
-    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
-}
-
-/// Writes tensors to `path` through a temp file in the same folder.
+/// Writes tensors to `path` atomically ([`vantage_files::write_atomic_with`]).
 #[cfg(feature = "train")]
 pub fn save_tensors_atomic(map: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-    }
-    let tmp = temp_beside(path);
-    candle_core::safetensors::save(map, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    vantage_files::write_atomic_with(path, |tmp| {
+        candle_core::safetensors::save(map, tmp).map_err(std::io::Error::other)
+    })
+    .map_err(PolicyError::from)
 }
 
-/// Writes bytes to `path` through a temp file in the same folder.
+/// Writes bytes to `path` atomically ([`vantage_files::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
-    }
-    let tmp = temp_beside(path);
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    vantage_files::write_atomic(path, bytes).map_err(PolicyError::from)
 }
 
 /// Saves weights (`values` in [`Arch::params`] order) and their description.

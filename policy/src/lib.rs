@@ -38,6 +38,8 @@ pub enum PolicyError {
         path: std::path::PathBuf,
         error: std::io::Error,
     },
+    #[error(transparent)]
+    Write(#[from] vantage_files::WriteError),
     #[error("{path}: not a valid checkpoint description: {error}")]
     Json {
         path: std::path::PathBuf,

@@ -8,54 +8,27 @@
 //! the same code either way. Scenes at SH degree 0 and 3 (random bands 1–3: the colour then
 //! depends on the view direction, so the means' gradients include that path).
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
-use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
-use vantage_recon::sh::ShDegree;
+use vantage_recon::gaussians::{Camera, Gaussians, Grads};
+use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
 
 fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
-    for _ in 0..n {
-        g.push(Splat {
-            mean: Vec3::new(
-                rng.random_range(-0.6..0.6),
-                rng.random_range(-0.6..0.6),
-                rng.random_range(-0.5..0.5),
-            ),
-            scale: Vec3::new(
-                rng.random_range(0.08..0.25),
-                rng.random_range(0.08..0.25),
-                rng.random_range(0.08..0.25),
-            ),
-            rotation: Quat::from_euler(
-                glam::EulerRot::XYZ,
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            ),
-            opacity: rng.random_range(0.3..0.7),
-            colour: Vec3::new(
-                rng.random_range(0.1..0.9),
-                rng.random_range(0.1..0.9),
-                rng.random_range(0.1..0.9),
-            ),
-        });
-    }
+    let spec = SceneSpec {
+        half_extent: Vec3::new(0.6, 0.6, 0.5),
+        scale: 0.08..0.25,
+        aspect: None,
+        rotation: 1.0,
+        opacity: 0.3..0.7,
+        colour: Some(0.1..0.9),
+        sh_rest: 0.3,
+        sh_grey: false,
+    };
+    let mut g = random_gaussians(seed, n, degree, &spec);
     // a non-unit quaternion exercises the normalisation's gradient
     g.rotations[0] = [0.3, -0.2, 0.1, 1.4];
-    let rest = g.sh_degree.rest();
-    for coeffs in &mut g.sh_rest {
-        for c in &mut coeffs[..rest] {
-            *c = Vec3::new(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-            );
-        }
-    }
     let cam = Camera::look_at(
         Vec3::new(0.3, -0.2, 3.0),
         Vec3::ZERO,

@@ -4,47 +4,26 @@
 //! not multiples of the tile, 3DGS's cut-offs and the smooth ones of the gradient tests, at
 //! SH degree 0 and 3.
 
-use glam::{Quat, Vec3};
+use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::footprint::{self, BackwardScratch};
 use vantage_recon::cpu::*;
-use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
-use vantage_recon::sh::ShDegree;
+use vantage_recon::gaussians::{Camera, Gaussians, Grads};
+use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
 
 fn scene(seed: u64, n: usize, degree: u32) -> Gaussians {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
-    for _ in 0..n {
-        let s = rng.random_range(0.005..0.15f32);
-        g.push(Splat {
-            mean: Vec3::new(
-                rng.random_range(-1.2..1.2),
-                rng.random_range(-1.2..1.2),
-                rng.random_range(-0.8..0.8),
-            ),
-            scale: Vec3::new(
-                s,
-                s * rng.random_range(0.3..3.0),
-                s * rng.random_range(0.3..3.0),
-            ),
-            rotation: Quat::from_euler(
-                glam::EulerRot::XYZ,
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-2.0..2.0),
-            ),
-            opacity: rng.random_range(0.01..0.99),
-            colour: Vec3::new(rng.random(), rng.random(), rng.random()),
-        });
-    }
-    let rest = g.sh_degree.rest();
-    for coeffs in &mut g.sh_rest {
-        for c in &mut coeffs[..rest] {
-            *c = Vec3::splat(rng.random_range(-0.2..0.2));
-        }
-    }
-    g
+    let spec = SceneSpec {
+        half_extent: Vec3::new(1.2, 1.2, 0.8),
+        scale: 0.005..0.15,
+        aspect: Some(0.3..3.0),
+        rotation: 2.0,
+        opacity: 0.01..0.99,
+        colour: None,
+        sh_rest: 0.2,
+        sh_grey: true,
+    };
+    random_gaussians(seed, n, degree, &spec)
 }
 
 /// Equal to the bit, or the first pixel that is not.

@@ -9,45 +9,21 @@ use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
-use vantage_recon::sh::ShDegree;
+use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
 
 /// `n` random Gaussians; above degree 0 the SH bands 1–3 are random too (±0.3).
 fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).unwrap());
-    for _ in 0..n {
-        g.push(Splat {
-            mean: Vec3::new(
-                rng.random_range(-1.5..1.5),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.5..1.5),
-            ),
-            scale: Vec3::new(
-                rng.random_range(0.02..0.2),
-                rng.random_range(0.02..0.2),
-                rng.random_range(0.02..0.2),
-            ),
-            rotation: Quat::from_euler(
-                glam::EulerRot::XYZ,
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.0..3.0),
-                rng.random_range(-3.0..3.0),
-            ),
-            opacity: rng.random_range(0.05..0.99),
-            colour: Vec3::new(rng.random(), rng.random(), rng.random()),
-        });
-    }
-    let rest = g.sh_degree.rest();
-    for coeffs in &mut g.sh_rest {
-        for c in &mut coeffs[..rest] {
-            *c = Vec3::new(
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-                rng.random_range(-0.3..0.3),
-            );
-        }
-    }
-    g
+    let spec = SceneSpec {
+        half_extent: Vec3::new(1.5, 1.0, 1.5),
+        scale: 0.02..0.2,
+        aspect: None,
+        rotation: 3.0,
+        opacity: 0.05..0.99,
+        colour: None,
+        sh_rest: 0.3,
+        sh_grey: false,
+    };
+    random_gaussians(seed, n, degree, &spec)
 }
 
 #[test]

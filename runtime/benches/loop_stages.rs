@@ -42,16 +42,8 @@ fn frame(sim: &Simulator, yaw_deg: f32) -> (FrameHeader, Vec<u8>) {
 }
 
 fn stages(c: &mut Criterion) {
-    let sim = Simulator::new(
-        &SceneSource::Procedural(7),
-        SimConfig {
-            width: SIZE,
-            height: SIZE,
-            ..SimConfig::default()
-        },
-        1,
-    )
-    .expect("the embedded simulator starts (lavapipe or a GPU)");
+    let sim = Simulator::new(&SceneSource::Procedural(7), SimConfig::sized(SIZE, SIZE), 1)
+        .expect("the embedded simulator starts (lavapipe or a GPU)");
     let (ha, pa) = frame(&sim, 0.0);
     let (_, pb) = frame(&sim, 10.0);
     let mut group = c.benchmark_group(format!("loop_{SIZE}px"));

@@ -58,8 +58,7 @@ fn main() -> Result<()> {
     let (w, h) = first.dimensions();
     let intrinsics = Intrinsics::from_hfov(w, h, args.hfov_deg.to_radians());
     let names = ServiceNames::with_prefix(&args.prefix);
-    let node = NodeBuilder::new().create::<ipc::Service>()?;
-    cleanup_dead_nodes(&node);
+    let node = vantage_sim_bridge::node::node::<ipc::Service>()?;
     let (len, _) = frame_layout(w, h, false);
     let publisher = open_frame_service(&node, &names.frames)?
         .publisher_builder()

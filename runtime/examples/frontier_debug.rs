@@ -18,11 +18,7 @@ fn main() -> anyhow::Result<()> {
     let (w, h) = (64u32, 64u32);
     let mut sim = Simulator::new(
         &SceneSource::Procedural(scene),
-        SimConfig {
-            width: w,
-            height: h,
-            ..SimConfig::default()
-        },
+        SimConfig::sized(w, h),
         seed,
     )?;
     let mut policy = FrontierPolicy::new(FrontierConfig::default());

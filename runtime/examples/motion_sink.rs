@@ -36,8 +36,7 @@ fn send_to_motors(t: Twist) {
 fn main() -> Result<()> {
     let args = Args::parse();
     let names = ServiceNames::with_prefix(&args.prefix);
-    let node = NodeBuilder::new().create::<ipc::Service>()?;
-    cleanup_dead_nodes(&node);
+    let node = vantage_sim_bridge::node::node::<ipc::Service>()?;
     let actions = open_action_service(&node, &names.actions)?
         .subscriber_builder()
         .create()?;

@@ -5,11 +5,13 @@ use crate::agents::learned::Choice;
 use crate::agents::{AgentOptions, AgentSpec, FrontierConfig, Policy};
 use crate::onboard::LoopSettings;
 use crate::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
+use crate::reward::mix::{RewardMix, StepTerm};
 use crate::reward::novelty::{NoveltyConfig, NoveltyScorer};
-use crate::reward::sift::{SiftConfig, SiftError};
+use crate::reward::progress::ProgressScorer;
+use crate::reward::sift::SiftConfig;
 use crate::reward::sift_matches::SiftMatchesScorer;
 use crate::reward::weighted::Weighted;
-use crate::reward::Scorer;
+use crate::reward::{RewardError, Scorer};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -101,101 +103,135 @@ impl Default for PolicyConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum RewardKind {
-    /// Ours: SIFT overlap with the last keyframe, banded, gated by baseline.
-    SiftKeyframe,
-    /// The study's: SIFT ratio-test matches with the previous frame.
-    SiftMatches,
-    /// The study's baseline: 0.5 pose novelty + 0.5 image novelty.
-    Novelty,
-    /// Ours combined: weights.sift_keyframe · sift_keyframe + weights.novelty · novelty.
-    SiftKeyframeNovelty,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RewardWeights {
-    pub sift_keyframe: f32,
-    pub novelty: f32,
-}
-
-impl Default for RewardWeights {
-    fn default() -> Self {
-        RewardWeights {
-            sift_keyframe: 1.0,
-            novelty: 0.5,
-        }
-    }
-}
-
+/// `[reward]`: what the per-step reward is and how its terms are set — one type for
+/// `vantage run`, `vantage eval` and `vantage train`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
-    pub kind: RewardKind,
+    /// A `+` mix of `[weight*]term` ([`RewardMix`]): per step `sift_keyframe`,
+    /// `sift_matches`, `novelty`, `progress`; at episode end (`vantage train` only)
+    /// `colmap`, `psnr`.
+    pub mix: String,
     /// Per-step rewards are scaled so an episode this long sums to about 1.0 under the
-    /// reference random walk; 0 keeps raw rewards (each in [0, 1] per step).
+    /// reference random walk. 0: raw rewards (each in [0, 1] per step) in `vantage run` and
+    /// `vantage eval`; the episode length in `vantage train`.
     pub episode_steps: u32,
-    /// SIFT runs on frames resized to this width (0 = full size).
-    pub working_width: u32,
-    /// Strongest keypoints kept per frame.
-    pub max_features: i32,
-    /// Lowe's ratio test.
-    pub ratio: f32,
-    /// RANSAC inlier threshold at the working size, pixels.
-    pub ransac_threshold_px: f64,
+    pub sift: SiftConfig,
     pub keyframe: KeyframeConfig,
     pub novelty: NoveltyConfig,
-    pub weights: RewardWeights,
 }
 
 impl Default for RewardConfig {
     fn default() -> Self {
-        let s = SiftConfig::default();
         RewardConfig {
-            kind: RewardKind::SiftKeyframe,
+            mix: "sift_keyframe".into(),
             episode_steps: 0,
-            working_width: s.working_width,
-            max_features: s.max_features,
-            ratio: s.ratio,
-            ransac_threshold_px: s.ransac_threshold_px,
+            sift: SiftConfig::default(),
             keyframe: KeyframeConfig::default(),
             novelty: NoveltyConfig::default(),
-            weights: RewardWeights::default(),
         }
     }
 }
 
+/// Where the settings of the first version moved (`reward.kind` and friends); the loader
+/// names the new place instead of calling them unknown.
+pub const MOVED_REWARD_KEYS: &[(&str, &str)] = &[
+    (
+        "reward.kind",
+        "reward.mix (e.g. \"sift_keyframe+0.5*novelty\")",
+    ),
+    (
+        "reward.weights.sift_keyframe",
+        "a weight in reward.mix (\"1.0*sift_keyframe\")",
+    ),
+    (
+        "reward.weights.novelty",
+        "a weight in reward.mix (\"0.5*novelty\")",
+    ),
+    ("reward.working_width", "reward.sift.working_width"),
+    ("reward.max_features", "reward.sift.max_features"),
+    ("reward.ratio", "reward.sift.ratio"),
+    (
+        "reward.ransac_threshold_px",
+        "reward.sift.ransac_threshold_px",
+    ),
+];
+
 impl RewardConfig {
-    pub fn sift(&self) -> SiftConfig {
-        SiftConfig {
-            working_width: self.working_width,
-            max_features: self.max_features,
-            ratio: self.ratio,
-            ransac_threshold_px: self.ransac_threshold_px,
+    /// The parsed mix; `per_step_only` refuses episode-end terms (the onboard loop cannot
+    /// run COLMAP or fit a map at the end of a tick).
+    pub fn parsed_mix(&self, per_step_only: bool) -> Result<RewardMix, RewardError> {
+        let mix = RewardMix::parse(&self.mix).map_err(RewardError::Mix)?;
+        if per_step_only && !mix.episode.is_empty() {
+            return Err(RewardError::Mix(format!(
+                "{:?} has episode-end terms (colmap, psnr): only `vantage train` scores them; \
+                 the loop takes per-step terms (sift_keyframe, sift_matches, novelty, progress)",
+                self.mix
+            )));
         }
+        Ok(mix)
     }
 
-    /// The configured per-step reward, normalised as configured.
-    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {
-        let keyframe = || -> Result<Box<dyn Scorer>, SiftError> {
-            Ok(Box::new(SiftKeyframeScorer::new(
-                self.sift(),
-                self.keyframe,
-            )?))
+    /// The per-step scorer of the mix, normalised by `self.episode_steps`; episode-end terms
+    /// are refused.
+    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, RewardError> {
+        self.scorer(&self.parsed_mix(true)?, self.episode_steps)
+    }
+
+    /// The per-step scorer of `mix`: each weighted term normalised so a reference episode of
+    /// `episode_steps` sums to about 1 (0: raw). A mix whose episode terms need keyframes
+    /// but that scores none per step gets `sift_keyframe` at weight 0 to select them.
+    pub fn scorer(
+        &self,
+        mix: &RewardMix,
+        episode_steps: u32,
+    ) -> Result<Box<dyn Scorer>, RewardError> {
+        let keyframe = || -> Result<Box<dyn Scorer>, RewardError> {
+            Ok(Box::new(SiftKeyframeScorer::new(self.sift, self.keyframe)?))
         };
-        let novelty = || -> Box<dyn Scorer> { Box::new(NoveltyScorer::new(self.novelty)) };
-        let terms: Vec<(f32, Box<dyn Scorer>)> = match self.kind {
-            RewardKind::SiftKeyframe => vec![(1.0, keyframe()?)],
-            RewardKind::SiftMatches => vec![(1.0, Box::new(SiftMatchesScorer::new(self.sift())?))],
-            RewardKind::Novelty => vec![(1.0, novelty())],
-            RewardKind::SiftKeyframeNovelty => vec![
-                (self.weights.sift_keyframe, keyframe()?),
-                (self.weights.novelty, novelty()),
-            ],
-        };
-        Ok(Box::new(Weighted::new(terms, self.episode_steps)))
+        let mut terms: Vec<(f32, Box<dyn Scorer>)> = Vec::new();
+        for &(w, t) in &mix.step {
+            let s: Box<dyn Scorer> = match t {
+                StepTerm::SiftKeyframe => keyframe()?,
+                StepTerm::SiftMatches => Box::new(SiftMatchesScorer::new(self.sift)?),
+                StepTerm::Novelty => Box::new(NoveltyScorer::new(self.novelty)),
+                StepTerm::Progress => Box::new(ProgressScorer::default()),
+            };
+            terms.push((w, s));
+        }
+        let selects_keyframes = mix.step.iter().any(|(_, t)| *t == StepTerm::SiftKeyframe);
+        if !mix.episode.is_empty() && !selects_keyframes {
+            terms.push((0.0, keyframe()?));
+        }
+        Ok(Box::new(Weighted::new(terms, episode_steps)))
+    }
+
+    /// Range checks of the term settings (the mix is checked by the caller, which knows
+    /// whether episode terms are allowed).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: &str| Err(ConfigError::Invalid(m.into()));
+        let k = &self.keyframe;
+        let valid = k.overlap_threshold > 0.0
+            && k.overlap_threshold <= 1.0
+            && 0.0 < k.band_low
+            && k.band_low <= k.band_high
+            && k.band_high < 1.0;
+        if !valid {
+            return bad(
+                "reward.keyframe: overlap_threshold in (0, 1] and 0 < band_low <= band_high < 1",
+            );
+        }
+        if self.novelty.capacity == 0 || self.novelty.capacity > 65_536 {
+            return bad("reward.novelty.capacity must be in 1..=65536");
+        }
+        let s = &self.sift;
+        let positive = s.ransac_threshold_px.is_finite() && s.ransac_threshold_px > 0.0;
+        if !(s.ratio > 0.0 && s.ratio <= 1.0) || s.max_features < 0 || !positive {
+            return bad(
+                "reward.sift: ratio in (0, 1], max_features >= 0 (0 = all), ransac_threshold_px > 0",
+            );
+        }
+        Ok(())
     }
 }
 
@@ -286,46 +322,22 @@ pub(crate) fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<()
     Ok(())
 }
 
-/// Defaults < the TOML `file` (if any) < `overrides` (`section.key=value`), deserialised
-/// into `T` (unknown keys are errors when `T` denies them).
-pub fn load_layered<T: serde::de::DeserializeOwned>(
-    file: Option<&Path>,
-    overrides: &[String],
-) -> Result<T, ConfigError> {
-    let (mut table, origin) = match file {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-                path: path.display().to_string(),
-                source,
-            })?;
-            let table = toml::from_str::<toml::Table>(&text).map_err(|e| ConfigError::Parse {
-                origin: path.display().to_string(),
-                message: e.to_string(),
-            })?;
-            (table, path.display().to_string())
-        }
-        None => (toml::Table::new(), "built-in defaults".to_string()),
-    };
-    for o in overrides {
-        set_dotted(&mut table, o)?;
+impl crate::layered::Settings for RunConfig {
+    fn moved() -> &'static [(&'static str, &'static str)] {
+        MOVED_REWARD_KEYS
     }
-    let origin = if overrides.is_empty() {
-        origin
-    } else {
-        format!("{origin} with command-line overrides")
-    };
-    T::deserialize(toml::Value::Table(table)).map_err(|e| ConfigError::Parse {
-        origin,
-        message: e.to_string(),
-    })
 }
 
 impl RunConfig {
-    /// Defaults < the file (if any) < `overrides` (`section.key=value`), then validated.
-    pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
-        let config: RunConfig = load_layered(file, overrides)?;
-        config.validate()?;
-        Ok(config)
+    /// Defaults < `system` < `file` < `overrides` ([`crate::layered::load`]), validated.
+    pub fn load(
+        system: Option<&Path>,
+        file: Option<&Path>,
+        overrides: &[String],
+    ) -> Result<crate::layered::Layered<RunConfig>, ConfigError> {
+        let l = crate::layered::load::<RunConfig>(system, file, overrides)?;
+        l.config.validate()?;
+        Ok(l)
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -365,21 +377,10 @@ impl RunConfig {
                 vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
             ));
         }
-        let k = &self.reward.keyframe;
-        let valid = k.overlap_threshold > 0.0
-            && k.overlap_threshold <= 1.0
-            && 0.0 < k.band_low
-            && k.band_low <= k.band_high
-            && k.band_high < 1.0;
-        if !valid {
-            return bad(
-                "reward.keyframe: overlap_threshold in (0, 1] and 0 < band_low <= band_high < 1"
-                    .into(),
-            );
-        }
-        if self.reward.novelty.capacity == 0 || self.reward.novelty.capacity > 65_536 {
-            return bad("reward.novelty.capacity must be in 1..=65536".into());
-        }
+        self.reward.validate()?;
+        self.reward
+            .parsed_mix(true)
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
         let f = &self.policy.frontier;
         if !(f.cell_m > 0.0
             && f.half_extent_m > f.cell_m * 4.0
@@ -437,7 +438,7 @@ impl RunConfig {
         })
     }
 
-    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, SiftError> {
+    pub fn make_scorer(&self) -> Result<Box<dyn Scorer>, RewardError> {
         self.reward.make_scorer()
     }
 }
@@ -445,6 +446,10 @@ impl RunConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn load(file: Option<&Path>, overrides: &[String]) -> Result<RunConfig, ConfigError> {
+        Ok(RunConfig::load(None, file, overrides)?.config)
+    }
 
     #[test]
     fn defaults_round_trip_through_toml() {
@@ -456,10 +461,7 @@ mod tests {
     #[test]
     fn the_documented_example_is_exactly_the_defaults() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vantage.toml");
-        assert_eq!(
-            RunConfig::load(Some(&path), &[]).unwrap(),
-            RunConfig::default()
-        );
+        assert_eq!(load(Some(&path), &[]).unwrap(), RunConfig::default());
         // and it names every key the defaults have
         let text = std::fs::read_to_string(&path).unwrap();
         let documented: toml::Table = toml::from_str(&text).unwrap();
@@ -476,7 +478,7 @@ mod tests {
             "rate_hz = 30\n[policy]\nkind = \"random\"\nseed = 4\n",
         )
         .unwrap();
-        let c = RunConfig::load(
+        let c = load(
             Some(&path),
             &["policy.kind=frontier".into(), "mapper.buffer=3".into()],
         )
@@ -490,23 +492,17 @@ mod tests {
 
     #[test]
     fn unknown_keys_and_bad_values_are_clear_errors() {
-        let e = RunConfig::load(None, &["rate_hzz=3".into()])
-            .unwrap_err()
-            .to_string();
+        let e = load(None, &["rate_hzz=3".into()]).unwrap_err().to_string();
         assert!(e.contains("rate_hzz"), "{e}");
-        let e = RunConfig::load(None, &["policy.kind=teleport".into()])
+        let e = load(None, &["policy.kind=teleport".into()])
             .unwrap_err()
             .to_string();
         assert!(e.contains("teleport") && e.contains("frontier"), "{e}");
-        let e = RunConfig::load(None, &["rate_hz=0".into()])
-            .unwrap_err()
-            .to_string();
+        let e = load(None, &["rate_hz=0".into()]).unwrap_err().to_string();
         assert!(e.contains("rate_hz"), "{e}");
-        let e = RunConfig::load(None, &["novalue".into()])
-            .unwrap_err()
-            .to_string();
+        let e = load(None, &["novalue".into()]).unwrap_err().to_string();
         assert!(e.contains("section.key=value"), "{e}");
-        let e = RunConfig::load(Some(Path::new("/nonexistent/run.toml")), &[])
+        let e = load(Some(Path::new("/nonexistent/run.toml")), &[])
             .unwrap_err()
             .to_string();
         assert!(e.contains("/nonexistent/run.toml"), "{e}");

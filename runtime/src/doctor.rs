@@ -125,7 +125,7 @@ fn stale_iceoryx2() -> Check {
         .create::<ipc::Service>()
     {
         Ok(node) => {
-            let n = vantage_sim_bridge::wire::cleanup_dead_nodes(&node);
+            let n = vantage_sim_bridge::node::cleanup_dead_nodes(&node);
             check("iceoryx2", Status::Ok,
                   if n == 0 { "no stale resources".to_string() } else { format!("removed the stale resources of {n} dead node(s)") },
                   "")

@@ -1,31 +1,34 @@
-//! Result files, written atomically (temp file, then rename) so a crash never leaves half a
-//! report.
+//! Result files, written whole or not at all ([`vantage_files::write_atomic`]): a crash never
+//! leaves half a report, map or picture.
 
-use anyhow::{Context, Result};
+use image::ImageEncoder;
 use std::path::Path;
+use thiserror::Error;
+pub use vantage_files::{write_atomic, WriteError};
 
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
-    ));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+#[derive(Debug, Error)]
+pub enum PngError {
+    #[error("encoding {width}x{height} RGB8 as PNG ({bytes} bytes given): {source}")]
+    Encode {
+        width: u32,
+        height: u32,
+        bytes: usize,
+        source: image::ImageError,
+    },
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
-pub fn write_png_rgb(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<()> {
+/// An RGB8 image as a PNG, written atomically.
+pub fn write_png_rgb(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), PngError> {
     let mut png = Vec::new();
     image::codecs::png::PngEncoder::new(&mut png)
         .write_image(rgb, width, height, image::ExtendedColorType::Rgb8)
-        .context("encoding PNG")?;
-    write_atomic(path, &png)
+        .map_err(|source| PngError::Encode {
+            width,
+            height,
+            bytes: rgb.len(),
+            source,
+        })?;
+    Ok(write_atomic(path, &png)?)
 }
-
-use image::ImageEncoder;

@@ -1,12 +1,23 @@
-//! Where the robot's settings come from: built-in defaults < the system file
-//! (`$VANTAGE_CONFIG`, else `/etc/vantage/config.toml` when present) < `--config FILE` <
-//! `--set key=value` and flags. Every leaf remembers the layer that set it
-//! (`vantage config show`), and a key no layer should have is an error naming the file and
-//! the nearest valid key.
+//! The one settings loader, for `vantage run` and every offline command: built-in defaults
+//! < the system file (the robot's: `$VANTAGE_CONFIG`, else `/etc/vantage/config.toml` when
+//! present) < `--config FILE` < `--set key=value` and flags. Every leaf remembers the layer
+//! that set it (`vantage config show`); a key no layer should have is an error naming the
+//! file and the nearest valid key, and a key that moved names its new place.
 
-use crate::config::{set_dotted, ConfigError, RunConfig};
+use crate::config::{set_dotted, ConfigError};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// A settings type the loader can layer: its defaults name every valid key.
+pub trait Settings: Serialize + DeserializeOwned + Default {
+    /// Keys that moved: (old key, where it lives now). An old key ending in `.` is a whole
+    /// section.
+    fn moved() -> &'static [(&'static str, &'static str)] {
+        &[]
+    }
+}
 
 /// The system file's default location.
 pub const SYSTEM_CONFIG: &str = "/etc/vantage/config.toml";
@@ -34,13 +45,13 @@ pub fn system_config() -> Result<Option<PathBuf>, ConfigError> {
 
 /// The merged settings and the origin of every leaf (`section.key` → origin).
 #[derive(Debug, Clone)]
-pub struct Layered {
-    pub config: RunConfig,
+pub struct Layered<T> {
+    pub config: T,
     pub origins: BTreeMap<String, String>,
     pub values: BTreeMap<String, toml::Value>,
 }
 
-impl Layered {
+impl<T> Layered<T> {
     /// `key = value  # origin` per leaf, in key order.
     pub fn show(&self) -> String {
         let width = self.values.keys().map(|k| k.len()).max().unwrap_or(0);
@@ -94,15 +105,33 @@ pub fn nearest<'a>(key: &str, valid: impl Iterator<Item = &'a String>) -> Option
     })
 }
 
+/// Where `key` moved to, if it is one of `moved`.
+fn moved_to(key: &str, moved: &[(&str, &'static str)]) -> Option<&'static str> {
+    let exact = moved.iter().find(|(old, _)| *old == key);
+    let section = || {
+        moved
+            .iter()
+            .find(|(old, _)| old.ends_with('.') && key.starts_with(old))
+    };
+    exact.or_else(section).map(|(_, new)| *new)
+}
+
 fn merge(
     values: &mut BTreeMap<String, toml::Value>,
     origins: &mut BTreeMap<String, String>,
     layer: &toml::Table,
     origin: &str,
+    moved: &[(&str, &'static str)],
 ) -> Result<(), ConfigError> {
     let mut new = BTreeMap::new();
     leaves("", layer, &mut new);
     for (k, v) in new {
+        if let Some(place) = moved_to(&k, moved) {
+            return Err(ConfigError::Parse {
+                origin: origin.to_string(),
+                message: format!("`{k}` has moved: it is now {place}"),
+            });
+        }
         if !values.contains_key(&k) {
             let hint = nearest(&k, values.keys())
                 .map(|n| format!("; did you mean `{n}`?"))
@@ -146,13 +175,14 @@ fn unflatten(values: &BTreeMap<String, toml::Value>) -> toml::Table {
     root
 }
 
-/// Defaults < `system` < `file` < `overrides`, validated.
-pub fn load(
+/// Defaults < `system` < `file` < `overrides` (`section.key=value`). Range checks are the
+/// caller's (each settings type has its own `validate`).
+pub fn load<T: Settings>(
     system: Option<&Path>,
     file: Option<&Path>,
     overrides: &[String],
-) -> Result<Layered, ConfigError> {
-    let defaults = toml::Table::try_from(RunConfig::default()).expect("the defaults serialise");
+) -> Result<Layered<T>, ConfigError> {
+    let defaults = toml::Table::try_from(T::default()).expect("the defaults serialise");
     let mut values = BTreeMap::new();
     leaves("", &defaults, &mut values);
     let mut origins = BTreeMap::new();
@@ -163,20 +193,33 @@ pub fn load(
                 &mut origins,
                 &read_table(p)?,
                 &format!("{kind} {}", p.display()),
+                T::moved(),
             )?;
         }
     }
     for o in overrides {
         let mut t = toml::Table::new();
         set_dotted(&mut t, o)?;
-        merge(&mut values, &mut origins, &t, &format!("--set {o}"))?;
+        merge(
+            &mut values,
+            &mut origins,
+            &t,
+            &format!("--set {o}"),
+            T::moved(),
+        )?;
     }
-    let config: RunConfig = serde::Deserialize::deserialize(toml::Value::Table(unflatten(&values)))
-        .map_err(|e| ConfigError::Parse {
-            origin: "the merged configuration".into(),
+    let config = T::deserialize(toml::Value::Table(unflatten(&values))).map_err(|e| {
+        let origin = match (file, overrides.is_empty()) {
+            (Some(p), true) => p.display().to_string(),
+            (Some(p), false) => format!("{} with command-line overrides", p.display()),
+            (None, false) => "the command-line overrides".into(),
+            (None, true) => "the merged configuration".into(),
+        };
+        ConfigError::Parse {
+            origin,
             message: e.to_string(),
-        })?;
-    config.validate()?;
+        }
+    })?;
     Ok(Layered {
         config,
         origins,
@@ -187,6 +230,15 @@ pub fn load(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::RunConfig;
+
+    fn load(
+        system: Option<&Path>,
+        file: Option<&Path>,
+        overrides: &[String],
+    ) -> Result<Layered<RunConfig>, ConfigError> {
+        RunConfig::load(system, file, overrides)
+    }
 
     #[test]
     fn layers_override_in_order_and_remember_origins() {
@@ -226,5 +278,32 @@ mod tests {
             .to_string();
         assert!(e.contains("did you mean `rate_hz`"), "{e}");
         assert_eq!(edit_distance("kitten", "sitting"), 3);
+    }
+
+    #[test]
+    fn moved_keys_name_their_new_place() {
+        let e = load(None, None, &["reward.kind=novelty".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`reward.kind` has moved") && e.contains("reward.mix"),
+            "{e}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("old.toml");
+        std::fs::write(&file, "[reward]\nworking_width = 64\n").unwrap();
+        let e = load(None, Some(&file), &[]).unwrap_err().to_string();
+        assert!(
+            e.contains("old.toml") && e.contains("reward.sift.working_width"),
+            "{e}"
+        );
+        // the new place loads
+        let l = load(None, None, &["reward.sift.working_width=64".into()]).unwrap();
+        assert_eq!(l.config.reward.sift.working_width, 64);
+        assert_eq!(
+            moved_to("terms.keyframe.min_inliers", &[("terms.", "reward.")]),
+            Some("reward.")
+        );
+        assert_eq!(moved_to("reward.x", &[("reward", "reward.mix")]), None);
     }
 }

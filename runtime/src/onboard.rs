@@ -15,6 +15,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::Service;
 use thiserror::Error;
+use vantage_sim_bridge::node::{node, port, PortError};
 use vantage_sim_bridge::wire::*;
 
 #[derive(Debug, Error)]
@@ -23,8 +24,13 @@ pub enum LoopError {
     Service(#[from] ServiceError),
     #[error(transparent)]
     Policy(#[from] vantage_policy::PolicyError),
-    #[error("iceoryx2: {0}")]
-    Port(String),
+    #[error(transparent)]
+    Port(#[from] PortError),
+    /// The mapper thread beside the loop could not start, or died.
+    #[error("mapper: {0}")]
+    Mapper(String),
+    #[error("the per-step reward: {0}")]
+    Reward(#[from] crate::reward::RewardError),
     #[error("no camera source publishes on {service:?} (waited {waited_s:.1} s): start the robot's camera driver or `vantage sim --prefix <prefix>`, check that both use the same service prefix, or set `source.on_missing = \"wait\"`")]
     SourceAbsent { service: String, waited_s: f64 },
     /// `tick` outside `start` … `stop`: a driver that skipped the lifecycle.
@@ -44,10 +50,6 @@ pub enum Lifecycle {
 /// tick into a stream of log writes (counters and telemetry carry the full count).
 fn sparse(count: u64) -> bool {
     count.is_power_of_two()
-}
-
-fn port<E: std::fmt::Debug>(e: E) -> LoopError {
-    LoopError::Port(format!("{e:?}"))
 }
 
 /// Loop settings that are not the policy's or the scorer's.
@@ -187,14 +189,7 @@ impl<S: Service> OnboardLoop<S> {
         scorer: Box<dyn Scorer>,
         settings: LoopSettings,
     ) -> Result<Self, LoopError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<S>()
-            .map_err(port)?;
-        let cleaned = cleanup_dead_nodes(&node);
-        if cleaned > 0 {
-            tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
-        }
+        let node = node::<S>()?;
         let frame_service = open_frame_service(&node, &names.frames)?;
         let frames = frame_service.subscriber_builder().create().map_err(port)?;
         let results = open_step_result_service(&node, &names.step_results)?

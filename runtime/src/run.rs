@@ -90,9 +90,7 @@ pub fn run_real_time<S: Service + 'static>(
     mut on_frame: impl FnMut(&FrameView, &Score),
 ) -> Result<RunSummary, LoopError> {
     let names = config.names();
-    let scorer = config
-        .make_scorer()
-        .map_err(|e| LoopError::Port(format!("creating the scorer: {e}")))?;
+    let scorer = config.make_scorer()?;
     let mut lp = OnboardLoop::<S>::new(
         &names,
         config.make_policy()?,

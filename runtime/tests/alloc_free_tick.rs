@@ -13,7 +13,6 @@
 
 mod common;
 
-use common::unique_prefix;
 use iceoryx2::prelude::*;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -30,6 +29,7 @@ use vantage_runtime::reward::weighted::Weighted;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, ServiceNames};
+use vantage_testkit::unique_prefix;
 
 struct Counting<A: GlobalAlloc>(&'static AtomicU64, A);
 
@@ -99,16 +99,7 @@ fn a_tick_with_the_learned_policy_allocates_nothing() {
 fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
     let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
     let (w, h) = (128, 128);
-    let sim = Simulator::new(
-        &SceneSource::Procedural(7),
-        SimConfig {
-            width: w,
-            height: h,
-            ..SimConfig::default()
-        },
-        2,
-    )
-    .unwrap();
+    let sim = Simulator::new(&SceneSource::Procedural(7), SimConfig::sized(w, h), 2).unwrap();
     let mut server =
         BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
     let config = RunConfig {
@@ -119,7 +110,7 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
     // every per-step reward at once: sift_keyframe, sift_matches and novelty, normalised
-    let sift = config.reward.sift();
+    let sift = config.reward.sift;
     let scorer = Weighted::new(
         vec![
             (

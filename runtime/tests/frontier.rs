@@ -3,7 +3,6 @@
 
 mod common;
 
-use common::unique_prefix;
 use iceoryx2::prelude::*;
 use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
 use vantage_runtime::clock::{Clock, SimClock};
@@ -11,6 +10,7 @@ use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{mark_visible, sample_surface, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
+use vantage_testkit::unique_prefix;
 
 struct Run {
     coverage: f32,
@@ -24,11 +24,7 @@ fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run 
     let (w, h) = (64, 64);
     let sim = Simulator::new(
         &SceneSource::Procedural(scene),
-        SimConfig {
-            width: w,
-            height: h,
-            ..SimConfig::default()
-        },
+        SimConfig::sized(w, h),
         seed,
     )
     .unwrap();

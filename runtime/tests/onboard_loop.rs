@@ -14,6 +14,7 @@ use vantage_runtime::onboard::{Lifecycle, LoopError, LoopSettings, OnboardLoop};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
+use vantage_testkit::unique_prefix;
 
 const PERIOD_NS: u64 = 100_000_000;
 
@@ -30,11 +31,7 @@ fn room_7(
     OnboardLoop<local::Service>,
 ) {
     let names = ServiceNames::with_prefix(&unique_prefix(test));
-    let config = SimConfig {
-        width: size,
-        height: size,
-        ..SimConfig::default()
-    };
+    let config = SimConfig::sized(size, size);
     let sim = Simulator::new(&SceneSource::Procedural(7), config, 3).unwrap();
     let server =
         BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();

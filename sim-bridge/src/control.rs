@@ -7,6 +7,7 @@
 //! that is still starting has no subscriber yet and iceoryx2 keeps no history on control
 //! services; bridges answer a repeated request id without acting twice.
 
+use crate::node::{node, port};
 use crate::wire::*;
 use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
@@ -23,8 +24,8 @@ pub const RESEND: Duration = Duration::from_millis(100);
 pub enum ControlError {
     #[error(transparent)]
     Service(#[from] ServiceError),
-    #[error("iceoryx2 port: {0}")]
-    Port(String),
+    #[error(transparent)]
+    Port(#[from] crate::node::PortError),
     #[error(
         "no answer to {what} on {service:?} within {waited_ms} ms: is a bridge serving this \
          prefix (`vantage sim --prefix …` or `python -m vantage_bridge --prefix …`), and does \
@@ -39,10 +40,6 @@ pub enum ControlError {
     Refused { what: &'static str, reason: String },
     #[error("the bridge's view {sequence} is malformed: {error}")]
     BadView { sequence: u64, error: WireError },
-}
-
-fn port<E: std::fmt::Debug>(e: E) -> ControlError {
-    ControlError::Port(format!("{e:?}"))
 }
 
 /// A new episode, as the bridge reports it.
@@ -74,10 +71,7 @@ pub struct SimControl<S: Service> {
 
 impl<S: Service> SimControl<S> {
     pub fn new(names: &ServiceNames) -> Result<Self, ControlError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<S>()
-            .map_err(port)?;
+        let node = node::<S>()?;
         let requests = open_control_service(&node, &names.control)?
             .publisher_builder()
             .create()

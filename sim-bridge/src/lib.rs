@@ -3,7 +3,9 @@
 //! drives a bridge in another process.
 
 pub mod assets;
+pub mod child;
 pub mod control;
+pub mod node;
 pub mod server;
 pub mod sim;
 pub mod wire;

@@ -9,6 +9,7 @@
 //! or a view rendered at a given pose (published on `<prefix>/sim/views`), so evaluation and
 //! training can drive a simulator in another process — this one, or the Python bridge.
 
+use crate::node::{node, port};
 use crate::sim::Simulator;
 use crate::wire::*;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -77,14 +78,10 @@ pub struct BridgeStats {
 pub enum BridgeError {
     #[error(transparent)]
     Service(#[from] ServiceError),
-    #[error("iceoryx2 port: {0}")]
-    Port(String),
+    #[error(transparent)]
+    Port(#[from] crate::node::PortError),
     #[error(transparent)]
     Render(#[from] crate::sim::render::RenderError),
-}
-
-fn port<E: std::fmt::Debug>(e: E) -> BridgeError {
-    BridgeError::Port(format!("{e:?}"))
 }
 
 /// A publisher of whole frames (the frame service's types), slices preallocated.
@@ -93,12 +90,12 @@ fn frame_publisher<S: Service>(
     name: &str,
     frame_len: usize,
 ) -> Result<iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>, BridgeError> {
-    open_frame_service(node, name)?
+    Ok(open_frame_service(node, name)?
         .publisher_builder()
         .initial_max_slice_len(frame_len)
         .allocation_strategy(AllocationStrategy::Static)
         .create()
-        .map_err(port)
+        .map_err(port)?)
 }
 
 /// The two frame streams a bridge publishes.
@@ -146,14 +143,7 @@ pub struct BridgeServer<S: Service> {
 
 impl<S: Service> BridgeServer<S> {
     pub fn new(sim: Simulator, config: BridgeConfig) -> Result<Self, BridgeError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<S>()
-            .map_err(port)?;
-        let cleaned = cleanup_dead_nodes(&node);
-        if cleaned > 0 {
-            tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
-        }
+        let node = node::<S>()?;
         let (w, h) = (sim.config.width, sim.config.height);
         let (frame_len, depth_offset) = frame_layout(w, h, config.with_depth);
         let frames = frame_publisher(&node, &config.names.frames, frame_len)?;

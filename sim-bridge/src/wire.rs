@@ -982,12 +982,6 @@ pub fn open_telemetry_service<S: iceoryx2::service::Service>(
     open_fixed_size(node, name, TELEMETRY_BUFFER)
 }
 
-/// Removes shared-memory resources left by nodes of crashed processes (call once at start-up).
-/// Returns how many dead nodes were cleaned.
-pub fn cleanup_dead_nodes<S: iceoryx2::service::Service>(node: &Node<S>) -> u64 {
-    node.try_cleanup_dead_nodes().cleanups
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

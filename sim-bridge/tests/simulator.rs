@@ -25,11 +25,7 @@ fn gpu() -> Arc<Gpu> {
 }
 
 fn small() -> SimConfig {
-    SimConfig {
-        width: 64,
-        height: 64,
-        ..SimConfig::default()
-    }
+    SimConfig::sized(64, 64)
 }
 
 fn std_dev(rgb: &[u8]) -> f64 {
@@ -384,17 +380,7 @@ fn supersampled_frames_are_the_box_filtered_large_render() {
         3,
     )
     .unwrap();
-    let plain = Simulator::with_gpu(
-        gpu(),
-        &source,
-        SimConfig {
-            width: 32,
-            height: 32,
-            ..SimConfig::default()
-        },
-        3,
-    )
-    .unwrap();
+    let plain = Simulator::with_gpu(gpu(), &source, SimConfig::sized(32, 32), 3).unwrap();
     let pose = large.pose();
     assert_eq!(pose, ss.pose(), "same seed, same start");
     let (big, small_ss, small_plain) = (

@@ -9,14 +9,10 @@ use std::time::{Duration, Instant};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
-use vantage_tests::unique_prefix;
+use vantage_testkit::unique_prefix;
 
 fn config() -> SimConfig {
-    SimConfig {
-        width: 64,
-        height: 64,
-        ..SimConfig::default()
-    }
+    SimConfig::sized(64, 64)
 }
 
 fn next_frame(

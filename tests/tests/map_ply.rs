@@ -7,7 +7,7 @@ use glam::{Quat, Vec3};
 use std::process::Command;
 use vantage_recon::gaussians::{Gaussians, Splat};
 use vantage_recon::sh::ShDegree;
-use vantage_tests::python;
+use vantage_testkit::python;
 
 const READ: &str = r#"
 import json, sys

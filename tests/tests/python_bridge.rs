@@ -9,10 +9,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use vantage_runtime::agents::RandomPolicy;
 use vantage_runtime::clock::SimClock;
-use vantage_runtime::config::{RewardConfig, RewardKind};
+use vantage_runtime::config::RewardConfig;
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_sim_bridge::wire::{Primitive, ServiceNames};
-use vantage_tests::{python, root, spawn_python_bridge, unique_prefix, xdg};
+use vantage_testkit::{python, root, spawn_python_bridge, unique_prefix, xdg};
 
 #[test]
 fn python_unit_tests_pass_in_the_venv() {
@@ -52,7 +52,7 @@ fn the_loop_runs_against_the_python_bridge_over_ipc() {
         ],
     );
     let reward = RewardConfig {
-        kind: RewardKind::Novelty,
+        mix: "novelty".into(),
         ..RewardConfig::default()
     };
     let mut lp = OnboardLoop::<iceoryx2::prelude::ipc::Service>::new(

@@ -15,7 +15,7 @@ use vantage_sim_bridge::control::{ControlError, SimControl};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{open_frame_service, FrameHeader, FrameView, Pose, ServiceNames};
-use vantage_tests::{spawn_python_bridge, unique_prefix};
+use vantage_testkit::{spawn_python_bridge, unique_prefix};
 
 /// The first bridge answer may wait for a Python interpreter to start.
 const FIRST: Duration = Duration::from_secs(60);
@@ -40,11 +40,7 @@ fn frame(frames: &Frames, sequence: u64) -> (FrameHeader, Vec<u8>) {
 
 /// Procedural room 3 at `w × h`.
 fn small_sim(w: u32, h: u32) -> Simulator {
-    let config = SimConfig {
-        width: w,
-        height: h,
-        ..SimConfig::default()
-    };
+    let config = SimConfig::sized(w, h);
     Simulator::new(&SceneSource::Procedural(3), config, 0).unwrap()
 }
 
@@ -95,7 +91,11 @@ impl Drop for RustBridge {
 
 /// The Python bridge (the stand-in room) serving `prefix` in lock-step at `w × h` for at most
 /// `max_seconds`, as a child process killed on drop.
-fn python_lock_step(prefix: &str, (w, h): (u32, u32), max_seconds: u32) -> vantage_tests::Kill {
+fn python_lock_step(
+    prefix: &str,
+    (w, h): (u32, u32),
+    max_seconds: u32,
+) -> vantage_testkit::ChildGuard {
     let (w, h, max) = (w.to_string(), h.to_string(), max_seconds.to_string());
     let args = [
         "--lock-step",
@@ -233,7 +233,7 @@ fn conformance(prefix: &str, bridge: &str) {
 
 #[test]
 fn the_rust_bridge_server_answers_control_requests() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("control-rust");
     let server = RustBridge::serve(&prefix);
     conformance(&prefix, "rust");
@@ -255,7 +255,7 @@ fn the_python_bridge_answers_control_requests() {
 #[test]
 fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
     use vantage_sim_bridge::wire::{monotonic_ns, ClockDomain};
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let names = ServiceNames::with_prefix(&unique_prefix("control-real-time"));
     let mut server = BridgeServer::<local::Service>::new(
         small_sim(32, 24),
@@ -337,7 +337,7 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
 
 #[test]
 fn eval_runs_against_the_rust_bridge_server() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("eval-external-rust");
     let server = RustBridge::serve(&prefix);
     evaluates_against(&prefix, "rust", (64, 48));
@@ -356,7 +356,6 @@ fn eval_runs_against_the_python_bridge() {
 /// 3, embedded or against a bridge serving `prefix`.
 fn tiny_training(prefix: Option<&str>, reward: &str, (width, height): (u32, u32)) -> TrainConfig {
     let mut c = TrainConfig {
-        reward: reward.into(),
         scenes: "procedural:3".into(),
         steps: 32,
         envs: 1,
@@ -367,6 +366,7 @@ fn tiny_training(prefix: Option<&str>, reward: &str, (width, height): (u32, u32)
         checkpoint_every: 1,
         ..TrainConfig::default()
     };
+    c.reward.mix = reward.into();
     c.net.obs_width = 16;
     c.net.obs_height = 16;
     c.ppo.minibatches = 2;
@@ -393,7 +393,7 @@ fn train(c: TrainConfig, out: &std::path::Path) -> Vec<UpdateLog> {
 
 #[test]
 fn training_against_the_rust_bridge_matches_embedded_training() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-rust");
     let server = RustBridge::serve(&prefix);
     let reward = "sift_keyframe+0.5*novelty";
@@ -443,7 +443,7 @@ fn training_against_the_python_bridge_scores_psnr_on_its_views() {
 
 #[test]
 fn training_without_a_bridge_names_the_service_and_the_commands() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-nobody");
     let mut c = tiny_training(Some(&prefix), "progress", (64, 48));
     c.external.first_timeout_s = 0.3;
@@ -462,7 +462,7 @@ fn training_without_a_bridge_names_the_service_and_the_commands() {
 
 #[test]
 fn training_refuses_a_real_time_bridge() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_tests::xdg());
+    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-live");
     let server = RustBridge::serve_in(&prefix, Mode::real_time_default());
     let out = tempfile::tempdir().unwrap();

@@ -5,14 +5,13 @@ use iceoryx2::prelude::*;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use vantage_sim_bridge::wire::*;
-use vantage_tests::{pattern_depth, pattern_rgb, unique_prefix};
+use vantage_testkit::{pattern_depth, pattern_rgb, unique_prefix};
 
 #[test]
 fn frame_and_action_cross_processes_intact() {
     let prefix = unique_prefix("wire");
     let names = ServiceNames::with_prefix(&prefix);
-    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    cleanup_dead_nodes(&node);
+    let node = vantage_sim_bridge::node::node::<ipc::Service>().unwrap();
     let frames = open_frame_service(&node, &names.frames).unwrap();
     let actions = open_action_service(&node, &names.actions).unwrap();
     let subscriber = frames.subscriber_builder().create().unwrap();

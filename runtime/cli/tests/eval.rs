@@ -13,9 +13,7 @@ use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::SceneSource;
 
 fn xdg() {
-    let dir = std::env::temp_dir().join("vantage-xdg");
-    std::fs::create_dir_all(&dir).unwrap();
-    std::env::set_var("XDG_RUNTIME_DIR", dir);
+    vantage_testkit::xdg();
 }
 
 fn small(steps: u32, colmap: bool) -> EvalSettings {
@@ -225,7 +223,7 @@ fn experiment_smoke_resumes_and_reports() {
         report: tmp.path().join("docs/results.md"),
         runs_dir: tmp.path().join("runs"),
         study_ordering: vec!["random".into(), "novelty".into()],
-        example_scene: Some("procedural:100".into()),
+        example_scene: "procedural:100".into(),
         settings: small(12, true),
     };
     // the command itself, on a TOML as a user writes it

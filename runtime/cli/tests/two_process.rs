@@ -5,7 +5,6 @@
 #[path = "../../tests/common/mod.rs"]
 mod common;
 
-use common::unique_prefix;
 use iceoryx2::prelude::*;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -15,6 +14,8 @@ use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::sift::SiftConfig;
 use vantage_sim_bridge::wire::*;
+use vantage_testkit::unique_prefix;
+use vantage_testkit::ChildGuard;
 
 fn start_sim(prefix: &str, seed: u64) -> Child {
     Command::new(env!("CARGO_BIN_EXE_vantage"))
@@ -24,14 +25,6 @@ fn start_sim(prefix: &str, seed: u64) -> Child {
         .env("RUST_LOG", "warn")
         .spawn()
         .expect("spawning vantage sim")
-}
-
-struct Killed(Child);
-impl Drop for Killed {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 fn tick_until(
@@ -78,7 +71,7 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     lp.start_lock_step().unwrap();
     let clock = RealClock::new();
 
-    let mut first = Killed(start_sim(&prefix, 1));
+    let mut first = ChildGuard(start_sim(&prefix, 1));
     tick_until(&mut lp, &clock, "30 frames from the first source", |lp| {
         lp.counters.frames >= 30
     });
@@ -98,7 +91,7 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     }
     assert_eq!(stops, 1, "stop published once when the source went silent");
 
-    let _second = Killed(start_sim(&prefix, 2));
+    let _second = ChildGuard(start_sim(&prefix, 2));
     tick_until(&mut lp, &clock, "frames from the restarted source", |lp| {
         lp.counters.frames >= frames_before + 20
     });

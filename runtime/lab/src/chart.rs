@@ -219,7 +219,7 @@ pub fn panels_png(path: &Path, series: &[Series], columns: usize) -> anyhow::Res
 
 pub fn multi_png(path: &Path, panels: &[Panel], columns: usize) -> anyhow::Result<()> {
     let (rgb, w, h) = draw(panels, columns);
-    vantage_runtime::files::write_png_rgb(path, &rgb, w, h)
+    Ok(vantage_runtime::files::write_png_rgb(path, &rgb, w, h)?)
 }
 
 #[cfg(test)]

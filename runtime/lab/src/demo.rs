@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use iceoryx2::prelude::ipc;
 use std::path::PathBuf;
-use std::process::{Child, Command};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use vantage_runtime::agents::learned::resolve_checkpoint;
@@ -13,6 +13,7 @@ use vantage_runtime::files::{write_atomic, write_png_rgb};
 use vantage_runtime::keyframes::consumer::KeyframeSink;
 use vantage_runtime::keyframes::splat::SplatMapperSink;
 use vantage_runtime::run::run_real_time;
+use vantage_sim_bridge::child::ChildGuard;
 use vantage_sim_bridge::sim::{navmesh::FreeSpace, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{FrameView, KeyframeHeader, Pose};
 
@@ -89,24 +90,6 @@ pub enum DemoPolicy {
 /// Keyframes kept for the report, in slots allocated before the loop starts.
 const KEYFRAME_SLOTS: usize = 48;
 
-pub(crate) struct ChildGuard(pub(crate) Child);
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        // SIGTERM first so the simulator shuts down cleanly, then reap
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(3);
-        while std::time::Instant::now() < deadline {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(20));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// The mapper works on keyframes downsampled by this factor: half the frame's size (128² of
 /// the default 256²), which the CPU footprint path maps in the demo's idle time.
 const MAP_DOWNSAMPLE: u32 = 2;
@@ -135,15 +118,7 @@ fn map_report(
     use vantage_recon::metrics::psnr_u8;
     let f = MAP_DOWNSAMPLE;
     let (mw, mh) = (w / f, h / f);
-    let sim = Simulator::new(
-        source,
-        SimConfig {
-            width: w,
-            height: h,
-            ..SimConfig::default()
-        },
-        seed,
-    )?;
+    let sim = Simulator::new(source, SimConfig::sized(w, h), seed)?;
     let k = sim.config.intrinsics();
     std::fs::create_dir_all(dir.join("map"))?;
     let start = sim.pose().translation();

@@ -10,6 +10,7 @@ pub mod bridge_driver;
 pub mod chart;
 pub mod demo;
 pub mod episode;
+pub mod error;
 pub mod eval;
 pub mod plot;
 pub mod seeds;

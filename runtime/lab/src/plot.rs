@@ -55,5 +55,7 @@ pub fn trajectory_png(
     for p in keyframes {
         dot(p, [220, 30, 30], 5);
     }
-    vantage_runtime::files::write_png_rgb(path, &rgb, w as u32, h as u32)
+    Ok(vantage_runtime::files::write_png_rgb(
+        path, &rgb, w as u32, h as u32,
+    )?)
 }

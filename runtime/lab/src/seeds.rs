@@ -1,7 +1,5 @@
 //! Seeds and service names that training and evaluation both derive.
 
-use std::sync::atomic::Ordering;
-
 /// A 64-bit mix of the run's seed and a position in the run (SplitMix64 finaliser).
 pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
     let mut h = seed ^ 0x7472_6169_6e00_0000;
@@ -14,18 +12,4 @@ pub fn derive_seed(seed: u64, parts: &[u64]) -> u64 {
     h
 }
 
-/// A service prefix `vantage-{owner}/…` unique to this process and call, so in-process
-/// environments (training, evaluation) never share iceoryx2 resources.
-pub fn unique_prefix(owner: &str) -> String {
-    use std::sync::atomic::AtomicU64;
-    static N: AtomicU64 = AtomicU64::new(0);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!(
-        "vantage-{owner}/{}-{}-{nanos}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    )
-}
+pub use vantage_sim_bridge::node::unique_prefix;

@@ -10,7 +10,6 @@ use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 
 fn trivial(seed: u64, steps: u64) -> TrainConfig {
     let mut c = TrainConfig {
-        reward: "progress".into(),
         scenes: "procedural:0..4".into(),
         steps,
         envs: 4,
@@ -21,6 +20,7 @@ fn trivial(seed: u64, steps: u64) -> TrainConfig {
         seed,
         ..TrainConfig::default()
     };
+    c.reward.mix = "progress".into();
     c.net.obs_width = 16;
     c.net.obs_height = 16;
     // CleanRL's 2.5e-4 is too slow for 20k steps: measured over seeds 0–2, 1e-3 cleared the

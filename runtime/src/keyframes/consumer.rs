@@ -10,11 +10,8 @@ use iceoryx2::service::Service;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
+use vantage_sim_bridge::node::{node, port};
 use vantage_sim_bridge::wire::*;
-
-fn port<E: std::fmt::Debug>(e: E) -> LoopError {
-    LoopError::Port(format!("{e:?}"))
-}
 
 /// What consumes keyframes. Runs beside the loop, so it may block, allocate and take time.
 pub trait KeyframeSink: Send + 'static {
@@ -70,10 +67,7 @@ pub struct KeyframeConsumer<S: Service> {
 impl<S: Service> KeyframeConsumer<S> {
     /// Subscribes with a queue of `buffer` keyframes (at most [`KEYFRAME_BUFFER_MAX`]).
     pub fn new(names: &ServiceNames, buffer: usize) -> Result<Self, LoopError> {
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<S>()
-            .map_err(port)?;
+        let node = node::<S>()?;
         let keyframes = open_keyframe_service(&node, &names.keyframes)?
             .subscriber_builder()
             .buffer_size(buffer.clamp(1, KEYFRAME_BUFFER_MAX))
@@ -195,11 +189,11 @@ impl MapperThread {
                 consumer.drain(sink.as_mut()).map_err(|e| e.to_string())?;
                 Ok((consumer.stats, sink))
             })
-            .map_err(|e| LoopError::Port(format!("spawning the mapper thread: {e}")))?;
+            .map_err(|e| LoopError::Mapper(format!("spawning the mapper thread: {e}")))?;
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(MapperThread { stop, handle }),
-            Ok(Err(e)) => Err(LoopError::Port(e)),
-            Err(_) => Err(LoopError::Port("the mapper thread died at start".into())),
+            Ok(Err(e)) => Err(LoopError::Mapper(e)),
+            Err(_) => Err(LoopError::Mapper("the mapper thread died at start".into())),
         }
     }
 
@@ -207,7 +201,7 @@ impl MapperThread {
         self.stop.store(true, Ordering::Relaxed);
         self.handle
             .join()
-            .map_err(|_| LoopError::Port("the mapper thread panicked".into()))?
-            .map_err(LoopError::Port)
+            .map_err(|_| LoopError::Mapper("the mapper thread panicked".into()))?
+            .map_err(LoopError::Mapper)
     }
 }

@@ -6,6 +6,7 @@
 //! held-out poses) run offline, after an episode: they live in `vantage-lab`'s `episode`.
 
 pub mod keyframe;
+pub mod mix;
 pub mod novelty;
 pub mod progress;
 pub mod sift;
@@ -31,6 +32,9 @@ pub enum RewardError {
     Sift(#[from] sift::SiftError),
     #[error("invalid reward input: {0}")]
     Input(String),
+    /// A mix that does not parse, or names a term this caller cannot score.
+    #[error("reward.mix: {0}")]
+    Mix(String),
 }
 
 /// A per-step reward. Zero keypoints (black, saturated, textureless frames) is a valid

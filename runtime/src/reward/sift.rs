@@ -20,7 +20,9 @@ pub enum SiftError {
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// `[reward.sift]`: shared by every SIFT term and by keyframe selection.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct SiftConfig {
     /// Frames are resized to this width (height keeps the aspect) before detection; 0 = as is.
     pub working_width: u32,

@@ -4,21 +4,9 @@
 
 use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
-use std::sync::atomic::{AtomicU64, Ordering};
 use vantage_runtime::agents::Policy;
 use vantage_runtime::reward::{RewardError, Score, Scorer};
 use vantage_sim_bridge::wire::*;
-
-pub fn unique_prefix(test: &str) -> String {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    format!("vantage-test/{test}/{}-{n}-{nanos}", std::process::id())
-}
 
 /// A camera the test drives by hand: publishes whatever header it is given.
 pub struct FakeCamera<S: Service> {
@@ -179,16 +167,5 @@ pub fn frame_of(
 
 /// The embedded simulator on procedural scene `scene`, `size`² frames, start pose `seed`.
 pub fn sim(scene: u64, seed: u64, size: u32) -> vantage_sim_bridge::sim::Simulator {
-    use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    Simulator::new(
-        &SceneSource::Procedural(scene),
-        SimConfig {
-            width: size,
-            height: size,
-            ..SimConfig::default()
-        },
-        seed,
-    )
-    .unwrap()
+    vantage_testkit::sim(scene, size, size, seed)
 }

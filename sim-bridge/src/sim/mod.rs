@@ -115,6 +115,15 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// The defaults at `width × height`.
+    pub fn sized(width: u32, height: u32) -> Self {
+        SimConfig {
+            width,
+            height,
+            ..SimConfig::default()
+        }
+    }
+
     pub fn intrinsics(&self) -> Intrinsics {
         Intrinsics::from_hfov(self.width, self.height, self.hfov_rad)
     }

@@ -5,7 +5,7 @@
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 use vantage_sim_bridge::wire::*;
-use vantage_tests::{pattern_depth, pattern_rgb};
+use vantage_testkit::{pattern_depth, pattern_rgb};
 
 fn main() {
     let prefix = std::env::args()

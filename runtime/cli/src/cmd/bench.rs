@@ -344,5 +344,8 @@ fn parse_row(s: &str) -> Result<(u32, usize), String> {
 /// Prints a benchmark's table and writes its JSON to `output` (atomically).
 fn emit<T: Serialize>(table: &str, bench: &T, output: &Path) -> Result<()> {
     print!("{table}");
-    write_atomic(output, serde_json::to_string_pretty(bench)?.as_bytes())
+    Ok(write_atomic(
+        output,
+        serde_json::to_string_pretty(bench)?.as_bytes(),
+    )?)
 }

@@ -4,6 +4,7 @@
 use anyhow::{bail, Result};
 use clap::Subcommand;
 use std::path::PathBuf;
+use vantage_runtime::config::RunConfig;
 
 #[derive(Subcommand)]
 pub enum ConfigWhich {
@@ -22,9 +23,9 @@ pub struct ConfigArgs {
 }
 
 impl ConfigArgs {
-    pub fn load(&self) -> Result<vantage_runtime::layered::Layered> {
+    pub fn load(&self) -> Result<vantage_runtime::layered::Layered<RunConfig>> {
         let system = vantage_runtime::layered::system_config()?;
-        Ok(vantage_runtime::layered::load(
+        Ok(RunConfig::load(
             system.as_deref(),
             self.config.as_deref(),
             &self.sets,

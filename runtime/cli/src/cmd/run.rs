@@ -5,6 +5,7 @@ use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use vantage_runtime::config::RunConfig;
 use vantage_runtime::files::write_atomic;
 
 #[derive(clap::Args)]
@@ -65,12 +66,8 @@ impl RunArgs {
 
 pub fn run(args: RunArgs) -> Result<()> {
     let system = vantage_runtime::layered::system_config()?;
-    let config = vantage_runtime::layered::load(
-        system.as_deref(),
-        args.config.as_deref(),
-        &args.overrides(),
-    )?
-    .config;
+    let config =
+        RunConfig::load(system.as_deref(), args.config.as_deref(), &args.overrides())?.config;
     if args.print_config {
         print!("{}", config.to_toml());
         return Ok(());
@@ -84,7 +81,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         config.rate_hz,
         config.names().frames,
         config.policy.kind,
-        config.reward.kind
+        config.reward.mix
     );
     let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
         &config,

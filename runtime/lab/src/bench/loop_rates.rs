@@ -2,7 +2,6 @@
 //! size and loop rate, with and without the 3DGS mapper consuming keyframes beside it: the
 //! per-stage latency histograms, camera-timestamp-to-action, and deadline misses.
 
-use crate::demo::ChildGuard;
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::process::Command;
@@ -10,6 +9,7 @@ use std::sync::atomic::AtomicBool;
 use vantage_runtime::config::{PolicyKind, RunConfig};
 use vantage_runtime::keyframes::splat::SplatMapperSink;
 use vantage_runtime::stats::StageSummary;
+use vantage_sim_bridge::child::ChildGuard;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct LoopRow {

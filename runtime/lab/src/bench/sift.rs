@@ -39,16 +39,8 @@ pub fn run(repetitions: usize) -> Result<SiftBench> {
     let mut rows = Vec::new();
     // (frame size, working width): full-size SIFT at each size, and the loop's default
     for (w, h, working) in [(128, 128, 0), (256, 256, 0), (640, 480, 0), (256, 256, 128)] {
-        let sim = Simulator::new(
-            &SceneSource::Procedural(7),
-            SimConfig {
-                width: w,
-                height: h,
-                ..SimConfig::default()
-            },
-            1,
-        )
-        .context("starting the simulator for the SIFT benchmark")?;
+        let sim = Simulator::new(&SceneSource::Procedural(7), SimConfig::sized(w, h), 1)
+            .context("starting the simulator for the SIFT benchmark")?;
         let k = sim.config.intrinsics();
         let a = sim.observe()?;
         let yaw = sim.agent.yaw_rad + 10f32.to_radians();

@@ -6,7 +6,7 @@ use crate::eval::capture::{capture, CaptureSpec};
 use anyhow::Result;
 use serde::Serialize;
 use std::time::Instant;
-use vantage_runtime::config::{RewardConfig, RewardKind};
+use vantage_runtime::config::RewardConfig;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 
 #[derive(Debug, Clone, Serialize)]
@@ -20,7 +20,8 @@ pub struct RenderRow {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct StepRow {
-    pub reward: RewardKind,
+    /// The reward mix.
+    pub reward: String,
     pub width: u32,
     pub height: u32,
     pub steps: u32,
@@ -38,11 +39,7 @@ pub struct SimBench {
 fn sim(w: u32, h: u32) -> Result<Simulator> {
     Ok(Simulator::new(
         &SceneSource::Procedural(7),
-        SimConfig {
-            width: w,
-            height: h,
-            ..SimConfig::default()
-        },
+        SimConfig::sized(w, h),
         0,
     )?)
 }
@@ -75,14 +72,14 @@ pub fn run(sizes: &[(u32, u32)], frames: usize, steps: u32) -> Result<SimBench> 
         });
     }
     let mut rows = Vec::new();
-    for kind in [
-        RewardKind::Novelty,
-        RewardKind::SiftMatches,
-        RewardKind::SiftKeyframe,
-        RewardKind::SiftKeyframeNovelty,
+    for mix in [
+        "novelty",
+        "sift_matches",
+        "sift_keyframe",
+        "sift_keyframe+0.5*novelty",
     ] {
         let reward = RewardConfig {
-            kind,
+            mix: mix.into(),
             ..RewardConfig::default()
         };
         let t0 = Instant::now();
@@ -99,7 +96,7 @@ pub fn run(sizes: &[(u32, u32)], frames: usize, steps: u32) -> Result<SimBench> 
             None,
         )?;
         rows.push(StepRow {
-            reward: kind,
+            reward: mix.into(),
             width: 128,
             height: 128,
             steps,
@@ -136,7 +133,7 @@ pub fn table(b: &SimBench) -> String {
     for r in &b.steps {
         s.push_str(&format!(
             "{:<24} {:>8} {:>10.1}\n",
-            format!("{:?}", r.reward),
+            r.reward.clone(),
             r.steps,
             r.steps_per_s
         ));

@@ -13,8 +13,9 @@ use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Instant;
+use vantage_sim_bridge::child::ChildGuard;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -70,15 +71,6 @@ fn percentiles(mut ns: Vec<u64>) -> (f64, f64, f64, f64) {
     )
 }
 
-struct Peer(Child);
-
-impl Drop for Peer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn spawn_peer(
     exe: &std::path::Path,
     kind: &str,
@@ -86,7 +78,7 @@ fn spawn_peer(
     bytes: usize,
     n: usize,
     touched: bool,
-) -> Result<Peer> {
+) -> Result<ChildGuard> {
     let mut c = Command::new(exe);
     c.args(["bench", "transport-peer", "--kind", kind, "--name", name])
         .args([
@@ -99,7 +91,9 @@ fn spawn_peer(
     if touched {
         c.arg("--touched");
     }
-    Ok(Peer(c.spawn().context("spawning the benchmark peer")?))
+    Ok(ChildGuard(
+        c.spawn().context("spawning the benchmark peer")?,
+    ))
 }
 
 type Slices = (

@@ -22,11 +22,4 @@ pub enum EpisodeError {
     GroundTruth(String),
 }
 
-/// An episode-end term of a training reward.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EpisodeTerm {
-    /// Images COLMAP registers / images captured.
-    Colmap,
-    /// PSNR of the map fitted to the keyframes at held-out poses.
-    Psnr,
-}
+pub use vantage_runtime::reward::mix::EpisodeTerm;

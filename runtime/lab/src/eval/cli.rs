@@ -39,7 +39,7 @@ impl CaptureArgs {
             o.push(format!("steps={s}"));
         }
         o.extend_from_slice(extra);
-        let s: EvalSettings = vantage_runtime::config::load_layered(self.config.as_deref(), &o)?;
+        let s = EvalSettings::load(self.config.as_deref(), &o)?;
         s.validate()?;
         Ok(s)
     }

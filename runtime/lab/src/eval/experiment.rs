@@ -20,8 +20,8 @@ pub struct SceneGroup {
     pub scenes: Vec<String>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
     /// `random`, `frontier`, or checkpoint folders, in table order.
     pub agents: Vec<String>,
@@ -36,19 +36,48 @@ pub struct ExperimentConfig {
     pub runs_dir: PathBuf,
     /// Agent labels in the study's order, worst first (novelty, COLMAP + PSNR, SIFT
     /// matches): the report says whether our numbers keep it.
-    #[serde(default)]
     pub study_ordering: Vec<String>,
-    /// Example renders come from this scene at the first seed.
-    #[serde(default)]
-    pub example_scene: Option<String>,
-    #[serde(default)]
+    /// Example renders come from this scene at the first seed (empty: none).
+    pub example_scene: String,
     pub settings: EvalSettings,
+}
+
+impl vantage_runtime::layered::Settings for ExperimentConfig {
+    fn moved() -> &'static [(&'static str, &'static str)] {
+        &[
+            ("settings.reward.kind", "settings.reward.mix"),
+            ("settings.reward.weights.", "weights in settings.reward.mix"),
+            (
+                "settings.reward.working_width",
+                "settings.reward.sift.working_width",
+            ),
+            (
+                "settings.reward.max_features",
+                "settings.reward.sift.max_features",
+            ),
+            ("settings.reward.ratio", "settings.reward.sift.ratio"),
+            (
+                "settings.reward.ransac_threshold_px",
+                "settings.reward.sift.ransac_threshold_px",
+            ),
+        ]
+    }
 }
 
 impl ExperimentConfig {
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, EvalError> {
-        let c: ExperimentConfig = vantage_runtime::config::load_layered(Some(path), overrides)
-            .map_err(|e| EvalError::Invalid(e.to_string()))?;
+        let c: ExperimentConfig = vantage_runtime::layered::load(None, Some(path), overrides)
+            .map_err(|e| EvalError::Invalid(e.to_string()))?
+            .config;
+        if [&c.results, &c.report, &c.runs_dir]
+            .iter()
+            .any(|p| p.as_os_str().is_empty())
+        {
+            return Err(EvalError::Invalid(format!(
+                "{}: results, report and runs_dir must each name a path",
+                path.display()
+            )));
+        }
         c.settings.validate()?;
         if c.agents.is_empty() || c.groups.iter().all(|g| g.scenes.is_empty()) || c.seeds.is_empty()
         {

@@ -22,57 +22,18 @@ use crate::seeds::derive_seed;
 use capture::{Capture, CaptureSpec, TracePoint};
 use fit::{HeldOut, MapBudget, MapFit, ViewScores};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
-use thiserror::Error;
 use vantage_runtime::agents::learned::Choice;
 use vantage_runtime::agents::{AgentOptions, Policy};
-use vantage_runtime::config::RewardConfig;
+use vantage_runtime::config::{ConfigError, RewardConfig};
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{sample_surface, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{OwnedFrame, Pose};
 
-#[derive(Debug, Error)]
-pub enum EvalError {
-    #[error(transparent)]
-    Loop(#[from] vantage_runtime::onboard::LoopError),
-    #[error(transparent)]
-    Bridge(#[from] vantage_sim_bridge::server::BridgeError),
-    #[error(transparent)]
-    Control(#[from] vantage_sim_bridge::control::ControlError),
-    #[error("external simulator: {0}")]
-    External(#[from] crate::bridge_driver::DriverError),
-    #[error(transparent)]
-    Sim(#[from] vantage_sim_bridge::sim::SimError),
-    #[error(transparent)]
-    Render(#[from] vantage_sim_bridge::sim::render::RenderError),
-    #[error(transparent)]
-    Reward(#[from] vantage_runtime::reward::RewardError),
-    #[error(transparent)]
-    Sift(#[from] vantage_runtime::reward::sift::SiftError),
-    #[error(transparent)]
-    Policy(#[from] vantage_policy::PolicyError),
-    #[error(transparent)]
-    Agent(#[from] vantage_runtime::agents::UnknownAgent),
-    #[error(transparent)]
-    Episode(#[from] crate::episode::EpisodeError),
-    #[error("{path}: {error}")]
-    Io {
-        path: PathBuf,
-        error: std::io::Error,
-    },
-    #[error("{0}")]
-    Invalid(String),
-    #[error("writing the report: {0}")]
-    Report(String),
-}
-
-pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> EvalError + '_ {
-    move |error| EvalError::Io {
-        path: path.to_owned(),
-        error,
-    }
-}
+pub(crate) use crate::error::io;
+/// Evaluation's errors are the offline commands' one error.
+pub use crate::error::LabError as EvalError;
 
 pub use vantage_runtime::agents::AgentSpec;
 
@@ -132,7 +93,18 @@ impl Default for EvalSettings {
     }
 }
 
+impl vantage_runtime::layered::Settings for EvalSettings {
+    fn moved() -> &'static [(&'static str, &'static str)] {
+        vantage_runtime::config::MOVED_REWARD_KEYS
+    }
+}
+
 impl EvalSettings {
+    /// Defaults < `file` < `overrides`.
+    pub fn load(file: Option<&Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        Ok(vantage_runtime::layered::load(None, file, overrides)?.config)
+    }
+
     pub fn validate(&self) -> Result<(), EvalError> {
         let bad = |m: String| Err(EvalError::Invalid(m));
         let f = self.map.downsample.max(1);
@@ -155,6 +127,10 @@ impl EvalSettings {
         if self.map.capacity == 0 {
             return bad("map.capacity must be at least 1".into());
         }
+        self.reward
+            .validate()
+            .map_err(|e| EvalError::Invalid(e.to_string()))?;
+        self.reward.parsed_mix(true)?;
         Ok(())
     }
 }
@@ -287,11 +263,7 @@ fn simulator(
     Ok(Simulator::with_gpu(
         gpu,
         &run.scene,
-        SimConfig {
-            width: settings.width,
-            height: settings.height,
-            ..SimConfig::default()
-        },
+        SimConfig::sized(settings.width, settings.height),
         run.seed,
     )?)
 }
@@ -493,15 +465,16 @@ mod tests {
     #[test]
     fn the_documented_file_equals_the_defaults() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/eval.toml");
-        let file: EvalSettings = vantage_runtime::config::load_layered(Some(&path), &[]).unwrap();
+        let file = EvalSettings::load(Some(&path), &[]).unwrap();
         assert_eq!(file, EvalSettings::default());
         file.validate().unwrap();
-        let e = vantage_runtime::config::load_layered::<EvalSettings>(
-            None,
-            &["map.iteration=5".into()],
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(e.contains("iteration"), "{e}");
+        let e = EvalSettings::load(None, &["map.iteration=5".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("did you mean `map.iterations`"), "{e}");
+        let e = EvalSettings::load(None, &["reward.kind=novelty".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("reward.mix"), "{e}");
     }
 }

@@ -271,7 +271,7 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     );
     let _ = writeln!(md, "Held-out PSNR of the ground-truth-pose map while the capture runs (mean over all runs; the last point is after the remaining iterations), and keyframes so far.\n");
 
-    if let Some(scene) = &config.example_scene {
+    if let Some(scene) = Some(&config.example_scene).filter(|s| !s.is_empty()) {
         let seed = config.seeds[0];
         let _ = writeln!(md, "## Example renders: {scene}, seed {seed}\n");
         let _ = writeln!(md, "Each image: the map's render (left) beside ground truth (right) at held-out pose 0; the trajectory (keyframes red).\n");
@@ -354,7 +354,7 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
         2,
     )
     .map_err(|e| EvalError::Report(format!("{e:#}")))?;
-    if let Some(scene) = &config.example_scene {
+    if let Some(scene) = Some(&config.example_scene).filter(|s| !s.is_empty()) {
         for (agent, l) in config.agents.iter().zip(&agents) {
             let from = run_folder(config, agent, scene, config.seeds[0]);
             for (src, dst) in [

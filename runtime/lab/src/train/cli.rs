@@ -59,7 +59,7 @@ impl TrainArgs {
         let s = |v: &str| toml::Value::String(v.to_string()).to_string();
         let mut o = self.sets.clone();
         if let Some(v) = &self.reward {
-            o.push(format!("reward={}", s(v)));
+            o.push(format!("reward.mix={}", s(v)));
         }
         if let Some(v) = &self.scenes {
             o.push(format!("scenes={}", s(v)));
@@ -95,8 +95,7 @@ impl TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let mut config: TrainConfig =
-        vantage_runtime::config::load_layered(args.config.as_deref(), &args.overrides())?;
+    let mut config = TrainConfig::load(args.config.as_deref(), &args.overrides())?;
     if args.resume && args.steps.is_none() {
         // keep the saved run's budget (and so its learning-rate schedule)
         config.steps = 0;
@@ -117,7 +116,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let c = &trainer.config;
     eprintln!(
         "training {:?} on {} ({} envs, {} steps/episode, batch {}, {} updates, {} parameters) → {}",
-        c.reward,
+        c.reward.mix,
         trainer.source(),
         c.envs,
         c.episode_steps,

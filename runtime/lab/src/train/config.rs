@@ -6,9 +6,9 @@ use serde::{Deserialize, Serialize};
 use vantage_policy::ppo::PpoConfig;
 use vantage_policy::{Arch, ObsSpec};
 use vantage_runtime::agents::FrontierConfig;
-use vantage_runtime::config::{ConfigError, RewardConfig};
-use vantage_runtime::reward::keyframe::KeyframeConfig;
-use vantage_runtime::reward::novelty::NoveltyConfig;
+use vantage_runtime::config::{ConfigError, RewardConfig, MOVED_REWARD_KEYS};
+use vantage_runtime::layered::Settings;
+use vantage_runtime::reward::mix::RewardMix;
 
 /// The network's shape and what it sees.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,55 +91,9 @@ impl ExternalConfig {
     }
 }
 
-/// The per-step terms' settings (as `[reward]` of `vantage run`, without its choice of terms).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TermSettings {
-    /// SIFT runs on frames resized to this width (0 = full size).
-    pub working_width: u32,
-    pub max_features: i32,
-    pub ratio: f32,
-    pub ransac_threshold_px: f64,
-    pub keyframe: KeyframeConfig,
-    pub novelty: NoveltyConfig,
-}
-
-impl Default for TermSettings {
-    fn default() -> Self {
-        let r = RewardConfig::default();
-        TermSettings {
-            working_width: r.working_width,
-            max_features: r.max_features,
-            ratio: r.ratio,
-            ransac_threshold_px: r.ransac_threshold_px,
-            keyframe: r.keyframe,
-            novelty: r.novelty,
-        }
-    }
-}
-
-impl TermSettings {
-    /// As the loop's reward settings (the terms themselves come from the mix).
-    pub fn reward_config(&self) -> RewardConfig {
-        RewardConfig {
-            working_width: self.working_width,
-            max_features: self.max_features,
-            ratio: self.ratio,
-            ransac_threshold_px: self.ransac_threshold_px,
-            keyframe: self.keyframe,
-            novelty: self.novelty,
-            ..RewardConfig::default()
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// The reward: a `+`-separated mix of `[weight*]term`, terms `sift_keyframe`,
-    /// `sift_matches`, `novelty`, `progress` (per step) and `colmap`, `psnr` (episode end),
-    /// e.g. `"sift_keyframe+0.5*novelty"` or `"novelty+colmap+psnr"`.
-    pub reward: String,
     /// `procedural:A..B` (B exclusive), a glTF file, or a comma-separated list of either.
     pub scenes: String,
     /// Environment steps (decisions) to train for, over all environments.
@@ -163,8 +117,9 @@ pub struct TrainConfig {
     pub ppo: PpoConfig,
     pub bc: BcConfig,
     pub episode_rewards: EpisodeRewardConfig,
-    /// Settings of the per-step terms (SIFT, keyframe band, novelty).
-    pub terms: TermSettings,
+    /// The reward (`reward.mix`, e.g. `"sift_keyframe+0.5*novelty"` or
+    /// `"novelty+colmap+psnr"`) and its terms' settings, as `[reward]` of `vantage run`.
+    pub reward: RewardConfig,
     /// The behaviour-cloning teacher.
     pub frontier: FrontierConfig,
     pub external: ExternalConfig,
@@ -173,7 +128,6 @@ pub struct TrainConfig {
 impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
-            reward: "sift_keyframe+0.5*novelty".into(),
             scenes: "procedural:0..24".into(),
             steps: 100_000,
             envs: 4,
@@ -188,14 +142,64 @@ impl Default for TrainConfig {
             ppo: PpoConfig::default(),
             bc: BcConfig::default(),
             episode_rewards: EpisodeRewardConfig::default(),
-            terms: TermSettings::default(),
+            reward: RewardConfig {
+                mix: "sift_keyframe+0.5*novelty".into(),
+                ..RewardConfig::default()
+            },
             frontier: FrontierConfig::default(),
             external: ExternalConfig::default(),
         }
     }
 }
 
+/// The first version's keys, and where they live now.
+const MOVED_TRAIN_KEYS: &[(&str, &str)] = &[
+    (
+        "reward",
+        "reward.mix (`[reward]` holds the mix and its terms' settings)",
+    ),
+    ("terms.working_width", "reward.sift.working_width"),
+    ("terms.max_features", "reward.sift.max_features"),
+    ("terms.ratio", "reward.sift.ratio"),
+    (
+        "terms.ransac_threshold_px",
+        "reward.sift.ransac_threshold_px",
+    ),
+    (
+        "terms.",
+        "[reward] (terms.keyframe.* is reward.keyframe.*, terms.novelty.* is reward.novelty.*)",
+    ),
+];
+
+impl Settings for TrainConfig {
+    fn moved() -> &'static [(&'static str, &'static str)] {
+        static ALL: std::sync::OnceLock<Vec<(&str, &str)>> = std::sync::OnceLock::new();
+        ALL.get_or_init(|| [MOVED_TRAIN_KEYS, MOVED_REWARD_KEYS].concat())
+    }
+}
+
 impl TrainConfig {
+    /// Defaults < `file` < `overrides`.
+    pub fn load(file: Option<&std::path::Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        Ok(vantage_runtime::layered::load(None, file, overrides)?.config)
+    }
+
+    /// The reward mix (checked by [`TrainConfig::validate`]).
+    pub fn mix(&self) -> Result<RewardMix, ConfigError> {
+        self.reward
+            .parsed_mix(false)
+            .map_err(|e| ConfigError::Invalid(e.to_string()))
+    }
+
+    /// Per-step rewards are normalised over this many steps (`reward.episode_steps`, or the
+    /// episode's length when that is 0).
+    pub fn normalise_steps(&self) -> u32 {
+        match self.reward.episode_steps {
+            0 => self.episode_steps,
+            n => n,
+        }
+    }
+
     pub fn arch(&self) -> Arch {
         Arch {
             obs: ObsSpec {
@@ -245,8 +249,10 @@ impl TrainConfig {
         self.arch()
             .validate()
             .map_err(|e| ConfigError::Invalid(format!("net: {e}")))?;
-        super::mix::RewardMix::parse(&self.reward)
-            .map_err(|e| ConfigError::Invalid(format!("reward: {e}")))?;
+        self.reward.validate()?;
+        self.reward
+            .parsed_mix(false)
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
         let x = &self.external;
         if x.prefixes.is_empty() {
             super::scenes::parse_scenes(&self.scenes)
@@ -290,42 +296,37 @@ mod tests {
     #[test]
     fn the_documented_file_equals_the_defaults() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train.toml");
-        let file: TrainConfig = vantage_runtime::config::load_layered(Some(&path), &[]).unwrap();
+        let file = TrainConfig::load(Some(&path), &[]).unwrap();
         assert_eq!(file, TrainConfig::default());
         file.validate().unwrap();
     }
 
     #[test]
     fn bad_settings_name_the_key() {
-        let e = vantage_runtime::config::load_layered::<TrainConfig>(
-            None,
-            &["ppo.clip_range=0.1".into()],
-        )
-        .unwrap_err()
-        .to_string();
+        let e = TrainConfig::load(None, &["ppo.clip_range=0.1".into()])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("clip_range"), "{e}");
-        let c: TrainConfig =
-            vantage_runtime::config::load_layered(None, &["ppo.minibatches=100000".into()])
-                .unwrap();
+        let c = TrainConfig::load(None, &["ppo.minibatches=100000".into()]).unwrap();
         assert!(c
             .validate()
             .unwrap_err()
             .to_string()
             .contains("ppo.minibatches"));
-        let c: TrainConfig = vantage_runtime::config::load_layered(
+        let c = TrainConfig::load(
             None,
             &["external.prefixes=[\"a\", \"b\"]".into(), "envs=3".into()],
         )
         .unwrap();
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("envs = 3") && e.contains("2 bridge"), "{e}");
-        let c: TrainConfig = vantage_runtime::config::load_layered(
+        let c = TrainConfig::load(
             None,
             &["external.prefixes=[\"a\", \"a\"]".into(), "envs=2".into()],
         )
         .unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("twice"));
-        let c: TrainConfig = vantage_runtime::config::load_layered(
+        let c = TrainConfig::load(
             None,
             &[
                 "external.prefixes=[\"a\"]".into(),
@@ -336,8 +337,16 @@ mod tests {
         .unwrap();
         c.validate()
             .expect("scenes are not read with external bridges");
-        let c: TrainConfig =
-            vantage_runtime::config::load_layered(None, &["reward=\"nov\"".into()]).unwrap();
+        let c = TrainConfig::load(None, &["reward.mix=\"nov\"".into()]).unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("\"nov\""));
+        // the first version's keys name their new place
+        let e = TrainConfig::load(None, &["reward=\"novelty\"".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("reward.mix"), "{e}");
+        let e = TrainConfig::load(None, &["terms.keyframe.min_inliers=9".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("reward.keyframe"), "{e}");
     }
 }

@@ -16,7 +16,6 @@ pub mod cli;
 pub mod config;
 pub mod env;
 pub mod log;
-pub mod mix;
 pub mod scenes;
 pub mod workers;
 
@@ -25,62 +24,24 @@ use crate::seeds::derive_seed;
 use config::TrainConfig;
 use env::Simulators;
 use log::{LogWriter, UpdateLog};
-use mix::RewardMix;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use thiserror::Error;
 use vantage_policy::adam::Adam;
 use vantage_policy::ppo::{self, Batch};
-use vantage_policy::{bc, checkpoint, ActorCritic, PolicyError, FEATURES};
+use vantage_policy::{bc, checkpoint, ActorCritic, FEATURES};
 use vantage_runtime::agents::learned::Choice;
-use vantage_runtime::onboard::LoopError;
-use vantage_sim_bridge::server::BridgeError;
+use vantage_runtime::reward::mix::RewardMix;
 use vantage_sim_bridge::sim::render::Gpu;
-use vantage_sim_bridge::sim::{SimConfig, SimError};
+use vantage_sim_bridge::sim::SimConfig;
 use workers::{Episode, Job, Recipe, Teacher, Worker};
 
-#[derive(Debug, Error)]
-pub enum TrainError {
-    #[error(transparent)]
-    Config(#[from] vantage_runtime::config::ConfigError),
-    #[error(transparent)]
-    Policy(#[from] PolicyError),
-    #[error(transparent)]
-    Loop(#[from] LoopError),
-    #[error(transparent)]
-    Bridge(#[from] BridgeError),
-    #[error(transparent)]
-    Sim(#[from] SimError),
-    #[error(transparent)]
-    Render(#[from] vantage_sim_bridge::sim::render::RenderError),
-    #[error(transparent)]
-    Reward(#[from] vantage_runtime::reward::RewardError),
-    #[error(transparent)]
-    Episode(#[from] crate::episode::EpisodeError),
-    #[error(transparent)]
-    Sift(#[from] vantage_runtime::reward::sift::SiftError),
-    #[error("{path}: {error}")]
-    Io {
-        path: PathBuf,
-        error: std::io::Error,
-    },
-    /// A simulator bridge in another process did not answer, or answered wrongly.
-    #[error("external simulator: {0}")]
-    External(#[from] crate::bridge_driver::DriverError),
-    #[error("{0}")]
-    Run(String),
-}
-
-pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |error| TrainError::Io {
-        path: path.to_owned(),
-        error,
-    }
-}
+pub(crate) use crate::error::io;
+/// Training's errors are the offline commands' one error.
+pub use crate::error::LabError as TrainError;
 
 /// Resume state, written last at each checkpoint.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -134,9 +95,8 @@ impl Trainer {
         let (config, state) = if resume {
             let text = std::fs::read_to_string(&state_path).map_err(io(&state_path))?;
             let state: RunState = serde_json::from_str(&text)
-                .map_err(|e| TrainError::Run(format!("{}: {e}", state_path.display())))?;
-            let saved: TrainConfig =
-                vantage_runtime::config::load_layered(Some(&out.join("config.toml")), &[])?;
+                .map_err(|e| TrainError::Invalid(format!("{}: {e}", state_path.display())))?;
+            let saved = TrainConfig::load(Some(&out.join("config.toml")), &[])?;
             // the saved run's settings; the caller may only raise the step budget (which
             // stretches the remaining learning-rate schedule)
             let config = TrainConfig {
@@ -146,7 +106,7 @@ impl Trainer {
             (config, Some(state))
         } else {
             if state_path.exists() {
-                return Err(TrainError::Run(format!(
+                return Err(TrainError::Invalid(format!(
                     "{} already holds a run: resume it with --resume, or pick another --out",
                     out.display()
                 )));
@@ -164,7 +124,7 @@ impl Trainer {
         if config.opencv_threads > 0 {
             let _ = opencv::core::set_num_threads(config.opencv_threads);
         }
-        let mix = RewardMix::parse(&config.reward).map_err(TrainError::Run)?;
+        let mix = config.mix()?;
         let scenes = if config.external.prefixes.is_empty() {
             scenes::parse_scenes(&config.scenes).map_err(TrainError::Run)?
         } else {
@@ -211,11 +171,7 @@ impl Trainer {
             false => Some(Arc::new(Simulators::new(
                 Arc::new(Gpu::new()?),
                 scenes,
-                SimConfig {
-                    width: config.width,
-                    height: config.height,
-                    ..SimConfig::default()
-                },
+                SimConfig::sized(config.width, config.height),
             ))),
         };
         let episode_rewards = EpisodeRewards::new(&mix.episode, config.episode_rewards.clone());
@@ -358,7 +314,7 @@ impl Trainer {
         let arch = self.net.arch.clone();
         let values = self.net.values()?;
         let meta = serde_json::json!({
-            "reward": self.config.reward,
+            "reward": self.config.reward.mix,
             "scenes": self.source(),
             "steps": self.state.steps,
             "updates": self.state.update,

@@ -7,7 +7,6 @@
 
 use super::config::TrainConfig;
 use super::env::{Embedded, Env, Simulators};
-use super::mix::RewardMix;
 use super::TrainError;
 use crate::bridge_driver::BridgeDriver;
 use crate::episode::terms::{EpisodeRewards, EpisodeTerms};
@@ -21,6 +20,7 @@ use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
+use vantage_runtime::reward::mix::RewardMix;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::wire::OwnedFrame;
 use vantage_sim_bridge::wire::{FrameHeader, Primitive, ServiceNames};
@@ -191,7 +191,7 @@ impl Rollout {
     fn new(r: Recipe) -> Result<Self, TrainError> {
         let c = &r.config;
         let policy = LearnedPolicy::new(r.arch.clone(), r.params.to_vec(), Choice::Sample, 0)?;
-        let scorer = r.mix.scorer(&c.terms.reward_config(), c.episode_steps)?;
+        let scorer = c.reward.scorer(&r.mix, c.normalise_steps())?;
         let settings = LoopSettings::lock_step(c.width, c.height);
         let env = if let Some(prefix) = c.external.prefixes.get(r.index) {
             Env::External(Box::new(BridgeDriver::new(

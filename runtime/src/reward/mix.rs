@@ -1,24 +1,32 @@
-//! Reward mixes: `"sift_keyframe+0.5*novelty"`, `"novelty+colmap+psnr"`.
+//! Reward mixes: `"sift_keyframe"`, `"sift_keyframe+0.5*novelty"`, `"novelty+colmap+psnr"` —
+//! the one way `vantage run`, `vantage eval` and `vantage train` name their reward.
+//!
+//! Per-step terms are scored here; episode-end terms (`colmap`, `psnr`) are only named here
+//! and evaluated offline by `vantage-lab` after an episode.
 
-use vantage_runtime::config::RewardConfig;
-use vantage_runtime::reward::keyframe::SiftKeyframeScorer;
-use vantage_runtime::reward::novelty::NoveltyScorer;
-use vantage_runtime::reward::progress::ProgressScorer;
-use vantage_runtime::reward::sift::SiftError;
-use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
-use vantage_runtime::reward::weighted::Weighted;
-use vantage_runtime::reward::Scorer;
-
+/// A term scored on every accepted frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepTerm {
+    /// Ours: SIFT overlap with the last keyframe, banded, gated by baseline.
     SiftKeyframe,
+    /// The study's: SIFT ratio-test matches with the previous frame.
     SiftMatches,
+    /// The study's baseline: 0.5 pose novelty + 0.5 image novelty.
     Novelty,
+    /// Distance walked (the trivial task of the training tests).
     Progress,
 }
 
-pub use crate::episode::EpisodeTerm;
+/// A term scored once, at the end of an episode (offline: `vantage-lab`'s `episode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeTerm {
+    /// Images COLMAP registers / images captured.
+    Colmap,
+    /// PSNR of the map fitted to the keyframes at held-out poses.
+    Psnr,
+}
 
+/// A parsed mix: weighted per-step and episode-end terms.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RewardMix {
     pub step: Vec<(f32, StepTerm)>,
@@ -26,6 +34,7 @@ pub struct RewardMix {
 }
 
 impl RewardMix {
+    /// `[weight*]term` joined by `+`; the error names the part that is wrong.
     pub fn parse(text: &str) -> Result<Self, String> {
         let mut mix = RewardMix::default();
         for part in text.split('+').map(str::trim) {
@@ -60,36 +69,7 @@ impl RewardMix {
         Ok(mix)
     }
 
-    /// The per-step scorer: the weighted terms, each normalised so a reference episode of
-    /// `episode_steps` sums to about 1 (a mix of only episode terms still needs a scorer
-    /// to select keyframes: `sift_keyframe` at weight 0).
-    pub fn scorer(
-        &self,
-        settings: &RewardConfig,
-        episode_steps: u32,
-    ) -> Result<Box<dyn Scorer>, SiftError> {
-        let mut terms: Vec<(f32, Box<dyn Scorer>)> = Vec::new();
-        for &(w, t) in &self.step {
-            let s: Box<dyn Scorer> = match t {
-                StepTerm::SiftKeyframe => {
-                    Box::new(SiftKeyframeScorer::new(settings.sift(), settings.keyframe)?)
-                }
-                StepTerm::SiftMatches => Box::new(SiftMatchesScorer::new(settings.sift())?),
-                StepTerm::Novelty => Box::new(NoveltyScorer::new(settings.novelty)),
-                StepTerm::Progress => Box::new(ProgressScorer::default()),
-            };
-            terms.push((w, s));
-        }
-        let selects_keyframes = self.step.iter().any(|(_, t)| *t == StepTerm::SiftKeyframe);
-        if !self.episode.is_empty() && !selects_keyframes {
-            terms.push((
-                0.0,
-                Box::new(SiftKeyframeScorer::new(settings.sift(), settings.keyframe)?),
-            ));
-        }
-        Ok(Box::new(Weighted::new(terms, episode_steps)))
-    }
-
+    /// The mix needs SIFT (a SIFT term, or episode terms, whose keyframes SIFT selects).
     pub fn uses_sift(&self) -> bool {
         !self.episode.is_empty()
             || self

@@ -1,0 +1,56 @@
+//! One way every vantage process makes its iceoryx2 node, and one error for the ports built
+//! on it (iceoryx2 gives each builder its own error type; we keep their text).
+
+use iceoryx2::node::{Node, NodeBuilder};
+use iceoryx2::prelude::SignalHandlingMode;
+use iceoryx2::service::Service;
+use thiserror::Error;
+
+/// An iceoryx2 node or port that could not be made or used.
+#[derive(Debug, Error)]
+#[error("iceoryx2: {0}")]
+pub struct PortError(pub String);
+
+/// Any iceoryx2 error as a [`PortError`], for `.map_err(port)?`.
+pub fn port<E: std::fmt::Debug>(e: E) -> PortError {
+    PortError(format!("{e:?}"))
+}
+
+/// A node for one of vantage's ports: signals are left to the process (the loop and the
+/// bridge install their own Ctrl-C handling), and the resources of nodes whose processes
+/// died (a killed camera driver, a crashed bridge) are removed first, so a restart finds
+/// its services clean.
+pub fn node<S: Service>() -> Result<Node<S>, PortError> {
+    let node = NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<S>()
+        .map_err(port)?;
+    let cleaned = cleanup_dead_nodes(&node);
+    if cleaned > 0 {
+        tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
+    }
+    Ok(node)
+}
+
+/// Removes shared-memory resources left by nodes of crashed processes; returns how many
+/// dead nodes were cleaned (`vantage doctor` reports it).
+pub fn cleanup_dead_nodes<S: Service>(node: &Node<S>) -> u64 {
+    node.try_cleanup_dead_nodes().cleanups
+}
+
+/// A service prefix `vantage-{owner}/…` unique to this process and call, so environments
+/// in one process (training, evaluation) and tests running side by side never share
+/// iceoryx2 resources.
+pub fn unique_prefix(owner: &str) -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!(
+        "vantage-{owner}/{}-{}-{nanos}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}

@@ -1,0 +1,97 @@
+//! Random Gaussian scenes for the splatting tests and benchmarks: one generator, its
+//! distribution set by a [`SceneSpec`] (each test file keeps the spread it was tuned on).
+
+use glam::{Quat, Vec3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::ops::Range;
+use vantage_recon::gaussians::{Gaussians, Splat};
+use vantage_recon::sh::ShDegree;
+
+/// How a random scene is drawn.
+#[derive(Debug, Clone)]
+pub struct SceneSpec {
+    /// Means uniform in ±this box.
+    pub half_extent: Vec3,
+    /// Scales: per axis from this range, or (with `aspect`) one scale `s` from it and the
+    /// other two axes `s · aspect`.
+    pub scale: Range<f32>,
+    pub aspect: Option<Range<f32>>,
+    /// Euler angles uniform in ±this, radians.
+    pub rotation: f32,
+    pub opacity: Range<f32>,
+    /// Colour channels from this range (`None`: uniform in [0, 1)).
+    pub colour: Option<Range<f32>>,
+    /// SH bands 1–3 (above degree 0) uniform in ±this, per channel or (`grey`) one value.
+    pub sh_rest: f32,
+    pub sh_grey: bool,
+}
+
+/// `n` random Gaussians at SH `degree`, drawn as `spec` says from a ChaCha8 seeded by `seed`.
+pub fn random_gaussians(seed: u64, n: usize, degree: u32, spec: &SceneSpec) -> Gaussians {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut g = Gaussians::with_sh_degree(n, ShDegree::new(degree).expect("degree 0..=3"));
+    let axis = |rng: &mut ChaCha8Rng, h: f32| rng.random_range(-h..h);
+    for _ in 0..n {
+        let e = spec.half_extent;
+        let mean = Vec3::new(
+            axis(&mut rng, e.x),
+            axis(&mut rng, e.y),
+            axis(&mut rng, e.z),
+        );
+        let scale = match &spec.aspect {
+            None => Vec3::new(
+                rng.random_range(spec.scale.clone()),
+                rng.random_range(spec.scale.clone()),
+                rng.random_range(spec.scale.clone()),
+            ),
+            Some(a) => {
+                let s = rng.random_range(spec.scale.clone());
+                Vec3::new(
+                    s,
+                    s * rng.random_range(a.clone()),
+                    s * rng.random_range(a.clone()),
+                )
+            }
+        };
+        let r = spec.rotation;
+        let rotation = Quat::from_euler(
+            glam::EulerRot::XYZ,
+            rng.random_range(-r..r),
+            rng.random_range(-r..r),
+            rng.random_range(-r..r),
+        );
+        let opacity = rng.random_range(spec.opacity.clone());
+        let colour = match &spec.colour {
+            Some(c) => Vec3::new(
+                rng.random_range(c.clone()),
+                rng.random_range(c.clone()),
+                rng.random_range(c.clone()),
+            ),
+            None => Vec3::new(rng.random(), rng.random(), rng.random()),
+        };
+        g.push(Splat {
+            mean,
+            scale,
+            rotation,
+            opacity,
+            colour,
+        });
+    }
+    let rest = g.sh_degree.rest();
+    let s = spec.sh_rest;
+    for coeffs in &mut g.sh_rest {
+        for c in &mut coeffs[..rest] {
+            *c = if spec.sh_grey {
+                Vec3::splat(rng.random_range(-s..s))
+            } else {
+                Vec3::new(
+                    rng.random_range(-s..s),
+                    rng.random_range(-s..s),
+                    rng.random_range(-s..s),
+                )
+            };
+        }
+    }
+    g
+}

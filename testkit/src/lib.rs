@@ -1,0 +1,85 @@
+//! What vantage's tests share, written once: unique iceoryx2 service names, the guard that
+//! stops a child process, small simulators, random Gaussian scenes and the repository's
+//! paths. A dev-dependency of every crate; nothing here ships.
+
+pub mod gaussians;
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+pub use vantage_sim_bridge::child::ChildGuard;
+use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+
+/// An `XDG_RUNTIME_DIR` for this process and its children (Mesa wants one), set once.
+pub fn xdg() -> PathBuf {
+    let dir = std::env::temp_dir().join("vantage-xdg");
+    std::fs::create_dir_all(&dir).expect("making the XDG_RUNTIME_DIR");
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        std::env::set_var("XDG_RUNTIME_DIR", &dir);
+    }
+    dir
+}
+
+/// A service prefix unique to this process and call (`vantage-test/NAME/…`), so tests
+/// running side by side never share iceoryx2 resources.
+pub fn unique_prefix(test: &str) -> String {
+    xdg();
+    vantage_sim_bridge::node::unique_prefix(&format!("test/{test}"))
+}
+
+/// The embedded simulator in procedural room `scene` at `width × height`, seeded.
+pub fn sim(scene: u64, width: u32, height: u32, seed: u64) -> Simulator {
+    xdg();
+    Simulator::new(
+        &SceneSource::Procedural(scene),
+        SimConfig::sized(width, height),
+        seed,
+    )
+    .expect("starting the embedded simulator (is a Vulkan device, e.g. lavapipe, installed?)")
+}
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The venv's Python (with iceoryx2==0.10.0), which `scripts/install-deps` makes.
+pub fn python() -> PathBuf {
+    let p = root().join(".venv/bin/python");
+    assert!(
+        p.exists(),
+        "{} is missing: run scripts/install-deps (it makes the venv with iceoryx2==0.10.0)",
+        p.display()
+    );
+    p
+}
+
+/// The Python bridge (`python -m vantage_bridge`) with the stand-in simulator on `prefix`,
+/// with extra arguments, stopped when the guard drops.
+pub fn spawn_python_bridge(prefix: &str, args: &[&str]) -> ChildGuard {
+    let child = Command::new(python())
+        .args([
+            "-m",
+            "vantage_bridge",
+            "--sim",
+            "standin",
+            "--prefix",
+            prefix,
+        ])
+        .args(args)
+        .env("PYTHONPATH", root().join("sim-bridge/python"))
+        .env("XDG_RUNTIME_DIR", xdg())
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("starting the Python bridge");
+    ChildGuard(child)
+}
+
+/// Deterministic test pattern for colour byte `i` of frame `sequence`.
+pub fn pattern_rgb(i: usize, sequence: u64) -> u8 {
+    ((i as u64 * 31 + sequence) % 251) as u8
+}
+
+/// Deterministic test pattern for depth sample `i` (millimetres).
+pub fn pattern_depth(i: usize) -> u16 {
+    ((i * 7) % 65_000) as u16
+}
