@@ -3,8 +3,9 @@
 //! (a) Rust heap: the runtime's global allocator (the per-thread pool of
 //! `vantage_runtime::alloc`, as in the `vantage` binary) over a counting system allocator,
 //! counting only on the loop's thread and only inside `tick`, over 300 ticks of the real loop:
-//! the embedded simulator in lock-step, the frontier policy, every per-step reward
-//! (sift_keyframe, sift_matches, novelty), the mapper consumer on its own thread. Calls that
+//! the embedded simulator in lock-step, every agent (frontier, learned, random, scripted),
+//! every per-step reward (sift_keyframe, sift_matches, novelty, progress), the mapper
+//! consumer on its own thread. Calls that
 //! reach the system allocator must be 0; calls served from the pool (iceoryx2 boxes one state
 //! per loan) are reported.
 //!
@@ -24,6 +25,7 @@ use vantage_runtime::keyframes::consumer::{MapperThread, PoseLog};
 use vantage_runtime::onboard::OnboardLoop;
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
+use vantage_runtime::reward::progress::ProgressScorer;
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
 use vantage_runtime::reward::weighted::Weighted;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
@@ -81,6 +83,17 @@ fn a_tick_allocates_nothing_on_the_rust_heap() {
     measure(config.make_policy().unwrap(), "frontier");
 }
 
+/// The conformance half of this file: every agent, with every per-step scorer (the mix in
+/// `measure`), allocates nothing per tick.
+#[test]
+fn a_tick_with_the_random_and_scripted_agents_allocates_nothing() {
+    for kind in [PolicyKind::Random, PolicyKind::Scripted] {
+        let mut config = RunConfig::default();
+        config.policy.kind = kind;
+        measure(config.make_policy().unwrap(), &format!("{kind:?}"));
+    }
+}
+
 /// The trained network in the loop: observation encoding and the plain forward, sampling.
 #[test]
 fn a_tick_with_the_learned_policy_allocates_nothing() {
@@ -119,6 +132,7 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
             ),
             (1.0, Box::new(SiftMatchesScorer::new(sift).unwrap())),
             (1.0, Box::new(NoveltyScorer::new(NoveltyConfig::default()))),
+            (1.0, Box::new(ProgressScorer::default())),
         ],
         500,
     );

@@ -8,6 +8,8 @@ use vantage_sim_bridge::wire::{FrameView, Primitive};
 pub struct ScriptedPolicy {
     pub clearance_m: f32,
     turns_left: u32,
+    /// The episode of the last frame: a turn under way does not carry into the next one.
+    episode: Option<u64>,
 }
 
 impl ScriptedPolicy {
@@ -15,6 +17,7 @@ impl ScriptedPolicy {
         ScriptedPolicy {
             clearance_m: 1.0,
             turns_left: 0,
+            episode: None,
         }
     }
 }
@@ -46,6 +49,10 @@ impl Policy for ScriptedPolicy {
         "scripted"
     }
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
+        if self.episode != Some(frame.header.episode_id) {
+            self.episode = Some(frame.header.episode_id);
+            self.turns_left = 0;
+        }
         if self.turns_left == 0 {
             let near = centre_depth_m(frame).is_some_and(|d| d < self.clearance_m);
             if near || collided {

@@ -16,14 +16,9 @@ pub struct UpdateLog {
     pub mean_return: f32,
     pub std_return: f32,
     pub collisions_per_episode: f32,
-    pub policy_loss: f32,
-    pub value_loss: f32,
-    pub entropy: f32,
-    pub approx_kl: f32,
-    pub clip_fraction: f32,
-    pub explained_variance: f32,
-    pub grad_norm: f32,
-    pub learning_rate: f64,
+    /// The PPO update's own statistics, as fields of the record.
+    #[serde(flatten)]
+    pub ppo: UpdateStats,
     /// Mean COLMAP registrations / PSNR over the update's episodes, when evaluated.
     pub colmap_registered: Option<f32>,
     pub psnr_db: Option<f32>,
@@ -74,14 +69,7 @@ impl UpdateLog {
             std_return,
             collisions_per_episode: collisions.iter().sum::<u32>() as f32
                 / collisions.len().max(1) as f32,
-            policy_loss: s.policy_loss,
-            value_loss: s.value_loss,
-            entropy: s.entropy,
-            approx_kl: s.approx_kl,
-            clip_fraction: s.clip_fraction,
-            explained_variance: s.explained_variance,
-            grad_norm: s.grad_norm,
-            learning_rate: s.learning_rate,
+            ppo: *s,
             colmap_registered: mean_of(terms.iter().map(|t| t.colmap_registered)),
             psnr_db: mean_of(terms.iter().map(|t| t.psnr_db)),
             steps_per_s: batch as f64 / seconds.max(1e-9),
@@ -112,14 +100,14 @@ impl UpdateLog {
             self.mean_return,
             self.std_return,
             self.collisions_per_episode,
-            self.policy_loss,
-            self.value_loss,
-            self.entropy,
-            self.approx_kl,
-            self.clip_fraction,
-            self.explained_variance,
-            self.grad_norm,
-            self.learning_rate,
+            self.ppo.policy_loss,
+            self.ppo.value_loss,
+            self.ppo.entropy,
+            self.ppo.approx_kl,
+            self.ppo.clip_fraction,
+            self.ppo.explained_variance,
+            self.ppo.grad_norm,
+            self.ppo.learning_rate,
             o(self.colmap_registered),
             o(self.psnr_db),
             self.steps_per_s,
@@ -201,19 +189,22 @@ pub fn read_history(path: &Path) -> Result<Vec<UpdateLog>, TrainError> {
         .collect()
 }
 
-/// Six panels over steps: mean return (± std), entropy, policy loss, value loss, approx KL,
-/// explained variance; each titled.
+type Metric = (&'static str, fn(&UpdateLog) -> f32);
+
+/// The curves a run is read by, in panel order.
+const METRICS: [Metric; 6] = [
+    ("mean return", |h| h.mean_return),
+    ("entropy", |h| h.ppo.entropy),
+    ("approx kl", |h| h.ppo.approx_kl),
+    ("explained variance", |h| h.ppo.explained_variance),
+    ("policy loss", |h| h.ppo.policy_loss),
+    ("value loss", |h| h.ppo.value_loss),
+];
+
+/// Six panels over steps: mean return, entropy, approx KL, explained variance, policy loss,
+/// value loss; each titled.
 pub fn plot_curves(path: &Path, history: &[UpdateLog]) -> Result<(), TrainError> {
-    type Get = fn(&UpdateLog) -> f32;
-    let panels: [(&str, Get); 6] = [
-        ("mean return", |h| h.mean_return),
-        ("entropy", |h| h.entropy),
-        ("policy loss", |h| h.policy_loss),
-        ("value loss", |h| h.value_loss),
-        ("approx kl", |h| h.approx_kl),
-        ("explained variance", |h| h.explained_variance),
-    ];
-    let series: Vec<crate::chart::Series> = panels
+    let series: Vec<crate::chart::Series> = METRICS
         .iter()
         .map(|(title, get)| crate::chart::Series {
             title: title.to_string(),
@@ -231,13 +222,7 @@ pub fn plot_curves(path: &Path, history: &[UpdateLog]) -> Result<(), TrainError>
 /// Overlays runs (labelled by folder name): mean return, entropy, approx KL, explained
 /// variance against steps — for comparisons such as BC vs none, or entropy 0 vs 0.01.
 pub fn compare_runs(path: &Path, runs: &[PathBuf]) -> Result<(), TrainError> {
-    type Get = fn(&UpdateLog) -> f32;
-    let metrics: [(&str, Get); 4] = [
-        ("mean return", |h| h.mean_return),
-        ("entropy", |h| h.entropy),
-        ("approx kl", |h| h.approx_kl),
-        ("explained variance", |h| h.explained_variance),
-    ];
+    let metrics = &METRICS[..4];
     let mut histories = Vec::new();
     for r in runs {
         let label = r

@@ -415,7 +415,7 @@ impl Trainer {
             );
             progress.set_message(format!(
                 "update {}/{updates}: return {:.3}, entropy {:.3}",
-                self.state.update, entry.mean_return, entry.entropy
+                self.state.update, entry.mean_return, entry.ppo.entropy
             ));
             self.log.append(&entry)?;
             self.history.push(entry);
