@@ -324,7 +324,12 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
     assert!(r.keyframes >= 1, "{bridge}: {r:?}");
     assert_eq!(r.psnr_per_view_db.len(), 4, "{bridge}");
     assert!(r.held_out_mean_distance_m >= 1.0, "{bridge}: {r:?}");
-    assert!(r.psnr_db.is_finite() && r.psnr_db > 5.0, "{bridge}: {r:?}");
+    // 16 random steps see little of the held-out views (>= 1 m away): the map must at least
+    // not paint floaters into them (it scores within 0.5 dB of an empty map, or better)
+    assert!(
+        r.psnr_db.is_finite() && r.psnr_db >= r.empty_map_psnr_db - 0.5,
+        "{bridge}: {r:?}"
+    );
     // the same seed gives the same capture (lock-step, seeded agent and start)
     let again = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();
     assert_eq!(

@@ -61,10 +61,19 @@ fn eval_scores_both_pose_conditions_deterministically() {
     );
     assert_eq!(gt.keyframes, r.keyframes);
     assert_eq!(gt.psnr_per_view_db.len(), 3);
-    assert!(gt.psnr_db > 0.0 && gt.psnr_db <= 60.0);
+    // 40 random steps see nothing of what the held-out poses (>= 1 m from the start) see:
+    // measured, the map scores there exactly what an empty map scores (5.08 dB). What it
+    // must not do is paint floaters into views it never saw (0.5 dB below the empty map);
+    // that it fits what it did see is the keyframe-view bar below.
+    let empty = a.held_out.empty_map_scores().psnr_db;
+    assert!(
+        gt.psnr_db >= empty - 0.5,
+        "held-out PSNR {} dB against the empty map's {empty} dB",
+        gt.psnr_db
+    );
     assert!(
         gt.keyframe_views_psnr_db > 18.0,
-        "the map explains its own keyframes: {} dB",
+        "the map explains its own keyframes (an empty map: ~5 dB): {} dB",
         gt.keyframe_views_psnr_db
     );
     // the trace ends with the final score

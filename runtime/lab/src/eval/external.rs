@@ -40,6 +40,9 @@ pub struct ExternalResult {
     pub psnr_db: f32,
     pub ssim: f32,
     pub psnr_per_view_db: Vec<f32>,
+    /// What a map with no Gaussians scores at the same views: the floor `psnr_db` is read
+    /// against.
+    pub empty_map_psnr_db: f32,
     pub seconds: f64,
 }
 
@@ -127,6 +130,7 @@ pub fn evaluate_external(
         psnr_db: scores.psnr_db,
         ssim: scores.ssim,
         psnr_per_view_db: scores.psnr_per_view_db,
+        empty_map_psnr_db: held_out.empty_map_scores().psnr_db,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }

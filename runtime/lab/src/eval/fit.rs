@@ -55,6 +55,14 @@ impl HeldOut {
         let f = self.downsample.max(1);
         (self.frame_size.0 / f, self.frame_size.1 / f)
     }
+
+    /// What a map with no Gaussians scores here: every view rendered as the mapper's
+    /// black background. A map's score means something only by its margin over this.
+    pub fn empty_map_scores(&self) -> ViewScores {
+        let (w, h) = self.map_size();
+        let empty: Vec<Vec<u8>> = self.truth.iter().map(|t| vec![0; t.len()]).collect();
+        ViewScores::of(&empty, &self.truth, w, h)
+    }
 }
 
 /// Box-downsamples an RGB8 image by `factor`.
