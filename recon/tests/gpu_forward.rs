@@ -29,7 +29,7 @@ fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
 #[test]
 fn gpu_forward_matches_the_cpu_reference() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
+    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 1 << 16).unwrap();
     println!("adapter: {}", gpu.adapter);
     let bg = Vec3::new(0.1, 0.2, 0.3);
     for (seed, n, w, h, degree) in [
@@ -83,7 +83,7 @@ fn gpu_forward_matches_the_cpu_reference() {
 fn gpu_gradients_match_the_cpu_reference() {
     use vantage_recon::gaussians::Grads;
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::new(2000, 64, 64, 1 << 16).unwrap();
+    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 1 << 16).unwrap();
     let bg = Vec3::new(0.1, 0.2, 0.3);
     for (seed, n, w, h, degree) in [
         (4u64, 200usize, 48u32, 40u32, 0u32),
@@ -160,7 +160,7 @@ fn gpu_gradients_match_the_cpu_reference() {
 #[test]
 fn too_many_intersections_are_refused_and_the_splatter_recovers() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::new(2000, 64, 64, 256).unwrap();
+    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 256).unwrap();
     let cam = Camera::look_at(
         Vec3::new(0.4, 0.3, 4.0),
         Vec3::ZERO,
@@ -206,7 +206,7 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
 #[test]
 fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::new(400, 48, 48, 1 << 15).unwrap();
+    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 400, 48, 48, 1 << 15).unwrap();
     for degree in [0, 3] {
         adam_steps_match(&mut gpu, degree);
     }

@@ -2,10 +2,9 @@
 //! slide and flag, held-out poses are free and seeded, bad glTF is an error.
 
 use std::path::PathBuf;
-use std::sync::{Arc, OnceLock};
 use vantage_sim_bridge::sim::{
-    gltf_load, mark_visible, navmesh::FreeSpace, procedural, render::Gpu, sample_surface,
-    SceneSource, SimConfig, Simulator,
+    gltf_load, mark_visible, navmesh::FreeSpace, procedural, sample_surface, SceneSource,
+    SimConfig, Simulator,
 };
 use vantage_sim_bridge::wire::Primitive;
 
@@ -13,16 +12,7 @@ fn shared(file: &str) -> PathBuf {
     vantage_sim_bridge::assets::find(format!("scenes/{file}")).unwrap()
 }
 
-fn gpu() -> Arc<Gpu> {
-    static GPU: OnceLock<Arc<Gpu>> = OnceLock::new();
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    GPU.get_or_init(|| {
-        Arc::new(
-            Gpu::new().expect("a wgpu adapter (lavapipe: apt-get install mesa-vulkan-drivers)"),
-        )
-    })
-    .clone()
-}
+use vantage_testkit::gpu;
 
 fn small() -> SimConfig {
     SimConfig::sized(64, 64)

@@ -37,6 +37,20 @@ pub fn sim(scene: u64, width: u32, height: u32, seed: u64) -> Simulator {
     .expect("starting the embedded simulator (is a Vulkan device, e.g. lavapipe, installed?)")
 }
 
+/// The test process's one GPU device (lavapipe without a GPU), opened once and shared, as a
+/// vantage process shares one between the simulator and the mapper.
+pub fn gpu() -> std::sync::Arc<vantage_sim_bridge::sim::render::Gpu> {
+    static GPU: std::sync::OnceLock<std::sync::Arc<vantage_sim_bridge::sim::render::Gpu>> =
+        std::sync::OnceLock::new();
+    xdg();
+    GPU.get_or_init(|| {
+        std::sync::Arc::new(vantage_sim_bridge::sim::render::Gpu::new().expect(
+            "a wgpu adapter (without a GPU: apt-get install mesa-vulkan-drivers libvulkan1)",
+        ))
+    })
+    .clone()
+}
+
 /// The repository root.
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

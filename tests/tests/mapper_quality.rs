@@ -199,9 +199,15 @@ fn the_gpu_backed_mapper_follows_the_cpu_mapper() {
         }
         mapper
     };
-    let splatter =
-        vantage_recon::gpu::GpuSplatter::new(config.capacity, 64, 64, config.capacity * 16)
-            .unwrap();
+    // the simulator's own device, shared (one device per process)
+    let splatter = vantage_recon::gpu::GpuSplatter::with_device(
+        sim.gpu(),
+        config.capacity,
+        64,
+        64,
+        config.capacity * 16,
+    )
+    .unwrap();
     let mut gpu = run(Mapper::with_gpu(config, splatter));
     let mut cpu = run(Mapper::new(config));
     let (g, c) = (

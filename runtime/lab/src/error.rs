@@ -22,6 +22,8 @@ pub enum LabError {
     #[error(transparent)]
     Render(#[from] vantage_sim_bridge::sim::render::RenderError),
     #[error(transparent)]
+    Gpu(#[from] vantage_sim_bridge::sim::render::GpuOpenError),
+    #[error(transparent)]
     Reward(#[from] vantage_runtime::reward::RewardError),
     #[error(transparent)]
     Sift(#[from] vantage_runtime::reward::sift::SiftError),

@@ -189,8 +189,13 @@ pub struct Simulator {
 
 impl Simulator {
     pub fn new(source: &SceneSource, config: SimConfig, seed: u64) -> Result<Self, SimError> {
-        let gpu = Arc::new(Gpu::new()?);
+        let gpu = Arc::new(Gpu::new().map_err(RenderError::from)?);
         Self::with_gpu(gpu, source, config, seed)
+    }
+
+    /// The device the simulator renders on, for the mapper to share.
+    pub fn gpu(&self) -> &Arc<Gpu> {
+        self.renderer.gpu()
     }
 
     pub fn with_gpu(

@@ -13,10 +13,8 @@ pub const FAR_M: f32 = 100.0;
 
 #[derive(Debug, Error)]
 pub enum RenderError {
-    #[error("no wgpu adapter found ({0}); on a machine without a GPU install Mesa's lavapipe: `apt-get install mesa-vulkan-drivers libvulkan1`")]
-    NoAdapter(String),
-    #[error("the wgpu device could not be created: {0}")]
-    Device(String),
+    #[error(transparent)]
+    Open(#[from] vantage_gpu::GpuOpenError),
     #[error("reading the frame back from the GPU failed: {0}")]
     Readback(String),
     #[error("output buffers have the wrong size: rgb needs {rgb} bytes and depth {depth} values")]
@@ -25,52 +23,8 @@ pub enum RenderError {
     Size { width: u32, height: u32 },
 }
 
-/// One headless GPU device; renderers share it.
-pub struct Gpu {
-    pub device: wgpu::Device,
-    pub queue: wgpu::Queue,
-    pub adapter_info: wgpu::AdapterInfo,
-}
-
-impl Gpu {
-    pub fn new() -> Result<Self, RenderError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::VULKAN
-                | wgpu::Backends::METAL
-                | wgpu::Backends::DX12
-                | wgpu::Backends::GL,
-            ..wgpu::InstanceDescriptor::new_without_display_handle()
-        });
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-            apply_limit_buckets: false,
-        }))
-        .map_err(|e| RenderError::NoAdapter(e.to_string()))?;
-        let adapter_info = adapter.get_info();
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("vantage"),
-            required_features: wgpu::Features::empty(),
-            required_limits: wgpu::Limits::downlevel_defaults().using_resolution(adapter.limits()),
-            ..Default::default()
-        }))
-        .map_err(|e| RenderError::Device(e.to_string()))?;
-        Ok(Gpu {
-            device,
-            queue,
-            adapter_info,
-        })
-    }
-
-    /// "llvmpipe (Cpu, Vulkan)" and the like, for logs and benchmark tables.
-    pub fn describe(&self) -> String {
-        format!(
-            "{} ({:?}, {:?})",
-            self.adapter_info.name, self.adapter_info.device_type, self.adapter_info.backend
-        )
-    }
-}
+/// The process's one headless device (`vantage-gpu`); renderers and the mapper share it.
+pub use vantage_gpu::{Gpu, GpuOpenError};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -170,6 +124,11 @@ const COLOUR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8Unorm;
 const DEPTH_LINEAR_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::R32Float;
 
 impl Renderer {
+    /// The device it renders on (to hand to the mapper: one device per process).
+    pub fn gpu(&self) -> &std::sync::Arc<Gpu> {
+        &self.gpu
+    }
+
     pub fn new(
         gpu: std::sync::Arc<Gpu>,
         scene: &Scene,

@@ -100,6 +100,12 @@ pub fn run(
     sh_degrees: &[ShDegree],
 ) -> Result<MapperBench> {
     let mut out = Vec::new();
+    // one device for every GPU row
+    let device = if gpu {
+        Some(vantage_sim_bridge::sim::render::Gpu::new()?)
+    } else {
+        None
+    };
     let cases = rows
         .iter()
         .flat_map(|&(size, n)| sh_degrees.iter().map(move |&d| (size, n, d)));
@@ -124,10 +130,12 @@ pub fn run(
                 cpu_path,
                 ..MapperConfig::default()
             };
-            let mut mapper = if on_gpu {
-                Mapper::with_gpu(config, GpuSplatter::new(n * 2, size, size, n * 2 * 16)?)
-            } else {
-                Mapper::new(config)
+            let mut mapper = match (&device, on_gpu) {
+                (Some(d), true) => Mapper::with_gpu(
+                    config,
+                    GpuSplatter::with_device(d, n * 2, size, size, n * 2 * 16)?,
+                ),
+                _ => Mapper::new(config),
             };
             // target: the map perturbed, rendered; then the map itself
             let mut target_map = Mapper::new(config);
