@@ -1,7 +1,7 @@
 //! Adam on the GPU (`adam.wgsl`): one step over the packed parameters and one over SH bands
 //! 1–3, moments kept on the GPU beside the parameters, compacted when Gaussians are pruned.
 
-use super::{storage, uniform, unpack_sh_rest, GpuError, GpuSplatter, Kernel, Packed};
+use super::{storage, uniform, Fields, GpuError, GpuSplatter, Kernel};
 use crate::adam::Adam;
 use crate::cpu::PixelGrads;
 use crate::gaussians::{Gaussians, Grads};
@@ -156,22 +156,15 @@ impl GpuSplatter {
         if let Some(grads) = grads {
             self.read_grads(grads)?;
         }
-        let raw: Vec<f32> =
-            bytemuck::cast_slice(&self.read(&self.params, (n * 64).max(16))?).to_vec();
-        for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
-            let p = Packed::of(v);
-            g.means[i] = p.mean;
-            g.opacity_logits[i] = p.opacity_logit;
-            g.log_scales[i] = p.log_scale;
-            g.rotations[i] = p.rotation;
-            g.sh_dc[i] = p.sh_dc;
-        }
-        if stride > 0 && n > 0 {
-            let raw: Vec<f32> =
-                bytemuck::cast_slice(&self.read(&self.sh_rest, n * stride * 4)?).to_vec();
-            unpack_sh_rest(&raw, stride, &mut g.sh_rest);
-        }
-        Ok(())
+        let fields = Fields {
+            means: &mut g.means,
+            opacity_logits: &mut g.opacity_logits,
+            log_scales: &mut g.log_scales,
+            rotations: &mut g.rotations,
+            sh_dc: &mut g.sh_dc,
+            sh_rest: &mut g.sh_rest,
+        };
+        self.read_fields(&self.params, &self.sh_rest, n, stride, fields)
     }
 
     /// One Adam dispatch over the first `n` Gaussians of `params` (layout `group.row_floats`).

@@ -2,7 +2,7 @@
 //! front, per-splat sums in shared memory, one compare-and-swap accumulation per splat and
 //! tile) and `project_backward.wgsl` (per Gaussian, to the stored parameters and SH bands).
 
-use super::{storage, unpack_sh_rest, GpuError, GpuSplatter, Kernel, Packed};
+use super::{storage, Fields, GpuError, GpuSplatter, Kernel};
 use crate::cpu::{PixelGrads, TILE};
 use crate::gaussians::Grads;
 
@@ -112,24 +112,16 @@ impl GpuSplatter {
     /// The last backward's gradients, unpacked.
     pub(super) fn read_grads(&self, grads: &mut Grads) -> Result<(), GpuError> {
         let n = self.last.0;
-        let raw: Vec<f32> =
-            bytemuck::cast_slice(&self.read(&self.backward_pass.param_grads, (n * 64).max(16))?)
-                .to_vec();
         grads.clear(n);
-        for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
-            let p = Packed::of(v);
-            grads.means[i] = p.mean;
-            grads.opacity_logits[i] = p.opacity_logit;
-            grads.log_scales[i] = p.log_scale;
-            grads.rotations[i] = p.rotation;
-            grads.sh_dc[i] = p.sh_dc;
-        }
-        let stride = self.last_sh_stride;
-        if stride > 0 && n > 0 {
-            let raw: Vec<f32> =
-                bytemuck::cast_slice(&self.read(&self.sh_rest_grads, n * stride * 4)?).to_vec();
-            unpack_sh_rest(&raw, stride, &mut grads.sh_rest);
-        }
-        Ok(())
+        let fields = Fields {
+            means: &mut grads.means,
+            opacity_logits: &mut grads.opacity_logits,
+            log_scales: &mut grads.log_scales,
+            rotations: &mut grads.rotations,
+            sh_dc: &mut grads.sh_dc,
+            sh_rest: &mut grads.sh_rest,
+        };
+        let (params, sh) = (&self.backward_pass.param_grads, &self.sh_rest_grads);
+        self.read_fields(params, sh, n, self.last_sh_stride, fields)
     }
 }

@@ -71,6 +71,17 @@ impl Packed {
     }
 }
 
+/// The stored parameters of a map, or their gradients: one packed layout on the GPU, two
+/// owners on the host ([`Gaussians`](crate::gaussians::Gaussians), [`Grads`](crate::gaussians::Grads)).
+pub(super) struct Fields<'a> {
+    pub means: &'a mut [Vec3],
+    pub opacity_logits: &'a mut [f32],
+    pub log_scales: &'a mut [Vec3],
+    pub rotations: &'a mut [[f32; 4]],
+    pub sh_dc: &'a mut [Vec3],
+    pub sh_rest: &'a mut [[Vec3; crate::sh::MAX_REST]],
+}
+
 /// SH bands 1–3 as the GPU stores them (`stride` floats per Gaussian, coefficient k's RGB at
 /// 3k) into the map's layout; `out` keeps its length, entries beyond the stride untouched.
 pub(super) fn unpack_sh_rest(raw: &[f32], stride: usize, out: &mut [[Vec3; crate::sh::MAX_REST]]) {
@@ -276,6 +287,32 @@ impl GpuSplatter {
 
     fn read(&self, buffer: &wgpu::Buffer, bytes: usize) -> Result<Vec<u8>, GpuError> {
         read_into(&self.device, &self.queue, &self.readback, buffer, bytes)
+    }
+
+    /// Reads `n` Gaussians' packed floats from `packed` (and `stride` SH floats each from
+    /// `sh`) into `f`.
+    fn read_fields(
+        &self,
+        packed: &wgpu::Buffer,
+        sh: &wgpu::Buffer,
+        n: usize,
+        stride: usize,
+        f: Fields,
+    ) -> Result<(), GpuError> {
+        let raw: Vec<f32> = bytemuck::cast_slice(&self.read(packed, (n * 64).max(16))?).to_vec();
+        for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
+            let p = Packed::of(v);
+            f.means[i] = p.mean;
+            f.opacity_logits[i] = p.opacity_logit;
+            f.log_scales[i] = p.log_scale;
+            f.rotations[i] = p.rotation;
+            f.sh_dc[i] = p.sh_dc;
+        }
+        if stride > 0 && n > 0 {
+            let raw: Vec<f32> = bytemuck::cast_slice(&self.read(sh, n * stride * 4)?).to_vec();
+            unpack_sh_rest(&raw, stride, f.sh_rest);
+        }
+        Ok(())
     }
 }
 

@@ -163,7 +163,6 @@ pub fn run(which: BenchWhich) -> Result<()> {
         } => {
             let b = vantage_lab::bench::sift::run(if quick { 3 } else { repetitions })?;
             emit(&vantage_lab::bench::sift::table(&b), &b, &output)?;
-            println!("written to {}", output.display());
         }
         BenchWhich::MapperQuality {
             iterations_per_keyframe,
@@ -211,7 +210,6 @@ pub fn run(which: BenchWhich) -> Result<()> {
             }
             let q = mapper_quality::run(s)?;
             emit(&mapper_quality::table(&q), &q, &output)?;
-            println!("written to {}", output.display());
         }
         BenchWhich::Transport {
             iterations,
@@ -287,7 +285,6 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 sim::run(&[(128, 128), (256, 256), (640, 480)], frames, steps)?
             };
             emit(&sim::table(&b), &b, &output)?;
-            println!("written to {}", output.display());
         }
         BenchWhich::TransportPeer {
             kind,
@@ -323,7 +320,6 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 &sh_degrees,
             )?;
             emit(&vantage_lab::bench::mapper::table(&b), &b, &output)?;
-            println!("written to {}", output.display());
         }
     }
     Ok(())
