@@ -220,6 +220,23 @@ mod tests {
     }
 
     #[test]
+    fn an_empty_map_scores_the_black_background() {
+        // two views of flat grey 51 and 255: MSE 51² and 255², so 20·log10(255/51) = 13.98 dB
+        // and 0 dB
+        let held_out = HeldOut {
+            poses: vec![Pose::IDENTITY; 2],
+            truth: vec![vec![51u8; 8 * 8 * 3], vec![255u8; 8 * 8 * 3]],
+            intrinsics: Intrinsics::from_hfov(8, 8, 1.0),
+            frame_size: (8, 8),
+            downsample: 1,
+        };
+        let e = held_out.empty_map_scores();
+        assert!((e.psnr_per_view_db[0] - 13.98).abs() < 0.01, "{e:?}");
+        assert!(e.psnr_per_view_db[1].abs() < 0.01, "{e:?}");
+        assert!((e.psnr_db - 6.99).abs() < 0.01, "{e:?}");
+    }
+
+    #[test]
     fn the_budget_is_spent_exactly_once() {
         let budget = MapBudget {
             downsample: 1,
