@@ -134,8 +134,9 @@ impl Default for RewardConfig {
 }
 
 /// Where the settings of the first version moved (`reward.kind` and friends); the loader
-/// names the new place instead of calling them unknown.
-pub const MOVED_REWARD_KEYS: &[(&str, &str)] = &[
+/// names the new place instead of calling them unknown. [`moved_reward_keys`] places them
+/// under a settings type's `[reward]`.
+const MOVED_REWARD_KEYS: &[(&str, &str)] = &[
     (
         "reward.kind",
         "reward.mix (e.g. \"sift_keyframe+0.5*novelty\")",
@@ -156,6 +157,20 @@ pub const MOVED_REWARD_KEYS: &[(&str, &str)] = &[
         "reward.sift.ransac_threshold_px",
     ),
 ];
+
+/// [`MOVED_REWARD_KEYS`] for a `[reward]` that sits under `prefix` (`""` for `vantage run`,
+/// `"settings."` in an experiment file).
+pub fn moved_reward_keys(prefix: &str) -> Vec<(String, String)> {
+    MOVED_REWARD_KEYS
+        .iter()
+        .map(|(old, new)| {
+            (
+                format!("{prefix}{old}"),
+                new.replace("reward.", &format!("{prefix}reward.")),
+            )
+        })
+        .collect()
+}
 
 impl RewardConfig {
     /// The parsed mix; `per_step_only` refuses episode-end terms (the onboard loop cannot
@@ -206,9 +221,11 @@ impl RewardConfig {
         Ok(Box::new(Weighted::new(terms, episode_steps)))
     }
 
-    /// Range checks of the term settings (the mix is checked by the caller, which knows
-    /// whether episode terms are allowed).
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    /// The mix (`per_step_only`: as [`RewardConfig::parsed_mix`]) and the range of every
+    /// term setting.
+    pub fn validate(&self, per_step_only: bool) -> Result<(), ConfigError> {
+        self.parsed_mix(per_step_only)
+            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
         let bad = |m: &str| Err(ConfigError::Invalid(m.into()));
         let k = &self.keyframe;
         let valid = k.overlap_threshold > 0.0
@@ -323,8 +340,8 @@ pub(crate) fn set_dotted(table: &mut toml::Table, assignment: &str) -> Result<()
 }
 
 impl crate::layered::Settings for RunConfig {
-    fn moved() -> &'static [(&'static str, &'static str)] {
-        MOVED_REWARD_KEYS
+    fn moved() -> Vec<(String, String)> {
+        moved_reward_keys("")
     }
 }
 
@@ -377,10 +394,7 @@ impl RunConfig {
                 vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
             ));
         }
-        self.reward.validate()?;
-        self.reward
-            .parsed_mix(true)
-            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        self.reward.validate(true)?;
         let f = &self.policy.frontier;
         if !(f.cell_m > 0.0
             && f.half_extent_m > f.cell_m * 4.0
@@ -449,6 +463,20 @@ mod tests {
 
     fn load(file: Option<&Path>, overrides: &[String]) -> Result<RunConfig, ConfigError> {
         Ok(RunConfig::load(None, file, overrides)?.config)
+    }
+
+    #[test]
+    fn moved_reward_keys_follow_their_section() {
+        let moved = moved_reward_keys("settings.");
+        let place = |k: &str| moved.iter().find(|(o, _)| o == k).map(|(_, n)| n.clone());
+        assert_eq!(
+            place("settings.reward.ratio").as_deref(),
+            Some("settings.reward.sift.ratio")
+        );
+        assert!(place("settings.reward.kind")
+            .unwrap()
+            .starts_with("settings.reward.mix"));
+        assert!(place("reward.ratio").is_none());
     }
 
     #[test]

@@ -14,8 +14,8 @@ use std::path::{Path, PathBuf};
 pub trait Settings: Serialize + DeserializeOwned + Default {
     /// Keys that moved: (old key, where it lives now). An old key ending in `.` is a whole
     /// section.
-    fn moved() -> &'static [(&'static str, &'static str)] {
-        &[]
+    fn moved() -> Vec<(String, String)> {
+        Vec::new()
     }
 }
 
@@ -106,14 +106,14 @@ pub fn nearest<'a>(key: &str, valid: impl Iterator<Item = &'a String>) -> Option
 }
 
 /// Where `key` moved to, if it is one of `moved`.
-fn moved_to(key: &str, moved: &[(&str, &'static str)]) -> Option<&'static str> {
-    let exact = moved.iter().find(|(old, _)| *old == key);
+fn moved_to<'a>(key: &str, moved: &'a [(String, String)]) -> Option<&'a str> {
+    let exact = moved.iter().find(|(old, _)| old == key);
     let section = || {
         moved
             .iter()
-            .find(|(old, _)| old.ends_with('.') && key.starts_with(old))
+            .find(|(old, _)| old.ends_with('.') && key.starts_with(old.as_str()))
     };
-    exact.or_else(section).map(|(_, new)| *new)
+    exact.or_else(section).map(|(_, new)| new.as_str())
 }
 
 fn merge(
@@ -121,7 +121,7 @@ fn merge(
     origins: &mut BTreeMap<String, String>,
     layer: &toml::Table,
     origin: &str,
-    moved: &[(&str, &'static str)],
+    moved: &[(String, String)],
 ) -> Result<(), ConfigError> {
     let mut new = BTreeMap::new();
     leaves("", layer, &mut new);
@@ -186,6 +186,7 @@ pub fn load<T: Settings>(
     let mut values = BTreeMap::new();
     leaves("", &defaults, &mut values);
     let mut origins = BTreeMap::new();
+    let moved = T::moved();
     for (path, kind) in [(system, "system file"), (file, "--config")] {
         if let Some(p) = path {
             merge(
@@ -193,20 +194,14 @@ pub fn load<T: Settings>(
                 &mut origins,
                 &read_table(p)?,
                 &format!("{kind} {}", p.display()),
-                T::moved(),
+                &moved,
             )?;
         }
     }
     for o in overrides {
         let mut t = toml::Table::new();
         set_dotted(&mut t, o)?;
-        merge(
-            &mut values,
-            &mut origins,
-            &t,
-            &format!("--set {o}"),
-            T::moved(),
-        )?;
+        merge(&mut values, &mut origins, &t, &format!("--set {o}"), &moved)?;
     }
     let config = T::deserialize(toml::Value::Table(unflatten(&values))).map_err(|e| {
         let origin = match (file, overrides.is_empty()) {
@@ -300,10 +295,11 @@ mod tests {
         // the new place loads
         let l = load(None, None, &["reward.sift.working_width=64".into()]).unwrap();
         assert_eq!(l.config.reward.sift.working_width, 64);
+        let pair = |a: &str, b: &str| vec![(a.to_string(), b.to_string())];
         assert_eq!(
-            moved_to("terms.keyframe.min_inliers", &[("terms.", "reward.")]),
+            moved_to("terms.keyframe.min_inliers", &pair("terms.", "reward.")),
             Some("reward.")
         );
-        assert_eq!(moved_to("reward.x", &[("reward", "reward.mix")]), None);
+        assert_eq!(moved_to("reward.x", &pair("reward", "reward.mix")), None);
     }
 }

@@ -43,24 +43,8 @@ pub struct ExperimentConfig {
 }
 
 impl vantage_runtime::layered::Settings for ExperimentConfig {
-    fn moved() -> &'static [(&'static str, &'static str)] {
-        &[
-            ("settings.reward.kind", "settings.reward.mix"),
-            ("settings.reward.weights.", "weights in settings.reward.mix"),
-            (
-                "settings.reward.working_width",
-                "settings.reward.sift.working_width",
-            ),
-            (
-                "settings.reward.max_features",
-                "settings.reward.sift.max_features",
-            ),
-            ("settings.reward.ratio", "settings.reward.sift.ratio"),
-            (
-                "settings.reward.ransac_threshold_px",
-                "settings.reward.sift.ransac_threshold_px",
-            ),
-        ]
+    fn moved() -> Vec<(String, String)> {
+        vantage_runtime::config::moved_reward_keys("settings.")
     }
 }
 

@@ -94,8 +94,8 @@ impl Default for EvalSettings {
 }
 
 impl vantage_runtime::layered::Settings for EvalSettings {
-    fn moved() -> &'static [(&'static str, &'static str)] {
-        vantage_runtime::config::MOVED_REWARD_KEYS
+    fn moved() -> Vec<(String, String)> {
+        vantage_runtime::config::moved_reward_keys("")
     }
 }
 
@@ -128,9 +128,8 @@ impl EvalSettings {
             return bad("map.capacity must be at least 1".into());
         }
         self.reward
-            .validate()
+            .validate(true)
             .map_err(|e| EvalError::Invalid(e.to_string()))?;
-        self.reward.parsed_mix(true)?;
         Ok(())
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use vantage_policy::ppo::PpoConfig;
 use vantage_policy::{Arch, ObsSpec};
 use vantage_runtime::agents::FrontierConfig;
-use vantage_runtime::config::{ConfigError, RewardConfig, MOVED_REWARD_KEYS};
+use vantage_runtime::config::{moved_reward_keys, ConfigError, RewardConfig};
 use vantage_runtime::layered::Settings;
 use vantage_runtime::reward::mix::RewardMix;
 
@@ -172,9 +172,11 @@ const MOVED_TRAIN_KEYS: &[(&str, &str)] = &[
 ];
 
 impl Settings for TrainConfig {
-    fn moved() -> &'static [(&'static str, &'static str)] {
-        static ALL: std::sync::OnceLock<Vec<(&str, &str)>> = std::sync::OnceLock::new();
-        ALL.get_or_init(|| [MOVED_TRAIN_KEYS, MOVED_REWARD_KEYS].concat())
+    fn moved() -> Vec<(String, String)> {
+        let own = MOVED_TRAIN_KEYS
+            .iter()
+            .map(|(old, new)| (old.to_string(), new.to_string()));
+        own.chain(moved_reward_keys("")).collect()
     }
 }
 
@@ -249,10 +251,7 @@ impl TrainConfig {
         self.arch()
             .validate()
             .map_err(|e| ConfigError::Invalid(format!("net: {e}")))?;
-        self.reward.validate()?;
-        self.reward
-            .parsed_mix(false)
-            .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        self.reward.validate(false)?;
         let x = &self.external;
         if x.prefixes.is_empty() {
             super::scenes::parse_scenes(&self.scenes)
