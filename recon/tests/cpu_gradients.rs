@@ -11,9 +11,10 @@
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use vantage_recon::cpu::project::clamped_tangents;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Grads};
-use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
+use vantage_testkit::gaussians::{place_beside, random_gaussians, SceneSpec};
 
 fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
     let spec = SceneSpec {
@@ -73,8 +74,21 @@ fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
 
 #[test]
 fn cpu_gradients_match_central_finite_differences() {
-    for (seed, degree) in [(0u64, 0u32), (1, 0), (2, 0), (3, 3), (4, 1)] {
-        let (g, cam) = scene(seed, 6, degree);
+    for (seed, degree, beside) in [
+        (0u64, 0u32, 0usize),
+        (1, 0, 0),
+        (2, 0, 0),
+        (3, 3, 0),
+        (4, 1, 0),
+        (5, 0, 3),
+    ] {
+        let (mut g, cam) = scene(seed, 6, degree);
+        // Gaussians beside the view: the Jacobian's clamped tangent is in the chain
+        place_beside(&mut g, &cam, beside, 1.0..1.5, seed);
+        for i in 0..beside {
+            let (_, inside) = clamped_tangents(&cam, cam.camera_from_world(g.means[i]));
+            assert!(!inside[0] || !inside[1], "gaussian {i} is clamped");
+        }
         let per = g.parameters_per_gaussian();
         let n = (cam.width * cam.height) as usize;
         let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
@@ -93,7 +107,7 @@ fn cpu_gradients_match_central_finite_differences() {
         let bg = Vec3::new(0.2, 0.5, 0.1);
         let mut splats = Vec::new();
         project(&g, &cam, &Cutoffs::smooth(), &mut splats);
-        assert_eq!(splats.len(), g.len(), "all splats visible");
+        assert_eq!(splats.len(), g.len(), "all splats reach the image");
         let mut tiles = Tiles::default();
         bin_tiles(&splats, cam.width, cam.height, &mut tiles);
         let mut r = Rendered::default();
@@ -212,4 +226,35 @@ fn bands_change_the_image_not_at_all_and_the_gradients_only_by_rounding() {
             );
         }
     }
+}
+
+/// A small Gaussian beside the camera, just past the near plane, stays a small splat far
+/// outside the image: without the tangent clamp its Jacobian (f·x/z²) made it a splat of
+/// ~45 px σ that covered a 32² frame (what occluded the dense capture's views near walls).
+#[test]
+fn a_gaussian_beside_the_camera_near_its_plane_does_not_cover_the_frame() {
+    let (mut g, cam) = scene(0, 1, 0);
+    g.means[0] = cam.centre + cam.rotation * Vec3::new(0.3, 0.0, 0.06);
+    g.log_scales[0] = Vec3::splat(0.02f32.ln());
+    g.opacity_logits[0] = 4.0;
+    let mut splats = Vec::new();
+    project(&g, &cam, &Cutoffs::default(), &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
+    let mut r = Rendered::default();
+    rasterize(
+        &splats,
+        &tiles,
+        cam.width,
+        cam.height,
+        Vec3::ZERO,
+        &Cutoffs::default(),
+        &mut r,
+    );
+    let covered = r.alpha.iter().filter(|a| **a > 0.01).count();
+    assert!(
+        covered < 8,
+        "{covered} of {} pixels covered by a 2 cm Gaussian 30 cm beside the camera",
+        r.alpha.len()
+    );
 }

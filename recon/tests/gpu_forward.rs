@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
-use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
+use vantage_testkit::gaussians::{place_beside, random_gaussians, SceneSpec};
 
 /// `n` random Gaussians; above degree 0 the SH bands 1–3 are random too (±0.3).
 fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
@@ -39,7 +39,7 @@ fn gpu_forward_matches_the_cpu_reference() {
         (7, 300, 64, 48, 3),
         (8, 300, 48, 48, 1),
     ] {
-        let g = random_scene(seed, n, degree);
+        let mut g = random_scene(seed, n, degree);
         let cam = Camera::look_at(
             Vec3::new(0.4, 0.3, 4.0),
             Vec3::ZERO,
@@ -47,6 +47,8 @@ fn gpu_forward_matches_the_cpu_reference() {
             h,
             70f32.to_radians(),
         );
+        // some beside the view, where the projection's tangent is clamped
+        place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
         let mut splats = Vec::new();
         project(&g, &cam, &cutoffs, &mut splats);
@@ -91,7 +93,7 @@ fn gpu_gradients_match_the_cpu_reference() {
         (9, 200, 48, 40, 3),
         (10, 200, 48, 40, 2),
     ] {
-        let g = random_scene(seed, n, degree);
+        let mut g = random_scene(seed, n, degree);
         let cam = Camera::look_at(
             Vec3::new(-0.3, 0.2, 4.0),
             Vec3::ZERO,
@@ -99,6 +101,7 @@ fn gpu_gradients_match_the_cpu_reference() {
             h,
             70f32.to_radians(),
         );
+        place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
         let mut rng = ChaCha8Rng::seed_from_u64(seed + 10);
         let pixels = (w * h) as usize;

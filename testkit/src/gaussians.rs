@@ -5,7 +5,7 @@ use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::ops::Range;
-use vantage_recon::gaussians::{Gaussians, Splat};
+use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::sh::ShDegree;
 
 /// How a random scene is drawn.
@@ -94,4 +94,29 @@ pub fn random_gaussians(seed: u64, n: usize, degree: u32, spec: &SceneSpec) -> G
         }
     }
     g
+}
+
+/// Moves the first `count` Gaussians beside `cam`'s view, where the projection's tangent is
+/// clamped: x/z (even indices) or y/z (odd) at 1.5–2 times the half-image tangent, either
+/// side, depth `z`. Their footprints can still reach the image; before the clamp such a
+/// Gaussian near the camera plane became a splat covering the frame.
+pub fn place_beside(g: &mut Gaussians, cam: &Camera, count: usize, z: Range<f32>, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let half = Vec3::new(
+        cam.width as f32 / (2.0 * cam.fx),
+        cam.height as f32 / (2.0 * cam.fy),
+        0.0,
+    );
+    for i in 0..count.min(g.len()) {
+        let depth = rng.random_range(z.clone());
+        let side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+        let far = side * rng.random_range(1.5..2.0);
+        let near = rng.random_range(-0.5..0.5);
+        let t = if i % 2 == 0 {
+            Vec3::new(far * half.x, near * half.y, 1.0)
+        } else {
+            Vec3::new(near * half.x, far * half.y, 1.0)
+        };
+        g.means[i] = cam.centre + cam.rotation * (t * depth);
+    }
 }

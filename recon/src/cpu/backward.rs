@@ -4,7 +4,7 @@
 
 use super::rasterize::{power, Rendered, Tiles, TILE};
 use super::{Cutoffs, Projected, ALPHA_MAX};
-use crate::cpu::project::{covariance_world, projection_jacobian};
+use crate::cpu::project::{clamped_tangents, covariance_world, projection_jacobian};
 use crate::gaussians::{rotation_matrix, Camera, Gaussians, Grads};
 use glam::{Mat3, Quat, Vec2, Vec3};
 
@@ -302,12 +302,15 @@ pub(crate) fn chain_to_parameters(
     let g_cov_c = outer(j0, j0) * ga + outer(j0, j1) * gb + outer(j1, j1) * gc;
     let dj0 = cov_c * j0 * (2.0 * ga) + cov_c * j1 * gb;
     let dj1 = cov_c * j0 * gb + cov_c * j1 * (2.0 * gc);
-    grad_p.x += dj0.z * (-cam.fx / z2);
-    grad_p.y += dj1.z * (-cam.fy / z2);
+    // J's third column is −f·t/z with t = clamp(x/z): a clamped tangent is constant
+    let (t, inside) = clamped_tangents(cam, p);
+    let (ix, iy) = (inside[0] as u8 as f32, inside[1] as u8 as f32);
+    grad_p.x += dj0.z * (-cam.fx / z2) * ix;
+    grad_p.y += dj1.z * (-cam.fy / z2) * iy;
     grad_p.z += dj0.x * (-cam.fx / z2)
-        + dj0.z * (2.0 * cam.fx * p.x / z3)
+        + dj0.z * (cam.fx * t.x / z2 + ix * cam.fx * p.x / z3)
         + dj1.y * (-cam.fy / z2)
-        + dj1.z * (2.0 * cam.fy * p.y / z3);
+        + dj1.z * (cam.fy * t.y / z2 + iy * cam.fy * p.y / z3);
     out.means[i] += wmat.transpose() * grad_p;
 
     // Σc = W Σw Wᵀ; Σw = M Mᵀ with M = R S

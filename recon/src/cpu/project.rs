@@ -28,12 +28,34 @@ pub fn covariance_world(g: &Gaussians, i: usize) -> Mat3 {
     m * m.transpose()
 }
 
-/// Jacobian of the pinhole projection at camera-space point `p` (rows: u, v).
+/// How far beyond the image edge, as a share of the half-width's tangent, the projection's
+/// linearisation is trusted. Beyond it the Jacobian is taken at the clamped tangent (as 3DGS
+/// does): a Gaussian beside the camera, just past the near plane, would otherwise get a
+/// Jacobian of fx·x/z² and a splat that covers the whole frame.
+pub const TANGENT_MARGIN: f32 = 0.3;
+
+/// `x/z` and `y/z` clamped to the image's tangents plus the margin, and whether each was
+/// inside (its derivative passes through).
+pub fn clamped_tangents(cam: &Camera, p: Vec3) -> (Vec2, [bool; 2]) {
+    let (w, h) = (cam.width as f32, cam.height as f32);
+    let clamp = |t: f32, c: f32, f: f32, side: f32| {
+        let margin = TANGENT_MARGIN * side / (2.0 * f);
+        let (lo, hi) = ((-0.5 - c) / f - margin, (side - 0.5 - c) / f + margin);
+        (t.clamp(lo, hi), (lo..=hi).contains(&t))
+    };
+    let (tx, ix) = clamp(p.x / p.z, cam.cx, cam.fx, w);
+    let (ty, iy) = clamp(p.y / p.z, cam.cy, cam.fy, h);
+    (Vec2::new(tx, ty), [ix, iy])
+}
+
+/// Jacobian of the pinhole projection at camera-space point `p` (rows: u, v), taken at the
+/// clamped tangents ([`clamped_tangents`]).
 pub fn projection_jacobian(cam: &Camera, p: Vec3) -> [Vec3; 2] {
-    let (iz, iz2) = (1.0 / p.z, 1.0 / (p.z * p.z));
+    let iz = 1.0 / p.z;
+    let (t, _) = clamped_tangents(cam, p);
     [
-        Vec3::new(cam.fx * iz, 0.0, -cam.fx * p.x * iz2),
-        Vec3::new(0.0, cam.fy * iz, -cam.fy * p.y * iz2),
+        Vec3::new(cam.fx * iz, 0.0, -cam.fx * t.x * iz),
+        Vec3::new(0.0, cam.fy * iz, -cam.fy * t.y * iz),
     ]
 }
 

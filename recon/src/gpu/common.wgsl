@@ -21,6 +21,20 @@ const T_MIN: f32 = 1e-4;
 const DILATION: f32 = 0.3;
 const NEAR: f32 = 0.05;
 const SH_C0: f32 = 0.2820948;
+const TANGENT_MARGIN: f32 = 0.3;
+
+// x/z and y/z clamped to the image's tangents plus the margin (cpu/project.rs,
+// `clamped_tangents`); .zw is 1 where the tangent was inside, 0 where it was clamped.
+fn clamped_tangents(k: vec4<f32>, size: vec4<u32>, p: vec3<f32>) -> vec4<f32> {
+    let f = k.xy;
+    let side = vec2<f32>(f32(size.x), f32(size.y));
+    let margin = TANGENT_MARGIN * side / (2.0 * f);
+    let lo = (vec2<f32>(-0.5) - k.zw) / f - margin;
+    let hi = (side - vec2<f32>(0.5) - k.zw) / f + margin;
+    let t = p.xy / p.z;
+    let tc = clamp(t, lo, hi);
+    return vec4<f32>(tc, select(vec2<f32>(0.0), vec2<f32>(1.0), tc == t));
+}
 
 // The tiles a splat's square (centre uv, half-side radius) touches: (x0, y0, x1, y1), inclusive.
 fn tile_bounds(uv: vec2<f32>, radius: f32, size: vec4<u32>) -> vec4<u32> {

@@ -41,8 +41,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let cov_w = m * transpose(m);
     let cov_c = w * cov_w * transpose(w);
     let fx = cam.k.x; let fy = cam.k.y;
-    let j0 = vec3<f32>(fx / p.z, 0.0, -fx * p.x / (p.z * p.z));
-    let j1 = vec3<f32>(0.0, fy / p.z, -fy * p.y / (p.z * p.z));
+    let tg = clamped_tangents(cam.k, cam.size, p);
+    let j0 = vec3<f32>(fx / p.z, 0.0, -fx * tg.x / p.z);
+    let j1 = vec3<f32>(0.0, fy / p.z, -fy * tg.y / p.z);
     let t0 = cov_c * j0;
     let t1 = cov_c * j1;
     let a = dot(j0, t0) + DILATION;

@@ -108,14 +108,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let sm = mat3x3<f32>(vec3<f32>(s.x, 0.0, 0.0), vec3<f32>(0.0, s.y, 0.0), vec3<f32>(0.0, 0.0, s.z));
     let m = r * sm;
     let cov_c = w * (m * transpose(m)) * transpose(w);
-    let j0 = vec3<f32>(fx / z, 0.0, -fx * p.x / z2);
-    let j1 = vec3<f32>(0.0, fy / z, -fy * p.y / z2);
+    // J's third column is −f·t/z with t the clamped tangent (constant where clamped)
+    let tg = clamped_tangents(cam.k, cam.size, p);
+    let j0 = vec3<f32>(fx / z, 0.0, -fx * tg.x / z);
+    let j1 = vec3<f32>(0.0, fy / z, -fy * tg.y / z);
     let g_cov_c = outer(j0, j0) * g_a + outer(j0, j1) * g_b + outer(j1, j1) * g_c;
     let dj0 = cov_c * j0 * (2.0 * g_a) + cov_c * j1 * g_b;
     let dj1 = cov_c * j0 * g_b + cov_c * j1 * (2.0 * g_c);
-    g_p.x = g_p.x + dj0.z * (-fx / z2);
-    g_p.y = g_p.y + dj1.z * (-fy / z2);
-    g_p.z = g_p.z + dj0.x * (-fx / z2) + dj0.z * (2.0 * fx * p.x / z3) + dj1.y * (-fy / z2) + dj1.z * (2.0 * fy * p.y / z3);
+    g_p.x = g_p.x + dj0.z * (-fx / z2) * tg.z;
+    g_p.y = g_p.y + dj1.z * (-fy / z2) * tg.w;
+    g_p.z = g_p.z + dj0.x * (-fx / z2) + dj0.z * (fx * tg.x / z2 + tg.z * fx * p.x / z3) + dj1.y * (-fy / z2) + dj1.z * (fy * tg.y / z2 + tg.w * fy * p.y / z3);
     let g_mean = rot * g_p + g_view;
 
     let g_cov_w = transpose(w) * g_cov_c * w;
