@@ -15,18 +15,17 @@ pub struct LearningRates {
 }
 
 impl Default for LearningRates {
-    /// The means' rate for a scene scale of about 5 m, the log-scales' and colour's above
-    /// 3DGS's (tuned on the 64² floor test). 3DGS's own (1.6e-4, 5e-3, 2.5e-3) map the dense
-    /// 128² capture of `vantage bench mapper-quality` far better (recon/README.md) but lose
-    /// at the short budgets the evaluation smoke test runs; the evaluation's budgets decide.
+    /// 3DGS's rates for the means (1.6e-4, our scenes' scale ~1) and log-scales (5e-3), its
+    /// colour rate ×4 (1e-2, which also holds the short evaluation budgets): the winners on
+    /// the dense 128² capture of `vantage bench mapper-quality` (recon/README.md).
     fn default() -> Self {
         LearningRates {
-            means: 1.6e-4 * 5.0,
-            log_scales: 2e-2,
+            means: 1.6e-4,
+            log_scales: 5e-3,
             rotations: 1e-3,
             opacity_logits: 5e-2,
-            sh_dc: 0.05,
-            sh_rest: 0.05 / 20.0,
+            sh_dc: 1e-2,
+            sh_rest: 1e-2 / 20.0,
         }
     }
 }

@@ -64,14 +64,19 @@ fn value_noise(p: vec3<f32>, seed: u32) -> f32 {
     return mix(mix(a, b, u.y), mix(c, d, u.y), u.z);
 }
 
-// five octaves, 1.5 to 24 cycles per metre, amplitude 0.85 per octave, normalised to [0, 1]
-fn fbm(p: vec3<f32>, seed: u32) -> f32 {
+// five octaves, 1.5 to 24 cycles per metre, amplitude 0.85 per octave, normalised to [0, 1].
+// An octave finer than the pixel fades to its mean, from half a cycle per pixel footprint `fw`
+// (metres; Nyquist) to fully at one cycle: nearer what a camera integrating light over the
+// pixel sees, where a point sample aliases (and no two views of the surface agree). Fading
+// from a quarter cycle filters more but leaves 64² frames too little for SIFT to hold on to.
+fn fbm(p: vec3<f32>, seed: u32, fw: f32) -> f32 {
     var sum = 0.0;
     var amp = 0.5;
     var freq = 1.5;
     var norm = 0.0;
     for (var k = 0u; k < 5u; k = k + 1u) {
-        sum = sum + amp * value_noise(p * freq, seed + k * 1013u);
+        let fade = clamp(2.0 - 2.0 * freq * fw, 0.0, 1.0);
+        sum = sum + amp * mix(0.5, value_noise(p * freq, seed + k * 1013u), fade);
         norm = norm + amp;
         amp = amp * 0.85;
         freq = freq * 2.0;
@@ -79,9 +84,21 @@ fn fbm(p: vec3<f32>, seed: u32) -> f32 {
     return sum / norm;
 }
 
-fn line(x: f32, width: f32) -> f32 {
-    let f = fract(x);
-    return select(0.0, 1.0, f < width || f > 1.0 - width);
+// ∫₀^y of a pulse train of width b at every integer (the pulses start at integers).
+fn pulses_integral(y: f32, b: f32) -> f32 {
+    return floor(y) * b + min(fract(y), b);
+}
+
+// Lines of half-width `width` round every integer of x, box-filtered over the pixel's
+// footprint `fw` (in units of x): the share of the pixel the line covers.
+fn line(x: f32, width: f32, fw: f32) -> f32 {
+    if (fw < 1e-4) {
+        let f = fract(x);
+        return select(0.0, 1.0, f < width || f > 1.0 - width);
+    }
+    let y = x + width;
+    let b = 2.0 * width;
+    return clamp((pulses_integral(y + 0.5 * fw, b) - pulses_integral(y - 0.5 * fw, b)) / fw, 0.0, 1.0);
 }
 
 struct FsOut {
@@ -94,11 +111,19 @@ fn fs_main(in: VsOut) -> FsOut {
     let m = materials[in.material];
     // sampled in uniform control flow; used only when the material has a texture
     let texel = textureSample(tex, samp, in.uv, max(m.texture, 0));
-    let n = normalize(cross(dpdx(in.world), dpdy(in.world)));
+    let dx = dpdx(in.world);
+    let dy = dpdy(in.world);
+    let n = normalize(cross(dx, dy));
+    // the pixel's footprint on the surface (metres), and per detail coordinate
+    let fw = max(length(dx), length(dy));
+    let fw_x = fwidth(in.world.x);
+    let fw_y = fwidth(in.world.y);
+    let fw_z = fwidth(in.world.z);
+    let fw_xz = fwidth(in.world.x + in.world.z);
     let shade = 0.7 + 0.3 * abs(dot(n, normalize(cam.light.xyz)));
     let seed = m.seed ^ bitcast<u32>(i32(cam.light.w));
     // blobs with soft edges from the seeded fbm
-    let d = smoothstep(0.35, 0.65, fbm(in.world, seed));
+    let d = smoothstep(0.35, 0.65, fbm(in.world, seed, fw));
     var albedo: vec3<f32>;
     if (m.texture >= 0) {
         // textures of scanned objects are low-resolution: add milder detail on top (0.6..1.4)
@@ -107,12 +132,12 @@ fn fs_main(in: VsOut) -> FsOut {
         // untextured: 0.25..1.75 times the base colour
         var k = 0.25 + 1.5 * d;
         if (m.detail == 1u) {
-            k = k * (1.0 - 0.6 * max(line(in.world.x * 2.0, 0.02), line(in.world.z * 2.0, 0.02)));
+            k = k * (1.0 - 0.6 * max(line(in.world.x * 2.0, 0.02, 2.0 * fw_x), line(in.world.z * 2.0, 0.02, 2.0 * fw_z)));
         } else if (m.detail == 2u) {
             let row = floor(in.world.y * 4.0);
             let off = select(0.0, 0.5, (i32(row) & 1) == 1);
             let horiz = in.world.x + in.world.z;
-            k = k * (1.0 - 0.5 * max(line(in.world.y * 4.0, 0.03), line(horiz * 2.0 + off, 0.02)));
+            k = k * (1.0 - 0.5 * max(line(in.world.y * 4.0, 0.03, 4.0 * fw_y), line(horiz * 2.0 + off, 0.02, 2.0 * fw_xz)));
         }
         albedo = clamp(max(m.colour.rgb, vec3<f32>(0.08)) * k, vec3<f32>(0.0), vec3<f32>(1.0));
     }

@@ -47,9 +47,9 @@ pub enum BenchWhich {
     /// training views, interpolated views (every 8th held out of mapping), scene views
     /// scored over observed pixels; JSON with every view.
     MapperQuality {
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 20)]
         iterations_per_keyframe: u32,
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 400)]
         final_iterations: u32,
         /// Frames rendered N× larger and box-filtered (anti-aliased; 1 = point-sampled).
         #[arg(long, default_value_t = 1)]
@@ -75,9 +75,13 @@ pub enum BenchWhich {
         /// Seeding: a new Gaussian's opacity.
         #[arg(long)]
         insert_opacity: Option<f32>,
-        /// The final iterations draw keyframes uniformly instead of favouring the last ones.
+        /// The final iterations favour the last keyframes, as the mapping phase does, instead
+        /// of drawing them uniformly (`Mapper::refine`).
         #[arg(long)]
-        refine_uniform: bool,
+        final_recent: bool,
+        /// Writes each scene view here as `scene-NN.png`: map | truth | observed mask.
+        #[arg(long)]
+        images: Option<PathBuf>,
         /// 12 views at 64², 2 + 20 iterations: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
@@ -175,7 +179,8 @@ pub fn run(which: BenchWhich) -> Result<()> {
             lr_means,
             insert_radius_px,
             insert_opacity,
-            refine_uniform,
+            final_recent,
+            images,
             quick,
             output,
         } => {
@@ -196,7 +201,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 lr_means,
                 insert_radius_px,
                 insert_opacity,
-                refine_uniform,
+                refine_uniform: !final_recent,
                 ..QualitySettings::default()
             };
             if quick {
@@ -208,7 +213,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                     s.scene_views,
                 ) = (64, 12, 2, 20, 4);
             }
-            let q = mapper_quality::run(s)?;
+            let q = mapper_quality::run(s, images.as_deref())?;
             emit(&mapper_quality::table(&q), &q, &output)?;
         }
         BenchWhich::Transport {

@@ -13,6 +13,7 @@ use super::machine;
 use anyhow::Result;
 use glam::Vec3;
 use serde::Serialize;
+use std::path::Path;
 use std::time::Instant;
 use vantage_recon::loss::ssim_rgb;
 use vantage_recon::mapper::{rgb_from_u8, rgb_to_u8, CpuPath, Mapper, MapperConfig};
@@ -52,8 +53,8 @@ impl Default for QualitySettings {
         QualitySettings {
             size: 128,
             views: 60,
-            iterations_per_keyframe: 10,
-            final_iterations: 200,
+            iterations_per_keyframe: 20,
+            final_iterations: 400,
             supersample: 1,
             scene_views: 16,
             capacity: 200_000,
@@ -64,7 +65,7 @@ impl Default for QualitySettings {
             lr_means: None,
             insert_radius_px: None,
             insert_opacity: None,
-            refine_uniform: false,
+            refine_uniform: true,
         }
     }
 }
@@ -103,10 +104,22 @@ pub struct MapperQuality {
 }
 
 /// True when world point `x` lies on the surface a keyframe saw: in its image, in front of
-/// it, and within 5 cm + 2 % of its depth there.
-fn seen_by(x: Vec3, keyframes: &[Observation], k: &Intrinsics, w: u32, h: u32) -> bool {
+/// it, within 5 cm + 2 % of its depth there, and (when the surface normal `n` is known) seen
+/// from the same side — a wall is 10 cm thick, so without the side test its far face would
+/// count as seen by a keyframe that saw the near one.
+fn seen_by(
+    x: Vec3,
+    n: Option<Vec3>,
+    keyframes: &[Observation],
+    k: &Intrinsics,
+    w: u32,
+    h: u32,
+) -> bool {
     keyframes.iter().any(|kf| {
         let pose = &kf.world_from_camera;
+        if n.is_some_and(|n| n.dot(pose.translation() - x) <= 0.0) {
+            return false;
+        }
         let p = pose.rotation().inverse() * (x - pose.translation());
         if p.z <= 0.05 {
             return false;
@@ -121,6 +134,35 @@ fn seen_by(x: Vec3, keyframes: &[Observation], k: &Intrinsics, w: u32, h: u32) -
     })
 }
 
+/// Camera-space point of pixel `(x, y)` from its depth (None where there is none).
+fn back_project(view: &Observation, k: &Intrinsics, w: u32, x: u32, y: u32) -> Option<Vec3> {
+    let z = view.depth_m[(y * w + x) as usize];
+    (z > 0.0).then(|| {
+        Vec3::new(
+            (x as f32 - k.cx) / k.fx * z,
+            (y as f32 - k.cy) / k.fy * z,
+            z,
+        )
+    })
+}
+
+/// The surface normal at a pixel in camera space, facing the camera, from central differences
+/// of the back-projected neighbours; None at the border, where a neighbour has no depth, or
+/// across a depth edge (neighbours more than 10 % apart in depth).
+fn normal_at(view: &Observation, k: &Intrinsics, w: u32, h: u32, x: u32, y: u32) -> Option<Vec3> {
+    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+        return None;
+    }
+    let p = back_project(view, k, w, x, y)?;
+    let q = [(x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)]
+        .map(|(u, v)| back_project(view, k, w, u, v).filter(|q| (q.z - p.z).abs() < 0.1 * p.z));
+    let [Some(l), Some(r), Some(u), Some(d)] = q else {
+        return None;
+    };
+    let n = (r - l).cross(d - u).try_normalize()?;
+    Some(if n.dot(-p) < 0.0 { -n } else { n })
+}
+
 /// The observed mask of a view from its true depth.
 fn observed(
     view: &Observation,
@@ -133,13 +175,12 @@ fn observed(
     let (r, t) = (pose.rotation(), pose.translation());
     (0..(w * h) as usize)
         .map(|i| {
-            let z = view.depth_m[i];
-            if z <= 0.0 {
+            let (x, y) = (i as u32 % w, i as u32 / w);
+            let Some(p) = back_project(view, k, w, x, y) else {
                 return false;
-            }
-            let (u, v) = ((i as u32 % w) as f32, (i as u32 / w) as f32);
-            let p = Vec3::new((u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z);
-            seen_by(r * p + t, keyframes, k, w, h)
+            };
+            let n = normal_at(view, k, w, h, x, y).map(|n| r * n);
+            seen_by(r * p + t, n, keyframes, k, w, h)
         })
         .collect()
 }
@@ -166,7 +207,28 @@ fn masked_psnr(a: &[u8], b: &[u8], mask: &[bool]) -> f32 {
     }
 }
 
-pub fn run(s: QualitySettings) -> Result<MapperQuality> {
+/// Map | truth | observed mask side by side (RGB8, `size`² each).
+fn write_triptych(path: &Path, map: &[u8], truth: &[u8], mask: &[bool], size: u32) -> Result<()> {
+    let n = size as usize;
+    let mut out = vec![0u8; n * n * 9];
+    for y in 0..n {
+        for x in 0..n {
+            let (i, o) = (y * n + x, y * 3 * n + x);
+            out[o * 3..o * 3 + 3].copy_from_slice(&map[i * 3..i * 3 + 3]);
+            out[(o + n) * 3..(o + n) * 3 + 3].copy_from_slice(&truth[i * 3..i * 3 + 3]);
+            out[(o + 2 * n) * 3..(o + 2 * n) * 3 + 3].fill(if mask[i] { 255 } else { 0 });
+        }
+    }
+    vantage_runtime::files::write_png_rgb(path, &out, 3 * size, size)?;
+    Ok(())
+}
+
+/// Runs the capture and scores it; with `images`, each scene view is written there as
+/// `scene-NN.png` (map | truth | observed mask).
+pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
+    if let Some(dir) = images {
+        std::fs::create_dir_all(dir)?;
+    }
     let size = s.size;
     let sim = Simulator::new(
         &SceneSource::Procedural(7),
@@ -249,6 +311,10 @@ pub fn run(s: QualitySettings) -> Result<MapperQuality> {
         let truth = sim.render_at(p)?;
         let (_, img) = score(&truth);
         let mask = observed(&truth, &keyframes, &k, size, size);
+        if let Some(dir) = images {
+            let path = dir.join(format!("scene-{:02}.png", scene.len()));
+            write_triptych(&path, &img, &truth.rgb, &mask, size)?;
+        }
         scene.push(SceneView {
             masked_psnr_db: masked_psnr(&img, &truth.rgb, &mask),
             observed_fraction: mask.iter().filter(|m| **m).count() as f32 / mask.len() as f32,
@@ -321,6 +387,41 @@ pub fn table(q: &MapperQuality) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A view of a wall facing the camera square on, `depth` metres away, 16² at fx 16.
+    fn facing_wall(position: Vec3, yaw: f32, depth: f32) -> Observation {
+        Observation {
+            world_from_camera: camera_pose(position, yaw),
+            rgb: vec![0; 16 * 16 * 3],
+            depth_m: vec![depth; 16 * 16],
+        }
+    }
+
+    #[test]
+    fn the_far_face_of_a_wall_is_not_observed_by_a_keyframe_that_saw_the_near_one() {
+        let k = Intrinsics {
+            fx: 16.0,
+            fy: 16.0,
+            cx: 7.5,
+            cy: 7.5,
+        };
+        // a 10 cm wall between z = −2 and −2.1; the keyframe 4 m in front of its near face
+        let keyframe = facing_wall(Vec3::new(0.0, 1.5, 2.0), 0.0, 4.0);
+        // the same side: every pixel observed
+        let beside = facing_wall(Vec3::new(0.1, 1.5, 1.0), 0.0, 3.0);
+        let mask = observed(&beside, std::slice::from_ref(&keyframe), &k, 16, 16);
+        assert!(mask.iter().all(|m| *m), "the near face was seen");
+        // behind the wall, facing its far face 2 m away: within the depth tolerance of the
+        // near face (0.1 m < 5 cm + 2 % of 4.1 m), so only the side test refuses it; the
+        // border pixels have no normal and keep the depth test alone
+        let behind = facing_wall(Vec3::new(0.0, 1.5, -4.1), std::f32::consts::PI, 2.0);
+        let mask = observed(&behind, std::slice::from_ref(&keyframe), &k, 16, 16);
+        let inner = (1..15)
+            .flat_map(|y| (1..15).map(move |x| y * 16 + x))
+            .filter(|&i| mask[i])
+            .count();
+        assert_eq!(inner, 0, "the far face was never seen");
+    }
 
     #[test]
     fn masked_psnr_counts_only_the_observed_pixels() {

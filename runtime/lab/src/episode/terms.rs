@@ -222,7 +222,7 @@ impl EpisodeRewards {
                 );
                 mapper.iterate(c.mapper_iterations_per_keyframe);
             }
-            mapper.iterate(c.mapper_final_iterations);
+            mapper.refine(c.mapper_final_iterations);
             let held_out = truth
                 .held_out_poses(c.held_out_poses, seed, &start.world_from_camera)
                 .map_err(EpisodeError::GroundTruth)?;

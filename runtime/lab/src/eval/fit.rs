@@ -145,10 +145,16 @@ impl MapFit {
         self.used
     }
 
-    fn iterate(&mut self, n: u32) {
+    /// Up to `n` of the budget's iterations: favouring the recent keyframes while mapping,
+    /// drawing them uniformly in the final refinement.
+    fn iterate(&mut self, n: u32, uniform: bool) {
         let n = n.min(self.budget.iterations - self.used);
         if n > 0 && !self.mapper.keyframes.is_empty() {
-            self.mapper.iterate(n);
+            if uniform {
+                self.mapper.refine(n);
+            } else {
+                self.mapper.iterate(n);
+            }
             self.used += n;
         }
     }
@@ -158,12 +164,12 @@ impl MapFit {
     pub fn add(&mut self, frame: &FrameView, world_from_camera: &Pose) {
         let f = self.budget.downsample.max(1);
         insert_frame(&mut self.mapper, frame, world_from_camera, f);
-        self.iterate(self.budget.iterations_per_keyframe);
+        self.iterate(self.budget.iterations_per_keyframe, false);
     }
 
     /// Spends what is left of the budget (nothing without keyframes: an empty map).
     pub fn finish(&mut self) {
-        self.iterate(u32::MAX);
+        self.iterate(u32::MAX, true);
     }
 
     /// Renders the map at the held-out poses (RGB8 at the map's size).
