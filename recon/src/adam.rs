@@ -30,6 +30,17 @@ impl Default for LearningRates {
     }
 }
 
+impl LearningRates {
+    /// For keyframes without depth: the means at 3DGS's rate for a 5 m scene (8e-4, five
+    /// times the default), since their seeds start at random depths 1–5 m.
+    pub fn without_depth() -> Self {
+        LearningRates {
+            means: 1.6e-4 * 5.0,
+            ..LearningRates::default()
+        }
+    }
+}
+
 pub struct Adam {
     pub lr: LearningRates,
     pub beta1: f32,

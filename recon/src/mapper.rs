@@ -17,7 +17,7 @@ use crate::gaussians::{Camera, Gaussians, Grads, Splat};
 use crate::gpu::GpuSplatter;
 use crate::loss::{loss_with, LossConfig, LossScratch, LossValue};
 use crate::sh::ShDegree;
-use glam::{Quat, Vec3};
+use glam::{Mat3, Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -36,6 +36,9 @@ pub struct MapperConfig {
     /// old views.
     pub max_keyframes: usize,
     pub learning_rates: LearningRates,
+    /// The rates of a step on a keyframe without depth: its seeds started at random depths
+    /// and only colour can move them, metres at a time.
+    pub learning_rates_without_depth: LearningRates,
     pub loss: LossConfig,
     /// Every n-th pixel (in x and y) may seed a Gaussian.
     pub insert_stride: u32,
@@ -46,6 +49,8 @@ pub struct MapperConfig {
     /// Seeds' standard deviation in pixels of the keyframe, per stride step.
     pub insert_radius_px: f32,
     pub insert_opacity: f32,
+    /// The shape of a seed where the depth gives the surface's normal.
+    pub seed_shape: SeedShape,
     /// Gaussians with opacity below this are pruned (their slots reused).
     pub prune_opacity: f32,
     pub prune_every: u32,
@@ -69,6 +74,20 @@ pub struct MapperConfig {
     pub adam_visible_only: bool,
 }
 
+/// How a seed is shaped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SeedShape {
+    /// A sphere of σ = `insert_radius_px` pixels at its depth.
+    Isotropic,
+    /// A flat ellipse in the surface (normal from the depth's neighbours): σ as above across
+    /// the ray, stretched by 1/cos θ (at most 8×) along it where the surface is seen at an
+    /// angle θ, and a tenth of it along the normal — the pixel's footprint on the surface, so
+    /// a floor seen at a grazing angle is not seeded as rows of dots that a steeper view sees
+    /// as stripes. Isotropic where the normal is unknown (depth edges, the border).
+    #[default]
+    Surface,
+}
+
 /// The CPU pipelines: the same images (to the bit) and gradients (to rounding).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum CpuPath {
@@ -88,12 +107,14 @@ impl Default for MapperConfig {
             window: 8,
             max_keyframes: 64,
             learning_rates: LearningRates::default(),
+            learning_rates_without_depth: LearningRates::without_depth(),
             loss: LossConfig::default(),
             insert_stride: 1,
             insert_alpha: 0.5,
             insert_depth_ratio: 0.8,
             insert_radius_px: 0.5,
             insert_opacity: 0.9,
+            seed_shape: SeedShape::default(),
             prune_opacity: 0.005,
             prune_every: 50,
             // off by default: at the lock-step budgets measured (300 iterations over 8
@@ -109,6 +130,49 @@ impl Default for MapperConfig {
             adam_visible_only: true,
         }
     }
+}
+
+/// Camera-space point of pixel `(x, y)` from a depth map (None without depth there).
+fn back_project(depth: &[f32], cam: &Camera, x: u32, y: u32) -> Option<Vec3> {
+    let z = depth[(y * cam.width + x) as usize];
+    (z > 0.0).then(|| {
+        Vec3::new(
+            (x as f32 - cam.cx) / cam.fx * z,
+            (y as f32 - cam.cy) / cam.fy * z,
+            z,
+        )
+    })
+}
+
+/// The surface normal at a pixel in camera space, facing the camera, from central
+/// differences of the back-projected neighbours; None at the border, where a neighbour has
+/// no depth, or across a depth edge (a neighbour more than 10 % nearer or farther).
+fn surface_normal(depth: &[f32], cam: &Camera, x: u32, y: u32) -> Option<Vec3> {
+    if x == 0 || y == 0 || x + 1 >= cam.width || y + 1 >= cam.height {
+        return None;
+    }
+    let p = back_project(depth, cam, x, y)?;
+    let near = |u, v| back_project(depth, cam, u, v).filter(|q| (q.z - p.z).abs() < 0.1 * p.z);
+    let (l, r) = (near(x - 1, y)?, near(x + 1, y)?);
+    let (u, d) = (near(x, y - 1)?, near(x, y + 1)?);
+    let n = (r - l).cross(d - u).try_normalize()?;
+    Some(if n.dot(p) > 0.0 { -n } else { n })
+}
+
+/// Scale and world rotation of a [`SeedShape::Surface`] seed: axes (along the ray's trace on
+/// the surface, across it, the normal), from the camera-space ray and normal.
+fn surface_seed(ray: Vec3, normal: Vec3, radius: f32, cam: &Camera) -> (Vec3, Quat) {
+    let d = ray.normalize();
+    let cos = normal.dot(d).abs().max(1.0 / 8.0);
+    let along = (d - normal * normal.dot(d))
+        .try_normalize()
+        .unwrap_or_else(|| normal.any_orthonormal_vector());
+    let across = normal.cross(along);
+    let world = cam.rotation * Mat3::from_cols(along, across, normal);
+    (
+        Vec3::new(radius / cos, radius, 0.1 * radius),
+        Quat::from_mat3(&world).normalize(),
+    )
 }
 
 /// A keyframe as the mapper keeps it (linear RGB in [0, 1], depth in metres, 0 = none).
@@ -339,10 +403,18 @@ impl Mapper {
                     1.0,
                 );
                 let radius = z / camera.fx * stride as f32 * self.config.insert_radius_px;
+                let normal = match (self.config.seed_shape, depth.as_deref()) {
+                    (SeedShape::Surface, Some(d)) => surface_normal(d, &camera, x, y),
+                    _ => None,
+                };
+                let (scale, rotation) = match normal {
+                    Some(n) => surface_seed(ray, n, radius, &camera),
+                    None => (Vec3::splat(radius), Quat::IDENTITY),
+                };
                 seeds.push(Splat {
                     mean: camera.centre + camera.rotation * (ray * z),
-                    scale: Vec3::splat(radius),
-                    rotation: Quat::IDENTITY,
+                    scale,
+                    rotation,
                     opacity: self.config.insert_opacity,
                     colour: rgb[i],
                 });
@@ -500,6 +572,11 @@ impl Mapper {
         let camera = self.keyframes[k].camera;
         self.forward(&camera);
         let kf = &self.keyframes[k];
+        self.adam.lr = if kf.depth.is_some() {
+            self.config.learning_rates
+        } else {
+            self.config.learning_rates_without_depth
+        };
         let value = loss_with(
             &self.rendered,
             &kf.rgb,
@@ -659,6 +736,55 @@ impl Mapper {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A 32² keyframe of a plane tilted 45° about x (normal (0, −1, −1)/√2, depth 2/(1 + ry)),
+    /// seeded with `shape`; the Gaussian seeded at pixel (16, 8).
+    fn seed_on_a_tilted_plane(shape: SeedShape) -> (Vec3, Mat3) {
+        let (w, h) = (32u32, 32u32);
+        let camera = Camera {
+            rotation: Mat3::IDENTITY,
+            centre: Vec3::ZERO,
+            fx: 32.0,
+            fy: 32.0,
+            cx: 15.5,
+            cy: 15.5,
+            width: w,
+            height: h,
+        };
+        let depth: Vec<f32> = (0..w * h)
+            .map(|i| 2.0 / (1.0 + ((i / w) as f32 - 15.5) / 32.0))
+            .collect();
+        let mut m = Mapper::new(MapperConfig {
+            seed_shape: shape,
+            ..MapperConfig::default()
+        });
+        m.insert_keyframe(&vec![128; (w * h * 3) as usize], Some(&depth), camera);
+        let g = (8 * w + 16) as usize;
+        let q = Quat::from_array(m.gaussians.rotations[g]);
+        (m.gaussians.log_scales[g].exp(), Mat3::from_quat(q))
+    }
+
+    #[test]
+    fn surface_seeds_lie_flat_in_the_surface_and_span_the_pixels_footprint() {
+        let (scale, rotation) = seed_on_a_tilted_plane(SeedShape::Surface);
+        let normal = Vec3::new(0.0, -1.0, -1.0).normalize();
+        assert!(
+            rotation.col(2).dot(normal).abs() > 0.999,
+            "the thin axis is the normal: {:?}",
+            rotation.col(2)
+        );
+        assert!(scale.z < 0.2 * scale.y, "flat: {scale:?}");
+        // the ray at (16, 8) meets the plane at cos θ = |n·d| ≈ 0.55: stretched along it
+        let d = Vec3::new(0.5 / 32.0, -7.5 / 32.0, 1.0).normalize();
+        let stretch = scale.x / scale.y;
+        assert!(
+            (stretch - 1.0 / normal.dot(d).abs()).abs() < 0.05,
+            "stretch {stretch}"
+        );
+        let (iso, _) = seed_on_a_tilted_plane(SeedShape::Isotropic);
+        assert_eq!(iso.x, iso.z, "isotropic seeds stay spheres");
+        assert!((iso.y - scale.y).abs() < 1e-6, "the same σ across the ray");
+    }
 
     /// Ten flat 8×8 keyframes, one metre apart along x; `after` runs after each insertion.
     fn insert_ten_keyframes(m: &mut Mapper, after: impl Fn(&Mapper)) {

@@ -353,7 +353,7 @@ fn make_glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
 
 /// Supersampling renders at s× the size and box-filters: the 32² view with `supersample: 2`
 /// is exactly the 2×2 average of the 64² view at the same pose (colour rounded, depth over
-/// valid samples), and it is smoother than the point-sampled 32² view.
+/// valid samples), and close to the plain 32² view, whose surface detail is filtered.
 #[test]
 fn supersampled_frames_are_the_box_filtered_large_render() {
     let source = SceneSource::Procedural(7);
@@ -403,11 +403,17 @@ fn supersampled_frames_are_the_box_filtered_large_render() {
             assert!((small_ss.depth_m[y * 32 + x] - want).abs() < 1e-5);
         }
     }
-    // neighbouring-pixel differences: the filtered view has less high-frequency energy
-    let roughness = |rgb: &[u8]| -> f64 {
-        (0..32 * 31)
-            .map(|i| (rgb[3 * i] as f64 - rgb[3 * (i + 1)] as f64).abs())
-            .sum()
-    };
-    assert!(roughness(&small_ss.rgb) < roughness(&small_plain.rgb));
+    // the plain 32² view filters its surface detail over the pixel footprint, so it is close
+    // to the box-filtered large render (what a camera integrating over its pixels sees)
+    let mse = small_plain
+        .rgb
+        .iter()
+        .zip(&small_ss.rgb)
+        .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+        .sum::<f64>()
+        / small_plain.rgb.len() as f64;
+    let psnr = 10.0 * (255.0f64 * 255.0 / mse).log10();
+    // measured: 20.54 dB; 17.27 dB with the detail point-sampled (before the filter)
+    println!("plain 32² vs 2× supersampled: {psnr:.2} dB");
+    assert!(psnr > 19.0, "plain 32² vs 2× supersampled: {psnr:.2} dB");
 }

@@ -1,10 +1,9 @@
 //! The incremental mapper on simulator keyframes (CPU reference pipeline): 8 anti-aliased
 //! views (the simulator 4× supersampled) of a procedural room at 64², lock-step 300
 //! iterations in all. The initial map is every keyframe inserted (Gaussians seeded from depth
-//! and colour at every pixel) before any optimisation; measured: 18.09 dB → 30.99 dB; asserted
-//! +10 dB and ≥ 29 dB. (On point-sampled views, which alias at 64² so that no one scene
-//! explains them all, the same mapper reached only 15.98 → 24.85 dB.) Also: the same budget
-//! without depth, `.ply` round trip and the divergence guard.
+//! and colour at every pixel) before any optimisation; measured (2026-12-17): 21.23 dB →
+//! 32.43 dB; asserted +10 dB and ≥ 29 dB. Also: the same budget without depth, `.ply` round
+//! trip and the divergence guard.
 
 use glam::Vec3;
 use vantage_recon::gaussians::Camera;
@@ -110,7 +109,7 @@ fn training_views_gain_ten_db_over_the_initial_map() {
 }
 
 /// Without depth the seeds start at random depths (1–5 m) and the map converges slower:
-/// measured 17.60 → 25.23 dB after the same 300 iterations (30.99 with depth; figures in
+/// measured 17.90 → 24.22 dB after the same 300 iterations (32.43 with depth; figures in
 /// recon/README.md).
 #[test]
 fn without_depth_the_same_budget_still_gains_six_db() {

@@ -75,6 +75,9 @@ pub enum BenchWhich {
         /// Seeding: a new Gaussian's opacity.
         #[arg(long)]
         insert_opacity: Option<f32>,
+        /// Seeding: spheres instead of ellipses flat in the surface.
+        #[arg(long)]
+        isotropic_seeds: bool,
         /// The final iterations favour the last keyframes, as the mapping phase does, instead
         /// of drawing them uniformly (`Mapper::refine`).
         #[arg(long)]
@@ -179,6 +182,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             lr_means,
             insert_radius_px,
             insert_opacity,
+            isotropic_seeds,
             final_recent,
             images,
             quick,
@@ -201,6 +205,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 lr_means,
                 insert_radius_px,
                 insert_opacity,
+                isotropic_seeds,
                 refine_uniform: !final_recent,
                 ..QualitySettings::default()
             };

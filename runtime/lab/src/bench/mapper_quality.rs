@@ -16,7 +16,7 @@ use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
 use vantage_recon::loss::ssim_rgb;
-use vantage_recon::mapper::{rgb_from_u8, rgb_to_u8, CpuPath, Mapper, MapperConfig};
+use vantage_recon::mapper::{rgb_from_u8, rgb_to_u8, CpuPath, Mapper, MapperConfig, SeedShape};
 use vantage_recon::metrics::psnr_u8;
 use vantage_runtime::keyframes::splat::camera_of;
 use vantage_sim_bridge::sim::agent::camera_pose;
@@ -44,6 +44,8 @@ pub struct QualitySettings {
     /// Seeding: σ of a new Gaussian in pixels of its keyframe, and its opacity.
     pub insert_radius_px: Option<f32>,
     pub insert_opacity: Option<f32>,
+    /// Seeds as spheres instead of flat in the surface ([`SeedShape`]).
+    pub isotropic_seeds: bool,
     /// The final iterations draw keyframes uniformly ([`Mapper::refine`]).
     pub refine_uniform: bool,
 }
@@ -65,6 +67,7 @@ impl Default for QualitySettings {
             lr_means: None,
             insert_radius_px: None,
             insert_opacity: None,
+            isotropic_seeds: false,
             refine_uniform: true,
         }
     }
@@ -271,6 +274,9 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
     lr.means = s.lr_means.unwrap_or(lr.means);
     config.insert_radius_px = s.insert_radius_px.unwrap_or(config.insert_radius_px);
     config.insert_opacity = s.insert_opacity.unwrap_or(config.insert_opacity);
+    if s.isotropic_seeds {
+        config.seed_shape = SeedShape::Isotropic;
+    }
     let mut mapper = Mapper::new(config);
     let camera = |p: &Pose| camera_of(p, &k, size, size, 1);
     let t0 = Instant::now();
