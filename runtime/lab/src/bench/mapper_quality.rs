@@ -83,6 +83,10 @@ pub struct ViewScore {
 pub struct SceneView {
     /// PSNR over the observed pixels only.
     pub masked_psnr_db: f32,
+    /// The same for the colours the nearest observing keyframe recorded at each observed
+    /// pixel's surface point: the capture's own ceiling for this view, which a keyframe that
+    /// saw the surface from farther away (coarser) or at a slant cannot reach.
+    pub recorded_psnr_db: f32,
     pub observed_fraction: f32,
 }
 
@@ -103,12 +107,14 @@ pub struct MapperQuality {
     pub interpolated_mean_psnr_db: f32,
     pub scene: Vec<SceneView>,
     pub scene_mean_masked_psnr_db: f32,
+    pub scene_mean_recorded_psnr_db: f32,
     pub scene_mean_observed_fraction: f32,
 }
 
-/// True when world point `x` lies on the surface a keyframe saw: in its image, in front of
-/// it, within 5 cm + 2 % of its depth there, and (when the surface normal `n` is known) seen
-/// from the same side — a wall is 10 cm thick, so without the side test its far face would
+/// What the nearest keyframe that saw world point `x` recorded there (its pixel's colour), or
+/// None when none saw it. A keyframe saw `x` when it lies in its image, in front of it, within
+/// 5 cm + 2 % of its depth there, and (when the surface normal `n` is known) on the side the
+/// keyframe looks at — a wall is 10 cm thick, so without the side test its far face would
 /// count as seen by a keyframe that saw the near one.
 fn seen_by(
     x: Vec3,
@@ -117,24 +123,30 @@ fn seen_by(
     k: &Intrinsics,
     w: u32,
     h: u32,
-) -> bool {
-    keyframes.iter().any(|kf| {
+) -> Option<[u8; 3]> {
+    let mut nearest: Option<(f32, [u8; 3])> = None;
+    for kf in keyframes {
         let pose = &kf.world_from_camera;
         if n.is_some_and(|n| n.dot(pose.translation() - x) <= 0.0) {
-            return false;
+            continue;
         }
         let p = pose.rotation().inverse() * (x - pose.translation());
         if p.z <= 0.05 {
-            return false;
+            continue;
         }
         let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
         if u < -0.5 || v < -0.5 || u > w as f32 - 0.5 || v > h as f32 - 0.5 {
-            return false;
+            continue;
         }
         let (ui, vi) = ((u + 0.5) as u32, (v + 0.5) as u32);
-        let d = kf.depth_m[(vi.min(h - 1) * w + ui.min(w - 1)) as usize];
-        d > 0.0 && (d - p.z).abs() < 0.05 + 0.02 * p.z
-    })
+        let i = (vi.min(h - 1) * w + ui.min(w - 1)) as usize;
+        let d = kf.depth_m[i];
+        if d > 0.0 && (d - p.z).abs() < 0.05 + 0.02 * p.z && nearest.is_none_or(|(z, _)| p.z < z) {
+            let c = &kf.rgb[i * 3..i * 3 + 3];
+            nearest = Some((p.z, [c[0], c[1], c[2]]));
+        }
+    }
+    nearest.map(|(_, c)| c)
 }
 
 /// Camera-space point of pixel `(x, y)` from its depth (None where there is none).
@@ -166,22 +178,21 @@ fn normal_at(view: &Observation, k: &Intrinsics, w: u32, h: u32, x: u32, y: u32)
     Some(if n.dot(-p) < 0.0 { -n } else { n })
 }
 
-/// The observed mask of a view from its true depth.
+/// The observed pixels of a view from its true depth: for each, what the nearest keyframe
+/// that saw its surface point recorded (None: unobserved).
 fn observed(
     view: &Observation,
     keyframes: &[Observation],
     k: &Intrinsics,
     w: u32,
     h: u32,
-) -> Vec<bool> {
+) -> Vec<Option<[u8; 3]>> {
     let pose = &view.world_from_camera;
     let (r, t) = (pose.rotation(), pose.translation());
     (0..(w * h) as usize)
         .map(|i| {
             let (x, y) = (i as u32 % w, i as u32 / w);
-            let Some(p) = back_project(view, k, w, x, y) else {
-                return false;
-            };
+            let p = back_project(view, k, w, x, y)?;
             let n = normal_at(view, k, w, h, x, y).map(|n| r * n);
             seen_by(r * p + t, n, keyframes, k, w, h)
         })
@@ -316,13 +327,18 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
     for p in &scene_poses {
         let truth = sim.render_at(p)?;
         let (_, img) = score(&truth);
-        let mask = observed(&truth, &keyframes, &k, size, size);
+        let seen = observed(&truth, &keyframes, &k, size, size);
+        let mask: Vec<bool> = seen.iter().map(Option::is_some).collect();
+        // the keyframes' own colours where they saw the surface: what a map that stored
+        // exactly what was captured would show (a ceiling for the scene views' figure)
+        let recorded: Vec<u8> = seen.iter().flat_map(|c| c.unwrap_or([0; 3])).collect();
         if let Some(dir) = images {
             let path = dir.join(format!("scene-{:02}.png", scene.len()));
             write_triptych(&path, &img, &truth.rgb, &mask, size)?;
         }
         scene.push(SceneView {
             masked_psnr_db: masked_psnr(&img, &truth.rgb, &mask),
+            recorded_psnr_db: masked_psnr(&recorded, &truth.rgb, &mask),
             observed_fraction: mask.iter().filter(|m| **m).count() as f32 / mask.len() as f32,
         });
     }
@@ -350,6 +366,12 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
                 .map(|v| v.masked_psnr_db)
                 .collect::<Vec<_>>(),
         ),
+        scene_mean_recorded_psnr_db: mean(
+            &observed_scene
+                .iter()
+                .map(|v| v.recorded_psnr_db)
+                .collect::<Vec<_>>(),
+        ),
         scene_mean_observed_fraction: mean(
             &scene
                 .iter()
@@ -367,7 +389,7 @@ pub fn table(q: &MapperQuality) -> String {
         "Mapper quality, {} ({}), procedural:7 dense circle at {}² (supersample {}): {} keyframes, {} + {} iterations ({} in all), {} Gaussians of {}, {:.1} s\n\
          training views      PSNR {:.2} dB (worst {:.2})  SSIM {:.3}\n\
          interpolated views  PSNR {:.2} dB ({} views)\n\
-         scene views         PSNR over observed pixels {:.2} dB, observed {:.0} % ({} views)\n",
+         scene views         PSNR over observed pixels {:.2} dB (the keyframes' own colours there: {:.2} dB), observed {:.0} % ({} views)\n",
         q.machine,
         q.backend,
         q.settings.size,
@@ -385,6 +407,7 @@ pub fn table(q: &MapperQuality) -> String {
         q.interpolated_mean_psnr_db,
         q.interpolated.len(),
         q.scene_mean_masked_psnr_db,
+        q.scene_mean_recorded_psnr_db,
         100.0 * q.scene_mean_observed_fraction,
         q.scene.len()
     )
@@ -416,7 +439,14 @@ mod tests {
         // the same side: every pixel observed
         let beside = facing_wall(Vec3::new(0.1, 1.5, 1.0), 0.0, 3.0);
         let mask = observed(&beside, std::slice::from_ref(&keyframe), &k, 16, 16);
-        assert!(mask.iter().all(|m| *m), "the near face was seen");
+        assert!(mask.iter().all(|m| m.is_some()), "the near face was seen");
+        // what was recorded comes from the nearest keyframe that saw it
+        let mut nearer = facing_wall(Vec3::new(0.0, 1.5, 0.0), 0.0, 2.0);
+        nearer.rgb.fill(200);
+        let seen = observed(&beside, &[keyframe.clone(), nearer], &k, 16, 16);
+        // the centre is in both keyframes' images, the corners only in the farther one's
+        assert_eq!(seen[8 * 16 + 8], Some([200; 3]));
+        assert_eq!(seen[0], Some([0; 3]));
         // behind the wall, facing its far face 2 m away: within the depth tolerance of the
         // near face (0.1 m < 5 cm + 2 % of 4.1 m), so only the side test refuses it; the
         // border pixels have no normal and keep the depth test alone
@@ -424,7 +454,7 @@ mod tests {
         let mask = observed(&behind, std::slice::from_ref(&keyframe), &k, 16, 16);
         let inner = (1..15)
             .flat_map(|y| (1..15).map(move |x| y * 16 + x))
-            .filter(|&i| mask[i])
+            .filter(|&i| mask[i].is_some())
             .count();
         assert_eq!(inner, 0, "the far face was never seen");
     }
