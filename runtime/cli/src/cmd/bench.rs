@@ -34,7 +34,7 @@ pub enum BenchWhich {
         no_gpu: bool,
         /// Rows as SIZExGAUSSIANS, e.g. `--rows 128x20000,256x100000` (default: 128² and
         /// 256² at 10k and 100k).
-        #[arg(long, value_delimiter = ',', value_parser = parse_row)]
+        #[arg(long, value_delimiter = ',', value_parser = vantage_lab::bench::parse_row)]
         rows: Vec<(u32, usize)>,
         /// SH degrees of the map's colour (0-3), each a set of rows: `--sh-degrees 0,3`
         /// compares view-independent colour with 3DGS's degree 3 in the same run.
@@ -333,18 +333,6 @@ pub fn run(which: BenchWhich) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// `SIZExGAUSSIANS` (`128x20000`): a square frame of SIZE pixels and that many Gaussians.
-fn parse_row(s: &str) -> Result<(u32, usize), String> {
-    let bad = || format!("row {s:?}: expected SIZExGAUSSIANS, e.g. 128x20000");
-    let (size, n) = s.split_once('x').ok_or_else(bad)?;
-    let size: u32 = size.trim().parse().map_err(|_| bad())?;
-    let n: usize = n.trim().parse().map_err(|_| bad())?;
-    if size == 0 || n == 0 {
-        return Err(bad());
-    }
-    Ok((size, n))
 }
 
 /// Prints a benchmark's table and writes its JSON to `output` (atomically).
