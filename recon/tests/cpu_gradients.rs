@@ -45,21 +45,19 @@ struct Weights {
     depth: Vec<f32>,
 }
 
-fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
+/// The reference forward pass: project → bin → rasterize.
+fn render(g: &Gaussians, cam: &Camera, bg: Vec3, cutoffs: &Cutoffs) -> Rendered {
     let mut splats = Vec::new();
-    project(g, cam, &Cutoffs::smooth(), &mut splats);
+    project(g, cam, cutoffs, &mut splats);
     let mut tiles = Tiles::default();
     bin_tiles(&splats, cam.width, cam.height, &mut tiles);
     let mut r = Rendered::default();
-    rasterize(
-        &splats,
-        &tiles,
-        cam.width,
-        cam.height,
-        bg,
-        &Cutoffs::smooth(),
-        &mut r,
-    );
+    rasterize(&splats, &tiles, cam.width, cam.height, bg, cutoffs, &mut r);
+    r
+}
+
+fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
+    let r = render(g, cam, bg, &Cutoffs::smooth());
     r.colour
         .iter()
         .zip(&w.colour)
@@ -237,20 +235,7 @@ fn a_gaussian_beside_the_camera_near_its_plane_does_not_cover_the_frame() {
     g.means[0] = cam.centre + cam.rotation * Vec3::new(0.3, 0.0, 0.06);
     g.log_scales[0] = Vec3::splat(0.02f32.ln());
     g.opacity_logits[0] = 4.0;
-    let mut splats = Vec::new();
-    project(&g, &cam, &Cutoffs::default(), &mut splats);
-    let mut tiles = Tiles::default();
-    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
-    let mut r = Rendered::default();
-    rasterize(
-        &splats,
-        &tiles,
-        cam.width,
-        cam.height,
-        Vec3::ZERO,
-        &Cutoffs::default(),
-        &mut r,
-    );
+    let r = render(&g, &cam, Vec3::ZERO, &Cutoffs::default());
     let covered = r.alpha.iter().filter(|a| **a > 0.01).count();
     assert!(
         covered < 8,
