@@ -261,6 +261,15 @@ pub struct MapperConfig {
     pub buffer: usize,
     /// The mapper thread's nice value (0–19): on a small machine it yields to the loop.
     pub nice: i32,
+    /// Build the 3DGS map from the keyframes (false: only log their poses); `vantage run
+    /// --output` writes it as `map.ply`.
+    pub map: bool,
+    /// Keyframes are box-downsampled by this factor before mapping (1–8).
+    pub downsample: u32,
+    /// Gaussians the map may hold.
+    pub capacity: usize,
+    /// Optimisation steps after each keyframe (the mapper also optimises while idle).
+    pub iterations_per_keyframe: u32,
 }
 
 impl Default for MapperConfig {
@@ -269,6 +278,28 @@ impl Default for MapperConfig {
             enabled: true,
             buffer: 8,
             nice: 10,
+            map: true,
+            downsample: 2,
+            capacity: 60_000,
+            iterations_per_keyframe: 20,
+        }
+    }
+}
+
+impl MapperConfig {
+    /// The keyframe sink these settings ask for: the 3DGS mapper or a pose log.
+    pub fn sink(&self) -> Box<dyn crate::keyframes::consumer::KeyframeSink> {
+        if self.map {
+            Box::new(crate::keyframes::splat::SplatMapperSink::new(
+                vantage_recon::mapper::MapperConfig {
+                    capacity: self.capacity,
+                    iterations_per_keyframe: self.iterations_per_keyframe,
+                    ..Default::default()
+                },
+                self.downsample,
+            ))
+        } else {
+            Box::new(crate::keyframes::consumer::PoseLog::default())
         }
     }
 }
@@ -392,6 +423,12 @@ impl RunConfig {
                 "mapper.buffer = {} must be in 1..={}",
                 self.mapper.buffer,
                 vantage_sim_bridge::wire::KEYFRAME_BUFFER_MAX
+            ));
+        }
+        if !(1..=8).contains(&self.mapper.downsample) || self.mapper.capacity == 0 {
+            return bad(format!(
+                "mapper.downsample = {} must be in 1..=8 and mapper.capacity = {} at least 1",
+                self.mapper.downsample, self.mapper.capacity
             ));
         }
         self.reward.validate(true)?;

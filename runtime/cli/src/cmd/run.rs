@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use vantage_runtime::config::RunConfig;
 use vantage_runtime::files::write_atomic;
+use vantage_runtime::keyframes::splat::SplatMapperSink;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -33,7 +34,7 @@ pub struct RunArgs {
     /// Seed of the random policy (policy.seed).
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Write summary.json and latency.txt here at the end.
+    /// Write summary.json, latency.txt and (with mapper.map) map.ply here at the end.
     #[arg(long, short)]
     pub output: Option<PathBuf>,
     /// Print the effective configuration as TOML and exit.
@@ -85,9 +86,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     );
     let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
         &config,
-        Some(Box::new(
-            vantage_runtime::keyframes::consumer::PoseLog::default(),
-        )),
+        Some(config.mapper.sink()),
         &stop,
         std::io::IsTerminal::is_terminal(&std::io::stderr()),
         |_, _| {},
@@ -98,6 +97,19 @@ pub fn run(args: RunArgs) -> Result<()> {
         let json = serde_json::to_string_pretty(&summary.json(&config))?;
         write_atomic(&dir.join("summary.json"), json.as_bytes())?;
         write_atomic(&dir.join("latency.txt"), text.as_bytes())?;
+        let map = summary
+            .sink
+            .as_ref()
+            .and_then(|s| s.as_any().downcast_ref::<SplatMapperSink>());
+        if let Some(map) = map {
+            let ply = vantage_recon::ply::write(&map.mapper.gaussians);
+            write_atomic(&dir.join("map.ply"), &ply)?;
+            println!(
+                "map: {} Gaussians from {} keyframes",
+                map.mapper.gaussians.len(),
+                map.cameras.len()
+            );
+        }
         println!("report written to {}", dir.display());
     }
     Ok(())
