@@ -280,6 +280,37 @@ impl Camera {
         self.rotation.transpose() * (p - self.centre)
     }
 
+    /// Camera-space point of pixel `(x, y)` from a depth map of this camera's size (metres
+    /// along the optical axis; None where there is no depth).
+    pub fn back_project(&self, depth: &[f32], x: u32, y: u32) -> Option<Vec3> {
+        let z = depth[(y * self.width + x) as usize];
+        (z > 0.0).then(|| {
+            Vec3::new(
+                (x as f32 - self.cx) / self.fx * z,
+                (y as f32 - self.cy) / self.fy * z,
+                z,
+            )
+        })
+    }
+
+    /// The surface normal at pixel `(x, y)` in camera space, facing the camera, from central
+    /// differences of the back-projected neighbours; None at the border, where a neighbour
+    /// has no depth, or across a depth edge (a neighbour more than 10 % nearer or farther).
+    pub fn surface_normal(&self, depth: &[f32], x: u32, y: u32) -> Option<Vec3> {
+        if x == 0 || y == 0 || x + 1 >= self.width || y + 1 >= self.height {
+            return None;
+        }
+        let p = self.back_project(depth, x, y)?;
+        let near = |u, v| {
+            self.back_project(depth, u, v)
+                .filter(|q| (q.z - p.z).abs() < 0.1 * p.z)
+        };
+        let (l, r) = (near(x - 1, y)?, near(x + 1, y)?);
+        let (u, d) = (near(x, y - 1)?, near(x, y + 1)?);
+        let n = (r - l).cross(d - u).try_normalize()?;
+        Some(if n.dot(p) > 0.0 { -n } else { n })
+    }
+
     /// Looks from `eye` at `target` with world y up.
     pub fn look_at(eye: Vec3, target: Vec3, width: u32, height: u32, hfov_rad: f32) -> Camera {
         let forward = (target - eye).normalize();

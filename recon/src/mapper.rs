@@ -132,33 +132,6 @@ impl Default for MapperConfig {
     }
 }
 
-/// Camera-space point of pixel `(x, y)` from a depth map (None without depth there).
-fn back_project(depth: &[f32], cam: &Camera, x: u32, y: u32) -> Option<Vec3> {
-    let z = depth[(y * cam.width + x) as usize];
-    (z > 0.0).then(|| {
-        Vec3::new(
-            (x as f32 - cam.cx) / cam.fx * z,
-            (y as f32 - cam.cy) / cam.fy * z,
-            z,
-        )
-    })
-}
-
-/// The surface normal at a pixel in camera space, facing the camera, from central
-/// differences of the back-projected neighbours; None at the border, where a neighbour has
-/// no depth, or across a depth edge (a neighbour more than 10 % nearer or farther).
-fn surface_normal(depth: &[f32], cam: &Camera, x: u32, y: u32) -> Option<Vec3> {
-    if x == 0 || y == 0 || x + 1 >= cam.width || y + 1 >= cam.height {
-        return None;
-    }
-    let p = back_project(depth, cam, x, y)?;
-    let near = |u, v| back_project(depth, cam, u, v).filter(|q| (q.z - p.z).abs() < 0.1 * p.z);
-    let (l, r) = (near(x - 1, y)?, near(x + 1, y)?);
-    let (u, d) = (near(x, y - 1)?, near(x, y + 1)?);
-    let n = (r - l).cross(d - u).try_normalize()?;
-    Some(if n.dot(p) > 0.0 { -n } else { n })
-}
-
 /// Scale and world rotation of a [`SeedShape::Surface`] seed: axes (along the ray's trace on
 /// the surface, across it, the normal), from the camera-space ray and normal.
 fn surface_seed(ray: Vec3, normal: Vec3, radius: f32, cam: &Camera) -> (Vec3, Quat) {
@@ -404,7 +377,7 @@ impl Mapper {
                 );
                 let radius = z / camera.fx * stride as f32 * self.config.insert_radius_px;
                 let normal = match (self.config.seed_shape, depth.as_deref()) {
-                    (SeedShape::Surface, Some(d)) => surface_normal(d, &camera, x, y),
+                    (SeedShape::Surface, Some(d)) => camera.surface_normal(d, x, y),
                     _ => None,
                 };
                 let (scale, rotation) = match normal {

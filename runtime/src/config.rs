@@ -287,17 +287,22 @@ impl Default for MapperConfig {
 }
 
 impl MapperConfig {
+    /// The 3DGS mapper these settings describe.
+    pub fn splat_sink(&self) -> crate::keyframes::splat::SplatMapperSink {
+        crate::keyframes::splat::SplatMapperSink::new(
+            vantage_recon::mapper::MapperConfig {
+                capacity: self.capacity,
+                iterations_per_keyframe: self.iterations_per_keyframe,
+                ..Default::default()
+            },
+            self.downsample,
+        )
+    }
+
     /// The keyframe sink these settings ask for: the 3DGS mapper or a pose log.
     pub fn sink(&self) -> Box<dyn crate::keyframes::consumer::KeyframeSink> {
         if self.map {
-            Box::new(crate::keyframes::splat::SplatMapperSink::new(
-                vantage_recon::mapper::MapperConfig {
-                    capacity: self.capacity,
-                    iterations_per_keyframe: self.iterations_per_keyframe,
-                    ..Default::default()
-                },
-                self.downsample,
-            ))
+            Box::new(self.splat_sink())
         } else {
             Box::new(crate::keyframes::consumer::PoseLog::default())
         }

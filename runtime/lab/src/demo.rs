@@ -90,10 +90,6 @@ pub enum DemoPolicy {
 /// Keyframes kept for the report, in slots allocated before the loop starts.
 const KEYFRAME_SLOTS: usize = 48;
 
-/// The mapper works on keyframes downsampled by this factor: half the frame's size (128² of
-/// the default 256²), which the CPU footprint path maps in the demo's idle time.
-const MAP_DOWNSAMPLE: u32 = 2;
-
 #[derive(serde::Serialize)]
 struct MapReport {
     gaussians: usize,
@@ -116,7 +112,7 @@ fn map_report(
 ) -> Result<MapReport> {
     use vantage_recon::mapper::rgb_to_u8;
     use vantage_recon::metrics::psnr_u8;
-    let f = MAP_DOWNSAMPLE;
+    let f = map.downsample;
     let (mw, mh) = (w / f, h / f);
     let sim = Simulator::new(source, SimConfig::sized(w, h), seed)?;
     let k = sim.config.intrinsics();
@@ -311,15 +307,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
             images: Vec::with_capacity(KEYFRAME_SLOTS),
             poses: Vec::new(),
         },
-        map: SplatMapperSink::new(
-            vantage_recon::mapper::MapperConfig {
-                iterations_per_keyframe: 20,
-                // 128² keyframes seed up to 16k Gaussians each
-                capacity: 60_000,
-                ..Default::default()
-            },
-            MAP_DOWNSAMPLE,
-        ),
+        // `vantage run`'s mapper settings: keyframes at half the frame's size (128² of the
+        // default 256²), which the CPU footprint path maps in the demo's idle time
+        map: config.mapper.splat_sink(),
     };
     let mut last_frame = vec![0u8; (w * h * 3) as usize];
     let mut summary =
@@ -391,7 +381,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if let Some(m) = &map_report {
         text += &format!(
             "map: {} Gaussians from {} keyframes, {} iterations; PSNR at {}² on keyframe views {:.2} dB, on {} held-out poses {:.2} dB\n",
-            m.gaussians, m.keyframes, m.iterations, w / MAP_DOWNSAMPLE, m.training_psnr_db, m.held_out, m.held_out_psnr_db
+            m.gaussians, m.keyframes, m.iterations, w / config.mapper.downsample, m.training_psnr_db, m.held_out, m.held_out_psnr_db
         );
     }
     println!("\n{text}");

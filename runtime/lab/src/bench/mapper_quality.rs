@@ -149,35 +149,6 @@ fn seen_by(
     nearest.map(|(_, c)| c)
 }
 
-/// Camera-space point of pixel `(x, y)` from its depth (None where there is none).
-fn back_project(view: &Observation, k: &Intrinsics, w: u32, x: u32, y: u32) -> Option<Vec3> {
-    let z = view.depth_m[(y * w + x) as usize];
-    (z > 0.0).then(|| {
-        Vec3::new(
-            (x as f32 - k.cx) / k.fx * z,
-            (y as f32 - k.cy) / k.fy * z,
-            z,
-        )
-    })
-}
-
-/// The surface normal at a pixel in camera space, facing the camera, from central differences
-/// of the back-projected neighbours; None at the border, where a neighbour has no depth, or
-/// across a depth edge (neighbours more than 10 % apart in depth).
-fn normal_at(view: &Observation, k: &Intrinsics, w: u32, h: u32, x: u32, y: u32) -> Option<Vec3> {
-    if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
-        return None;
-    }
-    let p = back_project(view, k, w, x, y)?;
-    let q = [(x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)]
-        .map(|(u, v)| back_project(view, k, w, u, v).filter(|q| (q.z - p.z).abs() < 0.1 * p.z));
-    let [Some(l), Some(r), Some(u), Some(d)] = q else {
-        return None;
-    };
-    let n = (r - l).cross(d - u).try_normalize()?;
-    Some(if n.dot(-p) < 0.0 { -n } else { n })
-}
-
 /// The observed pixels of a view from its true depth: for each, what the nearest keyframe
 /// that saw its surface point recorded (None: unobserved).
 fn observed(
@@ -187,14 +158,15 @@ fn observed(
     w: u32,
     h: u32,
 ) -> Vec<Option<[u8; 3]>> {
-    let pose = &view.world_from_camera;
-    let (r, t) = (pose.rotation(), pose.translation());
+    let cam = camera_of(&view.world_from_camera, k, w, h, 1);
     (0..(w * h) as usize)
         .map(|i| {
             let (x, y) = (i as u32 % w, i as u32 / w);
-            let p = back_project(view, k, w, x, y)?;
-            let n = normal_at(view, k, w, h, x, y).map(|n| r * n);
-            seen_by(r * p + t, n, keyframes, k, w, h)
+            let p = cam.back_project(&view.depth_m, x, y)?;
+            let n = cam
+                .surface_normal(&view.depth_m, x, y)
+                .map(|n| cam.rotation * n);
+            seen_by(cam.centre + cam.rotation * p, n, keyframes, k, w, h)
         })
         .collect()
 }
