@@ -8,7 +8,9 @@ use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPoli
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
-use vantage_sim_bridge::sim::{mark_visible, sample_surface, SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::sim::{
+    mark_visible, sample_surface, SceneSource, SimConfig, Simulator, ViewLimits,
+};
 use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
 use vantage_testkit::unique_prefix;
 
@@ -60,6 +62,7 @@ fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run 
                     w,
                     h,
                     &depth_m,
+                    &ViewLimits::ANY,
                 );
             })
             .unwrap();

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use vantage_sim_bridge::sim::{
     gltf_load, mark_visible, navmesh::FreeSpace, procedural, sample_surface, SceneSource,
-    SimConfig, Simulator,
+    SimConfig, Simulator, ViewLimits,
 };
 use vantage_sim_bridge::wire::Primitive;
 
@@ -265,6 +265,7 @@ fn coverage_grows_as_the_agent_turns() {
             64,
             64,
             &obs.depth_m,
+            &ViewLimits::ANY,
         );
         fractions.push(seen.iter().filter(|&&s| s).count() as f32 / points.len() as f32);
         for _ in 0..3 {

@@ -297,44 +297,56 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
 }
 
 /// `vantage eval --external`: the loop captures through a bridge in another process and the
-/// map is scored on held-out views the bridge draws at navigable poses, for both bridges.
+/// map is scored on its trajectory hold-out and on scene views the bridge draws at
+/// navigable poses, for both bridges.
 fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
     use vantage_lab::eval::external::{evaluate_external, Timeouts};
-    use vantage_lab::eval::{AgentSpec, EvalRun, EvalSettings};
+    use vantage_lab::eval::{AgentSpec, ColmapSettings, EvalAgent, EvalRun, EvalSettings};
     let settings = EvalSettings {
         width,
         height,
         steps: 16,
-        held_out_poses: 4,
-        colmap: false,
+        scene_views: 4,
+        colmap: ColmapSettings {
+            run: false,
+            ..Default::default()
+        },
         trace_every: 0,
         map: vantage_lab::eval::fit::MapBudget {
-            iterations: 60,
+            iterations_per_step: 2,
+            final_iterations: 30,
             ..Default::default()
         },
         ..EvalSettings::default()
     };
     let run = EvalRun {
-        agent: AgentSpec::Random,
+        agent: EvalAgent::Onboard {
+            spec: AgentSpec::Random,
+            greedy: None,
+        },
         scene: SceneSource::Procedural(3),
         seed: 5,
     };
     let r = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();
     assert_eq!(r.frames, 17, "{bridge}: the start frame and one per step");
     assert!(r.keyframes >= 1, "{bridge}: {r:?}");
-    assert_eq!(r.psnr_per_view_db.len(), 4, "{bridge}");
-    assert!(r.held_out_mean_distance_m >= 1.0, "{bridge}: {r:?}");
-    // 16 random steps see little of the held-out views (>= 1 m away): the map must at least
-    // not paint floaters into them (it scores within 0.5 dB of an empty map, or better)
+    assert_eq!(r.scene.per_view.len(), 4, "{bridge}");
+    assert_eq!(
+        r.trajectory.per_view.len(),
+        2,
+        "{bridge}: frames 7 and 15 of 17 held out"
+    );
+    // 16 random steps see little of the scene views: the map must at least not paint
+    // floaters into them (it scores within 0.5 dB of an empty map, or better)
     assert!(
-        r.psnr_db.is_finite() && r.psnr_db >= r.empty_map_psnr_db - 0.5,
+        r.scene.psnr_db.is_finite() && r.scene.psnr_db >= r.empty_map_psnr_db - 0.5,
         "{bridge}: {r:?}"
     );
     // the same seed gives the same capture (lock-step, seeded agent and start)
     let again = evaluate_external(prefix, &run, &settings, Timeouts::default()).unwrap();
     assert_eq!(
-        (again.keyframes, again.path_length_m, again.psnr_db),
-        (r.keyframes, r.path_length_m, r.psnr_db),
+        (again.keyframes, again.path_length_m, again.scene.psnr_db),
+        (r.keyframes, r.path_length_m, r.scene.psnr_db),
         "{bridge}"
     );
     eprintln!("{bridge}: {r:?}");

@@ -8,7 +8,7 @@ use vantage_lab::episode::colmap::parse_images_txt;
 use vantage_lab::eval::experiment::{self, ExperimentConfig, SceneGroup};
 use vantage_lab::eval::export::{self, ExportFormat};
 use vantage_lab::eval::fit::MapBudget;
-use vantage_lab::eval::{self as ev, AgentSpec, EvalRun, EvalSettings};
+use vantage_lab::eval::{self as ev, AgentSpec, ColmapSettings, EvalAgent, EvalRun, EvalSettings};
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::SceneSource;
 
@@ -23,25 +23,34 @@ fn small(steps: u32, colmap: bool) -> EvalSettings {
         steps,
         map: MapBudget {
             downsample: 2,
-            iterations: 60,
-            iterations_per_keyframe: 5,
+            iterations_per_step: 2,
+            final_iterations: 40,
             capacity: 8_000,
+            frames_every: 4,
         },
-        held_out_poses: 3,
+        scene_views: 3,
         coverage_points: 3_000,
-        colmap,
+        colmap: ColmapSettings {
+            run: colmap,
+            width: 128,
+            max_frames: 30,
+        },
         trace_every: 10,
         ..EvalSettings::default()
     }
 }
 
+fn onboard(spec: AgentSpec) -> EvalAgent {
+    EvalAgent::Onboard { spec, greedy: None }
+}
+
 #[test]
-fn eval_scores_both_pose_conditions_deterministically() {
+fn eval_scores_three_ways_deterministically() {
     xdg();
     let gpu = Arc::new(Gpu::new().unwrap());
     let settings = small(40, true);
     let run = EvalRun {
-        agent: AgentSpec::Random,
+        agent: onboard(AgentSpec::Random),
         scene: SceneSource::Procedural(0),
         seed: 3,
     };
@@ -49,27 +58,54 @@ fn eval_scores_both_pose_conditions_deterministically() {
     let a = ev::evaluate(gpu.clone(), &run, &settings, None).unwrap();
     ev::report::write(tmp.path(), &a).unwrap();
     let r = &a.result;
-    assert!(r.keyframes >= 2, "keyframes: {}", r.keyframes);
+    assert_eq!(r.protocol, ev::PROTOCOL);
     assert!(
-        r.coverage > 0.0 && r.coverage <= r.coverage_all_frames && r.coverage_all_frames <= 1.0
+        r.frames_mapped >= 2,
+        "mapped keyframes: {}",
+        r.frames_mapped
+    );
+    assert!(
+        r.completion > 0.0
+            && r.completion <= r.completion_all_frames
+            && r.completion_all_frames <= 1.0,
+        "{} {}",
+        r.completion,
+        r.completion_all_frames
     );
     assert!(r.path_length_m > 0.0);
+    // the trajectory hold-out: frames 7, 15, 23, 31, 39 of 41, none of them in the map
+    let held = &a.capture.held_out_frames;
+    assert_eq!(held, &vec![7, 15, 23, 31, 39]);
+    let mapped: Vec<usize> = a.capture.mapped_with_index().map(|(i, _)| i).collect();
+    assert!(mapped.iter().all(|i| !held.contains(i)), "{mapped:?}");
     let gt = &r.ground_truth;
-    assert_eq!(
-        gt.iterations, 60,
-        "the whole budget, whatever the keyframe count"
-    );
-    assert_eq!(gt.keyframes, r.keyframes);
-    assert_eq!(gt.psnr_per_view_db.len(), 3);
-    // 40 random steps see nothing of what the held-out poses (>= 1 m from the start) see:
-    // measured, the map scores there exactly what an empty map scores (5.08 dB). What it
-    // must not do is paint floaters into views it never saw (0.5 dB below the empty map);
-    // that it fits what it did see is the keyframe-view bar below.
-    let empty = a.held_out.empty_map_scores().psnr_db;
+    assert_eq!(gt.keyframes, r.frames_mapped);
+    assert_eq!(gt.keyframes, mapped.len());
+    // the loop's keyframes and every 4th frame, less the held-out ones
+    let expected: Vec<usize> = (0..=40)
+        .filter(|i| a.capture.keyframe_frames.contains(i) || i % 4 == 0)
+        .filter(|i| !held.contains(i))
+        .collect();
+    assert_eq!(mapped, expected);
+    assert_eq!(gt.trajectory.per_view.len(), 5);
+    // the budget: a share per step from the first keyframe on, then the final refinement
+    let first = mapped[0] as u32;
+    assert_eq!(gt.iterations, 2 * (40 + 1 - first) + 40);
+    // scene views: every pixel, and the observed ones
+    assert_eq!(gt.scene.per_view.len(), 3);
+    for v in &gt.scene.per_view {
+        assert!((0.0..=1.0).contains(&v.observed_fraction), "{v:?}");
+        assert_eq!(
+            v.observed_psnr_db.is_some(),
+            v.observed_fraction > 0.0,
+            "{v:?}"
+        );
+    }
+    let empty = a.scene_views.empty_map_scores().psnr_db;
     assert!(
-        gt.psnr_db >= empty - 0.5,
-        "held-out PSNR {} dB against the empty map's {empty} dB",
-        gt.psnr_db
+        gt.scene.psnr_db >= empty - 0.5,
+        "scene PSNR {} dB against the empty map's {empty} dB: no floaters",
+        gt.scene.psnr_db
     );
     assert!(
         gt.keyframe_views_psnr_db > 18.0,
@@ -78,15 +114,20 @@ fn eval_scores_both_pose_conditions_deterministically() {
     );
     // the trace ends with the final score
     let last = r.trace.last().unwrap();
-    assert_eq!((last.step, last.psnr_db), (40, gt.psnr_db));
+    assert_eq!((last.step, last.scene_psnr_db), (40, gt.scene.psnr_db));
     assert!(r.trace.len() >= 2);
     let c = r.colmap.as_ref().expect("COLMAP condition ran");
-    assert!(c.registered <= r.keyframes);
-    assert!((c.registration_rate - c.registered as f32 / r.keyframes as f32).abs() < 1e-6);
     assert_eq!(
-        c.map.keyframes, c.registered,
+        c.frames, 30,
+        "the cap: mapped keyframes and evenly spaced frames"
+    );
+    assert!(c.registered <= c.frames);
+    assert!((c.registration_rate - c.registered as f32 / c.frames as f32).abs() < 1e-6);
+    assert_eq!(
+        c.map.keyframes, c.mapped_registered,
         "unregistered keyframes are dropped"
     );
+    assert!(c.mapped_registered <= r.frames_mapped);
     if c.registered >= 3 {
         assert!(
             c.centre_error_m < 0.5,
@@ -94,22 +135,48 @@ fn eval_scores_both_pose_conditions_deterministically() {
             c.centre_error_m
         );
     }
-    // the same run again: the same numbers (timings aside)
-    let mut b = ev::evaluate(gpu, &run, &settings, None).unwrap().result;
+    // the same run again: the same numbers (timings aside). COLMAP 3.8's mapper is not
+    // reproducible to the image, even single-threaded with its fixed seed (seen: 15 and 17
+    // of these 30 frames registered by two identical runs), so its condition is compared
+    // by what it was given.
+    let mut b = ev::evaluate(gpu.clone(), &run, &settings, None)
+        .unwrap()
+        .result;
     b.seconds = r.seconds;
-    assert_eq!(&b, r);
+    assert_eq!(b.colmap.as_ref().map(|c| c.frames), Some(c.frames));
+    let without_colmap = |mut x: ev::EvalResult| {
+        x.colmap = None;
+        x
+    };
+    assert_eq!(without_colmap(b), without_colmap(r.clone()));
     // the report folder
     let back: ev::EvalResult =
         serde_json::from_str(&std::fs::read_to_string(tmp.path().join("result.json")).unwrap())
             .unwrap();
     assert_eq!(&back, r);
-    for f in ["trajectory.png", "renders/gt_0.png", "renders/colmap_2.png"] {
+    for f in [
+        "trajectory.png",
+        "renders/gt_scene_00.png",
+        "renders/colmap_scene_02.png",
+        "renders/gt_trajectory_04.png",
+    ] {
         assert!(tmp.path().join(f).exists(), "{f}");
     }
     // the map, as 3DGS tools read it, with every Gaussian the fit ended with
     let ply = std::fs::read(tmp.path().join("map.ply")).unwrap();
     let map = vantage_recon::ply::read(&ply, 1 << 20).unwrap();
     assert_eq!(map.len(), r.ground_truth.gaussians);
+
+    // another agent and another start meet the same scene views
+    let other = EvalRun {
+        agent: EvalAgent::Coverage,
+        scene: SceneSource::Procedural(0),
+        seed: 4,
+    };
+    let o = ev::evaluate(gpu, &other, &small(16, false), None).unwrap();
+    assert_eq!(o.scene_views.poses, a.scene_views.poses);
+    assert_eq!(o.result.agent, "coverage");
+    assert!(o.result.colmap.is_none());
 }
 
 #[test]
@@ -135,7 +202,7 @@ fn exports_parse_back_to_the_capture() {
     xdg();
     let settings = small(40, false);
     let run = EvalRun {
-        agent: AgentSpec::Random,
+        agent: onboard(AgentSpec::Random),
         scene: SceneSource::Procedural(0),
         seed: 3,
     };
@@ -215,7 +282,8 @@ fn experiment_smoke_resumes_and_reports() {
         agents: vec![
             "random".into(),
             "frontier".into(),
-            "policies/novelty".into(),
+            "coverage".into(),
+            "policies/novelty@greedy".into(),
         ],
         groups: vec![
             SceneGroup {
@@ -231,9 +299,10 @@ fn experiment_smoke_resumes_and_reports() {
         results: tmp.path().join("table1.jsonl"),
         report: tmp.path().join("docs/results.md"),
         runs_dir: tmp.path().join("runs"),
-        study_ordering: vec!["random".into(), "novelty".into()],
+        study_ordering: vec!["random".into(), "novelty@greedy".into()],
         example_scene: "procedural:100".into(),
         settings: small(12, true),
+        source: Default::default(),
     };
     // the command itself, on a TOML as a user writes it
     let toml_path = tmp.path().join("smoke.toml");
@@ -250,20 +319,26 @@ fn experiment_smoke_resumes_and_reports() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("\"ran\": 6"), "{stdout}");
+    assert!(stdout.contains("\"ran\": 8"), "{stdout}");
     let bar = indicatif::ProgressBar::hidden();
     let rows = experiment::read_rows(&config.results).unwrap();
-    assert_eq!(rows.len(), 6);
+    assert_eq!(rows.len(), 8);
     assert!(rows.iter().all(|r| r.result.colmap.is_some()));
     let md = std::fs::read_to_string(&config.report).unwrap();
     for needle in [
         "| random |",
         "| frontier |",
-        "| novelty |",
-        "seen PSNR",
-        "unseen PSNR",
-        "registration rate",
-        "The study's ordering (random < novelty)",
+        "| coverage |",
+        "| novelty@greedy |",
+        "**scene PSNR**",
+        "**scene PSNR (observed px)**",
+        "**trajectory hold-out PSNR**",
+        "| seen | unseen | all | n |",
+        "## Table 1 — COLMAP poses",
+        "COLMAP registered frames",
+        "completion (keyframes)",
+        "frontier − random:",
+        "The study's ordering (random < novelty@greedy)",
         "Instant-NGP",
     ] {
         assert!(md.contains(needle), "report lacks {needle:?}:\n{md}");
@@ -274,19 +349,28 @@ fn experiment_smoke_resumes_and_reports() {
 
     // a second run finds everything done; a torn last line is dropped, then re-run
     let s = experiment::run(&config, &AtomicBool::new(false), &bar).unwrap();
-    assert_eq!((s.ran, s.already_done), (0, 6));
+    assert_eq!((s.ran, s.already_done), (0, 8));
     let mut text = std::fs::read_to_string(&config.results).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     let torn = format!(
         "{}\n{}",
-        lines[..5].join("\n"),
-        &lines[5][..lines[5].len() / 2]
+        lines[..7].join("\n"),
+        &lines[7][..lines[7].len() / 2]
     );
     std::fs::write(&config.results, &torn).unwrap();
     let s = experiment::run(&config, &AtomicBool::new(false), &bar).unwrap();
-    assert_eq!((s.ran, s.already_done), (1, 5));
+    assert_eq!((s.ran, s.already_done), (1, 7));
     text = std::fs::read_to_string(&config.results).unwrap();
-    assert_eq!(text.lines().count(), 6);
+    assert_eq!(text.lines().count(), 8);
+    // a row of the retired protocol is refused by name, not mixed in
+    let old = tmp.path().join("v1.jsonl");
+    std::fs::write(
+        &old,
+        "{\"group\":\"seen\",\"fingerprint\":\"x\",\"agent\":\"random\"}\n{}\n",
+    )
+    .unwrap();
+    let e = experiment::read_rows(&old).unwrap_err().to_string();
+    assert!(e.contains("retired evaluation protocol 1"), "{e}");
     // other budgets are other rows: nothing is mixed in
     let mut other = config.clone();
     other.settings.steps = 10;

@@ -8,8 +8,9 @@ use common::sim;
 use vantage_lab::episode::colmap::ColmapReward;
 use vantage_lab::episode::schedule::*;
 use vantage_lab::episode::EpisodeError;
+use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::Simulator;
-use vantage_sim_bridge::wire::{Intrinsics, Pose, Primitive};
+use vantage_sim_bridge::wire::{Intrinsics, Pose};
 
 fn capture(s: &Simulator, poses: &[Pose]) -> EpisodeCapture {
     EpisodeCapture {
@@ -28,18 +29,32 @@ fn capture(s: &Simulator, poses: &[Pose]) -> EpisodeCapture {
 
 #[test]
 fn colmap_registers_most_of_a_smooth_walk_and_few_random_jumps() {
-    let mut s = sim(7, 2, 256);
-    let mut smooth = Vec::new();
-    let script = [
-        Primitive::MoveForward,
-        Primitive::TurnLeft,
-        Primitive::MoveForward,
-        Primitive::TurnRight,
-    ];
-    for i in 0..12 {
-        smooth.push(s.pose());
-        s.step(script[i % script.len()]);
-    }
+    let s = sim(7, 2, 256);
+    // 40 frames, as the evaluation's COLMAP condition gives them (every frame of a capture,
+    // sequential matching, at 256²): a walk of 5 cm a frame along the start's freest
+    // heading, panning ±15° as it goes
+    let start = s.pose().translation();
+    let free_run = |yaw: f32| {
+        let d = glam::Vec2::new(-yaw.sin(), -yaw.cos());
+        (1..=50)
+            .take_while(|&k| {
+                let p = glam::Vec2::new(start.x, start.z) + d * (k as f32 * 0.05);
+                s.free.is_free(p.x, p.y)
+            })
+            .count()
+    };
+    let heading = (0..16)
+        .map(|k| k as f32 * std::f32::consts::TAU / 16.0)
+        .max_by_key(|&y| free_run(y))
+        .unwrap();
+    assert!(free_run(heading) >= 40, "a 2 m free walk from the start");
+    let smooth: Vec<Pose> = (0..40)
+        .map(|i| {
+            let d = glam::Vec3::new(-heading.sin(), 0.0, -heading.cos());
+            let pan = 15f32.to_radians() * (i as f32 * 0.3).sin();
+            camera_pose(start + d * (i as f32 * 0.05), heading + pan)
+        })
+        .collect();
     let jumps = s.held_out_poses(12, 99, glam::Vec2::ZERO, 0.0);
     let mut colmap = ColmapReward {
         keep_workspace: std::env::var_os("VANTAGE_COLMAP_WORKSPACE").map(Into::into),
@@ -48,10 +63,10 @@ fn colmap_registers_most_of_a_smooth_walk_and_few_random_jumps() {
     let walk = colmap.evaluate(&capture(&s, &smooth)).unwrap();
     let random = colmap.evaluate(&capture(&s, &jumps)).unwrap();
     println!(
-        "COLMAP registered: smooth walk {}/12, random jumps {}/12",
+        "COLMAP registered: smooth walk {}/40, random jumps {}/12",
         walk.raw, random.raw
     );
-    assert!(walk.normalised >= 0.75, "smooth walk: {walk:?}");
+    assert!(walk.normalised >= 0.8, "smooth walk: {walk:?}");
     assert!(random.normalised <= 0.5, "random jumps: {random:?}");
 }
 

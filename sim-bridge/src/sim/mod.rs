@@ -385,8 +385,16 @@ impl Simulator {
     }
 }
 
-/// Points sampled uniformly (by area) on the scene's surface, for coverage.
-pub fn sample_surface(scene: &Scene, count: usize, seed: u64) -> Vec<Vec3> {
+/// A point on the scene's surface and its triangle's unit normal (sign arbitrary: meshes
+/// are drawn double-sided).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfacePoint {
+    pub position: Vec3,
+    pub normal: Vec3,
+}
+
+/// Points sampled uniformly (by area) on the scene's surface, for coverage and completion.
+pub fn sample_surface(scene: &Scene, count: usize, seed: u64) -> Vec<SurfacePoint> {
     let mut cumulative = Vec::with_capacity(scene.surface_triangle_count());
     let mut total = 0.0f64;
     for t in 0..scene.surface_triangle_count() {
@@ -407,36 +415,77 @@ pub fn sample_surface(scene: &Scene, count: usize, seed: u64) -> Vec<Vec3> {
                 u = 1.0 - u;
                 v = 1.0 - v;
             }
-            a + (b - a) * u + (c - a) * v
+            SurfacePoint {
+                position: a + (b - a) * u + (c - a) * v,
+                normal: (b - a).cross(c - a).normalize_or_zero(),
+            }
         })
         .collect()
 }
 
+/// How close and how square-on a frame must see a surface point for it to count: a wall
+/// glimpsed at 8 m or at a grazing angle is in view but not reconstructable from that view.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ViewLimits {
+    /// Largest camera–point distance, metres.
+    pub max_distance_m: f32,
+    /// Largest angle between the viewing ray and the surface normal, degrees.
+    pub max_angle_deg: f32,
+}
+
+impl ViewLimits {
+    /// Anything in view and in front of its depth counts.
+    pub const ANY: ViewLimits = ViewLimits {
+        max_distance_m: f32::INFINITY,
+        max_angle_deg: 90.0,
+    };
+}
+
+impl Default for ViewLimits {
+    fn default() -> Self {
+        ViewLimits::ANY
+    }
+}
+
 /// Marks in `seen` the surface points visible in a frame: in front of the camera, inside the
-/// image, and within 3 cm (plus 1 % of range) of the rendered depth at their pixel.
+/// image, within 3 cm (plus 1 % of range) of the rendered depth at their pixel, and inside
+/// `limits`.
+#[allow(clippy::too_many_arguments)]
 pub fn mark_visible(
-    points: &[Vec3],
+    points: &[SurfacePoint],
     seen: &mut [bool],
     pose: &Pose,
     k: &Intrinsics,
     width: u32,
     height: u32,
     depth_m: &[f32],
+    limits: &ViewLimits,
 ) {
     let camera_from_world = render::world_from_camera_matrix(pose).inverse();
+    let centre = pose.translation();
+    let min_cos = limits.max_angle_deg.to_radians().cos();
     for (p, s) in points.iter().zip(seen.iter_mut()) {
         if *s {
             continue;
         }
-        let pc = camera_from_world.transform_point3(*p);
+        let pc = camera_from_world.transform_point3(p.position);
         let Some(uv) = k.project(pc) else { continue };
         let (u, v) = (uv.x.round(), uv.y.round());
         if u < 0.0 || v < 0.0 || u >= width as f32 || v >= height as f32 {
             continue;
         }
         let d = depth_m[v as usize * width as usize + u as usize];
-        if d > 0.0 && (pc.z - d).abs() < 0.03 + 0.01 * d {
-            *s = true;
+        if d <= 0.0 || (pc.z - d).abs() >= 0.03 + 0.01 * d {
+            continue;
         }
+        let ray = p.position - centre;
+        let range = ray.length();
+        if range > limits.max_distance_m
+            || (limits.max_angle_deg < 90.0 && ray.dot(p.normal).abs() < min_cos * range)
+        {
+            continue;
+        }
+        *s = true;
     }
 }

@@ -11,14 +11,15 @@ use vantage_sim_bridge::sim::SceneSource;
 /// What both commands share: who explores where, for how long.
 #[derive(clap::Args, Debug, Clone)]
 pub struct CaptureArgs {
-    /// `random`, `frontier`, or a checkpoint (a run folder or its policy.json, e.g.
-    /// policies/sift_keyframe_novelty).
+    /// `random`, `frontier`, `coverage` (the privileged upper bound), or a checkpoint (a
+    /// run folder or its policy.json, e.g. policies/sift_keyframe_novelty, optionally with
+    /// `@greedy` or `@sampled`).
     #[arg(long)]
     pub agent: String,
     /// A .glb/.gltf room or procedural:SEED.
     #[arg(long, default_value = "procedural:100")]
     pub scene: String,
-    /// Control steps (default: the settings' `steps`, 128).
+    /// Control steps (default: the settings' `steps`, 512).
     #[arg(long)]
     pub steps: Option<u32>,
     /// The start pose (and the agent's sampling seed).
@@ -27,7 +28,7 @@ pub struct CaptureArgs {
     /// TOML with any `vantage eval --print-config` key.
     #[arg(long, short)]
     pub config: Option<PathBuf>,
-    /// Override one setting, e.g. `--set map.iterations=300`. Repeatable.
+    /// Override one setting, e.g. `--set map.final_iterations=500`. Repeatable.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
 }
@@ -72,9 +73,8 @@ pub struct EvalArgs {
     /// Evaluate against the simulator a bridge serves under this service prefix, in
     /// lock-step (`vantage sim --mode lock-step --prefix P`, or the Python bridge with Habitat:
     /// `python -m vantage_bridge --sim habitat --lock-step --prefix P`) instead of the
-    /// embedded one; `--scene` is then the bridge's. Held-out views are drawn by the bridge
-    /// at navigable poses at least `held_out_min_distance_m` from the start; no coverage,
-    /// no COLMAP (see
+    /// embedded one; `--scene` is then the bridge's. Scene views are drawn by the bridge
+    /// at navigable poses; no observed masks, no completion, no COLMAP (see
     /// `eval::external`).
     #[arg(long, value_name = "PREFIX")]
     pub external: Option<String>,
@@ -88,14 +88,14 @@ fn eval_external(
 ) -> Result<()> {
     eprintln!(
         "evaluating {} against the bridge on {prefix:?} (seed {}, {} steps, {} map iterations \
-         at 1/{} size, {} held-out views the bridge draws ≥ {} m from the start)",
+         per step + {} at 1/{} size, {} scene views the bridge draws)",
         run.agent.label(),
         run.seed,
         settings.steps,
-        settings.map.iterations,
+        settings.map.iterations_per_step,
+        settings.map.final_iterations,
         settings.map.downsample,
-        settings.held_out_poses,
-        settings.held_out_min_distance_m
+        settings.scene_views,
     );
     let r = super::external::evaluate_external(
         prefix,
@@ -107,12 +107,12 @@ fn eval_external(
     vantage_runtime::files::write_atomic(&path, serde_json::to_string_pretty(&r)?.as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
     println!(
-        "{:<22} {:>9} {:>9} {:>9} {:>8} {:>10}",
-        "agent", "keyframes", "path m", "collided", "PSNR", "SSIM"
+        "{:<22} {:>9} {:>9} {:>9} {:>11} {:>11}",
+        "agent", "keyframes", "path m", "collided", "traj PSNR", "scene PSNR"
     );
     println!(
-        "{:<22} {:>9} {:>9.2} {:>9} {:>8.2} {:>10.3}",
-        r.agent, r.keyframes, r.path_length_m, r.collisions, r.psnr_db, r.ssim
+        "{:<22} {:>9} {:>9.2} {:>9} {:>11.2} {:>11.2}",
+        r.agent, r.keyframes, r.path_length_m, r.collisions, r.trajectory.psnr_db, r.scene.psnr_db
     );
     println!("result: {}", path.display());
     Ok(())
@@ -121,7 +121,7 @@ fn eval_external(
 pub fn eval(args: EvalArgs) -> Result<()> {
     let mut extra = Vec::new();
     if args.no_colmap {
-        extra.push("colmap=false".to_string());
+        extra.push("colmap.run=false".to_string());
     }
     if args.greedy {
         extra.push("greedy=true".to_string());
@@ -137,14 +137,15 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     }
     let gpu = Arc::new(Gpu::new()?);
     eprintln!(
-        "evaluating {} on {} (seed {}, {} steps, {} map iterations at 1/{} size){}",
+        "evaluating {} on {} (seed {}, {} steps, {} map iterations per step + {} at 1/{} size){}",
         run.agent.label(),
         run.scene,
         run.seed,
         settings.steps,
-        settings.map.iterations,
+        settings.map.iterations_per_step,
+        settings.map.final_iterations,
         settings.map.downsample,
-        if settings.colmap {
+        if settings.colmap.run {
             ", ground-truth and COLMAP poses"
         } else {
             ", ground-truth poses"
@@ -159,29 +160,44 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     super::report::write(&args.out, &e)?;
     let r = &e.result;
     println!(
-        "{:<22} {:>9} {:>7} {:>9} {:>9} {:>8} {:>10}",
-        "agent", "keyframes", "cover", "path m", "collided", "GT PSNR", "GT SSIM"
+        "{:<22} {:>9} {:>10} {:>9} {:>9} {:>10} {:>11} {:>9} {:>13}",
+        "agent",
+        "keyframes",
+        "completion",
+        "path m",
+        "collided",
+        "traj PSNR",
+        "scene PSNR",
+        "observed",
+        "observed PSNR"
     );
-    println!(
-        "{:<22} {:>9} {:>7.3} {:>9.2} {:>9} {:>8.2} {:>10.3}",
-        r.agent,
-        r.keyframes,
-        r.coverage,
-        r.path_length_m,
-        r.collisions,
-        r.ground_truth.psnr_db,
-        r.ground_truth.ssim
-    );
-    if let Some(c) = &r.colmap {
+    let row = |name: &str, c: &super::ConditionResult| {
         println!(
-            "COLMAP: {}/{} registered ({:.0} %), pose error {:.3} m / {:.2}°, PSNR {:.2} dB, SSIM {:.3}",
+            "{:<22} {:>9} {:>10.3} {:>9.2} {:>9} {:>10.2} {:>11.2} {:>9.3} {:>13}",
+            name,
+            c.keyframes,
+            r.completion,
+            r.path_length_m,
+            r.collisions,
+            c.trajectory.psnr_db,
+            c.scene.psnr_db,
+            c.scene.observed_fraction,
+            c.scene
+                .observed_psnr_db
+                .map_or("–".into(), |p| format!("{p:.2}"))
+        )
+    };
+    row(&r.agent, &r.ground_truth);
+    if let Some(c) = &r.colmap {
+        row(&format!("{} (COLMAP)", r.agent), &c.map);
+        println!(
+            "COLMAP: {}/{} frames registered ({:.0} %), {} mapped keyframes, pose error {:.3} m / {:.2}°",
             c.registered,
-            r.keyframes,
+            c.frames,
             100.0 * c.registration_rate,
+            c.mapped_registered,
             c.centre_error_m,
             c.rotation_error_deg,
-            c.map.psnr_db,
-            c.map.ssim
         );
     }
     println!("report: {}", args.out.display());
@@ -217,7 +233,7 @@ pub fn export(args: ExportArgs) -> Result<()> {
 
 #[derive(clap::Args, Debug)]
 pub struct ExperimentArgs {
-    /// The matrix and its budgets (e.g. experiments/table1.toml).
+    /// The matrix and its budgets (e.g. experiments/v2.toml).
     #[arg(long, short)]
     pub config: PathBuf,
     /// Override one setting, e.g. `--set settings.steps=64`. Repeatable.
@@ -230,11 +246,21 @@ pub struct ExperimentArgs {
     /// results file.
     #[arg(long, default_value = "0/1")]
     pub worker: super::experiment::Worker,
+    /// A minutes-long check of the whole pipeline on this matrix: its first seed, the first
+    /// scene of each group, 64 steps, 8 scene views, no COLMAP; results, report and runs
+    /// go under `--quick-out` instead of the config's paths.
+    #[arg(long)]
+    pub quick: bool,
+    #[arg(long, default_value = "target/experiment-quick")]
+    pub quick_out: PathBuf,
 }
 
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
-    let config = super::experiment::ExperimentConfig::load(&args.config, &args.sets)?;
+    let mut config = super::experiment::ExperimentConfig::load(&args.config, &args.sets)?;
+    if args.quick {
+        config = config.quick(&args.quick_out);
+    }
     if args.report_only {
         let rows = super::experiment::read_rows(&config.results)?;
         super::results::write(&config, &rows)?;

@@ -2,7 +2,7 @@
 //! through [`super::evaluate`] at one set of budgets, each finished run appended to a JSONL
 //! (so the matrix resumes where it stopped), then `docs/results.md` written from it.
 
-use super::{evaluate, io, AgentSpec, EvalError, EvalResult, EvalRun, EvalSettings};
+use super::{evaluate, io, EvalAgent, EvalError, EvalResult, EvalRun, EvalSettings};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -23,7 +23,8 @@ pub struct SceneGroup {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExperimentConfig {
-    /// `random`, `frontier`, or checkpoint folders, in table order.
+    /// `random`, `frontier`, `coverage`, or checkpoint folders (optionally `@greedy` /
+    /// `@sampled`), in table order.
     pub agents: Vec<String>,
     pub groups: Vec<SceneGroup>,
     /// Start seeds (start poses and held-out poses; not retrained policies).
@@ -40,19 +41,25 @@ pub struct ExperimentConfig {
     /// Example renders come from this scene at the first seed (empty: none).
     pub example_scene: String,
     pub settings: EvalSettings,
+    /// The file it was loaded from (for the report's command line).
+    #[serde(skip)]
+    pub source: PathBuf,
 }
 
 impl vantage_runtime::layered::Settings for ExperimentConfig {
     fn moved() -> Vec<(String, String)> {
-        vantage_runtime::config::moved_reward_keys("settings.")
+        let mut m = vantage_runtime::config::moved_reward_keys("settings.");
+        m.extend(super::moved_v1_keys("settings."));
+        m
     }
 }
 
 impl ExperimentConfig {
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self, EvalError> {
-        let c: ExperimentConfig = vantage_runtime::layered::load(None, Some(path), overrides)
+        let mut c: ExperimentConfig = vantage_runtime::layered::load(None, Some(path), overrides)
             .map_err(|e| EvalError::Invalid(e.to_string()))?
             .config;
+        c.source = path.to_path_buf();
         if [&c.results, &c.report, &c.runs_dir]
             .iter()
             .any(|p| p.as_os_str().is_empty())
@@ -71,6 +78,24 @@ impl ExperimentConfig {
             )));
         }
         Ok(c)
+    }
+
+    /// The `--quick` matrix: the first seed, each group's first scene, 64 steps, 8 scene
+    /// views, no COLMAP, its files under `out`.
+    pub fn quick(&self, out: &Path) -> Self {
+        let mut q = self.clone();
+        q.seeds.truncate(1);
+        for g in &mut q.groups {
+            g.scenes.truncate(1);
+        }
+        q.settings.steps = 64;
+        q.settings.scene_views = 8;
+        q.settings.trace_every = 16;
+        q.settings.colmap.run = false;
+        q.results = out.join("results.jsonl");
+        q.report = out.join("results.md");
+        q.runs_dir = out.join("runs");
+        q
     }
 
     /// A hash of the settings: rows measured at other budgets are not mixed in.
@@ -161,6 +186,13 @@ pub fn read_rows(path: &Path) -> Result<Vec<Row>, EvalError> {
     for (i, line) in lines.iter().enumerate() {
         match serde_json::from_str::<Row>(line) {
             Ok(r) => rows.push(r),
+            Err(_) if is_retired(line) => {
+                return Err(EvalError::Invalid(format!(
+                    "{} line {}: a row of the retired evaluation protocol 1 (no `protocol` field); protocol 2 rows go in a results file of their own (docs/results/retired/ keeps the old table)",
+                    path.display(),
+                    i + 1
+                )))
+            }
             Err(e) if i + 1 == lines.len() => {
                 tracing::warn!("{}: dropping a torn last line ({e})", path.display());
                 let mut keep = String::new();
@@ -181,6 +213,12 @@ pub fn read_rows(path: &Path) -> Result<Vec<Row>, EvalError> {
         }
     }
     Ok(rows)
+}
+
+/// A complete JSON object without the `protocol` field: protocol 1 wrote those.
+fn is_retired(line: &str) -> bool {
+    serde_json::from_str::<serde_json::Value>(line)
+        .is_ok_and(|v| v.is_object() && v.get("protocol").is_none())
 }
 
 fn append_row(path: &Path, row: &Row) -> Result<(), EvalError> {
@@ -266,7 +304,7 @@ pub fn run_worker(
     let rows = read_rows(&config.results)?;
     let cells = config.cells();
     // check every agent and scene before hours of running
-    let agents: Vec<AgentSpec> = config
+    let agents: Vec<EvalAgent> = config
         .agents
         .iter()
         .map(|a| a.parse())
@@ -282,6 +320,7 @@ pub fn run_worker(
             .unwrap_or_default();
         rows.iter().any(|r| {
             r.fingerprint == fingerprint
+                && r.result.protocol == super::PROTOCOL
                 && r.result.agent == label
                 && r.result.scene == scene
                 && r.result.seed == cell.seed
@@ -317,7 +356,7 @@ pub fn run_worker(
             interrupted = true;
             break;
         }
-        let agent: AgentSpec = cell.agent.parse()?;
+        let agent: EvalAgent = cell.agent.parse()?;
         let label = agent.label();
         if worker.count > 1 && done(&read_rows(&config.results)?, cell, &label) {
             progress.inc(1);
@@ -361,7 +400,7 @@ pub fn run_worker(
 /// The per-run report folder of `agent` on `scene` at `seed` (for example renders).
 pub fn run_folder(config: &ExperimentConfig, agent: &str, scene: &str, seed: u64) -> PathBuf {
     let label = agent
-        .parse::<AgentSpec>()
+        .parse::<EvalAgent>()
         .map(|a| a.label())
         .unwrap_or_else(|_| agent.to_string());
     run_dir(

@@ -1,16 +1,17 @@
 //! Evaluation against a simulator in another process — `vantage sim --mode lock-step` or the
 //! Python bridge serving Habitat-Sim — over `ipc` and the control service: a new seeded
 //! episode, the agent's capture through the real loop (each step waits for the frame that
-//! answers its action), the keyframes fitted by the same map budget, held-out views rendered
-//! by the bridge at seeded navigable poses at least `held_out_min_distance_m` from the
-//! start (the bridge draws them: the driver knows nothing of its free space), as
+//! answers its action), the keyframes fitted by the same per-step map budget, the same
+//! trajectory hold-out, and scene views rendered by the bridge at seeded navigable poses
+//! (the bridge draws them: the driver knows nothing of its free space), as
 //! [`super::evaluate`] draws them from the embedded simulator.
 //!
-//! What differs from [`super::evaluate`], because the bridge shares no scene geometry: there
-//! is no surface coverage and no COLMAP condition.
+//! What differs from [`super::evaluate`], because the bridge shares no scene geometry: no
+//! observed masks, no completion, no COLMAP condition, and no `coverage` agent.
 
-use super::fit::{HeldOut, MapFit, ViewScores};
-use super::{agent, EvalError, EvalRun, EvalSettings};
+use super::capture::is_held_out;
+use super::fit::{MapFit, ViewScores, Views};
+use super::{EvalAgent, EvalError, EvalRun, EvalSettings};
 pub use crate::bridge_driver::Timeouts;
 use crate::bridge_driver::{BridgeDriver, TICK_NS};
 use crate::seeds::derive_seed;
@@ -31,17 +32,18 @@ pub struct ExternalResult {
     pub steps: u32,
     /// Frames the loop consumed (the start frame and one per answered action).
     pub frames: u32,
+    /// Frames that went into the map (keyframes and every `map.frames_every`-th).
     pub keyframes: usize,
     pub path_length_m: f32,
     pub collisions: u32,
-    pub held_out_views: usize,
-    /// Mean distance of the held-out views from the start in the floor plane, metres.
-    pub held_out_mean_distance_m: f32,
-    pub psnr_db: f32,
-    pub ssim: f32,
-    pub psnr_per_view_db: Vec<f32>,
-    /// What a map with no Gaussians scores at the same views: the floor `psnr_db` is read
-    /// against.
+    /// At the capture's frames held out of mapping.
+    pub trajectory: ViewScores,
+    /// At the scene views the bridge drew (every pixel counts: no observed masks here).
+    pub scene: ViewScores,
+    /// Mean floor-plane distance of the scene views from the start, metres.
+    pub scene_mean_distance_m: f32,
+    /// What a map with no Gaussians scores at the same scene views: the floor the scene
+    /// PSNR is read against.
     pub empty_map_psnr_db: f32,
     pub seconds: f64,
 }
@@ -62,18 +64,31 @@ pub fn evaluate_external(
 ) -> Result<ExternalResult, EvalError> {
     settings.validate()?;
     let t0 = Instant::now();
+    let policy = match &run.agent {
+        EvalAgent::Coverage => {
+            return Err(EvalError::Invalid(
+                "the coverage agent needs the scene's free space: evaluate it on the embedded simulator".into(),
+            ))
+        }
+        EvalAgent::Onboard { spec, greedy } => super::make_agent(
+            spec,
+            derive_seed(run.seed, &[0x4147_454e]),
+            greedy.unwrap_or(settings.greedy),
+        )?,
+    };
     let mut bridge = BridgeDriver::new(
         &ServiceNames::with_prefix(prefix),
-        agent(run, settings)?,
+        policy,
         settings.reward.make_scorer()?,
         LoopSettings::lock_step(settings.width, settings.height),
         timeouts,
     )?;
     bridge.new_episode(run.seed)?;
-    let mut fit = MapFit::new(settings.map, derive_seed(run.seed, &[0x004d_4150]));
+    let mut fit = MapFit::new(settings.map, super::map_seed(run));
     let mut clock = SimClock::default();
     let mut trajectory: Vec<Pose> = Vec::new();
     let mut keyframes: Vec<OwnedFrame> = Vec::new();
+    let mut held_out: Vec<OwnedFrame> = Vec::new();
     let mut start_header: Option<FrameHeader> = None;
     let (mut collisions, mut frames) = (0u32, 0u32);
     // one frame per step: the episode's first, then the one answering the last action
@@ -81,8 +96,12 @@ pub fn evaluate_external(
         let before = keyframes.len();
         let out = bridge.tick(&clock, |frame, score| {
             start_header.get_or_insert(*frame.header);
+            let i = trajectory.len();
+            let every = settings.map.frames_every as usize;
             trajectory.push(frame.header.world_from_camera);
-            if score.keyframe {
+            if is_held_out(i, settings.hold_out_every) {
+                held_out.push(OwnedFrame::of(frame));
+            } else if score.keyframe || (every > 0 && i.is_multiple_of(every)) {
                 keyframes.push(OwnedFrame::of(frame));
             }
         })?;
@@ -91,31 +110,41 @@ pub fn evaluate_external(
         for kf in &keyframes[before..] {
             fit.add(&kf.view(), &kf.header.world_from_camera);
         }
+        fit.step();
         clock.advance(TICK_NS);
     }
     let start = start_header.ok_or_else(|| EvalError::Invalid("no start frame".into()))?;
     let views = bridge.control.held_out_views(
-        settings.held_out_poses,
-        derive_seed(run.seed, &[0x4845_4c44]),
+        settings.scene_views,
+        super::SCENE_VIEW_SEED,
         &start.world_from_camera,
-        settings.held_out_min_distance_m,
+        0.0,
         timeouts.step,
     )?;
     let f = settings.map.downsample.max(1);
-    let poses: Vec<Pose> = views.iter().map(|v| v.header.world_from_camera).collect();
-    let truth = views
-        .iter()
-        .map(|v| super::fit::downsample_rgb(&v.rgb, settings.width, settings.height, f))
-        .collect();
-    let held_out = HeldOut {
+    let as_views = |poses: Vec<Pose>, truth: Vec<Vec<u8>>| Views {
         poses,
         truth,
+        observed: None,
         intrinsics: start.intrinsics,
         frame_size: (settings.width, settings.height),
         downsample: f,
     };
+    let small = |rgb: &[u8]| super::fit::downsample_rgb(rgb, settings.width, settings.height, f);
+    let scene = as_views(
+        views.iter().map(|v| v.header.world_from_camera).collect(),
+        views.iter().map(|v| small(&v.rgb)).collect(),
+    );
+    let hold = as_views(
+        held_out
+            .iter()
+            .map(|v| v.header.world_from_camera)
+            .collect(),
+        held_out.iter().map(|v| small(v.view().rgb)).collect(),
+    );
     fit.finish();
-    let (scores, _renders): (ViewScores, _) = fit.score(&held_out);
+    let (trajectory_scores, _) = fit.score(&hold);
+    let (scene_scores, _) = fit.score(&scene);
     Ok(ExternalResult {
         agent: run.agent.label(),
         prefix: prefix.to_string(),
@@ -125,12 +154,10 @@ pub fn evaluate_external(
         keyframes: keyframes.len(),
         path_length_m: super::capture::path_length_m(&trajectory),
         collisions,
-        held_out_views: held_out.poses.len(),
-        held_out_mean_distance_m: mean_distance_m(&held_out.poses, &start.world_from_camera),
-        psnr_db: scores.psnr_db,
-        ssim: scores.ssim,
-        psnr_per_view_db: scores.psnr_per_view_db,
-        empty_map_psnr_db: held_out.empty_map_scores().psnr_db,
+        trajectory: trajectory_scores,
+        scene_mean_distance_m: mean_distance_m(&scene.poses, &start.world_from_camera),
+        empty_map_psnr_db: scene.empty_map_scores().psnr_db,
+        scene: scene_scores,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }

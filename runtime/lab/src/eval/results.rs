@@ -1,9 +1,9 @@
 //! The experiment's Markdown report (`docs/results.md`), written from the results file
-//! alone: the tables, the verdict sentences, the PSNR-against-steps plot and example
-//! renders are all computed from the rows, so the report always says what the rows say.
+//! alone: every table, verdict, plot and example render is computed from the rows, so the
+//! report always says what the rows say.
 
 use super::experiment::{run_folder, ExperimentConfig, Row};
-use super::{AgentSpec, EvalError};
+use super::{EvalAgent, EvalError};
 use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
@@ -23,39 +23,79 @@ pub fn mean_std(v: &[f32]) -> Option<(f32, f32)> {
     Some((m, var.sqrt()))
 }
 
+/// `mean ± standard error of the mean`.
 fn pm(v: &[f32], digits: usize) -> String {
     match mean_std(v) {
-        Some((m, s)) => format!("{m:.digits$} ± {s:.digits$}"),
+        Some((m, s)) => format!("{m:.digits$} ± {:.digits$}", s / (v.len() as f32).sqrt()),
         None => "–".into(),
     }
 }
 
 fn label(agent: &str) -> String {
     agent
-        .parse::<AgentSpec>()
+        .parse::<EvalAgent>()
         .map(|a| a.label())
         .unwrap_or_else(|_| agent.to_string())
 }
 
-fn gt_psnr(r: &Row) -> f32 {
-    r.result.ground_truth.psnr_db
-}
+/// A score of a row (None where the row has none, e.g. no COLMAP condition).
+pub type Metric = fn(&Row) -> Option<f32>;
 
-fn colmap_psnr(r: &Row) -> Option<f32> {
-    r.result.colmap.as_ref().map(|c| c.map.psnr_db)
+/// The scores Table 1 reports, per pose condition.
+pub fn metrics() -> Vec<(&'static str, &'static str, Metric)> {
+    vec![
+        ("ground-truth poses", "scene PSNR", |r| {
+            Some(r.result.ground_truth.scene.psnr_db)
+        }),
+        ("ground-truth poses", "scene PSNR (observed px)", |r| {
+            r.result.ground_truth.scene.observed_psnr_db
+        }),
+        ("ground-truth poses", "scene SSIM", |r| {
+            Some(r.result.ground_truth.scene.ssim)
+        }),
+        ("ground-truth poses", "trajectory hold-out PSNR", |r| {
+            Some(r.result.ground_truth.trajectory.psnr_db)
+        }),
+        ("COLMAP poses", "scene PSNR", |r| {
+            r.result.colmap.as_ref().map(|c| c.map.scene.psnr_db)
+        }),
+        ("COLMAP poses", "scene PSNR (observed px)", |r| {
+            r.result
+                .colmap
+                .as_ref()
+                .and_then(|c| c.map.scene.observed_psnr_db)
+        }),
+        ("COLMAP poses", "trajectory hold-out PSNR", |r| {
+            r.result.colmap.as_ref().map(|c| c.map.trajectory.psnr_db)
+        }),
+    ]
 }
 
 /// Paired differences `a − b` over the (scene, seed) pairs both agents ran.
-struct Paired {
-    mean: f32,
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Paired {
+    pub mean: f32,
     /// Standard error of the mean difference (sample std / √n).
-    se: f32,
-    higher: usize,
-    equal: usize,
-    n: usize,
+    pub se: f32,
+    pub higher: usize,
+    pub equal: usize,
+    pub n: usize,
 }
 
-fn paired(rows: &[&Row], a: &str, b: &str, f: impl Fn(&Row) -> Option<f32>) -> Option<Paired> {
+impl Paired {
+    /// The difference in standard errors (0 when the error is 0 and the mean is too).
+    pub fn z(&self) -> f32 {
+        if self.se > 0.0 {
+            self.mean / self.se
+        } else if self.mean == 0.0 {
+            0.0
+        } else {
+            f32::INFINITY.copysign(self.mean)
+        }
+    }
+}
+
+pub fn paired(rows: &[&Row], a: &str, b: &str, f: Metric) -> Option<Paired> {
     let mut diffs = Vec::new();
     for ra in rows.iter().filter(|r| r.result.agent == a) {
         if let Some(rb) = rows.iter().find(|r| {
@@ -78,6 +118,10 @@ fn paired(rows: &[&Row], a: &str, b: &str, f: impl Fn(&Row) -> Option<f32>) -> O
     })
 }
 
+fn scene_psnr(r: &Row) -> Option<f32> {
+    Some(r.result.ground_truth.scene.psnr_db)
+}
+
 pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let rows = current(config, rows);
     let fp = config.fingerprint();
@@ -92,189 +136,278 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let s = &config.settings;
     let mut md = String::new();
     let cells = config.cells().len();
+    let cpu_s: f64 = rows
+        .iter()
+        .map(|r| r.result.seconds.capture_s + r.result.seconds.map_s + r.result.seconds.colmap_s)
+        .sum();
+    let _ = writeln!(md, "# Results: evaluation v2\n");
     let _ = writeln!(
         md,
-        "# Results: the study's Table 1, reproduced and extended\n"
-    );
-    let _ = writeln!(
-        md,
-        "Written by `vantage experiment` from `{}` ({} of {} runs at these settings). Protocol: `design.md` (evaluation protocol); each run is `vantage eval` on one agent, scene and start seed.\n",
+        "Written by `vantage experiment --config {}` from `{}` ({} of {} runs at these settings, {:.2} CPU-hours of runs in all). Protocol: `docs/design.md` (evaluation v2); each run is `vantage eval` on one agent, scene and start seed.\n",
+        config.source.display(),
         config.results.display(),
         rows.len(),
-        cells
+        cells,
+        cpu_s / 3600.0,
     );
-    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run, keyframes chosen by the loop's SIFT keyframe selection (the same for every agent); the 3DGS map gets {} optimisation steps in all ({} after each keyframe while they last, the rest at the end) at 1/{} of the frame size ({}×{}), capacity {} Gaussians; {} held-out poses per scene and seed (free positions, random yaw, ≥ {} m from the start), PSNR (capped at 60 dB) and SSIM (luma, 8×8 windows) at the map's size; coverage from {} surface samples. Seeds: {:?}. Settings fingerprint `{fp}`.\n",
-        s.width, s.height, s.steps, s.map.iterations, s.map.iterations_per_keyframe, s.map.downsample,
-        s.width / s.map.downsample.max(1), s.height / s.map.downsample.max(1), s.map.capacity,
-        s.held_out_poses, s.held_out_min_distance_m, s.coverage_points, config.seeds);
+    let (mw, mh) = (
+        s.width / s.map.downsample.max(1),
+        s.height / s.map.downsample.max(1),
+    );
+    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run (0.25 m / 10° primitives), keyframes chosen by the loop's SIFT keyframe selection (the same for every agent). The 3DGS map ({mw}×{mh}, capacity {}) gets {} optimisation steps after every control step once it has a keyframe, then {} uniform steps at the end. Every {}th frame of the capture is held out of mapping (*trajectory hold-out*). {} *scene views* per scene (seeded navigable poses, the same for every agent and seed) are scored over all pixels and over the pixels a mapped keyframe observed. *Completion*: the share of {} surface samples a mapped keyframe saw within {} m and {}° of square-on. PSNR is capped at 60 dB; SSIM on luma. Seeds: {:?}. Settings fingerprint `{fp}`. Values are mean ± standard error over runs.\n",
+        s.width, s.height, s.steps, s.map.capacity, s.map.iterations_per_step, s.map.final_iterations,
+        s.hold_out_every, s.scene_views, s.coverage_points, s.completion.max_distance_m,
+        s.completion.max_angle_deg, config.seeds);
     for g in &config.groups {
         let _ = writeln!(md, "- **{}**: {}", g.name, g.scenes.join(", "));
     }
     let _ = writeln!(md);
 
-    // Table 1, both pose conditions
-    type Metric = fn(&Row) -> Option<f32>;
-    let conditions: [(&str, (Metric, Metric)); 2] = [
-        (
-            "Ground-truth poses (our onboard pipeline)",
-            (
-                |r| Some(r.result.ground_truth.psnr_db),
-                |r| Some(r.result.ground_truth.ssim),
-            ),
-        ),
-        (
-            "COLMAP poses (the study's pipeline: unregistered keyframes lost)",
-            (colmap_psnr, |r| {
-                r.result.colmap.as_ref().map(|c| c.map.ssim)
-            }),
-        ),
-    ];
-    for (title, f) in conditions {
-        let _ = writeln!(md, "## Table 1 — held-out PSNR (dB) / SSIM, {title}\n");
+    // Table 1, per score and pose condition
+    let mut last_condition = "";
+    for (condition, name, f) in metrics() {
+        let any = rows.iter().any(|r| f(r).is_some());
+        if !any {
+            continue;
+        }
+        if condition != last_condition {
+            let _ = writeln!(md, "## Table 1 — {condition}\n");
+            last_condition = condition;
+        }
+        let _ = writeln!(md, "**{name}**\n");
         let mut head = String::from("| agent |");
         let mut rule = String::from("|---|");
         for g in &groups {
-            let _ = write!(head, " {g} PSNR | {g} SSIM |");
-            rule.push_str("---|---|");
+            let _ = write!(head, " {g} |");
+            rule.push_str("---|");
         }
-        head.push_str(" all PSNR | n |");
+        head.push_str(" all | n |");
         rule.push_str("---|---|");
         let _ = writeln!(md, "{head}\n{rule}");
+        let digits = if name.contains("SSIM") { 3 } else { 2 };
         for a in &agents {
             let mut line = format!("| {a} |");
             for g in &groups {
-                let rs = of(a, Some(g));
-                let p: Vec<f32> = rs.iter().filter_map(|r| f.0(r)).collect();
-                let q: Vec<f32> = rs.iter().filter_map(|r| f.1(r)).collect();
-                let _ = write!(line, " {} | {} |", pm(&p, 2), pm(&q, 3));
+                let v: Vec<f32> = of(a, Some(g)).iter().filter_map(|r| f(r)).collect();
+                let _ = write!(line, " {} |", pm(&v, digits));
             }
-            let all: Vec<f32> = of(a, None).iter().filter_map(|r| f.0(r)).collect();
-            let _ = write!(line, " {} | {} |", pm(&all, 2), all.len());
-            let _ = writeln!(md, "{line}");
+            let all: Vec<f32> = of(a, None).iter().filter_map(|r| f(r)).collect();
+            let _ = writeln!(md, "{line} {} | {} |", pm(&all, digits), all.len());
         }
         let _ = writeln!(md);
     }
 
-    let _ = writeln!(md, "## Capture and registration (all scenes)\n");
-    let _ = writeln!(md, "| agent | keyframes | coverage (keyframes) | coverage (all frames) | path (m) | collisions | map PSNR at its keyframes (dB) | COLMAP registration rate | aligned pose error (m / °) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "## Completion, capture and registration (all scenes)\n");
+    let _ = writeln!(md, "| agent | completion (keyframes) | completion (any frame) | observed share of scene views | frames mapped | path (m) | collisions | map PSNR at its frames (dB) | COLMAP registered frames | COLMAP: mapped frames registered | aligned pose error (m / °) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
     for a in &agents {
         let rs = of(a, None);
         let v = |f: &dyn Fn(&Row) -> f32| rs.iter().map(|r| f(r)).collect::<Vec<f32>>();
-        let reg: Vec<f32> = rs
-            .iter()
-            .filter_map(|r| r.result.colmap.as_ref().map(|c| c.registration_rate))
-            .collect();
-        // pose errors only where COLMAP registered something
+        let colmap = |f: &dyn Fn(&super::ColmapResult) -> f32| -> Vec<f32> {
+            rs.iter()
+                .filter_map(|r| r.result.colmap.as_ref().map(f))
+                .collect()
+        };
         let registered = |f: fn(&super::ColmapResult) -> f32| -> Vec<f32> {
             rs.iter()
                 .filter_map(|r| r.result.colmap.as_ref().filter(|c| c.registered > 0).map(f))
                 .collect()
         };
-        let ce = registered(|c| c.centre_error_m);
-        let re = registered(|c| c.rotation_error_deg);
         let _ = writeln!(
             md,
-            "| {a} | {} | {} | {} | {} | {} | {} | {} | {} / {} |",
-            pm(&v(&|r| r.result.keyframes as f32), 1),
-            pm(&v(&|r| r.result.coverage), 3),
-            pm(&v(&|r| r.result.coverage_all_frames), 3),
+            "| {a} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} / {} |",
+            pm(&v(&|r| r.result.completion), 3),
+            pm(&v(&|r| r.result.completion_all_frames), 3),
+            pm(&v(&|r| r.result.ground_truth.scene.observed_fraction), 3),
+            pm(&v(&|r| r.result.frames_mapped as f32), 1),
             pm(&v(&|r| r.result.path_length_m), 1),
             pm(&v(&|r| r.result.collisions as f32), 1),
             pm(&v(&|r| r.result.ground_truth.keyframe_views_psnr_db), 2),
-            pm(&reg, 3),
-            pm(&ce, 3),
-            pm(&re, 2),
+            pm(&colmap(&|c| c.registration_rate), 3),
+            pm(
+                &rs.iter()
+                    .filter_map(|r| {
+                        r.result.colmap.as_ref().map(|c| {
+                            c.mapped_registered as f32 / r.result.frames_mapped.max(1) as f32
+                        })
+                    })
+                    .collect::<Vec<_>>(),
+                3
+            ),
+            pm(&registered(|c| c.centre_error_m), 3),
+            pm(&registered(|c| c.rotation_error_deg), 2),
         );
     }
     let _ = writeln!(md);
-
-    // the verdict, from the numbers
-    let _ = writeln!(md, "## What the numbers say\n");
-    let mean_of = |a: &str, f: &dyn Fn(&Row) -> Option<f32>| {
-        mean_std(&of(a, None).iter().filter_map(|r| f(r)).collect::<Vec<_>>()).map(|m| m.0)
-    };
-    for (cond, f) in [
-        (
-            "ground-truth poses",
-            &(|r: &Row| Some(gt_psnr(r))) as &dyn Fn(&Row) -> Option<f32>,
-        ),
-        ("COLMAP poses", &colmap_psnr),
-    ] {
-        let mut ranked: Vec<(String, f32)> = agents
-            .iter()
-            .filter_map(|a| mean_of(a, f).map(|m| (a.clone(), m)))
-            .collect();
-        ranked.sort_by(|x, y| y.1.total_cmp(&x.1));
-        let Some((best, best_m)) = ranked.first().cloned() else {
-            let _ = writeln!(md, "- {cond}: no runs yet.");
-            continue;
-        };
-        let order = ranked
-            .iter()
-            .map(|(a, m)| format!("{a} {m:.2}"))
-            .collect::<Vec<_>>()
-            .join(" > ");
-        let _ = writeln!(md, "- **{cond}**: the best agent is **{best}** ({best_m:.2} dB mean held-out PSNR over all scenes and seeds). Order: {order}.");
-        for base in ["frontier", "random"] {
-            if base == best {
-                continue;
+    let medians: Vec<String> = agents
+        .iter()
+        .filter_map(|a| {
+            let mut v: Vec<f32> = of(a, None)
+                .iter()
+                .filter_map(|r| r.result.colmap.as_ref().map(|c| c.registration_rate))
+                .collect();
+            if v.is_empty() {
+                return None;
             }
-            if let Some(p) = paired(&rows, &best, base, f) {
-                let _ = writeln!(
-                    md,
-                    "  - {best} vs {base}: {:+.2} ± {:.2} dB (mean paired difference ± its standard error) over {} runs on the same scene and start; higher in {}, equal in {}, lower in {}.",
-                    p.mean, p.se, p.n, p.higher, p.equal, p.n - p.higher - p.equal
-                );
+            v.sort_by(f32::total_cmp);
+            Some(format!("{a} {:.2}", v[v.len() / 2]))
+        })
+        .collect();
+    if !medians.is_empty() {
+        let _ = writeln!(
+            md,
+            "Median COLMAP registration rate per agent: {}.\n",
+            medians.join(", ")
+        );
+    }
+
+    // the verdicts, from the numbers
+    let _ = writeln!(md, "## Paired verdicts\n");
+    let _ = writeln!(md, "Each line: mean paired difference ± its standard error over the runs both agents made on the same scene and start seed, and that difference in standard errors; **separated** when it exceeds 3.\n");
+    let bounds = ["coverage", "frontier", "random"];
+    for (condition, name, f) in metrics().into_iter().filter(|(c, n, _)| {
+        *c == "ground-truth poses" && (*n == "scene PSNR" || *n == "trajectory hold-out PSNR")
+    }) {
+        let _ = writeln!(md, "**{name}, {condition}**\n");
+        for a in &agents {
+            for b in bounds.iter().filter(|b| agents.iter().any(|x| x == *b)) {
+                if a == b || bounds.iter().position(|x| x == a) > bounds.iter().position(|x| x == b)
+                {
+                    continue;
+                }
+                if let Some(p) = paired(&rows, a, b, f) {
+                    let z = p.z();
+                    let _ = writeln!(
+                        md,
+                        "- {a} − {b}: {:+.2} ± {:.2} dB ({z:+.1} SE{}), higher in {} of {} runs",
+                        p.mean,
+                        p.se,
+                        if z.abs() > 3.0 { ", **separated**" } else { "" },
+                        p.higher,
+                        p.n
+                    );
+                }
             }
         }
-        if config.study_ordering.len() >= 2 {
-            let means: Vec<Option<f32>> = config
-                .study_ordering
-                .iter()
-                .map(|a| mean_of(a, f))
-                .collect();
-            if means.iter().all(Option::is_some) {
-                let m: Vec<f32> = means.into_iter().flatten().collect();
-                let holds = m.windows(2).all(|w| w[0] < w[1]);
-                let mut chain = format!("{} {:.2}", config.study_ordering[0], m[0]);
-                for (a, w) in config.study_ordering[1..].iter().zip(m.windows(2)) {
-                    let rel = if w[0] < w[1] {
-                        "<"
-                    } else if w[0] > w[1] {
-                        ">"
-                    } else {
-                        "="
-                    };
-                    chain.push_str(&format!(" {rel} {a} {:.2}", w[1]));
-                }
-                let _ = writeln!(
-                    md,
-                    "  - The study's ordering ({}) {} here: {chain} dB.",
-                    config.study_ordering.join(" < "),
-                    if holds {
-                        "**holds**"
-                    } else {
-                        "**does not hold**"
-                    }
-                );
+        let _ = writeln!(md);
+    }
+    if let Some(p) = paired(&rows, "frontier", "random", |r| Some(r.result.completion)) {
+        let _ = writeln!(
+            md,
+            "Completion, frontier − random: {:+.3} ± {:.3} ({:+.1} SE).\n",
+            p.mean,
+            p.se,
+            p.z()
+        );
+    }
+
+    if config.study_ordering.len() >= 2 {
+        let means: Vec<Option<f32>> = config
+            .study_ordering
+            .iter()
+            .map(|a| {
+                mean_std(
+                    &of(a, None)
+                        .iter()
+                        .filter_map(|r| scene_psnr(r))
+                        .collect::<Vec<_>>(),
+                )
+                .map(|m| m.0)
+            })
+            .collect();
+        if means.iter().all(Option::is_some) {
+            let m: Vec<f32> = means.into_iter().flatten().collect();
+            let holds = m.windows(2).all(|w| w[0] < w[1]);
+            let mut chain = format!("{} {:.2}", config.study_ordering[0], m[0]);
+            for (a, w) in config.study_ordering[1..].iter().zip(m.windows(2)) {
+                let rel = if w[0] < w[1] {
+                    "<"
+                } else if w[0] > w[1] {
+                    ">"
+                } else {
+                    "="
+                };
+                chain.push_str(&format!(" {rel} {a} {:.2}", w[1]));
             }
+            let _ = writeln!(
+                md,
+                "The study's ordering ({}) {} on the scene PSNR: {chain} dB.\n",
+                config.study_ordering.join(" < "),
+                if holds {
+                    "**holds**"
+                } else {
+                    "**does not hold**"
+                }
+            );
         }
     }
+
+    // where each agent sits between the bounds
+    let mean_of = |a: &str| {
+        mean_std(
+            &of(a, None)
+                .iter()
+                .filter_map(|r| scene_psnr(r))
+                .collect::<Vec<_>>(),
+        )
+        .map(|m| m.0)
+    };
+    if let (Some(lo), Some(hi)) = (mean_of("random"), mean_of("coverage")) {
+        if hi > lo {
+            let _ = writeln!(md, "## Between the bounds\n");
+            let _ = writeln!(md, "Scene PSNR (ground-truth poses) placed between random (0 %) and the coverage upper bound (100 %):\n");
+            for a in &agents {
+                if let Some(m) = mean_of(a) {
+                    let _ = writeln!(
+                        md,
+                        "- {a}: {m:.2} dB, {:.0} %",
+                        100.0 * (m - lo) / (hi - lo)
+                    );
+                }
+            }
+            let _ = writeln!(md);
+        }
+    }
+
     let _ = writeln!(
         md,
-        "\nA paired difference within about two standard errors of zero is not distinguishable from the run-to-run noise at this number of runs.\n"
+        "![scene-view PSNR against steps]({assets}/psnr_vs_steps.png)\n"
     );
-    let _ = writeln!(
-        md,
-        "![held-out PSNR against steps]({assets}/psnr_vs_steps.png)\n"
-    );
-    let _ = writeln!(md, "Held-out PSNR of the ground-truth-pose map while the capture runs (mean over all runs; the last point is after the remaining iterations), and keyframes so far.\n");
+    let _ = writeln!(md, "Scene-view PSNR of the ground-truth-pose map while the capture runs (mean over all runs; the last point is after the final refinement), and keyframes mapped so far.\n");
+
+    // per scene
+    let _ = writeln!(md, "## Per scene: scene PSNR, ground-truth poses\n");
+    let mut scenes: Vec<&str> = Vec::new();
+    for r in &rows {
+        if !scenes.contains(&r.result.scene.as_str()) {
+            scenes.push(&r.result.scene);
+        }
+    }
+    let mut head = String::from("| scene |");
+    let mut rule = String::from("|---|");
+    for a in &agents {
+        let _ = write!(head, " {a} |");
+        rule.push_str("---|");
+    }
+    let _ = writeln!(md, "{head}\n{rule}");
+    for sc in &scenes {
+        let mut line = format!("| {sc} |");
+        for a in &agents {
+            let v: Vec<f32> = of(a, None)
+                .iter()
+                .filter(|r| r.result.scene == *sc)
+                .filter_map(|r| scene_psnr(r))
+                .collect();
+            let _ = write!(line, " {} |", pm(&v, 2));
+        }
+        let _ = writeln!(md, "{line}");
+    }
+    let _ = writeln!(md);
 
     if let Some(scene) = Some(&config.example_scene).filter(|s| !s.is_empty()) {
         let seed = config.seeds[0];
         let _ = writeln!(md, "## Example renders: {scene}, seed {seed}\n");
-        let _ = writeln!(md, "Each image: the map's render (left) beside ground truth (right) at held-out pose 0; the trajectory (keyframes red).\n");
+        let _ = writeln!(md, "Scene view 0 at the map's size (enlarged): the map's render | ground truth | observed mask (white: a mapped keyframe saw that surface); and the trajectory (mapped keyframes red).\n");
         let _ = writeln!(
             md,
             "| agent | ground-truth poses | COLMAP poses | trajectory |\n|---|---|---|---|"
@@ -291,12 +424,13 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     md
 }
 
-/// The rows at the config's settings, the first of any (agent, scene, seed) repeated.
+/// The rows at the config's settings and protocol, the first of any (agent, scene, seed)
+/// repeated.
 fn current<'a>(config: &ExperimentConfig, rows: &'a [Row]) -> Vec<&'a Row> {
     let fp = config.fingerprint();
     let mut seen = std::collections::HashSet::new();
     rows.iter()
-        .filter(|r| r.fingerprint == fp)
+        .filter(|r| r.fingerprint == fp && r.result.protocol == super::PROTOCOL)
         .filter(|r| {
             seen.insert((
                 r.result.agent.clone(),
@@ -348,7 +482,7 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
     crate::chart::multi_png(
         &assets.join("psnr_vs_steps.png"),
         &[
-            panel("held-out psnr db vs steps", &|p| p.psnr_db),
+            panel("scene psnr db vs steps", &|p| p.scene_psnr_db),
             panel("keyframes vs steps", &|p| p.keyframes as f32),
         ],
         2,
@@ -358,8 +492,8 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
         for (agent, l) in config.agents.iter().zip(&agents) {
             let from = run_folder(config, agent, scene, config.seeds[0]);
             for (src, dst) in [
-                ("renders/gt_0.png", "gt"),
-                ("renders/colmap_0.png", "colmap"),
+                ("renders/gt_scene_00.png", "gt"),
+                ("renders/colmap_scene_00.png", "colmap"),
                 ("trajectory.png", "trajectory"),
             ] {
                 let s = from.join(src);
