@@ -275,6 +275,38 @@ fn coverage_grows_as_the_agent_turns() {
     assert!(fractions[0] > 0.0);
     assert!(fractions[11] > fractions[0] * 2.0, "{fractions:?}");
     assert!(fractions[11] < 1.0);
+    // view limits count fewer: nothing beyond 1.5 m, nothing seen more than 60° off square
+    let obs = sim.observe().unwrap();
+    let seen_within = |limits: &ViewLimits| {
+        let mut seen = vec![false; points.len()];
+        let (pose, depth) = (&obs.world_from_camera, &obs.depth_m);
+        mark_visible(&points, &mut seen, pose, &k, 64, 64, depth, limits);
+        seen
+    };
+    let count = |limits: &ViewLimits| seen_within(limits).iter().filter(|&&s| s).count();
+    let any = count(&ViewLimits::ANY);
+    let near = count(&ViewLimits {
+        max_distance_m: 1.5,
+        max_angle_deg: 90.0,
+    });
+    let square = count(&ViewLimits {
+        max_distance_m: f32::INFINITY,
+        max_angle_deg: 60.0,
+    });
+    assert!(
+        any > 0 && near < any && square < any,
+        "{any} {near} {square}"
+    );
+    let centre = obs.world_from_camera.translation();
+    let seen = seen_within(&ViewLimits {
+        max_distance_m: 1.5,
+        max_angle_deg: 60.0,
+    });
+    for (p, _) in points.iter().zip(&seen).filter(|(_, &s)| s) {
+        let ray = p.position - centre;
+        assert!(ray.length() <= 1.5);
+        assert!(ray.normalize().dot(p.normal).abs() >= 60f32.to_radians().cos() - 1e-5);
+    }
 }
 
 #[test]

@@ -376,3 +376,42 @@ fn experiment_smoke_resumes_and_reports() {
     other.settings.steps = 10;
     assert_ne!(other.fingerprint(), config.fingerprint());
 }
+
+/// The committed matrices load (every agent and scene resolves), and `--quick` runs the
+/// evaluation matrix's pipeline end to end in minutes: what CI runs of it.
+#[test]
+fn the_committed_matrices_load_and_the_quick_matrix_runs() {
+    xdg();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    for file in ["experiments/v2.toml", "experiments/validation.toml"] {
+        let c = ExperimentConfig::load(&root.join(file), &[]).unwrap();
+        assert!(c.seeds.len() >= 3, "{file}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+        .current_dir(&root)
+        .args([
+            "experiment",
+            "--config",
+            "experiments/v2.toml",
+            "--quick",
+            "--quick-out",
+        ])
+        .arg(tmp.path())
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = experiment::read_rows(&tmp.path().join("results.jsonl")).unwrap();
+    // every agent on the first scene of each of the four groups
+    assert_eq!(rows.len(), 8 * 4);
+    assert!(rows
+        .iter()
+        .all(|r| r.result.steps == 64 && r.result.colmap.is_none()));
+    let md = std::fs::read_to_string(tmp.path().join("results.md")).unwrap();
+    assert!(md.contains("| coverage |"), "{md}");
+}

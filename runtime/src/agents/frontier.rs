@@ -394,8 +394,15 @@ impl FrontierPolicy {
 }
 
 /// Yaw of a horizontal direction, the agent's convention: 0 along −z, positive turns left.
-fn yaw_of(x: f32, z: f32) -> f32 {
+pub fn yaw_of(x: f32, z: f32) -> f32 {
     (-x).atan2(-z)
+}
+
+/// The signed turn, in (−π, π], from a camera looking along `forward` to world `target`
+/// seen from `at` (positive: turn left).
+pub fn heading_error(at: Vec3, forward: Vec3, target_x: f32, target_z: f32) -> f32 {
+    let error = yaw_of(target_x - at.x, target_z - at.z) - yaw_of(forward.x, forward.z);
+    (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
 }
 
 impl Policy for FrontierPolicy {
@@ -452,9 +459,7 @@ impl Policy for FrontierPolicy {
         }
         self.goal = Some(goal as u32);
         let (wx, wz) = self.centre(self.waypoint(goal));
-        let error = yaw_of(wx - t.x, wz - t.z) - yaw_of(forward.x, forward.z);
-        let error =
-            (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        let error = heading_error(t, forward, wx, wz);
         let tolerance = self.config.turn_tolerance_deg.to_radians();
         if self.recovery_turns > 0 {
             self.recovery_turns -= 1;

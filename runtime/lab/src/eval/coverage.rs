@@ -11,6 +11,7 @@
 use glam::{Quat, Vec2, Vec3};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
+use vantage_runtime::agents::frontier::heading_error;
 use vantage_runtime::agents::Policy;
 use vantage_sim_bridge::sim::agent::AgentConfig;
 use vantage_sim_bridge::sim::navmesh::{FreeSpace, CELL_M};
@@ -272,11 +273,6 @@ fn viewpoints(free: &FreeSpace, clearance: &[u32], spacing_m: f32) -> Vec<usize>
     sites
 }
 
-/// Yaw of a horizontal direction, the agent's convention: 0 along −z, positive turns left.
-fn yaw_of(x: f32, z: f32) -> f32 {
-    (-x).atan2(-z)
-}
-
 impl Policy for CoveragePolicy {
     fn name(&self) -> &'static str {
         "coverage"
@@ -332,9 +328,7 @@ impl Policy for CoveragePolicy {
         let target = self
             .free
             .cell_centre(w / self.free.cols, w % self.free.cols);
-        let error = yaw_of(target.x - t.x, target.y - t.z) - yaw_of(forward.x, forward.z);
-        let error =
-            (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        let error = heading_error(t, forward, target.x, target.y);
         if self.recovery > 0 {
             self.recovery -= 1;
             return if error >= 0.0 {

@@ -301,20 +301,12 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
         );
     }
 
+    let mean_of = |a: &str| {
+        let v: Vec<f32> = of(a, None).iter().filter_map(|r| scene_psnr(r)).collect();
+        mean_std(&v).map(|m| m.0)
+    };
     if config.study_ordering.len() >= 2 {
-        let means: Vec<Option<f32>> = config
-            .study_ordering
-            .iter()
-            .map(|a| {
-                mean_std(
-                    &of(a, None)
-                        .iter()
-                        .filter_map(|r| scene_psnr(r))
-                        .collect::<Vec<_>>(),
-                )
-                .map(|m| m.0)
-            })
-            .collect();
+        let means: Vec<Option<f32>> = config.study_ordering.iter().map(|a| mean_of(a)).collect();
         if means.iter().all(Option::is_some) {
             let m: Vec<f32> = means.into_iter().flatten().collect();
             let holds = m.windows(2).all(|w| w[0] < w[1]);
@@ -343,15 +335,6 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     }
 
     // where each agent sits between the bounds
-    let mean_of = |a: &str| {
-        mean_std(
-            &of(a, None)
-                .iter()
-                .filter_map(|r| scene_psnr(r))
-                .collect::<Vec<_>>(),
-        )
-        .map(|m| m.0)
-    };
     if let (Some(lo), Some(hi)) = (mean_of("random"), mean_of("coverage")) {
         if hi > lo {
             let _ = writeln!(md, "## Between the bounds\n");
