@@ -150,9 +150,12 @@ fn eval_scores_three_ways_deterministically() {
     };
     assert_eq!(without_colmap(b), without_colmap(r.clone()));
     // the report folder
-    let back: ev::EvalResult =
+    let mut back: ev::EvalResult =
         serde_json::from_str(&std::fs::read_to_string(tmp.path().join("result.json")).unwrap())
             .unwrap();
+    // serde_json reads a float back to within an ulp (no `float_roundtrip`): seconds aside
+    assert!((back.seconds.capture_s - r.seconds.capture_s).abs() < 1e-9);
+    back.seconds = r.seconds;
     assert_eq!(&back, r);
     for f in [
         "trajectory.png",
