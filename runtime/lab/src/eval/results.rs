@@ -143,7 +143,7 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let _ = writeln!(md, "# Results: evaluation v2\n");
     let _ = writeln!(
         md,
-        "Written by `vantage experiment --config {}` from `{}` ({} of {} runs at these settings, {:.2} CPU-hours of runs in all). Protocol: `docs/design.md` (evaluation v2); each run is `vantage eval` on one agent, scene and start seed.\n",
+        "Written by `vantage experiment --config {}` from `{}` ({} of {} runs at these settings; about {:.2} CPU-hours: the runs' wall times summed, one run per core). Protocol: `docs/design.md` (evaluation v2); each run is `vantage eval` on one agent, scene and start seed.\n",
         config.source.display(),
         config.results.display(),
         rows.len(),
@@ -391,14 +391,22 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
         let seed = config.seeds[0];
         let _ = writeln!(md, "## Example renders: {scene}, seed {seed}\n");
         let _ = writeln!(md, "Scene view 0 at the map's size (enlarged): the map's render | ground truth | observed mask (white: a mapped keyframe saw that surface); and the trajectory (mapped keyframes red).\n");
+        let colmap = rows.iter().any(|r| r.result.colmap.is_some());
         let _ = writeln!(
             md,
-            "| agent | ground-truth poses | COLMAP poses | trajectory |\n|---|---|---|---|"
+            "| agent | ground-truth poses |{} trajectory |\n|---|---|{}---|",
+            if colmap { " COLMAP poses |" } else { "" },
+            if colmap { "---|" } else { "" }
         );
         for a in &agents {
+            let c = if colmap {
+                format!(" ![]({assets}/examples/{a}_colmap.png) |")
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 md,
-                "| {a} | ![]({assets}/examples/{a}_gt.png) | ![]({assets}/examples/{a}_colmap.png) | ![]({assets}/examples/{a}_trajectory.png) |"
+                "| {a} | ![]({assets}/examples/{a}_gt.png) |{c} ![]({assets}/examples/{a}_trajectory.png) |"
             );
         }
         let _ = writeln!(md);
