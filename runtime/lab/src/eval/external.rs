@@ -14,7 +14,6 @@ use super::fit::{MapFit, ViewScores, Views};
 use super::{EvalAgent, EvalError, EvalRun, EvalSettings};
 pub use crate::bridge_driver::Timeouts;
 use crate::bridge_driver::{BridgeDriver, TICK_NS};
-use crate::seeds::derive_seed;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use vantage_runtime::clock::SimClock;
@@ -72,7 +71,7 @@ pub fn evaluate_external(
         }
         EvalAgent::Onboard { spec, greedy } => super::make_agent(
             spec,
-            derive_seed(run.seed, &[0x4147_454e]),
+            super::agent_seed(run),
             greedy.unwrap_or(settings.greedy),
         )?,
     };

@@ -426,34 +426,23 @@ fn trajectory_views(capture: &Capture, sim: &Simulator, settings: &EvalSettings)
     }
 }
 
-/// A mapped frame as an observation (true pose, depth in metres) for the observed masks.
-fn observation(frame: &OwnedFrame) -> Observation {
+/// A mapped frame as an observation (true pose, depth in metres) for the observed masks;
+/// None without depth (such a frame cannot say which surface it saw).
+fn observation(frame: &OwnedFrame) -> Option<Observation> {
     let v = frame.view();
-    Observation {
+    Some(Observation {
         world_from_camera: frame.header.world_from_camera,
         rgb: v.rgb.to_vec(),
-        depth_m: v
-            .depth_mm
-            .map(|d| d.iter().map(|&mm| mm as f32 / 1000.0).collect())
-            .unwrap_or_default(),
-    }
+        depth_m: v.depth_mm?.iter().map(|&mm| mm as f32 / 1000.0).collect(),
+    })
 }
 
 /// Per scene view, the map-size pixels whose surface one of the mapped frames saw.
-fn observed_masks(
-    full: &[Observation],
-    keyframes: &[Observation],
-    views: &Views,
-) -> Vec<Vec<bool>> {
+fn observed_masks(full: &[Observation], frames: &[Observation], views: &Views) -> Vec<Vec<bool>> {
     let (w, h) = views.frame_size;
-    let with_depth: Vec<Observation> = keyframes
-        .iter()
-        .filter(|k| !k.depth_m.is_empty())
-        .cloned()
-        .collect();
     full.iter()
         .map(|view| {
-            let seen: Vec<bool> = observed::observed(view, &with_depth, &views.intrinsics, w, h)
+            let seen: Vec<bool> = observed::observed(view, frames, &views.intrinsics, w, h)
                 .iter()
                 .map(Option::is_some)
                 .collect();
@@ -513,8 +502,12 @@ pub(crate) fn agent(
     sim: &Simulator,
     settings: &EvalSettings,
 ) -> Result<Box<dyn Policy>, EvalError> {
-    run.agent
-        .make(sim, derive_seed(run.seed, &[0x4147_454e]), settings.greedy)
+    run.agent.make(sim, agent_seed(run), settings.greedy)
+}
+
+/// The agent's sampling seed, from the start seed.
+fn agent_seed(run: &EvalRun) -> u64 {
+    derive_seed(run.seed, &[0x4147_454e])
 }
 
 fn map_seed(run: &EvalRun) -> u64 {
@@ -558,7 +551,7 @@ pub fn evaluate(
     let trajectory = trajectory_views(&capture, &sim, settings);
     let mapped: Vec<Observation> = capture
         .mapped_with_index()
-        .map(|(_, f)| observation(f))
+        .filter_map(|(_, f)| observation(f))
         .collect();
     let masks = observed_masks(&scene_full, &mapped, &scene);
     let (ground_truth, renders_gt) = condition(&mut fit, &trajectory, &scene, masks);
@@ -592,7 +585,7 @@ pub fn evaluate(
         seed: run.seed,
         steps: settings.steps,
         keyframes: capture.keyframes.len(),
-        frames_mapped: mapped.len(),
+        frames_mapped: capture.mapped.len(),
         completion: capture.completion_keyframes,
         completion_all_frames: capture.completion_frames,
         path_length_m: capture.path_length_m(),
@@ -708,13 +701,14 @@ fn colmap_condition(
             .map(|(_, p)| *p)
     };
     let mut fit = MapFit::new(settings.map, map_seed(run));
-    let mut used = Vec::new();
+    let (mut used, mut mapped_registered) = (Vec::new(), 0);
     let mut next = 0;
     for frame in 0..capture.trajectory.len() {
         while next < mapped.len() && mapped[next].0 == frame {
             if let Some(pose) = estimate(frame) {
                 fit.add(&mapped[next].1.view(), &pose);
-                used.push(observation(mapped[next].1));
+                used.extend(observation(mapped[next].1));
+                mapped_registered += 1;
             }
             next += 1;
         }
@@ -722,7 +716,6 @@ fn colmap_condition(
     }
     fit.finish();
     let masks = observed_masks(scene_full, &used, scene);
-    let mapped_registered = used.len();
     let (map, renders) = condition(&mut fit, trajectory, scene, masks);
     Ok((
         ColmapResult {
