@@ -91,40 +91,93 @@ fn ssim_of_a_frame_with_itself_is_one_and_lower_when_shifted() {
     assert!(s_turn < 0.95, "{s_turn}");
 }
 
-#[test]
-fn pose_novelty_respects_the_radius_and_image_novelty_repeats() {
+/// The novelty rewards of a path of camera centres (offsets along +x and +z from the
+/// scene's start, metres, yaw in degrees), every frame the same image.
+fn novelty_of(path: &[(f32, f32, f32)]) -> Vec<f32> {
     let s = sim(7, 1, 64);
     let k = s.config.intrinsics();
     let obs = s.observe().unwrap();
-    let mut novelty = NoveltyScorer::new(NoveltyConfig {
-        radius_m: 0.5,
-        ..NoveltyConfig::default()
-    });
+    let mut novelty = NoveltyScorer::new(NoveltyConfig::default());
     let base = obs.world_from_camera;
-    let mut rewards = Vec::new();
-    for (i, dx) in [0.0f32, 0.3, 0.9, 0.2, 1.5].iter().enumerate() {
-        let mut o = obs.clone();
-        o.world_from_camera.translation_m[0] = base.translation_m[0] + dx;
-        let (h, p) = frame_of(&o, k, 64, 64, i as u64 + 1);
-        rewards.push(
+    path.iter()
+        .enumerate()
+        .map(|(i, &(dx, dz, yaw))| {
+            let mut o = obs.clone();
+            let t = base.translation() + glam::Vec3::new(dx, 0.0, dz);
+            o.world_from_camera = turned(&camera_pose(t, 0.0), yaw);
+            let (h, p) = frame_of(&o, k, 64, 64, i as u64 + 1);
             novelty
                 .score(&FrameView::new(&h, &p).unwrap())
                 .unwrap()
-                .reward,
-        );
-    }
-    // same image every time: only the first is image-novel; positions 0, 0.9 and 1.5 are
-    // at least 0.5 m from every earlier one, 0.3 and 0.2 are not
-    assert_eq!(rewards, vec![1.0, 0.0, 0.5, 0.0, 0.5]);
-    novelty.reset();
-    let (h, p) = frame_of(&obs, k, 64, 64, 9);
+                .reward
+        })
+        .collect()
+}
+
+#[test]
+fn pose_novelty_fires_walking_into_new_space_and_not_standing_spinning_or_dithering() {
+    let step = 0.25;
+    // a straight walk: every second 0.25 m step leaves the last place's 0.45 m
+    let walk: Vec<_> = (0..9).map(|i| (i as f32 * step, 0.0, 0.0)).collect();
     assert_eq!(
-        novelty
-            .score(&FrameView::new(&h, &p).unwrap())
-            .unwrap()
-            .reward,
-        1.0
+        novelty_of(&walk),
+        vec![0.0, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5, 0.0, 0.5],
+        "the first frame answers no action; the same image is never novel again"
     );
+    // a full turn on the spot, 10° a step
+    let spin: Vec<_> = (0..36).map(|i| (0.0, 0.0, 10.0 * i as f32)).collect();
+    assert!(novelty_of(&spin).iter().all(|&r| r == 0.0));
+    // standing still
+    assert!(novelty_of(&[(0.0, 0.0, 0.0); 10]).iter().all(|&r| r == 0.0));
+    // back and forth over one metre, three times: only the first pass is new
+    let mut dither = Vec::new();
+    for _ in 0..3 {
+        dither.extend((0..4).map(|i| (i as f32 * step, 0.0, 0.0)));
+        dither.extend((0..4).map(|i| ((4 - i) as f32 * step, 0.0, 0.0)));
+    }
+    let r = novelty_of(&dither);
+    assert_eq!(
+        r[..5].iter().sum::<f32>(),
+        1.0,
+        "{r:?}: 0.5 m and 1.0 m are new"
+    );
+    assert!(r[5..].iter().all(|&x| x == 0.0), "{r:?}");
+    // sideways, a walk parallel to the first one 0.5 m away is new
+    let parallel: Vec<_> = walk
+        .iter()
+        .map(|&(x, _, _)| (x, 0.0, 0.0))
+        .chain(walk.iter().rev().map(|&(x, _, _)| (x, 0.5, 0.0)))
+        .collect();
+    let r = novelty_of(&parallel);
+    assert!(r[9..].iter().sum::<f32>() >= 2.0, "{r:?}");
+}
+
+#[test]
+fn novelty_forgets_the_episode_on_reset_and_image_novelty_repeats() {
+    let s = sim(7, 1, 64);
+    let k = s.config.intrinsics();
+    let obs = s.observe().unwrap();
+    let mut novelty = NoveltyScorer::new(NoveltyConfig::default());
+    let score = |n: &mut NoveltyScorer, o: &vantage_sim_bridge::sim::Observation, seq: u64| {
+        let (h, p) = frame_of(o, k, 64, 64, seq);
+        n.score(&FrameView::new(&h, &p).unwrap()).unwrap().reward
+    };
+    let turned_view = s.render_at(&turned(&obs.world_from_camera, 90.0)).unwrap();
+    let n = &mut novelty;
+    assert_eq!(score(n, &obs, 1), 0.0, "the first frame");
+    assert_eq!(
+        score(n, &turned_view, 2),
+        0.5,
+        "a new view from the same place"
+    );
+    assert_eq!(score(n, &obs, 3), 0.0, "the first view again");
+    n.reset();
+    assert_eq!(
+        score(n, &turned_view, 4),
+        0.0,
+        "a new episode's first frame"
+    );
+    assert_eq!(score(n, &obs, 5), 0.5, "new again after the reset");
 }
 
 #[test]
@@ -167,6 +220,36 @@ fn the_keyframe_rule_takes_fewer_keyframes_spinning_than_walking_a_loop() {
 }
 
 #[test]
+fn after_a_relocalisation_the_baseline_is_measured_from_the_new_reference() {
+    let s = sim(7, 2, 256);
+    let k = s.config.intrinsics();
+    let start = s.pose();
+    let mut scorer =
+        SiftKeyframeScorer::new(SiftConfig::default(), KeyframeConfig::default()).unwrap();
+    // views rendered from the start, labelled with the poses the scorer gates on
+    let mut score = |yaw: f32, x: f32, seq: u64| {
+        let mut o = s.render_at(&turned(&start, yaw)).unwrap();
+        o.world_from_camera.translation_m[0] = start.translation_m[0] + x;
+        let (h, p) = frame_of(&o, k, 256, 256, seq);
+        scorer.score(&FrameView::new(&h, &p).unwrap()).unwrap()
+    };
+    assert!(score(0.0, 0.0, 1).keyframe, "the first matchable view");
+    // the opposite view, 1 m on: nothing matches, so the reference restarts from it
+    let lost = score(180.0, 1.0, 2);
+    assert!(!lost.keyframe && lost.inliers < 15, "{lost:?}");
+    // 10° on from the new reference and 5 cm from it (1.05 m from the old keyframe): a
+    // quarter of the 0.2 m baseline, so at most a quarter of the band's reward
+    let near = score(190.0, 1.05, 3);
+    println!("after the relocalisation: {near:?}");
+    assert!(near.inliers >= 15, "still matchable: {near:?}");
+    assert!(!near.keyframe, "5 cm of parallax is no keyframe: {near:?}");
+    assert!(
+        near.reward <= 0.25 + 1e-6,
+        "gated from the new reference: {near:?}"
+    );
+}
+
+#[test]
 fn black_saturated_and_flat_frames_score_zero_without_error() {
     let s = sim(7, 1, 64);
     let k = s.config.intrinsics();
@@ -190,18 +273,21 @@ fn black_saturated_and_flat_frames_score_zero_without_error() {
     }
 }
 
-/// Measures the mean raw per-step reward of each term under the seeded random walk, the
-/// constants of `reward::weighted::typical_per_step`. Slow; run on demand:
-/// `cargo test --release -p vantage-runtime --test rewards calibrate -- --ignored --nocapture`.
+/// The mean raw per-step reward of each term under the seeded random walk at the training
+/// size — 200 steps on each of procedural scenes 0–3, 128² frames, default settings — must be
+/// the constant `reward::weighted::typical_per_step` divides by, within 10 %: a scorer whose
+/// scale changed (or constants measured at another size, as the 256² ones were) fails here.
+/// `cargo test --release -p vantage-runtime --test rewards typical -- --nocapture` prints them.
 #[test]
-#[ignore]
-fn calibrate_typical_per_step_rewards() {
+fn typical_per_step_rewards_are_the_constants_weighted_divides_by() {
     use rand::{Rng, SeedableRng};
-    let steps = 200;
+    use vantage_runtime::reward::weighted::typical_per_step;
+    let (steps, size) = (200, 128);
+    let names = ["sift_keyframe", "sift_matches", "novelty"];
     let mut sums = [0.0f64; 3];
     let mut n = 0;
     for scene in 0..4u64 {
-        let mut s = sim(scene, scene + 1, 256);
+        let mut s = sim(scene, scene + 1, size);
         let k = s.config.intrinsics();
         let mut scorers: [Box<dyn Scorer>; 3] = [
             Box::new(
@@ -213,7 +299,7 @@ fn calibrate_typical_per_step_rewards() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(scene);
         for i in 0..steps {
             let obs = s.observe().unwrap();
-            let (h, p) = frame_of(&obs, k, 256, 256, i + 1);
+            let (h, p) = frame_of(&obs, k, size, size, i + 1);
             let frame = FrameView::new(&h, &p).unwrap();
             for (sum, sc) in sums.iter_mut().zip(scorers.iter_mut()) {
                 *sum += sc.score(&frame).unwrap().reward as f64;
@@ -222,10 +308,17 @@ fn calibrate_typical_per_step_rewards() {
             s.step(Primitive::MOTIONS[rng.random_range(0..3)]);
         }
     }
-    for (name, sum) in ["sift_keyframe", "sift_matches", "novelty"]
-        .iter()
-        .zip(sums)
-    {
-        println!("typical per-step {name}: {:.3}", sum / n as f64);
+    let measured: Vec<f32> = sums.iter().map(|s| (s / n as f64) as f32).collect();
+    for (name, &measured) in names.iter().zip(&measured) {
+        let constant = typical_per_step(name);
+        println!("typical per-step {name}: measured {measured:.3}, constant {constant:.3}");
+    }
+    for (name, &measured) in names.iter().zip(&measured) {
+        let constant = typical_per_step(name);
+        assert!(
+            (measured / constant - 1.0).abs() <= 0.10,
+            "{name}: the random walk's mean per-step reward is {measured:.3}, \
+             typical_per_step says {constant:.3}: recalibrate"
+        );
     }
 }

@@ -6,7 +6,7 @@ mod common;
 
 use common::sim;
 use vantage_lab::episode::colmap::ColmapReward;
-use vantage_lab::episode::schedule::*;
+use vantage_lab::episode::reward::*;
 use vantage_lab::episode::EpisodeError;
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::Simulator;
@@ -146,43 +146,26 @@ fn psnr_reward_follows_map_quality() {
     assert!(g.normalised > b.normalised);
 }
 
-struct Counting(&'static str, u32, f32);
-impl EpisodeReward for Counting {
-    fn name(&self) -> &'static str {
-        self.0
-    }
-    fn evaluate(&mut self, _e: &EpisodeCapture) -> Result<EpisodeScore, EpisodeError> {
-        self.1 += 1;
-        Ok(EpisodeScore {
-            raw: self.2,
-            normalised: self.2,
-        })
-    }
-}
-
 #[test]
-fn the_study_schedule_runs_colmap_every_episode_and_psnr_every_25() {
-    let episode = capture(&sim(7, 2, 64), &[]);
-    let mut schedule = EpisodeSchedule {
-        terms: vec![
-            Scheduled {
-                weight: 1.0,
-                every: 1,
-                reward: Box::new(Counting("colmap", 0, 0.5)),
-            },
-            Scheduled {
-                weight: 1.0,
-                every: 25,
-                reward: Box::new(Counting("psnr", 0, 0.25)),
-            },
-        ],
-    };
-    let mut totals = Vec::new();
-    for e in 0..50 {
-        totals.push(schedule.evaluate(e, &episode).unwrap().0);
-    }
-    assert_eq!(totals[0], 0.75);
-    assert_eq!(totals[1], 0.5);
-    assert_eq!(totals[25], 0.75);
-    assert_eq!(totals.iter().filter(|t| **t == 0.75).count(), 2);
+fn the_study_schedule_runs_psnr_every_25_updates_instead_of_colmap() {
+    use vantage_lab::episode::terms::{EpisodeRewardConfig, EpisodeRewards};
+    use vantage_lab::episode::EpisodeTerm::{Colmap, Psnr};
+    let config = EpisodeRewardConfig::default();
+    let both = EpisodeRewards::new(&[(1.0, Colmap), (1.0, Psnr)], config.clone());
+    let due: Vec<_> = (0..75).map(|u| both.due(u)).collect();
+    let psnr: Vec<usize> = (0..75).filter(|&u| due[u].psnr).collect();
+    assert_eq!(psnr, vec![0, 25, 50]);
+    assert!(
+        due.iter().all(|d| d.colmap != d.psnr),
+        "one term an update, never both"
+    );
+    let colmap_only = EpisodeRewards::new(&[(1.0, Colmap)], config.clone());
+    assert!(
+        (0..75).all(|u| colmap_only.due(u).colmap),
+        "alone, COLMAP runs every update"
+    );
+    let psnr_only = EpisodeRewards::new(&[(1.0, Psnr)], config.clone());
+    assert_eq!((0..75).filter(|&u| psnr_only.due(u).any()).count(), 3);
+    let none = EpisodeRewards::new(&[], config);
+    assert!((0..75).all(|u| !none.due(u).any()));
 }

@@ -157,7 +157,10 @@ impl Scorer for SiftKeyframeScorer {
             self.take_as_reference();
             self.keyframe_pose = here;
         } else if m.inliers < c.min_inliers && keypoints >= c.min_inliers {
+            // the new reference's pose goes with its image, or the baseline gate would
+            // measure the next frames from a view the reference no longer holds
             self.take_as_reference();
+            self.keyframe_pose = here;
             self.relocalisations += 1;
         }
         Ok(Score {

@@ -1,12 +1,19 @@
 //! `novelty`, the study's baseline: `0.5 · pose novelty + 0.5 · image novelty`.
 //!
-//! - Pose novelty is 1 when the camera centre is at least `radius_m` from every earlier one
-//!   of the episode.
+//! - Pose novelty is 1 when the camera centre is at least `radius_m` from every *place* of
+//!   the episode so far, and the centre then becomes a place. Places are stored only when
+//!   novel: storing every position (as the first version did) put each new position within
+//!   one 0.25 m step of the last one, so with a 0.5 m radius the term never fired after the
+//!   first frame. The study gives no radius. 0.45 m makes every second forward step into
+//!   new space novel (two steps, 0.5 m, clear it with room for rounding and sliding along a
+//!   wall), while standing still, spinning, dithering and walking back over the path are
+//!   not.
 //! - Image novelty is 1 when the SSIM of the grey frame (area-averaged to 32×32) against
 //!   every stored earlier frame is at most `ssim_threshold` (0.95).
+//! - The first frame of an episode is stored and scores 0: it answers no action.
 //!
-//! Bounded: thumbnails and positions live in fixed-capacity rings allocated up front
-//! (`capacity` thumbnails, default 256; 16× as many positions). When a ring is full the
+//! Bounded: thumbnails and places live in fixed-capacity rings allocated up front
+//! (`capacity` thumbnails, default 256; 16× as many places). When a ring is full the
 //! oldest entry is overwritten, so a view or place older than the ring counts as new again
 //! — at 10 Hz the default thumbnail ring remembers the last 25.6 s.
 
@@ -21,18 +28,19 @@ pub const THUMB: usize = 32;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NoveltyConfig {
-    /// A position this far from every earlier one is new, metres.
+    /// A position this far from every place of the episode is new (and becomes a place),
+    /// metres.
     pub radius_m: f32,
     /// A frame whose SSIM against every stored one is at most this is new.
     pub ssim_threshold: f32,
-    /// Thumbnails kept (positions: 16× as many).
+    /// Thumbnails kept (places: 16× as many).
     pub capacity: usize,
 }
 
 impl Default for NoveltyConfig {
     fn default() -> Self {
         NoveltyConfig {
-            radius_m: 0.5,
+            radius_m: 0.45,
             ssim_threshold: 0.95,
             capacity: 256,
         }
@@ -65,7 +73,7 @@ impl NoveltyScorer {
         }
     }
 
-    /// Pose novelty of a camera centre (before it is stored).
+    /// Pose novelty of a camera centre against the places stored so far.
     pub fn pose_novelty(&self, p: [f32; 3]) -> f32 {
         let r2 = self.config.radius_m * self.config.radius_m;
         let near = self.positions[..self.position_count]
@@ -74,7 +82,7 @@ impl NoveltyScorer {
         (!near) as u8 as f32
     }
 
-    fn remember_position(&mut self, p: [f32; 3]) {
+    fn remember_place(&mut self, p: [f32; 3]) {
         self.positions[self.position_next] = p;
         self.position_next = (self.position_next + 1) % self.positions.len();
         self.position_count = (self.position_count + 1).min(self.positions.len());
@@ -142,6 +150,7 @@ impl Scorer for NoveltyScorer {
 
     fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
         let (w, h) = (frame.header.width as usize, frame.header.height as usize);
+        let first = self.thumb_count == 0 && self.position_count == 0;
         grey_thumbnail(frame.rgb, w, h, &mut self.current);
         let image = self.image_novelty();
         self.remember_thumb();
@@ -150,11 +159,13 @@ impl Scorer for NoveltyScorer {
         } else {
             let p = frame.header.world_from_camera.translation_m;
             let novelty = self.pose_novelty(p);
-            self.remember_position(p);
+            if novelty > 0.0 {
+                self.remember_place(p);
+            }
             novelty
         };
         Ok(Score {
-            reward: 0.5 * pose + 0.5 * image,
+            reward: if first { 0.0 } else { 0.5 * pose + 0.5 * image },
             keyframe: false,
             keypoints: 0,
             inliers: 0,

@@ -4,15 +4,16 @@
 use super::{RewardError, Score, Scorer};
 use vantage_sim_bridge::wire::FrameView;
 
-/// Mean raw per-step reward of each term under the seeded random walk (200 steps on each of
-/// procedural scenes 0–3 at 256², SIFT at 128 px, default settings), measured with
-/// `cargo test --release -p vantage-runtime --test rewards calibrate -- --ignored --nocapture`.
-/// Dividing by `typical × episode_steps` makes such an episode sum to about 1.0.
+/// Mean raw per-step reward of each term under the seeded random walk at the training size
+/// (200 steps on each of procedural scenes 0–3, 128² frames, default settings). The test
+/// `typical_per_step_rewards_are_the_constants_weighted_divides_by` (runtime/tests/rewards.rs)
+/// measures them and fails when one is more than 10 % off. Dividing by
+/// `typical × episode_steps` makes such an episode sum to about 1.0.
 pub fn typical_per_step(name: &str) -> f32 {
     match name {
-        "sift_keyframe" => 0.246,
-        "sift_matches" => 0.149,
-        "novelty" => 0.286,
+        "sift_keyframe" => 0.176,
+        "sift_matches" => 0.150,
+        "novelty" => 0.302,
         _ => 1.0,
     }
 }

@@ -3,7 +3,7 @@
 //! camera with our intrinsics), `sequential_matcher`, `mapper`, in a temporary workspace,
 //! every step under a timeout. Normalised: registered / captured.
 
-use super::schedule::{EpisodeCapture, EpisodeReward, EpisodeScore};
+use super::reward::{EpisodeCapture, EpisodeReward, EpisodeScore};
 use super::EpisodeError;
 use glam::{Quat, Vec3};
 use std::path::{Path, PathBuf};

@@ -1,10 +1,10 @@
 //! Episode-end rewards — sparse, expensive, run after an episode on its keyframes: the
-//! study's COLMAP registration ([`colmap`]), the PSNR of the 3DGS map at held-out poses and
-//! the study's schedule of them ([`schedule`]), and the terms training adds to an episode's
-//! last step ([`terms`]).
+//! study's COLMAP registration ([`colmap`]), the PSNR of the 3DGS map at held-out poses
+//! ([`reward`]), and the terms training adds to an episode's last step on the study's
+//! schedule ([`terms`]).
 
 pub mod colmap;
-pub mod schedule;
+pub mod reward;
 pub mod terms;
 
 use thiserror::Error;

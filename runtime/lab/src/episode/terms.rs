@@ -5,7 +5,7 @@
 use super::EpisodeError;
 use super::EpisodeTerm;
 use crate::episode::colmap::ColmapReward;
-use crate::episode::schedule::{
+use crate::episode::reward::{
     CapturedFrame, EpisodeCapture, EpisodeReward, PsnrReward, ViewRenderer,
 };
 use serde::{Deserialize, Serialize};
@@ -18,9 +18,11 @@ use vantage_sim_bridge::wire::{FrameHeader, Intrinsics, OwnedFrame, Pose};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EpisodeRewardConfig {
-    /// COLMAP runs on the episodes of every Kth update (the study: every epoch).
+    /// COLMAP runs on the episodes of every Kth update (the study: every epoch), except
+    /// where PSNR runs.
     pub colmap_every: u32,
-    /// PSNR of the map at held-out poses on every Kth update (the study: every 25).
+    /// PSNR of the map at held-out poses on every Kth update (the study: every 25), instead
+    /// of COLMAP.
     pub psnr_every: u32,
     /// PSNR: mapper iterations after each keyframe and at the end (lock-step budget).
     pub mapper_iterations_per_keyframe: u32,
@@ -126,6 +128,19 @@ impl ViewRenderer for TruthView<'_> {
     }
 }
 
+/// Which episode-end terms run on an update ([`EpisodeRewards::due`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Due {
+    pub colmap: bool,
+    pub psnr: bool,
+}
+
+impl Due {
+    pub fn any(self) -> bool {
+        self.colmap || self.psnr
+    }
+}
+
 /// A term scheduled every `every` updates runs on `update` (0-based; 0 = never).
 fn on(update: u64, every: u32) -> bool {
     every > 0 && update.is_multiple_of(every as u64)
@@ -165,10 +180,13 @@ impl EpisodeRewards {
         self.colmap.is_none() && self.psnr.is_none()
     }
 
-    /// Whether any term runs on `update` (0-based).
-    pub fn due(&self, update: u64) -> bool {
-        (self.colmap.is_some() && on(update, self.config.colmap_every))
-            || (self.psnr.is_some() && on(update, self.config.psnr_every))
+    /// The terms that run on `update` (0-based): the study's alternation. PSNR of the full
+    /// model runs on every `psnr_every`th update *instead of* COLMAP, which runs on the
+    /// other updates (every `colmap_every`th of them); never both on one update.
+    pub fn due(&self, update: u64) -> Due {
+        let psnr = self.psnr.is_some() && on(update, self.config.psnr_every);
+        let colmap = self.colmap.is_some() && on(update, self.config.colmap_every) && !psnr;
+        Due { colmap, psnr }
     }
 
     /// The weighted sum of the terms due on `update` over one episode's keyframes; `start`
@@ -182,13 +200,9 @@ impl EpisodeRewards {
         frames: &[OwnedFrame],
     ) -> Result<EpisodeTerms, EpisodeError> {
         let mut out = EpisodeTerms::default();
-        let every = |k: u32| on(update, k);
+        let due = self.due(update);
         let (w, h) = (start.width, start.height);
-        if let Some((weight, colmap)) = self
-            .colmap
-            .as_mut()
-            .filter(|_| every(self.config.colmap_every))
-        {
+        if let Some((weight, colmap)) = self.colmap.as_mut().filter(|_| due.colmap) {
             let capture = EpisodeCapture {
                 width: w,
                 height: h,
@@ -205,7 +219,7 @@ impl EpisodeRewards {
             out.total += *weight * s.normalised;
             out.colmap_registered = Some(s.raw);
         }
-        if let Some(weight) = self.psnr.filter(|_| every(self.config.psnr_every)) {
+        if let Some(weight) = self.psnr.filter(|_| due.psnr) {
             let c = &self.config;
             let mut mapper = Mapper::new(MapperConfig {
                 iterations_per_keyframe: c.mapper_iterations_per_keyframe,
@@ -227,7 +241,7 @@ impl EpisodeRewards {
                 .held_out_poses(c.held_out_poses, seed, &start.world_from_camera)
                 .map_err(EpisodeError::GroundTruth)?;
             let score = if frames.is_empty() {
-                crate::episode::schedule::EpisodeScore {
+                crate::episode::reward::EpisodeScore {
                     raw: 0.0,
                     normalised: 0.0,
                 }

@@ -22,7 +22,7 @@ pub mod report;
 pub mod results;
 
 use crate::episode::colmap::ColmapReward;
-use crate::episode::schedule::{CapturedFrame, EpisodeCapture};
+use crate::episode::reward::{CapturedFrame, EpisodeCapture};
 use crate::seeds::derive_seed;
 use capture::{Capture, CaptureSpec, TracePoint};
 use fit::{MapBudget, MapFit, ViewScores, Views};

@@ -374,7 +374,7 @@ impl Trainer {
             }
             let u = self.state.update;
             let tu = std::time::Instant::now();
-            let with_terms = !self.episode_rewards.is_empty() && self.episode_rewards.due(u);
+            let with_terms = self.episode_rewards.due(u).any();
             // the environments run their episodes at once; a stop drops the partial rollout
             let episodes = self.on_every_env(|_| Job::Episodes {
                 update: u,

@@ -1,6 +1,6 @@
 //! Episode-end rewards — sparse, expensive, run beside the loop after an episode: the
-//! study's COLMAP registration count and the PSNR of the map's renders at held-out poses —
-//! and the study's schedule of them (COLMAP every episode, PSNR every 25).
+//! study's COLMAP registration count and the PSNR of the map's renders at held-out poses.
+//! Training's schedule of them is [`super::terms::EpisodeRewards::due`].
 
 use super::EpisodeError;
 use vantage_recon::metrics::psnr_u8;
@@ -107,40 +107,5 @@ impl<M: ViewRenderer, G: ViewRenderer> EpisodeReward for PsnrReward<M, G> {
             raw,
             normalised: (raw / PSNR_FULL_DB).clamp(0.0, 1.0),
         })
-    }
-}
-
-/// A weighted episode reward evaluated every `every` episodes.
-pub struct Scheduled {
-    pub weight: f32,
-    pub every: u32,
-    pub reward: Box<dyn EpisodeReward>,
-}
-
-/// The weighted total, and each evaluated term's name and score.
-pub type ScheduledScores = (f32, Vec<(&'static str, EpisodeScore)>);
-
-/// The study's schedule is `[colmap every 1, psnr every 25]`.
-pub struct EpisodeSchedule {
-    pub terms: Vec<Scheduled>,
-}
-
-impl EpisodeSchedule {
-    /// Σ weight · normalised over the terms due at `episode` (0-based), with each raw score.
-    pub fn evaluate(
-        &mut self,
-        episode: u32,
-        capture: &EpisodeCapture,
-    ) -> Result<ScheduledScores, EpisodeError> {
-        let mut total = 0.0;
-        let mut parts = Vec::new();
-        for t in &mut self.terms {
-            if t.every > 0 && episode.is_multiple_of(t.every) {
-                let s = t.reward.evaluate(capture)?;
-                total += t.weight * s.normalised;
-                parts.push((t.reward.name(), s));
-            }
-        }
-        Ok((total, parts))
     }
 }
