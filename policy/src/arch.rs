@@ -47,6 +47,20 @@ impl Default for ObsSpec {
     }
 }
 
+/// What the policy's three outputs do.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionSet {
+    /// move_forward, turn_left, turn_right: the policy drives.
+    #[default]
+    Motions,
+    /// Follow the frontier planner one step, turn left, turn right: a planner drives to the
+    /// nearest frontier over its occupancy grid (the memory of where the agent has been),
+    /// and the policy decides when to stop and look around instead. Turns never collide,
+    /// so it bumps into walls no more often than the planner does.
+    PlannerOrTurn,
+}
+
 /// The actor-critic: stride-2 3×3 convolutions (padding 1, ReLU), flattened, joined with the
 /// features, one hidden ReLU layer, then a policy head (logits) and a value head.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -56,6 +70,9 @@ pub struct Arch {
     /// Output channels of each convolution.
     pub conv_channels: Vec<usize>,
     pub hidden: usize,
+    /// Checkpoints from before the planner mode have none: `motions`.
+    #[serde(default)]
+    pub actions: ActionSet,
 }
 
 impl Default for Arch {
@@ -64,6 +81,7 @@ impl Default for Arch {
             obs: ObsSpec::default(),
             conv_channels: vec![16, 32, 32],
             hidden: 128,
+            actions: ActionSet::Motions,
         }
     }
 }

@@ -18,6 +18,7 @@ fn small_arch(width: u32, height: u32, depth: bool) -> Arch {
         },
         conv_channels: vec![8, 8],
         hidden: 32,
+        ..Arch::default()
     }
 }
 

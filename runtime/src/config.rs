@@ -10,6 +10,7 @@ use crate::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use crate::reward::progress::ProgressScorer;
 use crate::reward::sift::SiftConfig;
 use crate::reward::sift_matches::SiftMatchesScorer;
+use crate::reward::surface::{SurfaceConfig, SurfaceScorer};
 use crate::reward::weighted::Weighted;
 use crate::reward::{RewardError, Scorer};
 use serde::{Deserialize, Serialize};
@@ -109,7 +110,7 @@ impl Default for PolicyConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct RewardConfig {
     /// A `+` mix of `[weight*]term` ([`RewardMix`]): per step `sift_keyframe`,
-    /// `sift_matches`, `novelty`, `progress`; at episode end (`vantage train` only)
+    /// `sift_matches`, `novelty`, `progress`, `surface`; at episode end (`vantage train` only)
     /// `colmap`, `psnr`.
     pub mix: String,
     /// Per-step rewards are scaled so an episode this long sums to about 1.0 under the
@@ -119,6 +120,7 @@ pub struct RewardConfig {
     pub sift: SiftConfig,
     pub keyframe: KeyframeConfig,
     pub novelty: NoveltyConfig,
+    pub surface: SurfaceConfig,
 }
 
 impl Default for RewardConfig {
@@ -129,6 +131,7 @@ impl Default for RewardConfig {
             sift: SiftConfig::default(),
             keyframe: KeyframeConfig::default(),
             novelty: NoveltyConfig::default(),
+            surface: SurfaceConfig::default(),
         }
     }
 }
@@ -180,7 +183,7 @@ impl RewardConfig {
         if per_step_only && !mix.episode.is_empty() {
             return Err(RewardError::Mix(format!(
                 "{:?} has episode-end terms (colmap, psnr): only `vantage train` scores them; \
-                 the loop takes per-step terms (sift_keyframe, sift_matches, novelty, progress)",
+                 the loop takes per-step terms (sift_keyframe, sift_matches, novelty, progress, surface)",
                 self.mix
             )));
         }
@@ -211,6 +214,7 @@ impl RewardConfig {
                 StepTerm::SiftMatches => Box::new(SiftMatchesScorer::new(self.sift)?),
                 StepTerm::Novelty => Box::new(NoveltyScorer::new(self.novelty)),
                 StepTerm::Progress => Box::new(ProgressScorer::default()),
+                StepTerm::Surface => Box::new(SurfaceScorer::new(self.surface)),
             };
             terms.push((w, s));
         }
@@ -241,6 +245,7 @@ impl RewardConfig {
         if self.novelty.capacity == 0 || self.novelty.capacity > 65_536 {
             return bad("reward.novelty.capacity must be in 1..=65536");
         }
+        self.surface.validate().map_err(ConfigError::Invalid)?;
         let s = &self.sift;
         let positive = s.ransac_threshold_px.is_finite() && s.ransac_threshold_px > 0.0;
         if !(s.ratio > 0.0 && s.ratio <= 1.0) || s.max_features < 0 || !positive {

@@ -27,6 +27,7 @@ use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use vantage_runtime::reward::progress::ProgressScorer;
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
+use vantage_runtime::reward::surface::{SurfaceConfig, SurfaceScorer};
 use vantage_runtime::reward::weighted::Weighted;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
@@ -94,19 +95,26 @@ fn a_tick_with_the_random_and_scripted_agents_allocates_nothing() {
     }
 }
 
-/// The trained network in the loop: observation encoding and the plain forward, sampling.
+/// The trained network in the loop: observation encoding and the plain forward, sampling;
+/// with either action set (the planner's grid and search are allocated up front).
 #[test]
 fn a_tick_with_the_learned_policy_allocates_nothing() {
-    let arch = vantage_policy::Arch::default();
-    let params = vantage_policy::init::initial_values(&arch, 1);
-    let policy = vantage_runtime::agents::LearnedPolicy::new(
-        arch,
-        params,
-        vantage_runtime::agents::learned::Choice::Sample,
-        4,
-    )
-    .unwrap();
-    measure(Box::new(policy), "learned");
+    use vantage_policy::ActionSet;
+    for actions in [ActionSet::Motions, ActionSet::PlannerOrTurn] {
+        let arch = vantage_policy::Arch {
+            actions,
+            ..vantage_policy::Arch::default()
+        };
+        let params = vantage_policy::init::initial_values(&arch, 1);
+        let policy = vantage_runtime::agents::LearnedPolicy::new(
+            arch,
+            params,
+            vantage_runtime::agents::learned::Choice::Sample,
+            4,
+        )
+        .unwrap();
+        measure(Box::new(policy), &format!("learned, {actions:?}"));
+    }
 }
 
 fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
@@ -122,7 +130,8 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
     };
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
-    // every per-step reward at once: sift_keyframe, sift_matches and novelty, normalised
+    // every per-step reward at once: sift_keyframe, sift_matches, novelty, progress and
+    // surface, normalised
     let sift = config.reward.sift;
     let scorer = Weighted::new(
         vec![
@@ -133,6 +142,7 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
             (1.0, Box::new(SiftMatchesScorer::new(sift).unwrap())),
             (1.0, Box::new(NoveltyScorer::new(NoveltyConfig::default()))),
             (1.0, Box::new(ProgressScorer::default())),
+            (1.0, Box::new(SurfaceScorer::new(SurfaceConfig::default()))),
         ],
         500,
     );

@@ -9,7 +9,7 @@ mod common;
 use common::{frame_of, sim, FakeCamera};
 use iceoryx2::prelude::*;
 use std::sync::{Arc, Barrier};
-use vantage_policy::Arch;
+use vantage_policy::{ActionSet, Arch};
 use vantage_recon::mapper::MapperConfig;
 use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 use vantage_runtime::agents::{AgentOptions, AgentSpec, Policy};
@@ -30,7 +30,8 @@ fn scorers() -> Vec<(String, Box<dyn Scorer>)> {
         "sift_matches",
         "novelty",
         "progress",
-        "sift_keyframe+0.5*novelty+sift_matches+progress",
+        "surface",
+        "sift_keyframe+0.5*novelty+sift_matches+progress+surface",
     ]
     .iter()
     .map(|mix| {
@@ -45,22 +46,26 @@ fn scorers() -> Vec<(String, Box<dyn Scorer>)> {
 }
 
 /// Every agent, with the same seed: random, scripted, frontier, and a learned network
-/// (untrained weights, greedy).
+/// (untrained weights, greedy) with each action set.
 fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
     let o = AgentOptions {
         seed: 5,
         ..AgentOptions::default()
     };
-    let arch = Arch::default();
-    let params = vantage_policy::init::initial_values(&arch, 3);
+    let learned = |actions| -> Box<dyn Policy> {
+        let arch = Arch {
+            actions,
+            ..Arch::default()
+        };
+        let params = vantage_policy::init::initial_values(&arch, 3);
+        Box::new(LearnedPolicy::new(arch, params, Choice::Greedy, 5).unwrap())
+    };
     vec![
         ("random", AgentSpec::Random.make(&o).unwrap()),
         ("scripted", AgentSpec::Scripted.make(&o).unwrap()),
         ("frontier", AgentSpec::Frontier.make(&o).unwrap()),
-        (
-            "learned",
-            Box::new(LearnedPolicy::new(arch, params, Choice::Greedy, 5).unwrap()),
-        ),
+        ("learned", learned(ActionSet::Motions)),
+        ("learned planner_or_turn", learned(ActionSet::PlannerOrTurn)),
     ]
 }
 

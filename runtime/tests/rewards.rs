@@ -10,6 +10,7 @@ use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{grey_thumbnail, NoveltyConfig, NoveltyScorer, THUMB};
 use vantage_runtime::reward::sift::{Features, SiftConfig, SiftEngine};
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
+use vantage_runtime::reward::surface::{SurfaceConfig, SurfaceScorer};
 use vantage_runtime::reward::Scorer;
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::wire::{FrameView, Pose, Primitive};
@@ -283,18 +284,19 @@ fn typical_per_step_rewards_are_the_constants_weighted_divides_by() {
     use rand::{Rng, SeedableRng};
     use vantage_runtime::reward::weighted::typical_per_step;
     let (steps, size) = (200, 128);
-    let names = ["sift_keyframe", "sift_matches", "novelty"];
-    let mut sums = [0.0f64; 3];
+    let names = ["sift_keyframe", "sift_matches", "novelty", "surface"];
+    let mut sums = [0.0f64; 4];
     let mut n = 0;
     for scene in 0..4u64 {
         let mut s = sim(scene, scene + 1, size);
         let k = s.config.intrinsics();
-        let mut scorers: [Box<dyn Scorer>; 3] = [
+        let mut scorers: [Box<dyn Scorer>; 4] = [
             Box::new(
                 SiftKeyframeScorer::new(SiftConfig::default(), KeyframeConfig::default()).unwrap(),
             ),
             Box::new(SiftMatchesScorer::new(SiftConfig::default()).unwrap()),
             Box::new(NoveltyScorer::new(NoveltyConfig::default())),
+            Box::new(SurfaceScorer::new(SurfaceConfig::default())),
         ];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(scene);
         for i in 0..steps {
@@ -311,7 +313,7 @@ fn typical_per_step_rewards_are_the_constants_weighted_divides_by() {
     let measured: Vec<f32> = sums.iter().map(|s| (s / n as f64) as f32).collect();
     for (name, &measured) in names.iter().zip(&measured) {
         let constant = typical_per_step(name);
-        println!("typical per-step {name}: measured {measured:.3}, constant {constant:.3}");
+        println!("typical per-step {name}: measured {measured:.4}, constant {constant:.4}");
     }
     for (name, &measured) in names.iter().zip(&measured) {
         let constant = typical_per_step(name);

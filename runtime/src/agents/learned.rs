@@ -2,12 +2,15 @@
 //! network's preallocated input) → allocation-free forward → sampled or greedy primitive.
 //! Training reads each decision back ([`LearnedPolicy::take_decision`]); behaviour cloning
 //! lets a teacher (the frontier explorer) act while the same observations are recorded.
+//! With [`ActionSet::PlannerOrTurn`] the first output follows a frontier planner that sees
+//! every frame (its occupancy grid is the agent's memory), the other two turn.
 
+use super::frontier::{FrontierConfig, FrontierPolicy};
 use super::Policy;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use vantage_policy::{checkpoint, Arch, Inference, PolicyError, ACTIONS, FEATURES};
+use vantage_policy::{checkpoint, ActionSet, Arch, Inference, PolicyError, ACTIONS, FEATURES};
 use vantage_sim_bridge::wire::{FrameView, Primitive};
 
 /// How an action is chosen from the logits.
@@ -53,6 +56,8 @@ pub struct LearnedPolicy {
     last: Option<Recorded>,
     /// Frames without depth for a depth-using network (the depth channel reads 0).
     pub missing_depth: u64,
+    /// The planner of [`ActionSet::PlannerOrTurn`]; it integrates every frame.
+    planner: Option<FrontierPolicy>,
 }
 
 /// The index of a motion primitive in the network's outputs.
@@ -67,7 +72,10 @@ impl LearnedPolicy {
         choice: Choice,
         seed: u64,
     ) -> Result<Self, PolicyError> {
+        let planner = (arch.actions == ActionSet::PlannerOrTurn)
+            .then(|| FrontierPolicy::new(FrontierConfig::default()));
         Ok(LearnedPolicy {
+            planner,
             net: Inference::new(arch, params)?,
             choice,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -152,6 +160,8 @@ impl Policy for LearnedPolicy {
         );
         let features = vantage_policy::obs::features(&spec, self.step, collided, self.previous);
         let d = self.net.forward(&features);
+        // the planner sees every frame, whichever output is taken
+        let planned = self.planner.as_mut().map(|p| p.decide(frame, collided));
         let action = match (&mut self.teacher, self.choice) {
             (Some(t), _) => {
                 let p = t.decide(frame, collided);
@@ -175,7 +185,10 @@ impl Policy for LearnedPolicy {
         });
         self.step += 1;
         self.previous = Some(action);
-        Primitive::MOTIONS[action]
+        match planned {
+            Some(p) if action == 0 => p,
+            _ => Primitive::MOTIONS[action],
+        }
     }
 
     fn as_any_mut(&mut self) -> Option<&mut dyn std::any::Any> {

@@ -15,6 +15,8 @@ pub enum StepTerm {
     Novelty,
     /// Distance walked (the trivial task of the training tests).
     Progress,
+    /// Ours, dense: the share of depth samples on surface the episode had not seen.
+    Surface,
 }
 
 /// A term scored once, at the end of an episode (offline: `vantage-lab`'s `episode`).
@@ -54,11 +56,12 @@ impl RewardMix {
                 "sift_matches" => mix.step.push((weight, StepTerm::SiftMatches)),
                 "novelty" => mix.step.push((weight, StepTerm::Novelty)),
                 "progress" => mix.step.push((weight, StepTerm::Progress)),
+                "surface" => mix.step.push((weight, StepTerm::Surface)),
                 "colmap" => mix.episode.push((weight, EpisodeTerm::Colmap)),
                 "psnr" => mix.episode.push((weight, EpisodeTerm::Psnr)),
                 other => {
                     return Err(format!(
-                        "unknown term {other:?} in {text:?}: use sift_keyframe, sift_matches, novelty, progress, colmap or psnr, joined by + with optional weight*, e.g. \"sift_keyframe+0.5*novelty\""
+                        "unknown term {other:?} in {text:?}: use sift_keyframe, sift_matches, novelty, progress, surface, colmap or psnr, joined by + with optional weight*, e.g. \"sift_keyframe+0.5*novelty\""
                     ))
                 }
             }

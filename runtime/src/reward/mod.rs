@@ -1,5 +1,5 @@
 //! Per-step rewards and keyframe selection: the study's per-step rewards (SIFT matches,
-//! novelty), ours (SIFT keyframe overlap) and weighted combinations of them.
+//! novelty), ours (SIFT keyframe overlap, new surface seen) and weighted combinations of them.
 //!
 //! Each implements [`Scorer`]: bounded, allocation-free after warm-up, called by the loop on
 //! every accepted frame. The episode-end rewards (COLMAP registration, PSNR of the map at
@@ -11,6 +11,7 @@ pub mod novelty;
 pub mod progress;
 pub mod sift;
 pub mod sift_matches;
+pub mod surface;
 pub mod weighted;
 
 use thiserror::Error;

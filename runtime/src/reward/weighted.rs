@@ -14,6 +14,7 @@ pub fn typical_per_step(name: &str) -> f32 {
         "sift_keyframe" => 0.176,
         "sift_matches" => 0.150,
         "novelty" => 0.302,
+        "surface" => 0.0221,
         _ => 1.0,
     }
 }

@@ -4,7 +4,7 @@
 pub use crate::episode::terms::EpisodeRewardConfig;
 use serde::{Deserialize, Serialize};
 use vantage_policy::ppo::PpoConfig;
-use vantage_policy::{Arch, ObsSpec};
+use vantage_policy::{ActionSet, Arch, ObsSpec};
 use vantage_runtime::agents::FrontierConfig;
 use vantage_runtime::config::{moved_reward_keys, ConfigError, RewardConfig};
 use vantage_runtime::layered::Settings;
@@ -20,6 +20,9 @@ pub struct NetConfig {
     pub depth: bool,
     pub conv_channels: Vec<usize>,
     pub hidden: usize,
+    /// `motions` (the policy drives) or `planner_or_turn` (the frontier planner drives, the
+    /// policy decides when to look around).
+    pub actions: ActionSet,
 }
 
 impl Default for NetConfig {
@@ -31,6 +34,7 @@ impl Default for NetConfig {
             depth: a.obs.depth,
             conv_channels: a.conv_channels,
             hidden: a.hidden,
+            actions: a.actions,
         }
     }
 }
@@ -212,6 +216,7 @@ impl TrainConfig {
             },
             conv_channels: self.net.conv_channels.clone(),
             hidden: self.net.hidden,
+            actions: self.net.actions,
         }
     }
 

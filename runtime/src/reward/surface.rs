@@ -1,0 +1,254 @@
+//! `surface`, ours and dense: the share of the frame's depth samples that land on surface no
+//! earlier frame of the episode saw. Depth is back-projected (every `pixel_stride`-th pixel in
+//! x and y, within `max_range_m`) into voxels of `voxel_m`; the reward is the samples whose
+//! voxel was new, over the samples taken. It is what evaluation's completion score counts
+//! (the share of the surface seen within 3 m), one frame at a time, so a policy trained on it
+//! is paid for what the map will be scored on — turning to face an unseen wall pays, as
+//! does walking into a new room; standing still, and looking again at what was seen, do
+//! not.
+//!
+//! Bounded: the voxels are one bit each in a fixed box around the episode's first pose
+//! (`half_extent_m` either side in x and z, `height_m` up from 2 m below the camera: the floor
+//! of a camera 1.5 m up is inside), allocated
+//! once; a sample outside the box is counted as taken but never new. No allocation per
+//! frame.
+
+use super::{RewardError, Score, Scorer};
+use glam::{Quat, Vec3};
+use serde::{Deserialize, Serialize};
+use vantage_sim_bridge::wire::{FrameView, PoseQuality};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SurfaceConfig {
+    /// Voxel edge, metres.
+    pub voxel_m: f32,
+    /// Depth beyond this is not counted as seen (evaluation's completion limit), metres.
+    pub max_range_m: f32,
+    /// Every n-th pixel in x and y is back-projected.
+    pub pixel_stride: u32,
+    /// The voxel box spans this far either side of the episode's first pose, metres.
+    pub half_extent_m: f32,
+    /// …and this high, from 2 m below the first camera centre, metres.
+    pub height_m: f32,
+}
+
+impl Default for SurfaceConfig {
+    fn default() -> Self {
+        SurfaceConfig {
+            voxel_m: 0.1,
+            max_range_m: 3.0,
+            pixel_stride: 4,
+            half_extent_m: 16.0,
+            height_m: 4.5,
+        }
+    }
+}
+
+impl SurfaceConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = |v: f32| v.is_finite() && v > 0.0;
+        if !(ok(self.voxel_m)
+            && ok(self.max_range_m)
+            && ok(self.half_extent_m)
+            && ok(self.height_m))
+        {
+            return Err(
+                "reward.surface: voxel_m, max_range_m, half_extent_m and height_m must be > 0"
+                    .into(),
+            );
+        }
+        if self.pixel_stride == 0 {
+            return Err("reward.surface.pixel_stride must be ≥ 1".into());
+        }
+        let cells = self.dims().iter().map(|&d| d as u64).product::<u64>();
+        if cells > 1 << 30 {
+            return Err(format!(
+                "reward.surface: the voxel box has {cells} voxels (at most 2^30): raise voxel_m \
+                 or shrink half_extent_m / height_m"
+            ));
+        }
+        Ok(())
+    }
+
+    /// Voxels along x, y, z.
+    fn dims(&self) -> [usize; 3] {
+        let across = (2.0 * self.half_extent_m / self.voxel_m).ceil() as usize;
+        let up = (self.height_m / self.voxel_m).ceil() as usize;
+        [across.max(1), up.max(1), across.max(1)]
+    }
+}
+
+pub struct SurfaceScorer {
+    pub config: SurfaceConfig,
+    dims: [usize; 3],
+    bits: Vec<u64>,
+    /// World position of voxel (0, 0, 0)'s corner; set by an episode's first posed frame.
+    origin: Option<Vec3>,
+    /// Voxels seen this episode.
+    pub seen: u64,
+}
+
+impl SurfaceScorer {
+    /// `config` must have passed [`SurfaceConfig::validate`].
+    pub fn new(config: SurfaceConfig) -> Self {
+        let dims = config.dims();
+        let n = dims[0] * dims[1] * dims[2];
+        SurfaceScorer {
+            config,
+            dims,
+            bits: vec![0; n.div_ceil(64)],
+            origin: None,
+            seen: 0,
+        }
+    }
+
+    /// Marks the voxel holding `p`; whether it was new. Outside the box: false.
+    fn mark(&mut self, origin: Vec3, p: Vec3) -> bool {
+        let v = (p - origin) / self.config.voxel_m;
+        if v.x < 0.0 || v.y < 0.0 || v.z < 0.0 {
+            return false;
+        }
+        let (x, y, z) = (v.x as usize, v.y as usize, v.z as usize);
+        let [dx, dy, dz] = self.dims;
+        if x >= dx || y >= dy || z >= dz {
+            return false;
+        }
+        let i = (z * dy + y) * dx + x;
+        let (word, bit) = (i / 64, 1u64 << (i % 64));
+        let new = self.bits[word] & bit == 0;
+        self.bits[word] |= bit;
+        self.seen += new as u64;
+        new
+    }
+}
+
+impl Scorer for SurfaceScorer {
+    fn name(&self) -> &'static str {
+        "surface"
+    }
+
+    fn reset(&mut self) {
+        self.bits.fill(0);
+        self.origin = None;
+        self.seen = 0;
+    }
+
+    fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
+        let h = frame.header;
+        let (Some(depth), true) = (frame.depth_mm, frame.pose_quality() != PoseQuality::Invalid)
+        else {
+            return Ok(Score::default());
+        };
+        let pose = h.world_from_camera;
+        let rotation = Quat::from_array(pose.rotation_xyzw);
+        let t = Vec3::from_array(pose.translation_m);
+        let c = self.config;
+        let origin = *self.origin.get_or_insert(Vec3::new(
+            t.x - c.half_extent_m,
+            t.y - 2.0,
+            t.z - c.half_extent_m,
+        ));
+        let k = h.intrinsics;
+        let (w, ht) = (h.width as usize, h.height as usize);
+        let stride = c.pixel_stride.max(1) as usize;
+        let (mut taken, mut new) = (0u32, 0u32);
+        for v in (stride / 2..ht).step_by(stride) {
+            for u in (stride / 2..w).step_by(stride) {
+                taken += 1;
+                let mm = depth[v * w + u];
+                let d = mm as f32 / 1000.0;
+                if mm == 0 {
+                    continue;
+                }
+                let p_camera = Vec3::new(
+                    (u as f32 - k.cx) / k.fx * d,
+                    (v as f32 - k.cy) / k.fy * d,
+                    d,
+                );
+                if p_camera.length() > c.max_range_m {
+                    continue;
+                }
+                new += self.mark(origin, t + rotation * p_camera) as u32;
+            }
+        }
+        Ok(Score {
+            reward: if taken == 0 {
+                0.0
+            } else {
+                new as f32 / taken as f32
+            },
+            ..Score::default()
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vantage_sim_bridge::wire::{
+        frame_layout, ClockDomain, DepthFormat, FrameHeader, Intrinsics, Pose,
+    };
+
+    /// A 16×16 frame at `x` on the x axis, the identity rotation (looking along +z), at a
+    /// wall `d_mm` away.
+    fn frame(x: f32, d_mm: u16) -> (FrameHeader, Vec<u8>) {
+        let (w, h) = (16u32, 16u32);
+        let (len, depth_offset) = frame_layout(w, h, true);
+        let mut payload = vec![0u8; len];
+        for px in payload[depth_offset as usize..].chunks_exact_mut(2) {
+            px.copy_from_slice(&d_mm.to_le_bytes());
+        }
+        let header = FrameHeader {
+            clock_domain: ClockDomain::Virtual as u32,
+            sequence: 1,
+            episode_id: 1,
+            world_from_camera: Pose {
+                translation_m: [x, 1.5, 0.0],
+                rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            },
+            pose_quality: PoseQuality::GroundTruth as u32,
+            intrinsics: Intrinsics::from_hfov(w, h, 90f32.to_radians()),
+            width: w,
+            height: h,
+            depth_format: DepthFormat::U16Millimetres as u32,
+            depth_offset,
+            ..FrameHeader::default()
+        };
+        (header, payload)
+    }
+
+    fn score(s: &mut SurfaceScorer, x: f32, d_mm: u16) -> f32 {
+        let (h, p) = frame(x, d_mm);
+        s.score(&FrameView::new(&h, &p).unwrap()).unwrap().reward
+    }
+
+    #[test]
+    fn new_surface_pays_and_seen_or_far_surface_does_not() {
+        let mut s = SurfaceScorer::new(SurfaceConfig::default());
+        // a wall 1.5 m away, 90° view: 3 m across, sampled every 4 px of 16 → 4 × 4 samples
+        // 0.75 m apart, each on its own 10 cm voxel
+        assert_eq!(score(&mut s, 0.0, 1500), 1.0);
+        assert_eq!(s.seen, 16);
+        assert_eq!(score(&mut s, 0.0, 1500), 0.0, "the same view again");
+        assert_eq!(score(&mut s, 0.75, 1500), 0.25, "one column of four is new");
+        assert_eq!(score(&mut s, 10.0, 4000), 0.0, "beyond 3 m is not seen");
+        s.reset();
+        assert_eq!(score(&mut s, 0.0, 1500), 1.0, "a new episode forgets");
+        assert_eq!(
+            score(&mut s, 40.0, 1000),
+            0.0,
+            "outside the box counts nothing"
+        );
+    }
+
+    #[test]
+    fn a_box_too_large_is_refused_by_name() {
+        let c = SurfaceConfig {
+            voxel_m: 0.001,
+            ..SurfaceConfig::default()
+        };
+        assert!(c.validate().unwrap_err().contains("voxel_m"));
+        assert!(SurfaceConfig::default().validate().is_ok());
+    }
+}
