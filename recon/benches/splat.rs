@@ -13,8 +13,8 @@ use std::hint::black_box;
 use vantage_recon::adam::{Adam, LearningRates};
 use vantage_recon::cpu::footprint::{self, BackwardScratch};
 use vantage_recon::cpu::{
-    backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs, PixelGrads,
-    Projected, Rendered, Tiles, BANDS,
+    backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs, Pass,
+    PixelGrads, Projected, Rendered, Tiles, BANDS,
 };
 use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
 use vantage_recon::loss::{loss, LossConfig};
@@ -52,12 +52,9 @@ fn kernels(c: &mut Criterion) {
         project(&g, &camera, &cutoffs, &mut splats);
         bin_tiles(&splats, size, size, &mut tiles);
         rasterize(
-            &splats,
-            &tiles,
+            Pass::new(&splats, &tiles, Vec3::ZERO, &cutoffs),
             size,
             size,
-            Vec3::ZERO,
-            &cutoffs,
             &mut rendered,
         );
         let mut group = c.benchmark_group(format!("splat_cpu_{size}px_2000g"));
@@ -68,27 +65,14 @@ fn kernels(c: &mut Criterion) {
         group.bench_function(BenchmarkId::from_parameter("bin_tiles"), |b| {
             b.iter(|| bin_tiles(black_box(&splats), size, size, &mut tiles))
         });
-        let bg = Vec3::ZERO;
+        let pass = Pass::new(&splats, &tiles, Vec3::ZERO, &cutoffs);
         for (name, bands) in [("rasterize_1band", 1), ("rasterize", BANDS)] {
             group.bench_function(BenchmarkId::from_parameter(name), |b| {
-                b.iter(|| {
-                    rasterize_in_bands(
-                        &splats,
-                        &tiles,
-                        size,
-                        size,
-                        bg,
-                        &cutoffs,
-                        bands,
-                        &mut rendered,
-                    )
-                })
+                b.iter(|| rasterize_in_bands(pass, size, size, bands, &mut rendered))
             });
         }
         group.bench_function(BenchmarkId::from_parameter("rasterize_footprint"), |b| {
-            b.iter(|| {
-                footprint::rasterize(&splats, &tiles, size, size, bg, &cutoffs, &mut rendered)
-            })
+            b.iter(|| footprint::rasterize(pass, size, size, &mut rendered))
         });
         let target = vec![Vec3::splat(0.5); (size * size) as usize];
         let mut pixel_grads = PixelGrads::default();
@@ -105,11 +89,8 @@ fn kernels(c: &mut Criterion) {
                     backward_in_bands(
                         &g,
                         &camera,
-                        &splats,
-                        &tiles,
+                        pass,
                         &rendered,
-                        bg,
-                        &cutoffs,
                         &pixel_grads,
                         bands,
                         &mut grads,
@@ -124,11 +105,8 @@ fn kernels(c: &mut Criterion) {
                 footprint::backward(
                     &g,
                     &camera,
-                    &splats,
-                    &tiles,
+                    pass,
                     &rendered,
-                    bg,
-                    &cutoffs,
                     &pixel_grads,
                     &mut scratch,
                     &mut grads,

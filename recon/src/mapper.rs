@@ -11,7 +11,7 @@
 use crate::adam::{Adam, LearningRates};
 use crate::cpu::footprint::{self, BackwardScratch};
 use crate::cpu::{
-    backward, bin_tiles, project, rasterize, Cutoffs, PixelGrads, Projected, Rendered, Tiles,
+    backward, bin_tiles, project, rasterize, Cutoffs, Pass, PixelGrads, Projected, Rendered, Tiles,
 };
 use crate::gaussians::{Camera, Gaussians, Grads, Splat};
 use crate::gpu::GpuSplatter;
@@ -300,27 +300,13 @@ impl Mapper {
         }
         project(&self.gaussians, camera, &self.cutoffs, &mut self.splats);
         bin_tiles(&self.splats, camera.width, camera.height, &mut self.tiles);
-        let (w, h, bg) = (camera.width, camera.height, self.config.background);
+        let (w, h) = (camera.width, camera.height);
+        let bg = self.config.background;
+        let pass = Pass::new(&self.splats, &self.tiles, bg, &self.cutoffs);
         match self.config.cpu_path {
-            CpuPath::Reference => rasterize(
-                &self.splats,
-                &self.tiles,
-                w,
-                h,
-                bg,
-                &self.cutoffs,
-                &mut self.rendered,
-            ),
+            CpuPath::Reference => rasterize(pass, w, h, &mut self.rendered),
             CpuPath::Footprint => {
-                let counts = footprint::rasterize(
-                    &self.splats,
-                    &self.tiles,
-                    w,
-                    h,
-                    bg,
-                    &self.cutoffs,
-                    &mut self.rendered,
-                );
+                let counts = footprint::rasterize(pass, w, h, &mut self.rendered);
                 self.stats.pairs_evaluated += counts.evaluated;
                 self.stats.pairs_blended += counts.blended;
             }
@@ -581,18 +567,16 @@ impl Mapper {
             }
             self.grads
                 .clear_for(self.gaussians.len(), self.gaussians.sh_degree);
-            let (g, s, t, r) = (&self.gaussians, &self.splats, &self.tiles, &self.rendered);
-            let (bg, cut, dl) = (self.config.background, &self.cutoffs, &self.pixel_grads);
+            let (g, r, dl) = (&self.gaussians, &self.rendered, &self.pixel_grads);
+            let bg = self.config.background;
+            let pass = Pass::new(&self.splats, &self.tiles, bg, &self.cutoffs);
             match self.config.cpu_path {
-                CpuPath::Reference => backward(g, &camera, s, t, r, bg, cut, dl, &mut self.grads),
+                CpuPath::Reference => backward(g, &camera, pass, r, dl, &mut self.grads),
                 CpuPath::Footprint => footprint::backward(
                     g,
                     &camera,
-                    s,
-                    t,
+                    pass,
                     r,
-                    bg,
-                    cut,
                     dl,
                     &mut self.backward_scratch,
                     &mut self.grads,

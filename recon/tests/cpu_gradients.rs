@@ -52,7 +52,12 @@ fn render(g: &Gaussians, cam: &Camera, bg: Vec3, cutoffs: &Cutoffs) -> Rendered 
     let mut tiles = Tiles::default();
     bin_tiles(&splats, cam.width, cam.height, &mut tiles);
     let mut r = Rendered::default();
-    rasterize(&splats, &tiles, cam.width, cam.height, bg, cutoffs, &mut r);
+    rasterize(
+        Pass::new(&splats, &tiles, bg, cutoffs),
+        cam.width,
+        cam.height,
+        &mut r,
+    );
     r
 }
 
@@ -110,12 +115,9 @@ fn cpu_gradients_match_central_finite_differences() {
         bin_tiles(&splats, cam.width, cam.height, &mut tiles);
         let mut r = Rendered::default();
         rasterize(
-            &splats,
-            &tiles,
+            Pass::new(&splats, &tiles, bg, &Cutoffs::smooth()),
             cam.width,
             cam.height,
-            bg,
-            &Cutoffs::smooth(),
             &mut r,
         );
         let mut grads = Grads::zeros(g.len());
@@ -126,11 +128,8 @@ fn cpu_gradients_match_central_finite_differences() {
         backward(
             &g,
             &cam,
-            &splats,
-            &tiles,
+            Pass::new(&splats, &tiles, bg, &Cutoffs::smooth()),
             &r,
-            bg,
-            &Cutoffs::smooth(),
             &dl,
             &mut grads,
         );
@@ -197,11 +196,21 @@ fn bands_change_the_image_not_at_all_and_the_gradients_only_by_rounding() {
     let run = |bands: usize| {
         let mut r = Rendered::default();
         rasterize_in_bands(
-            &splats, &tiles, cam.width, cam.height, bg, &cutoffs, bands, &mut r,
+            Pass::new(&splats, &tiles, bg, &cutoffs),
+            cam.width,
+            cam.height,
+            bands,
+            &mut r,
         );
         let mut grads = Grads::zeros(g.len());
         backward_in_bands(
-            &g, &cam, &splats, &tiles, &r, bg, &cutoffs, &dl, bands, &mut grads,
+            &g,
+            &cam,
+            Pass::new(&splats, &tiles, bg, &cutoffs),
+            &r,
+            &dl,
+            bands,
+            &mut grads,
         );
         (r, grads)
     };

@@ -46,8 +46,18 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
     bin_tiles(&splats, width, height, &mut tiles);
     let bg = Vec3::new(0.1, 0.2, 0.3);
     let (mut reference, mut fast) = (Rendered::default(), Rendered::default());
-    rasterize(&splats, &tiles, width, height, bg, &cutoffs, &mut reference);
-    footprint::rasterize(&splats, &tiles, width, height, bg, &cutoffs, &mut fast);
+    rasterize(
+        Pass::new(&splats, &tiles, bg, &cutoffs),
+        width,
+        height,
+        &mut reference,
+    );
+    footprint::rasterize(
+        Pass::new(&splats, &tiles, bg, &cutoffs),
+        width,
+        height,
+        &mut fast,
+    );
     let what = format!("seed {seed}, {n} splats, degree {degree}, {width}×{height}, {cutoffs:?}");
     assert!(
         reference.final_t.iter().filter(|t| **t < 0.01).count() > 0,
@@ -68,7 +78,12 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
     };
     let mut want = Grads::zeros(g.len());
     backward(
-        &g, &cam, &splats, &tiles, &reference, bg, &cutoffs, &dl, &mut want,
+        &g,
+        &cam,
+        Pass::new(&splats, &tiles, bg, &cutoffs),
+        &reference,
+        &dl,
+        &mut want,
     );
     let mut got = Grads::zeros(g.len());
     let mut scratch = BackwardScratch::default();
@@ -78,11 +93,8 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
         footprint::backward(
             &g,
             &cam,
-            &splats,
-            &tiles,
+            Pass::new(&splats, &tiles, bg, &cutoffs),
             &fast,
-            bg,
-            &cutoffs,
             &dl,
             &mut scratch,
             &mut got,

@@ -55,7 +55,7 @@ fn gpu_forward_matches_the_cpu_reference() {
         let mut tiles = Tiles::default();
         bin_tiles(&splats, w, h, &mut tiles);
         let mut cpu = Rendered::default();
-        rasterize(&splats, &tiles, w, h, bg, &cutoffs, &mut cpu);
+        rasterize(Pass::new(&splats, &tiles, bg, &cutoffs), w, h, &mut cpu);
         let mut out = Rendered::default();
         gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
         let rel = |a: f32, b: f32| (a - b).abs() / b.abs().max(1.0);
@@ -122,10 +122,15 @@ fn gpu_gradients_match_the_cpu_reference() {
         let mut tiles = Tiles::default();
         bin_tiles(&splats, w, h, &mut tiles);
         let mut cpu_r = Rendered::default();
-        rasterize(&splats, &tiles, w, h, bg, &cutoffs, &mut cpu_r);
+        rasterize(Pass::new(&splats, &tiles, bg, &cutoffs), w, h, &mut cpu_r);
         let mut cpu = Grads::zeros(n);
         backward(
-            &g, &cam, &splats, &tiles, &cpu_r, bg, &cutoffs, &dl, &mut cpu,
+            &g,
+            &cam,
+            Pass::new(&splats, &tiles, bg, &cutoffs),
+            &cpu_r,
+            &dl,
+            &mut cpu,
         );
         let mut out = Rendered::default();
         gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
@@ -189,7 +194,12 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
     bin_tiles(&splats, 64, 64, &mut tiles);
     assert!(tiles.lists.len() <= 256, "{}", tiles.lists.len());
     let mut cpu = Rendered::default();
-    rasterize(&splats, &tiles, 64, 64, Vec3::ZERO, &cutoffs, &mut cpu);
+    rasterize(
+        Pass::new(&splats, &tiles, Vec3::ZERO, &cutoffs),
+        64,
+        64,
+        &mut cpu,
+    );
     gpu.render(&small, &cam, &cutoffs, Vec3::ZERO, &mut out)
         .unwrap();
     for i in 0..64 * 64 {

@@ -55,15 +55,11 @@ fn rust_layout() -> Value {
 #[test]
 fn python_mirror_matches_rust_layout() {
     let python_dir = concat!(env!("CARGO_MANIFEST_DIR"), "/python");
-    let out = Command::new("python3")
-        .args(["-m", "vantage_bridge.wire", "--layout"])
-        .current_dir(python_dir)
-        .output()
-        .expect("python3 must be installed (scripts/install-deps installs it)");
-    assert!(
-        out.status.success(),
-        "python mirror failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = vantage_testkit::run_ok(
+        Command::new("python3")
+            .args(["-m", "vantage_bridge.wire", "--layout"])
+            .current_dir(python_dir),
+        "the python mirror (python3 comes from scripts/install-deps)",
     );
     let python: Value = serde_json::from_slice(&out.stdout).expect("layout JSON");
     let rust = rust_layout();

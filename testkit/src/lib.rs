@@ -97,3 +97,17 @@ pub fn pattern_rgb(i: usize, sequence: u64) -> u8 {
 pub fn pattern_depth(i: usize) -> u16 {
     ((i * 7) % 65_000) as u16
 }
+
+/// Runs `cmd` to completion and returns its output; panics with its stderr (and `what`, the
+/// hint of what to install or check) when it fails to start or exits unsuccessfully.
+pub fn run_ok(cmd: &mut std::process::Command, what: &str) -> std::process::Output {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: could not start {cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{what}: {cmd:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}

@@ -50,15 +50,9 @@ fn plyfile_reads_every_3dgs_property_of_our_maps() {
         let g = map(degree);
         let path = dir.path().join(format!("map{degree}.ply"));
         std::fs::write(&path, vantage_recon::ply::write(&g)).unwrap();
-        let out = Command::new(python())
-            .args(["-c", READ])
-            .arg(&path)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "plyfile failed (is it in the venv? scripts/install-deps installs it): {}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = vantage_testkit::run_ok(
+            Command::new(python()).args(["-c", READ]).arg(&path),
+            "plyfile (is it in the venv? scripts/install-deps installs it)",
         );
         let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         let rest = g.sh_degree.rest();

@@ -2,8 +2,8 @@
 //! then chained through projection, covariance, scale, rotation, opacity and colour to the
 //! stored parameters.
 
-use super::rasterize::{power, Rendered, Tiles, TILE};
-use super::{Cutoffs, Projected, ALPHA_MAX};
+use super::rasterize::{power, Rendered, TILE};
+use super::{Cutoffs, Pass, Projected, ALPHA_MAX};
 use crate::cpu::project::{clamped_tangents, covariance_world, projection_jacobian};
 use crate::gaussians::{rotation_matrix, Camera, Gaussians, Grads};
 use glam::{Mat3, Quat, Vec2, Vec3};
@@ -45,48 +45,30 @@ fn at(m: &Mat3, i: usize, j: usize) -> f32 {
 
 /// Accumulates `∂L/∂parameters` into `grads` (which must have `g.len()` entries), in
 /// [`super::BANDS`] bands of tile rows, one thread each.
-#[allow(clippy::too_many_arguments)]
 pub fn backward(
     g: &Gaussians,
     cam: &Camera,
-    splats: &[Projected],
-    tiles: &Tiles,
+    pass: Pass,
     rendered: &Rendered,
-    background: Vec3,
-    cutoffs: &Cutoffs,
     dl: &PixelGrads,
     grads: &mut Grads,
 ) {
-    backward_in_bands(
-        g,
-        cam,
-        splats,
-        tiles,
-        rendered,
-        background,
-        cutoffs,
-        dl,
-        super::BANDS,
-        grads,
-    );
+    backward_in_bands(g, cam, pass, rendered, dl, super::BANDS, grads);
 }
 
 /// [`backward`] with the band count given (1 = one thread; the benchmark's baseline). Each
 /// band sums its pixels' contributions per splat; the bands' sums are added in band order,
 /// so the result depends on `bands` only at rounding level and not on the machine.
-#[allow(clippy::too_many_arguments)]
 pub fn backward_in_bands(
     g: &Gaussians,
     cam: &Camera,
-    splats: &[Projected],
-    tiles: &Tiles,
+    pass: Pass,
     rendered: &Rendered,
-    background: Vec3,
-    cutoffs: &Cutoffs,
     dl: &PixelGrads,
     bands: usize,
     grads: &mut Grads,
 ) {
+    let (splats, tiles) = (pass.splats, pass.tiles);
     let (w, h) = (rendered.width, rendered.height);
     let rows = super::rasterize::band_rows(tiles.tiles_y, bands);
     let mut per_band: Vec<Vec<SplatGrad>> = std::thread::scope(|scope| {
@@ -97,9 +79,7 @@ pub fn backward_in_bands(
                     let mut sg = vec![SplatGrad::default(); splats.len()];
                     for y in y0..y1 {
                         for x in 0..w {
-                            pixel_backward(
-                                splats, tiles, rendered, background, cutoffs, dl, x, y, &mut sg,
-                            );
+                            pixel_backward(&pass, rendered, dl, x, y, &mut sg);
                         }
                     }
                     sg
@@ -197,16 +177,15 @@ pub(crate) fn unblend(
 /// One pixel back to front: its contributions to the splats' screen-space gradients.
 #[allow(clippy::too_many_arguments)]
 fn pixel_backward(
-    splats: &[Projected],
-    tiles: &Tiles,
+    pass: &Pass,
     rendered: &Rendered,
-    background: Vec3,
-    cutoffs: &Cutoffs,
     dl: &PixelGrads,
     x: u32,
     y: u32,
     sg: &mut [SplatGrad],
 ) {
+    let (splats, tiles, background, cutoffs) =
+        (pass.splats, pass.tiles, pass.background, pass.cutoffs);
     let i = (y * rendered.width + x) as usize;
     let tile = (y / TILE) * tiles.tiles_x + x / TILE;
     let (start, _) = tiles.ranges[tile as usize];

@@ -16,9 +16,8 @@
 
 use super::backward::{sum_bands_and_chain, unblend, PixelGrads, SplatGrad, Unblending};
 use super::rasterize::{band_rows, blend, Blend, Blending, Rendered, Tiles, TILE};
-use super::{Cutoffs, Projected};
+use super::{Cutoffs, Pass, Projected};
 use crate::gaussians::{Camera, Gaussians, Grads};
-use glam::Vec3;
 
 const TILE_PX: usize = (TILE * TILE) as usize;
 
@@ -83,70 +82,38 @@ pub struct PairCounts {
 }
 
 /// [`super::rasterize`]'s output, by the footprint-bounded walk (same bands of tile rows).
-pub fn rasterize(
-    splats: &[Projected],
-    tiles: &Tiles,
-    width: u32,
-    height: u32,
-    background: Vec3,
-    cutoffs: &Cutoffs,
-    out: &mut Rendered,
-) -> PairCounts {
-    let n = (width * height) as usize;
-    out.width = width;
-    out.height = height;
-    out.colour.resize(n, Vec3::ZERO);
-    out.depth.resize(n, 0.0);
-    out.alpha.resize(n, 0.0);
-    out.final_t.resize(n, 1.0);
-    out.last.resize(n, 0);
-    if n == 0 {
+pub fn rasterize(pass: Pass, width: u32, height: u32, out: &mut Rendered) -> PairCounts {
+    let (tiles, background) = (pass.tiles, pass.background);
+    out.reset(width, height);
+    if width * height == 0 {
         return PairCounts::default();
     }
     let rows = band_rows(tiles.tiles_y, super::BANDS);
-    let band_px = (rows * width) as usize;
-    let chunks = out
-        .colour
-        .chunks_mut(band_px)
-        .zip(out.depth.chunks_mut(band_px))
-        .zip(out.alpha.chunks_mut(band_px))
-        .zip(out.final_t.chunks_mut(band_px))
-        .zip(out.last.chunks_mut(band_px));
     std::thread::scope(|scope| {
-        let handles: Vec<_> = chunks
+        let handles: Vec<_> = out
+            .bands_mut((rows * width) as usize)
             .enumerate()
-            .map(|(b, ((((colour, depth), alpha), final_t), last))| {
+            .map(|(b, band)| {
                 let y_band = b as u32 * rows;
                 scope.spawn(move || {
                     let mut counts = PairCounts::default();
-                    let band_h = colour.len() as u32 / width;
+                    let band_h = band.colour.len() as u32 / width;
                     for ty in (0..band_h).step_by(TILE as usize) {
                         for tx in (0..width).step_by(TILE as usize) {
-                            let (tw, th) = (TILE.min(width - tx), TILE.min(band_h - ty));
-                            let tile = ((y_band + ty) / TILE) * tiles.tiles_x + tx / TILE;
-                            let st = shade_tile(
-                                splats,
-                                tiles,
-                                tile,
-                                tx,
-                                y_band + ty,
-                                tw,
-                                th,
-                                cutoffs,
-                                &mut counts,
-                            );
-                            for ly in 0..th {
-                                for lx in 0..tw {
+                            let rect = TileRect::at(tiles, tx, y_band + ty, width, y_band + band_h);
+                            let st = shade_tile(&pass, rect, &mut counts);
+                            for ly in 0..rect.h {
+                                for lx in 0..rect.w {
                                     let (p, o) = (
                                         (ly * TILE + lx) as usize,
                                         ((ty + ly) * width + tx + lx) as usize,
                                     );
                                     let px = &st.px[p];
-                                    colour[o] = px.c + background * px.t;
-                                    depth[o] = px.d;
-                                    alpha[o] = 1.0 - px.t;
-                                    final_t[o] = px.t;
-                                    last[o] = st.last[p];
+                                    band.colour[o] = px.c + background * px.t;
+                                    band.depth[o] = px.d;
+                                    band.alpha[o] = 1.0 - px.t;
+                                    band.final_t[o] = px.t;
+                                    band.last[o] = st.last[p];
                                 }
                             }
                         }
@@ -165,24 +132,38 @@ pub fn rasterize(
     })
 }
 
+/// A tile of the image: its index in the tile lists and its pixel rectangle.
+#[derive(Debug, Clone, Copy)]
+struct TileRect {
+    index: u32,
+    x0: u32,
+    y0: u32,
+    w: u32,
+    h: u32,
+}
+
+impl TileRect {
+    /// The tile whose corner pixel is `(x0, y0)`, cut at column `width` and row `y_end`.
+    fn at(tiles: &Tiles, x0: u32, y0: u32, width: u32, y_end: u32) -> TileRect {
+        TileRect {
+            index: (y0 / TILE) * tiles.tiles_x + x0 / TILE,
+            x0,
+            y0,
+            w: TILE.min(width - x0),
+            h: TILE.min(y_end - y0),
+        }
+    }
+}
+
 /// A tile's blending state, pixel `ly · TILE + lx`.
 struct TileState {
     px: [Blending; TILE_PX],
     last: [u32; TILE_PX],
 }
 
-#[allow(clippy::too_many_arguments)]
-fn shade_tile(
-    splats: &[Projected],
-    tiles: &Tiles,
-    tile: u32,
-    x0: u32,
-    y0: u32,
-    tw: u32,
-    th: u32,
-    cutoffs: &Cutoffs,
-    counts: &mut PairCounts,
-) -> TileState {
+fn shade_tile(pass: &Pass, rect: TileRect, counts: &mut PairCounts) -> TileState {
+    let (splats, tiles, cutoffs) = (pass.splats, pass.tiles, pass.cutoffs);
+    let (tile, x0, y0, tw, th) = (rect.index, rect.x0, rect.y0, rect.w, rect.h);
     let mut st = TileState {
         px: [Blending::EMPTY; TILE_PX],
         last: [0; TILE_PX],
@@ -233,19 +214,16 @@ pub struct BackwardScratch {
 
 /// [`super::backward`]'s gradients, by the footprint-bounded reverse walk. The bands' sums
 /// are added in band order, as the reference does.
-#[allow(clippy::too_many_arguments)]
 pub fn backward(
     g: &Gaussians,
     cam: &Camera,
-    splats: &[Projected],
-    tiles: &Tiles,
+    pass: Pass,
     rendered: &Rendered,
-    background: Vec3,
-    cutoffs: &Cutoffs,
     dl: &PixelGrads,
     scratch: &mut BackwardScratch,
     grads: &mut Grads,
 ) {
+    let (splats, tiles) = (pass.splats, pass.tiles);
     let (w, h) = (rendered.width, rendered.height);
     let rows = band_rows(tiles.tiles_y, super::BANDS);
     let n_bands = h.div_ceil(rows.max(1)) as usize;
@@ -260,12 +238,8 @@ pub fn backward(
             scope.spawn(move || {
                 for ty in (y_band..y_end).step_by(TILE as usize) {
                     for tx in (0..w).step_by(TILE as usize) {
-                        let (tw, th) = (TILE.min(w - tx), TILE.min(y_end - ty));
-                        let tile = (ty / TILE) * tiles.tiles_x + tx / TILE;
-                        tile_backward(
-                            splats, tiles, rendered, background, cutoffs, dl, tile, tx, ty, tw, th,
-                            sg,
-                        );
+                        let rect = TileRect::at(tiles, tx, ty, w, y_end);
+                        tile_backward(&pass, rendered, dl, rect, sg);
                     }
                 }
             });
@@ -276,21 +250,16 @@ pub fn backward(
 
 /// A tile's pixels back to front, each splat over its footprint; its tile sum is added to
 /// `sg` once.
-#[allow(clippy::too_many_arguments)]
 fn tile_backward(
-    splats: &[Projected],
-    tiles: &Tiles,
+    pass: &Pass,
     rendered: &Rendered,
-    background: Vec3,
-    cutoffs: &Cutoffs,
     dl: &PixelGrads,
-    tile: u32,
-    x0: u32,
-    y0: u32,
-    tw: u32,
-    th: u32,
+    rect: TileRect,
     sg: &mut [SplatGrad],
 ) {
+    let (splats, tiles, background, cutoffs) =
+        (pass.splats, pass.tiles, pass.background, pass.cutoffs);
+    let (tile, x0, y0, tw, th) = (rect.index, rect.x0, rect.y0, rect.w, rect.h);
     let w = rendered.width;
     let mut px = [Unblending::default(); TILE_PX];
     let mut last = [0u32; TILE_PX];

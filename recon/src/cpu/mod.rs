@@ -14,6 +14,32 @@ pub use backward::{backward, PixelGrads};
 pub use project::{project, Projected};
 pub use rasterize::{bin_tiles, rasterize, rasterize_in_bands, Rendered, Tiles, TILE};
 
+/// One frame's splats as rasterize and backward read them: projected, binned into tiles,
+/// blended over `background` with the forward pass's cut-offs.
+#[derive(Debug, Clone, Copy)]
+pub struct Pass<'a> {
+    pub splats: &'a [Projected],
+    pub tiles: &'a Tiles,
+    pub background: glam::Vec3,
+    pub cutoffs: &'a Cutoffs,
+}
+
+impl<'a> Pass<'a> {
+    pub fn new(
+        splats: &'a [Projected],
+        tiles: &'a Tiles,
+        background: glam::Vec3,
+        cutoffs: &'a Cutoffs,
+    ) -> Self {
+        Pass {
+            splats,
+            tiles,
+            background,
+            cutoffs,
+        }
+    }
+}
+
 /// Rasterize and backward split the image into this many bands of tile rows, one thread
 /// each. Fixed (not the machine's core count) so that backward's per-band sums, added in
 /// band order, give the same gradients on every machine.

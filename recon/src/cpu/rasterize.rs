@@ -1,7 +1,7 @@
 //! Tile binning (intersection lists per 16×16 tile, depth order kept) and rasterize (front to
 //! back, with the usual clamps and early stop).
 
-use super::{Cutoffs, Projected, ALPHA_MAX, T_MIN};
+use super::{Cutoffs, Pass, Projected, ALPHA_MAX, T_MIN};
 use glam::Vec3;
 
 /// Tile side, pixels (one GPU workgroup per tile).
@@ -98,6 +98,50 @@ pub struct Rendered {
     pub last: Vec<u32>,
 }
 
+/// One band of a [`Rendered`]'s pixel rows, each output's slice.
+pub(crate) struct BandMut<'a> {
+    pub colour: &'a mut [Vec3],
+    pub depth: &'a mut [f32],
+    pub alpha: &'a mut [f32],
+    pub final_t: &'a mut [f32],
+    pub last: &'a mut [u32],
+}
+
+impl Rendered {
+    /// Sized `width × height`, every pixel empty (no splat, transmittance 1).
+    pub(crate) fn reset(&mut self, width: u32, height: u32) {
+        let n = (width * height) as usize;
+        (self.width, self.height) = (width, height);
+        self.colour.clear();
+        self.colour.resize(n, Vec3::ZERO);
+        self.depth.clear();
+        self.depth.resize(n, 0.0);
+        self.alpha.clear();
+        self.alpha.resize(n, 0.0);
+        self.final_t.clear();
+        self.final_t.resize(n, 1.0);
+        self.last.clear();
+        self.last.resize(n, 0);
+    }
+
+    /// The outputs in bands of `band_px` pixels, for one thread each.
+    pub(crate) fn bands_mut(&mut self, band_px: usize) -> impl Iterator<Item = BandMut<'_>> {
+        self.colour
+            .chunks_mut(band_px)
+            .zip(self.depth.chunks_mut(band_px))
+            .zip(self.alpha.chunks_mut(band_px))
+            .zip(self.final_t.chunks_mut(band_px))
+            .zip(self.last.chunks_mut(band_px))
+            .map(|((((colour, depth), alpha), final_t), last)| BandMut {
+                colour,
+                depth,
+                alpha,
+                final_t,
+                last,
+            })
+    }
+}
+
 /// Gaussian weight exponent at pixel offset `d = pixel − uv`.
 #[inline]
 pub fn power(conic: Vec3, dx: f32, dy: f32) -> f32 {
@@ -105,25 +149,8 @@ pub fn power(conic: Vec3, dx: f32, dy: f32) -> f32 {
 }
 
 /// Rasterizes in [`super::BANDS`] bands of tile rows, each on its own thread.
-pub fn rasterize(
-    splats: &[Projected],
-    tiles: &Tiles,
-    width: u32,
-    height: u32,
-    background: Vec3,
-    cutoffs: &Cutoffs,
-    out: &mut Rendered,
-) {
-    rasterize_in_bands(
-        splats,
-        tiles,
-        width,
-        height,
-        background,
-        cutoffs,
-        super::BANDS,
-        out,
-    );
+pub fn rasterize(pass: Pass, width: u32, height: u32, out: &mut Rendered) {
+    rasterize_in_bands(pass, width, height, super::BANDS, out);
 }
 
 /// Pixel rows per band when `tile_rows` rows of tiles are split into `bands` bands.
@@ -133,54 +160,25 @@ pub(crate) fn band_rows(tile_rows: u32, bands: usize) -> u32 {
 
 /// [`rasterize`] with the band count given (1 = one thread; the benchmark's baseline).
 /// Pixels are independent, so the output does not depend on `bands`.
-#[allow(clippy::too_many_arguments)]
-pub fn rasterize_in_bands(
-    splats: &[Projected],
-    tiles: &Tiles,
-    width: u32,
-    height: u32,
-    background: Vec3,
-    cutoffs: &Cutoffs,
-    bands: usize,
-    out: &mut Rendered,
-) {
-    let n = (width * height) as usize;
-    out.width = width;
-    out.height = height;
-    out.colour.clear();
-    out.colour.resize(n, Vec3::ZERO);
-    out.depth.clear();
-    out.depth.resize(n, 0.0);
-    out.alpha.clear();
-    out.alpha.resize(n, 0.0);
-    out.final_t.clear();
-    out.final_t.resize(n, 1.0);
-    out.last.clear();
-    out.last.resize(n, 0);
-    if n == 0 {
+pub fn rasterize_in_bands(pass: Pass, width: u32, height: u32, bands: usize, out: &mut Rendered) {
+    let (tiles, background) = (pass.tiles, pass.background);
+    out.reset(width, height);
+    if width * height == 0 {
         return;
     }
     let rows = band_rows(tiles.tiles_y, bands);
-    let band_px = (rows * width) as usize;
-    let chunks = out
-        .colour
-        .chunks_mut(band_px)
-        .zip(out.depth.chunks_mut(band_px))
-        .zip(out.alpha.chunks_mut(band_px))
-        .zip(out.final_t.chunks_mut(band_px))
-        .zip(out.last.chunks_mut(band_px));
     std::thread::scope(|scope| {
-        for (b, ((((colour, depth), alpha), final_t), last)) in chunks.enumerate() {
+        for (b, band) in out.bands_mut((rows * width) as usize).enumerate() {
             let y0 = b as u32 * rows;
             scope.spawn(move || {
-                for k in 0..colour.len() {
+                for k in 0..band.colour.len() {
                     let (x, y) = (k as u32 % width, y0 + k as u32 / width);
-                    let (c, d, t, l) = shade(splats, tiles, x, y, cutoffs);
-                    colour[k] = c + background * t;
-                    depth[k] = d;
-                    alpha[k] = 1.0 - t;
-                    final_t[k] = t;
-                    last[k] = l;
+                    let (c, d, t, l) = shade(&pass, x, y);
+                    band.colour[k] = c + background * t;
+                    band.depth[k] = d;
+                    band.alpha[k] = 1.0 - t;
+                    band.final_t[k] = t;
+                    band.last[k] = l;
                 }
             });
         }
@@ -244,13 +242,8 @@ pub(crate) fn blend(
 }
 
 /// One pixel front to back: (colour without background, depth, final T, last contributor).
-fn shade(
-    splats: &[Projected],
-    tiles: &Tiles,
-    x: u32,
-    y: u32,
-    cutoffs: &Cutoffs,
-) -> (Vec3, f32, f32, u32) {
+fn shade(pass: &Pass, x: u32, y: u32) -> (Vec3, f32, f32, u32) {
+    let (splats, tiles, cutoffs) = (pass.splats, pass.tiles, pass.cutoffs);
     let tile = (y / TILE) * tiles.tiles_x + x / TILE;
     let (start, end) = tiles.ranges[tile as usize];
     let mut px = Blending::EMPTY;

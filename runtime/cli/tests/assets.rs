@@ -46,9 +46,8 @@ fn a_procedural_scene_without_its_furniture_is_refused_with_the_places_looked_in
 #[test]
 fn scenes_and_policies_resolve_from_outside_the_repository() {
     let dir = tempfile::tempdir().unwrap();
-    let out = vantage()
-        .current_dir(dir.path())
-        .args([
+    vantage_testkit::run_ok(
+        vantage().current_dir(dir.path()).args([
             "render",
             "--scene",
             "assets/scenes/habitat-simple-room.glb",
@@ -58,13 +57,8 @@ fn scenes_and_policies_resolve_from_outside_the_repository() {
             "32",
             "-o",
             "view.png",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ]),
+        "vantage render",
     );
     assert!(dir.path().join("view.png").is_file());
     // the test runs in runtime/cli, where `policies/` is not: the data root has it

@@ -310,18 +310,14 @@ fn experiment_smoke_resumes_and_reports() {
     // the command itself, on a TOML as a user writes it
     let toml_path = tmp.path().join("smoke.toml");
     std::fs::write(&toml_path, toml::to_string(&config).unwrap()).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .args(["experiment", "--config"])
-        .arg(&toml_path)
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = vantage_testkit::run_ok(
+        std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+            .args(["experiment", "--config"])
+            .arg(&toml_path)
+            .env("RUST_LOG", "warn"),
+        "vantage experiment",
     );
+    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("\"ran\": 8"), "{stdout}");
     let bar = indicatif::ProgressBar::hidden();
     let rows = experiment::read_rows(&config.results).unwrap();
@@ -391,23 +387,19 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
         assert!(c.seeds.len() >= 3, "{file}");
     }
     let tmp = tempfile::tempdir().unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-        .current_dir(&root)
-        .args([
-            "experiment",
-            "--config",
-            "experiments/v2.toml",
-            "--quick",
-            "--quick-out",
-        ])
-        .arg(tmp.path())
-        .env("RUST_LOG", "warn")
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    vantage_testkit::run_ok(
+        std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
+            .current_dir(&root)
+            .args([
+                "experiment",
+                "--config",
+                "experiments/v2.toml",
+                "--quick",
+                "--quick-out",
+            ])
+            .arg(tmp.path())
+            .env("RUST_LOG", "warn"),
+        "vantage experiment",
     );
     let rows = experiment::read_rows(&tmp.path().join("results.jsonl")).unwrap();
     // every agent on the first scene of each of the four groups

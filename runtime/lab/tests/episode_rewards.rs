@@ -10,7 +10,7 @@ use vantage_lab::episode::reward::*;
 use vantage_lab::episode::EpisodeError;
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::Simulator;
-use vantage_sim_bridge::wire::{Intrinsics, Pose};
+use vantage_sim_bridge::wire::Pose;
 
 fn capture(s: &Simulator, poses: &[Pose]) -> EpisodeCapture {
     EpisodeCapture {
@@ -85,28 +85,14 @@ fn a_missing_colmap_names_the_package() {
 /// Ground truth from the simulator; the "map" adds a fixed ±amplitude pattern to it.
 struct Truth(Simulator);
 impl ViewRenderer for Truth {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        _k: &Intrinsics,
-        _w: u32,
-        _h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
+    fn render(&mut self, pose: &Pose, _: &ViewCamera, rgb: &mut [u8]) -> Result<(), String> {
         rgb.copy_from_slice(&self.0.render_at(pose).map_err(|e| e.to_string())?.rgb);
         Ok(())
     }
 }
 struct NoisyMap(Simulator, u8);
 impl ViewRenderer for NoisyMap {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        _k: &Intrinsics,
-        _w: u32,
-        _h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
+    fn render(&mut self, pose: &Pose, _: &ViewCamera, rgb: &mut [u8]) -> Result<(), String> {
         let obs = self.0.render_at(pose).map_err(|e| e.to_string())?;
         for (i, (o, t)) in rgb.iter_mut().zip(&obs.rgb).enumerate() {
             *o = if i % 2 == 0 {

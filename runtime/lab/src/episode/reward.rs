@@ -35,15 +35,21 @@ pub trait EpisodeReward {
     fn evaluate(&mut self, episode: &EpisodeCapture) -> Result<EpisodeScore, EpisodeError>;
 }
 
-/// Renders a view at a pose into `rgb` (RGB8, `width × height`): the map's render, or the
-/// ground truth of a simulator.
+/// The camera a view is rendered with: its intrinsics and size.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewCamera {
+    pub intrinsics: Intrinsics,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Renders a view at a pose into `rgb` (RGB8, the camera's `width × height`): the map's
+/// render, or the ground truth of a simulator.
 pub trait ViewRenderer {
     fn render(
         &mut self,
         world_from_camera: &Pose,
-        k: &Intrinsics,
-        width: u32,
-        height: u32,
+        cam: &ViewCamera,
         rgb: &mut [u8],
     ) -> Result<(), String>;
 }
@@ -88,17 +94,21 @@ impl<M: ViewRenderer, G: ViewRenderer> EpisodeReward for PsnrReward<M, G> {
                 "no held-out poses to evaluate PSNR at".into(),
             ));
         }
-        let (w, h, k) = (episode.width, episode.height, episode.intrinsics);
-        let n = (w * h * 3) as usize;
+        let cam = ViewCamera {
+            intrinsics: episode.intrinsics,
+            width: episode.width,
+            height: episode.height,
+        };
+        let n = (cam.width * cam.height * 3) as usize;
         self.map_rgb.resize(n, 0);
         self.truth_rgb.resize(n, 0);
         let mut total = 0.0;
         for pose in &self.held_out {
             self.map
-                .render(pose, &k, w, h, &mut self.map_rgb)
+                .render(pose, &cam, &mut self.map_rgb)
                 .map_err(EpisodeError::Render)?;
             self.ground_truth
-                .render(pose, &k, w, h, &mut self.truth_rgb)
+                .render(pose, &cam, &mut self.truth_rgb)
                 .map_err(EpisodeError::Render)?;
             total += psnr_u8(&self.map_rgb, &self.truth_rgb).min(PSNR_CAP_DB);
         }

@@ -6,13 +6,13 @@ use super::EpisodeError;
 use super::EpisodeTerm;
 use crate::episode::colmap::ColmapReward;
 use crate::episode::reward::{
-    CapturedFrame, EpisodeCapture, EpisodeReward, PsnrReward, ViewRenderer,
+    CapturedFrame, EpisodeCapture, EpisodeReward, PsnrReward, ViewCamera, ViewRenderer,
 };
 use serde::{Deserialize, Serialize};
 use vantage_recon::mapper::{rgb_to_u8, Mapper, MapperConfig};
 use vantage_runtime::keyframes::splat::{camera_of, insert_frame};
 use vantage_sim_bridge::sim::Simulator;
-use vantage_sim_bridge::wire::{FrameHeader, Intrinsics, OwnedFrame, Pose};
+use vantage_sim_bridge::wire::{FrameHeader, OwnedFrame, Pose};
 
 /// The sparse episode-end terms of the reward mix (`colmap`, `psnr`) and how often they run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,15 +49,8 @@ impl Default for EpisodeRewardConfig {
 struct MapView<'a>(&'a mut Mapper);
 
 impl ViewRenderer for MapView<'_> {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        k: &Intrinsics,
-        w: u32,
-        h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
-        let camera = camera_of(pose, k, w, h, 1);
+    fn render(&mut self, pose: &Pose, cam: &ViewCamera, rgb: &mut [u8]) -> Result<(), String> {
+        let camera = camera_of(pose, &cam.intrinsics, cam.width, cam.height, 1);
         rgb.copy_from_slice(&rgb_to_u8(&self.0.render(&camera).colour));
         Ok(())
     }
@@ -66,13 +59,8 @@ impl ViewRenderer for MapView<'_> {
 /// The scene's ground truth an episode's PSNR term is scored against: the embedded
 /// [`Simulator`], or a bridge in another process asked through the control service.
 pub trait GroundTruth {
-    /// `count` held-out poses for the episode that started at `start` (seeded by `seed`).
-    fn held_out_poses(
-        &mut self,
-        count: usize,
-        seed: u64,
-        start: &Pose,
-    ) -> Result<Vec<Pose>, String>;
+    /// `n` held-out poses for the episode that started at `start` (seeded by `seed`).
+    fn held_out_poses(&mut self, n: usize, seed: u64, start: &Pose) -> Result<Vec<Pose>, String>;
     /// The RGB8 view at `world_from_camera`, at the frames' size.
     fn render(&mut self, world_from_camera: &Pose) -> Result<Vec<u8>, String>;
 }
@@ -80,16 +68,11 @@ pub trait GroundTruth {
 impl GroundTruth for &Simulator {
     /// Free positions at least [`HELD_OUT_MIN_DISTANCE_M`](crate::bridge_driver::HELD_OUT_MIN_DISTANCE_M)
     /// from the start (the free-space map is the simulator's).
-    fn held_out_poses(
-        &mut self,
-        count: usize,
-        seed: u64,
-        start: &Pose,
-    ) -> Result<Vec<Pose>, String> {
+    fn held_out_poses(&mut self, n: usize, seed: u64, start: &Pose) -> Result<Vec<Pose>, String> {
         let t = start.translation();
         Ok(Simulator::held_out_poses(
             self,
-            count,
+            n,
             seed,
             glam::Vec2::new(t.x, t.z),
             crate::bridge_driver::HELD_OUT_MIN_DISTANCE_M,
@@ -107,14 +90,7 @@ impl GroundTruth for &Simulator {
 struct TruthView<'a>(&'a mut dyn GroundTruth);
 
 impl ViewRenderer for TruthView<'_> {
-    fn render(
-        &mut self,
-        pose: &Pose,
-        _k: &Intrinsics,
-        _w: u32,
-        _h: u32,
-        rgb: &mut [u8],
-    ) -> Result<(), String> {
+    fn render(&mut self, pose: &Pose, _: &ViewCamera, rgb: &mut [u8]) -> Result<(), String> {
         let view = self.0.render(pose)?;
         if view.len() != rgb.len() {
             return Err(format!(

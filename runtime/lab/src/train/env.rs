@@ -160,15 +160,10 @@ struct BridgeTruth<'a> {
 }
 
 impl GroundTruth for BridgeTruth<'_> {
-    fn held_out_poses(
-        &mut self,
-        count: usize,
-        seed: u64,
-        start: &Pose,
-    ) -> Result<Vec<Pose>, String> {
+    fn held_out_poses(&mut self, n: usize, seed: u64, start: &Pose) -> Result<Vec<Pose>, String> {
         let views = self
             .control
-            .held_out_views(count, seed, start, HELD_OUT_MIN_DISTANCE_M, self.timeout)
+            .held_out_views(n, seed, start, HELD_OUT_MIN_DISTANCE_M, self.timeout)
             .map_err(|e| e.to_string())?;
         self.views = views
             .into_iter()
