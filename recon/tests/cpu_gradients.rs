@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::project::clamped_tangents;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Grads};
-use vantage_testkit::gaussians::{place_beside, random_gaussians, SceneSpec};
+use vantage_testkit::gaussians::{place_beside, random_gaussians, random_pixel_grads, SceneSpec};
 
 fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
     let spec = SceneSpec {
@@ -40,11 +40,6 @@ fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
     (g, cam)
 }
 
-struct Weights {
-    colour: Vec<Vec3>,
-    depth: Vec<f32>,
-}
-
 /// The reference forward pass: project → bin → rasterize.
 fn render(g: &Gaussians, cam: &Camera, bg: Vec3, cutoffs: &Cutoffs) -> Rendered {
     let mut splats = Vec::new();
@@ -61,7 +56,8 @@ fn render(g: &Gaussians, cam: &Camera, bg: Vec3, cutoffs: &Cutoffs) -> Rendered 
     r
 }
 
-fn loss(g: &Gaussians, cam: &Camera, w: &Weights, bg: Vec3) -> f64 {
+/// Σ w · outputs: a linear loss whose gradient with respect to the outputs is `w`.
+fn loss(g: &Gaussians, cam: &Camera, w: &PixelGrads, bg: Vec3) -> f64 {
     let r = render(g, cam, bg, &Cutoffs::smooth());
     r.colour
         .iter()
@@ -94,19 +90,7 @@ fn cpu_gradients_match_central_finite_differences() {
         }
         let per = g.parameters_per_gaussian();
         let n = (cam.width * cam.height) as usize;
-        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
-        let w = Weights {
-            colour: (0..n)
-                .map(|_| {
-                    Vec3::new(
-                        rng.random_range(-1.0..1.0),
-                        rng.random_range(-1.0..1.0),
-                        rng.random_range(-1.0..1.0),
-                    )
-                })
-                .collect(),
-            depth: (0..n).map(|_| rng.random_range(-0.3..0.3)).collect(),
-        };
+        let w = random_pixel_grads(100 + seed, n, 0.3);
         let bg = Vec3::new(0.2, 0.5, 0.1);
         let mut splats = Vec::new();
         project(&g, &cam, &Cutoffs::smooth(), &mut splats);
@@ -121,10 +105,7 @@ fn cpu_gradients_match_central_finite_differences() {
             &mut r,
         );
         let mut grads = Grads::zeros(g.len());
-        let dl = PixelGrads {
-            colour: w.colour.clone(),
-            depth: w.depth.clone(),
-        };
+        let dl = w.clone();
         backward(
             &g,
             &cam,

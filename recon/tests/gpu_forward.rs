@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
+use vantage_testkit::gaussians::random_pixel_grads;
 use vantage_testkit::gaussians::{place_beside, random_gaussians, SceneSpec};
 
 /// `n` random Gaussians; above degree 0 the SH bands 1–3 are random too (±0.3).
@@ -103,20 +104,7 @@ fn gpu_gradients_match_the_cpu_reference() {
         );
         place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed + 10);
-        let pixels = (w * h) as usize;
-        let dl = PixelGrads {
-            colour: (0..pixels)
-                .map(|_| {
-                    Vec3::new(
-                        rng.random_range(-1.0..1.0),
-                        rng.random_range(-1.0..1.0),
-                        rng.random_range(-1.0..1.0),
-                    )
-                })
-                .collect(),
-            depth: (0..pixels).map(|_| rng.random_range(-0.2..0.2)).collect(),
-        };
+        let dl = random_pixel_grads(seed + 10, (w * h) as usize, 0.2);
         let mut splats = Vec::new();
         project(&g, &cam, &cutoffs, &mut splats);
         let mut tiles = Tiles::default();

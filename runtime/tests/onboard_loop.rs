@@ -290,20 +290,27 @@ fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
     assert!(after >= 1);
 }
 
-#[test]
-fn a_mapper_that_never_reads_loses_only_the_oldest_keyframes() {
-    let names = ServiceNames::with_prefix(&unique_prefix("slowmapper"));
-    const BUFFER: usize = 8;
-    let mut consumer = KeyframeConsumer::<local::Service>::new(&names, BUFFER).unwrap();
+/// A started lock-step loop (random policy, every frame a keyframe) and a 32² camera for it.
+fn every_frame_a_keyframe(
+    names: &ServiceNames,
+) -> (OnboardLoop<local::Service>, FakeCamera<local::Service>) {
     let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
+        names,
         Box::new(RandomPolicy::new(1)),
         Box::new(EveryFrame),
         LoopSettings::default(),
     )
     .unwrap();
     lp.start_lock_step().unwrap();
-    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    (lp, FakeCamera::<local::Service>::new(names, 32, 32))
+}
+
+#[test]
+fn a_mapper_that_never_reads_loses_only_the_oldest_keyframes() {
+    let names = ServiceNames::with_prefix(&unique_prefix("slowmapper"));
+    const BUFFER: usize = 8;
+    let mut consumer = KeyframeConsumer::<local::Service>::new(&names, BUFFER).unwrap();
+    let (mut lp, mut cam) = every_frame_a_keyframe(&names);
     let mut clock = SimClock::default();
     let mut rate = FixedRate::new(PERIOD_NS, 0);
     let mut published = 0;
@@ -335,15 +342,7 @@ fn the_mapper_thread_is_woken_for_every_keyframe() {
     let names = ServiceNames::with_prefix(&unique_prefix("mapperthread"));
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 64, Box::new(PoseLog::default())).unwrap();
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
-    lp.start_lock_step().unwrap();
-    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    let (mut lp, mut cam) = every_frame_a_keyframe(&names);
     let clock = SimClock::default();
     for i in 0..20u64 {
         cam.publish(cam.header(i, 0.0));

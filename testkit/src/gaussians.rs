@@ -5,6 +5,7 @@ use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::ops::Range;
+use vantage_recon::cpu::PixelGrads;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::sh::ShDegree;
 
@@ -118,5 +119,21 @@ pub fn place_beside(g: &mut Gaussians, cam: &Camera, count: usize, z: Range<f32>
             Vec3::new(near * half.x, far * half.y, 1.0)
         };
         g.means[i] = cam.centre + cam.rotation * (t * depth);
+    }
+}
+
+/// Random per-pixel loss gradients (or loss weights): colour uniform in [−1, 1]³, then depth
+/// uniform in [−`depth`, `depth`], drawn in that order from `seed`.
+pub fn random_pixel_grads(seed: u64, pixels: usize, depth: f32) -> PixelGrads {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut unit = || rng.random_range(-1.0f32..1.0);
+    let colour = (0..pixels)
+        .map(|_| Vec3::new(unit(), unit(), unit()))
+        .collect();
+    PixelGrads {
+        colour,
+        depth: (0..pixels)
+            .map(|_| rng.random_range(-depth..depth))
+            .collect(),
     }
 }
