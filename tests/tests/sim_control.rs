@@ -448,7 +448,11 @@ fn training_against_the_python_bridge_scores_psnr_on_its_views() {
     let log = train(c, out.path());
     for u in &log {
         let db = u.psnr_db.expect("the psnr term ran on every update");
-        assert!(db.is_finite() && db > 0.0, "{u:?}");
+        let empty = u.psnr_empty_db.expect("and scored the empty map");
+        // held-out poses are drawn ≥ 1 m from the start, so a 16-step capture may not have
+        // seen them: the map must at least paint no floaters there (splats left where
+        // nothing was seen score below the empty map's background)
+        assert!(empty > 0.0 && db >= empty - 0.5, "{u:?}");
     }
     // behaviour cloning recorded the frontier explorer through the same bridge
     let bc: serde_json::Value =

@@ -134,6 +134,9 @@ pub struct EpisodeTerms {
     pub total: f32,
     pub colmap_registered: Option<f32>,
     pub psnr_db: Option<f32>,
+    /// The empty map's PSNR at the same held-out poses (its background against the truth):
+    /// the floor `psnr_db` is read against.
+    pub psnr_empty_db: Option<f32>,
 }
 
 impl EpisodeRewards {
@@ -216,22 +219,27 @@ impl EpisodeRewards {
             let held_out = truth
                 .held_out_poses(c.held_out_poses, seed, &start.world_from_camera)
                 .map_err(EpisodeError::GroundTruth)?;
+            let views = EpisodeCapture {
+                width: w,
+                height: h,
+                intrinsics: start.intrinsics,
+                frames: Vec::new(),
+            };
+            let mut empty = Mapper::new(mapper.config.clone());
+            let floor = PsnrReward::new(MapView(&mut empty), TruthView(truth), held_out.clone())
+                .evaluate(&views)?;
             let score = if frames.is_empty() {
                 crate::episode::reward::EpisodeScore {
                     raw: 0.0,
                     normalised: 0.0,
                 }
             } else {
-                let mut psnr = PsnrReward::new(MapView(&mut mapper), TruthView(truth), held_out);
-                psnr.evaluate(&EpisodeCapture {
-                    width: w,
-                    height: h,
-                    intrinsics: start.intrinsics,
-                    frames: Vec::new(),
-                })?
+                PsnrReward::new(MapView(&mut mapper), TruthView(truth), held_out)
+                    .evaluate(&views)?
             };
             out.total += weight * score.normalised;
             out.psnr_db = Some(score.raw);
+            out.psnr_empty_db = Some(floor.raw);
         }
         Ok(out)
     }

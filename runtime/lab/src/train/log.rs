@@ -22,6 +22,8 @@ pub struct UpdateLog {
     /// Mean COLMAP registrations / PSNR over the update's episodes, when evaluated.
     pub colmap_registered: Option<f32>,
     pub psnr_db: Option<f32>,
+    /// The empty map's PSNR at the same poses, the floor `psnr_db` is read against.
+    pub psnr_empty_db: Option<f32>,
     /// Wall-clock: the only fields that differ between identical runs.
     pub steps_per_s: f64,
     pub update_seconds: f64,
@@ -72,6 +74,7 @@ impl UpdateLog {
             ppo: *s,
             colmap_registered: mean_of(terms.iter().map(|t| t.colmap_registered)),
             psnr_db: mean_of(terms.iter().map(|t| t.psnr_db)),
+            psnr_empty_db: mean_of(terms.iter().map(|t| t.psnr_empty_db)),
             steps_per_s: batch as f64 / seconds.max(1e-9),
             update_seconds: seconds,
             ppo_seconds,
@@ -88,12 +91,12 @@ impl UpdateLog {
         }
     }
 
-    const CSV_HEADER: &'static str = "update,steps,episodes,mean_return,std_return,collisions_per_episode,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,grad_norm,learning_rate,colmap_registered,psnr_db,steps_per_s,update_seconds,ppo_seconds";
+    const CSV_HEADER: &'static str = "update,steps,episodes,mean_return,std_return,collisions_per_episode,policy_loss,value_loss,entropy,approx_kl,clip_fraction,explained_variance,grad_norm,learning_rate,colmap_registered,psnr_db,psnr_empty_db,steps_per_s,update_seconds,ppo_seconds";
 
     fn csv(&self) -> String {
         let o = |v: Option<f32>| v.map(|x| x.to_string()).unwrap_or_default();
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.2},{:.3},{:.3}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{:.2},{:.3},{:.3}",
             self.update,
             self.steps,
             self.episodes,
@@ -110,6 +113,7 @@ impl UpdateLog {
             self.ppo.learning_rate,
             o(self.colmap_registered),
             o(self.psnr_db),
+            o(self.psnr_empty_db),
             self.steps_per_s,
             self.update_seconds,
             self.ppo_seconds
