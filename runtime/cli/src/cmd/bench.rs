@@ -114,6 +114,9 @@ pub enum BenchWhich {
         quick: bool,
         #[arg(short, long, default_value = "bench-loop.json")]
         output: PathBuf,
+        /// The learned policy the loop runs (greedy): a run folder or its policy.json.
+        #[arg(long, default_value = vantage_lab::bench::loop_rates::DEFAULT_CHECKPOINT)]
+        checkpoint: PathBuf,
     },
     /// Resident memory of the loop (and the simulator) over a long real-time run, mapper off
     /// and on: samples, peak, and the slope after warm-up (flat = no leak); JSON and PNG.
@@ -245,16 +248,18 @@ pub fn run(which: BenchWhich) -> Result<()> {
             seconds,
             quick,
             output,
+            checkpoint,
         } => {
             use vantage_lab::bench::loop_rates;
             vantage_lab::bench::preload_malloc_count()?;
             let b = if quick {
-                loop_rates::run(&[(128, 128)], &[10.0], 1.5)?
+                loop_rates::run(&[(128, 128)], &[10.0], 1.5, &checkpoint)?
             } else {
                 loop_rates::run(
                     &[(128, 128), (256, 256), (640, 480)],
                     &[10.0, 30.0, 60.0],
                     seconds,
+                    &checkpoint,
                 )?
             };
             emit(&loop_rates::table(&b), &b, &output)?;

@@ -52,6 +52,9 @@ pub(crate) fn spawn_sim(prefix: &str, (w, h): (u32, u32), rate: f64) -> Result<C
     ))
 }
 
+/// The policy the loop benchmarks run unless told otherwise.
+pub const DEFAULT_CHECKPOINT: &str = "policies/sift_keyframe_novelty";
+
 /// The committed SIFT-keyframe policy (greedy) at `rate` Hz for `seconds` on `prefix`.
 pub(crate) fn loop_config(
     prefix: String,
@@ -60,9 +63,26 @@ pub(crate) fn loop_config(
     seconds: f64,
     mapper: bool,
 ) -> RunConfig {
-    let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(std::path::Path::new(
-        "policies/sift_keyframe_novelty",
-    ));
+    with_checkpoint(
+        loop_config_of(prefix, (width, height), rate_hz, seconds, mapper),
+        std::path::Path::new(DEFAULT_CHECKPOINT),
+    )
+}
+
+/// `config` running the learned policy of `checkpoint` (resolved as `vantage run` does).
+fn with_checkpoint(mut config: RunConfig, checkpoint: &std::path::Path) -> RunConfig {
+    let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(checkpoint);
+    config.policy.checkpoint = checkpoint.display().to_string();
+    config
+}
+
+fn loop_config_of(
+    prefix: String,
+    (width, height): (u32, u32),
+    rate_hz: f64,
+    seconds: f64,
+    mapper: bool,
+) -> RunConfig {
     let mut config = RunConfig {
         rate_hz,
         seconds,
@@ -72,7 +92,6 @@ pub(crate) fn loop_config(
         ..RunConfig::default()
     };
     config.policy.kind = PolicyKind::Learned;
-    config.policy.checkpoint = checkpoint.display().to_string();
     config.policy.greedy = true;
     config.mapper.enabled = mapper;
     config.source.wait_s = 30.0;
@@ -94,7 +113,13 @@ pub(crate) fn mapper_sink(
     })
 }
 
-pub fn run(sizes: &[(u32, u32)], rates: &[f64], seconds: f64) -> Result<LoopBench> {
+/// Every size × rate, mapper off and on, with the learned policy of `checkpoint`.
+pub fn run(
+    sizes: &[(u32, u32)],
+    rates: &[f64],
+    seconds: f64,
+    checkpoint: &std::path::Path,
+) -> Result<LoopBench> {
     let mut rows = Vec::new();
     let mut policy = String::new();
     for &(w, h) in sizes {
@@ -105,7 +130,10 @@ pub fn run(sizes: &[(u32, u32)], rates: &[f64], seconds: f64) -> Result<LoopBenc
                     std::process::id()
                 );
                 let _sim = spawn_sim(&prefix, (w, h), rate)?;
-                let config = loop_config(prefix, (w, h), rate, seconds, mapper);
+                let config = with_checkpoint(
+                    loop_config_of(prefix, (w, h), rate, seconds, mapper),
+                    checkpoint,
+                );
                 policy.clone_from(&config.policy.checkpoint);
                 let s = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
                     &config,

@@ -225,7 +225,7 @@ impl EpisodeRewards {
                 intrinsics: start.intrinsics,
                 frames: Vec::new(),
             };
-            let mut empty = Mapper::new(mapper.config.clone());
+            let mut empty = Mapper::new(mapper.config);
             let floor = PsnrReward::new(MapView(&mut empty), TruthView(truth), held_out.clone())
                 .evaluate(&views)?;
             let score = if frames.is_empty() {
