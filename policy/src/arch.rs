@@ -20,13 +20,18 @@ pub struct ObsSpec {
     pub height: u32,
     /// A fourth channel of depth (metres / [`crate::obs::DEPTH_SCALE_M`], clamped to 1).
     pub depth: bool,
+    /// A last channel, "seen": per cell the share of its surface (depth within 3 m) that
+    /// earlier frames of the episode saw, 1 where there is nothing new to see; the agent's
+    /// memory of what it has looked at (needs depth). Checkpoints from before have none.
+    #[serde(default)]
+    pub seen: bool,
     /// Decisions per episode the step feature is normalised by.
     pub episode_steps: u32,
 }
 
 impl ObsSpec {
     pub fn channels(&self) -> usize {
-        3 + self.depth as usize
+        3 + self.depth as usize + self.seen as usize
     }
     pub fn len(&self) -> usize {
         self.channels() * (self.width * self.height) as usize
@@ -42,6 +47,7 @@ impl Default for ObsSpec {
             width: 64,
             height: 64,
             depth: true,
+            seen: false,
             episode_steps: 128,
         }
     }
@@ -114,6 +120,11 @@ impl Arch {
         }
         if o.episode_steps == 0 {
             return Err(crate::PolicyError::Arch("episode_steps must be > 0".into()));
+        }
+        if o.seen && !o.depth {
+            return Err(crate::PolicyError::Arch(
+                "the seen channel is computed from depth: set depth = true too".into(),
+            ));
         }
         Ok(())
     }

@@ -8,7 +8,8 @@ use crate::{ObsSpec, ACTIONS, FEATURES};
 pub const DEPTH_SCALE_M: f32 = 10.0;
 
 /// Encodes an RGB8 frame (`width × height`, row-major) and its optional depth in millimetres
-/// into `out` (`spec.len()` values). A spec with depth and a frame without writes 0s.
+/// into `out` (`spec.len()` values). A spec with depth and a frame without writes 0s. The
+/// seen channel (the last) is left as it is: the agent that keeps the memory writes it.
 pub fn encode(
     spec: &ObsSpec,
     rgb: &[u8],
@@ -89,6 +90,7 @@ mod tests {
             width: 2,
             height: 1,
             depth: true,
+            seen: false,
             episode_steps: 10,
         };
         // 4x2 frame: left half red 255, right half green 51; depth 2 m left, 0 (invalid) and 30 m right

@@ -14,6 +14,7 @@ fn small_arch(width: u32, height: u32, depth: bool) -> Arch {
             width,
             height,
             depth,
+            seen: false,
             episode_steps: 16,
         },
         conv_channels: vec![8, 8],

@@ -96,15 +96,20 @@ fn a_tick_with_the_random_and_scripted_agents_allocates_nothing() {
 }
 
 /// The trained network in the loop: observation encoding and the plain forward, sampling;
-/// with either action set (the planner's grid and search are allocated up front).
+/// with either action set (the planner's grid and search, and the seen channel's voxels, are
+/// allocated up front).
 #[test]
 fn a_tick_with_the_learned_policy_allocates_nothing() {
     use vantage_policy::ActionSet;
-    for actions in [ActionSet::Motions, ActionSet::PlannerOrTurn] {
-        let arch = vantage_policy::Arch {
+    for (actions, seen) in [
+        (ActionSet::Motions, false),
+        (ActionSet::PlannerOrTurn, true),
+    ] {
+        let mut arch = vantage_policy::Arch {
             actions,
             ..vantage_policy::Arch::default()
         };
+        arch.obs.seen = seen;
         let params = vantage_policy::init::initial_values(&arch, 1);
         let policy = vantage_runtime::agents::LearnedPolicy::new(
             arch,
@@ -113,7 +118,10 @@ fn a_tick_with_the_learned_policy_allocates_nothing() {
             4,
         )
         .unwrap();
-        measure(Box::new(policy), &format!("learned, {actions:?}"));
+        measure(
+            Box::new(policy),
+            &format!("learned, {actions:?}, seen {seen}"),
+        );
     }
 }
 

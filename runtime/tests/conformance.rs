@@ -46,17 +46,18 @@ fn scorers() -> Vec<(String, Box<dyn Scorer>)> {
 }
 
 /// Every agent, with the same seed: random, scripted, frontier, and a learned network
-/// (untrained weights, greedy) with each action set.
+/// (untrained weights, greedy) with each action set (the planner's with the seen channel).
 fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
     let o = AgentOptions {
         seed: 5,
         ..AgentOptions::default()
     };
-    let learned = |actions| -> Box<dyn Policy> {
-        let arch = Arch {
+    let learned = |actions, seen| -> Box<dyn Policy> {
+        let mut arch = Arch {
             actions,
             ..Arch::default()
         };
+        arch.obs.seen = seen;
         let params = vantage_policy::init::initial_values(&arch, 3);
         Box::new(LearnedPolicy::new(arch, params, Choice::Greedy, 5).unwrap())
     };
@@ -64,8 +65,11 @@ fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
         ("random", AgentSpec::Random.make(&o).unwrap()),
         ("scripted", AgentSpec::Scripted.make(&o).unwrap()),
         ("frontier", AgentSpec::Frontier.make(&o).unwrap()),
-        ("learned", learned(ActionSet::Motions)),
-        ("learned planner_or_turn", learned(ActionSet::PlannerOrTurn)),
+        ("learned", learned(ActionSet::Motions, false)),
+        (
+            "learned planner_or_turn, seen channel",
+            learned(ActionSet::PlannerOrTurn, true),
+        ),
     ]
 }
 

@@ -9,7 +9,7 @@ use vantage_policy::{ActionSet, Arch};
 use vantage_runtime::agents::frontier::{FrontierConfig, FrontierPolicy};
 use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 use vantage_runtime::agents::Policy;
-use vantage_sim_bridge::wire::{FrameView, Primitive};
+use vantage_sim_bridge::wire::{FrameHeader, FrameView, Primitive};
 
 /// A network whose policy head ignores its input and prefers output `action`.
 fn always(action: usize) -> LearnedPolicy {
@@ -19,6 +19,7 @@ fn always(action: usize) -> LearnedPolicy {
             width: 32,
             height: 32,
             depth: true,
+            seen: false,
             episode_steps: 96,
         },
         ..Arch::default()
@@ -81,4 +82,65 @@ fn taking_the_turn_outputs_never_moves_or_collides() {
     assert_eq!(collisions, 0);
     let (right, _) = drive(&mut always(2), 3, 40);
     assert!(right.iter().all(|&p| p == Primitive::TurnRight));
+}
+
+/// The seen channel of the network's input after deciding on `frame`.
+fn seen_channel(agent: &mut LearnedPolicy, frame: &(FrameHeader, Vec<u8>)) -> Vec<f32> {
+    agent.decide(&FrameView::new(&frame.0, &frame.1).unwrap(), false);
+    let spec = agent.arch().obs;
+    let plane = (spec.width * spec.height) as usize;
+    let obs = agent.observation();
+    obs[obs.len() - plane..].to_vec()
+}
+
+#[test]
+fn the_seen_channel_remembers_what_the_episode_looked_at() {
+    let mut agent = always(1);
+    let arch = Arch {
+        obs: vantage_policy::ObsSpec {
+            seen: true,
+            ..agent.arch().obs
+        },
+        ..agent.arch().clone()
+    };
+    assert_eq!(arch.obs.channels(), 5);
+    let params = vantage_policy::init::initial_values(&arch, 2);
+    agent = LearnedPolicy::new(arch, params, Choice::Greedy, 1).unwrap();
+    let s = sim(7, 2, 64);
+    let k = s.config.intrinsics();
+    let start = s.observe().unwrap();
+    let behind = s
+        .render_at(&vantage_sim_bridge::sim::agent::camera_pose(
+            start.world_from_camera.translation(),
+            std::f32::consts::PI
+                + vantage_runtime::agents::frontier::yaw_of(
+                    (start.world_from_camera.rotation() * glam::Vec3::Z).x,
+                    (start.world_from_camera.rotation() * glam::Vec3::Z).z,
+                ),
+        ))
+        .unwrap();
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    let frame = |o, seq, episode| {
+        let (mut h, p) = frame_of(o, k, 64, 64, seq);
+        h.episode_id = episode;
+        (h, p)
+    };
+    let first = seen_channel(&mut agent, &frame(&start, 1, 1));
+    let again = seen_channel(&mut agent, &frame(&start, 2, 1));
+    let turned = seen_channel(&mut agent, &frame(&behind, 3, 1));
+    let next_episode = seen_channel(&mut agent, &frame(&start, 4, 2));
+    println!(
+        "seen: first {:.2}, again {:.2}, turned around {:.2}, next episode {:.2}",
+        mean(&first),
+        mean(&again),
+        mean(&turned),
+        mean(&next_episode)
+    );
+    assert!(again.iter().all(|&x| x == 1.0), "the same view is all seen");
+    assert!(mean(&first) < 0.6, "a first view is mostly new: {first:?}");
+    assert!(mean(&turned) < 0.6, "the view behind is mostly new");
+    assert_eq!(
+        first, next_episode,
+        "a new episode starts with nothing seen"
+    );
 }

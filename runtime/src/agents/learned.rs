@@ -7,6 +7,7 @@
 
 use super::frontier::{FrontierConfig, FrontierPolicy};
 use super::Policy;
+use crate::reward::surface::{SeenVoxels, SurfaceConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -58,6 +59,53 @@ pub struct LearnedPolicy {
     pub missing_depth: u64,
     /// The planner of [`ActionSet::PlannerOrTurn`]; it integrates every frame.
     planner: Option<FrontierPolicy>,
+    /// The memory behind the seen channel, when the network has one.
+    seen: Option<SeenChannel>,
+}
+
+/// The "seen" observation channel: per cell of the network's input, the share of its
+/// surface (depth within 3 m, the `surface` reward's voxels) that earlier frames of the
+/// episode saw; 1 where nothing within range is in view. Buffers sized at construction.
+pub struct SeenChannel {
+    voxels: SeenVoxels,
+    in_range: Vec<u16>,
+    seen: Vec<u16>,
+}
+
+impl SeenChannel {
+    pub fn new(cells: usize) -> Self {
+        SeenChannel {
+            voxels: SeenVoxels::new(SurfaceConfig::default()),
+            in_range: vec![0; cells],
+            seen: vec![0; cells],
+        }
+    }
+
+    pub fn clear(&mut self) {
+        self.voxels.clear();
+    }
+
+    /// Writes the channel of `frame` into `out` (`ow × oh` cells) from what earlier frames
+    /// saw, then remembers the frame.
+    pub fn fill(&mut self, frame: &FrameView, ow: usize, oh: usize, out: &mut [f32]) {
+        let (w, h) = (frame.header.width as usize, frame.header.height as usize);
+        self.in_range.fill(0);
+        self.seen.fill(0);
+        // about four samples per cell
+        let stride = ((w / ow.max(1)).min(h / oh.max(1)) / 2).max(1);
+        let (in_range, seen) = (&mut self.in_range, &mut self.seen);
+        self.voxels.query(frame, stride, |u, v, s| {
+            if let Some(before) = s {
+                let cell = (v * oh / h) * ow + u * ow / w;
+                in_range[cell] += 1;
+                seen[cell] += before as u16;
+            }
+        });
+        self.voxels.observe(frame, stride, |_, _, _| {});
+        for ((o, &n), &s) in out.iter_mut().zip(&self.in_range).zip(&self.seen) {
+            *o = if n == 0 { 1.0 } else { s as f32 / n as f32 };
+        }
+    }
 }
 
 /// The index of a motion primitive in the network's outputs.
@@ -74,8 +122,13 @@ impl LearnedPolicy {
     ) -> Result<Self, PolicyError> {
         let planner = (arch.actions == ActionSet::PlannerOrTurn)
             .then(|| FrontierPolicy::new(FrontierConfig::default()));
+        let seen = arch
+            .obs
+            .seen
+            .then(|| SeenChannel::new((arch.obs.width * arch.obs.height) as usize));
         Ok(LearnedPolicy {
             planner,
+            seen,
             net: Inference::new(arch, params)?,
             choice,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -141,6 +194,9 @@ impl Policy for LearnedPolicy {
             self.episode = Some(h.episode_id);
             self.step = 0;
             self.previous = None;
+            if let Some(s) = &mut self.seen {
+                s.clear();
+            }
         }
         if self.end_after.is_some_and(|n| self.step >= n) {
             self.last = None;
@@ -158,6 +214,16 @@ impl Policy for LearnedPolicy {
             h.height as usize,
             self.net.input_mut(),
         );
+        if let Some(s) = &mut self.seen {
+            let (ow, oh) = (spec.width as usize, spec.height as usize);
+            let offset = (3 + spec.depth as usize) * ow * oh;
+            s.fill(
+                frame,
+                ow,
+                oh,
+                &mut self.net.input_mut()[offset..offset + ow * oh],
+            );
+        }
         let features = vantage_policy::obs::features(&spec, self.step, collided, self.previous);
         let d = self.net.forward(&features);
         // the planner sees every frame, whichever output is taken

@@ -7,6 +7,7 @@
 //! does walking into a new room; standing still, and looking again at what was seen, do
 //! not.
 //!
+//! The voxels are [`SeenVoxels`], which the learned agent's "seen" channel reads too.
 //! Bounded: the voxels are one bit each in a fixed box around the episode's first pose
 //! (`half_extent_m` either side in x and z, `height_m` up from 2 m below the camera: the floor
 //! of a camera 1.5 m up is inside), allocated
@@ -79,7 +80,10 @@ impl SurfaceConfig {
     }
 }
 
-pub struct SurfaceScorer {
+/// The surface an episode has seen: one bit per voxel in a fixed box around the episode's
+/// first posed frame, allocated once. The `surface` reward and the learned agent's "seen"
+/// observation channel both read depth through it.
+pub struct SeenVoxels {
     pub config: SurfaceConfig,
     dims: [usize; 3],
     bits: Vec<u64>,
@@ -89,12 +93,12 @@ pub struct SurfaceScorer {
     pub seen: u64,
 }
 
-impl SurfaceScorer {
+impl SeenVoxels {
     /// `config` must have passed [`SurfaceConfig::validate`].
     pub fn new(config: SurfaceConfig) -> Self {
         let dims = config.dims();
         let n = dims[0] * dims[1] * dims[2];
-        SurfaceScorer {
+        SeenVoxels {
             config,
             dims,
             bits: vec![0; n.div_ceil(64)],
@@ -103,42 +107,70 @@ impl SurfaceScorer {
         }
     }
 
-    /// Marks the voxel holding `p`; whether it was new. Outside the box: false.
-    fn mark(&mut self, origin: Vec3, p: Vec3) -> bool {
-        let v = (p - origin) / self.config.voxel_m;
-        if v.x < 0.0 || v.y < 0.0 || v.z < 0.0 {
-            return false;
-        }
-        let (x, y, z) = (v.x as usize, v.y as usize, v.z as usize);
-        let [dx, dy, dz] = self.dims;
-        if x >= dx || y >= dy || z >= dz {
-            return false;
-        }
-        let i = (z * dy + y) * dx + x;
-        let (word, bit) = (i / 64, 1u64 << (i % 64));
-        let new = self.bits[word] & bit == 0;
-        self.bits[word] |= bit;
-        self.seen += new as u64;
-        new
-    }
-}
-
-impl Scorer for SurfaceScorer {
-    fn name(&self) -> &'static str {
-        "surface"
-    }
-
-    fn reset(&mut self) {
+    /// Forgets the episode.
+    pub fn clear(&mut self) {
         self.bits.fill(0);
         self.origin = None;
         self.seen = 0;
     }
 
-    fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
+    /// Whether the voxel holding `p` was seen (`None` outside the box), marking it when
+    /// `mark`.
+    fn visit(&mut self, origin: Vec3, p: Vec3, mark: bool) -> Option<bool> {
+        let v = (p - origin) / self.config.voxel_m;
+        if v.x < 0.0 || v.y < 0.0 || v.z < 0.0 {
+            return None;
+        }
+        let (x, y, z) = (v.x as usize, v.y as usize, v.z as usize);
+        let [dx, dy, dz] = self.dims;
+        if x >= dx || y >= dy || z >= dz {
+            return None;
+        }
+        let i = (z * dy + y) * dx + x;
+        let (word, bit) = (i / 64, 1u64 << (i % 64));
+        let before = self.bits[word] & bit != 0;
+        if mark {
+            self.bits[word] |= bit;
+            self.seen += !before as u64;
+        }
+        Some(before)
+    }
+
+    /// Back-projects every `stride`-th pixel of `frame` in x and y and marks its voxel,
+    /// calling `f(u, v, seen)` per pixel sampled: `Some(seen before)` for depth within
+    /// range inside the box, `None` otherwise (no depth, too far, outside). Marking as it
+    /// goes, a second sample in a voxel the frame already hit reads as seen. A frame
+    /// without depth or pose samples nothing and returns false.
+    pub fn observe(
+        &mut self,
+        frame: &FrameView,
+        stride: usize,
+        f: impl FnMut(usize, usize, Option<bool>),
+    ) -> bool {
+        self.walk(frame, stride, true, f)
+    }
+
+    /// [`SeenVoxels::observe`] without marking: what earlier frames saw of this one.
+    pub fn query(
+        &mut self,
+        frame: &FrameView,
+        stride: usize,
+        f: impl FnMut(usize, usize, Option<bool>),
+    ) -> bool {
+        self.walk(frame, stride, false, f)
+    }
+
+    fn walk(
+        &mut self,
+        frame: &FrameView,
+        stride: usize,
+        mark: bool,
+        mut f: impl FnMut(usize, usize, Option<bool>),
+    ) -> bool {
         let h = frame.header;
         let (Some(depth), true) = (frame.depth_mm, frame.pose_quality() != PoseQuality::Invalid)
         else {
-            return Ok(Score::default());
+            return false;
         };
         let pose = h.world_from_camera;
         let rotation = Quat::from_array(pose.rotation_xyzw);
@@ -151,27 +183,62 @@ impl Scorer for SurfaceScorer {
         ));
         let k = h.intrinsics;
         let (w, ht) = (h.width as usize, h.height as usize);
-        let stride = c.pixel_stride.max(1) as usize;
-        let (mut taken, mut new) = (0u32, 0u32);
+        let stride = stride.max(1);
         for v in (stride / 2..ht).step_by(stride) {
             for u in (stride / 2..w).step_by(stride) {
-                taken += 1;
                 let mm = depth[v * w + u];
                 let d = mm as f32 / 1000.0;
-                if mm == 0 {
-                    continue;
-                }
-                let p_camera = Vec3::new(
+                let p = Vec3::new(
                     (u as f32 - k.cx) / k.fx * d,
                     (v as f32 - k.cy) / k.fy * d,
                     d,
                 );
-                if p_camera.length() > c.max_range_m {
-                    continue;
-                }
-                new += self.mark(origin, t + rotation * p_camera) as u32;
+                let seen = if mm == 0 || p.length() > c.max_range_m {
+                    None
+                } else {
+                    self.visit(origin, t + rotation * p, mark)
+                };
+                f(u, v, seen);
             }
         }
+        true
+    }
+}
+
+pub struct SurfaceScorer {
+    voxels: SeenVoxels,
+}
+
+impl SurfaceScorer {
+    /// `config` must have passed [`SurfaceConfig::validate`].
+    pub fn new(config: SurfaceConfig) -> Self {
+        SurfaceScorer {
+            voxels: SeenVoxels::new(config),
+        }
+    }
+
+    /// Voxels seen this episode.
+    pub fn seen(&self) -> u64 {
+        self.voxels.seen
+    }
+}
+
+impl Scorer for SurfaceScorer {
+    fn name(&self) -> &'static str {
+        "surface"
+    }
+
+    fn reset(&mut self) {
+        self.voxels.clear();
+    }
+
+    fn score(&mut self, frame: &FrameView) -> Result<Score, RewardError> {
+        let (mut taken, mut new) = (0u32, 0u32);
+        let stride = self.voxels.config.pixel_stride as usize;
+        self.voxels.observe(frame, stride, |_, _, seen| {
+            taken += 1;
+            new += (seen == Some(false)) as u32;
+        });
         Ok(Score {
             reward: if taken == 0 {
                 0.0
@@ -229,7 +296,7 @@ mod tests {
         // a wall 1.5 m away, 90° view: 3 m across, sampled every 4 px of 16 → 4 × 4 samples
         // 0.75 m apart, each on its own 10 cm voxel
         assert_eq!(score(&mut s, 0.0, 1500), 1.0);
-        assert_eq!(s.seen, 16);
+        assert_eq!(s.seen(), 16);
         assert_eq!(score(&mut s, 0.0, 1500), 0.0, "the same view again");
         assert_eq!(score(&mut s, 0.75, 1500), 0.25, "one column of four is new");
         assert_eq!(score(&mut s, 10.0, 4000), 0.0, "beyond 3 m is not seen");

@@ -18,6 +18,8 @@ pub struct NetConfig {
     pub obs_height: u32,
     /// Give the network the depth channel.
     pub depth: bool,
+    /// …and the seen channel (what earlier frames of the episode saw; needs depth).
+    pub seen: bool,
     pub conv_channels: Vec<usize>,
     pub hidden: usize,
     /// `motions` (the policy drives) or `planner_or_turn` (the frontier planner drives, the
@@ -32,6 +34,7 @@ impl Default for NetConfig {
             obs_width: a.obs.width,
             obs_height: a.obs.height,
             depth: a.obs.depth,
+            seen: a.obs.seen,
             conv_channels: a.conv_channels,
             hidden: a.hidden,
             actions: a.actions,
@@ -212,6 +215,7 @@ impl TrainConfig {
                 width: self.net.obs_width,
                 height: self.net.obs_height,
                 depth: self.net.depth,
+                seen: self.net.seen,
                 episode_steps: self.episode_steps,
             },
             conv_channels: self.net.conv_channels.clone(),
