@@ -72,6 +72,8 @@ pub enum PolicyKind {
     Scripted,
     /// Frontier exploration over an occupancy grid from depth.
     Frontier,
+    /// Frontier exploration, then close-up views of every surface.
+    Closeup,
     /// A trained actor-critic checkpoint (`policy.checkpoint`).
     Learned,
 }
@@ -484,6 +486,7 @@ impl RunConfig {
             PolicyKind::Random => AgentSpec::Random,
             PolicyKind::Scripted => AgentSpec::Scripted,
             PolicyKind::Frontier => AgentSpec::Frontier,
+            PolicyKind::Closeup => AgentSpec::Closeup,
             PolicyKind::Learned => AgentSpec::Learned(crate::agents::learned::resolve_checkpoint(
                 &PathBuf::from(&self.policy.checkpoint),
             )),

@@ -99,6 +99,8 @@ pub struct LoopCounters {
     pub stale_ticks: u64,
     /// Frames refused at the boundary (bad header, size, format or pose).
     pub rejected_frames: u64,
+    /// Step results refused (another protocol version, an unknown motion state).
+    pub rejected_step_results: u64,
     /// Frames whose timestamp went backwards.
     pub backwards_frames: u64,
     /// Times the source went silent for longer than the source timeout.
@@ -495,6 +497,11 @@ impl<S: Service> OnboardLoop<S> {
         // step results: is the running primitive done?
         while let Some(r) = self.results.receive().map_err(port)? {
             let r = *r.payload();
+            let Ok(state) = r.decode() else {
+                // another protocol version or an unknown state: not ours to act on
+                self.counters.rejected_step_results += 1;
+                continue;
+            };
             if r.collided != 0
                 && !self
                     .collided_actions
@@ -509,7 +516,7 @@ impl<S: Service> OnboardLoop<S> {
             if Some(r.action_sequence) == self.pending {
                 self.last_collided |= r.collided != 0;
                 // in progress: keep holding; anything else ends the primitive
-                if MotionState::try_from(r.motion_state) != Ok(MotionState::InProgress) {
+                if state != MotionState::InProgress {
                     self.pending = None;
                     self.counters.collisions += (r.collided != 0) as u64;
                 }

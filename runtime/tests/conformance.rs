@@ -65,6 +65,7 @@ fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
         ("random", AgentSpec::Random.make(&o).unwrap()),
         ("scripted", AgentSpec::Scripted.make(&o).unwrap()),
         ("frontier", AgentSpec::Frontier.make(&o).unwrap()),
+        ("closeup", AgentSpec::Closeup.make(&o).unwrap()),
         ("learned", learned(ActionSet::Motions, false)),
         (
             "learned planner_or_turn, seen channel",

@@ -117,3 +117,105 @@ fn frontier_sees_more_of_the_scene_than_a_random_walk() {
         assert!(frontier.collisions < random.collisions, "scene {scene}");
     }
 }
+
+/// What one run of a frontier planner did.
+struct Drive {
+    forward: u32,
+    path_m: f32,
+    idle: u64,
+    /// Share of the surface seen within 3 m and 75° (the evaluation's completion).
+    closeup_coverage: f32,
+}
+
+/// A frontier planner driven straight on the simulator (no loop): `steps` decisions at 64².
+fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize) -> Drive {
+    use vantage_sim_bridge::wire::{
+        frame_layout, write_depth_mm, DepthFormat, FrameHeader, FrameView, PoseQuality,
+    };
+    let size = 64;
+    let mut sim = Simulator::new(
+        &SceneSource::Procedural(scene),
+        SimConfig::sized(size, size),
+        seed,
+    )
+    .unwrap();
+    let points = sample_surface(&sim.scene, 4000, 1);
+    let mut seen = vec![false; points.len()];
+    let limits = ViewLimits {
+        max_distance_m: 3.0,
+        max_angle_deg: 75.0,
+    };
+    let mut policy = FrontierPolicy::new(config);
+    let (len, depth_offset) = frame_layout(size, size, true);
+    let mut words = vec![0u16; len.div_ceil(2)];
+    let (mut forward, mut path_m, mut collided) = (0, 0.0, false);
+    for step in 0..steps {
+        let obs = sim.observe().unwrap();
+        let k = sim.config.intrinsics();
+        mark_visible(
+            &points,
+            &mut seen,
+            &obs.world_from_camera,
+            &k,
+            size,
+            size,
+            &obs.depth_m,
+            &limits,
+        );
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
+        bytes[..obs.rgb.len()].copy_from_slice(&obs.rgb);
+        write_depth_mm(&obs.depth_m, &mut bytes[depth_offset as usize..len]);
+        let header = FrameHeader {
+            sequence: step as u64 + 1,
+            episode_id: 1,
+            world_from_camera: obs.world_from_camera,
+            pose_quality: PoseQuality::GroundTruth as u32,
+            intrinsics: k,
+            width: size,
+            height: size,
+            depth_format: DepthFormat::U16Millimetres as u32,
+            depth_offset,
+            ..FrameHeader::default()
+        };
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        let frame = FrameView::new(&header, &bytes[..len]).unwrap();
+        let action = policy.decide(&frame, collided);
+        forward += (action == Primitive::MoveForward) as u32;
+        let m = sim.step(action);
+        collided = m.collided;
+        path_m += m.travelled_m;
+    }
+    Drive {
+        forward,
+        path_m,
+        idle: policy.idle_decisions,
+        closeup_coverage: seen.iter().filter(|s| **s).count() as f32 / seen.len() as f32,
+    }
+}
+
+/// In a single room, one turn on the spot leaves the classic explorer no frontier: it stands
+/// and turns for the rest of the episode. Close-up views keep it walking to what it has
+/// seen only from afar, so it sees more of the surface from within 3 m.
+#[test]
+fn closeup_views_walk_on_where_frontier_exploration_stops() {
+    let steps = 256;
+    let (mut gain, mut n) = (0.0, 0);
+    for scene in [101u64, 105, 117, 128] {
+        let classic = drive(FrontierConfig::default(), scene, 0, steps);
+        let closeup = drive(FrontierConfig::closeup(), scene, 0, steps);
+        eprintln!(
+            "procedural:{scene}: frontier {} forward, {:.2} m, {} idle, coverage {:.3}; closeup {} forward, {:.2} m, {} idle, coverage {:.3}",
+            classic.forward, classic.path_m, classic.idle, classic.closeup_coverage,
+            closeup.forward, closeup.path_m, closeup.idle, closeup.closeup_coverage
+        );
+        assert!(closeup.idle < classic.idle, "scene {scene}");
+        assert!(closeup.path_m > classic.path_m, "scene {scene}");
+        gain += closeup.closeup_coverage - classic.closeup_coverage;
+        n += 1;
+    }
+    assert!(
+        gain / n as f32 > 0.05,
+        "mean coverage gain {:.3}",
+        gain / n as f32
+    );
+}

@@ -1,6 +1,7 @@
-//! The learned agent with the `planner_or_turn` action set: its first output is the frontier
-//! planner's step, its others turn. A network that always takes the first output drives
-//! exactly as the frontier explorer does; one that always turns never collides.
+//! The learned agent with the `planner_or_turn` action set: its first output is the step of
+//! the frontier planner with close-up views, its others turn. A network that always takes
+//! the first output drives exactly as the `closeup` agent does; one that always turns never
+//! collides.
 
 mod common;
 
@@ -53,10 +54,10 @@ fn drive(agent: &mut dyn Policy, scene: u64, steps: usize) -> (Vec<Primitive>, u
 }
 
 #[test]
-fn taking_the_planner_output_drives_as_the_frontier_explorer_does() {
+fn taking_the_planner_output_drives_as_the_closeup_agent_does() {
     for scene in [3u64, 8] {
         let (frontier, frontier_collisions) = drive(
-            &mut FrontierPolicy::new(FrontierConfig::default()),
+            &mut FrontierPolicy::new(FrontierConfig::closeup()),
             scene,
             96,
         );

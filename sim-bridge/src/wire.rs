@@ -351,8 +351,19 @@ impl<'a> FrameView<'a> {
         if header.width == 0 || header.height == 0 {
             return Err(WireError::EmptyImage);
         }
+        let k = header.intrinsics;
+        let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
+        if !(finite && k.fx > 0.0 && k.fy > 0.0) {
+            return Err(WireError::BadIntrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            });
+        }
+        // u32 × u32 × 3 overflows 64 bits: a size no payload could hold is too short anyway
         let pixels = header.width as usize * header.height as usize;
-        let colour_len = pixels * format.bytes_per_pixel();
+        let colour_len = pixels.saturating_mul(format.bytes_per_pixel());
         if payload.len() < colour_len {
             return Err(WireError::PayloadTooShort {
                 plane: "colour",
@@ -364,7 +375,7 @@ impl<'a> FrameView<'a> {
             DepthFormat::None => None,
             DepthFormat::U16Millimetres => {
                 let start = header.depth_offset as usize;
-                let end = start + pixels * 2;
+                let end = start.saturating_add(pixels.saturating_mul(2));
                 if start < colour_len {
                     return Err(WireError::DepthOverlapsColour { offset: start });
                 }
@@ -492,6 +503,16 @@ pub struct StepResult {
 }
 
 impl StepResult {
+    /// The motion state, after the version check; the error names the bad field.
+    pub fn decode(&self) -> Result<MotionState, WireError> {
+        if self.protocol_version != PROTOCOL_VERSION {
+            return Err(WireError::Version {
+                got: self.protocol_version,
+            });
+        }
+        MotionState::try_from(self.motion_state)
+    }
+
     pub fn new(action_sequence: u64, frame_sequence: u64, episode_id: u64) -> Self {
         StepResult {
             protocol_version: PROTOCOL_VERSION,
@@ -763,6 +784,8 @@ pub enum WireError {
     NonUnitRotation { norm: f32 },
     #[error("frame has zero width or height")]
     EmptyImage,
+    #[error("intrinsics fx {fx}, fy {fy}, cx {cx}, cy {cy}: focal lengths must be finite and positive, the principal point finite; publish the camera's calibration in pixels")]
+    BadIntrinsics { fx: f32, fy: f32, cx: f32, cy: f32 },
     #[error("payload too short for the {plane} plane: needs {needed} bytes, got {got}; check width, height and pixel format")]
     PayloadTooShort {
         plane: &'static str,
@@ -1184,11 +1207,51 @@ mod tests {
             FrameView::new(&bad, bytes),
             Err(WireError::DepthMisaligned { .. })
         ));
+        // properties of tests/tests/fuzz.rs: a size whose byte count overflows, and
+        // intrinsics a consumer would back-project with
+        let mut bad = h;
+        (bad.width, bad.height) = (u32::MAX, u32::MAX);
+        assert!(matches!(
+            FrameView::new(&bad, bytes),
+            Err(WireError::PayloadTooShort { .. })
+        ));
+        for (fx, cx) in [
+            (f32::NAN, 2.0),
+            (0.0, 2.0),
+            (-1.0, 2.0),
+            (1.0, f32::INFINITY),
+        ] {
+            let mut bad = h;
+            bad.intrinsics.fx = fx;
+            bad.intrinsics.cx = cx;
+            assert!(matches!(
+                FrameView::new(&bad, bytes),
+                Err(WireError::BadIntrinsics { .. })
+            ));
+        }
         // an invalid pose is not checked: it is marked as unusable
         let mut ok = h;
         ok.pose_quality = PoseQuality::Invalid as u32;
         ok.world_from_camera.translation_m[0] = f32::NAN;
         assert!(FrameView::new(&ok, bytes).is_ok());
+    }
+
+    #[test]
+    fn step_results_decode_their_state_and_refuse_another_version() {
+        let mut r = StepResult::new(3, 4, 1);
+        assert_eq!(r.decode(), Ok(MotionState::Done));
+        r.motion_state = MotionState::InProgress as u32;
+        assert_eq!(r.decode(), Ok(MotionState::InProgress));
+        r.motion_state = 9;
+        assert!(matches!(
+            r.decode(),
+            Err(WireError::UnknownEnum {
+                field: "motion_state",
+                value: 9
+            })
+        ));
+        r.protocol_version = 2;
+        assert_eq!(r.decode(), Err(WireError::Version { got: 2 }));
     }
 
     #[test]

@@ -353,6 +353,35 @@ fn malformed_gltf_is_an_error_not_a_crash() {
     assert!(
         gltf_load::load_slice(&make_glb(json_long.as_bytes(), &fixed_bin), "long", None).is_err()
     );
+    // an accessor whose count overflows the byte arithmetic (tests/tests/fuzz.rs)
+    let json_huge = json.replace(
+        r#""count":3,"type":"VEC3""#,
+        r#""count":18446744073709551615,"type":"VEC3""#,
+    );
+    assert!(
+        gltf_load::load_slice(&make_glb(json_huge.as_bytes(), &fixed_bin), "huge", None).is_err()
+    );
+    // shared children: 40 nodes each with the next one twice would instance the mesh 2⁴⁰
+    // times; a node reached twice is refused (so is a cycle)
+    let nodes: Vec<String> = (0..40)
+        .map(|i| format!(r#"{{"mesh":0,"children":[{},{}]}}"#, i + 1, i + 1))
+        .chain([r#"{"mesh":0}"#.to_string()])
+        .collect();
+    let json_dag = json.replace(
+        r#""nodes":[{"mesh":0}]"#,
+        &format!(r#""nodes":[{}]"#, nodes.join(",")),
+    );
+    assert_ne!(json_dag, json);
+    let e =
+        gltf_load::load_slice(&make_glb(json_dag.as_bytes(), &fixed_bin), "dag", None).unwrap_err();
+    assert!(e.to_string().contains("reached twice"), "{e}");
+    let json_cycle = json.replace(
+        r#""nodes":[{"mesh":0}]"#,
+        r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#,
+    );
+    assert!(
+        gltf_load::load_slice(&make_glb(json_cycle.as_bytes(), &fixed_bin), "cycle", None).is_err()
+    );
     // an unknown scene spec
     assert!("procedural:x".parse::<SceneSource>().is_err());
 }

@@ -2,6 +2,7 @@
 //! stops a child process, small simulators, random Gaussian scenes and the repository's
 //! paths. A dev-dependency of every crate; nothing here ships.
 
+pub mod fuzz;
 pub mod gaussians;
 
 use std::path::PathBuf;

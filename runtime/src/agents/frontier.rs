@@ -39,6 +39,13 @@ pub struct FrontierConfig {
     /// A goal pursued this many decisions without being resolved is given up (it may lie
     /// where depth never reaches, e.g. behind a thin obstacle).
     pub goal_patience: u32,
+    /// Close-up views (0: off, the classic frontier explorer). From a few metres a room is
+    /// all known after one turn on the spot, and frontier exploration has nothing left to
+    /// do; a 3D map needs every surface seen from near. With this set, once no frontier is
+    /// left the planner goes to the nearest place within this distance of a wall or
+    /// obstacle cell that no frame has seen from within this distance, and turns to face
+    /// it, metres.
+    pub closeup_m: f32,
 }
 
 impl Default for FrontierConfig {
@@ -56,6 +63,17 @@ impl Default for FrontierConfig {
             lookahead_cells: 5,
             min_goal_m: 0.6,
             goal_patience: 40,
+            closeup_m: 0.0,
+        }
+    }
+}
+
+impl FrontierConfig {
+    /// The frontier planner with close-up views within the surface reward's 3 m.
+    pub fn closeup() -> Self {
+        FrontierConfig {
+            closeup_m: 3.0,
+            ..FrontierConfig::default()
         }
     }
 }
@@ -86,6 +104,15 @@ pub struct FrontierPolicy {
     last_turn: Option<Primitive>,
     /// Cells given up as goals (1) for this episode.
     given_up: Vec<u8>,
+    /// Close-up views: occupied cells seen from within `closeup_m` (or given up) are 1.
+    close_seen: Vec<u8>,
+    /// Close-up views: per cell, the occupied cells within its disk not yet close-seen (a
+    /// cell with a count is a place to look from).
+    wanted: Vec<u16>,
+    /// Cell offsets of the close-up disk.
+    disk: Vec<(i32, i32)>,
+    /// The surface cell being turned to, and for how many decisions.
+    facing: Option<(u32, u32)>,
     /// Decisions taken without any reachable frontier (exploration is complete or stuck).
     pub idle_decisions: u64,
 }
@@ -111,8 +138,50 @@ impl FrontierPolicy {
             recovery_turns: 0,
             last_turn: None,
             given_up: vec![0; n],
+            close_seen: vec![0; if config.closeup_m > 0.0 { n } else { 0 }],
+            wanted: vec![0; if config.closeup_m > 0.0 { n } else { 0 }],
+            disk: disk(config.closeup_m * 0.8 / config.cell_m),
+            facing: None,
             idle_decisions: 0,
         }
+    }
+
+    fn closeup(&self) -> bool {
+        !self.wanted.is_empty()
+    }
+
+    /// Adds `delta` to the wanted count of every cell within the close-up disk of `(r, c)`.
+    fn want_around(&mut self, r: i32, c: i32, delta: i16) {
+        for k in 0..self.disk.len() {
+            let (dr, dc) = self.disk[k];
+            if self.inside(r + dr, c + dc) {
+                let j = self.index(r + dr, c + dc);
+                self.wanted[j] = self.wanted[j].saturating_add_signed(delta);
+            }
+        }
+    }
+
+    /// A surface cell was seen from near (or given up): no longer a reason to go there.
+    fn close_see(&mut self, r: i32, c: i32) {
+        let i = self.index(r, c);
+        if self.close_seen[i] != 0 {
+            return;
+        }
+        self.close_seen[i] = 1;
+        if self.cells[i] == OCCUPIED {
+            self.want_around(r, c, -1);
+        }
+    }
+
+    /// The nearest occupied, not close-seen cell within the close-up disk of `(r, c)`.
+    fn nearest_wanted_surface(&self, r: i32, c: i32) -> Option<usize> {
+        self.disk
+            .iter()
+            .filter(|(dr, dc)| self.inside(r + dr, c + dc))
+            .map(|(dr, dc)| (dr * dr + dc * dc, self.index(r + dr, c + dc)))
+            .filter(|&(_, j)| self.cells[j] == OCCUPIED && self.close_seen[j] == 0)
+            .min_by_key(|&(d2, _)| d2)
+            .map(|(_, j)| j)
     }
 
     /// Fraction of the grid known (free or occupied): how much has been explored.
@@ -157,6 +226,9 @@ impl FrontierPolicy {
         self.cells.fill(UNKNOWN);
         self.blocked.fill(0);
         self.given_up.fill(0);
+        self.close_seen.fill(0);
+        self.wanted.fill(0);
+        self.facing = None;
         self.origin = None;
         self.goal = None;
     }
@@ -182,6 +254,9 @@ impl FrontierPolicy {
             return;
         }
         self.cells[i] = OCCUPIED;
+        if self.closeup() && self.close_seen[i] == 0 {
+            self.want_around(r, c, 1);
+        }
         let k = self.inflate;
         for dr in -k..=k {
             for dc in -k..=k {
@@ -263,6 +338,9 @@ impl FrontierPolicy {
                     && height <= self.config.obstacle_max_m
                 {
                     self.mark_occupied(end_cell.0, end_cell.1);
+                    if self.closeup() && horizontal <= self.config.closeup_m {
+                        self.close_see(end_cell.0, end_cell.1);
+                    }
                 } else {
                     let i = self.index(end_cell.0, end_cell.1);
                     if self.cells[i] == UNKNOWN {
@@ -275,6 +353,18 @@ impl FrontierPolicy {
         let i = self.index(start.0, start.1);
         if self.cells[i] == UNKNOWN {
             self.cells[i] = FREE;
+        }
+    }
+
+    /// A goal: a frontier, or (with close-up views, when `looking`) a place to look from.
+    fn is_goal(&self, i: usize, looking: bool) -> bool {
+        if looking {
+            self.cells[i] == FREE
+                && self.blocked[i] == 0
+                && self.given_up[i] == 0
+                && self.wanted[i] > 0
+        } else {
+            self.is_frontier(i)
         }
     }
 
@@ -291,7 +381,7 @@ impl FrontierPolicy {
     /// Breadth-first search over traversable cells from `start`; returns the goal: the
     /// previous goal while it is still a reachable frontier (no dithering between equally
     /// near ones), else the nearest frontier at least a cell away.
-    fn search(&mut self, start: usize) -> Option<usize> {
+    fn search(&mut self, start: usize, looking: bool) -> Option<usize> {
         self.generation = self.generation.wrapping_add(1);
         if self.generation == 0 {
             self.stamp.fill(0);
@@ -314,12 +404,12 @@ impl FrontierPolicy {
         let previous = self
             .goal
             .map(|g| g as usize)
-            .filter(|&g| self.is_frontier(g));
+            .filter(|&g| self.is_goal(g, looking));
         let mut previous_reached = false;
         while head < self.queue.len() {
             let i = self.queue[head] as usize;
             head += 1;
-            if far_enough(i) && self.is_frontier(i) {
+            if far_enough(i) && self.is_goal(i, looking) {
                 if nearest.is_none() {
                     nearest = Some(i);
                 }
@@ -393,6 +483,51 @@ impl FrontierPolicy {
     }
 }
 
+impl FrontierPolicy {
+    /// Close-up views: a turn towards the nearest surface cell in range not yet seen from
+    /// near, or None when there is none (or it stays unseen facing it: occluded, given up).
+    fn face_unseen(&mut self, r: i32, c: i32, t: Vec3, forward: Vec3) -> Option<Primitive> {
+        let target = self.nearest_wanted_surface(r, c)?;
+        let age = match self.facing {
+            Some((f, age)) if f as usize == target => age + 1,
+            _ => 0,
+        };
+        let (tr, tc) = ((target / self.side) as i32, (target % self.side) as i32);
+        let (wx, wz) = self.centre(target);
+        let error = heading_error(t, forward, wx, wz);
+        // in view since the last frame and still unseen (occluded, between depth samples,
+        // or marked by a collision rather than seen), or a half turn did not bring it in
+        // view: give it up
+        if age > 24 || (age > 0 && error.abs() < 30f32.to_radians()) {
+            self.close_see(tr, tc);
+            self.facing = None;
+            return self.face_unseen(r, c, t, forward);
+        }
+        self.facing = Some((target as u32, age));
+        let turn = if error >= 0.0 {
+            Primitive::TurnLeft
+        } else {
+            Primitive::TurnRight
+        };
+        self.last_turn = Some(turn);
+        Some(turn)
+    }
+}
+
+/// Grid offsets within `radius` cells (the centre included).
+fn disk(radius: f32) -> Vec<(i32, i32)> {
+    let k = radius.floor() as i32;
+    let mut out = Vec::new();
+    for dr in -k..=k {
+        for dc in -k..=k {
+            if ((dr * dr + dc * dc) as f32) <= radius * radius {
+                out.push((dr, dc));
+            }
+        }
+    }
+    out
+}
+
 /// Yaw of a horizontal direction, the agent's convention: 0 along −z, positive turns left.
 pub fn yaw_of(x: f32, z: f32) -> f32 {
     (-x).atan2(-z)
@@ -443,7 +578,15 @@ impl Policy for FrontierPolicy {
             return Primitive::TurnLeft;
         };
         let start = self.index(r, c);
-        let Some(goal) = self.search(start) else {
+        let mut goal = self.search(start, false);
+        if goal.is_none() && self.closeup() {
+            // no frontier left: close-up views. First face what is unseen from here.
+            if let Some(turn) = self.face_unseen(r, c, t, forward) {
+                return turn;
+            }
+            goal = self.search(start, true);
+        }
+        let Some(goal) = goal else {
             self.goal = None;
             self.idle_decisions += 1;
             return Primitive::TurnLeft;

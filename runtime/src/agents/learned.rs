@@ -121,7 +121,7 @@ impl LearnedPolicy {
         seed: u64,
     ) -> Result<Self, PolicyError> {
         let planner = (arch.actions == ActionSet::PlannerOrTurn)
-            .then(|| FrontierPolicy::new(FrontierConfig::default()));
+            .then(|| FrontierPolicy::new(FrontierConfig::closeup()));
         let seen = arch
             .obs
             .seen

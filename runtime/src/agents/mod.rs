@@ -1,6 +1,7 @@
 //! The agents behind one trait, [`Policy`]: what the loop asks for an action. `random`,
-//! `scripted` (walk, turn at walls), `frontier` (classical exploration) and `learned` (a PPO
-//! checkpoint, allocation-free inference).
+//! `scripted` (walk, turn at walls), `frontier` (classical exploration), `closeup` (frontier,
+//! then close-up views of every surface) and `learned` (a PPO checkpoint, allocation-free
+//! inference).
 
 use vantage_sim_bridge::wire::{FrameView, Primitive};
 
@@ -26,7 +27,7 @@ pub trait Policy {
 
 /// Who decides — the one description of an agent that `vantage run`'s settings, the
 /// evaluation and the experiment matrix all build from. Written as `random`, `scripted`,
-/// `frontier`, or the path of a trained checkpoint (a run folder with `policy.json`, or the
+/// `frontier`, `closeup`, or the path of a trained checkpoint (a run folder with `policy.json`, or the
 /// `.json` itself).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum AgentSpec {
@@ -36,6 +37,9 @@ pub enum AgentSpec {
     Scripted,
     /// Frontier exploration over an occupancy grid from depth.
     Frontier,
+    /// Frontier exploration, then close-up views of every wall and obstacle
+    /// ([`FrontierConfig::closeup`]).
+    Closeup,
     /// A trained PPO checkpoint.
     Learned(std::path::PathBuf),
 }
@@ -64,7 +68,7 @@ impl Default for AgentOptions {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("agent {0:?}: not `random`, `scripted`, `frontier`, or a checkpoint (a folder with policy.json, e.g. policies/sift_keyframe_novelty)")]
+#[error("agent {0:?}: not `random`, `scripted`, `frontier`, `closeup`, or a checkpoint (a folder with policy.json, e.g. policies/sift_keyframe_novelty)")]
 pub struct UnknownAgent(pub String);
 
 impl std::str::FromStr for AgentSpec {
@@ -74,6 +78,7 @@ impl std::str::FromStr for AgentSpec {
             "random" => Ok(AgentSpec::Random),
             "scripted" => Ok(AgentSpec::Scripted),
             "frontier" => Ok(AgentSpec::Frontier),
+            "closeup" => Ok(AgentSpec::Closeup),
             path => {
                 let p = learned::resolve_checkpoint(std::path::Path::new(path));
                 let exists = p.join("policy.json").exists()
@@ -95,6 +100,7 @@ impl AgentSpec {
             AgentSpec::Random => "random".into(),
             AgentSpec::Scripted => "scripted".into(),
             AgentSpec::Frontier => "frontier".into(),
+            AgentSpec::Closeup => "closeup".into(),
             AgentSpec::Learned(p) => {
                 let dir = if p.extension().is_some_and(|e| e == "json") {
                     p.parent().unwrap_or(p)
@@ -117,6 +123,10 @@ impl AgentSpec {
                 Box::new(p)
             }
             AgentSpec::Frontier => Box::new(FrontierPolicy::new(o.frontier)),
+            AgentSpec::Closeup => Box::new(FrontierPolicy::new(FrontierConfig {
+                closeup_m: FrontierConfig::closeup().closeup_m,
+                ..o.frontier
+            })),
             AgentSpec::Learned(p) => Box::new(LearnedPolicy::from_checkpoint(p, o.choice, o.seed)?),
         })
     }

@@ -62,7 +62,12 @@ impl SurfaceConfig {
         if self.pixel_stride == 0 {
             return Err("reward.surface.pixel_stride must be ≥ 1".into());
         }
-        let cells = self.dims().iter().map(|&d| d as u64).product::<u64>();
+        // checked: extents from a config file can be anything
+        let cells = self
+            .dims()
+            .iter()
+            .try_fold(1u64, |n, &d| n.checked_mul(d as u64))
+            .unwrap_or(u64::MAX);
         if cells > 1 << 30 {
             return Err(format!(
                 "reward.surface: the voxel box has {cells} voxels (at most 2^30): raise voxel_m \
@@ -288,6 +293,19 @@ mod tests {
     fn score(s: &mut SurfaceScorer, x: f32, d_mm: u16) -> f32 {
         let (h, p) = frame(x, d_mm);
         s.score(&FrameView::new(&h, &p).unwrap()).unwrap().reward
+    }
+
+    #[test]
+    fn a_voxel_box_too_big_to_count_is_refused_not_an_overflow() {
+        // tests/tests/fuzz.rs: a product of dimensions that overflows u64 panicked
+        let huge = SurfaceConfig {
+            voxel_m: 1e-6,
+            half_extent_m: 1e9,
+            height_m: 1e9,
+            ..SurfaceConfig::default()
+        };
+        assert!(huge.validate().unwrap_err().contains("voxels"));
+        assert!(SurfaceConfig::default().validate().is_ok());
     }
 
     #[test]

@@ -46,7 +46,21 @@ pub fn load_file(path: &Path) -> Result<Scene, LoadError> {
 
 /// Loads glTF from memory; `base_dir` resolves external buffer URIs (None: embedded only).
 pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<Scene, LoadError> {
-    let gltf = gltf::Gltf::from_slice(bytes).map_err(|e| LoadError::Format {
+    // a GLB's header states its length and its chunks' lengths; the parser sizes buffers
+    // from them, so a wrong one is refused before it is believed (tests/tests/fuzz.rs)
+    if bytes.starts_with(b"glTF") {
+        check_glb_lengths(bytes).map_err(|reason| invalid(name, reason))?;
+    }
+    // gltf-json 1.4's validation indexes a POSITION accessor before checking that it
+    // exists, and panics on such a file (found by tests/tests/fuzz.rs): its panic is the
+    // file's error, not ours
+    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)).map_err(|_| {
+        invalid(
+            name,
+            "the glTF parser failed on it (an accessor index out of range?)",
+        )
+    })?;
+    let gltf = parsed.map_err(|e| LoadError::Format {
         what: name.to_string(),
         reason: e.to_string(),
     })?;
@@ -148,9 +162,21 @@ pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<S
         .ok_or_else(|| invalid(name, "file has no scene"))?;
     let mut stack: Vec<(gltf::Node, Mat4, usize)> =
         gscene.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+    // glTF nodes form trees: a node reached twice (a cycle, or shared children that would
+    // instance geometry exponentially often) is refused
+    let mut reached = vec![false; gltf.nodes().len()];
     while let Some((node, parent, depth)) = stack.pop() {
+        if std::mem::replace(&mut reached[node.index()], true) {
+            return Err(invalid(
+                name,
+                format!(
+                    "node {} is reached twice in the scene's hierarchy (glTF nodes form trees: each has at most one parent)",
+                    node.index()
+                ),
+            ));
+        }
         if depth > 64 {
-            return Err(invalid(name, "node hierarchy deeper than 64 (a cycle?)"));
+            return Err(invalid(name, "node hierarchy deeper than 64"));
         }
         let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
         if let Some(mesh) = node.mesh() {
@@ -186,6 +212,31 @@ pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<S
     }
     scene.floor_y = estimate_floor(&scene);
     Ok(scene)
+}
+
+/// The GLB header's total length is the file's, and each chunk lies inside it.
+fn check_glb_lengths(bytes: &[u8]) -> Result<(), String> {
+    let word = |at: usize| {
+        bytes
+            .get(at..at + 4)
+            .map(|w| u32::from_le_bytes([w[0], w[1], w[2], w[3]]) as usize)
+    };
+    let total = word(8).ok_or("GLB header is cut short")?;
+    if total != bytes.len() {
+        return Err(format!(
+            "GLB header says {total} bytes but the file has {} (truncated or corrupt?)",
+            bytes.len()
+        ));
+    }
+    let mut at = 12;
+    while at < total {
+        let len = word(at).ok_or("a GLB chunk header is cut short")?;
+        let end = (at + 8).checked_add(len).filter(|&e| e <= total);
+        at = end.ok_or_else(|| {
+            format!("a GLB chunk at byte {at} claims {len} bytes, past the end of the file")
+        })?;
+    }
+    Ok(())
 }
 
 /// Loads a scene to walk in: the file plus a backdrop for views out of open scenes.
@@ -246,7 +297,11 @@ fn check_accessor(name: &str, buffers: &[Vec<u8>], acc: &gltf::Accessor) -> Resu
     if acc.count() == 0 {
         return Ok(());
     }
-    let needed = acc.offset() + stride * (acc.count() - 1) + elem;
+    // a count from the file can be anything: overflow means it does not fit either
+    let needed = stride
+        .checked_mul(acc.count() - 1)
+        .and_then(|n| n.checked_add(acc.offset() + elem))
+        .unwrap_or(usize::MAX);
     if needed > bytes.len() {
         return Err(invalid(
             name,

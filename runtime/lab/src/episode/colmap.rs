@@ -46,9 +46,15 @@ pub fn parse_images_txt(text: &str) -> Result<Vec<RegisteredImage>, EpisodeError
         let camera_from_model = Quat::from_xyzw(n[1], n[2], n[3], n[0]).normalize();
         let t = Vec3::new(n[4], n[5], n[6]);
         let model_from_camera = camera_from_model.inverse();
+        let pose = Pose::from_glam(-(model_from_camera * t), model_from_camera);
+        pose.validate().map_err(|e| {
+            colmap_error(format!(
+                "images.txt: image line {line:?} has no valid pose: {e}"
+            ))
+        })?;
         out.push(RegisteredImage {
             index,
-            model_from_camera: Pose::from_glam(-(model_from_camera * t), model_from_camera),
+            model_from_camera: pose,
         });
         // the image's 2D points line
         lines.next();
@@ -325,6 +331,9 @@ mod tests {
         let camera_from_model = m.rotation().inverse();
         let back = camera_from_model * m.translation() + Vec3::new(1.0, 0.0, 0.0);
         assert!(back.length() < 1e-5, "{back}");
+        // a zero quaternion normalises to NaN (a property of tests/tests/fuzz.rs)
+        let e = parse_images_txt("1 0 0 0 0 0 0 0 1 00003.png\n\n").unwrap_err();
+        assert!(e.to_string().contains("no valid pose"), "{e}");
         assert!(parse_images_txt("1 1 0 0 0 0 0 x 1 a.png\n")
             .unwrap_err()
             .to_string()

@@ -291,14 +291,21 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
         }
         let _ = writeln!(md);
     }
-    if let Some(p) = paired(&rows, "frontier", "random", |r| Some(r.result.completion)) {
-        let _ = writeln!(
-            md,
-            "Completion, frontier − random: {:+.3} ± {:.3} ({:+.1} SE).\n",
-            p.mean,
-            p.se,
-            p.z()
-        );
+    for (a, b) in agents
+        .iter()
+        .filter(|a| *a != "frontier")
+        .map(|a| (a.as_str(), "frontier"))
+        .chain([("frontier", "random")])
+    {
+        if let Some(p) = paired(&rows, a, b, |r| Some(r.result.completion)) {
+            let _ = writeln!(
+                md,
+                "Completion, {a} − {b}: {:+.3} ± {:.3} ({:+.1} SE).\n",
+                p.mean,
+                p.se,
+                p.z()
+            );
+        }
     }
 
     let mean_of = |a: &str| {

@@ -9,7 +9,7 @@ use super::TrainError;
 use crate::bridge_driver::{BridgeDriver, HELD_OUT_MIN_DISTANCE_M, TICK_NS};
 use crate::episode::terms::GroundTruth;
 use iceoryx2::prelude::*;
-use std::collections::HashMap;
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use vantage_runtime::agents::learned::LearnedPolicy;
@@ -22,14 +22,21 @@ use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, SimError, Simulator};
 use vantage_sim_bridge::wire::{FrameView, Pose};
 
+/// Idle simulators kept for reuse. Each holds its scene and renderer (on lavapipe about
+/// 450 MB of host memory): keeping every scene of a 64-scene training set grew a run past
+/// 23 GB, so the least recently idled ones beyond this many are dropped.
+pub const MAX_IDLE_SIMULATORS: usize = 8;
+
 /// The embedded simulators, shared by the environments: switching an environment's scene
 /// keeps the old simulator (its scene loaded, its renderer set up) for the next episode
-/// there. Only the idle set is locked; a simulator is built outside the lock.
+/// there, up to [`MAX_IDLE_SIMULATORS`]. Only the idle set is locked; a simulator is built
+/// outside the lock.
 pub struct Simulators {
     gpu: Arc<Gpu>,
     scenes: Vec<SceneSource>,
     config: SimConfig,
-    idle: Mutex<HashMap<usize, Simulator>>,
+    /// Oldest first.
+    idle: Mutex<VecDeque<(usize, Simulator)>>,
 }
 
 impl Simulators {
@@ -38,7 +45,7 @@ impl Simulators {
             gpu,
             scenes,
             config,
-            idle: Mutex::new(HashMap::new()),
+            idle: Mutex::new(VecDeque::new()),
         }
     }
 
@@ -47,7 +54,7 @@ impl Simulators {
         self.scenes.len()
     }
 
-    fn idle(&self) -> std::sync::MutexGuard<'_, HashMap<usize, Simulator>> {
+    fn idle(&self) -> std::sync::MutexGuard<'_, VecDeque<(usize, Simulator)>> {
         self.idle
             .lock()
             .expect("no worker panicked holding the simulators")
@@ -55,16 +62,31 @@ impl Simulators {
 
     /// A simulator of `scene`: an idle one, or a new one.
     pub fn take(&self, scene: usize) -> Result<Simulator, SimError> {
-        let idle = self.idle().remove(&scene);
+        let idle = {
+            let mut idle = self.idle();
+            let at = idle.iter().position(|(s, _)| *s == scene);
+            at.and_then(|i| idle.remove(i))
+        };
         match idle {
-            Some(sim) => Ok(sim),
+            Some((_, sim)) => Ok(sim),
             None => Simulator::with_gpu(self.gpu.clone(), &self.scenes[scene], self.config, 0),
         }
     }
 
     /// Keeps `sim` (of `scene`) for whichever environment needs that scene next.
     fn put(&self, scene: usize, sim: Simulator) {
-        self.idle().insert(scene, sim);
+        let dropped = {
+            let mut idle = self.idle();
+            idle.push_back((scene, sim));
+            (idle.len() > MAX_IDLE_SIMULATORS).then(|| idle.pop_front())
+        };
+        // dropped outside the lock: tearing down a renderer takes a while
+        drop(dropped);
+    }
+
+    /// Simulators kept idle now.
+    pub fn idle_count(&self) -> usize {
+        self.idle().len()
     }
 }
 
@@ -180,5 +202,32 @@ impl GroundTruth for BridgeTruth<'_> {
             .render_at(*world_from_camera, self.timeout)
             .map(|v| v.rgb)
             .map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn idle_simulators_are_bounded_and_the_latest_are_kept() {
+        let scenes: Vec<SceneSource> = (0..MAX_IDLE_SIMULATORS as u64 + 3)
+            .map(SceneSource::Procedural)
+            .collect();
+        let sims = Simulators::new(
+            vantage_testkit::gpu(),
+            scenes.clone(),
+            SimConfig::sized(16, 16),
+        );
+        for scene in 0..scenes.len() {
+            let sim = sims.take(scene).unwrap();
+            sims.put(scene, sim);
+            assert!(sims.idle_count() <= MAX_IDLE_SIMULATORS);
+        }
+        assert_eq!(sims.idle_count(), MAX_IDLE_SIMULATORS);
+        // the oldest went; the newest is reused, not rebuilt
+        let idle = sims.idle();
+        assert!(idle.iter().all(|(s, _)| *s >= 3));
+        assert_eq!(idle.back().map(|(s, _)| *s), Some(scenes.len() - 1));
     }
 }
