@@ -46,8 +46,8 @@ pub fn load_file(path: &Path) -> Result<Scene, LoadError> {
 
 /// Loads glTF from memory; `base_dir` resolves external buffer URIs (None: embedded only).
 pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<Scene, LoadError> {
-    // a GLB's header states its length and its chunks' lengths; the parser sizes buffers
-    // from them, so a wrong one is refused before it is believed (tests/tests/fuzz.rs)
+    // a GLB's header states its length and its chunks' lengths: lengths that disagree with
+    // the file are refused with an error that says so, before the parser sees them
     if bytes.starts_with(b"glTF") {
         check_glb_lengths(bytes).map_err(|reason| invalid(name, reason))?;
     }
