@@ -20,3 +20,4 @@ pub mod onboard;
 pub mod reward;
 pub mod run;
 pub mod stats;
+pub mod tap;

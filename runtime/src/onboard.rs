@@ -128,7 +128,7 @@ pub struct Credit {
     pub primitive: Primitive,
 }
 
-/// What one tick did, for the caller (demo report, training).
+/// What one tick did, for the caller (demo report, training, the viewer's tap).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TickOutcome {
     pub frame: Option<u64>,
@@ -143,6 +143,8 @@ pub struct TickOutcome {
     /// The step result of the answered action reported a collision.
     pub collided: bool,
     pub keyframe_index: Option<u64>,
+    /// This tick's telemetry record (stage times, flags, counters), as sent.
+    pub telemetry: Telemetry,
 }
 
 /// Actions remembered for crediting rewards (lock-step needs 1; real-time a few).
@@ -433,7 +435,7 @@ impl<S: Service> OnboardLoop<S> {
             .copied()
     }
 
-    fn send_telemetry<C: Clock>(&mut self, clock: &C, mut t: Telemetry) {
+    fn send_telemetry<C: Clock>(&mut self, clock: &C, mut t: Telemetry) -> Telemetry {
         t.clock_domain = clock.domain() as u32;
         t.tick = self.counters.ticks;
         t.deadline_misses = self.counters.deadline_misses;
@@ -442,6 +444,7 @@ impl<S: Service> OnboardLoop<S> {
         t.stale_ticks = self.counters.stale_ticks;
         // telemetry is best effort: nobody listening is fine, a failure is only counted
         let _ = self.telemetry.send_copy(t);
+        t
     }
 
     fn on_stale<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
@@ -469,8 +472,11 @@ impl<S: Service> OnboardLoop<S> {
         self.histograms.record(Stage::Tick, tick_ns);
         t.stage_ns[Stage::Tick as usize] = tick_ns;
         t.timestamp_ns = t0;
-        self.send_telemetry(clock, t);
-        TickOutcome::default()
+        let t = self.send_telemetry(clock, t);
+        TickOutcome {
+            telemetry: t,
+            ..TickOutcome::default()
+        }
     }
 
     fn reject<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
@@ -706,7 +712,7 @@ impl<S: Service> OnboardLoop<S> {
         t.stage_ns[Stage::Publish as usize] = t_end - t_publish;
         t.stage_ns[Stage::Tick as usize] = t_end - t0;
         t.timestamp_ns = t0;
-        self.send_telemetry(clock, t);
+        out.telemetry = self.send_telemetry(clock, t);
         self.add_c_allocs(Stage::Publish, m3);
         self.histograms.record(Stage::Tick, clock.now_ns() - t0);
         Ok(out)

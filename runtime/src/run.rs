@@ -8,6 +8,7 @@ use crate::keyframes::consumer::{ConsumerStats, KeyframeSink, MapperThread};
 use crate::onboard::{LoopCounters, LoopError, OnboardLoop, TickOutcome};
 use crate::reward::Score;
 use crate::stats::StageSummary;
+use crate::tap::Tap;
 use iceoryx2::service::Service;
 use std::sync::atomic::{AtomicBool, Ordering};
 use vantage_sim_bridge::wire::{FrameView, Pose};
@@ -81,12 +82,14 @@ impl RunSummary {
 }
 
 /// Runs the loop in real time against whatever publishes on the configured camera service.
-/// `on_tick` sees each outcome and each accepted frame (keep it bounded).
+/// `on_frame` sees each accepted frame (keep it bounded); `tap`, when given, copies each
+/// tick's record out for a viewer beside the loop.
 pub fn run_real_time<S: Service + 'static>(
     config: &RunConfig,
     sink: Option<Box<dyn KeyframeSink>>,
     stop: &AtomicBool,
     progress: bool,
+    mut tap: Option<&mut Tap>,
     mut on_frame: impl FnMut(&FrameView, &Score),
 ) -> Result<RunSummary, LoopError> {
     let names = config.names();
@@ -148,7 +151,15 @@ pub fn run_real_time<S: Service + 'static>(
             interrupted = true;
             break;
         }
-        let out: TickOutcome = lp.run_tick(&mut clock, &mut rate, &mut on_frame)?;
+        let out: TickOutcome = lp.run_tick(&mut clock, &mut rate, |frame, score| {
+            if let Some(t) = tap.as_deref_mut() {
+                t.frame(frame, score);
+            }
+            on_frame(frame, score)
+        })?;
+        if let Some(t) = tap.as_deref_mut() {
+            t.tick(lp.counters.ticks, &out);
+        }
         if let Some(p) = out.pose {
             if trajectory.len() < trajectory.capacity() {
                 trajectory.push(p);

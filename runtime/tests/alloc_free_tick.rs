@@ -29,6 +29,7 @@ use vantage_runtime::reward::progress::ProgressScorer;
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
 use vantage_runtime::reward::surface::{SurfaceConfig, SurfaceScorer};
 use vantage_runtime::reward::weighted::Weighted;
+use vantage_runtime::tap::{tap, Received, TapConfig};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{ClockDomain, ServiceNames};
@@ -81,7 +82,17 @@ const MEASURED: usize = 300;
 fn a_tick_allocates_nothing_on_the_rust_heap() {
     let mut config = RunConfig::default();
     config.policy.kind = PolicyKind::Frontier;
-    measure(config.make_policy().unwrap(), "frontier");
+    measure(config.make_policy().unwrap(), "frontier", false);
+}
+
+/// With a viewer attached (`--rerun`): the tap copies each tick's record and image into its
+/// preallocated slots inside the tick; a consumer on another thread (as the Rerun logger)
+/// takes and recycles them. The tick still allocates nothing.
+#[test]
+fn a_tick_with_the_viewer_tap_allocates_nothing() {
+    let mut config = RunConfig::default();
+    config.policy.kind = PolicyKind::Frontier;
+    measure(config.make_policy().unwrap(), "frontier, viewer tap", true);
 }
 
 /// The conformance half of this file: every agent, with every per-step scorer (the mix in
@@ -91,7 +102,7 @@ fn a_tick_with_the_random_and_scripted_agents_allocates_nothing() {
     for kind in [PolicyKind::Random, PolicyKind::Scripted] {
         let mut config = RunConfig::default();
         config.policy.kind = kind;
-        measure(config.make_policy().unwrap(), &format!("{kind:?}"));
+        measure(config.make_policy().unwrap(), &format!("{kind:?}"), false);
     }
 }
 
@@ -121,11 +132,12 @@ fn a_tick_with_the_learned_policy_allocates_nothing() {
         measure(
             Box::new(policy),
             &format!("learned, {actions:?}, seen {seen}"),
+            false,
         );
     }
 }
 
-fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
+fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer: bool) {
     let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
     let (w, h) = (128, 128);
     let sim = Simulator::new(&SceneSource::Procedural(7), SimConfig::sized(w, h), 2).unwrap();
@@ -164,6 +176,26 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
     lp.start_lock_step().unwrap();
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
+    // the viewer's tap and a consumer that keeps its slots flowing
+    let (mut tap, consumer) = if viewer {
+        let (tap, rx) = tap(TapConfig::for_frames(w, h));
+        let consumer = std::thread::spawn(move || {
+            let mut images = 0u64;
+            loop {
+                match rx.recv_timeout(std::time::Duration::from_millis(50)) {
+                    Received::Record(r) => {
+                        images += r.has_image as u64;
+                        rx.recycle(r);
+                    }
+                    Received::Nothing => {}
+                    Received::Closed => return (images, rx.counts.snapshot()),
+                }
+            }
+        });
+        (Some(tap), Some(consumer))
+    } else {
+        (None, None)
+    };
     let (mut measured_allocs, mut pool_calls) = (0, 0);
     for i in 0..WARM_UP + MEASURED {
         if i == WARM_UP {
@@ -172,9 +204,20 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
         let before = RUST_ALLOCS.load(Ordering::Relaxed);
         let calls_before = POOL_CALLS.load(Ordering::Relaxed);
         COUNTING.with(|c| c.set(true));
-        let out = lp.tick(&clock, |_, _| {});
+        let out = lp.tick(&clock, |frame, score| {
+            if let Some(t) = tap.as_mut() {
+                t.frame(frame, score);
+            }
+        });
+        if let (Some(t), Ok(out)) = (tap.as_mut(), &out) {
+            t.tick(i as u64, out);
+        }
         COUNTING.with(|c| c.set(false));
         out.unwrap();
+        if viewer {
+            // the consumer keeps up at the loop's pace (as the logger at 10 Hz)
+            std::thread::sleep(std::time::Duration::from_millis(1));
+        }
         if i >= WARM_UP {
             measured_allocs += RUST_ALLOCS.load(Ordering::Relaxed) - before;
             pool_calls += POOL_CALLS.load(Ordering::Relaxed) - calls_before;
@@ -183,6 +226,16 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str) {
         clock.advance(100_000_000);
     }
     let (stats, _) = mapper.finish().unwrap();
+    drop(tap);
+    if let Some(consumer) = consumer {
+        let (images, counts) = consumer.join().unwrap();
+        assert_eq!(counts.records + counts.dropped, (WARM_UP + MEASURED) as u64);
+        assert!(
+            images > 0,
+            "the consumer got the frames' images: {counts:?}"
+        );
+        println!("viewer tap: {counts:?}");
+    }
     let c = lp.counters;
     assert_eq!(c.frames, MEASURED as u64, "a frame every tick in lock-step");
     assert_eq!(c.scorer_errors, 0);

@@ -59,6 +59,9 @@ enum Command {
         #[command(subcommand)]
         which: cmd::config::ConfigWhich,
     },
+    /// The Rerun viewer on `.rrd` recordings (`--rerun FILE`), or waiting for a live run
+    /// (`--rerun-connect`).
+    View(cmd::view::ViewArgs),
     /// Benchmarks: print a table, write JSON.
     #[cfg(feature = "lab")]
     Bench {
@@ -112,6 +115,7 @@ fn real_main() -> Result<()> {
         Command::Render(args) => cmd::render::run(args),
         Command::Run(args) => cmd::run::run(args),
         Command::Doctor(args) => cmd::config::doctor(args),
+        Command::View(args) => cmd::view::run(args),
         Command::Config {
             which: cmd::config::ConfigWhich::Show(args),
         } => {

@@ -1,133 +1,87 @@
-//! Line charts as PNG without a plotting dependency: panels in a grid, each titled, with
-//! its y range and x extent written in a 3×5 pixel font, several coloured lines per panel
-//! and a legend.
+//! Line charts as PNG, drawn with `plotters`: panels in a grid, each with a title, labelled
+//! axes with units and tick labels, and a legend when it has more than one line. The font
+//! (DejaVu Sans, `assets/fonts`) is compiled in, so no system font is needed.
 
+use plotters::prelude::*;
 use std::path::Path;
 
-/// One panel: a title and its lines (label, points).
+/// Panel size in pixels: readable at the width the Markdown reports show them.
+const PANEL: (u32, u32) = (520, 340);
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(80, 80, 80),
+];
+
+const FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+
+/// One panel: a title, its axes (label with unit; logarithmic or not) and its lines.
+#[derive(Debug, Clone)]
 pub struct Panel {
     pub title: String,
+    pub x: Axis,
+    pub y: Axis,
+    /// (legend label, points in data units)
     pub lines: Vec<(String, Vec<(f64, f64)>)>,
 }
 
-/// One line per panel (the common case).
-pub struct Series {
-    pub title: String,
-    pub points: Vec<(f64, f64)>,
+#[derive(Debug, Clone)]
+pub struct Axis {
+    /// What the axis shows and its unit, e.g. "environment steps" or "latency (µs)".
+    pub label: String,
+    /// Base-10 logarithmic (values ≤ 0 are left out).
+    pub log: bool,
 }
 
-const PALETTE: [[u8; 3]; 6] = [
-    [31, 119, 180],
-    [214, 39, 40],
-    [44, 160, 44],
-    [255, 127, 14],
-    [148, 103, 189],
-    [80, 80, 80],
-];
-
-fn glyph(c: char) -> [u8; 5] {
-    match c.to_ascii_lowercase() {
-        '0' => [7, 5, 5, 5, 7],
-        '1' => [2, 6, 2, 2, 7],
-        '2' => [7, 1, 7, 4, 7],
-        '3' => [7, 1, 7, 1, 7],
-        '4' => [5, 5, 7, 1, 1],
-        '5' => [7, 4, 7, 1, 7],
-        '6' => [7, 4, 7, 5, 7],
-        '7' => [7, 1, 1, 1, 1],
-        '8' => [7, 5, 7, 5, 7],
-        '9' => [7, 5, 7, 1, 7],
-        'a' => [2, 5, 7, 5, 5],
-        'b' => [6, 5, 6, 5, 6],
-        'c' => [3, 4, 4, 4, 3],
-        'd' => [6, 5, 5, 5, 6],
-        'e' => [7, 4, 6, 4, 7],
-        'f' => [7, 4, 6, 4, 4],
-        'g' => [3, 4, 5, 5, 3],
-        'h' => [5, 5, 7, 5, 5],
-        'i' => [7, 2, 2, 2, 7],
-        'j' => [1, 1, 1, 5, 2],
-        'k' => [5, 5, 6, 5, 5],
-        'l' => [4, 4, 4, 4, 7],
-        'm' => [5, 7, 7, 5, 5],
-        'n' => [6, 5, 5, 5, 5],
-        'o' => [2, 5, 5, 5, 2],
-        'p' => [6, 5, 6, 4, 4],
-        'q' => [2, 5, 5, 6, 3],
-        'r' => [6, 5, 6, 5, 5],
-        's' => [3, 4, 2, 1, 6],
-        't' => [7, 2, 2, 2, 2],
-        'u' => [5, 5, 5, 5, 7],
-        'v' => [5, 5, 5, 5, 2],
-        'w' => [5, 5, 7, 7, 5],
-        'x' => [5, 5, 2, 5, 5],
-        'y' => [5, 5, 2, 2, 2],
-        'z' => [7, 1, 2, 4, 7],
-        '.' => [0, 0, 0, 0, 2],
-        '-' => [0, 0, 7, 0, 0],
-        ':' => [0, 2, 0, 2, 0],
-        '+' => [0, 2, 7, 2, 0],
-        '/' => [1, 1, 2, 4, 4],
-        '(' => [2, 4, 4, 4, 2],
-        ')' => [2, 1, 1, 1, 2],
-        '_' => [0, 0, 0, 0, 7],
-        '%' => [5, 1, 2, 4, 5],
-        '=' => [0, 7, 0, 7, 0],
-        _ => [0; 5],
-    }
-}
-
-struct Canvas {
-    w: usize,
-    h: usize,
-    rgb: Vec<u8>,
-}
-
-impl Canvas {
-    fn put(&mut self, x: isize, y: isize, c: [u8; 3]) {
-        if x >= 0 && y >= 0 && (x as usize) < self.w && (y as usize) < self.h {
-            let i = 3 * (y as usize * self.w + x as usize);
-            self.rgb[i..i + 3].copy_from_slice(&c);
+impl Axis {
+    pub fn linear(label: impl Into<String>) -> Self {
+        Axis {
+            label: label.into(),
+            log: false,
         }
     }
-
-    fn text(&mut self, x: usize, y: usize, s: &str, scale: usize, c: [u8; 3]) {
-        for (k, ch) in s.chars().enumerate() {
-            let g = glyph(ch);
-            for (row, bits) in g.iter().enumerate() {
-                for col in 0..3 {
-                    if bits >> (2 - col) & 1 == 1 {
-                        for dy in 0..scale {
-                            for dx in 0..scale {
-                                self.put(
-                                    (x + k * 4 * scale + col * scale + dx) as isize,
-                                    (y + row * scale + dy) as isize,
-                                    c,
-                                );
-                            }
-                        }
-                    }
-                }
-            }
+    pub fn log(label: impl Into<String>) -> Self {
+        Axis {
+            label: label.into(),
+            log: true,
         }
     }
-
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3]) {
-        let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-        for i in 0..=n {
-            let t = i as f64 / n as f64;
-            let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-            self.put(x.round() as isize, y.round() as isize, c);
-            self.put(x.round() as isize, y.round() as isize + 1, c);
+    fn map(&self, v: f64) -> Option<f64> {
+        match self.log {
+            true if v > 0.0 => Some(v.log10()),
+            true => None,
+            false => v.is_finite().then_some(v),
         }
     }
 }
 
-/// Short numbers for axis labels.
+impl Panel {
+    pub fn new(title: impl Into<String>, x: Axis, y: Axis) -> Self {
+        Panel {
+            title: title.into(),
+            x,
+            y,
+            lines: Vec::new(),
+        }
+    }
+
+    pub fn line(mut self, label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        self.lines.push((label.into(), points));
+        self
+    }
+}
+
+/// Short numbers for tick labels.
 pub fn fmt_num(v: f64) -> String {
     let a = v.abs();
     if a == 0.0 {
         "0".into()
+    } else if a >= 1e6 {
+        format!("{:.1}M", v / 1e6)
     } else if a >= 1e4 {
         format!("{:.0}k", v / 1e3)
     } else if a >= 100.0 {
@@ -135,90 +89,130 @@ pub fn fmt_num(v: f64) -> String {
     } else if a >= 1.0 {
         format!("{v:.2}")
     } else if a >= 1e-3 {
-        format!("{v:.4}")
+        format!("{v:.3}")
     } else {
         format!("{v:.1e}")
     }
 }
 
-/// Draws `panels` in a grid of `columns`, 360×220 px each.
-pub fn draw(panels: &[Panel], columns: usize) -> (Vec<u8>, u32, u32) {
-    let (pw, ph) = (360usize, 220usize);
-    let columns = columns.max(1);
-    let rows = panels.len().div_ceil(columns).max(1);
-    let mut c = Canvas {
-        w: pw * columns,
-        h: ph * rows,
-        rgb: vec![255; pw * columns * ph * rows * 3],
-    };
-    for (i, p) in panels.iter().enumerate() {
-        let (ox, oy) = ((i % columns) * pw, (i / columns) * ph);
-        c.text(ox + 10, oy + 6, &p.title, 2, [0, 0, 0]);
-        let (l, r, t, b) = (ox + 60, ox + pw - 12, oy + 28, oy + ph - 24);
-        let grey = [150, 150, 150];
-        for x in l..=r {
-            c.put(x as isize, t as isize, grey);
-            c.put(x as isize, b as isize, grey);
-        }
-        for y in t..=b {
-            c.put(l as isize, y as isize, grey);
-            c.put(r as isize, y as isize, grey);
-        }
-        let pts = p.lines.iter().flat_map(|(_, v)| v.iter());
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for &(x, y) in pts {
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-        if x0 > x1 {
-            c.text(l + 10, t + 20, "no data", 2, grey);
-            continue;
-        }
-        if y1 - y0 < 1e-12 {
-            y0 -= 0.5;
-            y1 += 0.5;
-        }
-        if x1 - x0 < 1e-12 {
-            x1 = x0 + 1.0;
-        }
-        c.text(ox + 4, t, &fmt_num(y1), 1, [0, 0, 0]);
-        c.text(ox + 4, b - 5, &fmt_num(y0), 1, [0, 0, 0]);
-        c.text(l, b + 6, &fmt_num(x0), 1, [0, 0, 0]);
-        let xl = fmt_num(x1);
-        c.text(r - 4 * xl.len(), b + 6, &xl, 1, [0, 0, 0]);
-        let sx = |x: f64| l as f64 + (x - x0) / (x1 - x0) * (r - l) as f64;
-        let sy = |y: f64| b as f64 - (y - y0) / (y1 - y0) * (b - t) as f64;
-        for (k, (label, v)) in p.lines.iter().enumerate() {
-            let colour = PALETTE[k % PALETTE.len()];
-            for w in v.windows(2) {
-                c.line((sx(w[0].0), sy(w[0].1)), (sx(w[1].0), sy(w[1].1)), colour);
-            }
-            if v.len() == 1 {
-                c.put(sx(v[0].0) as isize, sy(v[0].1) as isize, colour);
-            }
-            if p.lines.len() > 1 {
-                c.text(l + 6, t + 6 + k * 10, label, 1, colour);
-            }
-        }
-    }
-    (c.rgb, (pw * columns) as u32, (ph * rows) as u32)
+fn font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // the bytes are compiled in and known to be a valid TrueType font
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
 }
 
-pub fn panels_png(path: &Path, series: &[Series], columns: usize) -> anyhow::Result<()> {
-    let panels: Vec<Panel> = series
+/// The range of `values` with a margin, never empty.
+fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+    for v in values {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if lo > hi {
+        return None;
+    }
+    if hi - lo < 1e-12 {
+        return Some((lo - 0.5, hi + 0.5));
+    }
+    let m = 0.04 * (hi - lo);
+    Some((lo - m, hi + m))
+}
+
+type Error = Box<dyn std::error::Error + Send + Sync>;
+
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    p: &Panel,
+) -> Result<(), Error> {
+    let lines: Vec<(&str, Vec<(f64, f64)>)> = p
+        .lines
         .iter()
-        .map(|s| Panel {
-            title: s.title.clone(),
-            lines: vec![(String::new(), s.points.clone())],
+        .map(|(label, pts)| {
+            let pts = pts
+                .iter()
+                .filter_map(|&(x, y)| Some((p.x.map(x)?, p.y.map(y)?)))
+                .collect();
+            (label.as_str(), pts)
         })
         .collect();
-    multi_png(path, &panels, columns)
+    let all = || lines.iter().flat_map(|(_, v)| v.iter());
+    let (Some((x0, x1)), Some((y0, y1))) = (range(all().map(|p| p.0)), range(all().map(|p| p.1)))
+    else {
+        area.titled(&p.title, ("sans-serif", 18))?.draw(&Text::new(
+            "no data",
+            (20, 40),
+            ("sans-serif", 16),
+        ))?;
+        return Ok(());
+    };
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(44)
+        .y_label_area_size(62)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    let (xlog, ylog) = (p.x.log, p.y.log);
+    let xf = move |v: &f64| fmt_num(if xlog { 10f64.powf(*v) } else { *v });
+    let yf = move |v: &f64| fmt_num(if ylog { 10f64.powf(*v) } else { *v });
+    chart
+        .configure_mesh()
+        .x_desc(&p.x.label)
+        .y_desc(&p.y.label)
+        .x_labels(6)
+        .y_labels(6)
+        .x_label_formatter(&xf)
+        .y_label_formatter(&yf)
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    for (k, (label, pts)) in lines.iter().enumerate() {
+        let colour = PALETTE[k % PALETTE.len()];
+        let series = if pts.len() == 1 {
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?
+        } else {
+            chart.draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
+        };
+        series.label(*label).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
+        });
+    }
+    if p.lines.len() > 1 {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(180, 180, 180))
+            .label_font(("sans-serif", 13))
+            .draw()?;
+    }
+    Ok(())
 }
 
+/// Draws `panels` in a grid of `columns`; returns the RGB8 image and its size.
+pub fn draw(panels: &[Panel], columns: usize) -> anyhow::Result<(Vec<u8>, u32, u32)> {
+    font();
+    let columns = columns.max(1);
+    let rows = panels.len().div_ceil(columns).max(1);
+    let (w, h) = (PANEL.0 * columns as u32, PANEL.1 * rows as u32);
+    let mut rgb = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        let areas = root.split_evenly((rows, columns));
+        for (area, p) in areas.iter().zip(panels) {
+            draw_panel(area, p).map_err(|e| anyhow::anyhow!("drawing {:?}: {e}", p.title))?;
+        }
+        root.present()
+            .map_err(|e| anyhow::anyhow!("drawing the chart: {e}"))?;
+    }
+    Ok((rgb, w, h))
+}
+
+/// Draws `panels` (a grid of `columns`) into the PNG at `path` (written atomically).
 pub fn multi_png(path: &Path, panels: &[Panel], columns: usize) -> anyhow::Result<()> {
-    let (rgb, w, h) = draw(panels, columns);
+    let (rgb, w, h) = draw(panels, columns)?;
     Ok(vantage_runtime::files::write_png_rgb(path, &rgb, w, h)?)
 }
 
@@ -227,24 +221,36 @@ mod tests {
     use super::*;
 
     #[test]
-    fn draws_lines_titles_and_empty_panels() {
+    fn draws_lines_labels_legends_and_empty_panels() {
         let panels = vec![
-            Panel {
-                title: "mean return".into(),
-                lines: vec![("a".into(), vec![(0.0, 1.0), (10.0, 3.0)])],
-            },
-            Panel {
-                title: "none".into(),
-                lines: vec![],
-            },
+            Panel::new("mean return", Axis::linear("steps"), Axis::linear("return"))
+                .line("a", vec![(0.0, 1.0), (10.0, 3.0)])
+                .line("b", vec![(0.0, 2.0), (10.0, 0.5)]),
+            Panel::new("latency", Axis::log("µs"), Axis::linear("share"))
+                .line("tick", vec![(0.0, 1.0), (10.0, 0.5), (1000.0, 0.2)]),
+            Panel::new("none", Axis::linear("x"), Axis::linear("y")),
         ];
-        let (rgb, w, h) = draw(&panels, 2);
-        assert_eq!((w, h), (720, 220));
-        let blue = rgb.chunks(3).filter(|p| *p == PALETTE[0]).count();
-        assert!(blue > 200, "the line is drawn: {blue} pixels");
-        let black = rgb.chunks(3).filter(|p| *p == [0, 0, 0]).count();
-        assert!(black > 100, "titles and labels are drawn: {black}");
+        let (rgb, w, h) = draw(&panels, 2).unwrap();
+        assert_eq!((w, h), (2 * PANEL.0, 2 * PANEL.1));
+        let count = |c: RGBColor| {
+            rgb.chunks(3)
+                .filter(|p| p[0] == c.0 && p[1] == c.1 && p[2] == c.2)
+                .count()
+        };
+        assert!(count(PALETTE[0]) > 300, "the first line is drawn");
+        assert!(count(PALETTE[1]) > 300, "the second line is drawn");
+        // text is anti-aliased: count dark pixels in the first panel's left margin, where
+        // only the y tick labels and the axis label are
+        let dark = (0..PANEL.1)
+            .flat_map(|y| (0..50).map(move |x| (x, y)))
+            .filter(|&(x, y)| rgb[((y * w + x) * 3) as usize] < 100)
+            .count();
+        assert!(
+            dark > 100,
+            "tick labels and the axis label are drawn: {dark}"
+        );
         assert_eq!(fmt_num(25000.0), "25k");
-        assert_eq!(fmt_num(0.25), "0.2500");
+        assert_eq!(fmt_num(0.25), "0.250");
+        assert_eq!(fmt_num(2.5e6), "2.5M");
     }
 }

@@ -48,6 +48,8 @@ pub struct DemoArgs {
     /// repository's .venv, else python3). Habitat needs the conda environment's Python.
     #[arg(long)]
     pub python: Option<PathBuf>,
+    #[command(flatten)]
+    pub record: vantage_record::RecordArgs,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -210,6 +212,9 @@ impl KeyframeSink for DemoSink {
     fn idle(&mut self) {
         self.map.idle();
     }
+    fn mapper(&mut self) -> Option<(&mut vantage_recon::mapper::Mapper, u32)> {
+        self.map.mapper()
+    }
     fn as_any(&self) -> &dyn std::any::Any {
         self
     }
@@ -300,6 +305,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .context("installing the Ctrl-C handler")?;
 
+    let mut recorder = vantage_record::RunRecorder::start(&args.record, "vantage-demo", w, h)?;
     let sink = DemoSink {
         report: ReportSink {
             width: w,
@@ -311,21 +317,38 @@ pub fn run(args: DemoArgs) -> Result<()> {
         // default 256²), which the CPU footprint path maps in the demo's idle time
         map: config.mapper.splat_sink(),
     };
+    let sink: Box<dyn KeyframeSink> = match &recorder {
+        Some(r) => r.wrap_sink(Box::new(sink)),
+        None => Box::new(sink),
+    };
     let mut last_frame = vec![0u8; (w * h * 3) as usize];
-    let mut summary =
-        run_real_time::<ipc::Service>(&config, Some(Box::new(sink)), &stop, true, |frame, _| {
+    let mut summary = run_real_time::<ipc::Service>(
+        &config,
+        Some(sink),
+        &stop,
+        true,
+        recorder.as_mut().and_then(|r| r.tap()),
+        |frame, _| {
             if frame.rgb.len() == last_frame.len() {
                 last_frame.copy_from_slice(frame.rgb);
             }
-        })
-        .context("running the onboard loop against the simulator")?;
+        },
+    )
+    .context("running the onboard loop against the simulator")?;
     if summary.interrupted {
         tracing::info!("interrupted; writing the report");
     }
     let mut sink = summary.sink.take();
-    let demo_sink = sink
+    let mut demo_sink = sink
         .as_mut()
         .and_then(|s| s.as_any_mut().downcast_mut::<DemoSink>());
+    // the recording's end: the whole path and the final map
+    let viewer = recorder.map(|r| {
+        let map = demo_sink
+            .as_mut()
+            .map(|d| (&mut d.map.mapper, d.map.downsample));
+        r.finish(summary.counters.ticks, &summary.trajectory, map)
+    });
     let (images, keyframe_poses) = match &demo_sink {
         Some(sink) => (sink.report.images.clone(), sink.report.poses.clone()),
         None => (Vec::new(), Vec::new()),
@@ -390,6 +413,12 @@ pub fn run(args: DemoArgs) -> Result<()> {
     json["scene"] = serde_json::json!(source.to_string());
     json["keyframes_saved"] = serde_json::json!(images.len());
     json["path_points"] = serde_json::json!(summary.trajectory.len());
+    json["trajectory"] = serde_json::json!(summary
+        .trajectory
+        .iter()
+        .map(|p| p.translation_m)
+        .collect::<Vec<_>>());
+    json["rerun"] = serde_json::to_value(viewer)?;
     write_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&json)?.as_bytes(),

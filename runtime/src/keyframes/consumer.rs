@@ -23,6 +23,11 @@ pub trait KeyframeSink: Send + 'static {
     /// Called when no keyframe arrived for a while: a mapper optimises here (the continuous
     /// schedule). Keep each call short (tens of milliseconds) so stopping stays prompt.
     fn idle(&mut self) {}
+    /// The 3DGS map this sink builds, if any, and the factor its keyframes are downsampled
+    /// by (a viewer beside the mapper logs and renders it).
+    fn mapper(&mut self) -> Option<(&mut vantage_recon::mapper::Mapper, u32)> {
+        None
+    }
 }
 
 /// Counts keyframes and keeps their poses (the simplest sink; tests and `vantage run`).

@@ -135,6 +135,10 @@ impl KeyframeSink for SplatMapperSink {
         }
     }
 
+    fn mapper(&mut self) -> Option<(&mut Mapper, u32)> {
+        Some((&mut self.mapper, self.downsample))
+    }
+
     fn as_any(&self) -> &dyn std::any::Any {
         self
     }

@@ -117,6 +117,16 @@ pub enum BenchWhich {
         /// The learned policy the loop runs (greedy): a run folder or its policy.json.
         #[arg(long, default_value = vantage_lab::bench::loop_rates::DEFAULT_CHECKPOINT)]
         checkpoint: PathBuf,
+        /// Frame sizes, e.g. `256x256,640x480` (default 128x128,256x256,640x480).
+        #[arg(long, value_delimiter = ',', value_parser = parse_size)]
+        sizes: Vec<(u32, u32)>,
+        /// Loop rates in Hz, e.g. `10,30` (default 10,30,60).
+        #[arg(long, value_delimiter = ',')]
+        rates: Vec<f64>,
+        /// Each row once more with the Rerun recording on (the tap, its logging thread, the
+        /// map's logger), into FILE-<size>-<rate>hz-<mapper>.rrd beside FILE.
+        #[arg(long, value_name = "FILE.rrd")]
+        rerun: Option<PathBuf>,
     },
     /// Resident memory of the loop (and the simulator) over a long real-time run, mapper off
     /// and on: samples, peak, and the slope after warm-up (flat = no leak); JSON and PNG.
@@ -249,18 +259,26 @@ pub fn run(which: BenchWhich) -> Result<()> {
             quick,
             output,
             checkpoint,
+            sizes,
+            rates,
+            rerun,
         } => {
             use vantage_lab::bench::loop_rates;
             vantage_lab::bench::preload_malloc_count()?;
             let b = if quick {
-                loop_rates::run(&[(128, 128)], &[10.0], 1.5, &checkpoint)?
+                loop_rates::run(&[(128, 128)], &[10.0], 1.5, &checkpoint, rerun.as_deref())?
             } else {
-                loop_rates::run(
-                    &[(128, 128), (256, 256), (640, 480)],
-                    &[10.0, 30.0, 60.0],
-                    seconds,
-                    &checkpoint,
-                )?
+                let sizes = if sizes.is_empty() {
+                    vec![(128, 128), (256, 256), (640, 480)]
+                } else {
+                    sizes
+                };
+                let rates = if rates.is_empty() {
+                    vec![10.0, 30.0, 60.0]
+                } else {
+                    rates
+                };
+                loop_rates::run(&sizes, &rates, seconds, &checkpoint, rerun.as_deref())?
             };
             emit(&loop_rates::table(&b), &b, &output)?;
             let png = output.with_file_name(format!(
@@ -347,4 +365,18 @@ fn emit<T: Serialize>(table: &str, bench: &T, output: &Path) -> Result<()> {
         output,
         serde_json::to_string_pretty(bench)?.as_bytes(),
     )?)
+}
+
+/// `WIDTHxHEIGHT`, e.g. `256x256`.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let bad = || format!("size {s:?}: expected WIDTHxHEIGHT, e.g. 256x256");
+    let (w, h) = s.split_once('x').ok_or_else(bad)?;
+    let (w, h): (u32, u32) = (
+        w.trim().parse().map_err(|_| bad())?,
+        h.trim().parse().map_err(|_| bad())?,
+    );
+    if w == 0 || h == 0 {
+        return Err(bad());
+    }
+    Ok((w, h))
 }

@@ -8,3 +8,4 @@ pub mod curves;
 pub mod render;
 pub mod run;
 pub mod sim;
+pub mod view;

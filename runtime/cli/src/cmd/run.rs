@@ -40,6 +40,8 @@ pub struct RunArgs {
     /// Print the effective configuration as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
+    #[command(flatten)]
+    pub record: vantage_record::RecordArgs,
 }
 
 impl RunArgs {
@@ -84,17 +86,38 @@ pub fn run(args: RunArgs) -> Result<()> {
         config.policy.kind,
         config.reward.mix
     );
-    let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
+    let mut recorder = vantage_record::RunRecorder::start(
+        &args.record,
+        "vantage-run",
+        config.width,
+        config.height,
+    )?;
+    let sink = match &recorder {
+        Some(r) => r.wrap_sink(config.mapper.sink()),
+        None => config.mapper.sink(),
+    };
+    let mut summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
         &config,
-        Some(config.mapper.sink()),
+        Some(sink),
         &stop,
         std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        recorder.as_mut().and_then(|r| r.tap()),
         |_, _| {},
     )?;
+    let viewer = recorder.map(|r| {
+        let map = summary
+            .sink
+            .as_mut()
+            .and_then(|s| s.as_any_mut().downcast_mut::<SplatMapperSink>())
+            .map(|m| (&mut m.mapper, m.downsample));
+        r.finish(summary.counters.ticks, &summary.trajectory, map)
+    });
     let text = summary.text();
     println!("{text}");
     if let Some(dir) = &args.output {
-        let json = serde_json::to_string_pretty(&summary.json(&config))?;
+        let mut json = summary.json(&config);
+        json["rerun"] = serde_json::to_value(viewer)?;
+        let json = serde_json::to_string_pretty(&json)?;
         write_atomic(&dir.join("summary.json"), json.as_bytes())?;
         write_atomic(&dir.join("latency.txt"), text.as_bytes())?;
         let map = summary

@@ -17,6 +17,10 @@ pub struct LoopRow {
     pub height: u32,
     pub rate_hz: f64,
     pub mapper: bool,
+    /// Recorded for Rerun (`--rerun`): the tap, its logging thread and the map's logger.
+    pub viewer: bool,
+    /// Ticks the viewer's tap dropped (its queue full); `None` without the viewer.
+    pub viewer_dropped: Option<u64>,
     pub seconds: f64,
     pub ticks: u64,
     pub frames: u64,
@@ -113,20 +117,31 @@ pub(crate) fn mapper_sink(
     })
 }
 
-/// Every size × rate, mapper off and on, with the learned policy of `checkpoint`.
+/// Every size × rate, mapper off and on, with the learned policy of `checkpoint`; with
+/// `viewer`, each mapper setting once more recording for Rerun into `viewer` (one file per
+/// row, the row's size, rate and mapper in its name).
 pub fn run(
     sizes: &[(u32, u32)],
     rates: &[f64],
     seconds: f64,
     checkpoint: &std::path::Path,
+    viewer: Option<&std::path::Path>,
 ) -> Result<LoopBench> {
     let mut rows = Vec::new();
     let mut policy = String::new();
     for &(w, h) in sizes {
         for &rate in rates {
-            for mapper in [false, true] {
+            let viewers: &[bool] = if viewer.is_some() {
+                &[false, true]
+            } else {
+                &[false]
+            };
+            for (mapper, &with_viewer) in [false, true]
+                .into_iter()
+                .flat_map(|m| viewers.iter().map(move |v| (m, v)))
+            {
                 let prefix = format!(
-                    "vantage-bench/loop/{}-{w}x{h}-{rate}-{mapper}",
+                    "vantage-bench/loop/{}-{w}x{h}-{rate}-{mapper}-{with_viewer}",
                     std::process::id()
                 );
                 let _sim = spawn_sim(&prefix, (w, h), rate)?;
@@ -135,14 +150,38 @@ pub fn run(
                     checkpoint,
                 );
                 policy.clone_from(&config.policy.checkpoint);
-                let s = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
+                let record = vantage_record::RecordArgs {
+                    rerun: viewer.filter(|_| with_viewer).map(|v| {
+                        let stem = v.file_stem().unwrap_or_default().to_string_lossy();
+                        let mapper = if mapper { "mapper" } else { "nomapper" };
+                        v.with_file_name(format!("{stem}-{w}x{h}-{rate}hz-{mapper}.rrd"))
+                    }),
+                    rerun_connect: None,
+                    rerun_image_every: 1,
+                };
+                let mut recorder =
+                    vantage_record::RunRecorder::start(&record, "vantage-bench-loop", w, h)?;
+                let sink = match (&recorder, mapper_sink(mapper)) {
+                    (Some(r), Some(sink)) => Some(r.wrap_sink(sink)),
+                    (_, sink) => sink,
+                };
+                let mut s = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
                     &config,
-                    mapper_sink(mapper),
+                    sink,
                     &AtomicBool::new(false),
                     false,
+                    recorder.as_mut().and_then(|r| r.tap()),
                     |_, _| {},
                 )
                 .with_context(|| format!("the loop at {w}×{h}, {rate} Hz"))?;
+                let viewer_dropped = recorder.map(|r| {
+                    let map = s
+                        .sink
+                        .as_mut()
+                        .and_then(|k| k.as_any_mut().downcast_mut::<SplatMapperSink>())
+                        .map(|m| (&mut m.mapper, m.downsample));
+                    r.finish(s.counters.ticks, &s.trajectory, map).dropped
+                });
                 let c_allocs_per_tick = s
                     .counters
                     .c_allocs
@@ -152,6 +191,8 @@ pub fn run(
                     height: h,
                     rate_hz: rate,
                     mapper,
+                    viewer: with_viewer,
+                    viewer_dropped,
                     seconds,
                     ticks: s.counters.ticks,
                     frames: s.counters.frames,
@@ -178,17 +219,21 @@ fn stage<'a>(r: &'a LoopRow, name: &str) -> Option<&'a StageSummary> {
 
 pub fn table(b: &LoopBench) -> String {
     let mut s = format!(
-        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}\n",
-        b.machine, b.policy, "size", "Hz", "mapper", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
+        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}\n",
+        b.machine, b.policy, "size", "Hz", "mapper", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
         "reward p99", "infer p99", "f→a p99 ms", "C allocs/t"
     );
     for r in &b.rows {
         let us = |name: &str, f: fn(&StageSummary) -> f64| stage(r, name).map_or(f64::NAN, f);
         s.push_str(&format!(
-            "{:<9} {:>4} {:>6} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>10.1} {:>11}\n",
+            "{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>10.1} {:>11}\n",
             format!("{}x{}", r.width, r.height),
             r.rate_hz,
             if r.mapper { "on" } else { "off" },
+            match r.viewer_dropped {
+                Some(d) => format!("drop {d}"),
+                None => "off".into(),
+            },
             r.ticks,
             r.deadline_misses,
             r.worst_overrun_ms,
@@ -207,8 +252,8 @@ pub fn table(b: &LoopBench) -> String {
     s
 }
 
-/// Per-stage latency histograms, one panel per row at `rate_hz`: x = log10 of the bucket's
-/// upper bound in µs, y = share of the stage's samples in that (log-2) bucket.
+/// Per-stage latency histograms, one panel per row at `rate_hz`: x = the (log-2) bucket's
+/// upper bound in µs on a log axis, y = share of the stage's samples in that bucket.
 pub fn plot_stages(path: &std::path::Path, b: &LoopBench, rate_hz: f64) -> Result<()> {
     let panels: Vec<crate::chart::Panel> = b
         .rows
@@ -216,12 +261,14 @@ pub fn plot_stages(path: &std::path::Path, b: &LoopBench, rate_hz: f64) -> Resul
         .filter(|r| r.rate_hz == rate_hz)
         .map(|r| crate::chart::Panel {
             title: format!(
-                "{}x{} {} Hz mapper {}: share vs log10 us",
+                "{}×{} at {} Hz, mapper {}",
                 r.width,
                 r.height,
                 r.rate_hz,
                 if r.mapper { "on" } else { "off" }
             ),
+            x: crate::chart::Axis::log("stage latency, bucket upper bound (µs)"),
+            y: crate::chart::Axis::linear("share of the stage's samples"),
             lines: ["inference", "reward", "publish", "tick"]
                 .iter()
                 .filter_map(|name| {
@@ -230,7 +277,7 @@ pub fn plot_stages(path: &std::path::Path, b: &LoopBench, rate_hz: f64) -> Resul
                     let pts = st
                         .histogram
                         .iter()
-                        .map(|[us, c]| (us.max(1.0).log10(), c / n))
+                        .map(|[us, c]| (us.max(1.0), c / n))
                         .collect();
                     Some((name.to_string(), pts))
                 })

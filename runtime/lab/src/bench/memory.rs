@@ -107,6 +107,7 @@ pub fn run(
             mapper_sink(mapper),
             &AtomicBool::new(false),
             seconds >= 30.0,
+            None,
             |_, _| {},
         )
         .with_context(|| format!("the loop, mapper {}", if mapper { "on" } else { "off" }));
@@ -193,9 +194,11 @@ pub fn plot(path: &std::path::Path, b: &MemoryBench) -> Result<()> {
         .iter()
         .map(|r| crate::chart::Panel {
             title: format!(
-                "RSS MiB vs minutes, mapper {}",
+                "resident memory, mapper {}",
                 if r.mapper { "on" } else { "off" }
             ),
+            x: crate::chart::Axis::linear("time (minutes)"),
+            y: crate::chart::Axis::linear("RSS (MiB)"),
             lines: vec![
                 (
                     "loop".into(),

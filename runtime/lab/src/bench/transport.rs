@@ -412,9 +412,11 @@ pub fn table(b: &TransportBench) -> String {
 pub fn plot(path: &std::path::Path, b: &TransportBench) -> Result<()> {
     let panel = |touched: bool| crate::chart::Panel {
         title: format!(
-            "{} p50 us vs log2 bytes",
+            "median latency, payload {}",
             if touched { "touched" } else { "untouched" }
         ),
+        x: crate::chart::Axis::log("payload (bytes)"),
+        y: crate::chart::Axis::log("p50 latency (µs)"),
         lines: [
             Transport::Iceoryx2,
             Transport::UnixSocket,
@@ -427,7 +429,7 @@ pub fn plot(path: &std::path::Path, b: &TransportBench) -> Result<()> {
                 b.rows
                     .iter()
                     .filter(|r| r.transport == *t && r.touched == touched)
-                    .map(|r| ((r.bytes as f64).log2(), r.p50_us))
+                    .map(|r| (r.bytes as f64, r.p50_us))
                     .collect(),
             )
         })

@@ -78,6 +78,9 @@ pub struct EvalArgs {
     /// `eval::external`).
     #[arg(long, value_name = "PREFIX")]
     pub external: Option<String>,
+    /// The scored run in Rerun, written when it is scored (see `eval::record`).
+    #[command(flatten)]
+    pub record: vantage_record::RecordArgs,
 }
 
 fn eval_external(
@@ -156,8 +159,13 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         std::fs::remove_dir_all(&workspace)
             .with_context(|| format!("clearing {}", workspace.display()))?;
     }
+    // opened first: a refused flag costs nothing
+    let recording = args.record.open("vantage-eval")?;
     let e = super::evaluate(gpu, &run, &settings, Some(&workspace))?;
     super::report::write(&args.out, &e)?;
+    if let Some(r) = &recording {
+        super::record::log(r, &e);
+    }
     let r = &e.result;
     println!(
         "{:<22} {:>9} {:>10} {:>9} {:>9} {:>10} {:>11} {:>9} {:>13}",

@@ -18,6 +18,7 @@ pub mod export;
 pub mod external;
 pub mod fit;
 pub mod observed;
+pub mod record;
 pub mod report;
 pub mod results;
 

@@ -470,18 +470,22 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
     std::fs::create_dir_all(assets.join("examples")).map_err(super::io(&assets))?;
     let current = current(config, rows);
     let agents: Vec<String> = config.agents.iter().map(|a| label(a)).collect();
-    let panel = |title: &str, f: &dyn Fn(&super::capture::TracePoint) -> f32| crate::chart::Panel {
-        title: title.into(),
-        lines: agents
-            .iter()
-            .map(|a| (a.clone(), series_by_step(&current, a, f)))
-            .collect(),
+    let panel = |title: &str, unit: &str, f: &dyn Fn(&super::capture::TracePoint) -> f32| {
+        crate::chart::Panel {
+            title: title.into(),
+            x: crate::chart::Axis::linear("agent steps"),
+            y: crate::chart::Axis::linear(unit),
+            lines: agents
+                .iter()
+                .map(|a| (a.clone(), series_by_step(&current, a, f)))
+                .collect(),
+        }
     };
     crate::chart::multi_png(
         &assets.join("psnr_vs_steps.png"),
         &[
-            panel("scene psnr db vs steps", &|p| p.scene_psnr_db),
-            panel("keyframes vs steps", &|p| p.keyframes as f32),
+            panel("scene PSNR", "PSNR (dB)", &|p| p.scene_psnr_db),
+            panel("keyframes", "keyframes", &|p| p.keyframes as f32),
         ],
         2,
     )

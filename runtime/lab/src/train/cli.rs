@@ -52,6 +52,9 @@ pub struct TrainArgs {
     /// Print the effective settings as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
+    /// Environment 0's ticks and every update's figures in Rerun.
+    #[command(flatten)]
+    pub record: vantage_record::RecordArgs,
 }
 
 impl TrainArgs {
@@ -111,8 +114,20 @@ pub fn run(args: TrainArgs) -> Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("installing the Ctrl-C handler")?;
     }
-    let mut trainer = Trainer::open(config, &args.out, args.init.as_deref(), args.resume)
-        .with_context(|| format!("opening the run in {}", args.out.display()))?;
+    let recorder = vantage_record::RunRecorder::start(
+        &args.record,
+        "vantage-train",
+        config.width,
+        config.height,
+    )?;
+    let mut trainer = Trainer::open_recorded(
+        config,
+        &args.out,
+        args.init.as_deref(),
+        args.resume,
+        recorder,
+    )
+    .with_context(|| format!("opening the run in {}", args.out.display()))?;
     let c = &trainer.config;
     eprintln!(
         "training {:?} on {} ({} envs, {} steps/episode, batch {}, {} updates, {} parameters) → {}",
@@ -135,6 +150,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
     );
     let summary = trainer.run(&stop, &bar)?;
     bar.finish();
+    if let Some(stats) = trainer.finish_recording() {
+        eprintln!(
+            "recording: {} ticks of environment 0 logged, {} dropped",
+            stats.records, stats.dropped
+        );
+    }
     println!("{}", serde_json::to_string_pretty(&summary)?);
     if summary.interrupted {
         println!(

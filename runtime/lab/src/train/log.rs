@@ -193,33 +193,47 @@ pub fn read_history(path: &Path) -> Result<Vec<UpdateLog>, TrainError> {
         .collect()
 }
 
-type Metric = (&'static str, fn(&UpdateLog) -> f32);
+/// (title, y axis with its unit, value)
+type Metric = (&'static str, &'static str, fn(&UpdateLog) -> f32);
 
 /// The curves a run is read by, in panel order.
 const METRICS: [Metric; 6] = [
-    ("mean return", |h| h.mean_return),
-    ("entropy", |h| h.ppo.entropy),
-    ("approx kl", |h| h.ppo.approx_kl),
-    ("explained variance", |h| h.ppo.explained_variance),
-    ("policy loss", |h| h.ppo.policy_loss),
-    ("value loss", |h| h.ppo.value_loss),
+    ("mean return", "return per episode step", |h| h.mean_return),
+    ("entropy", "entropy (nats)", |h| h.ppo.entropy),
+    ("approx KL", "KL divergence (nats)", |h| h.ppo.approx_kl),
+    (
+        "explained variance",
+        "explained variance (1 = perfect)",
+        |h| h.ppo.explained_variance,
+    ),
+    ("policy loss", "clipped surrogate loss", |h| {
+        h.ppo.policy_loss
+    }),
+    ("value loss", "value loss (return²)", |h| h.ppo.value_loss),
 ];
+
+const STEPS: &str = "environment steps";
+
+fn points(history: &[UpdateLog], get: fn(&UpdateLog) -> f32) -> Vec<(f64, f64)> {
+    history
+        .iter()
+        .map(|h| (h.steps as f64, get(h) as f64))
+        .filter(|p| p.1.is_finite())
+        .collect()
+}
 
 /// Six panels over steps: mean return, entropy, approx KL, explained variance, policy loss,
 /// value loss; each titled.
 pub fn plot_curves(path: &Path, history: &[UpdateLog]) -> Result<(), TrainError> {
-    let series: Vec<crate::chart::Series> = METRICS
+    use crate::chart::{Axis, Panel};
+    let panels: Vec<Panel> = METRICS
         .iter()
-        .map(|(title, get)| crate::chart::Series {
-            title: title.to_string(),
-            points: history
-                .iter()
-                .map(|h| (h.steps as f64, get(h) as f64))
-                .filter(|p| p.1.is_finite())
-                .collect(),
+        .map(|&(title, unit, get)| {
+            Panel::new(title, Axis::linear(STEPS), Axis::linear(unit))
+                .line(title, points(history, get))
         })
         .collect();
-    crate::chart::panels_png(path, &series, 3)
+    crate::chart::multi_png(path, &panels, 3)
         .map_err(|e| TrainError::Run(format!("{}: {e}", path.display())))
 }
 
@@ -244,19 +258,13 @@ pub fn compare_runs(path: &Path, runs: &[PathBuf]) -> Result<(), TrainError> {
     }
     let panels: Vec<crate::chart::Panel> = metrics
         .iter()
-        .map(|(title, get)| crate::chart::Panel {
+        .map(|&(title, unit, get)| crate::chart::Panel {
             title: title.to_string(),
+            x: crate::chart::Axis::linear(STEPS),
+            y: crate::chart::Axis::linear(unit),
             lines: histories
                 .iter()
-                .map(|(label, h)| {
-                    (
-                        label.clone(),
-                        h.iter()
-                            .map(|e| (e.steps as f64, get(e) as f64))
-                            .filter(|p| p.1.is_finite())
-                            .collect(),
-                    )
-                })
+                .map(|(label, h)| (label.clone(), points(h, get)))
                 .collect(),
         })
         .collect();

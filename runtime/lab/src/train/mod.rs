@@ -80,6 +80,8 @@ pub struct Trainer {
     episode_rewards: EpisodeRewards,
     log: LogWriter,
     pub history: Vec<UpdateLog>,
+    /// `--rerun`: environment 0's ticks and every update's figures.
+    recorder: Option<vantage_record::RunRecorder>,
 }
 
 impl Trainer {
@@ -90,6 +92,17 @@ impl Trainer {
         out: &Path,
         init: Option<&Path>,
         resume: bool,
+    ) -> Result<Self, TrainError> {
+        Self::open_recorded(config, out, init, resume, None)
+    }
+
+    /// [`Trainer::open`], recording environment 0's ticks and each update's figures.
+    pub fn open_recorded(
+        config: TrainConfig,
+        out: &Path,
+        init: Option<&Path>,
+        resume: bool,
+        recorder: Option<vantage_record::RunRecorder>,
     ) -> Result<Self, TrainError> {
         let state_path = out.join("state.json");
         let (config, state) = if resume {
@@ -186,9 +199,18 @@ impl Trainer {
             history,
             out: out.to_owned(),
             config,
+            recorder,
         };
         t.start_workers(sims)?;
         Ok(t)
+    }
+
+    /// Ends the recording: the environments are stopped first (their taps dropped), then
+    /// the logger drains. `None` without `--rerun`.
+    pub fn finish_recording(&mut self) -> Option<vantage_runtime::tap::TapStats> {
+        let recorder = self.recorder.take()?;
+        self.workers.clear();
+        Some(recorder.finish(self.state.steps, &[], None))
     }
 
     fn resume_stem(out: &Path) -> PathBuf {
@@ -205,6 +227,10 @@ impl Trainer {
                 arch: self.net.arch.clone(),
                 params: params.clone(),
                 sims: sims.clone(),
+                tap: match index {
+                    0 => self.recorder.as_mut().and_then(|r| r.detach_tap()),
+                    _ => None,
+                },
             })?);
         }
         // the environments are built at once; each reports when it is ready
@@ -418,6 +444,15 @@ impl Trainer {
                 self.state.update, entry.mean_return, entry.ppo.entropy
             ));
             self.log.append(&entry)?;
+            if let Some(r) = &self.recorder {
+                let rec = r.recording();
+                let u = self.state.update as i64;
+                rec.scalar("update", u, "train/mean_return", entry.mean_return as f64);
+                rec.scalar("update", u, "train/entropy", entry.ppo.entropy as f64);
+                rec.scalar("update", u, "train/approx_kl", entry.ppo.approx_kl as f64);
+                rec.scalar("update", u, "train/value_loss", entry.ppo.value_loss as f64);
+                rec.scalar("update", u, "train/steps", self.state.steps as f64);
+            }
             self.history.push(entry);
             if self.state.update.is_multiple_of(c.checkpoint_every as u64)
                 || self.state.update == updates

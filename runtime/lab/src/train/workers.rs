@@ -102,6 +102,8 @@ pub struct Recipe {
     /// The embedded simulators (shared: a scene's simulator serves whichever environment
     /// holds it); `None` with external bridges.
     pub sims: Option<Arc<Simulators>>,
+    /// `--rerun`: this environment's ticks go to the recording.
+    pub tap: Option<vantage_runtime::tap::Tap>,
 }
 
 impl Worker {
@@ -185,6 +187,8 @@ struct Rollout {
     sims: Option<Arc<Simulators>>,
     episode_rewards: EpisodeRewards,
     clock: SimClock,
+    tap: Option<vantage_runtime::tap::Tap>,
+    ticks: u64,
 }
 
 impl Rollout {
@@ -222,6 +226,8 @@ impl Rollout {
             config: r.config,
             sims: r.sims,
             clock: SimClock::default(),
+            tap: r.tap,
+            ticks: 0,
         })
     }
 
@@ -287,12 +293,20 @@ impl Rollout {
         let mut ticks = 0;
         loop {
             let (keyframes, start) = (&mut ep.keyframes, &mut ep.start);
+            let tap = &mut self.tap;
             let out = env.tick(&mut self.clock, |frame, score| {
                 start.get_or_insert(*frame.header);
                 if collect && score.keyframe {
                     keyframes.push(OwnedFrame::of(frame));
                 }
+                if let Some(t) = tap.as_mut() {
+                    t.frame(frame, score);
+                }
             })?;
+            self.ticks += 1;
+            if let Some(t) = self.tap.as_mut() {
+                t.tick(self.ticks, &out);
+            }
             if let (Some(credit), Some(score)) = (out.credit, out.score) {
                 if let Some(i) = ep
                     .sequences
