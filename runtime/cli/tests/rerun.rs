@@ -65,8 +65,9 @@ fn a_demo_recording_reads_back_with_the_python_sdk() {
         "/world/keyframes/",
         "/agent/action:TextLog",
         "/agent/reward:Scalars",
-        "/latency/tick_ms:Scalars",
-        "/counters/deadline_misses:Scalars",
+        "/agent/sift:Scalars",
+        "/latency:Scalars",
+        "/counters:Scalars",
     ] {
         assert!(
             columns.iter().any(|c| c.starts_with(entity)),

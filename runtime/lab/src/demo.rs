@@ -305,7 +305,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .context("installing the Ctrl-C handler")?;
 
-    let mut recorder = vantage_record::RunRecorder::start(&args.record, "vantage-demo", w, h)?;
+    let mut recorder = vantage_record::RunRecorder::start(&args.record, "demo", w, h)?;
     let sink = DemoSink {
         report: ReportSink {
             width: w,

@@ -34,6 +34,10 @@ pub use stream::RunRecorder;
 #[cfg(not(feature = "rerun"))]
 pub use stub::{Recording, RunRecorder};
 
+/// Every recording's application id: one blueprint (`assets/rerun/vantage.rbl`) lays out
+/// them all; the command is the recording's name.
+pub const APPLICATION: &str = "vantage";
+
 /// The viewer's default address (Rerun's own default).
 pub const DEFAULT_CONNECT: &str = "rerun+http://127.0.0.1:9876/proxy";
 
@@ -50,9 +54,11 @@ pub mod paths {
     pub const ACTION: &str = "agent/action";
     pub const REWARD: &str = "agent/reward";
     pub const COLLIDED: &str = "agent/collided";
-    pub const KEYPOINTS: &str = "agent/keypoints";
-    pub const INLIERS: &str = "agent/inliers";
+    /// SIFT keypoints and inliers of the frame's score (two series).
+    pub const SIFT: &str = "agent/sift";
+    /// The tick's stage times in ms (a series per stage).
     pub const LATENCY: &str = "latency";
+    /// Deadline misses, keyframes, stale ticks, rejected frames, viewer drops.
     pub const COUNTERS: &str = "counters";
     /// The tick timeline (the loop's tick count).
     pub const TICK: &str = "tick";

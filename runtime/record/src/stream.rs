@@ -29,7 +29,8 @@ fn open_error(what: impl std::fmt::Display, e: impl std::fmt::Display) -> Record
 
 impl Recording {
     pub fn open(args: &RecordArgs, application: &'static str) -> Result<Self, RecordError> {
-        let builder = rerun::RecordingStreamBuilder::new(application);
+        let builder =
+            rerun::RecordingStreamBuilder::new(crate::APPLICATION).recording_name(application);
         let rec = match (&args.rerun, &args.rerun_connect) {
             (Some(path), None) => builder
                 .save(path)
@@ -62,6 +63,7 @@ impl Recording {
         // the world is y-up metres; cameras declare OpenCV axes in their pinholes
         rec.log_static(paths::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Y_UP())
             .map_err(|e| RecordError::Log(e.to_string()))?;
+        crate::ticks::name_series(&rec);
         tracing::info!(
             "recording for Rerun: {}",
             match (&args.rerun, &args.rerun_connect) {

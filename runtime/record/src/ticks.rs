@@ -8,8 +8,36 @@ use std::time::Duration;
 use vantage_runtime::tap::{Received, TapReceiver, TapStats, TickRecord};
 use vantage_sim_bridge::wire::Intrinsics;
 
-/// Stage names of `Telemetry::stage_ns`, in its order.
-const STAGES: [&str; 5] = ["capture", "inference", "reward", "publish", "tick"];
+/// Series names of the charts, in the order their values are logged.
+const STAGES: [&str; 5] = [
+    "capture ms",
+    "inference ms",
+    "reward ms",
+    "publish ms",
+    "tick ms",
+];
+const COUNTERS: [&str; 5] = [
+    "deadline misses",
+    "keyframes",
+    "stale ticks",
+    "rejected frames",
+    "viewer dropped",
+];
+const SIFT: [&str; 2] = ["keypoints", "inliers"];
+
+/// Names the series of the multi-series charts (once, static).
+pub(crate) fn name_series(rec: &rerun::RecordingStream) {
+    for (path, names) in [
+        (paths::LATENCY, &STAGES[..]),
+        (paths::COUNTERS, &COUNTERS[..]),
+        (paths::SIFT, &SIFT[..]),
+    ] {
+        let _ = rec.log_static(
+            path,
+            &rerun::SeriesLines::new().with_names(names.iter().copied()),
+        );
+    }
+}
 /// The live path is re-sent every this many poses (the whole strip each time).
 const TRAJECTORY_EVERY: usize = 10;
 /// Keyframe thumbnails are this many times smaller than the frame.
@@ -100,33 +128,28 @@ fn log(recording: &Recording, r: &TickRecord, path: &mut Path, rx: &TapReceiver)
     let rec = &recording.rec;
     rec.set_time_sequence(paths::TICK, r.tick as i64);
     let t = &r.telemetry;
-    for (name, ns) in STAGES.iter().zip(t.stage_ns) {
-        let _ = rec.log(
-            format!("{}/{name}_ms", paths::LATENCY),
-            &rerun::Scalars::single(ns as f64 / 1e6),
-        );
-    }
-    let counters = [
-        ("deadline_misses", t.deadline_misses),
-        ("keyframes", t.keyframes),
-        ("stale_ticks", t.stale_ticks),
-        ("rejected_frames", t.rejected_frames),
-        ("viewer_dropped", rx.counts.snapshot().dropped),
-    ];
-    for (name, v) in counters {
-        let _ = rec.log(
-            format!("{}/{name}", paths::COUNTERS),
-            &rerun::Scalars::single(v as f64),
-        );
-    }
+    // one entity per chart: a series per stage, per counter
+    let _ = rec.log(
+        paths::LATENCY,
+        &rerun::Scalars::new(t.stage_ns.iter().map(|&ns| ns as f64 / 1e6)),
+    );
+    let _ = rec.log(
+        paths::COUNTERS,
+        &rerun::Scalars::new([
+            t.deadline_misses as f64,
+            t.keyframes as f64,
+            t.stale_ticks as f64,
+            t.rejected_frames as f64,
+            rx.counts.snapshot().dropped as f64,
+        ]),
+    );
     let o = &r.outcome;
     if let Some(s) = &o.score {
         let _ = rec.log(paths::REWARD, &rerun::Scalars::single(s.reward as f64));
         let _ = rec.log(
-            paths::KEYPOINTS,
-            &rerun::Scalars::single(s.keypoints as f64),
+            paths::SIFT,
+            &rerun::Scalars::new([s.keypoints as f64, s.inliers as f64]),
         );
-        let _ = rec.log(paths::INLIERS, &rerun::Scalars::single(s.inliers as f64));
     }
     if let Some(a) = o.action {
         let _ = rec.log(paths::ACTION, &rerun::TextLog::new(a.name()));

@@ -86,12 +86,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         config.policy.kind,
         config.reward.mix
     );
-    let mut recorder = vantage_record::RunRecorder::start(
-        &args.record,
-        "vantage-run",
-        config.width,
-        config.height,
-    )?;
+    let mut recorder =
+        vantage_record::RunRecorder::start(&args.record, "run", config.width, config.height)?;
     let sink = match &recorder {
         Some(r) => r.wrap_sink(config.mapper.sink()),
         None => config.mapper.sink(),

@@ -36,8 +36,14 @@ pub fn run(args: ViewArgs) -> Result<()> {
         }
     }
     let exe = viewer(args.viewer.as_deref());
-    let status = std::process::Command::new(&exe)
-        .args(&args.files)
+    // vantage's layout (scripts/rerun-blueprint writes it) for every recording it opens
+    let blueprint = vantage_sim_bridge::assets::resolve(Path::new("assets/rerun/vantage.rbl"));
+    let mut command = std::process::Command::new(&exe);
+    command.args(&args.files);
+    if blueprint.is_file() {
+        command.arg(&blueprint);
+    }
+    let status = command
         .status()
         .with_context(|| {
             format!(

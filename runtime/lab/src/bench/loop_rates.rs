@@ -159,8 +159,7 @@ pub fn run(
                     rerun_connect: None,
                     rerun_image_every: 1,
                 };
-                let mut recorder =
-                    vantage_record::RunRecorder::start(&record, "vantage-bench-loop", w, h)?;
+                let mut recorder = vantage_record::RunRecorder::start(&record, "bench loop", w, h)?;
                 let sink = match (&recorder, mapper_sink(mapper)) {
                     (Some(r), Some(sink)) => Some(r.wrap_sink(sink)),
                     (_, sink) => sink,

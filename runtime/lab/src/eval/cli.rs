@@ -160,7 +160,7 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             .with_context(|| format!("clearing {}", workspace.display()))?;
     }
     // opened first: a refused flag costs nothing
-    let recording = args.record.open("vantage-eval")?;
+    let recording = args.record.open("eval")?;
     let e = super::evaluate(gpu, &run, &settings, Some(&workspace))?;
     super::report::write(&args.out, &e)?;
     if let Some(r) = &recording {

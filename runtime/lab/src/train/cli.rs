@@ -114,12 +114,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("installing the Ctrl-C handler")?;
     }
-    let recorder = vantage_record::RunRecorder::start(
-        &args.record,
-        "vantage-train",
-        config.width,
-        config.height,
-    )?;
+    let recorder =
+        vantage_record::RunRecorder::start(&args.record, "train", config.width, config.height)?;
     let mut trainer = Trainer::open_recorded(
         config,
         &args.out,
