@@ -1,7 +1,7 @@
 //! Micro-benchmarks of the loop's per-tick pieces on a simulator frame (procedural room 7,
 //! 256² RGB-D): frame validation, the learned policy's decision (observation + CNN), the
 //! novelty thumbnail, SIFT detect and SIFT match (ratio test + essential-matrix RANSAC) at the
-//! loop's default working width. `cargo bench -p vantage-runtime --bench loop_stages`;
+//! loop's default working width, and the viewer's tap (`--rerun`) on the tick. `cargo bench -p vantage-runtime --bench loop_stages`;
 //! `cargo test --benches` runs each once. System-level figures are `vantage bench`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -78,6 +78,29 @@ fn stages(c: &mut Criterion) {
     let k = sim.config.intrinsics();
     group.bench_function("sift_match", |b| {
         b.iter(|| engine.match_pair(&fa, &fb, &k, SIZE).unwrap().inliers)
+    });
+    // the viewer's tap (`--rerun`): its whole cost on the tick, image and depth copied,
+    // the frontier agent's map copied every 10th tick (as in a run), a
+    // consumer recycling the slots (as the logging thread)
+    let (mut tap, rx) =
+        vantage_runtime::tap::tap(vantage_runtime::tap::TapConfig::for_frames(SIZE, SIZE));
+    let mut frontier = vantage_runtime::agents::FrontierPolicy::new(Default::default());
+    frontier.decide(&view, false);
+    let score = vantage_runtime::reward::Score::default();
+    let outcome = vantage_runtime::onboard::TickOutcome::default();
+    let mut tick = 0u64;
+    group.bench_function("viewer_tap", |b| {
+        b.iter(|| {
+            tick += 1;
+            tap.frame(black_box(&view), &score);
+            tap.agent(&frontier);
+            tap.tick(tick, &outcome);
+            if let vantage_runtime::tap::Received::Record(r) =
+                rx.recv_timeout(std::time::Duration::ZERO)
+            {
+                rx.recycle(r);
+            }
+        })
     });
     group.finish();
 }

@@ -64,7 +64,8 @@ impl<T> Layered<T> {
     }
 }
 
-fn leaves(prefix: &str, table: &toml::Table, out: &mut BTreeMap<String, toml::Value>) {
+/// Every leaf of `table` under its dotted key (`section.key`), prefixed by `prefix`.
+pub fn leaves(prefix: &str, table: &toml::Table, out: &mut BTreeMap<String, toml::Value>) {
     for (k, v) in table {
         let key = if prefix.is_empty() {
             k.clone()

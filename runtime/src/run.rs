@@ -158,6 +158,7 @@ pub fn run_real_time<S: Service + 'static>(
             on_frame(frame, score)
         })?;
         if let Some(t) = tap.as_deref_mut() {
+            t.agent(&*lp.policy);
             t.tick(lp.counters.ticks, &out);
         }
         if let Some(p) = out.pose {

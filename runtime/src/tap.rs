@@ -7,6 +7,7 @@
 //! holds every slot, so this cannot fail). With no free slot — the viewer fell behind — the
 //! tick's record is dropped and counted. The consumer gives each slot back after use.
 
+use crate::agents::{Policy, TopDown};
 use crate::onboard::TickOutcome;
 use crate::reward::Score;
 use crossbeam_channel::{bounded, Receiver, Sender};
@@ -35,10 +36,13 @@ pub struct TickRecord {
     pub pose: Pose,
     pub rgb: Vec<u8>,
     pub depth_mm: Vec<u16>,
+    /// `map` holds the agent's top-down map (every `map_every`-th tick, when it has one).
+    pub has_map: bool,
+    pub map: TopDown,
 }
 
 impl TickRecord {
-    fn with_capacity(pixels: usize) -> Self {
+    fn with_capacity(pixels: usize, map_cells: usize) -> Self {
         TickRecord {
             tick: 0,
             telemetry: Telemetry::default(),
@@ -57,6 +61,8 @@ impl TickRecord {
             pose: Pose::IDENTITY,
             rgb: Vec::with_capacity(pixels * 3),
             depth_mm: Vec::with_capacity(pixels),
+            has_map: false,
+            map: TopDown::with_side((map_cells as f64).sqrt().ceil() as usize),
         }
     }
 }
@@ -103,14 +109,22 @@ pub struct TapConfig {
     pub max_pixels: usize,
     /// Copy the image of every n-th frame (keyframes always); 0 copies none.
     pub image_every: u32,
+    /// Copy the agent's top-down map every n-th tick; 0 never.
+    pub map_every: u32,
+    /// The largest agent map copied, cells (the frontier grid's, by default).
+    pub map_cells: usize,
 }
 
 impl TapConfig {
     pub fn for_frames(width: u32, height: u32) -> Self {
+        let grid = crate::agents::FrontierConfig::default();
+        let side = (2.0 * grid.half_extent_m / grid.cell_m).ceil() as usize;
         TapConfig {
             slots: 16,
             max_pixels: (width * height) as usize,
             image_every: 1,
+            map_every: 10,
+            map_cells: side * side,
         }
     }
 }
@@ -124,6 +138,7 @@ pub struct Tap {
     /// `frame` ran this tick but found no slot.
     missed: bool,
     frames: u64,
+    ticks: u64,
     config: TapConfig,
     counts: Arc<TapCounts>,
 }
@@ -142,7 +157,10 @@ pub fn tap(config: TapConfig) -> (Tap, TapReceiver) {
     let (full_tx, full_rx) = bounded(slots);
     for _ in 0..slots {
         free_tx
-            .send(Box::new(TickRecord::with_capacity(config.max_pixels)))
+            .send(Box::new(TickRecord::with_capacity(
+                config.max_pixels,
+                config.map_cells,
+            )))
             .expect("the channel holds every slot");
     }
     let counts = Arc::new(TapCounts::default());
@@ -153,6 +171,7 @@ pub fn tap(config: TapConfig) -> (Tap, TapReceiver) {
             current: None,
             missed: false,
             frames: 0,
+            ticks: 0,
             config,
             counts: counts.clone(),
         },
@@ -171,6 +190,7 @@ impl Tap {
                 Ok(mut s) => {
                     s.has_image = false;
                     s.has_depth = false;
+                    s.has_map = false;
                     self.current = Some(s);
                 }
                 Err(_) => self.missed = true,
@@ -217,8 +237,21 @@ impl Tap {
         }
     }
 
+    /// After the tick, before [`Tap::tick`]: the agent's top-down map, every `map_every`-th
+    /// tick (a bounded copy into the slot's preallocated map).
+    pub fn agent(&mut self, policy: &dyn Policy) {
+        let every = self.config.map_every as u64;
+        if every == 0 || !self.ticks.is_multiple_of(every) {
+            return;
+        }
+        if let Some(s) = self.slot() {
+            s.has_map = policy.top_down(&mut s.map);
+        }
+    }
+
     /// After the tick: what it did. Hands the record to the consumer (or counts the drop).
     pub fn tick(&mut self, tick: u64, outcome: &TickOutcome) {
+        self.ticks += 1;
         let counts = self.counts.clone();
         let Some(s) = self.slot() else {
             self.missed = false;
@@ -287,6 +320,8 @@ mod tests {
             slots: 2,
             max_pixels: 4,
             image_every: 2,
+            map_every: 0,
+            map_cells: 0,
         });
         let h = header(2, 2);
         let rgb = [7u8; 12];

@@ -180,15 +180,16 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer
     let (mut tap, consumer) = if viewer {
         let (tap, rx) = tap(TapConfig::for_frames(w, h));
         let consumer = std::thread::spawn(move || {
-            let mut images = 0u64;
+            let (mut images, mut maps) = (0u64, 0u64);
             loop {
                 match rx.recv_timeout(std::time::Duration::from_millis(50)) {
                     Received::Record(r) => {
                         images += r.has_image as u64;
+                        maps += r.has_map as u64;
                         rx.recycle(r);
                     }
                     Received::Nothing => {}
-                    Received::Closed => return (images, rx.counts.snapshot()),
+                    Received::Closed => return (images, maps, rx.counts.snapshot()),
                 }
             }
         });
@@ -210,6 +211,7 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer
             }
         });
         if let (Some(t), Ok(out)) = (tap.as_mut(), &out) {
+            t.agent(&*lp.policy);
             t.tick(i as u64, out);
         }
         COUNTING.with(|c| c.set(false));
@@ -228,12 +230,10 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer
     let (stats, _) = mapper.finish().unwrap();
     drop(tap);
     if let Some(consumer) = consumer {
-        let (images, counts) = consumer.join().unwrap();
+        let (images, maps, counts) = consumer.join().unwrap();
         assert_eq!(counts.records + counts.dropped, (WARM_UP + MEASURED) as u64);
-        assert!(
-            images > 0,
-            "the consumer got the frames' images: {counts:?}"
-        );
+        assert!(images > 0, "the consumer got the frames' images: {counts:?}");
+        assert!(maps > 0, "and the frontier agent's map every 10th tick");
         println!("viewer tap: {counts:?}");
     }
     let c = lp.counters;

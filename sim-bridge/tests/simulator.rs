@@ -341,26 +341,37 @@ fn malformed_gltf_is_an_error_not_a_crash() {
                      {{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}}]}}"#,
         len = bin.len()
     );
-    let glb = make_glb(json.as_bytes(), &bin);
+    let glb = vantage_testkit::glb(json.as_bytes(), &bin);
     let e = gltf_load::load_slice(&glb, "bad-index", None).unwrap_err();
     assert!(e.to_string().contains("index 7 is out of range"), "{e}");
     // the same file with a valid index loads
     let mut fixed_bin = bin.clone();
     fixed_bin[40..42].copy_from_slice(&2u16.to_le_bytes());
-    assert!(gltf_load::load_slice(&make_glb(json.as_bytes(), &fixed_bin), "ok", None).is_ok());
+    assert!(gltf_load::load_slice(
+        &vantage_testkit::glb(json.as_bytes(), &fixed_bin),
+        "ok",
+        None
+    )
+    .is_ok());
     // an accessor running past its buffer view
     let json_long = json.replace(r#""count":3,"type":"VEC3""#, r#""count":30,"type":"VEC3""#);
-    assert!(
-        gltf_load::load_slice(&make_glb(json_long.as_bytes(), &fixed_bin), "long", None).is_err()
-    );
+    assert!(gltf_load::load_slice(
+        &vantage_testkit::glb(json_long.as_bytes(), &fixed_bin),
+        "long",
+        None
+    )
+    .is_err());
     // an accessor whose count overflows the byte arithmetic (tests/tests/fuzz.rs)
     let json_huge = json.replace(
         r#""count":3,"type":"VEC3""#,
         r#""count":18446744073709551615,"type":"VEC3""#,
     );
-    assert!(
-        gltf_load::load_slice(&make_glb(json_huge.as_bytes(), &fixed_bin), "huge", None).is_err()
-    );
+    assert!(gltf_load::load_slice(
+        &vantage_testkit::glb(json_huge.as_bytes(), &fixed_bin),
+        "huge",
+        None
+    )
+    .is_err());
     // shared children: 40 nodes each with the next one twice would instance the mesh 2⁴⁰
     // times; a node reached twice is refused (so is a cycle)
     let nodes: Vec<String> = (0..40)
@@ -372,45 +383,29 @@ fn malformed_gltf_is_an_error_not_a_crash() {
         &format!(r#""nodes":[{}]"#, nodes.join(",")),
     );
     assert_ne!(json_dag, json);
-    let e =
-        gltf_load::load_slice(&make_glb(json_dag.as_bytes(), &fixed_bin), "dag", None).unwrap_err();
+    let e = gltf_load::load_slice(
+        &vantage_testkit::glb(json_dag.as_bytes(), &fixed_bin),
+        "dag",
+        None,
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("reached twice"), "{e}");
     let json_cycle = json.replace(
         r#""nodes":[{"mesh":0}]"#,
         r#""nodes":[{"mesh":0,"children":[1]},{"children":[0]}]"#,
     );
-    assert!(
-        gltf_load::load_slice(&make_glb(json_cycle.as_bytes(), &fixed_bin), "cycle", None).is_err()
-    );
+    assert!(gltf_load::load_slice(
+        &vantage_testkit::glb(json_cycle.as_bytes(), &fixed_bin),
+        "cycle",
+        None
+    )
+    .is_err());
     // an unknown scene spec
     assert!("procedural:x".parse::<SceneSource>().is_err());
 }
 
 fn bytemuck_bytes(v: &[f32]) -> Vec<u8> {
     v.iter().flat_map(|f| f.to_le_bytes()).collect()
-}
-
-fn make_glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
-    let mut json = json.to_vec();
-    while !json.len().is_multiple_of(4) {
-        json.push(b' ');
-    }
-    let mut bin = bin.to_vec();
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
-    }
-    let total = 12 + 8 + json.len() + 8 + bin.len();
-    let mut out = Vec::new();
-    out.extend(b"glTF");
-    out.extend(2u32.to_le_bytes());
-    out.extend((total as u32).to_le_bytes());
-    out.extend((json.len() as u32).to_le_bytes());
-    out.extend(b"JSON");
-    out.extend(&json);
-    out.extend((bin.len() as u32).to_le_bytes());
-    out.extend(b"BIN\0");
-    out.extend(&bin);
-    out
 }
 
 /// Supersampling renders at s× the size and box-filters: the 32² view with `supersample: 2`

@@ -408,24 +408,12 @@ fn colmap_images_txt() {
     );
 }
 
-/// The dotted keys of `T`'s defaults and their values.
+/// The dotted keys of `T`'s defaults and their values (the loader's own walk).
 fn default_leaves<T: serde::Serialize + Default>() -> Vec<(String, toml::Value)> {
-    fn walk(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
-        for (k, v) in t {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            match v {
-                toml::Value::Table(inner) => walk(&key, inner, out),
-                other => out.push((key, other.clone())),
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk("", &toml::Table::try_from(T::default()).unwrap(), &mut out);
-    out
+    let mut out = std::collections::BTreeMap::new();
+    let table = toml::Table::try_from(T::default()).unwrap();
+    vantage_runtime::layered::leaves("", &table, &mut out);
+    out.into_iter().collect()
 }
 
 #[test]
@@ -654,26 +642,10 @@ fn glb(
             {"bufferView": 0, "componentType": 5125, "count": count, "type": "SCALAR"}
         ]
     });
-    let mut text = serde_json::to_vec(&doc).unwrap();
-    while !text.len().is_multiple_of(4) {
-        text.push(b' ');
-    }
     let data: Vec<u8> = (0..bin)
         .map(|i| if i % 4 == 3 { 0x3f } else { 0 })
         .collect();
-    let total = 12 + 8 + text.len() + 8 + data.len().next_multiple_of(4);
-    let mut out = Vec::with_capacity(total);
-    out.extend(b"glTF");
-    out.extend(2u32.to_le_bytes());
-    out.extend((total as u32).to_le_bytes());
-    out.extend((text.len() as u32).to_le_bytes());
-    out.extend(b"JSON");
-    out.extend(&text);
-    out.extend((data.len().next_multiple_of(4) as u32).to_le_bytes());
-    out.extend(b"BIN\0");
-    out.extend(&data);
-    out.resize(total, 0);
-    out
+    vantage_testkit::glb(&serde_json::to_vec(&doc).unwrap(), &data)
 }
 
 #[test]

@@ -64,6 +64,7 @@ fn a_demo_recording_reads_back_with_the_python_sdk() {
         "/map/render:Image",
         "/world/keyframes/",
         "/agent/action:TextLog",
+        "/agent/map:Image",
         "/agent/reward:Scalars",
         "/agent/sift:Scalars",
         "/latency:Scalars",

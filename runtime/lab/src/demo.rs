@@ -251,6 +251,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let prefix = format!("vantage-demo/{}", std::process::id());
     let exe = std::env::current_exe().context("locating the vantage binary")?;
     let (w, h) = (256u32, 256u32);
+    // before anything starts: a refused flag costs nothing
+    let mut recorder = vantage_record::RunRecorder::start(&args.record, "demo", w, h)?;
     let mut config = RunConfig {
         rate_hz: args.rate_hz,
         seconds: args.seconds,
@@ -305,7 +307,6 @@ pub fn run(args: DemoArgs) -> Result<()> {
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
         .context("installing the Ctrl-C handler")?;
 
-    let mut recorder = vantage_record::RunRecorder::start(&args.record, "demo", w, h)?;
     let sink = DemoSink {
         report: ReportSink {
             width: w,

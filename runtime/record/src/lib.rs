@@ -52,6 +52,9 @@ pub mod paths {
     pub const MAP: &str = "world/map";
     pub const MAP_RENDER: &str = "map/render";
     pub const ACTION: &str = "agent/action";
+    /// The agent's top-down map (frontier, closeup, a planner-driven network): unknown dark
+    /// grey, free light grey, occupied black (green once seen up close), the goal red.
+    pub const AGENT_MAP: &str = "agent/map";
     pub const REWARD: &str = "agent/reward";
     pub const COLLIDED: &str = "agent/collided";
     /// SIFT keypoints and inliers of the frame's score (two series).

@@ -154,6 +154,12 @@ fn log(recording: &Recording, r: &TickRecord, path: &mut Path, rx: &TapReceiver)
     if let Some(a) = o.action {
         let _ = rec.log(paths::ACTION, &rerun::TextLog::new(a.name()));
     }
+    if r.has_map {
+        let _ = rec.log(
+            paths::AGENT_MAP,
+            &rerun::Image::from_rgb24(r.map.rgb.clone(), [r.map.side, r.map.side]),
+        );
+    }
     let Some(pose) = o.pose else {
         return;
     };

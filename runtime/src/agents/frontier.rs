@@ -545,6 +545,31 @@ impl Policy for FrontierPolicy {
         "frontier"
     }
 
+    fn top_down(&self, out: &mut super::TopDown) -> bool {
+        let Some(origin) = self.origin else {
+            return false;
+        };
+        let n = self.side * self.side;
+        if out.rgb.capacity() < 3 * n {
+            return false;
+        }
+        out.side = self.side as u32;
+        out.cell_m = self.config.cell_m;
+        out.origin = origin;
+        out.rgb.clear();
+        for i in 0..n {
+            let colour = match self.cells[i] {
+                _ if self.goal == Some(i as u32) => [230, 40, 40],
+                OCCUPIED if self.close_seen[i] != 0 => [30, 150, 60],
+                OCCUPIED => [0, 0, 0],
+                FREE => [205, 205, 205],
+                _ => [70, 70, 70],
+            };
+            out.rgb.extend_from_slice(&colour);
+        }
+        true
+    }
+
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         if frame.pose_quality() == PoseQuality::Invalid {
             return Primitive::TurnLeft;

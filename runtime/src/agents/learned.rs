@@ -188,6 +188,11 @@ impl Policy for LearnedPolicy {
         "learned"
     }
 
+    /// The planner's map (planner_or_turn); a network without a planner has none.
+    fn top_down(&self, out: &mut super::TopDown) -> bool {
+        self.planner.as_ref().is_some_and(|p| p.top_down(out))
+    }
+
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         let h = frame.header;
         if self.episode != Some(h.episode_id) {

@@ -23,6 +23,32 @@ pub trait Policy {
     fn as_any_mut(&mut self) -> Option<&mut dyn std::any::Any> {
         None
     }
+    /// The agent's own top-down map, for a viewer: fills `out` (within its capacity: no
+    /// allocation) and says whether it did. Agents without a map keep the default.
+    fn top_down(&self, _out: &mut TopDown) -> bool {
+        false
+    }
+}
+
+/// An agent's top-down map as RGB8: `side × side` cells of `cell_m` metres; row `r`, column
+/// `c` is the cell at world `(x, z) = origin + (c, r) · cell_m`. Unknown cells are dark grey,
+/// free light grey, occupied black (green once seen up close), the goal red.
+#[derive(Debug, Clone, Default)]
+pub struct TopDown {
+    pub side: u32,
+    pub cell_m: f32,
+    pub origin: (f32, f32),
+    pub rgb: Vec<u8>,
+}
+
+impl TopDown {
+    /// Room for a `side × side` map, allocated now.
+    pub fn with_side(side: usize) -> Self {
+        TopDown {
+            rgb: Vec::with_capacity(side * side * 3),
+            ..TopDown::default()
+        }
+    }
 }
 
 /// Who decides — the one description of an agent that `vantage run`'s settings, the

@@ -305,6 +305,7 @@ impl Rollout {
             })?;
             self.ticks += 1;
             if let Some(t) = self.tap.as_mut() {
+                t.agent(env.learned());
                 t.tick(self.ticks, &out);
             }
             if let (Some(credit), Some(score)) = (out.credit, out.score) {
