@@ -232,7 +232,10 @@ fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer
     if let Some(consumer) = consumer {
         let (images, maps, counts) = consumer.join().unwrap();
         assert_eq!(counts.records + counts.dropped, (WARM_UP + MEASURED) as u64);
-        assert!(images > 0, "the consumer got the frames' images: {counts:?}");
+        assert!(
+            images > 0,
+            "the consumer got the frames' images: {counts:?}"
+        );
         assert!(maps > 0, "and the frontier agent's map every 10th tick");
         println!("viewer tap: {counts:?}");
     }

@@ -101,6 +101,8 @@ fn eval_scores_three_ways_deterministically() {
             "{v:?}"
         );
     }
+    #[cfg(feature = "rerun")]
+    recorded_for_rerun(&a, tmp.path());
     let empty = a.scene_views.empty_map_scores().psnr_db;
     assert!(
         gt.scene.psnr_db >= empty - 0.5,
@@ -409,4 +411,54 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
         .all(|r| r.result.steps == 64 && r.result.colmap.is_none()));
     let md = std::fs::read_to_string(tmp.path().join("results.md")).unwrap();
     assert!(md.contains("| coverage |"), "{md}");
+}
+
+/// `vantage eval --rerun`: the scored run reads back with Rerun's Python SDK — every scene
+/// view as an image with its PSNR, the mapped frames, the path and the fitted map.
+#[cfg(feature = "rerun")]
+fn recorded_for_rerun(e: &ev::Evaluated, dir: &std::path::Path) {
+    let rrd = dir.join("eval.rrd");
+    let args = vantage_record::RecordArgs {
+        rerun: Some(rrd.clone()),
+        ..Default::default()
+    };
+    let recording = args.open("eval").unwrap().expect("a recording");
+    ev::record::log(&recording, e);
+    drop(recording);
+    const READ: &str = r#"
+import json, sys
+from rerun.experimental import RrdReader
+store = RrdReader(sys.argv[1]).stream().collect()
+views = store.reader(index="scene_view").to_arrow_table()
+steps = store.reader(index="step").to_arrow_table()
+def n(t, col):
+    return sum(v is not None for v in t.column(col).to_pylist()) if col in t.column_names else 0
+print(json.dumps({
+    "views": n(views, "/eval/scene_view:Image:buffer"),
+    "psnr": n(views, "/eval/view_psnr_db:Scalars:scalars"),
+    "columns": steps.column_names,
+}))
+"#;
+    let out = vantage_testkit::run_ok(
+        std::process::Command::new(vantage_testkit::python())
+            .args(["-c", READ])
+            .arg(&rrd),
+        "reading the eval recording (rerun-sdk in the venv: scripts/install-deps)",
+    );
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let views = e.result.ground_truth.scene.per_view.len() as u64;
+    assert_eq!(got["views"].as_u64(), Some(views), "{got}");
+    assert_eq!(got["psnr"].as_u64(), Some(views), "{got}");
+    let columns = got["columns"].to_string();
+    for entity in [
+        "/world/trajectory:LineStrips3D",
+        "/world/map:GaussianSplats3D",
+        "/eval/scene_psnr_db:Scalars",
+    ] {
+        assert!(columns.contains(entity), "{entity} in {columns}");
+    }
+    assert!(
+        columns.contains("/world/keyframes/") || columns.contains("/world/mapped/"),
+        "the mapped frames are cameras: {columns}"
+    );
 }

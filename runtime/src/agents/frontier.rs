@@ -560,7 +560,8 @@ impl Policy for FrontierPolicy {
         for i in 0..n {
             let colour = match self.cells[i] {
                 _ if self.goal == Some(i as u32) => [230, 40, 40],
-                OCCUPIED if self.close_seen[i] != 0 => [30, 150, 60],
+                // close_seen is empty for the classic frontier (closeup_m 0)
+                OCCUPIED if self.close_seen.get(i).is_some_and(|&c| c != 0) => [30, 150, 60],
                 OCCUPIED => [0, 0, 0],
                 FREE => [205, 205, 205],
                 _ => [70, 70, 70],

@@ -38,7 +38,8 @@ pub fn log(recording: &Recording, e: &Evaluated) {
         recording.scalar(STEP, t.step as i64, "eval/keyframes", t.keyframes as f64);
     }
     recording.trajectory(c.trajectory.len() as u64, &c.trajectory);
-    match vantage_recon::ply::read(&e.map_ply, usize::MAX) {
+    // the map holds what the result counts; the reader sizes its arrays to this
+    match vantage_recon::ply::read(&e.map_ply, e.result.ground_truth.gaussians.max(1)) {
         Ok(g) => recording.splats(STEP, c.trajectory.len() as i64, &g),
         Err(err) => tracing::warn!("the map did not read back for the recording: {err}"),
     }
