@@ -101,11 +101,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         |_, _| {},
     )?;
     let viewer = recorder.map(|r| {
-        let map = summary
-            .sink
-            .as_mut()
-            .and_then(|s| s.as_any_mut().downcast_mut::<SplatMapperSink>())
-            .map(|m| (&mut m.mapper, m.downsample));
+        let map = summary.sink.as_mut().and_then(|k| k.mapper());
         r.finish(summary.counters.ticks, &summary.trajectory, map)
     });
     let text = summary.text();

@@ -174,11 +174,7 @@ pub fn run(
                 )
                 .with_context(|| format!("the loop at {w}×{h}, {rate} Hz"))?;
                 let viewer_dropped = recorder.map(|r| {
-                    let map = s
-                        .sink
-                        .as_mut()
-                        .and_then(|k| k.as_any_mut().downcast_mut::<SplatMapperSink>())
-                        .map(|m| (&mut m.mapper, m.downsample));
+                    let map = s.sink.as_mut().and_then(|k| k.mapper());
                     r.finish(s.counters.ticks, &s.trajectory, map).dropped
                 });
                 let c_allocs_per_tick = s

@@ -43,7 +43,16 @@ pub fn parse_images_txt(text: &str) -> Result<Vec<RegisteredImage>, EpisodeError
             .trim_end_matches(".png")
             .parse::<usize>()
             .map_err(|_| bad())?;
-        let camera_from_model = Quat::from_xyzw(n[1], n[2], n[3], n[0]).normalize();
+        // checked before normalising (a zero quaternion has no rotation, and glam's debug
+        // assertions, which the Rerun SDK turns on, refuse to normalise it)
+        let q = Quat::from_xyzw(n[1], n[2], n[3], n[0]);
+        let len = q.length();
+        if !len.is_finite() || len < 1e-6 {
+            return Err(colmap_error(format!(
+                "images.txt: image line {line:?} has a zero or non-finite rotation quaternion"
+            )));
+        }
+        let camera_from_model = q / len;
         let t = Vec3::new(n[4], n[5], n[6]);
         let model_from_camera = camera_from_model.inverse();
         let pose = Pose::from_glam(-(model_from_camera * t), model_from_camera);
