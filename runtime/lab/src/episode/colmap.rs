@@ -49,7 +49,7 @@ pub fn parse_images_txt(text: &str) -> Result<Vec<RegisteredImage>, EpisodeError
         let len = q.length();
         if !len.is_finite() || len < 1e-6 {
             return Err(colmap_error(format!(
-                "images.txt: image line {line:?} has a zero or non-finite rotation quaternion"
+                "images.txt: image line {line:?} has no valid pose: a zero or non-finite rotation quaternion"
             )));
         }
         let camera_from_model = q / len;
@@ -340,7 +340,7 @@ mod tests {
         let camera_from_model = m.rotation().inverse();
         let back = camera_from_model * m.translation() + Vec3::new(1.0, 0.0, 0.0);
         assert!(back.length() < 1e-5, "{back}");
-        // a zero quaternion normalises to NaN (a property of tests/tests/fuzz.rs)
+        // a zero quaternion has no rotation (a property of tests/tests/fuzz.rs)
         let e = parse_images_txt("1 0 0 0 0 0 0 0 1 00003.png\n\n").unwrap_err();
         assert!(e.to_string().contains("no valid pose"), "{e}");
         assert!(parse_images_txt("1 1 0 0 0 0 0 x 1 a.png\n")
