@@ -13,16 +13,14 @@ use crate::reward::Score;
 use crossbeam_channel::{bounded, Receiver, Sender};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use vantage_sim_bridge::wire::{FrameView, Intrinsics, Pose, Telemetry};
+use vantage_sim_bridge::wire::{FrameView, Intrinsics};
 
 /// What one tick saw and did.
 #[derive(Debug, Clone)]
 pub struct TickRecord {
     /// The loop's tick count (1 for the first tick).
     pub tick: u64,
-    /// This tick's stage times, flags, reward, counters (as published on the telemetry
-    /// service).
-    pub telemetry: Telemetry,
+    /// What the tick did, its telemetry record (stage times, flags, counters) included.
     pub outcome: TickOutcome,
     /// `rgb` (and `depth_mm`, when the frame had depth) hold this tick's frame.
     pub has_image: bool,
@@ -32,8 +30,6 @@ pub struct TickRecord {
     pub intrinsics: Intrinsics,
     /// The frame's capture time on the source's clock.
     pub capture_timestamp_ns: u64,
-    /// Camera pose of the copied frame (also `outcome.pose`).
-    pub pose: Pose,
     pub rgb: Vec<u8>,
     pub depth_mm: Vec<u16>,
     /// `map` holds the agent's top-down map (every `map_every`-th tick, when it has one).
@@ -45,7 +41,6 @@ impl TickRecord {
     fn with_capacity(pixels: usize, map_cells: usize) -> Self {
         TickRecord {
             tick: 0,
-            telemetry: Telemetry::default(),
             outcome: TickOutcome::default(),
             has_image: false,
             has_depth: false,
@@ -58,7 +53,6 @@ impl TickRecord {
                 cy: 0.0,
             },
             capture_timestamp_ns: 0,
-            pose: Pose::IDENTITY,
             rgb: Vec::with_capacity(pixels * 3),
             depth_mm: Vec::with_capacity(pixels),
             has_map: false,
@@ -207,10 +201,12 @@ impl Tap {
         let h = frame.header;
         let pixels = (h.width * h.height) as usize;
         let fits = pixels <= self.config.max_pixels;
-        let counts = self.counts.clone();
+        if due && !fits {
+            self.counts.images_dropped.fetch_add(1, Ordering::Relaxed);
+        }
         let Some(s) = self.slot() else {
-            if due {
-                counts.images_dropped.fetch_add(1, Ordering::Relaxed);
+            if due && fits {
+                self.counts.images_dropped.fetch_add(1, Ordering::Relaxed);
             }
             return;
         };
@@ -218,12 +214,7 @@ impl Tap {
         s.height = h.height;
         s.intrinsics = h.intrinsics;
         s.capture_timestamp_ns = h.capture_timestamp_ns;
-        s.pose = h.world_from_camera;
-        if !due {
-            return;
-        }
-        if !fits {
-            counts.images_dropped.fetch_add(1, Ordering::Relaxed);
+        if !(due && fits) {
             return;
         }
         // within capacity: these never reallocate
@@ -252,25 +243,24 @@ impl Tap {
     /// After the tick: what it did. Hands the record to the consumer (or counts the drop).
     pub fn tick(&mut self, tick: u64, outcome: &TickOutcome) {
         self.ticks += 1;
-        let counts = self.counts.clone();
         let Some(s) = self.slot() else {
             self.missed = false;
-            counts.dropped.fetch_add(1, Ordering::Relaxed);
+            self.counts.dropped.fetch_add(1, Ordering::Relaxed);
             return;
         };
         s.tick = tick;
         s.outcome = *outcome;
-        s.telemetry = outcome.telemetry;
         let image = s.has_image;
         let slot = self.current.take().expect("slot() returned it");
         self.missed = false;
         // the full channel has room for every slot, so this does not fail while the
         // receiver lives; without one, the record is simply gone
+        let c = &self.counts;
         if self.full.try_send(slot).is_ok() {
-            counts.records.fetch_add(1, Ordering::Relaxed);
-            counts.images.fetch_add(image as u64, Ordering::Relaxed);
+            c.records.fetch_add(1, Ordering::Relaxed);
+            c.images.fetch_add(image as u64, Ordering::Relaxed);
         } else {
-            counts.dropped.fetch_add(1, Ordering::Relaxed);
+            c.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 }

@@ -127,7 +127,7 @@ pub(crate) fn thumbnail(rgb: &[u8], w: u32, h: u32, factor: u32) -> (Vec<u8>, u3
 fn log(recording: &Recording, r: &TickRecord, path: &mut Path, rx: &TapReceiver) {
     let rec = &recording.rec;
     rec.set_time_sequence(paths::TICK, r.tick as i64);
-    let t = &r.telemetry;
+    let t = &r.outcome.telemetry;
     // one entity per chart: a series per stage, per counter
     let _ = rec.log(
         paths::LATENCY,
