@@ -135,6 +135,85 @@ fn stale_iceoryx2() -> Check {
     }
 }
 
+/// Where iceoryx2 0.10 keeps vantage's services: its files (static configs, node and
+/// monitor files, event sockets) below its root path, and the shared-memory segments in
+/// `/dev/shm` under its `iox2_` prefix. vantage loads no iceoryx2 config of its own, so
+/// these are iceoryx2's defaults.
+pub const IPC_PLACES: [(&str, &str); 2] = [("/tmp/iceoryx2", ""), ("/dev/shm", "iox2_")];
+
+/// An iceoryx2 file another user could read or write, or that another user owns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ExposedFile {
+    pub path: std::path::PathBuf,
+    pub mode: u32,
+    pub uid: u32,
+}
+
+/// The iceoryx2 files in `places` (folder, name prefix) that are not private to this user:
+/// a file (or socket) with any group or other permission bit, a folder that others may write
+/// to without the sticky bit, or anything owned by another user. Folders readable by others
+/// only reveal service names, not their contents, and are not listed.
+pub fn exposed_ipc_files(places: &[(&str, &str)]) -> Vec<ExposedFile> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: getuid has no preconditions
+    let me = unsafe { libc::getuid() };
+    let mut out = Vec::new();
+    let mut stack: Vec<std::path::PathBuf> = Vec::new();
+    for (dir, prefix) in places {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                stack.push(e.path());
+            }
+        }
+    }
+    while let Some(p) = stack.pop() {
+        let Ok(m) = std::fs::symlink_metadata(&p) else {
+            continue;
+        };
+        let mode = m.mode() & 0o7777;
+        let exposed = if m.is_dir() {
+            for e in std::fs::read_dir(&p).into_iter().flatten().flatten() {
+                stack.push(e.path());
+            }
+            mode & 0o022 != 0 && mode & 0o1000 == 0
+        } else {
+            mode & 0o077 != 0
+        };
+        if exposed || m.uid() != me {
+            out.push(ExposedFile {
+                path: p,
+                mode,
+                uid: m.uid(),
+            });
+        }
+    }
+    out
+}
+
+fn ipc_permissions() -> Check {
+    let exposed = exposed_ipc_files(&IPC_PLACES);
+    match exposed.first() {
+        None => check(
+            "ipc permissions",
+            Status::Ok,
+            "iceoryx2's segments and service files are private to this user (0600/0400)",
+            "",
+        ),
+        Some(f) => check(
+            "ipc permissions",
+            Status::Warn,
+            format!(
+                "{} iceoryx2 file(s) another user could read or write or that another user owns, e.g. {} (mode {:o}, uid {})",
+                exposed.len(),
+                f.path.display(),
+                f.mode,
+                f.uid
+            ),
+            "run vantage and its camera source as one user; remove stale files of other users (or of a build with iceoryx2's dev_permissions feature) from /dev/shm and /tmp/iceoryx2 while nothing runs",
+        ),
+    }
+}
+
 fn opencv() -> Check {
     match opencv::core::get_version_string() {
         Ok(v) => {
@@ -243,6 +322,7 @@ pub fn run(config: Result<&RunConfig, String>) -> Vec<Check> {
         vulkan_loader(),
         adapter(),
         stale_iceoryx2(),
+        ipc_permissions(),
         opencv(),
         clock(),
         realtime(),

@@ -4,7 +4,9 @@
 use image::ImageEncoder;
 use std::path::Path;
 use thiserror::Error;
-pub use vantage_files::{write_atomic, WriteError};
+pub use vantage_files::{
+    escapes, inside, remove_stale_temps, write_atomic, EscapeError, WriteError,
+};
 
 #[derive(Debug, Error)]
 pub enum PngError {

@@ -97,12 +97,15 @@ pub struct LoopCounters {
     pub frames: u64,
     /// Ticks without a new frame.
     pub stale_ticks: u64,
-    /// Frames refused at the boundary (bad header, size, format or pose).
+    /// Frames refused at the boundary (bad header, size, format, pose or timestamp);
+    /// every queued frame is checked, so one followed by a good frame is counted too.
     pub rejected_frames: u64,
+    /// `rejected_frames` by reason.
+    pub rejections: Rejections,
+    /// Good frames passed over unread because a newer one was queued behind them.
+    pub skipped_frames: u64,
     /// Step results refused (another protocol version, an unknown motion state).
     pub rejected_step_results: u64,
-    /// Frames whose timestamp went backwards.
-    pub backwards_frames: u64,
     /// Times the source went silent for longer than the source timeout.
     pub source_losses: u64,
     pub actions: u64,
@@ -119,6 +122,50 @@ pub struct LoopCounters {
     /// C heap allocations (malloc family) per stage — capture, inference, reward,
     /// publish — when the `vantage-malloc-count` interposer is preloaded.
     pub c_allocs: Option<[u64; 4]>,
+}
+
+/// Frames refused at the boundary, by reason; the fields sum to `rejected_frames`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Rejections {
+    /// Another protocol version.
+    pub version: u64,
+    /// An enum field this build does not know (clock, pixel or depth format, pose quality).
+    pub unknown_field: u64,
+    /// A pose with NaN or infinity, or a rotation that is not a unit quaternion.
+    pub pose: u64,
+    /// Focal lengths not finite and positive, or a principal point not finite.
+    pub intrinsics: u64,
+    /// An empty image, or a payload too short for its planes (or planes that overlap).
+    pub payload: u64,
+    /// Another size than the loop is configured for.
+    pub size: u64,
+    /// A capture time before the last accepted frame's.
+    pub backwards: u64,
+}
+
+impl Rejections {
+    fn count(&mut self, e: &WireError) {
+        *match e {
+            WireError::Version { .. } => &mut self.version,
+            WireError::UnknownEnum { .. } => &mut self.unknown_field,
+            WireError::NonFinitePose | WireError::NonUnitRotation { .. } => &mut self.pose,
+            WireError::BadIntrinsics { .. } => &mut self.intrinsics,
+            WireError::EmptyImage
+            | WireError::PayloadTooShort { .. }
+            | WireError::DepthOverlapsColour { .. }
+            | WireError::DepthMisaligned { .. } => &mut self.payload,
+        } += 1;
+    }
+
+    pub fn total(&self) -> u64 {
+        self.version
+            + self.unknown_field
+            + self.pose
+            + self.intrinsics
+            + self.payload
+            + self.size
+            + self.backwards
+    }
 }
 
 /// The action a frame answers, which that frame's reward is credited to.
@@ -479,10 +526,54 @@ impl<S: Service> OnboardLoop<S> {
         }
     }
 
-    fn reject<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
-        self.counters.rejected_frames += 1;
+    /// A tick whose queued frames were all refused.
+    fn rejected_tick<C: Clock>(&mut self, clock: &C, t0: u64, mut t: Telemetry) -> TickOutcome {
         t.flags |= telemetry_flags::REJECTED;
         self.on_stale(clock, t0, t)
+    }
+
+    /// Whether a received frame may be used: it decodes, has the configured size and is not
+    /// older than `floor` (the newest capture time accepted so far). A refused frame is
+    /// counted by reason and logged, sparsely.
+    fn admit(&mut self, header: &FrameHeader, payload: &[u8], floor: u64) -> bool {
+        let n = self.counters.rejected_frames + 1;
+        let seq = header.sequence;
+        match FrameView::new(header, payload) {
+            Err(e) => {
+                self.counters.rejections.count(&e);
+                if sparse(n) {
+                    tracing::warn!("frame {seq} rejected: {e} ({n} rejected so far)");
+                }
+            }
+            Ok(_)
+                if self
+                    .settings
+                    .expect_size
+                    .is_some_and(|size| size != (header.width, header.height)) =>
+            {
+                self.counters.rejections.size += 1;
+                if sparse(n) {
+                    let (w, h) = self.settings.expect_size.unwrap_or_default();
+                    tracing::warn!(
+                        "frame {seq} rejected: {}x{} but the loop is configured for {w}x{h} ({n} rejected so far)",
+                        header.width,
+                        header.height
+                    );
+                }
+            }
+            Ok(_) if header.capture_timestamp_ns < floor => {
+                self.counters.rejections.backwards += 1;
+                if sparse(n) {
+                    tracing::warn!(
+                        "frame {seq} rejected: timestamp went backwards ({} < {floor}) ({n} rejected so far)",
+                        header.capture_timestamp_ns
+                    );
+                }
+            }
+            Ok(_) => return true,
+        }
+        self.counters.rejected_frames += 1;
+        false
     }
 
     /// One tick. `on_frame` sees each accepted frame (bounded work only, e.g. counting).
@@ -529,47 +620,42 @@ impl<S: Service> OnboardLoop<S> {
             }
         }
 
-        // capture: the newest frame; older ones are dropped unread
+        // capture: every queued frame is checked, so a bad one is counted even when a good
+        // one follows it; the newest good one is used, older good ones are skipped unread.
+        // A source that was lost starts a new stream (maybe on a new clock): no floor.
+        let rejected_before = self.counters.rejected_frames;
+        let mut floor = if self.source_lost {
+            0
+        } else {
+            self.last_timestamp_ns
+        };
         let mut newest = None;
         while let Some(sample) = self.frames.receive().map_err(port)? {
-            newest = Some(sample);
+            if self.admit(sample.user_header(), sample.payload(), floor) {
+                floor = sample.user_header().capture_timestamp_ns;
+                if newest.replace(sample).is_some() {
+                    self.counters.skipped_frames += 1;
+                }
+            }
         }
         let t_capture = clock.now_ns();
         self.histograms.record(Stage::Capture, t_capture - t0);
         t.stage_ns[Stage::Capture as usize] = t_capture - t0;
+        let rejected = self.counters.rejected_frames > rejected_before;
         let Some(sample) = newest else {
+            self.add_c_allocs(Stage::Capture, m0);
+            return Ok(if rejected {
+                self.rejected_tick(clock, t0, t)
+            } else {
+                self.on_stale(clock, t0, t)
+            });
+        };
+        let header = sample.user_header();
+        // admitted above, so it decodes
+        let Ok(frame) = FrameView::new(header, sample.payload()) else {
             self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.on_stale(clock, t0, t));
         };
-        let header = sample.user_header();
-        let frame = match FrameView::new(header, sample.payload()) {
-            Ok(f) => f,
-            Err(e) => {
-                if sparse(self.counters.rejected_frames + 1) {
-                    tracing::warn!(
-                        "frame {} rejected: {e} ({} rejected so far)",
-                        header.sequence,
-                        self.counters.rejected_frames + 1
-                    );
-                }
-                self.add_c_allocs(Stage::Capture, m0);
-                return Ok(self.reject(clock, t0, t));
-            }
-        };
-        if let Some((w, h)) = self.settings.expect_size {
-            if (header.width, header.height) != (w, h) {
-                if sparse(self.counters.rejected_frames + 1) {
-                    tracing::warn!(
-                        "frame {} rejected: {}x{} but the loop is configured for {w}x{h}",
-                        header.sequence,
-                        header.width,
-                        header.height
-                    );
-                }
-                self.add_c_allocs(Stage::Capture, m0);
-                return Ok(self.reject(clock, t0, t));
-            }
-        }
         if self.source_lost {
             // a new stream (a restarted source counts from 1 again, maybe on a new clock)
             tracing::info!("camera source on {:?} is back", self.names.frames);
@@ -580,19 +666,6 @@ impl<S: Service> OnboardLoop<S> {
         if header.sequence == self.last_frame_sequence {
             self.add_c_allocs(Stage::Capture, m0);
             return Ok(self.on_stale(clock, t0, t));
-        }
-        if header.capture_timestamp_ns < self.last_timestamp_ns {
-            self.counters.backwards_frames += 1;
-            if sparse(self.counters.backwards_frames) {
-                tracing::warn!(
-                    "frame {} rejected: timestamp went backwards ({} < {})",
-                    header.sequence,
-                    header.capture_timestamp_ns,
-                    self.last_timestamp_ns
-                );
-            }
-            self.add_c_allocs(Stage::Capture, m0);
-            return Ok(self.reject(clock, t0, t));
         }
         self.last_timestamp_ns = header.capture_timestamp_ns;
         self.last_frame_sequence = header.sequence;

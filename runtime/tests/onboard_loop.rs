@@ -10,7 +10,7 @@ use std::sync::atomic::AtomicBool;
 use vantage_runtime::agents::RandomPolicy;
 use vantage_runtime::clock::{Clock, FixedRate, SimClock};
 use vantage_runtime::keyframes::consumer::{KeyframeConsumer, MapperThread, PoseLog};
-use vantage_runtime::onboard::{Lifecycle, LoopError, LoopSettings, OnboardLoop};
+use vantage_runtime::onboard::{Lifecycle, LoopError, LoopSettings, OnboardLoop, Rejections};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
@@ -169,9 +169,66 @@ fn bad_frames_are_rejected_and_counted_without_a_panic() {
     assert_eq!(out.frame, Some(9));
     assert_eq!(lp.counters.frames, 2);
     assert_eq!(lp.counters.rejected_frames, 7);
-    assert_eq!(lp.counters.backwards_frames, 1);
+    assert_eq!(
+        lp.counters.rejections,
+        Rejections {
+            version: 1,
+            unknown_field: 1,
+            pose: 2,
+            intrinsics: 0,
+            payload: 1,
+            size: 1,
+            backwards: 1,
+        }
+    );
     assert_eq!(lp.counters.ticks, 9);
     assert_eq!(lp.counters.keyframes, 2, "rejected frames are never scored");
+}
+
+/// Bad frames queued in front of a good one (a second publisher, a glitching driver) are
+/// each counted by reason, and the good one is still used; a bad frame behind a good one
+/// (older than it) too.
+#[test]
+fn every_queued_frame_is_checked_not_only_the_newest() {
+    let names = ServiceNames::with_prefix(&unique_prefix("queued"));
+    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+    let mut lp = OnboardLoop::<local::Service>::new(
+        &names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        LoopSettings {
+            expect_size: Some((32, 32)),
+            ..LoopSettings::default()
+        },
+    )
+    .unwrap();
+    lp.start_lock_step().unwrap();
+    let clock = SimClock::default();
+    cam.publish(cam.header(100, 0.0));
+    assert_eq!(lp.tick(&clock, |_, _| {}).unwrap().frame, Some(1));
+
+    let mut h = cam.header(110, 0.0);
+    h.protocol_version = 9;
+    cam.publish(h);
+    let mut h = cam.header(120, 0.0);
+    h.world_from_camera.rotation_xyzw = [0.0, 0.0, 0.0, 3.0];
+    cam.publish(h);
+    cam.publish(cam.header(130, 0.0)); // good: frame 4
+    cam.publish(cam.header(125, 0.0)); // older than the good one queued before it
+    let out = lp.tick(&clock, |_, _| {}).unwrap();
+    assert_eq!(out.frame, Some(4));
+    assert_eq!(lp.counters.rejected_frames, 3);
+    assert_eq!(lp.counters.rejections.version, 1);
+    assert_eq!(lp.counters.rejections.pose, 1);
+    assert_eq!(lp.counters.rejections.backwards, 1);
+    assert_eq!(lp.counters.rejections.total(), 3);
+
+    // two good frames: the newest is used, the other skipped unread
+    cam.publish(cam.header(140, 0.0));
+    cam.publish(cam.header(150, 0.0));
+    assert_eq!(lp.tick(&clock, |_, _| {}).unwrap().frame, Some(7));
+    assert_eq!(lp.counters.skipped_frames, 1);
+    assert_eq!(lp.counters.rejected_frames, 3);
 }
 
 #[test]
@@ -275,7 +332,7 @@ fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
         lp.counters.frames, 20,
         "frames of the new source are accepted"
     );
-    assert_eq!(lp.counters.backwards_frames, 0);
+    assert_eq!(lp.counters.rejections.backwards, 0);
     assert_eq!(lp.counters.deadline_misses, 0);
     assert_eq!(
         clock.now_ns(),
@@ -335,6 +392,52 @@ fn a_mapper_that_never_reads_loses_only_the_oldest_keyframes() {
     // the pose travels with the keyframe
     let x = log.poses.last().unwrap().1.translation_m[0];
     assert!((x - 9.99).abs() < 1e-4, "{x}");
+}
+
+/// A second publisher on the keyframe service (a fault, a stray process): its keyframe with
+/// an absurd pose is refused, one with no valid depth is taken, and neither makes the
+/// loop's own stream look as if keyframes had been dropped.
+#[test]
+fn a_stray_keyframe_publisher_neither_poisons_the_map_nor_fakes_drops() {
+    let names = ServiceNames::with_prefix(&unique_prefix("straykf"));
+    let mut consumer = KeyframeConsumer::<local::Service>::new(&names, 16).unwrap();
+    let (mut lp, mut cam) = every_frame_a_keyframe(&names);
+    let mut clock = SimClock::default();
+    let mut rate = FixedRate::new(PERIOD_NS, 0);
+    let node = vantage_sim_bridge::node::node::<local::Service>().unwrap();
+    let len = frame_layout(32, 32, true).0;
+    let stray = open_keyframe_service(&node, &names.keyframes)
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(len)
+        .create()
+        .unwrap();
+    let send_stray = |index: u64, mut frame: FrameHeader, x: f32| {
+        frame.world_from_camera.translation_m[0] = x;
+        let header = KeyframeHeader {
+            frame,
+            keyframe_index: index,
+            ..KeyframeHeader::default()
+        };
+        let mut sample = stray.loan_slice_uninit(len).unwrap().write_from_fn(|_| 0);
+        *sample.user_header_mut() = header;
+        sample.send().unwrap();
+    };
+    let mut log = PoseLog::default();
+    for i in 0..6 {
+        cam.publish(cam.header(clock.now_ns(), i as f32 * 0.1));
+        lp.run_tick(&mut clock, &mut rate, |_, _| {}).unwrap();
+        if i == 2 {
+            let frame = cam.header(clock.now_ns(), 0.0);
+            send_stray(7, frame, 1.0e30); // absurd pose: refused
+            send_stray(1, frame, 0.5); // every depth sample 0 (invalid): taken, nothing to seed
+        }
+        consumer.drain(&mut log).unwrap();
+    }
+    assert_eq!(consumer.stats.rejected, 1);
+    assert_eq!(consumer.stats.received, 7);
+    assert_eq!(consumer.stats.dropped, 0, "{:?}", consumer.stats);
+    assert!(log.poses.iter().all(|(_, p)| p.translation_m[0] < 1.0));
 }
 
 #[test]

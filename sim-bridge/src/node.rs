@@ -29,7 +29,37 @@ pub fn node<S: Service>() -> Result<Node<S>, PortError> {
     if cleaned > 0 {
         tracing::info!("removed stale iceoryx2 resources of {cleaned} dead node(s)");
     }
+    restrict_global_segment();
     Ok(node)
+}
+
+/// iceoryx2 0.10 makes every service segment and file private to its user (0600/0400),
+/// but creates its node counter, `/dev/shm/iox2_*.global_mgmt` (4 bytes), readable and
+/// writable by every user, so that nodes of all users share one count. On a robot, another
+/// user writing it could disturb our nodes' ids: once it exists and is ours, it is made
+/// private. (Another user's iceoryx2 then cannot make nodes in this domain — as intended.)
+pub fn restrict_global_segment() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    // SAFETY: getuid has no preconditions
+    let me = unsafe { libc::getuid() };
+    for e in std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let name = e.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with("iox2_") && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        let Ok(m) = e.metadata() else { continue };
+        if m.uid() == me && m.mode() & 0o077 != 0 {
+            let private = std::fs::Permissions::from_mode(0o600);
+            if let Err(err) = std::fs::set_permissions(e.path(), private) {
+                tracing::warn!("could not make {} private: {err}", e.path().display());
+            }
+        }
+    }
 }
 
 /// Removes shared-memory resources left by nodes of crashed processes; returns how many

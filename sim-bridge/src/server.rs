@@ -133,6 +133,8 @@ pub struct BridgeServer<S: Service> {
     sequence: u64,
     episode_id: u64,
     last_answered: u64,
+    /// The publisher of the last action taken: a new one is a new driver.
+    driver: Option<iceoryx2::identifiers::UniquePublisherId>,
     /// The last action that ran to completion (real-time), answered by later frames.
     last_done: u64,
     running: Option<Running>,
@@ -181,6 +183,7 @@ impl<S: Service> BridgeServer<S> {
             sequence: 0,
             episode_id: 1,
             last_answered: 0,
+            driver: None,
             last_done: 0,
             running: None,
             stats: BridgeStats::default(),
@@ -392,8 +395,24 @@ impl<S: Service> BridgeServer<S> {
         Ok(())
     }
 
-    /// Validates an action; a bad one is counted and answered with `Rejected`.
-    fn accept(&mut self, action: &Action, now_ns: u64) -> Result<Option<Primitive>, BridgeError> {
+    /// Validates an action; a bad one is counted and answered with `Rejected`. Sequences
+    /// are per driver: actions from another publisher than the last one (a restarted
+    /// loop, which counts from 1 again) start afresh instead of being refused as stale.
+    fn accept(
+        &mut self,
+        action: &Action,
+        origin: iceoryx2::identifiers::UniquePublisherId,
+        now_ns: u64,
+    ) -> Result<Option<Primitive>, BridgeError> {
+        if self.driver != Some(origin) {
+            if self.driver.is_some() {
+                tracing::info!(
+                    "actions from a new driver (a restarted loop?): its sequence starts afresh"
+                );
+            }
+            self.driver = Some(origin);
+            self.last_answered = 0;
+        }
         let verdict = match action.decode() {
             Ok(_) if action.decided_on_frame > self.sequence => Err(format!(
                 "decided on frame {} which this source never published (newest {})",
@@ -426,9 +445,9 @@ impl<S: Service> BridgeServer<S> {
     pub fn step_lock_step(&mut self, now_ns: u64) -> Result<usize, BridgeError> {
         let mut executed = 0;
         while let Some(sample) = self.actions.receive().map_err(port)? {
-            let action = *sample.payload();
+            let (action, origin) = (*sample.payload(), sample.origin());
             drop(sample);
-            let Some(primitive) = self.accept(&action, now_ns)? else {
+            let Some(primitive) = self.accept(&action, origin, now_ns)? else {
                 continue;
             };
             let motion = self.sim.step(primitive);
@@ -461,9 +480,9 @@ impl<S: Service> BridgeServer<S> {
             return self.step_lock_step(now_ns).map(|_| ());
         };
         while let Some(sample) = self.actions.receive().map_err(port)? {
-            let action = *sample.payload();
+            let (action, origin) = (*sample.payload(), sample.origin());
             drop(sample);
-            if let Some(primitive) = self.accept(&action, now_ns)? {
+            if let Some(primitive) = self.accept(&action, origin, now_ns)? {
                 if let Some(prev) = self.running.take() {
                     self.publish_result(&prev.action, MotionState::Done, prev.collided, now_ns)?;
                 }

@@ -1,6 +1,7 @@
 //! The bridge server over `ipc`: a subscriber receives frames whose pixels match an
 //! in-process render at the pose in their header, lock-step answers each action with one
-//! frame, and bad actions are counted rejections.
+//! frame, bad or stale actions are counted rejections, and a restarted loop's actions
+//! (another publisher, counting from 1 again) are taken.
 
 use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -114,17 +115,33 @@ fn frames_match_an_in_process_render_and_lock_step_answers_actions() {
             0,
         ))
         .unwrap();
+    // a stale action of the same driver is rejected too
+    actions
+        .send_copy(Action::new(2, Primitive::TurnLeft, decided_on, 0))
+        .unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut rejected = 0;
-    while rejected < 2 && Instant::now() < deadline {
+    while rejected < 3 && Instant::now() < deadline {
         while let Some(r) = results.receive().unwrap() {
             rejected += (r.payload().motion_state == MotionState::Rejected as u32) as usize;
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    assert_eq!(rejected, 3);
+    // a restarted loop (another publisher) counts from 1 again: taken, not stale
+    drop(actions);
+    let restarted = open_action_service(&node, &names.actions)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    restarted
+        .send_copy(Action::new(1, Primitive::TurnRight, decided_on, 0))
+        .unwrap();
+    let (h, _) = next_frame(&sub);
+    assert_eq!(h.answers_action, 1, "the restarted loop's first action ran");
     stop.store(true, Ordering::Relaxed);
     let stats = server.join().unwrap();
-    assert_eq!(rejected, 2);
-    assert_eq!(stats.rejected, 2);
-    assert_eq!(stats.actions, 3);
+    assert_eq!(stats.rejected, 3);
+    assert_eq!(stats.actions, 4);
 }

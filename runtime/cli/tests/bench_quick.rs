@@ -146,3 +146,36 @@ fn sim_bench_quick_mode_writes_render_and_step_rows() {
         assert!(r["steps_per_s"].as_f64().unwrap() > 0.0, "{r}");
     }
 }
+
+/// The one-minute chaos soak: every malformed frame the injector sent is counted under its
+/// reason, the loop recovers from each source kill, the stray keyframe with an absurd pose
+/// is refused, and the processes killed mid-write leave only files that parse and resume.
+/// Deadline misses are reported, not asserted (a debug build on a shared CI machine).
+#[test]
+fn soak_quick_mode_counts_every_fault_and_loses_nothing() {
+    let (r, _dir) = quick("soak");
+    assert_eq!(r["rejections_match"], true, "{}", r["rejected"]);
+    assert!(r["injected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .any(|v| v.as_u64() > Some(0)));
+    let restarts = r["restarts"].as_array().unwrap();
+    assert!(restarts.len() >= 2, "{restarts:?}");
+    for k in restarts {
+        assert!(
+            k["recovery_ms"].as_f64().is_some(),
+            "a kill not recovered from: {k}"
+        );
+    }
+    assert_eq!(r["stray_keyframes"], 2);
+    assert_eq!(r["mapper"]["rejected"], 1, "{}", r["mapper"]);
+    let kills = r["kills_mid_write"].as_array().unwrap();
+    assert_eq!(kills.len(), 2);
+    for k in kills {
+        assert!(k["files_checked"].as_u64().unwrap() > 0, "{k}");
+        assert_eq!(k["broken"].as_array().unwrap().len(), 0, "{k}");
+        assert_eq!(k["recovered"], true, "{k}");
+    }
+    assert!(r["rss"].as_array().unwrap().len() >= 30);
+}

@@ -413,6 +413,24 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
     assert!(md.contains("| coverage |"), "{md}");
 }
 
+/// An experiment file cannot send its outputs out of the working directory: an absolute
+/// path or one that climbs out with `..` is refused, naming the key.
+#[test]
+fn an_experiment_whose_paths_leave_the_working_directory_is_refused() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let v2 = root.join("experiments/v2.toml");
+    for (set, key, why) in [
+        ("results=\"/tmp/elsewhere.jsonl\"", "results", "absolute"),
+        ("report=\"../../outside.md\"", "report", "`..`"),
+        ("runs_dir=\"runs/../../../x\"", "runs_dir", "`..`"),
+    ] {
+        let e = ExperimentConfig::load(&v2, &[set.to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(key) && e.contains(why), "{set}: {e}");
+    }
+}
+
 /// `vantage eval --rerun`: the scored run reads back with Rerun's Python SDK — every scene
 /// view as an image with its PSNR, the mapped frames, the path and the fitted map.
 #[cfg(feature = "rerun")]

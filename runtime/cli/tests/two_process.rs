@@ -97,7 +97,7 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     });
     assert_eq!(lp.counters.source_losses, 1);
     assert_eq!(
-        lp.counters.backwards_frames, 0,
+        lp.counters.rejections.backwards, 0,
         "a restarted source is a new stream"
     );
     assert_eq!(lp.counters.rejected_frames, 0);

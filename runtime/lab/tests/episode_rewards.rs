@@ -56,6 +56,7 @@ fn colmap_registers_most_of_a_smooth_walk_and_few_random_jumps() {
         })
         .collect();
     let jumps = s.held_out_poses(12, 99, glam::Vec2::ZERO, 0.0);
+    let glog_before = glog_files();
     let mut colmap = ColmapReward {
         keep_workspace: std::env::var_os("VANTAGE_COLMAP_WORKSPACE").map(Into::into),
         ..ColmapReward::default()
@@ -68,6 +69,27 @@ fn colmap_registers_most_of_a_smooth_walk_and_few_random_jumps() {
     );
     assert!(walk.normalised >= 0.8, "smooth walk: {walk:?}");
     assert!(random.normalised <= 0.5, "random jumps: {random:?}");
+    // COLMAP's glog lines went to the run's own logs, not into the system temp folder
+    let left: Vec<_> = glog_files().difference(&glog_before).cloned().collect();
+    assert!(
+        left.is_empty(),
+        "COLMAP left glog files in the temp folder: {left:?}"
+    );
+}
+
+/// glog's log files (`colmap.<host>.<user>.log.<level>.<time>`) in the system temp folder.
+fn glog_files() -> std::collections::BTreeSet<std::path::PathBuf> {
+    std::fs::read_dir(std::env::temp_dir())
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("colmap.") && n.contains(".log"))
+        })
+        .collect()
 }
 
 #[test]

@@ -57,13 +57,22 @@ pub struct ConsumerStats {
     pub received: u64,
     /// Keyframes lost to overflow (gaps in `keyframe_index`).
     pub dropped: u64,
-    /// Keyframes whose header or payload did not validate.
+    /// Keyframes refused: a header or payload that did not validate, or an absurd pose.
     pub rejected: u64,
     pub last_index: u64,
 }
 
+/// A keyframe whose camera is further than this from the world origin is refused: no room,
+/// building or field a robot maps is this large, and a pose this far is a broken source.
+pub const MAX_KEYFRAME_DISTANCE_M: f32 = 1.0e4;
+
+/// Publishers whose streams a consumer tells apart (the service allows 2).
+const MAX_STREAMS: usize = 4;
+
 pub struct KeyframeConsumer<S: Service> {
     keyframes: iceoryx2::port::subscriber::Subscriber<S, [u8], KeyframeHeader>,
+    /// Each publisher's last keyframe index (its stream's gaps are dropped keyframes).
+    streams: Vec<(iceoryx2::identifiers::UniquePublisherId, u64)>,
     listener: iceoryx2::port::listener::Listener<S>,
     pub stats: ConsumerStats,
     _node: Node<S>,
@@ -84,6 +93,7 @@ impl<S: Service> KeyframeConsumer<S> {
             .map_err(port)?;
         Ok(KeyframeConsumer {
             keyframes,
+            streams: Vec::with_capacity(MAX_STREAMS),
             listener,
             stats: ConsumerStats::default(),
             _node: node,
@@ -91,29 +101,61 @@ impl<S: Service> KeyframeConsumer<S> {
     }
 
     /// Hands every queued keyframe to `sink`; returns how many.
+    ///
+    /// A keyframe that does not decode, or whose camera is absurdly far away (beyond
+    /// [`MAX_KEYFRAME_DISTANCE_M`], which would seed the map where no view can reach), is
+    /// refused and counted. Gaps in `keyframe_index` count as dropped within one publisher's
+    /// stream; another publisher (a restarted loop) starts a new stream.
     pub fn drain(&mut self, sink: &mut dyn KeyframeSink) -> Result<usize, LoopError> {
         let mut n = 0;
         while let Some(sample) = self.keyframes.receive().map_err(port)? {
             let header = sample.user_header();
-            if header.keyframe_index <= self.stats.last_index {
-                // a restarted loop counts from 1 again
-                self.stats.last_index = 0;
-            }
-            self.stats.dropped += header.keyframe_index - self.stats.last_index - 1;
-            self.stats.last_index = header.keyframe_index;
-            match FrameView::new(&header.frame, sample.payload()) {
-                Ok(frame) => {
-                    sink.insert(header, &frame);
-                    self.stats.received += 1;
-                    n += 1;
-                }
+            let frame = match FrameView::new(&header.frame, sample.payload()) {
+                Ok(frame) => frame,
                 Err(e) => {
                     self.stats.rejected += 1;
                     tracing::warn!("keyframe {} rejected: {e}", header.keyframe_index);
+                    continue;
                 }
+            };
+            let t = glam::Vec3::from_array(header.frame.world_from_camera.translation_m);
+            if t.as_dvec3().length() > MAX_KEYFRAME_DISTANCE_M as f64 {
+                self.stats.rejected += 1;
+                tracing::warn!(
+                    "keyframe {} rejected: its camera is {:.3e} m from the origin (more than {MAX_KEYFRAME_DISTANCE_M} m); the pose source is broken",
+                    header.keyframe_index,
+                    t.as_dvec3().length()
+                );
+                continue;
             }
+            self.stats.dropped += self.gap(sample.origin(), header.keyframe_index);
+            self.stats.last_index = header.keyframe_index;
+            sink.insert(header, &frame);
+            self.stats.received += 1;
+            n += 1;
         }
         Ok(n)
+    }
+
+    /// Keyframes missing before `index` in its publisher's stream. A stream counts from 1;
+    /// an index that does not grow is a restarted stream.
+    fn gap(&mut self, origin: iceoryx2::identifiers::UniquePublisherId, index: u64) -> u64 {
+        let at = self.streams.iter().position(|(o, _)| *o == origin);
+        let last = match at {
+            Some(i) => std::mem::replace(&mut self.streams[i].1, index),
+            None => {
+                if self.streams.len() == MAX_STREAMS {
+                    self.streams.remove(0);
+                }
+                self.streams.push((origin, index));
+                0
+            }
+        };
+        if index > last {
+            index - last - 1
+        } else {
+            index.saturating_sub(1)
+        }
     }
 
     /// Sleeps until the loop signals a keyframe or `timeout` passes.

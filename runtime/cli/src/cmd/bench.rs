@@ -158,6 +158,30 @@ pub enum BenchWhich {
         #[arg(short, long, default_value = "bench-sim.json")]
         output: PathBuf,
     },
+    /// The chaos soak: the loop at 10 Hz, 256², mapper on, against `vantage sim` over ipc
+    /// while a seeded injector kills the source, sends malformed frames and stray
+    /// keyframes and stalls the mapper; then `vantage run` and `vantage train` killed
+    /// mid-write. Prints a table, writes JSON and a PNG timeline beside it.
+    Soak {
+        /// Seconds of soak (default 600; --quick: 60).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// One minute with every fault (what CI runs).
+        #[arg(long)]
+        quick: bool,
+        /// Seed of the fault schedule.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Leave out the kills mid-write of `vantage run` and `vantage train`.
+        #[arg(long)]
+        no_kills_mid_write: bool,
+        /// Folder for the kill-mid-write runs (default: a temp folder, removed after).
+        #[arg(long)]
+        work: Option<PathBuf>,
+        /// JSON output (default docs/bench-soak.json; --quick: target/bench-soak-quick.json).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
     /// The other end of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer {
@@ -318,6 +342,36 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 sim::run(&[(128, 128), (256, 256), (640, 480)], frames, steps)?
             };
             emit(&sim::table(&b), &b, &output)?;
+        }
+        BenchWhich::Soak {
+            seconds,
+            quick,
+            seed,
+            no_kills_mid_write,
+            work,
+            output,
+        } => {
+            use vantage_lab::bench::soak::{self, SoakSettings};
+            let mut s = if quick {
+                SoakSettings::quick()
+            } else {
+                SoakSettings::full()
+            };
+            if let Some(v) = seconds {
+                anyhow::ensure!(
+                    v >= 20.0,
+                    "--seconds {v}: a soak needs at least 20 s (a source kill, a recovery and the stall)"
+                );
+                s.seconds = v;
+            }
+            s.seed = seed;
+            s.kills_mid_write = !no_kills_mid_write;
+            let r = soak::run(&s, work.as_deref())?;
+            let output = output.unwrap_or_else(|| soak::default_output(quick));
+            emit(&soak::table(&r), &r, &output)?;
+            let png = output.with_extension("png");
+            soak::plot(&png, &r)?;
+            println!("written to {} and {}", output.display(), png.display());
         }
         BenchWhich::TransportPeer {
             kind,

@@ -75,6 +75,16 @@ pub fn run(args: RunArgs) -> Result<()> {
         print!("{}", config.to_toml());
         return Ok(());
     }
+    if let Some(dir) = &args.output {
+        // what a killed earlier run over this folder left half-written
+        let stale = vantage_runtime::files::remove_stale_temps(dir);
+        if stale > 0 {
+            tracing::info!(
+                "removed {stale} temp files of killed writers from {}",
+                dir.display()
+            );
+        }
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))

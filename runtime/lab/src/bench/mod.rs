@@ -7,6 +7,7 @@ pub mod mapper_quality;
 pub mod memory;
 pub mod sift;
 pub mod sim;
+pub mod soak;
 pub mod transport;
 
 pub use vantage_recon_bench::{machine, parse_row, Timing};

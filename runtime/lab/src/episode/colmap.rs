@@ -122,6 +122,10 @@ impl ColmapReward {
             .arg(step)
             .args(args)
             .env("QT_QPA_PLATFORM", "offscreen")
+            // glog would leave a log file per run in the system temp folder: its lines go to
+            // stderr, so into this step's log in the run's own folder
+            .env("GLOG_logtostderr", "1")
+            .env("GLOG_log_dir", log.parent().unwrap_or(Path::new(".")))
             .stdout(Stdio::from(log_file.try_clone().map_err(|e| colmap_error(e.to_string()))?))
             .stderr(Stdio::from(log_file))
             .spawn()

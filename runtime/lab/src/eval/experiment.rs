@@ -60,14 +60,20 @@ impl ExperimentConfig {
             .map_err(|e| EvalError::Invalid(e.to_string()))?
             .config;
         c.source = path.to_path_buf();
-        if [&c.results, &c.report, &c.runs_dir]
-            .iter()
-            .any(|p| p.as_os_str().is_empty())
-        {
-            return Err(EvalError::Invalid(format!(
-                "{}: results, report and runs_dir must each name a path",
-                path.display()
-            )));
+        // the files an experiment writes stay below the working directory: a config (which
+        // may come from anywhere) cannot send them elsewhere
+        for (key, p) in [
+            ("results", &c.results),
+            ("report", &c.report),
+            ("runs_dir", &c.runs_dir),
+        ] {
+            if let Some(why) = vantage_runtime::files::escapes(p) {
+                return Err(EvalError::Invalid(format!(
+                    "{}: {key} = {:?} is refused because {why}: an experiment's paths are relative to the working directory and stay inside it (run vantage from the folder they belong under)",
+                    path.display(),
+                    p.display()
+                )));
+            }
         }
         c.settings.validate()?;
         if c.agents.is_empty() || c.groups.iter().all(|g| g.scenes.is_empty()) || c.seeds.is_empty()
@@ -246,11 +252,11 @@ pub struct ExperimentSummary {
     pub seconds: f64,
 }
 
-fn run_dir(config: &ExperimentConfig, cell: &Cell, label: &str) -> PathBuf {
-    config
-        .runs_dir
-        .join(label)
-        .join(format!("{}-s{}", slug(&cell.scene), cell.seed))
+/// `runs_dir/<agent>/<scene>-s<seed>`; an agent label that would leave `runs_dir` is refused.
+fn run_dir(config: &ExperimentConfig, cell: &Cell, label: &str) -> Result<PathBuf, EvalError> {
+    let name = Path::new(label).join(format!("{}-s{}", slug(&cell.scene), cell.seed));
+    vantage_runtime::files::inside(&config.runs_dir, name)
+        .map_err(|e| EvalError::Invalid(format!("agent {:?}: {e}", cell.agent)))
 }
 
 /// Which share of the cells a process runs: cell `i` belongs to worker `i % count`.
@@ -368,7 +374,7 @@ pub fn run_worker(
             scene: resolve_scene(&cell.scene)?,
             seed: cell.seed,
         };
-        let dir = run_dir(config, cell, &label);
+        let dir = run_dir(config, cell, &label)?;
         let workspace = dir.join("colmap");
         if workspace.exists() {
             std::fs::remove_dir_all(&workspace).map_err(io(&workspace))?;
@@ -398,7 +404,12 @@ pub fn run_worker(
 }
 
 /// The per-run report folder of `agent` on `scene` at `seed` (for example renders).
-pub fn run_folder(config: &ExperimentConfig, agent: &str, scene: &str, seed: u64) -> PathBuf {
+pub fn run_folder(
+    config: &ExperimentConfig,
+    agent: &str,
+    scene: &str,
+    seed: u64,
+) -> Result<PathBuf, EvalError> {
     let label = agent
         .parse::<EvalAgent>()
         .map(|a| a.label())

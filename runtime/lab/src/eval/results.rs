@@ -492,7 +492,7 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
     .map_err(|e| EvalError::Report(format!("{e:#}")))?;
     if let Some(scene) = Some(&config.example_scene).filter(|s| !s.is_empty()) {
         for (agent, l) in config.agents.iter().zip(&agents) {
-            let from = run_folder(config, agent, scene, config.seeds[0]);
+            let from = run_folder(config, agent, scene, config.seeds[0])?;
             for (src, dst) in [
                 ("renders/gt_scene_00.png", "gt"),
                 ("renders/colmap_scene_00.png", "colmap"),

@@ -54,6 +54,16 @@ pub struct RunState {
     pub log_lines: usize,
     pub optimiser_step: u64,
     pub bc_done: bool,
+    /// The folder (below the run's) holding this state's weights and optimiser moments.
+    /// Each checkpoint writes a new one and this file, written last, names it: a kill at
+    /// any point leaves a state whose files are all from one update. Runs from before
+    /// this field kept them in `resume/`.
+    #[serde(default = "legacy_resume_dir")]
+    pub resume_dir: String,
+}
+
+fn legacy_resume_dir() -> String {
+    "resume".into()
 }
 
 /// What [`Trainer::run`] ends with.
@@ -128,6 +138,8 @@ impl Trainer {
         };
         config.validate()?;
         std::fs::create_dir_all(out).map_err(io(out))?;
+        // what a killed earlier process over this folder left half-written
+        vantage_runtime::files::remove_stale_temps(out);
         checkpoint::write_atomic(
             &out.join("config.toml"),
             toml::to_string_pretty(&config)
@@ -145,8 +157,8 @@ impl Trainer {
         };
         let arch = config.arch();
         let net = match (init, &state) {
-            (_, Some(_)) => {
-                let (ck, values) = checkpoint::load(&Self::resume_stem(out))?;
+            (_, Some(s)) => {
+                let (ck, values) = checkpoint::load(&Self::resume_folder(out, s)?.join("policy"))?;
                 ck.expect_arch(out, &arch)?;
                 ActorCritic::from_values(arch.clone(), &values)?
             }
@@ -163,7 +175,7 @@ impl Trainer {
                 let names: Vec<String> = arch.params().into_iter().map(|p| p.name).collect();
                 adam.load(
                     &names,
-                    &out.join("resume").join("optimiser.safetensors"),
+                    &Self::resume_folder(out, &s)?.join("optimiser.safetensors"),
                     s.optimiser_step,
                 )?;
                 s
@@ -175,6 +187,7 @@ impl Trainer {
                 log_lines: 0,
                 optimiser_step: 0,
                 bc_done: false,
+                resume_dir: legacy_resume_dir(),
             },
         };
         let log = LogWriter::open(out, state.log_lines)?;
@@ -213,8 +226,10 @@ impl Trainer {
         Some(recorder.finish(self.state.steps, &[], None))
     }
 
-    fn resume_stem(out: &Path) -> PathBuf {
-        out.join("resume").join("policy")
+    /// The folder `state` names, refused if it would lie outside the run's.
+    fn resume_folder(out: &Path, state: &RunState) -> Result<PathBuf, TrainError> {
+        vantage_runtime::files::inside(out, &state.resume_dir)
+            .map_err(|e| TrainError::Invalid(format!("{}: {e}", out.join("state.json").display())))
     }
 
     fn start_workers(&mut self, sims: Option<Arc<Simulators>>) -> Result<(), TrainError> {
@@ -336,6 +351,28 @@ impl Trainer {
         self.push_params()
     }
 
+    /// Removes the resume sets other than `keep` (and the pre-`resume_dir` layout's files);
+    /// a failure only costs disk space, so it is logged.
+    fn remove_old_resume_sets(&self, keep: &Path) {
+        let Ok(entries) = std::fs::read_dir(self.out.join("resume")) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p == keep {
+                continue;
+            }
+            let removed = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            if let Err(err) = removed {
+                tracing::warn!("removing the old resume set {}: {err}", p.display());
+            }
+        }
+    }
+
     fn checkpoint(&mut self) -> Result<(), TrainError> {
         let arch = self.net.arch.clone();
         let values = self.net.values()?;
@@ -346,19 +383,26 @@ impl Trainer {
             "updates": self.state.update,
             "run": self.out.display().to_string(),
         });
-        let resume = self.out.join("resume");
-        checkpoint::save(&Self::resume_stem(&self.out), &arch, &values, meta.clone())?;
+        // this update's resume set goes to a folder of its own; state.json, written last,
+        // switches to it, and only then are older sets removed
+        let name = format!("resume/update-{:06}", self.state.update);
+        let resume = self.out.join(&name);
+        checkpoint::save(&resume.join("policy"), &arch, &values, meta.clone())?;
         let names: Vec<String> = arch.params().into_iter().map(|p| p.name).collect();
         self.adam
             .save(&names, &resume.join("optimiser.safetensors"))?;
-        self.state.optimiser_step = self.adam.step;
-        self.state.log_lines = self.log.lines();
+        let mut state = self.state.clone();
+        state.optimiser_step = self.adam.step;
+        state.log_lines = self.log.lines();
+        state.resume_dir = name;
         checkpoint::write_atomic(
             &self.out.join("state.json"),
-            serde_json::to_string_pretty(&self.state)
+            serde_json::to_string_pretty(&state)
                 .expect("state serialises")
                 .as_bytes(),
         )?;
+        self.state = state;
+        self.remove_old_resume_sets(&resume);
         // the user-facing copy of the latest weights
         checkpoint::save(&self.out.join("policy"), &arch, &values, meta)?;
         Ok(())
