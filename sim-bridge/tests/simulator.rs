@@ -400,6 +400,48 @@ fn malformed_gltf_is_an_error_not_a_crash() {
         None
     )
     .is_err());
+    // found by the fuzz run (each a panic inside gltf 1.4's reader or validation before):
+    // a POSITION naming an accessor that does not exist, …
+    let load = |json: &str, what: &str| {
+        gltf_load::load_slice(
+            &vantage_testkit::glb(json.as_bytes(), &fixed_bin),
+            what,
+            None,
+        )
+    };
+    let e = load(
+        &json.replace(r#""POSITION":0"#, r#""POSITION":5"#),
+        "no-accessor",
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string().contains("POSITION names accessor 5 of 2"),
+        "{e}"
+    );
+    // … a byteStride smaller than an element (overlapping elements), …
+    let e = load(
+        &json.replace(r#""byteLength":36}"#, r#""byteLength":36,"byteStride":4}"#),
+        "stride",
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("smaller than one element"), "{e}");
+    // … positions that are not VEC3 of FLOAT, …
+    let e = load(
+        &json.replace(r#""count":3,"type":"VEC3""#, r#""count":3,"type":"VEC2""#),
+        "vec2",
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("POSITION as Vec2"), "{e}");
+    // … and accessors of no elements (the reader computed `count - 1`): nothing to draw
+    let e = load(
+        &json.replace(
+            r#""count":3,"type":"SCALAR""#,
+            r#""count":0,"type":"SCALAR""#,
+        ),
+        "empty",
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("no triangles"), "{e}");
     // an unknown scene spec
     assert!("procedural:x".parse::<SceneSource>().is_err());
 }

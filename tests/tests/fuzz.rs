@@ -649,7 +649,6 @@ fn glb(
 }
 
 #[test]
-#[ignore = "open finding: one 1.5 KiB GLB with a flipped byte in its JSON chunk holds 60 MB while loading, over the 16 MiB cap; not traced yet (docs/reliability.md). scripts/fuzz runs it"]
 fn gltf_loader() {
     use vantage_sim_bridge::sim::gltf_load::load_slice;
     let nodes = (1usize..40).prop_flat_map(|n| vec(vec(0..n + 1, 0..4), n..n + 1));

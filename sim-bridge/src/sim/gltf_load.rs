@@ -51,19 +51,26 @@ pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<S
     if bytes.starts_with(b"glTF") {
         check_glb_lengths(bytes).map_err(|reason| invalid(name, reason))?;
     }
-    // gltf-json 1.4's validation indexes a POSITION accessor before checking that it
-    // exists, and panics on such a file (found by tests/tests/fuzz.rs): its panic is the
-    // file's error, not ours
-    let parsed = std::panic::catch_unwind(|| gltf::Gltf::from_slice(bytes)).map_err(|_| {
-        invalid(
-            name,
-            "the glTF parser failed on it (an accessor index out of range?)",
-        )
-    })?;
-    let gltf = parsed.map_err(|e| LoadError::Format {
+    let format = |e: gltf::Error| LoadError::Format {
         what: name.to_string(),
         reason: e.to_string(),
-    })?;
+    };
+    let raw = gltf::Gltf::from_slice_without_validation(bytes).map_err(format)?;
+    // gltf-json 1.4's validation indexes a primitive's POSITION accessor before checking
+    // that it exists, and panics on such a file (found by tests/tests/fuzz.rs): that index
+    // is checked first. The panic's default hook alone, with RUST_BACKTRACE set, held 60 MB
+    // symbolising its backtrace; the catch below stays as a backstop only.
+    check_position_accessors(name, raw.document.as_json())?;
+    let gltf::Gltf { document, blob } = raw;
+    let document = std::panic::catch_unwind(|| gltf::Document::from_json(document.into_json()))
+        .map_err(|_| {
+            invalid(
+                name,
+                "the glTF parser failed on it (an accessor index out of range?)",
+            )
+        })?
+        .map_err(format)?;
+    let gltf = gltf::Gltf { document, blob };
     let mut buffers: Vec<Vec<u8>> = Vec::new();
     for buffer in gltf.buffers() {
         let data = match buffer.source() {
@@ -214,6 +221,29 @@ pub fn load_slice(bytes: &[u8], name: &str, base_dir: Option<&Path>) -> Result<S
     Ok(scene)
 }
 
+/// Every primitive's POSITION accessor exists (what gltf-json's validation assumes).
+fn check_position_accessors(name: &str, root: &gltf::json::Root) -> Result<(), LoadError> {
+    use gltf::json::validation::Checked;
+    let semantic = Checked::Valid(gltf::json::mesh::Semantic::Positions);
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            if let Some(i) = prim.attributes.get(&semantic) {
+                if i.value() >= root.accessors.len() {
+                    return Err(invalid(
+                        name,
+                        format!(
+                            "mesh {m} primitive {p}: POSITION names accessor {} of {}",
+                            i.value(),
+                            root.accessors.len()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// The GLB header's total length is the file's, and each chunk lies inside it.
 fn check_glb_lengths(bytes: &[u8]) -> Result<(), String> {
     let word = |at: usize| {
@@ -294,6 +324,16 @@ fn check_accessor(name: &str, buffers: &[Vec<u8>], acc: &gltf::Accessor) -> Resu
     let bytes = view_bytes(name, buffers, &view)?;
     let elem = acc.size();
     let stride = view.stride().unwrap_or(elem);
+    // elements closer than their size overlap (gltf's reader asserts against it)
+    if stride < elem {
+        return Err(invalid(
+            name,
+            format!(
+                "accessor {}: its buffer view's byteStride {stride} is smaller than one element ({elem} bytes)",
+                acc.index()
+            ),
+        ));
+    }
     if acc.count() == 0 {
         return Ok(());
     }
@@ -323,11 +363,48 @@ fn add_primitive(
     world: Mat4,
     material: u32,
 ) -> Result<(), LoadError> {
-    for (_, acc) in prim.attributes() {
+    use gltf::accessor::{DataType, Dimensions};
+    // what gltf's reader assumes and only debug-asserts: each accessor read has the element
+    // type it is read as, and at least one element
+    let shape = |acc: &gltf::Accessor, what: &str, dims: Dimensions, types: &[DataType]| {
+        if acc.dimensions() != dims || !types.contains(&acc.data_type()) {
+            return Err(invalid(
+                name,
+                format!(
+                    "accessor {} holds {what} as {:?} of {:?}; glTF wants {dims:?} of {types:?}",
+                    acc.index(),
+                    acc.dimensions(),
+                    acc.data_type()
+                ),
+            ));
+        }
+        Ok(acc.count() > 0)
+    };
+    let (mut has_positions, mut has_uvs) = (None, false);
+    for (semantic, acc) in prim.attributes() {
         check_accessor(name, buffers, &acc)?;
+        match semantic {
+            gltf::Semantic::Positions => {
+                has_positions = Some(shape(&acc, "POSITION", Dimensions::Vec3, &[DataType::F32])?)
+            }
+            gltf::Semantic::TexCoords(0) => {
+                let types = [DataType::F32, DataType::U8, DataType::U16];
+                has_uvs = shape(&acc, "TEXCOORD_0", Dimensions::Vec2, &types)?
+            }
+            _ => {}
+        }
     }
     if let Some(acc) = prim.indices() {
         check_accessor(name, buffers, &acc)?;
+        let types = [DataType::U8, DataType::U16, DataType::U32];
+        if !shape(&acc, "indices", Dimensions::Scalar, &types)? {
+            return Ok(()); // no triangles
+        }
+    }
+    match has_positions {
+        None => return Err(invalid(name, "a primitive has no POSITION attribute")),
+        Some(false) => return Ok(()), // no vertices
+        Some(true) => {}
     }
     let reader = prim.reader(|b| buffers.get(b.index()).map(|v| v.as_slice()));
     let positions: Vec<Vec3> = reader
@@ -338,10 +415,20 @@ fn add_primitive(
     if positions.iter().any(|p| !p.is_finite()) {
         return Err(invalid(name, "a vertex position is NaN or infinite"));
     }
-    let uvs: Vec<Vec2> = match reader.read_tex_coords(0) {
+    let uvs: Vec<Vec2> = match reader.read_tex_coords(0).filter(|_| has_uvs) {
         Some(t) => t.into_f32().map(Vec2::from_array).collect(),
         None => vec![Vec2::ZERO; positions.len()],
     };
+    if uvs.len() != positions.len() {
+        return Err(invalid(
+            name,
+            format!(
+                "a primitive has {} TEXCOORD_0 elements for {} positions",
+                uvs.len(),
+                positions.len()
+            ),
+        ));
+    }
     let indices: Vec<u32> = match reader.read_indices() {
         Some(i) => i.into_u32().collect(),
         None => (0..positions.len() as u32).collect(),
