@@ -110,10 +110,16 @@ fn reward_is_credited_to_the_action_that_produced_the_frame() {
     assert_eq!(telemetry_seen, 40);
 }
 
-#[test]
-fn bad_frames_are_rejected_and_counted_without_a_panic() {
-    let names = ServiceNames::with_prefix(&unique_prefix("bad"));
-    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
+/// A started lock-step loop that expects 32×32 frames, and a camera of that size.
+fn sized_32(
+    test: &str,
+) -> (
+    ServiceNames,
+    FakeCamera<local::Service>,
+    OnboardLoop<local::Service>,
+) {
+    let names = ServiceNames::with_prefix(&unique_prefix(test));
+    let cam = FakeCamera::<local::Service>::new(&names, 32, 32);
     let mut lp = OnboardLoop::<local::Service>::new(
         &names,
         Box::new(RandomPolicy::new(1)),
@@ -125,6 +131,12 @@ fn bad_frames_are_rejected_and_counted_without_a_panic() {
     )
     .unwrap();
     lp.start_lock_step().unwrap();
+    (names, cam, lp)
+}
+
+#[test]
+fn bad_frames_are_rejected_and_counted_without_a_panic() {
+    let (names, mut cam, mut lp) = sized_32("bad");
     let clock = SimClock::default();
     let tick = |lp: &mut OnboardLoop<local::Service>| lp.tick(&clock, |_, _| {}).unwrap();
 
@@ -190,19 +202,7 @@ fn bad_frames_are_rejected_and_counted_without_a_panic() {
 /// (older than it) too.
 #[test]
 fn every_queued_frame_is_checked_not_only_the_newest() {
-    let names = ServiceNames::with_prefix(&unique_prefix("queued"));
-    let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings {
-            expect_size: Some((32, 32)),
-            ..LoopSettings::default()
-        },
-    )
-    .unwrap();
-    lp.start_lock_step().unwrap();
+    let (_, mut cam, mut lp) = sized_32("queued");
     let clock = SimClock::default();
     cam.publish(cam.header(100, 0.0));
     assert_eq!(lp.tick(&clock, |_, _| {}).unwrap().frame, Some(1));

@@ -267,15 +267,7 @@ struct Events {
 }
 
 fn rss_mib(pid: u32) -> Option<f64> {
-    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: f64 = text
-        .lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
-    Some(kb / 1024.0)
+    super::memory::rss_mib(&pid.to_string())
 }
 
 /// A frame of the loop's size, valid but for the one thing `kind` breaks.
