@@ -413,14 +413,14 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
     assert!(md.contains("| coverage |"), "{md}");
 }
 
-/// An experiment file cannot send its outputs out of the working directory: an absolute
-/// path or one that climbs out with `..` is refused, naming the key.
+/// A relative path in an experiment file cannot climb out of the working directory with
+/// `..`: refused, naming the key (an absolute one is the user's explicit choice, as `--out`).
 #[test]
 fn an_experiment_whose_paths_leave_the_working_directory_is_refused() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let v2 = root.join("experiments/v2.toml");
     for (set, key, why) in [
-        ("results=\"/tmp/elsewhere.jsonl\"", "results", "absolute"),
+        ("results=\"\"", "results", "empty"),
         ("report=\"../../outside.md\"", "report", "`..`"),
         ("runs_dir=\"runs/../../../x\"", "runs_dir", "`..`"),
     ] {

@@ -60,16 +60,23 @@ impl ExperimentConfig {
             .map_err(|e| EvalError::Invalid(e.to_string()))?
             .config;
         c.source = path.to_path_buf();
-        // the files an experiment writes stay below the working directory: a config (which
-        // may come from anywhere) cannot send them elsewhere
+        // an experiment file names where its outputs go, as `--out` does; a relative one
+        // stays below the working directory (no `..`)
         for (key, p) in [
             ("results", &c.results),
             ("report", &c.report),
             ("runs_dir", &c.runs_dir),
         ] {
-            if let Some(why) = vantage_runtime::files::escapes(p) {
+            let why = if p.as_os_str().is_empty() {
+                Some("it is empty")
+            } else if p.is_relative() {
+                vantage_runtime::files::escapes(p)
+            } else {
+                None
+            };
+            if let Some(why) = why {
                 return Err(EvalError::Invalid(format!(
-                    "{}: {key} = {:?} is refused because {why}: an experiment's paths are relative to the working directory and stay inside it (run vantage from the folder they belong under)",
+                    "{}: {key} = {:?} is refused because {why}: a relative path in an experiment file is below the working directory and stays there (give an absolute path to write elsewhere)",
                     path.display(),
                     p.display()
                 )));
