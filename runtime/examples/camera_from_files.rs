@@ -65,6 +65,10 @@ fn main() -> Result<()> {
         .initial_max_slice_len(len)
         .allocation_strategy(AllocationStrategy::Static)
         .create()?;
+    // raised after each frame: the loop starts its tick when the frame lands
+    let frame_event = open_frame_event(&node, &names.frame_event)?
+        .notifier_builder()
+        .create()?;
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
     let start = Instant::now();
     let (mut without_pose, mut sequence) = (0, 0u64);
@@ -115,6 +119,7 @@ fn main() -> Result<()> {
         };
         let sample = sample.write_from_slice(img.as_raw());
         sample.send()?;
+        frame_event.notify()?;
     }
     println!(
         "published {sequence} frames from {} ({without_pose} without a pose)",

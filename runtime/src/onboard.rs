@@ -8,7 +8,7 @@
 
 use crate::agents::Policy;
 use crate::alloc_probe;
-use crate::clock::{Clock, FixedRate};
+use crate::clock::{Clock, FixedRate, FrameEvents, Wake};
 use crate::reward::{Score, Scorer};
 use crate::stats::{Stage, StageHistograms};
 use iceoryx2::prelude::*;
@@ -111,6 +111,13 @@ pub struct LoopCounters {
     pub actions: u64,
     /// Actions still in flight when a newer frame arrived (real-time: the tick held).
     pub held_ticks: u64,
+    /// Ticks started by the camera's frame event, and by the period timer (a stale tick,
+    /// or a source that never signals); set by [`OnboardLoop::run_tick`].
+    pub frame_wakes: u64,
+    pub timer_wakes: u64,
+    /// Decisions on a frame that found the agent ready: no primitive running, or one that
+    /// had ended when the frame was captured. The rest waited for a primitive to end.
+    pub ready_decisions: u64,
     pub keyframes: u64,
     /// Keyframes the loop could not hand to the keyframe service (should stay 0).
     pub keyframe_publish_failures: u64,
@@ -194,6 +201,43 @@ pub struct TickOutcome {
     pub telemetry: Telemetry,
 }
 
+/// Frames accepted without one frame event before the loop warns that the source never
+/// signals.
+const UNSIGNALLED_FRAMES: u64 = 20;
+
+/// The camera's frame notifications through iceoryx2. Under a virtual clock nothing blocks
+/// (it would wait in real time): what is already signalled counts, then the pacer steps on.
+struct Signalled<'a, S: Service>(&'a iceoryx2::port::listener::Listener<S>);
+
+impl<C: Clock, S: Service> FrameEvents<C> for Signalled<'_, S> {
+    fn discard(&mut self, _now_ns: u64) {
+        let _ = self.0.try_wait(|_| {});
+    }
+
+    fn wait_until(&mut self, clock: &mut C, deadline_ns: u64) -> bool {
+        if self.0.try_wait(|_| {}).is_ok_and(|n| n > 0) {
+            return true;
+        }
+        if clock.domain() != ClockDomain::Monotonic {
+            return false;
+        }
+        loop {
+            let now = clock.now_ns();
+            if now >= deadline_ns {
+                return false;
+            }
+            let left = std::time::Duration::from_nanos(deadline_ns - now);
+            match self.0.timed_wait(|_| {}, left) {
+                Ok(n) if n > 0 => return true,
+                // timed out, or woke without an event: look at the time again
+                Ok(_) => {}
+                // a broken listener: the period timer takes over
+                Err(_) => return false,
+            }
+        }
+    }
+}
+
 /// Actions remembered for crediting rewards (lock-step needs 1; real-time a few).
 const SENT_ACTIONS: usize = 32;
 
@@ -202,6 +246,10 @@ type FrameSub<S> = iceoryx2::port::subscriber::Subscriber<S, [u8], FrameHeader>;
 pub struct OnboardLoop<S: Service> {
     frame_service: FrameService<S>,
     frames: FrameSub<S>,
+    /// The camera's frame notifications ([`OnboardLoop::run_tick`] starts the tick on one).
+    frame_event: iceoryx2::port::listener::Listener<S>,
+    /// The "frames but no frame events" warning was given.
+    warned_unsignalled: bool,
     results: iceoryx2::port::subscriber::Subscriber<S, StepResult, ()>,
     actions: iceoryx2::port::publisher::Publisher<S, Action, ()>,
     keyframes: iceoryx2::port::publisher::Publisher<S, [u8], KeyframeHeader>,
@@ -243,6 +291,10 @@ impl<S: Service> OnboardLoop<S> {
         let node = node::<S>()?;
         let frame_service = open_frame_service(&node, &names.frames)?;
         let frames = frame_service.subscriber_builder().create().map_err(port)?;
+        let frame_event = open_frame_event(&node, &names.frame_event)?
+            .listener_builder()
+            .create()
+            .map_err(port)?;
         let results = open_step_result_service(&node, &names.step_results)?
             .subscriber_builder()
             .create()
@@ -269,6 +321,8 @@ impl<S: Service> OnboardLoop<S> {
         Ok(OnboardLoop {
             frame_service,
             frames,
+            frame_event,
+            warned_unsignalled: false,
             results,
             actions,
             keyframes,
@@ -443,17 +497,35 @@ impl<S: Service> OnboardLoop<S> {
         Ok(())
     }
 
-    /// Paces with `rate` (absolute deadlines; a late tick is counted) and runs one tick.
+    /// Paces with `rate` and runs one tick: the tick starts when the camera signals a frame
+    /// (or at the period's deadline without one; a late start is counted as a miss).
     pub fn run_tick<C: Clock>(
         &mut self,
         clock: &mut C,
         rate: &mut FixedRate,
         on_frame: impl FnMut(&FrameView, &Score),
     ) -> Result<TickOutcome, LoopError> {
-        rate.wait(clock);
+        let wake = rate.wait_for_frame(clock, &mut Signalled(&self.frame_event));
         self.counters.deadline_misses = rate.misses;
         self.counters.worst_overrun_ns = rate.worst_overrun_ns;
-        self.tick(clock, on_frame)
+        self.counters.frame_wakes = rate.frame_wakes;
+        self.counters.timer_wakes = rate.timer_wakes;
+        let mut out = self.tick(clock, on_frame)?;
+        if wake == Wake::Frame {
+            out.telemetry.flags |= telemetry_flags::FRAME_EVENT;
+        }
+        if !self.warned_unsignalled
+            && rate.frame_wakes == 0
+            && self.counters.frames >= UNSIGNALLED_FRAMES
+        {
+            self.warned_unsignalled = true;
+            tracing::warn!(
+                "the camera source on {:?} publishes frames but never signals {:?}: the loop paces by its period timer, so a frame waits up to a period for its action (update the source to notify after each frame)",
+                self.names.frames,
+                self.names.frame_event
+            );
+        }
+        Ok(out)
     }
 
     fn c_heap(&self) -> u64 {
@@ -590,6 +662,10 @@ impl<S: Service> OnboardLoop<S> {
         self.counters.ticks += 1;
         let mut out = TickOutcome::default();
         let mut t = Telemetry::default();
+        // no primitive running when the tick began: the agent waited for this tick's frame
+        let idle = self.pending.is_none();
+        // when the running primitive ended, by the motion side's clock
+        let mut ended_at_ns = None;
 
         // step results: is the running primitive done?
         while let Some(r) = self.results.receive().map_err(port)? {
@@ -614,6 +690,7 @@ impl<S: Service> OnboardLoop<S> {
                 self.last_collided |= r.collided != 0;
                 // in progress: keep holding; anything else ends the primitive
                 if state != MotionState::InProgress {
+                    ended_at_ns = Some(r.timestamp_ns);
                     self.pending = None;
                     self.counters.collisions += (r.collided != 0) as u64;
                 }
@@ -719,11 +796,16 @@ impl<S: Service> OnboardLoop<S> {
             t.primitive = primitive as u32;
             t.flags |= telemetry_flags::ACTION;
             let sent = clock.now_ns();
+            // ready: the frame was captured once the primitive had ended, so the decision
+            // waited for nothing but the frame
+            let ready = idle || ended_at_ns.is_some_and(|t| t <= header.capture_timestamp_ns);
+            self.counters.ready_decisions += ready as u64;
             if clock.domain() as u32 == header.clock_domain {
-                self.histograms.record(
-                    Stage::FrameToAction,
-                    sent.saturating_sub(header.capture_timestamp_ns),
-                );
+                let latency = sent.saturating_sub(header.capture_timestamp_ns);
+                self.histograms.record(Stage::FrameToAction, latency);
+                if ready {
+                    self.histograms.record(Stage::FrameToActionReady, latency);
+                }
             }
         } else {
             self.counters.held_ticks += 1;

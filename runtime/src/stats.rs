@@ -4,7 +4,8 @@ use hdrhistogram::Histogram;
 use serde::Serialize;
 
 /// What the loop times: its four stages in tick order, the whole tick, and the latency from a
-/// frame's capture timestamp to the action decided on it.
+/// frame's capture timestamp to the action decided on it (all decisions, and those whose
+/// frame found the agent ready).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     Capture,
@@ -13,16 +14,21 @@ pub enum Stage {
     Publish,
     Tick,
     FrameToAction,
+    /// `FrameToAction` of the decisions whose frame found the agent ready (no primitive
+    /// running, or one ended by the frame's capture): the loop's own latency, without a
+    /// wait for a motion to end.
+    FrameToActionReady,
 }
 
 impl Stage {
-    pub const ALL: [Stage; 6] = [
+    pub const ALL: [Stage; 7] = [
         Stage::Capture,
         Stage::Inference,
         Stage::Reward,
         Stage::Publish,
         Stage::Tick,
         Stage::FrameToAction,
+        Stage::FrameToActionReady,
     ];
 
     /// The name in tables, JSON and telemetry.
@@ -34,12 +40,13 @@ impl Stage {
             Stage::Publish => "publish",
             Stage::Tick => "tick",
             Stage::FrameToAction => "frame_to_action",
+            Stage::FrameToActionReady => "frame_to_action_ready",
         }
     }
 }
 
 pub struct StageHistograms {
-    hist: [Histogram<u64>; 6],
+    hist: [Histogram<u64>; 7],
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -59,7 +66,7 @@ impl StageHistograms {
         // 1 ns .. 60 s at 3 significant digits: allocated once, here
         let h = || Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds");
         StageHistograms {
-            hist: [h(), h(), h(), h(), h(), h()],
+            hist: [h(), h(), h(), h(), h(), h(), h()],
         }
     }
 

@@ -118,6 +118,8 @@ pub struct BridgeServer<S: Service> {
     pub sim: Simulator,
     config: BridgeConfig,
     frames: iceoryx2::port::publisher::Publisher<S, [u8], FrameHeader>,
+    /// Raised after each camera frame (the loop's tick waits on it).
+    frame_event: iceoryx2::port::notifier::Notifier<S>,
     actions: iceoryx2::port::subscriber::Subscriber<S, Action, ()>,
     results: iceoryx2::port::publisher::Publisher<S, StepResult, ()>,
     control: iceoryx2::port::subscriber::Subscriber<S, ControlRequest, ()>,
@@ -149,6 +151,10 @@ impl<S: Service> BridgeServer<S> {
         let (w, h) = (sim.config.width, sim.config.height);
         let (frame_len, depth_offset) = frame_layout(w, h, config.with_depth);
         let frames = frame_publisher(&node, &config.names.frames, frame_len)?;
+        let frame_event = open_frame_event(&node, &config.names.frame_event)?
+            .notifier_builder()
+            .create()
+            .map_err(port)?;
         let actions = open_action_service(&node, &config.names.actions)?
             .subscriber_builder()
             .create()
@@ -171,6 +177,7 @@ impl<S: Service> BridgeServer<S> {
             sim,
             config,
             frames,
+            frame_event,
             actions,
             results,
             control,
@@ -255,6 +262,7 @@ impl<S: Service> BridgeServer<S> {
         self.sequence += 1;
         let header = self.header(self.sequence, answers_action, clock, now_ns, pose);
         self.send_rendered(Stream::Frames, header)?;
+        self.frame_event.notify().map_err(port)?;
         self.stats.frames += 1;
         Ok(self.sequence)
     }
@@ -269,7 +277,15 @@ impl<S: Service> BridgeServer<S> {
 
     /// Renders the view at `header.world_from_camera` (colour, and depth when configured)
     /// straight into a loaned sample of `stream` and sends it with `header`.
-    fn send_rendered(&mut self, stream: Stream, header: FrameHeader) -> Result<(), BridgeError> {
+    ///
+    /// A live camera frame is stamped when its image is complete: the simulated world does
+    /// not move while it renders, so the frame shows the world as it is at publication, and
+    /// `frame_to_action` measures the loop, not the renderer (`vantage bench sim` times that).
+    fn send_rendered(
+        &mut self,
+        stream: Stream,
+        mut header: FrameHeader,
+    ) -> Result<(), BridgeError> {
         let publisher = match stream {
             Stream::Frames => &self.frames,
             Stream::Views => &self.views,
@@ -287,6 +303,10 @@ impl<S: Service> BridgeServer<S> {
                 &self.depth_scratch,
                 &mut payload[self.depth_offset as usize..],
             );
+        }
+        if matches!(stream, Stream::Frames) && header.clock_domain == ClockDomain::Monotonic as u32
+        {
+            header.capture_timestamp_ns = monotonic_ns();
         }
         *sample.user_header_mut() = header;
         sample.send().map_err(port)?;

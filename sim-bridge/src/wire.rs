@@ -711,6 +711,8 @@ pub mod telemetry_flags {
     pub const SOURCE_LOST: u32 = 16;
     /// An action was decided and sent this tick.
     pub const ACTION: u32 = 32;
+    /// The tick was started by the camera's frame event (not by the period timer).
+    pub const FRAME_EVENT: u32 = 64;
 }
 
 /// Per-tick telemetry of the onboard loop (fixed size, sent by copy).
@@ -803,6 +805,8 @@ pub enum WireError {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
     pub frames: String,
+    /// The event a camera source raises after each frame; the loop's tick waits on it.
+    pub frame_event: String,
     pub actions: String,
     pub step_results: String,
     pub keyframes: String,
@@ -819,6 +823,7 @@ impl ServiceNames {
     pub fn with_prefix(prefix: &str) -> Self {
         ServiceNames {
             frames: format!("{prefix}/camera/frames"),
+            frame_event: format!("{prefix}/camera/frame_event"),
             actions: format!("{prefix}/motion/actions"),
             step_results: format!("{prefix}/motion/step_results"),
             keyframes: format!("{prefix}/mapper/keyframes"),
@@ -959,7 +964,8 @@ pub type KeyframeService<S> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], KeyframeHeader>;
 pub type TelemetryService<S> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Telemetry, ()>;
-pub type KeyframeEventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+/// An event service (the keyframe event, the frame event).
+pub type EventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
 
 /// Largest queue a keyframe subscriber may ask for; a slow mapper loses the oldest beyond it.
 pub const KEYFRAME_BUFFER_MAX: usize = 64;
@@ -989,11 +995,26 @@ pub fn open_keyframe_service<S: iceoryx2::service::Service>(
 pub fn open_keyframe_event<S: iceoryx2::service::Service>(
     node: &Node<S>,
     name: &str,
-) -> Result<KeyframeEventService<S>, ServiceError> {
+) -> Result<EventService<S>, ServiceError> {
     node.service_builder(&service_name(name)?)
         .event()
         .max_notifiers(4)
         .max_listeners(4)
+        .open_or_create()
+        .map_err(|e| open_error(name, e))
+}
+
+/// The event a camera source raises after publishing each frame, so the loop starts its
+/// tick when the frame lands instead of at a phase of its own (one notifier per frame
+/// publisher, one listener per frame subscriber).
+pub fn open_frame_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+) -> Result<EventService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(2)
+        .max_listeners(8)
         .open_or_create()
         .map_err(|e| open_error(name, e))
 }

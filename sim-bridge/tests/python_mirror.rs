@@ -89,3 +89,37 @@ fn python_frame_layout_matches_rust() {
         assert_eq!(text.trim(), format!("{len} {off}"));
     }
 }
+
+#[test]
+fn python_service_names_match_rust() {
+    let python_dir = concat!(env!("CARGO_MANIFEST_DIR"), "/python");
+    // services.py imports no iceoryx2 at module level, so the system python3 reads it
+    let out = vantage_testkit::run_ok(
+        Command::new("python3")
+            .args([
+                "-c",
+                "import json; from vantage_bridge.services import ServiceNames; print(json.dumps(vars(ServiceNames('p/q'))))",
+            ])
+            .current_dir(python_dir),
+        "the python service names",
+    );
+    let python: Value = serde_json::from_slice(&out.stdout).expect("names JSON");
+    let rust = ServiceNames::with_prefix("p/q");
+    let expected = [
+        ("frames", &rust.frames),
+        ("frame_event", &rust.frame_event),
+        ("actions", &rust.actions),
+        ("step_results", &rust.step_results),
+        ("control", &rust.control),
+        ("control_replies", &rust.control_replies),
+        ("views", &rust.views),
+    ];
+    for (field, name) in expected {
+        assert_eq!(python[field], json!(name), "{field}");
+    }
+    assert_eq!(
+        python.as_object().unwrap().len(),
+        expected.len(),
+        "{python}"
+    );
+}

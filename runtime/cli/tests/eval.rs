@@ -379,7 +379,9 @@ fn experiment_smoke_resumes_and_reports() {
 }
 
 /// The committed matrices load (every agent and scene resolves), and `--quick` runs the
-/// evaluation matrix's pipeline end to end in minutes: what CI runs of it.
+/// evaluation matrix's pipeline end to end in minutes: what CI runs of it, split over two
+/// workers on one results file as a user runs it on two cores, then the report rewritten
+/// from every row.
 #[test]
 fn the_committed_matrices_load_and_the_quick_matrix_runs() {
     xdg();
@@ -389,23 +391,48 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
         assert!(c.seeds.len() >= 3, "{file}");
     }
     let tmp = tempfile::tempdir().unwrap();
-    vantage_testkit::run_ok(
-        std::process::Command::new(env!("CARGO_BIN_EXE_vantage"))
-            .current_dir(&root)
-            .args([
-                "experiment",
-                "--config",
-                "experiments/v2.toml",
-                "--quick",
-                "--quick-out",
-            ])
+    let experiment = |extra: &[&str]| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_vantage"));
+        c.current_dir(&root)
+            .args(["experiment", "--config", "experiments/v2.toml", "--quick"])
+            .args(extra)
+            .arg("--quick-out")
             .arg(tmp.path())
-            .env("RUST_LOG", "warn"),
-        "vantage experiment",
+            .env("RUST_LOG", "warn");
+        c
+    };
+    let workers: Vec<_> = ["0/2", "1/2"]
+        .iter()
+        .map(|w| {
+            let child = experiment(&["--worker", w])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("spawning vantage experiment");
+            (w, child)
+        })
+        .collect();
+    for (w, child) in workers {
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "worker {w}: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    vantage_testkit::run_ok(
+        &mut experiment(&["--report-only"]),
+        "vantage experiment --report-only",
     );
     let rows = experiment::read_rows(&tmp.path().join("results.jsonl")).unwrap();
-    // every agent on the first scene of each of the four groups
+    // every agent on the first scene of each of the four groups, each run once
     assert_eq!(rows.len(), 8 * 4);
+    let cells: std::collections::BTreeSet<_> = rows
+        .iter()
+        .map(|r| (r.result.agent.clone(), r.result.scene.clone()))
+        .collect();
+    assert_eq!(cells.len(), 8 * 4, "no cell run by both workers");
     assert!(rows
         .iter()
         .all(|r| r.result.steps == 64 && r.result.colmap.is_none()));

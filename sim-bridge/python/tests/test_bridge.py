@@ -100,6 +100,19 @@ class BridgeLocal(unittest.TestCase):
         a.decided_on_frame = on_frame
         self.actions.send_copy(a)
 
+    def test_each_frame_raises_the_frame_event(self):
+        from vantage_bridge.services import ServiceNames, open_frame_event
+
+        listener = open_frame_event(self.bridge.node, ServiceNames(self.prefix)) \
+            .listener_builder().create()
+        self.assertEqual(len(listener.try_wait()), 0)
+        self.bridge.new_episode(2)
+        self.assertEqual(len(listener.try_wait()), 1, "the episode's first frame")
+        self.bridge.publish_frame(0)
+        self.bridge.publish_frame(0)
+        self.assertGreaterEqual(len(listener.try_wait()), 1, "two more frames")
+        self.assertIsNotNone(self.frame())
+
     def test_frames_and_actions(self):
         self.bridge.new_episode(5)
         h, payload = self.frame()

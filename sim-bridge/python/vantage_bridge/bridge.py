@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from . import wire
-from .services import BridgeError, ServiceNames, iceoryx2, open_services
+from .services import BridgeError, ServiceNames, iceoryx2, open_frame_event, open_services
 
 PRIMITIVES = {wire.STOP, wire.MOVE_FORWARD, wire.TURN_LEFT, wire.TURN_RIGHT}
 # lock-step frames carry virtual time: 100 ms per step, as the Rust lock-step drivers use
@@ -53,8 +53,10 @@ class Bridge:
         self.node = iox.NodeBuilder.new().create(
             service_type if service_type is not None else iox.ServiceType.Ipc
         )
-        frames, actions, results, control, replies, views = open_services(
-            self.node, ServiceNames(prefix))
+        names = ServiceNames(prefix)
+        frames, actions, results, control, replies, views = open_services(self.node, names)
+        # raised after each camera frame: the runtime's tick starts when the frame lands
+        self.frame_event = open_frame_event(self.node, names).notifier_builder().create()
         self.frame_len, self.depth_offset = wire.frame_layout(sim.width, sim.height, with_depth)
         self.publisher = (
             frames.publisher_builder()
@@ -102,6 +104,7 @@ class Bridge:
         self.sequence += 1
         self._publish(self.publisher, self.sequence, answers_action, rgb, depth_m,
                       translation, rotation, self.watermark)
+        self.frame_event.notify()
         self.stats["frames"] += 1
         return self.sequence
 

@@ -41,6 +41,7 @@ class ServiceNames:
 
     def __init__(self, prefix="vantage"):
         self.frames = f"{prefix}/camera/frames"
+        self.frame_event = f"{prefix}/camera/frame_event"
         self.actions = f"{prefix}/motion/actions"
         self.step_results = f"{prefix}/motion/step_results"
         self.control = f"{prefix}/sim/control"
@@ -75,6 +76,25 @@ def _frame_service(node, name):
         .max_publishers(2)
         .max_subscribers(8),
     )
+
+
+def open_frame_event(node, names):
+    """The event raised after each frame (as `open_frame_event` in Rust): the runtime's tick
+    waits on it, so it starts when the frame lands."""
+    iox = iceoryx2()
+    try:
+        return (
+            node.service_builder(iox.ServiceName.new(names.frame_event))
+            .event()
+            .max_notifiers(2)
+            .max_listeners(8)
+            .open_or_create()
+        )
+    except iox.EventOpenOrCreateError as e:
+        raise BridgeError(
+            f"cannot open event service {names.frame_event!r}: {e!r}; the runtime and this "
+            f"bridge must agree on its settings (iceoryx2 {ICEORYX2_VERSION})"
+        ) from e
 
 
 def open_services(node, names):

@@ -137,6 +137,12 @@ pub enum BenchWhich {
         /// Seconds between RSS samples.
         #[arg(long, default_value_t = 5.0)]
         every: f64,
+        /// Frame size (the mapper maps at a quarter of it).
+        #[arg(long, default_value = "128x128", value_parser = parse_size)]
+        size: (u32, u32),
+        /// Only the run with the mapper on.
+        #[arg(long)]
+        mapper_only: bool,
         /// 3 s per run, sampled every 0.25 s: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
@@ -315,14 +321,17 @@ pub fn run(which: BenchWhich) -> Result<()> {
         BenchWhich::Memory {
             minutes,
             every,
+            size,
+            mapper_only,
             quick,
             output,
         } => {
             use vantage_lab::bench::memory;
+            let mappers: &[bool] = if mapper_only { &[true] } else { &[false, true] };
             let b = if quick {
-                memory::run((128, 128), 10.0, 3.0, 0.25, &[false, true])?
+                memory::run(size, 10.0, 3.0, 0.25, mappers)?
             } else {
-                memory::run((128, 128), 10.0, minutes * 60.0, every, &[false, true])?
+                memory::run(size, 10.0, minutes * 60.0, every, mappers)?
             };
             emit(&memory::table(&b), &b, &output)?;
             let png = output.with_extension("png");

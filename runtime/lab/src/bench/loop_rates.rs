@@ -27,6 +27,13 @@ pub struct LoopRow {
     pub keyframes: u64,
     pub deadline_misses: u64,
     pub worst_overrun_ms: f64,
+    /// Ticks started by the camera's frame event, and by the period timer.
+    pub frame_wakes: u64,
+    pub timer_wakes: u64,
+    pub actions: u64,
+    /// Decisions whose frame found the agent ready (no primitive running); their latency
+    /// is the `frame_to_action_ready` stage.
+    pub ready_decisions: u64,
     /// C heap allocations (malloc/calloc/realloc/posix_memalign, OpenCV's included) per tick,
     /// all stages; `None` when the counting interposer was not preloaded.
     pub c_allocs_per_tick: Option<f64>,
@@ -194,6 +201,10 @@ pub fn run(
                     keyframes: s.counters.keyframes,
                     deadline_misses: s.counters.deadline_misses,
                     worst_overrun_ms: s.counters.worst_overrun_ns as f64 / 1e6,
+                    frame_wakes: s.counters.frame_wakes,
+                    timer_wakes: s.counters.timer_wakes,
+                    actions: s.counters.actions,
+                    ready_decisions: s.counters.ready_decisions,
                     c_allocs_per_tick,
                     c_allocs_by_stage: s.counters.c_allocs,
                     stages: s.stages,
@@ -208,20 +219,28 @@ pub fn run(
     })
 }
 
+fn percent(part: u64, whole: u64) -> String {
+    if whole == 0 {
+        "-".into()
+    } else {
+        format!("{:.0} %", 100.0 * part as f64 / whole as f64)
+    }
+}
+
 fn stage<'a>(r: &'a LoopRow, name: &str) -> Option<&'a StageSummary> {
     r.stages.iter().find(|s| s.stage == name)
 }
 
 pub fn table(b: &LoopBench) -> String {
     let mut s = format!(
-        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>10} {:>11}\n",
+        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>10} {:>7} {:>12} {:>11}\n",
         b.machine, b.policy, "size", "Hz", "mapper", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
-        "reward p99", "infer p99", "f→a p99 ms", "C allocs/t"
+        "reward p99", "infer p99", "locked", "f→a p99 ms", "ready", "ready p99 ms", "C allocs/t"
     );
     for r in &b.rows {
         let us = |name: &str, f: fn(&StageSummary) -> f64| stage(r, name).map_or(f64::NAN, f);
         s.push_str(&format!(
-            "{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>10.1} {:>11}\n",
+            "{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>7} {:>10.1} {:>7} {:>12.2} {:>11}\n",
             format!("{}x{}", r.width, r.height),
             r.rate_hz,
             if r.mapper { "on" } else { "off" },
@@ -237,12 +256,17 @@ pub fn table(b: &LoopBench) -> String {
             us("tick", |s| s.max_us),
             us("reward", |s| s.p99_us),
             us("inference", |s| s.p99_us),
+            percent(r.frame_wakes, r.ticks),
             us("frame_to_action", |s| s.p99_us) / 1000.0,
+            percent(r.ready_decisions, r.actions),
+            us("frame_to_action_ready", |s| s.p99_us) / 1000.0,
             r.c_allocs_per_tick
                 .map_or("-".to_string(), |a| format!("{a:.1}")),
         ));
     }
-    s.push_str("µs unless marked; f→a = camera timestamp to action published, across processes;\n");
+    s.push_str("µs unless marked; locked = ticks started by the camera's frame event;\n");
+    s.push_str("f→a = camera timestamp to action published, across processes; ready = decisions whose frame found\n");
+    s.push_str("the agent ready (no primitive running), and their f→a p99;\n");
     s.push_str("C allocs/t = C heap allocations per tick (OpenCV's included), with the interposer preloaded\n");
     s
 }

@@ -631,9 +631,9 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
                 .as_any()
                 .downcast_ref::<vantage_runtime::keyframes::splat::SplatMapperSink>()
                 .map_or(0, |m| m.mapper.stats.diverged);
-            (summary.mapper.clone(), repairs)
+            (summary.mapper, repairs)
         }
-        None => (summary.mapper.clone(), 0),
+        None => (summary.mapper, 0),
     };
     let c = summary.counters;
     let kills_mid_write = if s.kills_mid_write {
