@@ -1,4 +1,4 @@
-//! Training through the loop: a trivial task learned within 20k steps on each of three seeds,
+//! Training through the loop: a trivial task learned within 20k steps on three seeds,
 //! resume after a crash reproducing the uninterrupted log, checkpoints the loop can run,
 //! and a checkpoint of another architecture refused.
 
@@ -33,47 +33,33 @@ fn quiet() -> indicatif::ProgressBar {
     indicatif::ProgressBar::hidden()
 }
 
-/// One seed of the trivial task: 20k steps of training beat random by 3σ. Three seeds, as
-/// three tests, so the suite's two threads train two at once.
-fn trivial_task_beats_random_by_three_sigma(seed: u64) {
+#[test]
+fn a_trivial_task_beats_random_by_three_sigma_on_three_seeds() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     let stop = AtomicBool::new(false);
-    let dir = tempfile::tempdir().unwrap();
-    let mut t = Trainer::open(trivial(seed, 19_968), dir.path(), None, false).unwrap();
-    let summary = t.run(&stop, &quiet()).unwrap();
-    assert_eq!(summary.steps, 19_968);
-    // held-out start poses (an update index training never reached), 3 episodes per env
-    let tag = 1_000_000 + seed;
-    // the stochastic policy PPO optimises (greedy decoding of a 20k-step policy can
-    // lock into a turn-in-place loop)
-    let random = t.evaluate_random(tag, 3).unwrap();
-    let learned = t.evaluate(tag, 3, Choice::Sample).unwrap();
-    let (rm, rs) = mean_std(&random);
-    let (lm, ls) = mean_std(&learned);
-    println!(
-        "seed {seed}: learned {lm:.3} ± {ls:.3}, random {rm:.3} ± {rs:.3} over {} episodes ({:.0} s)",
-        learned.len(),
-        summary.seconds
-    );
-    assert!(
-        lm > rm + 3.0 * rs,
-        "seed {seed}: learned {lm} does not beat random {rm} + 3·{rs}"
-    );
-}
-
-#[test]
-fn a_trivial_task_beats_random_by_three_sigma_seed_0() {
-    trivial_task_beats_random_by_three_sigma(0);
-}
-
-#[test]
-fn a_trivial_task_beats_random_by_three_sigma_seed_1() {
-    trivial_task_beats_random_by_three_sigma(1);
-}
-
-#[test]
-fn a_trivial_task_beats_random_by_three_sigma_seed_2() {
-    trivial_task_beats_random_by_three_sigma(2);
+    for seed in 0..3 {
+        let dir = tempfile::tempdir().unwrap();
+        let mut t = Trainer::open(trivial(seed, 19_968), dir.path(), None, false).unwrap();
+        let summary = t.run(&stop, &quiet()).unwrap();
+        assert_eq!(summary.steps, 19_968);
+        // held-out start poses (an update index training never reached), 3 episodes per env
+        let tag = 1_000_000 + seed;
+        // the stochastic policy PPO optimises (greedy decoding of a 20k-step policy can
+        // lock into a turn-in-place loop)
+        let random = t.evaluate_random(tag, 3).unwrap();
+        let learned = t.evaluate(tag, 3, Choice::Sample).unwrap();
+        let (rm, rs) = mean_std(&random);
+        let (lm, ls) = mean_std(&learned);
+        println!(
+            "seed {seed}: learned {lm:.3} ± {ls:.3}, random {rm:.3} ± {rs:.3} over {} episodes ({:.0} s)",
+            learned.len(),
+            summary.seconds
+        );
+        assert!(
+            lm > rm + 3.0 * rs,
+            "seed {seed}: learned {lm} does not beat random {rm} + 3·{rs}"
+        );
+    }
 }
 
 #[test]
