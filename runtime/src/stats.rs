@@ -117,12 +117,12 @@ impl Default for StageHistograms {
 
 pub fn table(rows: &[StageSummary]) -> String {
     let mut s = format!(
-        "{:<16} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
+        "{:<21} {:>8} {:>10} {:>10} {:>10} {:>10}\n",
         "stage", "count", "p50 µs", "p99 µs", "p99.9 µs", "max µs"
     );
     for r in rows {
         s += &format!(
-            "{:<16} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
+            "{:<21} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1}\n",
             r.stage, r.count, r.p50_us, r.p99_us, r.p999_us, r.max_us
         );
     }
