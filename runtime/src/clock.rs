@@ -128,15 +128,14 @@ impl FixedRate {
         }
     }
 
-    /// Counts a start after the deadline; returns its overrun.
-    fn late(&mut self, now: u64) -> Option<u64> {
+    /// Whether `now` is after the deadline; counts the miss and its overrun.
+    fn late(&mut self, now: u64) -> bool {
         if now <= self.next_ns {
-            return None;
+            return false;
         }
-        let overrun = now - self.next_ns;
         self.misses += 1;
-        self.worst_overrun_ns = self.worst_overrun_ns.max(overrun);
-        Some(overrun)
+        self.worst_overrun_ns = self.worst_overrun_ns.max(now - self.next_ns);
+        true
     }
 
     /// Waits for the camera's next frame event, or the deadline; see the type's notes.
@@ -146,7 +145,7 @@ impl FixedRate {
         events: &mut impl FrameEvents<C>,
     ) -> Wake {
         let now = clock.now_ns();
-        if self.late(now).is_some() {
+        if self.late(now) {
             // start at once on what is queued; the schedule restarts from here (no burst)
             events.discard(now);
             self.schedule(now, Wake::Late);
@@ -187,55 +186,52 @@ impl FixedRate {
     }
 }
 
-/// A virtual camera for tests: frame notifications at given virtual times.
-#[derive(Debug, Clone, Default)]
-pub struct ScheduledEvents {
-    /// Notification times, ascending.
-    pub at_ns: Vec<u64>,
-    next: usize,
-}
-
-impl ScheduledEvents {
-    pub fn new(at_ns: Vec<u64>) -> Self {
-        ScheduledEvents { at_ns, next: 0 }
-    }
-}
-
-impl ScheduledEvents {
-    /// Takes every notification raised by `t` (as a listener collects all pending ones).
-    fn take_until(&mut self, t: u64) -> bool {
-        let before = self.next;
-        while self.at_ns.get(self.next).is_some_and(|&at| at <= t) {
-            self.next += 1;
-        }
-        self.next > before
-    }
-}
-
-impl FrameEvents<SimClock> for ScheduledEvents {
-    fn discard(&mut self, now_ns: u64) {
-        self.take_until(now_ns);
-    }
-    fn wait_until(&mut self, clock: &mut SimClock, deadline_ns: u64) -> bool {
-        if self.take_until(clock.now_ns) {
-            return true;
-        }
-        match self.at_ns.get(self.next) {
-            Some(&at) if at <= deadline_ns => {
-                clock.sleep_until(at);
-                self.take_until(at)
-            }
-            _ => {
-                clock.sleep_until(deadline_ns);
-                false
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A virtual camera for tests: frame notifications at given virtual times.
+    struct ScheduledEvents {
+        /// Notification times, ascending.
+        at_ns: Vec<u64>,
+        next: usize,
+    }
+
+    impl ScheduledEvents {
+        fn new(at_ns: Vec<u64>) -> Self {
+            ScheduledEvents { at_ns, next: 0 }
+        }
+
+        /// Takes every notification raised by `t` (as a listener collects all pending ones).
+        fn take_until(&mut self, t: u64) -> bool {
+            let before = self.next;
+            while self.at_ns.get(self.next).is_some_and(|&at| at <= t) {
+                self.next += 1;
+            }
+            self.next > before
+        }
+    }
+
+    impl FrameEvents<SimClock> for ScheduledEvents {
+        fn discard(&mut self, now_ns: u64) {
+            self.take_until(now_ns);
+        }
+        fn wait_until(&mut self, clock: &mut SimClock, deadline_ns: u64) -> bool {
+            if self.take_until(clock.now_ns) {
+                return true;
+            }
+            match self.at_ns.get(self.next) {
+                Some(&at) if at <= deadline_ns => {
+                    clock.sleep_until(at);
+                    self.take_until(at)
+                }
+                _ => {
+                    clock.sleep_until(deadline_ns);
+                    false
+                }
+            }
+        }
+    }
 
     /// Ticks of a loop at `period` against frame notifications at `events`, each tick
     /// taking `work` ns: (start time, wake) per tick.

@@ -991,17 +991,27 @@ pub fn open_keyframe_service<S: iceoryx2::service::Service>(
         .map_err(|e| open_error(name, e))
 }
 
+/// An event service with room for `notifiers` and `listeners` ports.
+fn open_event<S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    name: &str,
+    notifiers: usize,
+    listeners: usize,
+) -> Result<EventService<S>, ServiceError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(notifiers)
+        .max_listeners(listeners)
+        .open_or_create()
+        .map_err(|e| open_error(name, e))
+}
+
 /// The event the loop raises after publishing a keyframe; the mapper sleeps on it.
 pub fn open_keyframe_event<S: iceoryx2::service::Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<EventService<S>, ServiceError> {
-    node.service_builder(&service_name(name)?)
-        .event()
-        .max_notifiers(4)
-        .max_listeners(4)
-        .open_or_create()
-        .map_err(|e| open_error(name, e))
+    open_event(node, name, 4, 4)
 }
 
 /// The event a camera source raises after publishing each frame, so the loop starts its
@@ -1011,12 +1021,7 @@ pub fn open_frame_event<S: iceoryx2::service::Service>(
     node: &Node<S>,
     name: &str,
 ) -> Result<EventService<S>, ServiceError> {
-    node.service_builder(&service_name(name)?)
-        .event()
-        .max_notifiers(2)
-        .max_listeners(8)
-        .open_or_create()
-        .map_err(|e| open_error(name, e))
+    open_event(node, name, 2, 8)
 }
 
 pub fn open_telemetry_service<S: iceoryx2::service::Service>(

@@ -31,8 +31,8 @@ pub struct LoopRow {
     pub frame_wakes: u64,
     pub timer_wakes: u64,
     pub actions: u64,
-    /// Decisions whose frame found the agent ready (no primitive running); their latency
-    /// is the `frame_to_action_ready` stage.
+    /// Decisions whose frame found the agent ready (no primitive running, or one ended by
+    /// the frame's capture); their latency is the `frame_to_action_ready` stage.
     pub ready_decisions: u64,
     /// C heap allocations (malloc/calloc/realloc/posix_memalign, OpenCV's included) per tick,
     /// all stages; `None` when the counting interposer was not preloaded.
@@ -266,7 +266,9 @@ pub fn table(b: &LoopBench) -> String {
     }
     s.push_str("µs unless marked; locked = ticks started by the camera's frame event;\n");
     s.push_str("f→a = camera timestamp to action published, across processes; ready = decisions whose frame found\n");
-    s.push_str("the agent ready (no primitive running), and their f→a p99;\n");
+    s.push_str(
+        "the agent ready (no primitive running, or one ended by its capture), and their f→a p99;\n",
+    );
     s.push_str("C allocs/t = C heap allocations per tick (OpenCV's included), with the interposer preloaded\n");
     s
 }
