@@ -21,11 +21,51 @@ pub const POOL_DEPTH: u32 = 128;
 const CLASSES: [usize; 5] = [16, 32, 64, 128, 256];
 const CLASS_ALIGN: usize = 16;
 
+/// Where a thread's kept blocks go when it exits: the backing allocator's `dealloc`, erased.
+type Release = (unsafe fn(*const (), *mut u8, Layout), *const ());
+
+/// One thread's free lists. Dropped when the thread exits, handing its blocks back to the
+/// backing allocator: without that, every short-lived thread (the mapper's loss spawns
+/// workers each step) took up to 40 KiB of blocks with it, and the process grew by MiB a minute.
+struct Lists {
+    heads: [Cell<*mut u8>; 5],
+    depths: [Cell<u32>; 5],
+    release: Cell<Option<Release>>,
+}
+
+impl Drop for Lists {
+    fn drop(&mut self) {
+        let Some((release, inner)) = self.release.get() else {
+            return;
+        };
+        for (class, head) in self.heads.iter().enumerate() {
+            let mut block = head.replace(null_mut());
+            while !block.is_null() {
+                // SAFETY: a kept block stores the next pointer in its first word, and came
+                // from the backing allocator with this class's layout
+                let next = unsafe { *(block as *mut *mut u8) };
+                unsafe { release(inner, block, class_layout(class)) };
+                block = next;
+            }
+            self.depths[class].set(0);
+        }
+    }
+}
+
 thread_local! {
-    static HEADS: [Cell<*mut u8>; 5] = const {
-        [const { Cell::new(null_mut()) }; 5]
+    static LISTS: Lists = const {
+        Lists {
+            heads: [const { Cell::new(null_mut()) }; 5],
+            depths: [const { Cell::new(0) }; 5],
+            release: Cell::new(None),
+        }
     };
-    static DEPTHS: [Cell<u32>; 5] = const { [const { Cell::new(0) }; 5] };
+}
+
+/// # Safety
+/// `inner` points at a live `A` (the pool's backing allocator, which outlives the thread).
+unsafe fn release_to<A: GlobalAlloc>(inner: *const (), block: *mut u8, layout: Layout) {
+    unsafe { (*(inner as *const A)).dealloc(block, layout) }
 }
 
 fn class_of(layout: Layout) -> Option<usize> {
@@ -41,6 +81,9 @@ fn class_layout(class: usize) -> Layout {
 }
 
 /// Recycles small blocks per thread over the backing allocator `A`.
+///
+/// Meant to be a `static` (`#[global_allocator]`): a thread's kept blocks are handed back to
+/// `A` when the thread exits, so the pool must outlive every thread that frees into it.
 pub struct PoolAllocator<A: GlobalAlloc = System> {
     inner: A,
 }
@@ -62,13 +105,13 @@ unsafe impl<A: GlobalAlloc> GlobalAlloc for PoolAllocator<A> {
         let Some(class) = class_of(layout) else {
             return self.inner.alloc(layout);
         };
-        let popped = HEADS
-            .try_with(|heads| {
-                let head = heads[class].get();
+        let popped = LISTS
+            .try_with(|lists| {
+                let head = lists.heads[class].get();
                 if !head.is_null() {
                     // SAFETY: a pooled block stores the next pointer in its first word
-                    heads[class].set(unsafe { *(head as *mut *mut u8) });
-                    let _ = DEPTHS.try_with(|d| d[class].set(d[class].get() - 1));
+                    lists.heads[class].set(unsafe { *(head as *mut *mut u8) });
+                    lists.depths[class].set(lists.depths[class].get() - 1);
                 }
                 head
             })
@@ -83,20 +126,21 @@ unsafe impl<A: GlobalAlloc> GlobalAlloc for PoolAllocator<A> {
         let Some(class) = class_of(layout) else {
             return self.inner.dealloc(ptr, layout);
         };
-        let kept = DEPTHS
-            .try_with(|d| {
-                if d[class].get() >= POOL_DEPTH {
+        let kept = LISTS
+            .try_with(|lists| {
+                let depth = &lists.depths[class];
+                if depth.get() >= POOL_DEPTH {
                     return false;
                 }
-                let pushed = HEADS.try_with(|heads| {
-                    // SAFETY: the block is at least 16 bytes and 16-aligned: room for a pointer
-                    unsafe { *(ptr as *mut *mut u8) = heads[class].get() };
-                    heads[class].set(ptr);
-                });
-                if pushed.is_ok() {
-                    d[class].set(d[class].get() + 1);
+                if lists.release.get().is_none() {
+                    let inner = &self.inner as *const A as *const ();
+                    lists.release.set(Some((release_to::<A>, inner)));
                 }
-                pushed.is_ok()
+                // SAFETY: the block is at least 16 bytes and 16-aligned: room for a pointer
+                unsafe { *(ptr as *mut *mut u8) = lists.heads[class].get() };
+                lists.heads[class].set(ptr);
+                depth.set(depth.get() + 1);
+                true
             })
             .unwrap_or(false);
         if !kept {
@@ -108,10 +152,55 @@ unsafe impl<A: GlobalAlloc> GlobalAlloc for PoolAllocator<A> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::sync::atomic::{AtomicI64, Ordering};
+
+    static POOL: PoolAllocator = PoolAllocator::system();
+
+    /// Blocks the backing allocator has handed out and not had back.
+    static LIVE: AtomicI64 = AtomicI64::new(0);
+    struct Live;
+    unsafe impl GlobalAlloc for Live {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            LIVE.fetch_add(1, Ordering::SeqCst);
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            LIVE.fetch_sub(1, Ordering::SeqCst);
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+    static LIVE_POOL: PoolAllocator<Live> = PoolAllocator::new(Live);
+
+    /// The leak this guards against: short-lived threads that free small blocks into their
+    /// lists and exit. Each thread here keeps 5 × 20 blocks when it ends; all come back.
+    #[test]
+    fn an_exiting_thread_hands_its_blocks_back() {
+        for _ in 0..50 {
+            std::thread::spawn(|| {
+                let blocks: Vec<(*mut u8, Layout)> = (0..100)
+                    .map(|i| {
+                        let l = Layout::from_size_align(16 << (i % 5), 8).unwrap();
+                        (unsafe { LIVE_POOL.alloc(l) }, l)
+                    })
+                    .collect();
+                for (b, l) in blocks {
+                    unsafe { LIVE_POOL.dealloc(b, l) };
+                }
+                LISTS.with(|l| assert!(l.depths.iter().all(|d| d.get() == 20)));
+            })
+            .join()
+            .unwrap();
+        }
+        assert_eq!(
+            LIVE.load(Ordering::SeqCst),
+            0,
+            "blocks left behind by exited threads"
+        );
+    }
 
     #[test]
     fn blocks_are_recycled_and_large_ones_pass_through() {
-        let pool = PoolAllocator::system();
+        let pool = &POOL;
         unsafe {
             let l = Layout::from_size_align(40, 8).unwrap();
             let a = pool.alloc(l);
@@ -135,7 +224,7 @@ mod tests {
 
     #[test]
     fn a_pool_is_bounded() {
-        let pool = PoolAllocator::system();
+        let pool = &POOL;
         let l = Layout::from_size_align(16, 8).unwrap();
         let blocks: Vec<*mut u8> = (0..POOL_DEPTH + 10)
             .map(|_| unsafe { pool.alloc(l) })
@@ -143,6 +232,6 @@ mod tests {
         for &b in &blocks {
             unsafe { pool.dealloc(b, l) };
         }
-        DEPTHS.with(|d| assert_eq!(d[0].get(), POOL_DEPTH));
+        LISTS.with(|l| assert_eq!(l.depths[0].get(), POOL_DEPTH));
     }
 }

@@ -10,7 +10,7 @@
 //! per loan) are reported.
 //!
 //! (b) C heap: the same run re-executed with the malloc interposer preloaded reports OpenCV's
-//! allocations per stage, as they are.
+//! allocations per stage, as they are; with the native SIFT engine every stage must count 0.
 
 mod common;
 
@@ -26,6 +26,7 @@ use vantage_runtime::onboard::OnboardLoop;
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::novelty::{NoveltyConfig, NoveltyScorer};
 use vantage_runtime::reward::progress::ProgressScorer;
+use vantage_runtime::reward::sift::SiftBackend;
 use vantage_runtime::reward::sift_matches::SiftMatchesScorer;
 use vantage_runtime::reward::surface::{SurfaceConfig, SurfaceScorer};
 use vantage_runtime::reward::weighted::Weighted;
@@ -137,17 +138,41 @@ fn a_tick_with_the_learned_policy_allocates_nothing() {
     }
 }
 
+/// The native SIFT engine in the reward stage: nothing on the Rust heap here, and nothing on
+/// the C heap either (`with_the_native_engine_no_stage_allocates_on_the_c_heap`).
+#[test]
+fn a_native_sift_tick_allocates_nothing_on_the_rust_heap() {
+    let mut config = RunConfig::default();
+    config.policy.kind = PolicyKind::Frontier;
+    measure_with(
+        config.make_policy().unwrap(),
+        "frontier, native SIFT",
+        false,
+        SiftBackend::Native,
+    );
+}
+
 fn measure(policy: Box<dyn vantage_runtime::agents::Policy>, label: &str, viewer: bool) {
+    measure_with(policy, label, viewer, SiftBackend::OpenCv)
+}
+
+fn measure_with(
+    policy: Box<dyn vantage_runtime::agents::Policy>,
+    label: &str,
+    viewer: bool,
+    engine: SiftBackend,
+) {
     let names = ServiceNames::with_prefix(&unique_prefix("alloc"));
     let (w, h) = (128, 128);
     let sim = Simulator::new(&SceneSource::Procedural(7), SimConfig::sized(w, h), 2).unwrap();
     let mut server =
         BridgeServer::<local::Service>::new(sim, BridgeConfig::lock_step(names.clone())).unwrap();
-    let config = RunConfig {
+    let mut config = RunConfig {
         width: w,
         height: h,
         ..RunConfig::default()
     };
+    config.reward.sift.engine = engine;
     let mapper =
         MapperThread::spawn::<local::Service>(&names, 8, Box::new(PoseLog::default())).unwrap();
     // every per-step reward at once: sift_keyframe, sift_matches, novelty, progress and
@@ -272,11 +297,8 @@ fn c_total() -> Option<u64> {
     }
 }
 
-#[test]
-fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
-    if std::env::var_os("VANTAGE_ALLOC_REPORT").is_some() {
-        return; // we are the child of this very test
-    }
+/// Re-runs the test `exact` in a child with the interposer preloaded; its report.
+fn under_interposer(exact: &str) -> serde_json::Value {
     let exe = std::env::current_exe().unwrap();
     let lib = vantage_runtime::alloc_probe::interposer_beside(&exe).unwrap_or_else(|| {
         panic!(
@@ -288,11 +310,7 @@ fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
     let dir = tempfile::tempdir().unwrap();
     let report = dir.path().join("alloc.json");
     let out = std::process::Command::new(&exe)
-        .args([
-            "--exact",
-            "a_tick_allocates_nothing_on_the_rust_heap",
-            "--nocapture",
-        ])
+        .args(["--exact", exact, "--nocapture"])
         .env("LD_PRELOAD", &lib)
         .env("VANTAGE_ALLOC_REPORT", &report)
         .output()
@@ -310,17 +328,48 @@ fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
         total.is_some_and(|t| t > 0),
         "the interposer was loaded and counted: {json}"
     );
-    let stages = json["c_allocs_per_stage"]
+    json
+}
+
+/// C heap allocations per stage (capture, inference, reward, publish) over the measured ticks.
+fn stages(json: &serde_json::Value) -> Vec<u64> {
+    let stages: Vec<u64> = json["c_allocs_per_stage"]
         .as_array()
-        .expect("the loop found the interposer");
-    assert_eq!(stages.len(), 4);
-    let per_tick: Vec<f64> = stages
+        .expect("the loop found the interposer")
         .iter()
-        .map(|s| s.as_u64().unwrap() as f64 / MEASURED as f64)
+        .map(|s| s.as_u64().unwrap())
         .collect();
-    println!("C heap allocations per tick (capture, inference, reward, publish): {per_tick:?}");
+    assert_eq!(stages.len(), 4);
+    let per_tick: Vec<f64> = stages.iter().map(|&s| s as f64 / MEASURED as f64).collect();
+    println!(
+        "{}: C heap allocations per tick (capture, inference, reward, publish): {per_tick:?}",
+        json["policy"]
+    );
+    stages
+}
+
+#[test]
+fn opencv_heap_allocations_are_counted_per_stage_with_the_interposer() {
+    if std::env::var_os("VANTAGE_ALLOC_REPORT").is_some() {
+        return; // we are the child of this very test
+    }
+    let json = under_interposer("a_tick_allocates_nothing_on_the_rust_heap");
+    let stages = stages(&json);
     // capture, inference and publish are ours and preallocated; reward is OpenCV's
     assert_eq!(stages[0], 0, "capture allocates on the C heap: {json}");
     assert_eq!(stages[1], 0, "inference allocates on the C heap: {json}");
     assert_eq!(stages[3], 0, "publish allocates on the C heap: {json}");
+    assert!(
+        stages[2] > 0,
+        "OpenCV's SIFT allocates, and the interposer sees it: {json}"
+    );
+}
+
+#[test]
+fn with_the_native_engine_no_stage_allocates_on_the_c_heap() {
+    if std::env::var_os("VANTAGE_ALLOC_REPORT").is_some() {
+        return;
+    }
+    let json = under_interposer("a_native_sift_tick_allocates_nothing_on_the_rust_heap");
+    assert_eq!(stages(&json), [0, 0, 0, 0], "{json}");
 }

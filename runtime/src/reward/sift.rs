@@ -1,5 +1,7 @@
-//! SIFT keypoints, ratio-test matching and an essential-matrix RANSAC check (OpenCV), with
-//! every buffer kept between calls so the steady state reuses its `Mat`s and vectors.
+//! SIFT keypoints, ratio-test matching and an essential-matrix RANSAC check, by one of two
+//! engines behind one type: `native` (`vantage-sift`: ours, every buffer sized on the first
+//! frame, nothing allocated after) or `opencv` (OpenCV's, the reference the native engine is
+//! tested against; it keeps its `Mat`s and vectors between calls but allocates inside).
 
 use opencv::core::{no_array, DMatch, KeyPoint, Mat, Point2f, Vector, CV_64F, CV_8UC3};
 use opencv::prelude::*;
@@ -20,6 +22,25 @@ pub enum SiftError {
     },
 }
 
+/// `reward.sift.engine`: whose SIFT the loop runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SiftBackend {
+    /// `vantage-sift`: allocation-free once warm.
+    Native,
+    /// OpenCV 4's `SIFT`, `BFMatcher` and `findEssentialMat`.
+    OpenCv,
+}
+
+impl std::fmt::Display for SiftBackend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            SiftBackend::Native => "native",
+            SiftBackend::OpenCv => "opencv",
+        })
+    }
+}
+
 /// `[reward.sift]`: shared by every SIFT term and by keyframe selection.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -32,6 +53,8 @@ pub struct SiftConfig {
     pub ratio: f32,
     /// RANSAC inlier threshold, pixels at the working size.
     pub ransac_threshold_px: f64,
+    /// Which implementation runs (docs/design.md: why the default is what it is).
+    pub engine: SiftBackend,
 }
 
 impl Default for SiftConfig {
@@ -41,23 +64,42 @@ impl Default for SiftConfig {
             max_features: 500,
             ratio: 0.75,
             ransac_threshold_px: 1.0,
+            engine: SiftBackend::OpenCv,
         }
     }
 }
 
-/// Keypoints and descriptors of one frame.
+/// Keypoints and descriptors of one frame, as the engine that detected them keeps them.
 #[derive(Debug, Default)]
 pub struct Features {
     pub keypoints: Vector<KeyPoint>,
     pub descriptors: Mat,
+    pub native: vantage_sift::Features,
+    by: Option<SiftBackend>,
 }
 
 impl Features {
     pub fn len(&self) -> usize {
-        self.keypoints.len()
+        match self.by {
+            Some(SiftBackend::Native) => self.native.len(),
+            Some(SiftBackend::OpenCv) => self.keypoints.len(),
+            None => 0,
+        }
     }
     pub fn is_empty(&self) -> bool {
-        self.keypoints.is_empty()
+        self.len() == 0
+    }
+    /// Keypoint positions at the working size (for tests and reports: allocates).
+    pub fn positions(&self) -> Vec<[f32; 2]> {
+        match self.by {
+            Some(SiftBackend::Native) => self.native.keypoints.iter().map(|k| [k.x, k.y]).collect(),
+            Some(SiftBackend::OpenCv) => self
+                .keypoints
+                .iter()
+                .map(|k| [k.pt().x, k.pt().y])
+                .collect(),
+            None => Vec::new(),
+        }
     }
 }
 
@@ -68,46 +110,33 @@ pub struct MatchStats {
     pub inliers: usize,
 }
 
+/// The configured engine: detect, ratio-match, and check a pair's geometry.
 pub struct SiftEngine {
     pub config: SiftConfig,
-    sift: opencv::core::Ptr<features2d::SIFT>,
-    matcher: features2d::BFMatcher,
-    grey: Mat,
-    resized: Mat,
-    knn: Vector<Vector<DMatch>>,
-    points_a: Vector<Point2f>,
-    points_b: Vector<Point2f>,
-    inlier_mask: Mat,
-    camera: Mat,
+    backend: Backend,
+}
+
+enum Backend {
+    OpenCv(Box<OpenCvSift>),
+    Native(Box<NativeSift>),
 }
 
 impl SiftEngine {
     pub fn new(config: SiftConfig) -> Result<Self, SiftError> {
-        Ok(SiftEngine {
-            config,
-            sift: features2d::SIFT::create(config.max_features, 3, 0.04, 10.0, 1.6)?,
-            matcher: features2d::BFMatcher::new(opencv::core::NORM_L2, false)?,
-            grey: Mat::default(),
-            resized: Mat::default(),
-            knn: Vector::new(),
-            points_a: Vector::new(),
-            points_b: Vector::new(),
-            inlier_mask: Mat::default(),
-            camera: Mat::zeros(3, 3, CV_64F)?.to_mat()?,
-        })
+        let backend = match config.engine {
+            SiftBackend::OpenCv => Backend::OpenCv(Box::new(OpenCvSift::new(&config)?)),
+            SiftBackend::Native => Backend::Native(Box::new(NativeSift::new(&config))),
+        };
+        Ok(SiftEngine { config, backend })
     }
 
     /// Scale from the frame to the working size.
     pub fn scale(&self, width: u32) -> f32 {
-        if self.config.working_width == 0 || self.config.working_width >= width {
-            1.0
-        } else {
-            self.config.working_width as f32 / width as f32
-        }
+        scale(&self.config, width)
     }
 
-    /// Detects on an RGB8 frame that stays where it is (borrowed, not copied: the `Mat` header
-    /// points into `rgb`, e.g. into shared memory).
+    /// Detects on an RGB8 frame that stays where it is (borrowed, not copied: e.g. in shared
+    /// memory).
     pub fn detect(
         &mut self,
         rgb: &[u8],
@@ -124,6 +153,125 @@ impl SiftEngine {
                 got: rgb.len(),
             });
         }
+        let n = match &mut self.backend {
+            Backend::OpenCv(e) => e.detect(&self.config, rgb, width, height, out)?,
+            Backend::Native(e) => e.detect(&self.config, rgb, width, height, out),
+        };
+        out.by = Some(self.config.engine);
+        Ok(n)
+    }
+
+    /// Lowe's ratio-test matches from `a` to `b` (the study's `sift_matches` count); keeps
+    /// the matched points for a geometric check.
+    pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize, SiftError> {
+        match &mut self.backend {
+            Backend::OpenCv(e) => e.ratio_matches(&self.config, a, b),
+            Backend::Native(e) => Ok(e.ratio_matches(&self.config, a, b)),
+        }
+    }
+
+    /// The point pairs the last ratio match kept, at the working size (for tests and
+    /// reports: allocates).
+    pub fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])> {
+        match &self.backend {
+            Backend::OpenCv(e) => e
+                .points_a
+                .iter()
+                .zip(e.points_b.iter())
+                .map(|(p, q)| ([p.x, p.y], [q.x, q.y]))
+                .collect(),
+            Backend::Native(e) => e
+                .points_a
+                .iter()
+                .copied()
+                .zip(e.points_b.iter().copied())
+                .collect(),
+        }
+    }
+
+    /// Ratio-test matches from `a` to `b`, then RANSAC on the essential matrix with the
+    /// intrinsics of the full-size frame (scaled to the working size here).
+    pub fn match_pair(
+        &mut self,
+        a: &Features,
+        b: &Features,
+        k: &Intrinsics,
+        width: u32,
+    ) -> Result<MatchStats, SiftError> {
+        let mut stats = MatchStats {
+            ratio_matches: self.ratio_matches(a, b)?,
+            inliers: 0,
+        };
+        if stats.ratio_matches < 5 {
+            return Ok(stats);
+        }
+        let s = self.scale(width) as f64;
+        // the working size's camera: pixel centres stay centres under the resize
+        let camera = [
+            k.fx as f64 * s,
+            k.fy as f64 * s,
+            (k.cx as f64 + 0.5) * s - 0.5,
+            (k.cy as f64 + 0.5) * s - 0.5,
+        ];
+        stats.inliers = match &mut self.backend {
+            Backend::OpenCv(e) => e.inliers(&self.config, camera)?,
+            Backend::Native(e) => e.inliers(&self.config, camera),
+        };
+        Ok(stats)
+    }
+}
+
+fn scale(config: &SiftConfig, width: u32) -> f32 {
+    if config.working_width == 0 || config.working_width >= width {
+        1.0
+    } else {
+        config.working_width as f32 / width as f32
+    }
+}
+
+fn working_size(config: &SiftConfig, width: u32, height: u32) -> (usize, usize) {
+    let s = scale(config, width);
+    (
+        (width as f32 * s).round() as usize,
+        (height as f32 * s).round() as usize,
+    )
+}
+
+struct OpenCvSift {
+    sift: opencv::core::Ptr<features2d::SIFT>,
+    matcher: features2d::BFMatcher,
+    grey: Mat,
+    resized: Mat,
+    knn: Vector<Vector<DMatch>>,
+    points_a: Vector<Point2f>,
+    points_b: Vector<Point2f>,
+    inlier_mask: Mat,
+    camera: Mat,
+}
+
+impl OpenCvSift {
+    fn new(config: &SiftConfig) -> Result<Self, SiftError> {
+        Ok(OpenCvSift {
+            sift: features2d::SIFT::create(config.max_features, 3, 0.04, 10.0, 1.6)?,
+            matcher: features2d::BFMatcher::new(opencv::core::NORM_L2, false)?,
+            grey: Mat::default(),
+            resized: Mat::default(),
+            knn: Vector::new(),
+            points_a: Vector::new(),
+            points_b: Vector::new(),
+            inlier_mask: Mat::default(),
+            camera: Mat::zeros(3, 3, CV_64F)?.to_mat()?,
+        })
+    }
+
+    fn detect(
+        &mut self,
+        config: &SiftConfig,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        out: &mut Features,
+    ) -> Result<usize, SiftError> {
         // SAFETY: the Mat header borrows `rgb` for this call only and OpenCV only reads it
         // (cvt_color writes into `self.grey`); rows are packed, so step = width * 3.
         let view = unsafe {
@@ -136,12 +284,9 @@ impl SiftEngine {
             )?
         };
         imgproc::cvt_color(&view, &mut self.grey, imgproc::COLOR_RGB2GRAY, 0)?;
-        let s = self.scale(width);
-        let image = if s < 1.0 {
-            let size = opencv::core::Size::new(
-                (width as f32 * s).round() as i32,
-                (height as f32 * s).round() as i32,
-            );
+        let image = if scale(config, width) < 1.0 {
+            let (w, h) = working_size(config, width, height);
+            let size = opencv::core::Size::new(w as i32, h as i32);
             imgproc::resize(
                 &self.grey,
                 &mut self.resized,
@@ -164,12 +309,15 @@ impl SiftEngine {
         Ok(out.keypoints.len())
     }
 
-    /// Lowe's ratio-test matches from `a` to `b` (the study's `sift_matches` count); fills
-    /// the matched points for a geometric check.
-    pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize, SiftError> {
+    fn ratio_matches(
+        &mut self,
+        config: &SiftConfig,
+        a: &Features,
+        b: &Features,
+    ) -> Result<usize, SiftError> {
         self.points_a.clear();
         self.points_b.clear();
-        if a.len() < 2 || b.len() < 2 {
+        if a.keypoints.len() < 2 || b.keypoints.len() < 2 {
             return Ok(0);
         }
         self.knn.clear();
@@ -186,7 +334,7 @@ impl SiftEngine {
                 continue;
             }
             let (m, n) = (pair.get(0)?, pair.get(1)?);
-            if m.distance < self.config.ratio * n.distance {
+            if m.distance < config.ratio * n.distance {
                 self.points_a
                     .push(a.keypoints.get(m.query_idx as usize)?.pt());
                 self.points_b
@@ -196,27 +344,12 @@ impl SiftEngine {
         Ok(self.points_a.len())
     }
 
-    /// Ratio-test matches from `a` to `b`, then RANSAC on the essential matrix with the
-    /// intrinsics of the full-size frame (scaled to the working size here).
-    pub fn match_pair(
-        &mut self,
-        a: &Features,
-        b: &Features,
-        k: &Intrinsics,
-        width: u32,
-    ) -> Result<MatchStats, SiftError> {
-        let mut stats = MatchStats {
-            ratio_matches: self.ratio_matches(a, b)?,
-            inliers: 0,
-        };
-        if stats.ratio_matches < 5 {
-            return Ok(stats);
-        }
-        let s = self.scale(width) as f64;
-        *self.camera.at_2d_mut::<f64>(0, 0)? = k.fx as f64 * s;
-        *self.camera.at_2d_mut::<f64>(1, 1)? = k.fy as f64 * s;
-        *self.camera.at_2d_mut::<f64>(0, 2)? = (k.cx as f64 + 0.5) * s - 0.5;
-        *self.camera.at_2d_mut::<f64>(1, 2)? = (k.cy as f64 + 0.5) * s - 0.5;
+    /// RANSAC inliers among the points the last ratio match kept.
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError> {
+        *self.camera.at_2d_mut::<f64>(0, 0)? = camera[0];
+        *self.camera.at_2d_mut::<f64>(1, 1)? = camera[1];
+        *self.camera.at_2d_mut::<f64>(0, 2)? = camera[2];
+        *self.camera.at_2d_mut::<f64>(1, 2)? = camera[3];
         *self.camera.at_2d_mut::<f64>(2, 2)? = 1.0;
         let e = calib3d::find_essential_mat(
             &self.points_a,
@@ -224,14 +357,120 @@ impl SiftEngine {
             &self.camera,
             calib3d::RANSAC,
             0.999,
-            self.config.ransac_threshold_px,
+            config.ransac_threshold_px,
             1000,
             &mut self.inlier_mask,
         )?;
         if e.empty() {
-            return Ok(stats);
+            return Ok(0);
         }
-        stats.inliers = opencv::core::count_non_zero(&self.inlier_mask)? as usize;
-        Ok(stats)
+        Ok(opencv::core::count_non_zero(&self.inlier_mask)? as usize)
+    }
+}
+
+/// The native engine's buffers, sized for one frame size on its first frame.
+struct NativeSift {
+    params: vantage_sift::Params,
+    frame: (u32, u32),
+    detector: Option<vantage_sift::Detector>,
+    resampler: Option<vantage_sift::Resampler>,
+    grey: Vec<u8>,
+    small: Vec<u8>,
+    matches: Vec<vantage_sift::Match>,
+    points_a: Vec<[f32; 2]>,
+    points_b: Vec<[f32; 2]>,
+    norm_a: Vec<[f64; 2]>,
+    norm_b: Vec<[f64; 2]>,
+    ransac: vantage_sift::EssentialRansac,
+}
+
+impl NativeSift {
+    fn new(config: &SiftConfig) -> Self {
+        let params = vantage_sift::Params {
+            max_features: config.max_features.max(0) as usize,
+            ..vantage_sift::Params::default()
+        };
+        let n = params.kept();
+        NativeSift {
+            params,
+            frame: (0, 0),
+            detector: None,
+            resampler: None,
+            grey: Vec::new(),
+            small: Vec::new(),
+            matches: Vec::with_capacity(n),
+            points_a: Vec::with_capacity(n),
+            points_b: Vec::with_capacity(n),
+            norm_a: Vec::with_capacity(n),
+            norm_b: Vec::with_capacity(n),
+            ransac: vantage_sift::EssentialRansac::new(vantage_sift::RansacParams::default(), n),
+        }
+    }
+
+    /// Sizes every buffer for `width × height` frames (on the first frame, or a new size).
+    fn prepare(&mut self, config: &SiftConfig, width: u32, height: u32) {
+        let full = (width as usize, height as usize);
+        let (w, h) = working_size(config, width, height);
+        self.grey = vec![0; full.0 * full.1];
+        self.resampler = ((w, h) != full).then(|| vantage_sift::Resampler::new(full, (w, h)));
+        self.small = vec![0; w * h];
+        self.detector = Some(vantage_sift::Detector::new(self.params, w, h));
+        self.frame = (width, height);
+    }
+
+    fn detect(
+        &mut self,
+        config: &SiftConfig,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        out: &mut Features,
+    ) -> usize {
+        if self.frame != (width, height) || self.detector.is_none() {
+            self.prepare(config, width, height);
+        }
+        if out.native.keypoints.capacity() < self.params.kept() {
+            out.native = vantage_sift::Features::for_params(&self.params);
+        }
+        vantage_sift::grey_from_rgb(rgb, &mut self.grey);
+        let image = match &mut self.resampler {
+            Some(r) => {
+                r.resize(&self.grey, &mut self.small);
+                &self.small
+            }
+            None => &self.grey,
+        };
+        if let Some(d) = &mut self.detector {
+            d.detect(image, &mut out.native);
+        }
+        out.native.len()
+    }
+
+    fn ratio_matches(&mut self, config: &SiftConfig, a: &Features, b: &Features) -> usize {
+        self.points_a.clear();
+        self.points_b.clear();
+        vantage_sift::ratio_matches(&a.native, &b.native, config.ratio, &mut self.matches);
+        for m in &self.matches {
+            let p = a.native.keypoints[m.a as usize];
+            let q = b.native.keypoints[m.b as usize];
+            self.points_a.push([p.x, p.y]);
+            self.points_b.push([q.x, q.y]);
+        }
+        self.matches.len()
+    }
+
+    /// `findEssentialMat`'s contract: points normalised by the camera, the pixel threshold
+    /// divided by the mean focal length.
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> usize {
+        let [fx, fy, cx, cy] = camera;
+        let norm = |p: &[f32; 2]| [(p[0] as f64 - cx) / fx, (p[1] as f64 - cy) / fy];
+        self.norm_a.clear();
+        self.norm_b.clear();
+        self.norm_a.extend(self.points_a.iter().map(norm));
+        self.norm_b.extend(self.points_b.iter().map(norm));
+        self.ransac.params.threshold = config.ransac_threshold_px / ((fx + fy) / 2.0);
+        self.ransac
+            .estimate(&self.norm_a, &self.norm_b)
+            .map_or(0, |e| e.inliers)
     }
 }

@@ -1,0 +1,44 @@
+//! Runs the detector on a synthetic textured image in a loop, for a profiler:
+//! `cargo run --release -p vantage-sift --example profile -- [size] [frames]`.
+
+use vantage_sift::{Detector, Features, Params};
+
+fn main() {
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().unwrap())
+        .collect();
+    let (size, frames) = (*args.first().unwrap_or(&128), *args.get(1).unwrap_or(&200));
+    let mut img = vec![0u8; size * size];
+    let mut s = 1u64;
+    for (i, p) in img.iter_mut().enumerate() {
+        let (x, y) = ((i % size) as f32, (i / size) as f32);
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let noise = (s >> 56) as f32 / 8.0;
+        let v = 128.0
+            + 50.0 * (x * 0.21).sin() * (y * 0.17).cos()
+            + 30.0 * ((x + y) * 0.09).sin()
+            + 20.0 * (x * 0.5 + (y * 0.3).sin() * 4.0).sin()
+            + noise;
+        *p = v.clamp(0.0, 255.0) as u8;
+    }
+    let params = Params::default();
+    let mut d = Detector::new(params, size, size);
+    let mut f = Features::for_params(&params);
+    let mut times: Vec<f64> = (0..frames)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            d.detect(&img, &mut f);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!(
+        "{size}²: {} keypoints, ms per frame: min {:.2} median {:.2}",
+        f.len(),
+        times[0],
+        times[frames / 2]
+    );
+}

@@ -1,0 +1,190 @@
+//! Separable Gaussian blur on f32 images with OpenCV's kernel (size `round(8σ + 1) | 1`,
+//! normalised in f64) and border (`BORDER_REFLECT_101`). Both passes are written as
+//! row-wide multiply-adds so the compiler vectorises them; on x86-64 with AVX2 the same code
+//! is compiled a second time for it and chosen at run time.
+
+/// The kernel `cv::getGaussianKernel(round(8σ+1)|1, σ)` gives.
+pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
+    let n = (((sigma as f64) * 8.0 + 1.0).round() as usize) | 1;
+    let mid = (n - 1) as f64 / 2.0;
+    let s2 = 2.0 * sigma as f64 * sigma as f64;
+    let raw: Vec<f64> = (0..n)
+        .map(|i| (-((i as f64 - mid).powi(2)) / s2).exp())
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    raw.iter().map(|v| (v / sum) as f32).collect()
+}
+
+/// `BORDER_REFLECT_101`: …, 2, 1 | 0, 1, 2, …, n−1 | n−2, …, for any offset.
+pub fn reflect101(mut i: isize, n: usize) -> usize {
+    let n = n as isize;
+    if n == 1 {
+        return 0;
+    }
+    loop {
+        if i < 0 {
+            i = -i;
+        } else if i >= n {
+            i = 2 * n - 2 - i;
+        } else {
+            return i as usize;
+        }
+    }
+}
+
+/// Scratch for [`Blur::run`], sized for the largest image and kernel.
+#[derive(Debug, Clone)]
+pub struct Blur {
+    padded: Vec<f32>,
+    tmp: Vec<f32>,
+}
+
+impl Blur {
+    pub fn new(max_width: usize, max_pixels: usize, max_taps: usize) -> Self {
+        Blur {
+            padded: vec![0.0; max_width + max_taps],
+            tmp: vec![0.0; max_pixels],
+        }
+    }
+
+    /// `dst = kernel ⊛ src` over a `w × h` image.
+    pub fn run(&mut self, src: &[f32], dst: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked above)
+            return unsafe { run_avx2(self, src, dst, w, h, kernel) };
+        }
+        run_portable(self, src, dst, w, h, kernel)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+    run_portable(b, src, dst, w, h, k)
+}
+
+#[inline(always)]
+fn run_portable(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+    let r = k.len() / 2;
+    let padded = &mut b.padded[..w + 2 * r];
+    let tmp = &mut b.tmp[..w * h];
+    // horizontal: each row padded by reflection, then one multiply-add per tap
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        padded[r..r + w].copy_from_slice(row);
+        for i in 0..r {
+            padded[r - 1 - i] = row[reflect101(-(i as isize) - 1, w)];
+            padded[r + w + i] = row[reflect101((w + i) as isize, w)];
+        }
+        let out = &mut tmp[y * w..(y + 1) * w];
+        // the kernel is symmetric: one multiply per pair of taps
+        for (o, &v) in out.iter_mut().zip(&padded[r..r + w]) {
+            *o = k[r] * v;
+        }
+        for t in 0..r {
+            let kt = k[t];
+            axpy2(
+                out,
+                &padded[t..t + w],
+                &padded[2 * r - t..2 * r - t + w],
+                kt,
+            );
+        }
+    }
+    // vertical: each output row a weighted sum of whole input rows
+    for y in 0..h {
+        let out = &mut dst[y * w..(y + 1) * w];
+        for (o, &v) in out.iter_mut().zip(&tmp[y * w..(y + 1) * w]) {
+            *o = k[r] * v;
+        }
+        for t in 0..r {
+            let kt = k[t];
+            let ya = reflect101(y as isize + t as isize - r as isize, h);
+            let yb = reflect101(y as isize + r as isize - t as isize, h);
+            axpy2(
+                out,
+                &tmp[ya * w..(ya + 1) * w],
+                &tmp[yb * w..(yb + 1) * w],
+                kt,
+            );
+        }
+    }
+}
+
+/// `out += k · (a + b)`, eight lanes at a time where the CPU has AVX2.
+#[inline(always)]
+fn axpy2(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
+    let n = out.len().min(a.len()).min(b.len());
+    let mut x = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        use std::arch::x86_64::*;
+        // SAFETY: AVX2 is present (checked); every access is below n, within all three slices
+        unsafe {
+            let kv = _mm256_set1_ps(k);
+            while x + 8 <= n {
+                let s = _mm256_add_ps(
+                    _mm256_loadu_ps(a.as_ptr().add(x)),
+                    _mm256_loadu_ps(b.as_ptr().add(x)),
+                );
+                let o = _mm256_loadu_ps(out.as_ptr().add(x));
+                _mm256_storeu_ps(
+                    out.as_mut_ptr().add(x),
+                    _mm256_add_ps(o, _mm256_mul_ps(kv, s)),
+                );
+                x += 8;
+            }
+        }
+    }
+    while x < n {
+        out[x] += k * (a[x] + b[x]);
+        x += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kernel_is_opencvs_size_and_sums_to_one() {
+        // round(8·1.6 + 1) = 14, made odd
+        let k = gaussian_kernel(1.6);
+        assert_eq!(k.len(), 15);
+        assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(k[7] > k[6] && (k[0] - k[14]).abs() < 1e-9);
+        assert_eq!(gaussian_kernel(1.249).len(), 11);
+    }
+
+    #[test]
+    fn reflect101_mirrors_without_repeating_the_edge() {
+        let got: Vec<usize> = (-3..7).map(|i| reflect101(i, 4)).collect();
+        assert_eq!(got, [3, 2, 1, 0, 1, 2, 3, 2, 1, 0]);
+        assert_eq!(reflect101(-9, 3), 1);
+    }
+
+    /// Against a direct 2-D sum with the same border: the separable passes agree.
+    #[test]
+    fn separable_equals_direct_convolution() {
+        let (w, h) = (9, 6);
+        let src: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 23) as f32).collect();
+        let k = gaussian_kernel(1.2);
+        let r = k.len() as isize / 2;
+        let mut dst = vec![0.0; w * h];
+        Blur::new(w, w * h, k.len()).run(&src, &mut dst, w, h, &k);
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0f64;
+                for (i, ki) in k.iter().enumerate() {
+                    for (j, kj) in k.iter().enumerate() {
+                        let sy = reflect101(y as isize + i as isize - r, h);
+                        let sx = reflect101(x as isize + j as isize - r, w);
+                        s += (*ki as f64) * (*kj as f64) * src[sy * w + sx] as f64;
+                    }
+                }
+                assert!((dst[y * w + x] as f64 - s).abs() < 1e-3, "({x},{y})");
+            }
+        }
+    }
+}

@@ -1,0 +1,385 @@
+//! Gradients per pyramid level and the 4×4×8 descriptor (OpenCV's `calcSIFTDescriptor`).
+//!
+//! OpenCV computes each sample's gradient inside every keypoint's window; the windows of a
+//! frame's keypoints overlap many times over, so here a level's gradients (the same central
+//! differences, magnitude and angle in degrees) are computed once, the first time a keypoint
+//! on it needs them.
+
+use crate::pyramid::Pyramid;
+use crate::{Descriptor, Keypoint};
+
+const D: usize = 4;
+const N: usize = 8;
+const DESCR_SCL_FCTR: f32 = 3.0;
+const DESCR_MAG_THR: f32 = 0.2;
+const INT_DESCR_FCTR: f32 = 512.0;
+/// Largest descriptor window radius kept (a keypoint of σ 3.6 octave pixels needs 38).
+const MAX_RADIUS: usize = 63;
+
+/// Magnitude and angle (degrees, [0, 360)) of one level; zero on the one-pixel border.
+#[derive(Debug, Clone)]
+pub struct LevelGradients {
+    pub mag: Vec<f32>,
+    pub ori: Vec<f32>,
+}
+
+/// One slot per octave and layer 1..=layers, filled lazily each frame.
+#[derive(Debug, Clone)]
+pub struct Gradients {
+    layers: usize,
+    slots: Vec<LevelGradients>,
+    fresh: Vec<bool>,
+}
+
+impl Gradients {
+    pub fn new(p: &Pyramid, layers: usize) -> Self {
+        let mut slots = Vec::new();
+        for &(w, h) in &p.dims {
+            for _ in 0..layers {
+                slots.push(LevelGradients {
+                    mag: vec![0.0; w * h],
+                    ori: vec![0.0; w * h],
+                });
+            }
+        }
+        let n = slots.len();
+        Gradients {
+            layers,
+            slots,
+            fresh: vec![false; n],
+        }
+    }
+
+    pub fn reset(&mut self) {
+        self.fresh.fill(false);
+    }
+
+    /// The gradients of octave `o`, layer `layer` (1..=layers), computing them if this frame
+    /// has not yet.
+    pub fn level(
+        &mut self,
+        img: &[f32],
+        o: usize,
+        layer: usize,
+        w: usize,
+        h: usize,
+    ) -> &LevelGradients {
+        let slot = o * self.layers + layer - 1;
+        if !self.fresh[slot] {
+            let g = &mut self.slots[slot];
+            for y in 1..h.saturating_sub(1) {
+                let (up, mid, down) = (
+                    &img[(y - 1) * w..y * w],
+                    &img[y * w..(y + 1) * w],
+                    &img[(y + 1) * w..(y + 2) * w],
+                );
+                let k = y * w;
+                gradient_row(up, mid, down, &mut g.mag[k..k + w], &mut g.ori[k..k + w]);
+            }
+            self.fresh[slot] = true;
+        }
+        &self.slots[slot]
+    }
+}
+
+/// Central differences of one row (`dy` up minus down, OpenCV's sign), as magnitude and
+/// angle; the row's first and last pixels are left alone.
+fn gradient_row(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above)
+        return unsafe { gradient_row_avx2(up, mid, down, mag, ori) };
+    }
+    gradient_row_portable(up, mid, down, mag, ori)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gradient_row_avx2(
+    up: &[f32],
+    mid: &[f32],
+    down: &[f32],
+    mag: &mut [f32],
+    ori: &mut [f32],
+) {
+    gradient_row_portable(up, mid, down, mag, ori)
+}
+
+#[inline(always)]
+fn gradient_row_portable(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32]) {
+    let w = mid.len();
+    if w < 3 {
+        return;
+    }
+    let (mag, ori) = (&mut mag[1..w - 1], &mut ori[1..w - 1]);
+    let (right, left) = (&mid[2..], &mid[..w - 2]);
+    let (up, down) = (&up[1..w - 1], &down[1..w - 1]);
+    for i in 0..w - 2 {
+        let dx = right[i] - left[i];
+        let dy = up[i] - down[i];
+        mag[i] = (dx * dx + dy * dy).sqrt();
+        ori[i] = atan2_deg(dy, dx);
+    }
+}
+
+const RAD: f32 = 180.0 / std::f32::consts::PI;
+
+/// `atan2(y, x)` in degrees in [0, 360), within 1e-3° (a minimax polynomial on [0, 1] and
+/// octant reduction, branch-free so a row of them vectorises; OpenCV's `fastAtan2` is within
+/// 0.3°). `atan2_deg(0, 0)` is 0.
+#[inline(always)]
+pub fn atan2_deg(y: f32, x: f32) -> f32 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = (ax.min(ay), ax.max(ay));
+    let t = lo / hi.max(f32::MIN_POSITIVE);
+    let t2 = t * t;
+    let p = t
+        * (0.999_977_26
+            + t2 * (-0.332_623_47
+                + t2 * (0.193_543_46
+                    + t2 * (-0.116_432_87 + t2 * (0.052_653_32 + t2 * -0.011_721_2)))));
+    let mut a = if ay > ax { 90.0 - p * RAD } else { p * RAD };
+    a = if x < 0.0 { 180.0 - a } else { a };
+    a = if y < 0.0 { 360.0 - a } else { a };
+    if a >= 360.0 {
+        a - 360.0
+    } else {
+        a
+    }
+}
+
+/// `floor` for |v| < 2³¹ without a libm call (x86-64's baseline has no `roundps`).
+#[inline(always)]
+pub fn floor_i(v: f32) -> i32 {
+    let t = v as i32;
+    t - ((t as f32) > v) as i32
+}
+
+/// `floor` of a spatial bin coordinate in (−1, D): `trunc(v + 1) − 1`, except that `v + 1`
+/// rounds up to `D + 1` just below `D` (3.9999998 + 1 = 5 in f32), which indexed past the
+/// histogram (found by `vantage bench sift` at 256²): hence the `min`.
+#[inline(always)]
+fn cell_floor(v: f32) -> i32 {
+    debug_assert!(v > -1.0 && v < D as f32);
+    // SAFETY: v + 1 is in (0, D + 1]
+    (unsafe { (v + 1.0).to_int_unchecked::<i32>() } - 1).min(D as i32 - 1)
+}
+
+/// The descriptor of `kp` on its level's gradients `g` (`w × h`, the level's octave).
+pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above)
+        return unsafe { describe_avx2(kp, g, w, h) };
+    }
+    describe_portable(kp, g, w, h)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn describe_avx2(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
+    describe_portable(kp, g, w, h)
+}
+
+#[inline(always)]
+fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
+    // back into the octave's pixels
+    let scale = 2f32.powi(-kp.octave);
+    let (px, py) = (kp.x * scale, kp.y * scale);
+    let scl = kp.size * scale * 0.5;
+    let mut ori = 360.0 - kp.angle;
+    if (ori - 360.0).abs() < f32::EPSILON {
+        ori = 0.0;
+    }
+    let (pt_x, pt_y) = (px.round() as isize, py.round() as isize);
+    let (sin_t, cos_t) = ori.to_radians().sin_cos();
+    let bins_per_deg = N as f32 / 360.0;
+    let exp_scale = -1.0 / (D as f32 * D as f32 * 0.5);
+    let hist_width = DESCR_SCL_FCTR * scl;
+    let radius = ((hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round()
+        as usize)
+        .min(MAX_RADIUS)
+        .min(((w * w + h * h) as f64).sqrt() as usize);
+    let (cos_t, sin_t) = (cos_t / hist_width, sin_t / hist_width);
+    // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
+    let mut e = [0f32; 2 * MAX_RADIUS + 1];
+    let inv_hw2 = 1.0 / (hist_width * hist_width);
+    for (k, v) in e.iter_mut().enumerate().take(2 * radius + 1) {
+        let d = k as f32 - radius as f32;
+        *v = (d * d * inv_hw2 * exp_scale).exp();
+    }
+    const HIST: usize = (D + 2) * (D + 2) * (N + 2);
+    let mut hist = [0f32; HIST];
+    let r = radius as isize;
+    let half = (D / 2) as f32 - 0.5;
+    let row = (D + 2) * (N + 2);
+    for i in -r..=r {
+        let y = pt_y + i;
+        if y <= 0 || y >= h as isize - 1 {
+            continue;
+        }
+        // the j for which both bins are inside (−1, D): four linear bounds on j
+        let (mut lo, mut hi) = (-r as f32, r as f32);
+        for (slope, offset) in [(cos_t, -(i as f32) * sin_t), (sin_t, i as f32 * cos_t)] {
+            // −1 < slope·j + offset + half < D
+            let (a, b) = (-1.0 - half - offset, D as f32 - half - offset);
+            if slope.abs() < 1e-12 {
+                if !(a < 0.0 && 0.0 < b) {
+                    lo = 1.0;
+                    hi = 0.0;
+                }
+            } else {
+                let (p, q) = (a / slope, b / slope);
+                lo = lo.max(p.min(q));
+                hi = hi.min(p.max(q));
+            }
+        }
+        let j0 = (floor_i(lo) as isize).max(-r).max(1 - pt_x);
+        let j1 = ((floor_i(hi) + 1) as isize)
+            .min(r)
+            .min(w as isize - 2 - pt_x);
+        if j1 < j0 {
+            continue;
+        }
+        // bins, angle bins and weighted magnitudes of the row's samples (vectorised), then
+        // their trilinear votes (scalar: they scatter)
+        let n = (j1 - j0 + 1) as usize;
+        let k0 = y as usize * w + (pt_x + j0) as usize;
+        let (mags, oris) = (&g.mag[k0..k0 + n], &g.ori[k0..k0 + n]);
+        let ew = &e[(j0 + r) as usize..(j0 + r) as usize + n];
+        let ei = e[(i + r) as usize];
+        let (jf0, fi) = (j0 as f32, i as f32);
+        let mut rb = [0f32; 2 * MAX_RADIUS + 1];
+        let mut cb = [0f32; 2 * MAX_RADIUS + 1];
+        let mut ob = [0f32; 2 * MAX_RADIUS + 1];
+        let mut mg = [0f32; 2 * MAX_RADIUS + 1];
+        for t in 0..n {
+            let j = jf0 + t as f32;
+            rb[t] = j * sin_t + fi * cos_t + half;
+            cb[t] = j * cos_t - fi * sin_t + half;
+            let o = (oris[t] - ori) * bins_per_deg;
+            ob[t] = if o < 0.0 { o + N as f32 } else { o };
+            mg[t] = mags[t] * ei * ew[t];
+        }
+        for t in 0..n {
+            let (rbin, cbin, obin, mag) = (rb[t], cb[t], ob[t], mg[t]);
+            // the interval is computed in floats: keep the exact test for its ends
+            if !(rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32) {
+                continue;
+            }
+            let (r0, c0) = (cell_floor(rbin), cell_floor(cbin));
+            // SAFETY: obin is in [0, N] (wrapped above)
+            let o_floor = unsafe { obin.to_int_unchecked::<i32>() };
+            let (rf, cf, of) = (rbin - r0 as f32, cbin - c0 as f32, obin - o_floor as f32);
+            let o0 = if o_floor >= N as i32 {
+                o_floor - N as i32
+            } else {
+                o_floor
+            };
+            let v_r1 = mag * rf;
+            let v_r0 = mag - v_r1;
+            let v_rc11 = v_r1 * cf;
+            let v_rc10 = v_r1 - v_rc11;
+            let v_rc01 = v_r0 * cf;
+            let v_rc00 = v_r0 - v_rc01;
+            let v_rco111 = v_rc11 * of;
+            let v_rco110 = v_rc11 - v_rco111;
+            let v_rco101 = v_rc10 * of;
+            let v_rco100 = v_rc10 - v_rco101;
+            let v_rco011 = v_rc01 * of;
+            let v_rco010 = v_rc01 - v_rco011;
+            let v_rco001 = v_rc00 * of;
+            let v_rco000 = v_rc00 - v_rco001;
+            let idx = (((r0 + 1) as usize * (D + 2)) + (c0 + 1) as usize) * (N + 2) + o0 as usize;
+            let cell = &mut hist[idx..idx + row + N + 4];
+            cell[0] += v_rco000;
+            cell[1] += v_rco001;
+            cell[N + 2] += v_rco010;
+            cell[N + 3] += v_rco011;
+            cell[row] += v_rco100;
+            cell[row + 1] += v_rco101;
+            cell[row + N + 2] += v_rco110;
+            cell[row + N + 3] += v_rco111;
+        }
+    }
+    let mut dst = [0f32; D * D * N];
+    for i in 0..D {
+        for j in 0..D {
+            let idx = ((i + 1) * (D + 2) + (j + 1)) * (N + 2);
+            hist[idx] += hist[idx + N];
+            hist[idx + 1] += hist[idx + N + 1];
+            dst[(i * D + j) * N..(i * D + j + 1) * N].copy_from_slice(&hist[idx..idx + N]);
+        }
+    }
+    let nrm2: f32 = dst.iter().map(|v| v * v).sum();
+    let thr = nrm2.sqrt() * DESCR_MAG_THR;
+    let mut nrm2 = 0.0;
+    for v in dst.iter_mut() {
+        *v = v.min(thr);
+        nrm2 += *v * *v;
+    }
+    let k = INT_DESCR_FCTR / nrm2.sqrt().max(f32::EPSILON);
+    for v in dst.iter_mut() {
+        *v = (*v * k).round().clamp(0.0, 255.0);
+    }
+    dst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bin_coordinate_just_below_the_last_cell_stays_in_it() {
+        let below = f32::from_bits(4f32.to_bits() - 1);
+        assert_eq!(cell_floor(below), 3);
+        assert_eq!(cell_floor(-0.5), -1);
+        assert_eq!(cell_floor(0.0), 0);
+        assert_eq!(cell_floor(2.7), 2);
+    }
+
+    /// Generated keypoints anywhere on a level (edges, every angle, small and large sizes):
+    /// never out of bounds, values in 0–255.
+    #[test]
+    fn any_keypoint_on_a_level_describes_without_panicking() {
+        let (w, h) = (48usize, 40usize);
+        let mut rng = crate::rng::Rng::new(7);
+        let mut unit = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+        let img: Vec<f32> = (0..w * h).map(|_| unit() * 255.0).collect();
+        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
+        p.gauss[1].copy_from_slice(&img);
+        let mut grads = Gradients::new(&p, 3);
+        let g = grads.level(&p.gauss[1], 0, 1, w, h).clone();
+        for i in 0..20_000 {
+            let kp = Keypoint {
+                x: unit() * (w as f32 - 1.0) / 2.0,
+                y: unit() * (h as f32 - 1.0) / 2.0,
+                size: 0.5 + unit() * 12.0,
+                angle: if i % 7 == 0 {
+                    (i % 4) as f32 * 90.0
+                } else {
+                    unit() * 360.0
+                },
+                response: 1.0,
+                octave: -1,
+                layer: 1,
+            };
+            let d = describe(&kp, &g, w, h);
+            assert!(d.iter().all(|v| (0.0..=255.0).contains(v)), "{kp:?}");
+        }
+    }
+
+    #[test]
+    fn atan2_deg_is_within_a_thousandth_of_a_degree() {
+        for i in 0..3600 {
+            let a = (i as f32 * 0.1).to_radians();
+            for r in [0.01f32, 1.0, 300.0] {
+                let (y, x) = (r * a.sin(), r * a.cos());
+                let want = y.atan2(x).to_degrees().rem_euclid(360.0);
+                let got = atan2_deg(y, x);
+                let diff = (got - want).abs().min(360.0 - (got - want).abs());
+                assert!(diff < 1e-3, "{i}: {got} vs {want}");
+            }
+        }
+    }
+}

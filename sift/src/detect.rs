@@ -1,0 +1,476 @@
+//! Scale-space extrema, their refinement, orientation and the cap (OpenCV's
+//! `findScaleSpaceExtrema`, `adjustLocalExtrema`, `calcOrientationHist`,
+//! `removeDuplicatedSorted` and `retainBest`), then the descriptors.
+
+use crate::describe::{describe, Gradients};
+use crate::pyramid::Pyramid;
+use crate::{Features, Keypoint, Params};
+
+/// Extrema closer than this to an octave's edge are skipped.
+const BORDER: usize = 5;
+const MAX_INTERP_STEPS: usize = 5;
+const ORI_BINS: usize = 36;
+const ORI_RADIUS: f32 = 3.0 * 1.5;
+const ORI_SIG_FCTR: f32 = 1.5;
+const ORI_PEAK_RATIO: f32 = 0.8;
+/// Largest orientation window radius kept (σ of 3.6 octave pixels needs 16).
+const MAX_ORI_RADIUS: usize = 40;
+
+/// Detects and describes SIFT features on grey images of one size.
+#[derive(Debug, Clone)]
+pub struct Detector {
+    pub params: Params,
+    pub width: usize,
+    pub height: usize,
+    pyramid: Pyramid,
+    grads: Gradients,
+    candidates: Vec<Keypoint>,
+    overflow: usize,
+}
+
+/// A refined extremum, in its octave's pixels.
+struct Extremum {
+    r: usize,
+    c: usize,
+    layer: usize,
+    xr: f32,
+    xc: f32,
+    xi: f32,
+    contrast: f32,
+}
+
+impl Detector {
+    /// Allocates every buffer for `width × height` images.
+    pub fn new(params: Params, width: usize, height: usize) -> Self {
+        let pyramid = Pyramid::new(&params, width, height);
+        let grads = Gradients::new(&pyramid, params.octave_layers);
+        Detector {
+            params,
+            width,
+            height,
+            grads,
+            pyramid,
+            candidates: Vec::with_capacity(params.capacity()),
+            overflow: 0,
+        }
+    }
+
+    /// Keypoints and descriptors of a `width × height` grey image into `out` (which keeps
+    /// its capacity: made by [`Features::for_params`], it never grows).
+    pub fn detect(&mut self, grey: &[u8], out: &mut Features) {
+        assert!(
+            grey.len() >= self.width * self.height,
+            "grey image too small"
+        );
+        self.pyramid.build(grey, self.width, self.height);
+        self.grads.reset();
+        self.candidates.clear();
+        self.overflow = 0;
+        let layers = self.params.octave_layers;
+        for o in 0..self.pyramid.octaves {
+            for layer in 1..=layers {
+                self.scan(o, layer);
+            }
+        }
+        // OpenCV: sort, drop exact duplicates, keep the strongest
+        let c = &mut self.candidates;
+        c.sort_unstable_by(|a, b| {
+            (b.x, b.y, b.size, b.angle)
+                .partial_cmp(&(a.x, a.y, a.size, a.angle))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        c.dedup_by(|a, b| a.x == b.x && a.y == b.y && a.size == b.size && a.angle == b.angle);
+        let kept = self.params.kept();
+        if c.len() > kept {
+            c.select_nth_unstable_by(kept - 1, |a, b| b.response.total_cmp(&a.response));
+            c.truncate(kept);
+        }
+        out.keypoints.clear();
+        out.descriptors.clear();
+        out.overflow = self.overflow;
+        let first = if self.params.upsample { -1 } else { 0 };
+        for kp in self.candidates.iter() {
+            let o = (kp.octave - first) as usize;
+            let level = o * self.pyramid.levels + kp.layer as usize;
+            let (w, h) = self.pyramid.dims[o];
+            let g = self
+                .grads
+                .level(&self.pyramid.gauss[level], o, kp.layer as usize, w, h);
+            out.keypoints.push(*kp);
+            out.descriptors.push(describe(kp, g, w, h));
+        }
+    }
+
+    fn scan(&mut self, o: usize, layer: usize) {
+        let (w, h) = self.pyramid.dims[o];
+        if w <= 2 * BORDER || h <= 2 * BORDER {
+            return;
+        }
+        let layers = self.params.octave_layers;
+        let threshold = (0.5 * self.params.contrast_threshold / layers as f32 * 255.0).floor();
+        let per = self.pyramid.levels - 1;
+        let base = o * per + layer;
+        for r in BORDER..h - BORDER {
+            for c in BORDER..w - BORDER {
+                let val = self.pyramid.dog[base][r * w + c];
+                if val.abs() <= threshold {
+                    continue;
+                }
+                if !self.is_extremum(base, w, r, c, val) {
+                    continue;
+                }
+                if let Some(e) = self.refine(o, layer, r, c) {
+                    self.orient(o, e);
+                }
+            }
+        }
+    }
+
+    fn is_extremum(&self, base: usize, w: usize, r: usize, c: usize, val: f32) -> bool {
+        let dog = &self.pyramid.dog;
+        let k = r * w + c;
+        // the same layer's eight neighbours first (most pixels fail there), then the 18 of
+        // the layers above and below
+        let offsets = [
+            k - 1,
+            k + 1,
+            k - w - 1,
+            k - w,
+            k - w + 1,
+            k + w - 1,
+            k + w,
+            k + w + 1,
+        ];
+        let cur = &dog[base];
+        if val > 0.0 {
+            if offsets.iter().any(|&o| cur[o] > val) {
+                return false;
+            }
+            for img in [&dog[base - 1], &dog[base + 1]] {
+                if img[k] > val || offsets.iter().any(|&o| img[o] > val) {
+                    return false;
+                }
+            }
+        } else {
+            if offsets.iter().any(|&o| cur[o] < val) {
+                return false;
+            }
+            for img in [&dog[base - 1], &dog[base + 1]] {
+                if img[k] < val || offsets.iter().any(|&o| img[o] < val) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Quadratic fit of the DoG around (r, c, layer), moving to the neighbour up to five
+    /// times; then the contrast and edge tests.
+    fn refine(&self, o: usize, mut layer: usize, mut r: usize, mut c: usize) -> Option<Extremum> {
+        let p = &self.params;
+        let layers = p.octave_layers;
+        let (w, h) = self.pyramid.dims[o];
+        let per = self.pyramid.levels - 1;
+        let img_scale = 1.0 / 255.0;
+        let deriv = img_scale * 0.5;
+        let second = img_scale;
+        let cross = img_scale * 0.25;
+        let (mut xi, mut xr, mut xc) = (0.0f32, 0.0f32, 0.0f32);
+        let mut converged = false;
+        let derivs = |layer: usize, r: usize, c: usize| {
+            let idx = o * per + layer;
+            let img = &self.pyramid.dog[idx];
+            let prev = &self.pyramid.dog[idx - 1];
+            let next = &self.pyramid.dog[idx + 1];
+            let at = |m: &[f32], y: usize, x: usize| m[y * w + x];
+            let d = [
+                (at(img, r, c + 1) - at(img, r, c - 1)) * deriv,
+                (at(img, r + 1, c) - at(img, r - 1, c)) * deriv,
+                (at(next, r, c) - at(prev, r, c)) * deriv,
+            ];
+            let v2 = at(img, r, c) * 2.0;
+            let dxx = (at(img, r, c + 1) + at(img, r, c - 1) - v2) * second;
+            let dyy = (at(img, r + 1, c) + at(img, r - 1, c) - v2) * second;
+            let dss = (at(next, r, c) + at(prev, r, c) - v2) * second;
+            let dxy = (at(img, r + 1, c + 1) - at(img, r + 1, c - 1) - at(img, r - 1, c + 1)
+                + at(img, r - 1, c - 1))
+                * cross;
+            let dxs = (at(next, r, c + 1) - at(next, r, c - 1) - at(prev, r, c + 1)
+                + at(prev, r, c - 1))
+                * cross;
+            let dys = (at(next, r + 1, c) - at(next, r - 1, c) - at(prev, r + 1, c)
+                + at(prev, r - 1, c))
+                * cross;
+            (
+                d,
+                [[dxx, dxy, dxs], [dxy, dyy, dys], [dxs, dys, dss]],
+                at(img, r, c),
+            )
+        };
+        for _ in 0..MAX_INTERP_STEPS {
+            let (d, hm, _) = derivs(layer, r, c);
+            let x = solve3(hm, d)?;
+            (xc, xr, xi) = (-x[0], -x[1], -x[2]);
+            if xi.abs() < 0.5 && xr.abs() < 0.5 && xc.abs() < 0.5 {
+                converged = true;
+                break;
+            }
+            let big = (i32::MAX / 3) as f32;
+            if xi.abs() > big || xr.abs() > big || xc.abs() > big {
+                return None;
+            }
+            let nc = c as i64 + xc.round() as i64;
+            let nr = r as i64 + xr.round() as i64;
+            let nl = layer as i64 + xi.round() as i64;
+            if nl < 1
+                || nl > layers as i64
+                || nc < BORDER as i64
+                || nc >= (w - BORDER) as i64
+                || nr < BORDER as i64
+                || nr >= (h - BORDER) as i64
+            {
+                return None;
+            }
+            (c, r, layer) = (nc as usize, nr as usize, nl as usize);
+        }
+        if !converged {
+            return None;
+        }
+        let (d, hm, v) = derivs(layer, r, c);
+        let t = d[0] * xc + d[1] * xr + d[2] * xi;
+        let contrast = v * img_scale + t * 0.5;
+        if contrast.abs() * (layers as f32) < p.contrast_threshold {
+            return None;
+        }
+        let (dxx, dyy, dxy) = (hm[0][0], hm[1][1], hm[0][1]);
+        let tr = dxx + dyy;
+        let det = dxx * dyy - dxy * dxy;
+        let e = p.edge_threshold;
+        if det <= 0.0 || tr * tr * e >= (e + 1.0) * (e + 1.0) * det {
+            return None;
+        }
+        Some(Extremum {
+            r,
+            c,
+            layer,
+            xr,
+            xc,
+            xi,
+            contrast,
+        })
+    }
+
+    /// The dominant orientations of a refined extremum; one keypoint each.
+    fn orient(&mut self, o: usize, e: Extremum) {
+        let p = &self.params;
+        let layers = p.octave_layers as f32;
+        let first: i32 = if p.upsample { -1 } else { 0 };
+        let octave_scale = (1u32 << o) as f32;
+        // in octave pixels: σ of the keypoint's level, interpolated
+        let scl_octv = p.sigma * 2f32.powf((e.layer as f32 + e.xi) / layers);
+        let size = scl_octv * octave_scale * 2.0;
+        let radius = ((ORI_RADIUS * scl_octv).round() as usize).min(MAX_ORI_RADIUS);
+        let sigma_w = ORI_SIG_FCTR * scl_octv;
+        let (w, h) = self.pyramid.dims[o];
+        let level = o * self.pyramid.levels + e.layer;
+        let g = self
+            .grads
+            .level(&self.pyramid.gauss[level], o, e.layer, w, h);
+        let mut weights = [0f32; 2 * MAX_ORI_RADIUS + 1];
+        let expf_scale = -1.0 / (2.0 * sigma_w * sigma_w);
+        for (i, wgt) in weights.iter_mut().enumerate().take(2 * radius + 1) {
+            let d = i as f32 - radius as f32;
+            *wgt = (d * d * expf_scale).exp();
+        }
+        let mut raw = [0f32; ORI_BINS];
+        let (r0, c0) = (e.r as isize, e.c as isize);
+        for i in -(radius as isize)..=radius as isize {
+            let y = r0 + i;
+            if y <= 0 || y >= h as isize - 1 {
+                continue;
+            }
+            for j in -(radius as isize)..=radius as isize {
+                let x = c0 + j;
+                if x <= 0 || x >= w as isize - 1 {
+                    continue;
+                }
+                let k = y as usize * w + x as usize;
+                let wgt = weights[(i + radius as isize) as usize]
+                    * weights[(j + radius as isize) as usize];
+                // round half up: the angle is never negative
+                let mut bin = ((ORI_BINS as f32 / 360.0) * g.ori[k] + 0.5) as usize;
+                if bin >= ORI_BINS {
+                    bin -= ORI_BINS;
+                }
+                raw[bin] += wgt * g.mag[k];
+            }
+        }
+        let n = ORI_BINS;
+        let mut hist = [0f32; ORI_BINS];
+        for i in 0..n {
+            let at = |d: isize| raw[(i as isize + d).rem_euclid(n as isize) as usize];
+            hist[i] = (at(-2) + at(2)) * (1.0 / 16.0)
+                + (at(-1) + at(1)) * (4.0 / 16.0)
+                + at(0) * (6.0 / 16.0);
+        }
+        let omax = hist.iter().cloned().fold(0.0f32, f32::max);
+        let thr = omax * ORI_PEAK_RATIO;
+        let unscale = if p.upsample { 0.5 } else { 1.0 };
+        for j in 0..n {
+            let l = if j > 0 { j - 1 } else { n - 1 };
+            let r2 = if j < n - 1 { j + 1 } else { 0 };
+            if hist[j] > hist[l] && hist[j] > hist[r2] && hist[j] >= thr {
+                let mut bin =
+                    j as f32 + 0.5 * (hist[l] - hist[r2]) / (hist[l] - 2.0 * hist[j] + hist[r2]);
+                if bin < 0.0 {
+                    bin += n as f32;
+                } else if bin >= n as f32 {
+                    bin -= n as f32;
+                }
+                let mut angle = 360.0 - (360.0 / n as f32) * bin;
+                if (angle - 360.0).abs() < f32::EPSILON {
+                    angle = 0.0;
+                }
+                if self.candidates.len() == self.candidates.capacity() {
+                    self.overflow += 1;
+                    continue;
+                }
+                self.candidates.push(Keypoint {
+                    x: (e.c as f32 + e.xc) * octave_scale * unscale,
+                    y: (e.r as f32 + e.xr) * octave_scale * unscale,
+                    size: size * unscale,
+                    angle,
+                    response: e.contrast.abs(),
+                    octave: o as i32 + first,
+                    layer: e.layer as u32,
+                });
+            }
+        }
+    }
+}
+
+/// Solves the 3×3 system `m x = b` (Gaussian elimination, partial pivoting); `None` when
+/// singular.
+fn solve3(m: [[f32; 3]; 3], b: [f32; 3]) -> Option<[f32; 3]> {
+    let mut a = [[0f64; 4]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            a[i][j] = m[i][j] as f64;
+        }
+        a[i][3] = b[i] as f64;
+    }
+    for col in 0..3 {
+        let piv = (col..3).max_by(|&x, &y| a[x][col].abs().total_cmp(&a[y][col].abs()))?;
+        if a[piv][col].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(col, piv);
+        for row in 0..3 {
+            if row != col {
+                let f = a[row][col] / a[col][col];
+                for k in col..4 {
+                    a[row][k] -= f * a[col][k];
+                }
+            }
+        }
+    }
+    Some([
+        (a[0][3] / a[0][0]) as f32,
+        (a[1][3] / a[1][1]) as f32,
+        (a[2][3] / a[2][2]) as f32,
+    ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob(w: usize, h: usize, cx: f32, cy: f32, sigma: f32) -> Vec<u8> {
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let d2 = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+                img[y * w + x] = (40.0 + 180.0 * (-d2 / (2.0 * sigma * sigma)).exp()) as u8;
+            }
+        }
+        img
+    }
+
+    /// A bright Gaussian blob is one keypoint at its centre, its size growing with the blob.
+    #[test]
+    fn a_blob_is_found_where_it_is_at_its_scale() {
+        let (w, h) = (96, 96);
+        let mut sizes = Vec::new();
+        for sigma in [3.0f32, 6.0] {
+            let img = blob(w, h, 47.3, 50.6, sigma);
+            let params = Params::default();
+            let mut d = Detector::new(params, w, h);
+            let mut f = Features::for_params(&params);
+            d.detect(&img, &mut f);
+            let best = f
+                .keypoints
+                .iter()
+                .max_by(|a, b| a.response.total_cmp(&b.response))
+                .expect("a keypoint");
+            assert!(
+                (best.x - 47.3).abs() < 0.5 && (best.y - 50.6).abs() < 0.5,
+                "σ {sigma}: at ({}, {})",
+                best.x,
+                best.y
+            );
+            // the scale-normalised Laplacian of a Gaussian blob of σ peaks at scale σ; a
+            // keypoint's size is twice its scale
+            let scale = best.size / 2.0;
+            assert!(
+                scale > 0.7 * sigma && scale < 1.4 * sigma,
+                "σ {sigma}: size {}",
+                best.size
+            );
+            sizes.push(best.size);
+        }
+        assert!(sizes[1] > 1.6 * sizes[0], "{sizes:?}");
+    }
+
+    #[test]
+    fn a_flat_image_has_no_keypoints_and_the_cap_holds() {
+        let params = Params {
+            max_features: 5,
+            ..Params::default()
+        };
+        let mut d = Detector::new(params, 64, 64);
+        let mut f = Features::for_params(&params);
+        d.detect(&vec![128u8; 64 * 64], &mut f);
+        assert!(f.is_empty());
+        // a checkerboard of blobs: many keypoints, five kept, the strongest
+        let mut img = vec![60u8; 64 * 64];
+        for by in 0..4 {
+            for bx in 0..4 {
+                let b = blob(64, 64, 8.0 + bx as f32 * 16.0, 8.0 + by as f32 * 16.0, 2.0);
+                for (p, q) in img.iter_mut().zip(&b) {
+                    *p = (*p).max(*q);
+                }
+            }
+        }
+        d.detect(&img, &mut f);
+        assert_eq!(f.len(), 5);
+        assert_eq!(f.descriptors.len(), 5);
+        assert!(f.keypoints.capacity() == 5);
+    }
+
+    #[test]
+    fn solve3_solves() {
+        let x = solve3(
+            [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]],
+            [3.0, 5.0, 5.0],
+        )
+        .unwrap();
+        for (got, want) in x.iter().zip([1.0, 1.0, 1.0]) {
+            assert!((got - want).abs() < 1e-5);
+        }
+        assert!(solve3(
+            [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]],
+            [1.0; 3]
+        )
+        .is_none());
+    }
+}

@@ -1,0 +1,181 @@
+//! The Gaussian and difference-of-Gaussian pyramids (OpenCV's `buildGaussianPyramid` and
+//! `buildDoGPyramid`), every level allocated once for one working size.
+
+use crate::blur::{gaussian_kernel, Blur};
+use crate::Params;
+
+/// Blur assumed already in the camera image (Lowe's 0.5).
+const INIT_SIGMA: f32 = 0.5;
+
+#[derive(Debug, Clone)]
+pub struct Pyramid {
+    pub octaves: usize,
+    /// Gaussian levels per octave: layers + 3.
+    pub levels: usize,
+    /// Width and height of each octave.
+    pub dims: Vec<(usize, usize)>,
+    /// `octaves × levels` images, octave-major.
+    pub gauss: Vec<Vec<f32>>,
+    /// `octaves × (levels − 1)` images.
+    pub dog: Vec<Vec<f32>>,
+    base_kernel: Vec<f32>,
+    /// Kernel taking level i−1 to level i (index 0 unused).
+    kernels: Vec<Vec<f32>>,
+    upsample: bool,
+    input: Vec<f32>,
+    base: Vec<f32>,
+    blur: Blur,
+}
+
+impl Pyramid {
+    pub fn new(params: &Params, width: usize, height: usize) -> Self {
+        let layers = params.octave_layers;
+        let levels = layers + 3;
+        let (bw, bh) = if params.upsample {
+            (width * 2, height * 2)
+        } else {
+            (width, height)
+        };
+        let first = if params.upsample { -1.0 } else { 0.0 };
+        let octaves = (((bw.min(bh) as f64).log2() - 2.0).round() - first).max(1.0) as usize;
+        let dims: Vec<(usize, usize)> = (0..octaves).map(|o| (bw >> o, bh >> o)).collect();
+        let sigma = params.sigma;
+        let k = 2f32.powf(1.0 / layers as f32);
+        let mut kernels = vec![Vec::new()];
+        for i in 1..levels {
+            let prev = k.powi(i as i32 - 1) * sigma;
+            let total = prev * k;
+            kernels.push(gaussian_kernel((total * total - prev * prev).sqrt()));
+        }
+        let init = if params.upsample {
+            INIT_SIGMA * 2.0
+        } else {
+            INIT_SIGMA
+        };
+        let base_kernel = gaussian_kernel((sigma * sigma - init * init).max(0.01).sqrt());
+        let max_taps = kernels
+            .iter()
+            .map(Vec::len)
+            .chain([base_kernel.len()])
+            .max()
+            .unwrap_or(1);
+        let mut gauss = Vec::with_capacity(octaves * levels);
+        let mut dog = Vec::with_capacity(octaves * (levels - 1));
+        for &(w, h) in &dims {
+            for _ in 0..levels {
+                gauss.push(vec![0.0; w * h]);
+            }
+            for _ in 0..levels - 1 {
+                dog.push(vec![0.0; w * h]);
+            }
+        }
+        Pyramid {
+            octaves,
+            levels,
+            dims,
+            gauss,
+            dog,
+            base_kernel,
+            kernels,
+            upsample: params.upsample,
+            input: vec![0.0; width * height],
+            base: vec![0.0; bw * bh],
+            blur: Blur::new(bw, bw * bh, max_taps),
+        }
+    }
+
+    /// Builds both pyramids from a `width × height` grey image.
+    pub fn build(&mut self, grey: &[u8], width: usize, height: usize) {
+        for (f, &g) in self.input.iter_mut().zip(grey) {
+            *f = g as f32;
+        }
+        let (bw, bh) = self.dims[0];
+        if self.upsample {
+            upsample2(&self.input, width, height, &mut self.base);
+        } else {
+            self.base.copy_from_slice(&self.input);
+        }
+        self.blur
+            .run(&self.base, &mut self.gauss[0], bw, bh, &self.base_kernel);
+        let levels = self.levels;
+        let layers = levels - 3;
+        for o in 0..self.octaves {
+            let (w, h) = self.dims[o];
+            for i in 0..levels {
+                let idx = o * levels + i;
+                if idx == 0 {
+                    continue;
+                }
+                let (done, rest) = self.gauss.split_at_mut(idx);
+                let dst = &mut rest[0];
+                if i == 0 {
+                    // every other pixel of the previous octave's level `layers` (2σ)
+                    let src = &done[(o - 1) * levels + layers];
+                    let pw = self.dims[o - 1].0;
+                    for y in 0..h {
+                        for x in 0..w {
+                            dst[y * w + x] = src[2 * y * pw + 2 * x];
+                        }
+                    }
+                } else {
+                    self.blur.run(&done[idx - 1], dst, w, h, &self.kernels[i]);
+                }
+            }
+            for i in 0..levels - 1 {
+                let (a, b) = (&self.gauss[o * levels + i], &self.gauss[o * levels + i + 1]);
+                let d = &mut self.dog[o * (levels - 1) + i];
+                for ((d, &a), &b) in d.iter_mut().zip(a).zip(b) {
+                    *d = b - a;
+                }
+            }
+        }
+    }
+}
+
+/// 2× bilinear enlargement with pixel centres aligned (`INTER_LINEAR`): each output pixel is
+/// ¾ of its nearer and ¼ of its farther input neighbour on each axis, edges clamped.
+fn upsample2(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
+    let dw = 2 * w;
+    let pick = |i: usize, n: usize, odd: bool| -> (usize, usize) {
+        if odd {
+            (i, (i + 1).min(n - 1))
+        } else {
+            (i, i.saturating_sub(1))
+        }
+    };
+    for oy in 0..2 * h {
+        let (y0, y1) = pick(oy / 2, h, oy % 2 == 1);
+        for ox in 0..dw {
+            let (x0, x1) = pick(ox / 2, w, ox % 2 == 1);
+            let near = 0.75 * src[y0 * w + x0] + 0.25 * src[y0 * w + x1];
+            let far = 0.75 * src[y1 * w + x0] + 0.25 * src[y1 * w + x1];
+            dst[oy * dw + ox] = 0.75 * near + 0.25 * far;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octave_layout_is_opencvs() {
+        let p = Pyramid::new(&Params::default(), 128, 128);
+        // log2(256) − 2 + 1 = 7 octaves of 6 levels, from 256² down to 4²
+        assert_eq!(p.octaves, 7);
+        assert_eq!(p.levels, 6);
+        assert_eq!(p.dims[0], (256, 256));
+        assert_eq!(p.dims[6], (4, 4));
+        let q = Pyramid::new(&Params::default(), 640, 480);
+        assert_eq!(q.dims[0], (1280, 960));
+        assert_eq!(q.octaves, 9);
+    }
+
+    #[test]
+    fn upsampling_a_ramp_interpolates_between_pixel_centres() {
+        let src = [0.0, 4.0, 8.0, 12.0];
+        let mut dst = [0.0; 8 * 2];
+        upsample2(&src, 4, 1, &mut dst);
+        assert_eq!(&dst[..8], &[0.0, 1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 12.0]);
+    }
+}
