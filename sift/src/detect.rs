@@ -26,6 +26,8 @@ pub struct Detector {
     grads: Gradients,
     candidates: Vec<Keypoint>,
     overflow: usize,
+    /// One row's prefilter result.
+    mask: Vec<u8>,
 }
 
 /// A refined extremum, in its octave's pixels.
@@ -52,6 +54,7 @@ impl Detector {
             pyramid,
             candidates: Vec::with_capacity(params.capacity()),
             overflow: 0,
+            mask: vec![0; width.max(1) * if params.upsample { 2 } else { 1 }],
         }
     }
 
@@ -110,12 +113,26 @@ impl Detector {
         let threshold = (0.5 * self.params.contrast_threshold / layers as f32 * 255.0).floor();
         let per = self.pyramid.levels - 1;
         let base = o * per + layer;
+        let span = w - 2 * BORDER;
         for r in BORDER..h - BORDER {
-            for c in BORDER..w - BORDER {
-                let val = self.pyramid.dog[base][r * w + c];
-                if val.abs() <= threshold {
+            // a vectorised first cut (above the threshold and an extremum of its four
+            // neighbours in the layer), then the full 26-neighbour test on what is left
+            {
+                let dog = &self.pyramid.dog[base];
+                prefilter(
+                    &dog[(r - 1) * w + BORDER..(r - 1) * w + BORDER + span],
+                    &dog[r * w + BORDER - 1..r * w + BORDER + span + 1],
+                    &dog[(r + 1) * w + BORDER..(r + 1) * w + BORDER + span],
+                    threshold,
+                    &mut self.mask[..span],
+                );
+            }
+            for i in 0..span {
+                if self.mask[i] == 0 {
                     continue;
                 }
+                let c = BORDER + i;
+                let val = self.pyramid.dog[base][r * w + c];
                 if !self.is_extremum(base, w, r, c, val) {
                     continue;
                 }
@@ -346,6 +363,38 @@ impl Detector {
                 });
             }
         }
+    }
+}
+
+/// `mask[i]` = 1 where `mid[i + 1]` is above `threshold` in magnitude and, by sign, no smaller
+/// (or no larger) than its left, right, upper and lower neighbours. `mid` has one extra
+/// sample at each end; `up` and `down` are aligned with `mask`.
+fn prefilter(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above)
+        return unsafe { prefilter_avx2(up, mid, down, threshold, mask) };
+    }
+    prefilter_portable(up, mid, down, threshold, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn prefilter_avx2(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
+    prefilter_portable(up, mid, down, threshold, mask)
+}
+
+#[inline(always)]
+fn prefilter_portable(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
+    let n = mask.len();
+    let (up, down) = (&up[..n], &down[..n]);
+    let (left, centre, right) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+    for i in 0..n {
+        let v = centre[i];
+        let max = v >= left[i] && v >= right[i] && v >= up[i] && v >= down[i];
+        let min = v <= left[i] && v <= right[i] && v <= up[i] && v <= down[i];
+        let keep = (v > threshold && max) | (v < -threshold && min);
+        mask[i] = keep as u8;
     }
 }
 
