@@ -20,12 +20,22 @@ fn quick(name: &str) -> (serde_json::Value, tempfile::TempDir) {
 fn sift_bench_quick_mode_writes_its_rows() {
     let (json, _dir) = quick("sift");
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 8, "4 sizes × (1 thread, default)");
+    assert_eq!(
+        rows.len(),
+        12,
+        "4 sizes × (OpenCV at 1 thread and its default, native)"
+    );
     for r in rows {
         assert_eq!(r["total"]["runs"], 3);
+        assert!(
+            r["speedup_vs_opencv_1_thread"].as_f64().unwrap() > 0.0,
+            "{r}"
+        );
         assert!(r["keypoints"].as_u64().unwrap() > 0, "{r}");
         assert!(r["inliers"].as_u64().unwrap() > 0, "{r}");
     }
+    let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
+    assert_eq!(engines.iter().filter(|e| **e == "native").count(), 4);
 }
 
 #[test]

@@ -113,19 +113,43 @@ pub struct MatchStats {
 /// The configured engine: detect, ratio-match, and check a pair's geometry.
 pub struct SiftEngine {
     pub config: SiftConfig,
-    backend: Backend,
+    backend: Box<dyn Engine + Send>,
 }
 
-enum Backend {
-    OpenCv(Box<OpenCvSift>),
-    Native(Box<NativeSift>),
+/// A frame as the engines take it: packed RGB8, borrowed (e.g. from shared memory).
+#[derive(Clone, Copy)]
+struct Frame<'a> {
+    rgb: &'a [u8],
+    width: u32,
+    height: u32,
+}
+
+/// What each engine does; [`SiftEngine`] checks the input and scales the camera once for both.
+trait Engine {
+    fn detect(
+        &mut self,
+        config: &SiftConfig,
+        frame: Frame,
+        out: &mut Features,
+    ) -> Result<usize, SiftError>;
+    /// Ratio-test matches from `a` to `b`, keeping the matched points.
+    fn ratio_matches(
+        &mut self,
+        config: &SiftConfig,
+        a: &Features,
+        b: &Features,
+    ) -> Result<usize, SiftError>;
+    /// RANSAC inliers among the points the last ratio match kept, with the working size's
+    /// camera `[fx, fy, cx, cy]`.
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError>;
+    fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])>;
 }
 
 impl SiftEngine {
     pub fn new(config: SiftConfig) -> Result<Self, SiftError> {
-        let backend = match config.engine {
-            SiftBackend::OpenCv => Backend::OpenCv(Box::new(OpenCvSift::new(&config)?)),
-            SiftBackend::Native => Backend::Native(Box::new(NativeSift::new(&config))),
+        let backend: Box<dyn Engine + Send> = match config.engine {
+            SiftBackend::OpenCv => Box::new(OpenCvSift::new(&config)?),
+            SiftBackend::Native => Box::new(NativeSift::new(&config)),
         };
         Ok(SiftEngine { config, backend })
     }
@@ -153,10 +177,8 @@ impl SiftEngine {
                 got: rgb.len(),
             });
         }
-        let n = match &mut self.backend {
-            Backend::OpenCv(e) => e.detect(&self.config, rgb, width, height, out)?,
-            Backend::Native(e) => e.detect(&self.config, rgb, width, height, out),
-        };
+        let frame = Frame { rgb, width, height };
+        let n = self.backend.detect(&self.config, frame, out)?;
         out.by = Some(self.config.engine);
         Ok(n)
     }
@@ -164,29 +186,13 @@ impl SiftEngine {
     /// Lowe's ratio-test matches from `a` to `b` (the study's `sift_matches` count); keeps
     /// the matched points for a geometric check.
     pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize, SiftError> {
-        match &mut self.backend {
-            Backend::OpenCv(e) => e.ratio_matches(&self.config, a, b),
-            Backend::Native(e) => Ok(e.ratio_matches(&self.config, a, b)),
-        }
+        self.backend.ratio_matches(&self.config, a, b)
     }
 
     /// The point pairs the last ratio match kept, at the working size (for tests and
     /// reports: allocates).
     pub fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])> {
-        match &self.backend {
-            Backend::OpenCv(e) => e
-                .points_a
-                .iter()
-                .zip(e.points_b.iter())
-                .map(|(p, q)| ([p.x, p.y], [q.x, q.y]))
-                .collect(),
-            Backend::Native(e) => e
-                .points_a
-                .iter()
-                .copied()
-                .zip(e.points_b.iter().copied())
-                .collect(),
-        }
+        self.backend.matched_points()
     }
 
     /// Ratio-test matches from `a` to `b`, then RANSAC on the essential matrix with the
@@ -213,10 +219,7 @@ impl SiftEngine {
             (k.cx as f64 + 0.5) * s - 0.5,
             (k.cy as f64 + 0.5) * s - 0.5,
         ];
-        stats.inliers = match &mut self.backend {
-            Backend::OpenCv(e) => e.inliers(&self.config, camera)?,
-            Backend::Native(e) => e.inliers(&self.config, camera),
-        };
+        stats.inliers = self.backend.inliers(&self.config, camera)?;
         Ok(stats)
     }
 }
@@ -263,15 +266,16 @@ impl OpenCvSift {
             camera: Mat::zeros(3, 3, CV_64F)?.to_mat()?,
         })
     }
+}
 
+impl Engine for OpenCvSift {
     fn detect(
         &mut self,
         config: &SiftConfig,
-        rgb: &[u8],
-        width: u32,
-        height: u32,
+        frame: Frame,
         out: &mut Features,
     ) -> Result<usize, SiftError> {
+        let Frame { rgb, width, height } = frame;
         // SAFETY: the Mat header borrows `rgb` for this call only and OpenCV only reads it
         // (cvt_color writes into `self.grey`); rows are packed, so step = width * 3.
         let view = unsafe {
@@ -344,7 +348,6 @@ impl OpenCvSift {
         Ok(self.points_a.len())
     }
 
-    /// RANSAC inliers among the points the last ratio match kept.
     fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError> {
         *self.camera.at_2d_mut::<f64>(0, 0)? = camera[0];
         *self.camera.at_2d_mut::<f64>(1, 1)? = camera[1];
@@ -365,6 +368,14 @@ impl OpenCvSift {
             return Ok(0);
         }
         Ok(opencv::core::count_non_zero(&self.inlier_mask)? as usize)
+    }
+
+    fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])> {
+        self.points_a
+            .iter()
+            .zip(self.points_b.iter())
+            .map(|(p, q)| ([p.x, p.y], [q.x, q.y]))
+            .collect()
     }
 }
 
@@ -417,15 +428,16 @@ impl NativeSift {
         self.detector = Some(vantage_sift::Detector::new(self.params, w, h));
         self.frame = (width, height);
     }
+}
 
+impl Engine for NativeSift {
     fn detect(
         &mut self,
         config: &SiftConfig,
-        rgb: &[u8],
-        width: u32,
-        height: u32,
+        frame: Frame,
         out: &mut Features,
-    ) -> usize {
+    ) -> Result<usize, SiftError> {
+        let Frame { rgb, width, height } = frame;
         if self.frame != (width, height) || self.detector.is_none() {
             self.prepare(config, width, height);
         }
@@ -443,10 +455,15 @@ impl NativeSift {
         if let Some(d) = &mut self.detector {
             d.detect(image, &mut out.native);
         }
-        out.native.len()
+        Ok(out.native.len())
     }
 
-    fn ratio_matches(&mut self, config: &SiftConfig, a: &Features, b: &Features) -> usize {
+    fn ratio_matches(
+        &mut self,
+        config: &SiftConfig,
+        a: &Features,
+        b: &Features,
+    ) -> Result<usize, SiftError> {
         self.points_a.clear();
         self.points_b.clear();
         vantage_sift::ratio_matches(&a.native, &b.native, config.ratio, &mut self.matches);
@@ -456,12 +473,12 @@ impl NativeSift {
             self.points_a.push([p.x, p.y]);
             self.points_b.push([q.x, q.y]);
         }
-        self.matches.len()
+        Ok(self.matches.len())
     }
 
     /// `findEssentialMat`'s contract: points normalised by the camera, the pixel threshold
     /// divided by the mean focal length.
-    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> usize {
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError> {
         let [fx, fy, cx, cy] = camera;
         let norm = |p: &[f32; 2]| [(p[0] as f64 - cx) / fx, (p[1] as f64 - cy) / fy];
         self.norm_a.clear();
@@ -469,8 +486,17 @@ impl NativeSift {
         self.norm_a.extend(self.points_a.iter().map(norm));
         self.norm_b.extend(self.points_b.iter().map(norm));
         self.ransac.params.threshold = config.ransac_threshold_px / ((fx + fy) / 2.0);
-        self.ransac
+        Ok(self
+            .ransac
             .estimate(&self.norm_a, &self.norm_b)
-            .map_or(0, |e| e.inliers)
+            .map_or(0, |e| e.inliers))
+    }
+
+    fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])> {
+        self.points_a
+            .iter()
+            .copied()
+            .zip(self.points_b.iter().copied())
+            .collect()
     }
 }
