@@ -18,31 +18,43 @@ use vantage_runtime::config::RewardConfig;
 use vantage_runtime::keyframes::consumer::{KeyframeSink, MapperThread, PoseLog};
 use vantage_runtime::keyframes::splat::SplatMapperSink;
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
+use vantage_runtime::reward::sift::SiftBackend;
 use vantage_runtime::reward::{Score, Scorer};
 use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::wire::*;
 use vantage_testkit::unique_prefix;
 
-/// Every per-step scorer: each term alone, and a weighted, normalised mix of all of them.
+/// Every per-step scorer: each term alone, and a weighted, normalised mix of all of them;
+/// the SIFT ones with each SIFT engine.
 fn scorers() -> Vec<(String, Box<dyn Scorer>)> {
-    [
-        "sift_keyframe",
-        "sift_matches",
-        "novelty",
-        "progress",
-        "surface",
-        "sift_keyframe+0.5*novelty+sift_matches+progress+surface",
-    ]
-    .iter()
-    .map(|mix| {
-        let config = RewardConfig {
-            mix: mix.to_string(),
-            episode_steps: if mix.contains('+') { 128 } else { 0 },
-            ..RewardConfig::default()
-        };
-        (mix.to_string(), config.make_scorer().unwrap())
-    })
-    .collect()
+    let mut out = Vec::new();
+    for engine in [SiftBackend::OpenCv, SiftBackend::Native] {
+        for mix in [
+            "sift_keyframe",
+            "sift_matches",
+            "novelty",
+            "progress",
+            "surface",
+            "sift_keyframe+0.5*novelty+sift_matches+progress+surface",
+        ] {
+            if engine == SiftBackend::Native && !mix.contains("sift") {
+                continue;
+            }
+            let mut config = RewardConfig {
+                mix: mix.to_string(),
+                episode_steps: if mix.contains('+') { 128 } else { 0 },
+                ..RewardConfig::default()
+            };
+            config.sift.engine = engine;
+            let label = if mix.contains("sift") {
+                format!("{mix} ({engine} SIFT)")
+            } else {
+                mix.to_string()
+            };
+            out.push((label, config.make_scorer().unwrap()));
+        }
+    }
+    out
 }
 
 /// Every agent, with the same seed: random, scripted, frontier, and a learned network
