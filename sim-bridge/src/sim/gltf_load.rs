@@ -455,8 +455,9 @@ fn estimate_floor(scene: &Scene) -> f32 {
     let bounds = scene.bounds();
     let bin = 0.05f32;
     let nbins = ((bounds.size().y / bin).ceil() as usize).max(1) + 1;
-    let mut area = vec![0f32; nbins];
-    let mut weighted_y = vec![0f32; nbins];
+    // upward-facing area per 5 cm band, kept sparse: one stray vertex 2,000 km away made a
+    // dense histogram of 42 million bands (335 MB, found by the 10⁵-case fuzz run)
+    let mut bands: Vec<(usize, f32, f32)> = Vec::new();
     for t in 0..scene.triangle_count() {
         let [a, b, c] = scene.triangle(t);
         let n = (b - a).cross(c - a);
@@ -466,24 +467,37 @@ fn estimate_floor(scene: &Scene) -> f32 {
         }
         let y = (a.y + b.y + c.y) / 3.0;
         let k = (((y - bounds.min.y) / bin) as usize).min(nbins - 1);
-        area[k] += len / 2.0;
-        weighted_y[k] += y * len / 2.0;
+        bands.push((k, len / 2.0, y * len / 2.0));
     }
-    let best = area.iter().cloned().fold(0.0, f32::max);
+    bands.sort_unstable_by_key(|b| b.0);
+    bands.dedup_by(|next, kept| {
+        if next.0 == kept.0 {
+            kept.1 += next.1;
+            kept.2 += next.2;
+            true
+        } else {
+            false
+        }
+    });
+    let best = bands.iter().map(|b| b.1).fold(0.0, f32::max);
     if best <= 0.0 {
         return bounds.min.y;
     }
+    let big = |b: &&(usize, f32, f32)| b.1 >= 0.5 * best;
     // lowest band with at least half the largest upward area, in the lower half of the scene
-    let big = |k: usize| area[k] >= 0.5 * best;
-    let Some(mut floor) = (0..(nbins / 2).max(1)).find(|&k| big(k)) else {
+    let half = (nbins / 2).max(1);
+    let Some(mut floor) = bands.iter().filter(|b| b.0 < half).find(big).copied() else {
         return bounds.min.y;
     };
+    // climb to the top of a slab: the highest big band within 0.5 m above, repeatedly
     let slab = (0.5 / bin) as usize;
-    while let Some(top) = (floor + 1..(floor + slab).min(nbins))
-        .rev()
-        .find(|&k| big(k))
+    while let Some(top) = bands
+        .iter()
+        .filter(|b| b.0 > floor.0 && b.0 < (floor.0 + slab).min(nbins))
+        .rfind(big)
+        .copied()
     {
         floor = top;
     }
-    weighted_y[floor] / area[floor]
+    floor.2 / floor.1
 }
