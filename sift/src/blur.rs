@@ -54,18 +54,26 @@ impl Blur {
             // SAFETY: the CPU has AVX2 (checked above)
             return unsafe { run_avx2(self, src, dst, w, h, kernel) };
         }
-        run_portable(self, src, dst, w, h, kernel)
+        run_portable::<false>(self, src, dst, w, h, kernel)
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn run_avx2(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
-    run_portable(b, src, dst, w, h, k)
+    run_portable::<true>(b, src, dst, w, h, k)
 }
 
+/// `AVX2`: the caller has checked that the CPU has AVX2 (the inner loop then uses it).
 #[inline(always)]
-fn run_portable(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
+fn run_portable<const AVX2: bool>(
+    b: &mut Blur,
+    src: &[f32],
+    dst: &mut [f32],
+    w: usize,
+    h: usize,
+    k: &[f32],
+) {
     let r = k.len() / 2;
     let padded = &mut b.padded[..w + 2 * r];
     let tmp = &mut b.tmp[..w * h];
@@ -84,7 +92,7 @@ fn run_portable(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, 
         }
         for t in 0..r {
             let kt = k[t];
-            axpy2(
+            axpy2::<AVX2>(
                 out,
                 &padded[t..t + w],
                 &padded[2 * r - t..2 * r - t + w],
@@ -102,7 +110,7 @@ fn run_portable(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, 
             let kt = k[t];
             let ya = reflect101(y as isize + t as isize - r as isize, h);
             let yb = reflect101(y as isize + r as isize - t as isize, h);
-            axpy2(
+            axpy2::<AVX2>(
                 out,
                 &tmp[ya * w..(ya + 1) * w],
                 &tmp[yb * w..(yb + 1) * w],
@@ -112,15 +120,17 @@ fn run_portable(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, 
     }
 }
 
-/// `out += k · (a + b)`, eight lanes at a time where the CPU has AVX2.
+/// `out += k · (a + b)`, eight lanes at a time with `AVX2` (which [`Blur::run`] has checked
+/// once, rather than every row and tap).
 #[inline(always)]
-fn axpy2(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
+fn axpy2<const AVX2: bool>(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
     let n = out.len().min(a.len()).min(b.len());
     let mut x = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if AVX2 {
         use std::arch::x86_64::*;
-        // SAFETY: AVX2 is present (checked); every access is below n, within all three slices
+        // SAFETY: AVX2 is present (the caller checked); every access is below n, within all
+        // three slices
         unsafe {
             let kv = _mm256_set1_ps(k);
             while x + 8 <= n {
