@@ -123,6 +123,7 @@ struct Drive {
     forward: u32,
     path_m: f32,
     idle: u64,
+    collisions: u32,
     /// Share of the surface seen within 3 m and 75° (the evaluation's completion).
     closeup_coverage: f32,
 }
@@ -148,7 +149,7 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize) -> Drive {
     let mut policy = FrontierPolicy::new(config);
     let (len, depth_offset) = frame_layout(size, size, true);
     let mut words = vec![0u16; len.div_ceil(2)];
-    let (mut forward, mut path_m, mut collided) = (0, 0.0, false);
+    let (mut forward, mut path_m, mut collided, mut collisions) = (0, 0.0, false, 0);
     for step in 0..steps {
         let obs = sim.observe().unwrap();
         let k = sim.config.intrinsics();
@@ -183,12 +184,14 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize) -> Drive {
         forward += (action == Primitive::MoveForward) as u32;
         let m = sim.step(action);
         collided = m.collided;
+        collisions += collided as u32;
         path_m += m.travelled_m;
     }
     Drive {
         forward,
         path_m,
         idle: policy.idle_decisions,
+        collisions,
         closeup_coverage: seen.iter().filter(|s| **s).count() as f32 / seen.len() as f32,
     }
 }
@@ -218,4 +221,32 @@ fn closeup_views_walk_on_where_frontier_exploration_stops() {
         "mean coverage gain {:.3}",
         gain / n as f32
     );
+}
+
+/// The follower steers only along lines and steps that keep clear of what the map holds,
+/// detouring around a corner instead of cutting it. In these multi-room validation scenes
+/// the old follower collided at door jambs and wall ends, sliding past them (3–5 times per
+/// 512 steps at 128², seed 0; this test's first assertion fails on it); now neither planner
+/// may, and both still walk through the rooms.
+#[test]
+fn the_planners_keep_clear_of_what_they_mapped() {
+    for scene in [100u64, 107, 110] {
+        for config in [FrontierConfig::default(), FrontierConfig::closeup()] {
+            let d = drive(config, scene, 0, 512);
+            eprintln!(
+                "procedural:{scene} closeup {}: {} collisions, {:.2} m, {} idle",
+                config.closeup_m, d.collisions, d.path_m, d.idle
+            );
+            assert_eq!(
+                d.collisions, 0,
+                "procedural:{scene}, closeup_m {}",
+                config.closeup_m
+            );
+            assert!(
+                d.path_m > 4.0,
+                "procedural:{scene}: walked {:.2} m",
+                d.path_m
+            );
+        }
+    }
 }

@@ -54,7 +54,7 @@ unsafe impl GlobalAlloc for PeakAlloc {
 }
 
 /// Bytes the calling thread held at its peak while `f` ran, above what it held before.
-fn peak_during<T>(f: impl FnOnce() -> T) -> (T, u64) {
+pub fn peak_during<T>(f: impl FnOnce() -> T) -> (T, u64) {
     let start = LIVE.with(|l| l.get());
     PEAK.with(|p| p.set(start));
     let out = f();

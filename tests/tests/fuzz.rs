@@ -685,3 +685,51 @@ fn gltf_loader() {
         },
     );
 }
+
+/// The gltf case the 10⁵ run found, which CI's 10⁴ cases do not reach: one vertex 2,000 km
+/// above a 4 × 4 m floor made the floor estimate's dense histogram 42 million bands (335 MB).
+#[test]
+fn gltf_loader_a_far_vertex_costs_no_memory() {
+    use serde_json::json;
+    use vantage_sim_bridge::sim::gltf_load::load_slice;
+    let floor = [
+        [-2.0, 0.0, -2.0],
+        [-2.0, 0.0, 2.0],
+        [2.0, 0.0, 2.0],
+        [-2.0, 0.0, -2.0],
+        [2.0, 0.0, 2.0],
+        [2.0, 0.0, -2.0],
+    ];
+    // a sliver of 1 m² facing z, reaching 2,000 km up (too small to make the scene z-up)
+    let far = [[0.0, 0.0, 0.0], [1e-6, 0.0, 0.0], [0.0, 2.0e6, 0.0]];
+    let points: Vec<[f32; 3]> = floor.iter().chain(&far).copied().collect();
+    let bin: Vec<u8> = points
+        .iter()
+        .flatten()
+        .flat_map(|v: &f32| v.to_le_bytes())
+        .collect();
+    let doc = json!({
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}}]}],
+        "buffers": [{"byteLength": bin.len()}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": bin.len()}],
+        "accessors": [{"bufferView": 0, "componentType": 5126, "count": points.len(),
+                       "type": "VEC3", "min": [-2, 0, -2], "max": [2, 2.0e6, 2]}]
+    });
+    let bytes = vantage_testkit::glb(&serde_json::to_vec(&doc).unwrap(), &bin);
+    let (scene, peak) = fuzz::peak_during(|| load_slice(&bytes, "far.glb", None));
+    let scene = scene.expect("a valid GLB with one far vertex loads");
+    assert!(
+        scene.floor_y.abs() < 0.05,
+        "the floor is the 4 × 4 m quad at y = 0, got {}",
+        scene.floor_y
+    );
+    assert!(
+        peak < Limits::SMALL_INPUT.alloc_bytes,
+        "loading held {peak} bytes at its peak, over the fuzz cap of {}",
+        Limits::SMALL_INPUT.alloc_bytes
+    );
+}

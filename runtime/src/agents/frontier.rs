@@ -46,6 +46,15 @@ pub struct FrontierConfig {
     /// obstacle cell that no frame has seen from within this distance, and turns to face
     /// it, metres.
     pub closeup_m: f32,
+    /// Length of a forward step (the simulator's and Habitat's 0.25 m), metres.
+    pub forward_m: f32,
+    /// Angle of a turn (the simulator's and Habitat's 10°), degrees.
+    pub turn_deg: f32,
+    /// A forward step, and the line to the waypoint the follower steers to, keep this far
+    /// from every obstacle cell's square (the body's 0.1 m radius and 2 cm), metres. The path's
+    /// cells keep `robot_radius_m`, but a follower that cuts a corner towards a waypoint a
+    /// few cells on, or starts from beside a wall, does not.
+    pub clearance_m: f32,
 }
 
 impl Default for FrontierConfig {
@@ -64,6 +73,9 @@ impl Default for FrontierConfig {
             min_goal_m: 0.6,
             goal_patience: 40,
             closeup_m: 0.0,
+            forward_m: 0.25,
+            turn_deg: 10.0,
+            clearance_m: 0.12,
         }
     }
 }
@@ -113,6 +125,8 @@ pub struct FrontierPolicy {
     disk: Vec<(i32, i32)>,
     /// The surface cell being turned to, and for how many decisions.
     facing: Option<(u32, u32)>,
+    /// A detour around a graze: the turns still to make before its step (positive: left).
+    detour: Option<i32>,
     /// Decisions taken without any reachable frontier (exploration is complete or stuck).
     pub idle_decisions: u64,
 }
@@ -142,6 +156,7 @@ impl FrontierPolicy {
             wanted: vec![0; if config.closeup_m > 0.0 { n } else { 0 }],
             disk: disk(config.closeup_m * 0.8 / config.cell_m),
             facing: None,
+            detour: None,
             idle_decisions: 0,
         }
     }
@@ -231,6 +246,7 @@ impl FrontierPolicy {
         self.facing = None;
         self.origin = None;
         self.goal = None;
+        self.detour = None;
     }
 
     fn cell(&self, x: f32, z: f32) -> Option<(i32, i32)> {
@@ -396,7 +412,14 @@ impl FrontierPolicy {
         let mut nearest = None;
         let (sr, sc) = ((start / self.side) as i64, (start % self.side) as i64);
         let min_goal = (self.config.min_goal_m / self.config.cell_m) as i64;
-        let escape2 = (self.inflate as i64 + 1).pow(2);
+        // a start within the robot radius of an obstacle (after a slide along a wall, or a
+        // collision's marks) may leave through inflated cells near it; a free start may not,
+        // or the shortest path hugs corners the body cannot pass
+        let escape2 = if self.blocked[start] > 0 {
+            (self.inflate as i64 + 1).pow(2)
+        } else {
+            -1
+        };
         let far_enough = |i: usize| {
             let (r, c) = ((i / self.side) as i64, (i % self.side) as i64);
             (r - sr).pow(2) + (c - sc).pow(2) >= min_goal * min_goal
@@ -457,8 +480,11 @@ impl FrontierPolicy {
         }
     }
 
-    /// The path cell `lookahead` steps from the start towards `goal`.
-    fn waypoint(&self, goal: usize) -> usize {
+    /// The farthest path cell at most `lookahead` steps from the start towards `goal` that
+    /// can be steered to from `from`: the line to it, or the forward step towards it when
+    /// it is nearer than a step, keeps clearance (pure pursuit that does not cut corners).
+    /// The first path cell when none can.
+    fn waypoint(&self, goal: usize, from: (f32, f32)) -> usize {
         let mut length = 0usize;
         let mut i = goal;
         while self.parent[i] != NO_PARENT {
@@ -470,7 +496,108 @@ impl FrontierPolicy {
         for _ in 0..keep {
             w = self.parent[w] as usize;
         }
-        w
+        // from the lookahead cell back towards the start: the first clear one is the farthest
+        loop {
+            let next = self.parent[w];
+            if next == NO_PARENT || self.parent[next as usize] == NO_PARENT {
+                return w;
+            }
+            let (x, z) = self.centre(w);
+            let (dx, dz) = (x - from.0, z - from.1);
+            let d = (dx * dx + dz * dz).sqrt().max(1e-6);
+            let reach = d.max(self.config.forward_m) / d;
+            if self.clear_line(from, (from.0 + dx * reach, from.1 + dz * reach)) {
+                return w;
+            }
+            w = next as usize;
+        }
+    }
+
+    /// Turns (positive: left) to the heading nearest the waypoint, `error` away, whose
+    /// forward step keeps clearance, within 60° of it; None when there is none.
+    fn detour_turns(&self, t: Vec3, forward: Vec3, error: f32) -> Option<i32> {
+        let turn = self.config.turn_deg.to_radians();
+        let yaw = yaw_of(forward.x, forward.z);
+        let reach = (std::f32::consts::FRAC_PI_3 / turn).floor() as i32 + 1;
+        let mut candidates: [(f32, i32); 32] = [(f32::INFINITY, 0); 32];
+        let mut count = 0;
+        for n in -2 * reach..=2 * reach {
+            let off = (n as f32 * turn - error).abs();
+            if n != 0 && off <= std::f32::consts::FRAC_PI_3 && count < candidates.len() {
+                candidates[count] = (off, n);
+                count += 1;
+            }
+        }
+        candidates[..count]
+            .sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.abs().cmp(&b.1.abs())));
+        candidates[..count].iter().map(|&(_, n)| n).find(|&n| {
+            let y = yaw + n as f32 * turn;
+            let (dx, dz) = (-y.sin(), -y.cos());
+            let step = self.config.forward_m;
+            self.clear_line((t.x, t.z), (t.x + dx * step, t.z + dz * step))
+        })
+    }
+
+    /// One decision of a detour: a turn towards its heading, or the step once there.
+    fn detour_step(&mut self) -> Primitive {
+        self.last_turn = None;
+        match self.detour {
+            Some(n) if n > 0 => {
+                self.detour = Some(n - 1);
+                Primitive::TurnLeft
+            }
+            Some(n) if n < 0 => {
+                self.detour = Some(n + 1);
+                Primitive::TurnRight
+            }
+            _ => {
+                self.detour = None;
+                Primitive::MoveForward
+            }
+        }
+    }
+
+    /// Whether every point of the segment keeps `clearance_m` from every obstacle cell,
+    /// taken as its whole square (the surface lies somewhere inside it), or at least does
+    /// not come nearer to it than the start; checked every half cell.
+    fn clear_line(&self, (x0, z0): (f32, f32), (x1, z1): (f32, f32)) -> bool {
+        let Some((ox, oz)) = self.origin else {
+            return false;
+        };
+        let cell = self.config.cell_m;
+        let clearance = self.config.clearance_m;
+        let k = (clearance / cell).ceil() as i32 + 1;
+        let length = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt();
+        let samples = (length / (0.5 * cell)).ceil().max(1.0) as usize;
+        for s in 0..=samples {
+            let f = s as f32 / samples as f32;
+            let (x, z) = (x0 + f * (x1 - x0), z0 + f * (z1 - z0));
+            let Some((r, c)) = self.cell(x, z) else {
+                return false;
+            };
+            for dr in -k..=k {
+                for dc in -k..=k {
+                    let (rr, cc) = (r + dr, c + dc);
+                    if !self.inside(rr, cc) || self.cells[self.index(rr, cc)] != OCCUPIED {
+                        continue;
+                    }
+                    // squared distance from a point to the cell's square
+                    let (cx, cz) = (ox + (cc as f32 + 0.5) * cell, oz + (rr as f32 + 0.5) * cell);
+                    let d2 = |x: f32, z: f32| {
+                        let dx = ((x - cx).abs() - 0.5 * cell).max(0.0);
+                        let dz = ((z - cz).abs() - 0.5 * cell).max(0.0);
+                        dx * dx + dz * dz
+                    };
+                    // too near, and nearer than at the start: a robot that already stands
+                    // within the clearance (after a slide) may still move away
+                    let d = d2(x, z);
+                    if d < clearance * clearance && d < d2(x0, z0) - 1e-6 {
+                        return false;
+                    }
+                }
+            }
+        }
+        true
     }
 
     fn centre(&self, i: usize) -> (f32, f32) {
@@ -598,6 +725,7 @@ impl Policy for FrontierPolicy {
                 }
             }
             self.goal = None;
+            self.detour = None;
             self.recovery_turns = 3;
         }
         let Some((r, c)) = self.cell(t.x, t.z) else {
@@ -627,9 +755,17 @@ impl Policy for FrontierPolicy {
             self.goal_age = 0;
         }
         self.goal = Some(goal as u32);
-        let (wx, wz) = self.centre(self.waypoint(goal));
+        let (wx, wz) = self.centre(self.waypoint(goal, (t.x, t.z)));
         let error = heading_error(t, forward, wx, wz);
         let tolerance = self.config.turn_tolerance_deg.to_radians();
+        let ahead = forward.with_y(0.0).normalize_or_zero() * self.config.forward_m;
+        let step_clear = self.clear_line((t.x, t.z), (t.x + ahead.x, t.z + ahead.z));
+        match self.detour {
+            // the detour's step, unless a frame since shows it blocked
+            Some(0) if !step_clear => self.detour = None,
+            Some(_) => return self.detour_step(),
+            None => {}
+        }
         if self.recovery_turns > 0 {
             self.recovery_turns -= 1;
             return if error >= 0.0 {
@@ -642,6 +778,25 @@ impl Policy for FrontierPolicy {
             Primitive::TurnLeft
         } else if error < -tolerance {
             Primitive::TurnRight
+        } else if !step_clear {
+            // the step would graze an obstacle the map holds: turn to the nearest heading
+            // within 60° of the waypoint whose step is clear, and take it; with none, the
+            // way is too tight for the body and the goal is given up
+            match self.detour_turns(t, forward, error) {
+                Some(n) => {
+                    self.detour = Some(n);
+                    return self.detour_step();
+                }
+                None => {
+                    self.given_up[goal] = 1;
+                    self.goal = None;
+                    if error >= 0.0 {
+                        Primitive::TurnLeft
+                    } else {
+                        Primitive::TurnRight
+                    }
+                }
+            }
         } else {
             Primitive::MoveForward
         };

@@ -168,6 +168,21 @@ pub struct TickSample {
     pub rejected_frames: u64,
 }
 
+/// A deadline miss, traced from the telemetry of the tick before it and of the late tick:
+/// whether the tick before ran long (its stages say where) or the loop woke late.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MissTrace {
+    /// When the late tick started, seconds into the run.
+    pub t_s: f64,
+    pub tick: u64,
+    /// Start to start, the tick before to the late one.
+    pub gap_ms: f64,
+    /// The tick before: capture, inference, reward, publish and the whole tick.
+    pub before_stage_ms: [f64; 5],
+    /// The late tick's own stages.
+    pub late_stage_ms: [f64; 5],
+}
+
 /// A process killed mid-write, and what was on disk after.
 #[derive(Debug, Clone, Serialize)]
 pub struct KillCheck {
@@ -222,6 +237,8 @@ pub struct SoakReport {
     pub sim_rss_slope_mib_per_min: Option<f64>,
     pub rss: Vec<RssSample>,
     pub timeline: Vec<TickSample>,
+    /// Each deadline miss with the ticks around it.
+    pub misses: Vec<MissTrace>,
     pub kills_mid_write: Vec<KillCheck>,
 }
 
@@ -256,6 +273,10 @@ impl KeyframeSink for Stallable {
     }
 }
 
+/// No kill and no malformed frame in the run's last seconds, so each has been seen through
+/// before the loop's last tick.
+const END_QUIET_S: f64 = 5.0;
+
 /// What the injector thread records; shared with the loop's thread.
 #[derive(Default)]
 struct Events {
@@ -264,6 +285,7 @@ struct Events {
     stray_keyframes: u64,
     rss: Vec<RssSample>,
     timeline: Vec<TickSample>,
+    misses: Vec<MissTrace>,
 }
 
 fn rss_mib(pid: u32) -> Option<f64> {
@@ -384,9 +406,10 @@ fn inject(
     // kill until the telemetry shows the loop taking frames again (or before the first)
     let mut stream_running = false;
     let mut restarted_at = 0.0f64;
+    let (mut misses_seen, mut previous) = (0u64, None);
     while !stop.load(Ordering::Relaxed) {
         let now = since(t0, monotonic_ns());
-        if now >= next_kill && now < s.seconds - 5.0 {
+        if now >= next_kill && now < s.seconds - END_QUIET_S {
             let killed_at = now;
             source.kill_now();
             stream_running = false;
@@ -405,7 +428,9 @@ fn inject(
         }
         if now >= next_frame_slot {
             next_frame_slot += period;
-            if rng.random_bool(s.malformed_share) {
+            // none in the last seconds: a frame sent after the loop's last tick read its
+            // queue would count as sent and never as rejected
+            if rng.random_bool(s.malformed_share) && now < s.seconds - END_QUIET_S {
                 let mut k = Malformed::ALL[kind % Malformed::ALL.len()];
                 if k == Malformed::BackwardsTimestamp && !stream_running {
                     kind += 1;
@@ -432,6 +457,20 @@ fn inject(
         while let Some(t) = telemetry.receive()? {
             let t = *t;
             let t_s = since(t0, t.timestamp_ns);
+            if t.deadline_misses > misses_seen {
+                misses_seen = t.deadline_misses;
+                let ms = |ns: &[u64; 5]| ns.map(|v| v as f64 / 1e6);
+                events.lock().unwrap().misses.push(MissTrace {
+                    t_s,
+                    tick: t.tick,
+                    gap_ms: previous.map_or(f64::NAN, |p: Telemetry| {
+                        t.timestamp_ns.saturating_sub(p.timestamp_ns) as f64 / 1e6
+                    }),
+                    before_stage_ms: previous.map_or([f64::NAN; 5], |p| ms(&p.stage_ns)),
+                    late_stage_ms: ms(&t.stage_ns),
+                });
+            }
+            previous = Some(t);
             if t.flags & telemetry_flags::FRAME != 0 && t_s > restarted_at + 1.0 {
                 stream_running = true;
             }
@@ -673,6 +712,7 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
         sim_rss_slope_mib_per_min: slope_per_min(&sim_rss, 0.0),
         rss: ev.rss,
         timeline: ev.timeline,
+        misses: ev.misses,
         kills_mid_write,
     })
 }
@@ -947,6 +987,17 @@ pub fn table(r: &SoakReport) -> String {
         r.sim_rss_slope_mib_per_min
             .map_or("-".into(), |v| format!("{v:+.3}")),
     );
+    for m in &r.misses {
+        let f = |v: &[f64; 5]| v.map(|x| format!("{x:.1}")).join("/");
+        s += &format!(
+            "miss at {:.1} s (tick {}): {:.1} ms after the tick before, which took {} ms (capture/inference/reward/publish/whole); the late tick {} ms\n",
+            m.t_s,
+            m.tick,
+            m.gap_ms,
+            f(&m.before_stage_ms),
+            f(&m.late_stage_ms)
+        );
+    }
     for k in &r.kills_mid_write {
         s += &format!(
             "killed mid-write: {} ({}): {} files checked, {} broken, {} temp files left; recovered: {} — {}\n",
