@@ -137,3 +137,26 @@ pub fn random_pixel_grads(seed: u64, pixels: usize, depth: f32) -> PixelGrads {
             .collect(),
     }
 }
+
+/// Three Gaussians with every field distinct (SH bands `(1, 2, 3) · (100 i + k)` for
+/// Gaussian `i`, coefficient `k`), for file-format tests: a value in the wrong place shows.
+pub fn three_splats(degree: u32) -> Gaussians {
+    let mut g = Gaussians::with_sh_degree(4, ShDegree::new(degree).unwrap());
+    for i in 0..3 {
+        let f = i as f32;
+        g.push(Splat {
+            mean: Vec3::new(f, 0.5 - f, 2.0 + f),
+            scale: Vec3::new(0.1, 0.2, 0.3) * (1.0 + f),
+            rotation: Quat::from_rotation_y(0.3 * f),
+            opacity: 0.2 + 0.3 * f,
+            colour: Vec3::new(0.2, 0.4, 0.8),
+        });
+    }
+    let rest = g.sh_degree.rest();
+    for (i, coeffs) in g.sh_rest.iter_mut().enumerate() {
+        for (k, c) in coeffs[..rest].iter_mut().enumerate() {
+            *c = Vec3::new(1.0, 2.0, 3.0) * (100 * i + k) as f32;
+        }
+    }
+    g
+}

@@ -3,10 +3,8 @@
 //! the project's venv; every property, its order and every value checked, at SH degree 0
 //! and 3.
 
-use glam::{Quat, Vec3};
 use std::process::Command;
-use vantage_recon::gaussians::{Gaussians, Splat};
-use vantage_recon::sh::ShDegree;
+use vantage_testkit::gaussians::three_splats;
 use vantage_testkit::python;
 
 const READ: &str = r#"
@@ -22,32 +20,11 @@ print(json.dumps({
 }))
 "#;
 
-fn map(degree: u32) -> Gaussians {
-    let mut g = Gaussians::with_sh_degree(3, ShDegree::new(degree).unwrap());
-    for i in 0..3 {
-        let f = i as f32;
-        g.push(Splat {
-            mean: Vec3::new(f, -f, 2.0 + f),
-            scale: Vec3::new(0.1, 0.2, 0.3) * (1.0 + f),
-            rotation: Quat::from_rotation_y(0.3 * f),
-            opacity: 0.2 + 0.3 * f,
-            colour: Vec3::new(0.1, 0.5, 0.9),
-        });
-    }
-    let rest = g.sh_degree.rest();
-    for (i, coeffs) in g.sh_rest.iter_mut().enumerate() {
-        for (k, c) in coeffs[..rest].iter_mut().enumerate() {
-            *c = Vec3::new(k as f32, 10.0 + i as f32, -(k as f32)) * 0.01;
-        }
-    }
-    g
-}
-
 #[test]
 fn plyfile_reads_every_3dgs_property_of_our_maps() {
     let dir = tempfile::tempdir().unwrap();
     for degree in [0u32, 3] {
-        let g = map(degree);
+        let g = three_splats(degree);
         let path = dir.path().join(format!("map{degree}.ply"));
         std::fs::write(&path, vantage_recon::ply::write(&g)).unwrap();
         let out = vantage_testkit::run_ok(

@@ -276,13 +276,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 &[64, 1 << 10, 16 << 10, 64 << 10, 256 << 10, 1 << 20, 4 << 20]
             };
             let b = transport::run(sizes, if quick { 40 } else { iterations })?;
-            emit(&transport::table(&b), &b, &output)?;
-            transport::plot(&output.with_extension("png"), &b)?;
-            println!(
-                "written to {} and {}",
-                output.display(),
-                output.with_extension("png").display()
-            );
+            emit_plotted(&transport::table(&b), &b, &output, transport::plot)?;
         }
         BenchWhich::Loop {
             seconds,
@@ -333,10 +327,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             } else {
                 memory::run(size, 10.0, minutes * 60.0, every, mappers)?
             };
-            emit(&memory::table(&b), &b, &output)?;
-            let png = output.with_extension("png");
-            memory::plot(&png, &b)?;
-            println!("written to {} and {}", output.display(), png.display());
+            emit_plotted(&memory::table(&b), &b, &output, memory::plot)?;
         }
         BenchWhich::Sim {
             frames,
@@ -377,10 +368,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             s.kills_mid_write = !no_kills_mid_write;
             let r = soak::run(&s, work.as_deref())?;
             let output = output.unwrap_or_else(|| soak::default_output(quick));
-            emit(&soak::table(&r), &r, &output)?;
-            let png = output.with_extension("png");
-            soak::plot(&png, &r)?;
-            println!("written to {} and {}", output.display(), png.display());
+            emit_plotted(&soak::table(&r), &r, &output, soak::plot)?;
         }
         BenchWhich::TransportPeer {
             kind,
@@ -428,6 +416,20 @@ fn emit<T: Serialize>(table: &str, bench: &T, output: &Path) -> Result<()> {
         output,
         serde_json::to_string_pretty(bench)?.as_bytes(),
     )?)
+}
+
+/// [`emit`], and the chart beside the JSON (same name, `.png`).
+fn emit_plotted<T: Serialize>(
+    table: &str,
+    bench: &T,
+    output: &Path,
+    plot: impl FnOnce(&Path, &T) -> anyhow::Result<()>,
+) -> Result<()> {
+    emit(table, bench, output)?;
+    let png = output.with_extension("png");
+    plot(&png, bench)?;
+    println!("written to {} and {}", output.display(), png.display());
+    Ok(())
 }
 
 /// `WIDTHxHEIGHT`, e.g. `256x256`.
