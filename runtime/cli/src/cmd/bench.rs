@@ -184,6 +184,9 @@ pub enum BenchWhich {
         /// Folder for the kill-mid-write runs (default: a temp folder, removed after).
         #[arg(long)]
         work: Option<PathBuf>,
+        /// Threads OpenCV may use for the loop's SIFT (default: OpenCV's own, every core).
+        #[arg(long, value_parser = clap::value_parser!(i32).range(1..=64))]
+        opencv_threads: Option<i32>,
         /// JSON output (default docs/bench-soak.json; --quick: target/bench-soak-quick.json).
         #[arg(short, long)]
         output: Option<PathBuf>,
@@ -349,6 +352,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             seed,
             no_kills_mid_write,
             work,
+            opencv_threads,
             output,
         } => {
             use vantage_lab::bench::soak::{self, SoakSettings};
@@ -366,6 +370,7 @@ pub fn run(which: BenchWhich) -> Result<()> {
             }
             s.seed = seed;
             s.kills_mid_write = !no_kills_mid_write;
+            s.opencv_threads = opencv_threads;
             let r = soak::run(&s, work.as_deref())?;
             let output = output.unwrap_or_else(|| soak::default_output(quick));
             emit_plotted(&soak::table(&r), &r, &output, soak::plot)?;

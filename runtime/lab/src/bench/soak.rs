@@ -45,6 +45,8 @@ pub struct SoakSettings {
     /// Also kill `vantage run` while it writes its report and `vantage train` while it
     /// writes a checkpoint, and check what is on disk.
     pub kills_mid_write: bool,
+    /// Threads OpenCV may use for the loop's SIFT (`None`: OpenCV's default, every core).
+    pub opencv_threads: Option<i32>,
 }
 
 impl SoakSettings {
@@ -60,6 +62,7 @@ impl SoakSettings {
             malformed_share: 0.01,
             stall_s: 5.0,
             kills_mid_write: true,
+            opencv_threads: None,
         }
     }
 
@@ -548,6 +551,9 @@ fn stray_keyframes(
 /// Runs the soak; `work` holds the kill-mid-write runs' folders (default: a temp folder,
 /// removed after).
 pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
+    if let Some(n) = s.opencv_threads {
+        opencv::core::set_num_threads(n).context("setting OpenCV's thread count")?;
+    }
     let tmp = tempfile::tempdir()?;
     let work = work.unwrap_or(tmp.path());
     let prefix = format!("vantage-bench/soak/{}", std::process::id());
