@@ -331,6 +331,10 @@ pub struct RunConfig {
     pub prefix: String,
     /// Action time-to-live: the motion side stops if no newer action comes, seconds.
     pub action_ttl_s: f64,
+    /// OpenCV's worker threads for this process (SIFT; 0 = OpenCV's default, one per core).
+    /// One by default: the tick shares the cores with the simulator and the mapper, and a tick
+    /// that waits on a preempted OpenCV worker misses its deadline (docs/reliability.md).
+    pub opencv_threads: i32,
     pub source: SourceConfig,
     pub policy: PolicyConfig,
     pub reward: RewardConfig,
@@ -346,6 +350,7 @@ impl Default for RunConfig {
             height: 256,
             prefix: "vantage".into(),
             action_ttl_s: 1.0,
+            opencv_threads: 1,
             source: SourceConfig::default(),
             policy: PolicyConfig::default(),
             reward: RewardConfig::default(),
@@ -421,6 +426,12 @@ impl RunConfig {
             || self.source.timeout_s == 0.0
         {
             return bad("action_ttl_s, source.wait_s must be >= 0 and source.timeout_s > 0".into());
+        }
+        if !(0..=256).contains(&self.opencv_threads) {
+            return bad(format!(
+                "opencv_threads = {} must be in 0..=256 (0 = OpenCV's default, one per core)",
+                self.opencv_threads
+            ));
         }
         if !(0..=19).contains(&self.mapper.nice) {
             return bad(format!(
@@ -578,6 +589,10 @@ mod tests {
         assert!(e.contains("teleport") && e.contains("frontier"), "{e}");
         let e = load(None, &["rate_hz=0".into()]).unwrap_err().to_string();
         assert!(e.contains("rate_hz"), "{e}");
+        let e = load(None, &["opencv_threads=-1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("opencv_threads = -1"), "{e}");
         let e = load(None, &["novalue".into()]).unwrap_err().to_string();
         assert!(e.contains("section.key=value"), "{e}");
         let e = load(Some(Path::new("/nonexistent/run.toml")), &[])

@@ -93,6 +93,11 @@ pub fn run_real_time<S: Service + 'static>(
     mut on_frame: impl FnMut(&FrameView, &Score),
 ) -> Result<RunSummary, LoopError> {
     let names = config.names();
+    if config.opencv_threads > 0 {
+        // process-wide: SIFT's workers, before the scorer's engine exists
+        opencv::core::set_num_threads(config.opencv_threads)
+            .map_err(|e| crate::reward::RewardError::Sift(e.into()))?;
+    }
     let scorer = config.make_scorer()?;
     let mut lp = OnboardLoop::<S>::new(
         &names,

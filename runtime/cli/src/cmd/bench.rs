@@ -184,8 +184,8 @@ pub enum BenchWhich {
         /// Folder for the kill-mid-write runs (default: a temp folder, removed after).
         #[arg(long)]
         work: Option<PathBuf>,
-        /// Threads OpenCV may use for the loop's SIFT (default: OpenCV's own, every core).
-        #[arg(long, value_parser = clap::value_parser!(i32).range(1..=64))]
+        /// The loop's `opencv_threads` (default: the loop's, 1; 0: OpenCV's own, every core).
+        #[arg(long, value_parser = clap::value_parser!(i32).range(0..=64))]
         opencv_threads: Option<i32>,
         /// JSON output (default docs/bench-soak.json; --quick: target/bench-soak-quick.json).
         #[arg(short, long)]
@@ -370,7 +370,9 @@ pub fn run(which: BenchWhich) -> Result<()> {
             }
             s.seed = seed;
             s.kills_mid_write = !no_kills_mid_write;
-            s.opencv_threads = opencv_threads;
+            if let Some(n) = opencv_threads {
+                s.opencv_threads = n;
+            }
             let r = soak::run(&s, work.as_deref())?;
             let output = output.unwrap_or_else(|| soak::default_output(quick));
             emit_plotted(&soak::table(&r), &r, &output, soak::plot)?;

@@ -45,8 +45,8 @@ pub struct SoakSettings {
     /// Also kill `vantage run` while it writes its report and `vantage train` while it
     /// writes a checkpoint, and check what is on disk.
     pub kills_mid_write: bool,
-    /// Threads OpenCV may use for the loop's SIFT (`None`: OpenCV's default, every core).
-    pub opencv_threads: Option<i32>,
+    /// The loop's `opencv_threads` (its default 1; 0: OpenCV's own, every core).
+    pub opencv_threads: i32,
 }
 
 impl SoakSettings {
@@ -62,7 +62,7 @@ impl SoakSettings {
             malformed_share: 0.01,
             stall_s: 5.0,
             kills_mid_write: true,
-            opencv_threads: None,
+            opencv_threads: vantage_runtime::config::RunConfig::default().opencv_threads,
         }
     }
 
@@ -551,9 +551,6 @@ fn stray_keyframes(
 /// Runs the soak; `work` holds the kill-mid-write runs' folders (default: a temp folder,
 /// removed after).
 pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
-    if let Some(n) = s.opencv_threads {
-        opencv::core::set_num_threads(n).context("setting OpenCV's thread count")?;
-    }
     let tmp = tempfile::tempdir()?;
     let work = work.unwrap_or(tmp.path());
     let prefix = format!("vantage-bench/soak/{}", std::process::id());
@@ -566,6 +563,7 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
         true,
     );
     config.source.on_missing = vantage_runtime::config::OnMissingSource::Wait;
+    config.opencv_threads = s.opencv_threads;
     let stall = Arc::new(Mutex::new(None));
     let sink = super::loop_rates::mapper_sink(true).map(|inner| {
         Box::new(Stallable {
@@ -951,8 +949,13 @@ fn kill_train_mid_checkpoint(work: &Path) -> Result<KillCheck> {
 pub fn table(r: &SoakReport) -> String {
     let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
     let mut s = format!(
-        "machine: {}; {:.0} s at {} Hz, {}x{}, mapper on\n",
-        r.machine, r.seconds, r.settings.rate_hz, r.settings.width, r.settings.height
+        "machine: {}; {:.0} s at {} Hz, {}x{}, mapper on, opencv_threads {}\n",
+        r.machine,
+        r.seconds,
+        r.settings.rate_hz,
+        r.settings.width,
+        r.settings.height,
+        r.settings.opencv_threads
     );
     s += &format!(
         "ticks {}  frames {}  keyframes {}  deadline misses {} ({} in outages, {} outside)\n",
