@@ -344,6 +344,15 @@ fn experiment_smoke_resumes_and_reports() {
     ] {
         assert!(md.contains(needle), "report lacks {needle:?}:\n{md}");
     }
+    assert!(md.contains("(8 of 8 runs at these settings;"), "{md}");
+    // rows of an agent the matrix no longer lists are counted apart, not as its runs
+    let mut fewer = config.clone();
+    fewer.agents.retain(|a| a != "random");
+    let md = vantage_lab::eval::results::render(&fewer, &rows, "results");
+    assert!(
+        md.contains("(6 of 6 runs at these settings; 2 more rows in the file are of runs this matrix does not list;"),
+        "{md}"
+    );
     let assets = tmp.path().join("docs/results");
     assert!(assets.join("psnr_vs_steps.png").exists());
     assert!(assets.join("examples/frontier_gt.png").exists());

@@ -127,6 +127,10 @@ pub enum BenchWhich {
         /// map's logger), into FILE-<size>-<rate>hz-<mapper>.rrd beside FILE.
         #[arg(long, value_name = "FILE.rrd")]
         rerun: Option<PathBuf>,
+        /// Any other key of the loop's configuration, as `vantage run --set` (repeatable), e.g.
+        /// `--set reward.sift.engine=native` or `--set opencv_threads=0`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Resident memory of the loop (and the simulator) over a long real-time run, mapper off
     /// and on: samples, peak, and the slope after warm-up (flat = no leak); JSON and PNG.
@@ -289,11 +293,19 @@ pub fn run(which: BenchWhich) -> Result<()> {
             sizes,
             rates,
             rerun,
+            overrides,
         } => {
             use vantage_lab::bench::loop_rates;
             vantage_lab::bench::preload_malloc_count()?;
             let b = if quick {
-                loop_rates::run(&[(128, 128)], &[10.0], 1.5, &checkpoint, rerun.as_deref())?
+                loop_rates::run(
+                    &[(128, 128)],
+                    &[10.0],
+                    1.5,
+                    &checkpoint,
+                    rerun.as_deref(),
+                    &overrides,
+                )?
             } else {
                 let sizes = if sizes.is_empty() {
                     vec![(128, 128), (256, 256), (640, 480)]
@@ -305,7 +317,14 @@ pub fn run(which: BenchWhich) -> Result<()> {
                 } else {
                     rates
                 };
-                loop_rates::run(&sizes, &rates, seconds, &checkpoint, rerun.as_deref())?
+                loop_rates::run(
+                    &sizes,
+                    &rates,
+                    seconds,
+                    &checkpoint,
+                    rerun.as_deref(),
+                    &overrides,
+                )?
             };
             emit(&loop_rates::table(&b), &b, &output)?;
             let png = output.with_file_name(format!(

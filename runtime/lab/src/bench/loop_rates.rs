@@ -46,6 +46,10 @@ pub struct LoopRow {
 pub struct LoopBench {
     pub machine: String,
     pub policy: String,
+    /// The `--set` overrides every row ran with, and the SIFT settings they give.
+    pub overrides: Vec<String>,
+    pub sift_engine: String,
+    pub opencv_threads: i32,
     pub rows: Vec<LoopRow>,
 }
 
@@ -75,7 +79,14 @@ pub(crate) fn loop_config(
     mapper: bool,
 ) -> RunConfig {
     with_checkpoint(
-        loop_config_of(prefix, (width, height), rate_hz, seconds, mapper),
+        loop_config_of(
+            RunConfig::default(),
+            prefix,
+            (width, height),
+            rate_hz,
+            seconds,
+            mapper,
+        ),
         std::path::Path::new(DEFAULT_CHECKPOINT),
     )
 }
@@ -87,7 +98,9 @@ fn with_checkpoint(mut config: RunConfig, checkpoint: &std::path::Path) -> RunCo
     config
 }
 
+/// `base` with the row's own settings: size, rate, length, prefix, mapper, the learned policy.
 fn loop_config_of(
+    base: RunConfig,
     prefix: String,
     (width, height): (u32, u32),
     rate_hz: f64,
@@ -100,7 +113,7 @@ fn loop_config_of(
         width,
         height,
         prefix,
-        ..RunConfig::default()
+        ..base
     };
     config.policy.kind = PolicyKind::Learned;
     config.policy.greedy = true;
@@ -126,14 +139,20 @@ pub(crate) fn mapper_sink(
 
 /// Every size × rate, mapper off and on, with the learned policy of `checkpoint`; with
 /// `viewer`, each mapper setting once more recording for Rerun into `viewer` (one file per
-/// row, the row's size, rate and mapper in its name).
+/// row, the row's size, rate and mapper in its name). `overrides` (`section.key=value`, as
+/// `vantage run --set`) set any other key of the loop's configuration, e.g.
+/// `reward.sift.engine=native` or `opencv_threads=0`.
 pub fn run(
     sizes: &[(u32, u32)],
     rates: &[f64],
     seconds: f64,
     checkpoint: &std::path::Path,
     viewer: Option<&std::path::Path>,
+    overrides: &[String],
 ) -> Result<LoopBench> {
+    let base = RunConfig::load(None, None, overrides)
+        .context("bench loop --set")?
+        .config;
     let mut rows = Vec::new();
     let mut policy = String::new();
     for &(w, h) in sizes {
@@ -153,7 +172,7 @@ pub fn run(
                 );
                 let _sim = spawn_sim(&prefix, (w, h), rate)?;
                 let config = with_checkpoint(
-                    loop_config_of(prefix, (w, h), rate, seconds, mapper),
+                    loop_config_of(base.clone(), prefix, (w, h), rate, seconds, mapper),
                     checkpoint,
                 );
                 policy.clone_from(&config.policy.checkpoint);
@@ -215,6 +234,9 @@ pub fn run(
     Ok(LoopBench {
         machine: super::machine(),
         policy,
+        overrides: overrides.to_vec(),
+        sift_engine: base.reward.sift.engine.to_string(),
+        opencv_threads: base.opencv_threads,
         rows,
     })
 }
@@ -233,8 +255,10 @@ fn stage<'a>(r: &'a LoopRow, name: &str) -> Option<&'a StageSummary> {
 
 pub fn table(b: &LoopBench) -> String {
     let mut s = format!(
-        "machine: {}; policy {}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>10} {:>7} {:>12} {:>11}\n",
-        b.machine, b.policy, "size", "Hz", "mapper", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
+        "machine: {}; policy {}; SIFT {}, opencv_threads {}{}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>10} {:>7} {:>12} {:>11}\n",
+        b.machine, b.policy, b.sift_engine, b.opencv_threads,
+        if b.overrides.is_empty() { String::new() } else { format!(" (--set {})", b.overrides.join(" --set ")) },
+        "size", "Hz", "mapper", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
         "reward p99", "infer p99", "locked", "f→a p99 ms", "ready", "ready p99 ms", "C allocs/t"
     );
     for r in &b.rows {

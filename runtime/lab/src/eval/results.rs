@@ -135,7 +135,22 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     };
     let s = &config.settings;
     let mut md = String::new();
-    let cells = config.cells().len();
+    let cells = config.cells();
+    let done = rows
+        .iter()
+        .filter(|r| {
+            cells.iter().any(|c| {
+                label(&c.agent) == r.result.agent
+                    && c.scene == r.result.scene
+                    && c.seed == r.result.seed
+            })
+        })
+        .count();
+    // rows of agents or scenes this matrix no longer lists stay in the file, out of the tables
+    let others = match rows.len() - done {
+        0 => String::new(),
+        n => format!("; {n} more rows in the file are of runs this matrix does not list"),
+    };
     let cpu_s: f64 = rows
         .iter()
         .map(|r| r.result.seconds.capture_s + r.result.seconds.map_s + r.result.seconds.colmap_s)
@@ -143,11 +158,11 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let _ = writeln!(md, "# Results: evaluation v2\n");
     let _ = writeln!(
         md,
-        "Written by `vantage experiment --config {}` from `{}` ({} of {} runs at these settings; about {:.2} CPU-hours: the runs' wall times summed, one run per core). Protocol: `docs/design.md` (evaluation v2); each run is `vantage eval` on one agent, scene and start seed.\n",
+        "Written by `vantage experiment --config {}` from `{}` ({} of {} runs at these settings{others}; about {:.2} CPU-hours: the wall times of every run at these settings summed, one run per core). Protocol: `docs/design.md` (evaluation v2); each run is `vantage eval` on one agent, scene and start seed.\n",
         config.source.display(),
         config.results.display(),
-        rows.len(),
-        cells,
+        done,
+        cells.len(),
         cpu_s / 3600.0,
     );
     let (mw, mh) = (
