@@ -11,6 +11,8 @@ pub struct Inference {
     params: Vec<Vec<f32>>,
     /// Activations: input, then one buffer per convolution.
     acts: Vec<Vec<f32>>,
+    /// The largest convolution's unfolded input (`cin·9 × oh·ow`).
+    cols: Vec<f32>,
     joined: Vec<f32>,
     hidden: Vec<f32>,
 }
@@ -81,10 +83,15 @@ impl Inference {
             }
         }
         let mut acts = vec![vec![0f32; arch.obs.len()]];
+        let mut cols = 0;
+        let mut cin = arch.obs.channels();
         for (c, h, w) in arch.conv_dims() {
             acts.push(vec![0f32; c * h * w]);
+            cols = cols.max(cin * 9 * h * w);
+            cin = c;
         }
         Ok(Inference {
+            cols: vec![0f32; cols],
             joined: vec![0f32; arch.flat() + FEATURES],
             hidden: vec![0f32; arch.hidden],
             arch,
@@ -122,6 +129,24 @@ impl Inference {
 
     /// Runs the network on the current input and `features`.
     pub fn forward(&mut self, features: &[f32; FEATURES]) -> Decision {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2 (checked above)
+            return unsafe { self.forward_avx2(features) };
+        }
+        self.forward_portable(features)
+    }
+
+    /// The same code compiled for AVX2 (eight lanes; no fused multiply-add, so both builds
+    /// give the same bits).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn forward_avx2(&mut self, features: &[f32; FEATURES]) -> Decision {
+        self.forward_portable(features)
+    }
+
+    #[inline(always)]
+    fn forward_portable(&mut self, features: &[f32; FEATURES]) -> Decision {
         let n_conv = self.arch.conv_channels.len();
         let (mut cin, mut h, mut w) = (
             self.arch.obs.channels(),
@@ -135,6 +160,7 @@ impl Inference {
             conv3x3_s2(
                 &before[i],
                 &mut after[0],
+                &mut self.cols,
                 (cin, h, w),
                 cout,
                 &self.params[2 * i],
@@ -177,55 +203,157 @@ impl Inference {
 }
 
 /// 3×3, stride 2, padding 1, then ReLU. `input`: `[cin, h, w]`, `weight`: `[cout, cin, 3, 3]`.
+/// The input is unfolded once into `cols` (`[cin·9, oh·ow]`, zeros where the window leaves
+/// the image), so each output channel is a sum of whole contiguous rows: one multiply-add per
+/// weight over `oh·ow` outputs, which vectorises.
+#[inline(always)]
 fn conv3x3_s2(
     input: &[f32],
     out: &mut [f32],
+    cols: &mut [f32],
     (cin, h, w): (usize, usize, usize),
     cout: usize,
     weight: &[f32],
     bias: &[f32],
 ) {
     let (oh, ow) = (conv_out(h), conv_out(w));
-    for oc in 0..cout {
-        let plane = &mut out[oc * oh * ow..(oc + 1) * oh * ow];
-        plane.fill(bias[oc]);
-        for ic in 0..cin {
-            let src = &input[ic * h * w..(ic + 1) * h * w];
-            let k = &weight[(oc * cin + ic) * 9..(oc * cin + ic) * 9 + 9];
-            for oy in 0..oh {
-                for ky in 0..3 {
+    let p = oh * ow;
+    let k = cin * 9;
+    let cols = &mut cols[..k * p];
+    for ic in 0..cin {
+        let src = &input[ic * h * w..(ic + 1) * h * w];
+        for ky in 0..3 {
+            for kx in 0..3 {
+                let row = &mut cols[((ic * 9) + ky * 3 + kx) * p..][..p];
+                for oy in 0..oh {
                     let y = (2 * oy + ky) as isize - 1;
+                    let dst = &mut row[oy * ow..(oy + 1) * ow];
                     if y < 0 || y >= h as isize {
+                        dst.fill(0.0);
                         continue;
                     }
-                    let row = &src[y as usize * w..(y as usize + 1) * w];
-                    let dst = &mut plane[oy * ow..(oy + 1) * ow];
+                    let line = &src[y as usize * w..(y as usize + 1) * w];
                     for (ox, d) in dst.iter_mut().enumerate() {
-                        let mut acc = 0.0;
-                        for kx in 0..3 {
-                            let x = (2 * ox + kx) as isize - 1;
-                            if x >= 0 && x < w as isize {
-                                acc += k[ky * 3 + kx] * row[x as usize];
-                            }
-                        }
-                        *d += acc;
+                        let x = (2 * ox + kx) as isize - 1;
+                        *d = if x >= 0 && x < w as isize {
+                            line[x as usize]
+                        } else {
+                            0.0
+                        };
                     }
                 }
             }
         }
-        for v in plane.iter_mut() {
-            *v = v.max(0.0);
+    }
+    // four output channels at a time: each unfolded row is read once for four of them
+    let out = &mut out[..cout * p];
+    let mut oc = 0;
+    for planes in out.chunks_mut(4 * p) {
+        let n = planes.len() / p;
+        if n == 4 {
+            let (a, rest) = planes.split_at_mut(p);
+            let (b, rest) = rest.split_at_mut(p);
+            let (c, d) = rest.split_at_mut(p);
+            a.fill(bias[oc]);
+            b.fill(bias[oc + 1]);
+            c.fill(bias[oc + 2]);
+            d.fill(bias[oc + 3]);
+            let wa = &weight[oc * k..(oc + 1) * k];
+            let wb = &weight[(oc + 1) * k..(oc + 2) * k];
+            let wc = &weight[(oc + 2) * k..(oc + 3) * k];
+            let wd = &weight[(oc + 3) * k..(oc + 4) * k];
+            for j in 0..k {
+                let w4 = [wa[j], wb[j], wc[j], wd[j]];
+                axpy4(
+                    [&mut *a, &mut *b, &mut *c, &mut *d],
+                    &cols[j * p..(j + 1) * p],
+                    w4,
+                );
+            }
+        } else {
+            for (q, plane) in planes.chunks_mut(p).enumerate() {
+                plane.fill(bias[oc + q]);
+                for (j, &wj) in weight[(oc + q) * k..(oc + q + 1) * k].iter().enumerate() {
+                    for (o, &c) in plane.iter_mut().zip(&cols[j * p..(j + 1) * p]) {
+                        *o += wj * c;
+                    }
+                }
+            }
         }
+        oc += n;
+    }
+    for v in out.iter_mut() {
+        *v = v.max(0.0);
     }
 }
 
-/// `out = W·x + b` (W row-major `[out, in]`), optionally ReLU.
+/// `out[q] += w[q] · col` for four rows at once (each `col` value loaded once), eight lanes at
+/// a time where the CPU has AVX2 (multiply, then add: the same bits as the scalar tail).
+#[inline(always)]
+fn axpy4(out: [&mut [f32]; 4], col: &[f32], w: [f32; 4]) {
+    let [a, b, c, d] = out;
+    let n = col
+        .len()
+        .min(a.len())
+        .min(b.len())
+        .min(c.len())
+        .min(d.len());
+    let mut i = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        use std::arch::x86_64::*;
+        // SAFETY: AVX2 is present (checked above; the detection is cached); every access is
+        // below n, within all five slices
+        unsafe {
+            let (ka, kb, kc, kd) = (
+                _mm256_set1_ps(w[0]),
+                _mm256_set1_ps(w[1]),
+                _mm256_set1_ps(w[2]),
+                _mm256_set1_ps(w[3]),
+            );
+            while i + 8 <= n {
+                let v = _mm256_loadu_ps(col.as_ptr().add(i));
+                for (row, k) in [
+                    (a.as_mut_ptr(), ka),
+                    (b.as_mut_ptr(), kb),
+                    (c.as_mut_ptr(), kc),
+                    (d.as_mut_ptr(), kd),
+                ] {
+                    let o = _mm256_loadu_ps(row.add(i));
+                    _mm256_storeu_ps(row.add(i), _mm256_add_ps(o, _mm256_mul_ps(k, v)));
+                }
+                i += 8;
+            }
+        }
+    }
+    while i < n {
+        let v = col[i];
+        a[i] += w[0] * v;
+        b[i] += w[1] * v;
+        c[i] += w[2] * v;
+        d[i] += w[3] * v;
+        i += 1;
+    }
+}
+
+/// `out = W·x + b` (W row-major `[out, in]`), optionally ReLU. Eight partial sums per row, so
+/// the dot product vectorises (a single running sum would pin the order of every addition).
+#[inline(always)]
 fn dense(x: &[f32], out: &mut [f32], weight: &[f32], bias: &[f32], relu: bool) {
+    const LANES: usize = 8;
     let n = x.len();
+    let (xs, xt) = x.split_at(n - n % LANES);
     for (o, y) in out.iter_mut().enumerate() {
         let row = &weight[o * n..(o + 1) * n];
-        let mut acc = bias[o];
-        for (a, b) in row.iter().zip(x) {
+        let (rs, rt) = row.split_at(n - n % LANES);
+        let mut lanes = [0f32; LANES];
+        for (a, b) in rs.chunks_exact(LANES).zip(xs.chunks_exact(LANES)) {
+            for l in 0..LANES {
+                lanes[l] += a[l] * b[l];
+            }
+        }
+        let mut acc = bias[o] + lanes.iter().sum::<f32>();
+        for (a, b) in rt.iter().zip(xt) {
             acc += a * b;
         }
         *y = if relu { acc.max(0.0) } else { acc };

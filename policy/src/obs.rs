@@ -31,24 +31,30 @@ pub fn encode(
                 ox * width / ow,
                 ((ox + 1) * width / ow).max(ox * width / ow + 1),
             );
+            let (x1, y1) = (x1.min(width), y1.min(height));
+            // whole row segments, so the sums run without a bounds check or a branch per
+            // pixel; depth sums are exact integers (an invalid 0 adds nothing)
             let mut sum = [0u32; 3];
-            let (mut dsum, mut dn) = (0f32, 0u32);
-            for y in y0..y1.min(height) {
-                for x in x0..x1.min(width) {
-                    let p = (y * width + x) * 3;
-                    sum[0] += rgb[p] as u32;
-                    sum[1] += rgb[p + 1] as u32;
-                    sum[2] += rgb[p + 2] as u32;
-                    if let Some(d) = depth_mm {
-                        let v = d[y * width + x];
-                        if v > 0 {
-                            dsum += v as f32;
-                            dn += 1;
-                        }
+            let (mut dsum, mut dn) = (0u64, 0u32);
+            for y in y0..y1 {
+                let row = &rgb[(y * width + x0) * 3..(y * width + x1) * 3];
+                for px in row.chunks_exact(3) {
+                    sum[0] += px[0] as u32;
+                    sum[1] += px[1] as u32;
+                    sum[2] += px[2] as u32;
+                }
+                if let Some(d) = depth_mm {
+                    let (mut row_sum, mut row_n) = (0u32, 0u32);
+                    for &v in &d[y * width + x0..y * width + x1] {
+                        row_sum += v as u32;
+                        row_n += (v > 0) as u32;
                     }
+                    dsum += row_sum as u64;
+                    dn += row_n;
                 }
             }
-            let n = ((y1.min(height) - y0) * (x1.min(width) - x0)).max(1) as f32;
+            let dsum = dsum as f32;
+            let n = ((y1 - y0) * (x1 - x0)).max(1) as f32;
             let i = oy * ow + ox;
             for c in 0..3 {
                 out[c * plane + i] = sum[c] as f32 / (255.0 * n);
@@ -83,6 +89,69 @@ pub fn features(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Against a per-pixel box filter on a frame whose size the observation does not divide.
+    #[test]
+    fn box_filter_matches_a_plain_one_for_any_ratio() {
+        let (w, h) = (37usize, 23usize);
+        let spec = ObsSpec {
+            width: 8,
+            height: 5,
+            depth: true,
+            seen: false,
+            episode_steps: 10,
+        };
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7919 % 256) as u8).collect();
+        let depth: Vec<u16> = (0..w * h)
+            .map(|i| {
+                if i % 5 == 0 {
+                    0
+                } else {
+                    (i * 104_729 % 60_000) as u16
+                }
+            })
+            .collect();
+        let mut out = vec![0f32; spec.len()];
+        encode(&spec, &rgb, Some(&depth), w, h, &mut out);
+        let plane = 40;
+        for oy in 0..5 {
+            for ox in 0..8 {
+                let (y0, y1) = (oy * h / 5, ((oy + 1) * h / 5).max(oy * h / 5 + 1));
+                let (x0, x1) = (ox * w / 8, ((ox + 1) * w / 8).max(ox * w / 8 + 1));
+                let (mut s, mut d, mut dn) = ([0f64; 3], 0f64, 0f64);
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        for c in 0..3 {
+                            s[c] += rgb[(y * w + x) * 3 + c] as f64;
+                        }
+                        let v = depth[y * w + x];
+                        if v > 0 {
+                            d += v as f64;
+                            dn += 1.0;
+                        }
+                    }
+                }
+                let n = ((y1 - y0) * (x1 - x0)) as f64;
+                let i = oy * 8 + ox;
+                for c in 0..3 {
+                    let want = s[c] / (255.0 * n);
+                    assert!(
+                        (out[c * plane + i] as f64 - want).abs() < 1e-6,
+                        "({ox},{oy}) c{c}"
+                    );
+                }
+                let want = if dn > 0.0 {
+                    (d / dn / 10_000.0).min(1.0)
+                } else {
+                    0.0
+                };
+                assert!(
+                    (out[3 * plane + i] as f64 - want).abs() < 1e-6,
+                    "({ox},{oy}) depth"
+                );
+            }
+        }
+    }
 
     #[test]
     fn box_filter_and_depth() {

@@ -42,6 +42,11 @@ fn no_allocation_forward_matches_candle() {
         Arch::default(),
         small_arch(17, 9, false),
         small_arch(32, 32, true),
+        // channel counts that are not multiples of the forward's blocks of four
+        Arch {
+            conv_channels: vec![6, 5],
+            ..small_arch(13, 11, true)
+        },
     ]
     .into_iter()
     .enumerate()
