@@ -105,6 +105,19 @@ fn frame() -> impl Strategy<Value = (FrameHeader, Vec<u8>)> {
         )
 }
 
+/// An 8-byte aligned copy of `payload`, as shared memory hands payloads out; the bytes are
+/// `&cast_slice(&words)[..payload.len()]`.
+fn aligned(payload: &[u8]) -> Vec<u64> {
+    payload
+        .chunks(8)
+        .map(|c| {
+            let mut b = [0u8; 8];
+            b[..c.len()].copy_from_slice(c);
+            u64::from_ne_bytes(b)
+        })
+        .collect()
+}
+
 #[test]
 fn wire_frames() {
     fuzz::run(
@@ -112,15 +125,7 @@ fn wire_frames() {
         Limits::SMALL_INPUT,
         frame(),
         |(header, payload)| {
-            // an aligned copy: shared memory hands out 8-byte aligned payloads
-            let words: Vec<u64> = payload
-                .chunks(8)
-                .map(|c| {
-                    let mut b = [0u8; 8];
-                    b[..c.len()].copy_from_slice(c);
-                    u64::from_ne_bytes(b)
-                })
-                .collect();
+            let words = aligned(&payload);
             let bytes = &bytemuck::cast_slice::<u64, u8>(&words)[..payload.len()];
             match FrameView::new(&header, bytes) {
                 Ok(view) => {
@@ -150,6 +155,116 @@ fn wire_frames() {
             }
             Ok(())
         },
+    );
+}
+
+/// A frame a camera could send: valid geometry, plausible intrinsics, a pose, depth of any
+/// value (0 is invalid, 65,535 mm the farthest), random colour.
+fn plausible_frame() -> impl Strategy<Value = (FrameHeader, Vec<u8>)> {
+    (
+        (1u32..48, 1u32..48),
+        (0.5f32..200.0, 0.5f32..200.0, -10f32..60.0, -10f32..60.0),
+        pose(),
+        1u32..3,
+        any::<u64>(),
+    )
+        .prop_map(|((w, h), (fx, fy, cx, cy), pose, quality, seq)| {
+            let (len, depth_offset) = frame_layout(w, h, true);
+            let header = FrameHeader {
+                sequence: seq,
+                world_from_camera: pose,
+                pose_quality: quality,
+                intrinsics: Intrinsics { fx, fy, cx, cy },
+                width: w,
+                height: h,
+                depth_format: 1,
+                depth_offset,
+                ..FrameHeader::default()
+            };
+            let mut s = seq | 1;
+            let payload = (0..len)
+                .map(|_| {
+                    s ^= s << 13;
+                    s ^= s >> 7;
+                    s ^= s << 17;
+                    (s >> 56) as u8
+                })
+                .collect();
+            (header, payload)
+        })
+}
+
+/// Keyframes as a second publisher on the keyframe service may send them: the consumer's
+/// check, then what it accepts inserted into a small 3DGS map and one step taken.
+#[test]
+fn wire_keyframes() {
+    use vantage_runtime::keyframes::consumer::{check, KeyframeSink, MAX_KEYFRAME_DISTANCE_M};
+    use vantage_runtime::keyframes::splat::SplatMapperSink;
+    use vantage_sim_bridge::wire::KeyframeHeader;
+    // the frame's camera moved out: near, a building away, a continent away, anything
+    let scale = prop_oneof![4 => Just(1f32), 1 => Just(1e3f32), 1 => Just(1e6f32), 1 => float()];
+    let mapped = std::sync::atomic::AtomicU32::new(0);
+    let outcome = fuzz::run(
+        "wire: keyframes (consumer check, then the 3DGS map)",
+        Limits::SMALL_INPUT,
+        (
+            prop_oneof![3 => plausible_frame(), 1 => frame()],
+            scale,
+            any::<u64>(),
+            float(),
+        ),
+        |((mut header, payload), scale, index, reward)| {
+            for t in &mut header.world_from_camera.translation_m {
+                *t *= scale;
+            }
+            let keyframe = KeyframeHeader {
+                frame: header,
+                keyframe_index: index,
+                reward,
+                ..KeyframeHeader::default()
+            };
+            let words = aligned(&payload);
+            let bytes = &bytemuck::cast_slice::<u64, u8>(&words)[..payload.len()];
+            let frame = match check(&keyframe, bytes) {
+                Ok(frame) => frame,
+                Err(e) => {
+                    prop_assert!(!e.to_string().is_empty());
+                    return Ok(());
+                }
+            };
+            prop_assert!(frame.pose_quality() != PoseQuality::Invalid);
+            let t = glam::Vec3::from_array(header.world_from_camera.translation_m);
+            prop_assert!(t.as_dvec3().length() <= MAX_KEYFRAME_DISTANCE_M as f64);
+            let mut sink = SplatMapperSink::new(
+                vantage_recon::mapper::MapperConfig {
+                    capacity: 2048,
+                    iterations_per_keyframe: 1,
+                    ..Default::default()
+                },
+                1,
+            );
+            sink.insert(&keyframe, &frame);
+            mapped.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            // whatever it seeded and stepped stays finite (a step's NaN is removed, counted)
+            let g = sink.mapper.gaussians_mut();
+            for i in 0..g.len() {
+                prop_assert!(
+                    g.is_finite(i),
+                    "Gaussian {} of {} is not finite",
+                    i,
+                    g.len()
+                );
+            }
+            Ok(())
+        },
+    );
+    // the generator gets past the check often enough to test the map
+    let mapped = mapped.into_inner();
+    eprintln!("{mapped} of {} keyframes reached the map", outcome.cases);
+    assert!(
+        mapped * 20 >= outcome.cases,
+        "{mapped} of {} keyframes reached the map",
+        outcome.cases
     );
 }
 

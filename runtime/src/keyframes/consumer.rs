@@ -66,6 +66,34 @@ pub struct ConsumerStats {
 /// building or field a robot maps is this large, and a pose this far is a broken source.
 pub const MAX_KEYFRAME_DISTANCE_M: f32 = 1.0e4;
 
+/// Why a consumer refused a keyframe.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refused {
+    #[error(transparent)]
+    Frame(#[from] WireError),
+    #[error("it has no pose (pose_quality Invalid): a map cannot place it; publish keyframes only for frames with a pose")]
+    NoPose,
+    #[error("its camera is {distance_m:.3e} m from the origin (more than {MAX_KEYFRAME_DISTANCE_M} m); the pose source is broken")]
+    TooFar { distance_m: f64 },
+}
+
+/// What a keyframe must pass before it reaches a sink: its frame decodes ([`FrameView::new`]),
+/// it has a pose, and its camera lies within [`MAX_KEYFRAME_DISTANCE_M`] of the origin (which
+/// would otherwise seed the map where no view can reach).
+pub fn check<'a>(header: &'a KeyframeHeader, payload: &'a [u8]) -> Result<FrameView<'a>, Refused> {
+    let frame = FrameView::new(&header.frame, payload)?;
+    if frame.pose_quality() == PoseQuality::Invalid {
+        return Err(Refused::NoPose);
+    }
+    let t = glam::Vec3::from_array(header.frame.world_from_camera.translation_m);
+    let distance_m = t.as_dvec3().length();
+    // decoded poses are finite; the negated test refuses a NaN all the same
+    if !(distance_m <= MAX_KEYFRAME_DISTANCE_M as f64) {
+        return Err(Refused::TooFar { distance_m });
+    }
+    Ok(frame)
+}
+
 /// Publishers whose streams a consumer tells apart (the service allows 2).
 const MAX_STREAMS: usize = 4;
 
@@ -102,15 +130,13 @@ impl<S: Service> KeyframeConsumer<S> {
 
     /// Hands every queued keyframe to `sink`; returns how many.
     ///
-    /// A keyframe that does not decode, or whose camera is absurdly far away (beyond
-    /// [`MAX_KEYFRAME_DISTANCE_M`], which would seed the map where no view can reach), is
-    /// refused and counted. Gaps in `keyframe_index` count as dropped within one publisher's
+    /// A keyframe that fails [`check`] is refused and counted. Gaps in `keyframe_index` count as dropped within one publisher's
     /// stream; another publisher (a restarted loop) starts a new stream.
     pub fn drain(&mut self, sink: &mut dyn KeyframeSink) -> Result<usize, LoopError> {
         let mut n = 0;
         while let Some(sample) = self.keyframes.receive().map_err(port)? {
             let header = sample.user_header();
-            let frame = match FrameView::new(&header.frame, sample.payload()) {
+            let frame = match check(header, sample.payload()) {
                 Ok(frame) => frame,
                 Err(e) => {
                     self.stats.rejected += 1;
@@ -118,16 +144,6 @@ impl<S: Service> KeyframeConsumer<S> {
                     continue;
                 }
             };
-            let t = glam::Vec3::from_array(header.frame.world_from_camera.translation_m);
-            if t.as_dvec3().length() > MAX_KEYFRAME_DISTANCE_M as f64 {
-                self.stats.rejected += 1;
-                tracing::warn!(
-                    "keyframe {} rejected: its camera is {:.3e} m from the origin (more than {MAX_KEYFRAME_DISTANCE_M} m); the pose source is broken",
-                    header.keyframe_index,
-                    t.as_dvec3().length()
-                );
-                continue;
-            }
             self.stats.dropped += self.gap(sample.origin(), header.keyframe_index);
             self.stats.last_index = header.keyframe_index;
             sink.insert(header, &frame);
@@ -250,5 +266,59 @@ impl MapperThread {
             .join()
             .map_err(|_| LoopError::Mapper("the mapper thread panicked".into()))?
             .map_err(LoopError::Mapper)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn keyframe(quality: PoseQuality, t: [f32; 3]) -> (KeyframeHeader, Vec<u16>) {
+        let (w, h) = (4, 2);
+        let (len, depth_offset) = frame_layout(w, h, true);
+        let frame = FrameHeader {
+            width: w,
+            height: h,
+            depth_format: DepthFormat::U16Millimetres as u32,
+            depth_offset,
+            pose_quality: quality as u32,
+            world_from_camera: Pose {
+                translation_m: t,
+                ..Pose::IDENTITY
+            },
+            intrinsics: Intrinsics::from_hfov(w, h, 1.2),
+            ..FrameHeader::default()
+        };
+        let header = KeyframeHeader {
+            frame,
+            keyframe_index: 1,
+            ..KeyframeHeader::default()
+        };
+        (header, vec![1000u16; len.div_ceil(2)])
+    }
+
+    #[test]
+    fn a_keyframe_needs_a_decodable_frame_a_pose_and_a_near_camera() {
+        fn bytes(p: &[u16]) -> &[u8] {
+            bytemuck::cast_slice(p)
+        }
+        let (ok, p) = keyframe(PoseQuality::GroundTruth, [1.0, 0.0, -2.0]);
+        assert!(check(&ok, bytes(&p)).is_ok());
+        // without a pose, even a NaN one (a frame marked Invalid is not pose-checked), the
+        // map cannot place it
+        let (none, p) = keyframe(PoseQuality::Invalid, [f32::NAN, 0.0, 0.0]);
+        let e = check(&none, bytes(&p)).unwrap_err();
+        assert_eq!(e, Refused::NoPose);
+        assert!(e.to_string().contains("pose_quality Invalid"), "{e}");
+        let (far, p) = keyframe(PoseQuality::Estimated, [2e4, 0.0, 0.0]);
+        assert!(matches!(
+            check(&far, bytes(&p)),
+            Err(Refused::TooFar { .. })
+        ));
+        let (ok, p) = keyframe(PoseQuality::Estimated, [0.0, 0.0, 0.0]);
+        assert!(matches!(
+            check(&ok, &bytes(&p)[..10]),
+            Err(Refused::Frame(WireError::PayloadTooShort { .. }))
+        ));
     }
 }
