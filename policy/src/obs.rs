@@ -38,10 +38,17 @@ pub fn encode(
             let (mut dsum, mut dn) = (0u64, 0u32);
             for y in y0..y1 {
                 let row = &rgb[(y * width + x0) * 3..(y * width + x1) * 3];
-                for px in row.chunks_exact(3) {
+                // four pixels a step: independent sums, fewer loop tests
+                let quads = row.chunks_exact(12);
+                for px in quads.remainder().chunks_exact(3) {
                     sum[0] += px[0] as u32;
                     sum[1] += px[1] as u32;
                     sum[2] += px[2] as u32;
+                }
+                for q in quads {
+                    for c in 0..3 {
+                        sum[c] += q[c] as u32 + q[c + 3] as u32 + q[c + 6] as u32 + q[c + 9] as u32;
+                    }
                 }
                 if let Some(d) = depth_mm {
                     let (mut row_sum, mut row_n) = (0u32, 0u32);
