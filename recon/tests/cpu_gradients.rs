@@ -233,3 +233,17 @@ fn a_gaussian_beside_the_camera_near_its_plane_does_not_cover_the_frame() {
         r.alpha.len()
     );
 }
+
+/// A focal length no camera has (found by the keyframe fuzz target before the wire refused
+/// it): the tangent limits are −∞ and NaN, and projecting must not panic.
+#[test]
+fn a_degenerate_focal_length_does_not_panic_the_projection() {
+    let (g, mut cam) = scene(0, 4, 0);
+    // and the principal point right of the image, so one limit is −∞ + ∞
+    (cam.fx, cam.cx) = (1.1e-38, 3.0 * cam.width as f32);
+    for i in 0..g.len() {
+        let p = cam.camera_from_world(g.means[i]);
+        let _ = clamped_tangents(&cam, p);
+    }
+    let _ = render(&g, &cam, Vec3::ZERO, &Cutoffs::default());
+}

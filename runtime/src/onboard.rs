@@ -140,7 +140,7 @@ pub struct Rejections {
     pub unknown_field: u64,
     /// A pose with NaN or infinity, or a rotation that is not a unit quaternion.
     pub pose: u64,
-    /// Focal lengths not finite and positive, or a principal point not finite.
+    /// Focal lengths or a principal point no camera has ([`WireError::BadIntrinsics`]).
     pub intrinsics: u64,
     /// An empty image, or a payload too short for its planes (or planes that overlap).
     pub payload: u64,

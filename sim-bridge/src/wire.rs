@@ -352,8 +352,9 @@ impl<'a> FrameView<'a> {
             return Err(WireError::EmptyImage);
         }
         let k = header.intrinsics;
-        let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
-        if !(finite && k.fx > 0.0 && k.fy > 0.0) {
+        let focal = |f: f32| (MIN_FOCAL_PX..=MAX_FOCAL_PX).contains(&f);
+        let centre = |c: f32| c.abs() <= MAX_PRINCIPAL_POINT_PX;
+        if !(focal(k.fx) && focal(k.fy) && centre(k.cx) && centre(k.cy)) {
             return Err(WireError::BadIntrinsics {
                 fx: k.fx,
                 fy: k.fy,
@@ -772,6 +773,14 @@ impl Default for Telemetry {
     }
 }
 
+/// Focal lengths a camera can have, pixels: a one-pixel image with a 179.9° field of view
+/// has 0.0044, a kilometre lens on a 10k sensor 10⁶. Outside this, back-projection and
+/// splatting divide by what is nearly zero or multiply by what is nearly infinite.
+pub const MIN_FOCAL_PX: f32 = 1e-3;
+pub const MAX_FOCAL_PX: f32 = 1e7;
+/// The principal point may lie off the image (a crop), not this far off, pixels.
+pub const MAX_PRINCIPAL_POINT_PX: f32 = 1e7;
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum WireError {
     #[error("protocol version {got} does not match ours ({PROTOCOL_VERSION}); rebuild the peer against the same vantage-sim-bridge")]
@@ -786,7 +795,7 @@ pub enum WireError {
     NonUnitRotation { norm: f32 },
     #[error("frame has zero width or height")]
     EmptyImage,
-    #[error("intrinsics fx {fx}, fy {fy}, cx {cx}, cy {cy}: focal lengths must be finite and positive, the principal point finite; publish the camera's calibration in pixels")]
+    #[error("intrinsics fx {fx}, fy {fy}, cx {cx}, cy {cy}: focal lengths must be between {MIN_FOCAL_PX} and {MAX_FOCAL_PX} pixels and the principal point within {MAX_PRINCIPAL_POINT_PX} pixels of the image's corner; publish the camera's calibration in pixels")]
     BadIntrinsics { fx: f32, fy: f32, cx: f32, cy: f32 },
     #[error("payload too short for the {plane} plane: needs {needed} bytes, got {got}; check width, height and pixel format")]
     PayloadTooShort {
@@ -1246,6 +1255,10 @@ mod tests {
             (0.0, 2.0),
             (-1.0, 2.0),
             (1.0, f32::INFINITY),
+            // positive and finite, but no camera's: the mapper's tangent limits became NaN
+            (1.1e-38, 2.0),
+            (1e9, 2.0),
+            (1.0, -3e7),
         ] {
             let mut bad = h;
             bad.intrinsics.fx = fx;

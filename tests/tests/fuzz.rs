@@ -139,12 +139,19 @@ fn wire_frames() {
                         prop_assert!(header.world_from_camera.validate().is_ok());
                     }
                     let k = header.intrinsics;
+                    use vantage_sim_bridge::wire::{
+                        MAX_FOCAL_PX, MAX_PRINCIPAL_POINT_PX, MIN_FOCAL_PX,
+                    };
+                    let focal = MIN_FOCAL_PX..=MAX_FOCAL_PX;
                     prop_assert!(
-                        k.fx.is_finite() && k.fy.is_finite() && k.fx > 0.0 && k.fy > 0.0,
+                        focal.contains(&k.fx) && focal.contains(&k.fy),
                         "accepted intrinsics {:?}",
                         k
                     );
-                    prop_assert!(k.cx.is_finite() && k.cy.is_finite());
+                    prop_assert!(
+                        k.cx.abs() <= MAX_PRINCIPAL_POINT_PX
+                            && k.cy.abs() <= MAX_PRINCIPAL_POINT_PX
+                    );
                     // round trip through the owned copy
                     let owned = OwnedFrame::of(&view);
                     let again = owned.view();

@@ -41,7 +41,8 @@ pub fn clamped_tangents(cam: &Camera, p: Vec3) -> (Vec2, [bool; 2]) {
     let clamp = |t: f32, c: f32, f: f32, side: f32| {
         let margin = TANGENT_MARGIN * side / (2.0 * f);
         let (lo, hi) = ((-0.5 - c) / f - margin, (side - 0.5 - c) / f + margin);
-        (t.clamp(lo, hi), (lo..=hi).contains(&t))
+        // max/min, not clamp: limits from a degenerate camera (NaN) pass t through, never panic
+        (t.max(lo).min(hi), (lo..=hi).contains(&t))
     };
     let (tx, ix) = clamp(p.x / p.z, cam.cx, cam.fx, w);
     let (ty, iy) = clamp(p.y / p.z, cam.cy, cam.fy, h);
