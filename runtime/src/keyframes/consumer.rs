@@ -87,8 +87,8 @@ pub fn check<'a>(header: &'a KeyframeHeader, payload: &'a [u8]) -> Result<FrameV
     }
     let t = glam::Vec3::from_array(header.frame.world_from_camera.translation_m);
     let distance_m = t.as_dvec3().length();
-    // decoded poses are finite; the negated test refuses a NaN all the same
-    if !(distance_m <= MAX_KEYFRAME_DISTANCE_M as f64) {
+    // decoded poses are finite; a NaN would be refused all the same
+    if distance_m.is_nan() || distance_m > MAX_KEYFRAME_DISTANCE_M as f64 {
         return Err(Refused::TooFar { distance_m });
     }
     Ok(frame)
