@@ -134,7 +134,7 @@ impl Inference {
             // SAFETY: the CPU has AVX2 (checked above)
             return unsafe { self.forward_avx2(features) };
         }
-        self.forward_portable(features)
+        self.forward_portable::<false>(features)
     }
 
     /// The same code compiled for AVX2 (eight lanes; no fused multiply-add, so both builds
@@ -142,11 +142,12 @@ impl Inference {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn forward_avx2(&mut self, features: &[f32; FEATURES]) -> Decision {
-        self.forward_portable(features)
+        self.forward_portable::<true>(features)
     }
 
+    /// `AVX2`: the caller has checked that the CPU has AVX2 (the convolutions then use it).
     #[inline(always)]
-    fn forward_portable(&mut self, features: &[f32; FEATURES]) -> Decision {
+    fn forward_portable<const AVX2: bool>(&mut self, features: &[f32; FEATURES]) -> Decision {
         let n_conv = self.arch.conv_channels.len();
         let (mut cin, mut h, mut w) = (
             self.arch.obs.channels(),
@@ -157,7 +158,7 @@ impl Inference {
             let cout = self.arch.conv_channels[i];
             let (oh, ow) = (conv_out(h), conv_out(w));
             let (before, after) = self.acts.split_at_mut(i + 1);
-            conv3x3_s2(
+            conv3x3_s2::<AVX2>(
                 &before[i],
                 &mut after[0],
                 &mut self.cols,
@@ -207,7 +208,7 @@ impl Inference {
 /// the image), so each output channel is a sum of whole contiguous rows: one multiply-add per
 /// weight over `oh·ow` outputs, which vectorises.
 #[inline(always)]
-fn conv3x3_s2(
+fn conv3x3_s2<const AVX2: bool>(
     input: &[f32],
     out: &mut [f32],
     cols: &mut [f32],
@@ -264,7 +265,7 @@ fn conv3x3_s2(
             let wd = &weight[(oc + 3) * k..(oc + 4) * k];
             for j in 0..k {
                 let w4 = [wa[j], wb[j], wc[j], wd[j]];
-                axpy4(
+                axpy4::<AVX2>(
                     [&mut *a, &mut *b, &mut *c, &mut *d],
                     &cols[j * p..(j + 1) * p],
                     w4,
@@ -288,9 +289,10 @@ fn conv3x3_s2(
 }
 
 /// `out[q] += w[q] · col` for four rows at once (each `col` value loaded once), eight lanes at
-/// a time where the CPU has AVX2 (multiply, then add: the same bits as the scalar tail).
+/// a time with `AVX2` (which [`Inference::forward`] has checked once, rather than every call;
+/// multiply, then add: the same bits as the scalar tail).
 #[inline(always)]
-fn axpy4(out: [&mut [f32]; 4], col: &[f32], w: [f32; 4]) {
+fn axpy4<const AVX2: bool>(out: [&mut [f32]; 4], col: &[f32], w: [f32; 4]) {
     let [a, b, c, d] = out;
     let n = col
         .len()
@@ -300,10 +302,10 @@ fn axpy4(out: [&mut [f32]; 4], col: &[f32], w: [f32; 4]) {
         .min(d.len());
     let mut i = 0;
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if AVX2 {
         use std::arch::x86_64::*;
-        // SAFETY: AVX2 is present (checked above; the detection is cached); every access is
-        // below n, within all five slices
+        // SAFETY: AVX2 is present (the caller checked); every access is below n, within all
+        // five slices
         unsafe {
             let (ka, kb, kc, kd) = (
                 _mm256_set1_ps(w[0]),

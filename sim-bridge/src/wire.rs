@@ -773,7 +773,7 @@ impl Default for Telemetry {
     }
 }
 
-/// Focal lengths a camera can have, pixels: a one-pixel image with a 179.9° field of view
+/// Focal lengths a camera can have, pixels: a one-pixel-wide image with a 179° field of view
 /// has 0.0044, a kilometre lens on a 10k sensor 10⁶. Outside this, back-projection and
 /// splatting divide by what is nearly zero or multiply by what is nearly infinite.
 pub const MIN_FOCAL_PX: f32 = 1e-3;

@@ -130,8 +130,9 @@ impl<S: Service> KeyframeConsumer<S> {
 
     /// Hands every queued keyframe to `sink`; returns how many.
     ///
-    /// A keyframe that fails [`check`] is refused and counted. Gaps in `keyframe_index` count as dropped within one publisher's
-    /// stream; another publisher (a restarted loop) starts a new stream.
+    /// A keyframe that fails [`check`] is refused and counted. Gaps in `keyframe_index` count
+    /// as dropped within one publisher's stream; another publisher (a restarted loop) starts
+    /// a new stream.
     pub fn drain(&mut self, sink: &mut dyn KeyframeSink) -> Result<usize, LoopError> {
         let mut n = 0;
         while let Some(sample) = self.keyframes.receive().map_err(port)? {
