@@ -25,13 +25,28 @@ pub struct ObsSpec {
     /// memory of what it has looked at (needs depth). Checkpoints from before have none.
     #[serde(default)]
     pub seen: bool,
-    /// Decisions per episode the step feature is normalised by.
+    /// Three more channels after those: the planner's occupancy grid around the agent,
+    /// turned to its heading ([`MAP_CELL_M`] cells, row 0 ahead): obstacles, known floor,
+    /// surface not yet seen from near — where it has been and what is left (needs a
+    /// planner-backed action set).
+    #[serde(default)]
+    pub map: bool,
+    /// Frames per episode the step feature is normalised by.
     pub episode_steps: u32,
 }
 
+/// Side of a cell of the map channels, metres (a 32-cell map spans 8 m).
+pub const MAP_CELL_M: f32 = 0.25;
+/// Channels the map adds.
+pub const MAP_CHANNELS: usize = 3;
+
 impl ObsSpec {
     pub fn channels(&self) -> usize {
-        3 + self.depth as usize + self.seen as usize
+        3 + self.depth as usize + self.seen as usize + MAP_CHANNELS * self.map as usize
+    }
+    /// Where the map channels start in the input (after colour, depth and seen).
+    pub fn map_offset(&self) -> usize {
+        (3 + self.depth as usize + self.seen as usize) * (self.width * self.height) as usize
     }
     pub fn len(&self) -> usize {
         self.channels() * (self.width * self.height) as usize
@@ -48,6 +63,7 @@ impl Default for ObsSpec {
             height: 64,
             depth: true,
             seen: false,
+            map: false,
             episode_steps: 128,
         }
     }
@@ -65,6 +81,19 @@ pub enum ActionSet {
     /// and the policy decides when to stop and look around instead. Turns never collide,
     /// so it bumps into walls no more often than the planner does.
     PlannerOrTurn,
+    /// Where the planner goes next: its nearest goal (a frontier, else a place to look at
+    /// unseen surface from near) ahead (within 60° of the heading), on the left or on the
+    /// right; the nearest anywhere when that sector has none. The policy chooses every
+    /// [`Arch::decide_every`] frames and the planner drives in between: a decision the
+    /// nearest-first planner cannot make (Active Neural SLAM's global policy over sectors).
+    GoalSector,
+}
+
+impl ActionSet {
+    /// A frontier planner drives (it builds the map the map channels show).
+    pub fn has_planner(self) -> bool {
+        matches!(self, ActionSet::PlannerOrTurn | ActionSet::GoalSector)
+    }
 }
 
 /// The actor-critic: stride-2 3×3 convolutions (padding 1, ReLU), flattened, joined with the
@@ -79,6 +108,14 @@ pub struct Arch {
     /// Checkpoints from before the planner mode have none: `motions`.
     #[serde(default)]
     pub actions: ActionSet,
+    /// The policy decides on every this many frames (1 before goal sectors); the frames
+    /// between follow its last decision.
+    #[serde(default = "every_frame")]
+    pub decide_every: u32,
+}
+
+fn every_frame() -> u32 {
+    1
 }
 
 impl Default for Arch {
@@ -88,6 +125,7 @@ impl Default for Arch {
             conv_channels: vec![16, 32, 32],
             hidden: 128,
             actions: ActionSet::Motions,
+            decide_every: 1,
         }
     }
 }
@@ -120,6 +158,19 @@ impl Arch {
         }
         if o.episode_steps == 0 {
             return Err(crate::PolicyError::Arch("episode_steps must be > 0".into()));
+        }
+        if o.map && !self.actions.has_planner() {
+            return Err(crate::PolicyError::Arch(
+                "the map channels show the planner's grid: set actions = \"goal_sector\" or \"planner_or_turn\"".into(),
+            ));
+        }
+        if self.decide_every == 0
+            || (self.decide_every > 1 && self.actions != ActionSet::GoalSector)
+        {
+            return Err(crate::PolicyError::Arch(format!(
+                "decide_every = {}: it must be 1, or more with actions = \"goal_sector\" (the planner drives between decisions)",
+                self.decide_every
+            )));
         }
         if o.seen && !o.depth {
             return Err(crate::PolicyError::Arch(

@@ -20,7 +20,7 @@ pub mod obs;
 #[cfg(feature = "train")]
 pub mod ppo;
 
-pub use arch::{ActionSet, Arch, ObsSpec, ACTIONS, FEATURES};
+pub use arch::{ActionSet, Arch, ObsSpec, ACTIONS, FEATURES, MAP_CELL_M, MAP_CHANNELS};
 pub use checkpoint::Checkpoint;
 pub use infer::Inference;
 #[cfg(feature = "train")]

@@ -106,6 +106,7 @@ mod tests {
             height: 5,
             depth: true,
             seen: false,
+            map: false,
             episode_steps: 10,
         };
         let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7919 % 256) as u8).collect();
@@ -167,6 +168,7 @@ mod tests {
             height: 1,
             depth: true,
             seen: false,
+            map: false,
             episode_steps: 10,
         };
         // 4x2 frame: left half red 255, right half green 51; depth 2 m left, 0 (invalid) and 30 m right

@@ -15,6 +15,7 @@ fn small_arch(width: u32, height: u32, depth: bool) -> Arch {
             height,
             depth,
             seen: false,
+            map: false,
             episode_steps: 16,
         },
         conv_channels: vec![8, 8],

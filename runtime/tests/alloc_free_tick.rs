@@ -108,20 +108,24 @@ fn a_tick_with_the_random_and_scripted_agents_allocates_nothing() {
 }
 
 /// The trained network in the loop: observation encoding and the plain forward, sampling;
-/// with either action set (the planner's grid and search, and the seen channel's voxels, are
-/// allocated up front).
+/// with each action set (the planner's grid and search, the seen channel's voxels and the
+/// map channels' planes are allocated up front).
 #[test]
 fn a_tick_with_the_learned_policy_allocates_nothing() {
     use vantage_policy::ActionSet;
     for (actions, seen) in [
         (ActionSet::Motions, false),
         (ActionSet::PlannerOrTurn, true),
+        (ActionSet::GoalSector, true),
     ] {
+        let goal_sector = actions == ActionSet::GoalSector;
         let mut arch = vantage_policy::Arch {
             actions,
+            decide_every: if goal_sector { 4 } else { 1 },
             ..vantage_policy::Arch::default()
         };
         arch.obs.seen = seen;
+        arch.obs.map = goal_sector;
         let params = vantage_policy::init::initial_values(&arch, 1);
         let policy = vantage_runtime::agents::LearnedPolicy::new(
             arch,

@@ -58,18 +58,22 @@ fn scorers() -> Vec<(String, Box<dyn Scorer>)> {
 }
 
 /// Every agent, with the same seed: random, scripted, frontier, and a learned network
-/// (untrained weights, greedy) with each action set (the planner's with the seen channel).
+/// (untrained weights, greedy) with each action set (the planner's with the seen channel, the
+/// goal sectors' with the map too).
 fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
     let o = AgentOptions {
         seed: 5,
         ..AgentOptions::default()
     };
     let learned = |actions, seen| -> Box<dyn Policy> {
+        let goal_sector = actions == ActionSet::GoalSector;
         let mut arch = Arch {
             actions,
+            decide_every: if goal_sector { 4 } else { 1 },
             ..Arch::default()
         };
         arch.obs.seen = seen;
+        arch.obs.map = goal_sector;
         let params = vantage_policy::init::initial_values(&arch, 3);
         Box::new(LearnedPolicy::new(arch, params, Choice::Greedy, 5).unwrap())
     };
@@ -82,6 +86,10 @@ fn agents() -> Vec<(&'static str, Box<dyn Policy>)> {
         (
             "learned planner_or_turn, seen channel",
             learned(ActionSet::PlannerOrTurn, true),
+        ),
+        (
+            "learned goal_sector every 4 frames, seen and map channels",
+            learned(ActionSet::GoalSector, true),
         ),
     ]
 }

@@ -21,6 +21,7 @@ fn always(action: usize) -> LearnedPolicy {
             height: 32,
             depth: true,
             seen: false,
+            map: false,
             episode_steps: 96,
         },
         ..Arch::default()
@@ -100,6 +101,7 @@ fn the_seen_channel_remembers_what_the_episode_looked_at() {
     let arch = Arch {
         obs: vantage_policy::ObsSpec {
             seen: true,
+            map: false,
             ..agent.arch().obs
         },
         ..agent.arch().clone()
@@ -143,5 +145,176 @@ fn the_seen_channel_remembers_what_the_episode_looked_at() {
     assert_eq!(
         first, next_episode,
         "a new episode starts with nothing seen"
+    );
+}
+
+/// A `goal_sector` network with the map channels, deciding every `every` frames, whose
+/// policy head ignores its input and prefers sector `action` (0 ahead, 1 left, 2 right).
+fn sector_agent(action: usize, every: u32) -> LearnedPolicy {
+    let arch = Arch {
+        actions: ActionSet::GoalSector,
+        decide_every: every,
+        obs: vantage_policy::ObsSpec {
+            width: 32,
+            height: 32,
+            depth: true,
+            seen: true,
+            map: true,
+            episode_steps: 96,
+        },
+        ..Arch::default()
+    };
+    assert_eq!(arch.obs.channels(), 8);
+    let mut params = vantage_policy::init::initial_values(&arch, 2);
+    for (shape, p) in arch.params().iter().zip(params.iter_mut()) {
+        match shape.name.as_str() {
+            "policy.weight" => p.fill(0.0),
+            "policy.bias" => p[action] = 10.0,
+            _ => {}
+        }
+    }
+    LearnedPolicy::new(arch, params, Choice::Greedy, 1).unwrap()
+}
+
+#[test]
+fn a_goal_sector_network_decides_every_k_frames_and_its_sector_steers_the_planner() {
+    let (mut s, steps) = (sim(3, 3, 64), 96);
+    let k = s.config.intrinsics();
+    let mut agent = sector_agent(1, 8);
+    let (mut decisions, mut collided) = (0, false);
+    for i in 0..steps {
+        let obs = s.observe().unwrap();
+        let (h, p) = frame_of(&obs, k, 64, 64, i as u64 + 1);
+        let primitive = agent.decide(&FrameView::new(&h, &p).unwrap(), collided);
+        decisions += agent.take_decision().is_some() as usize;
+        collided = s.step(primitive).collided;
+    }
+    assert_eq!(decisions, steps / 8, "one decision every 8 frames");
+    // always ahead walks; always left (or right) of wherever it faces turns on the spot
+    let mut paths = Vec::new();
+    for action in 0..3 {
+        let (taken, collisions) = drive(&mut sector_agent(action, 8), 3, steps);
+        let count = |q| taken.iter().filter(|&&p| p == q).count();
+        let (forward, left) = (count(Primitive::MoveForward), count(Primitive::TurnLeft));
+        println!("sector {action}: {forward} forward, {left} left, {collisions} collisions");
+        assert_eq!(collisions, 0, "sector {action}: the planner keeps clear");
+        paths.push((forward, left, count(Primitive::TurnRight)));
+    }
+    assert!(paths[0].0 >= 10, "ahead: the planner walks");
+    assert!(
+        paths[1].1 > paths[1].2 && paths[2].2 > paths[2].1,
+        "left turns left, right right"
+    );
+}
+
+#[test]
+fn a_chosen_sector_holds_the_goal_or_the_planner_turns_to_it() {
+    use vantage_runtime::agents::frontier::{yaw_of, Sector};
+    let mut s = sim(7, 2, 64);
+    let k = s.config.intrinsics();
+    let obs = s.observe().unwrap();
+    let forward = obs.world_from_camera.rotation() * glam::Vec3::Z;
+    let at = obs.world_from_camera.translation();
+    let heading = yaw_of(forward.x, forward.z);
+    let (h, p) = frame_of(&obs, k, 64, 64, 1);
+    let frame = FrameView::new(&h, &p).unwrap();
+    // from the first view only what lies ahead is known: ahead has a goal; left and right
+    // have none yet, so the planner turns to them
+    let mut planners = Vec::new();
+    for (choice, expected) in [
+        (0, None),
+        (1, Some(Primitive::TurnLeft)),
+        (2, Some(Primitive::TurnRight)),
+    ] {
+        let mut planner = FrontierPolicy::new(FrontierConfig::closeup());
+        let sector = Sector::of_choice(heading, choice);
+        planner.set_sector(Some(sector), &frame);
+        let primitive = planner.decide(&frame, false);
+        println!(
+            "sector {choice}: {primitive:?}, goal {:?}",
+            planner.goal_xz()
+        );
+        match expected {
+            None => {
+                let (x, z) = planner
+                    .goal_xz()
+                    .expect("a first view leaves frontiers ahead");
+                assert!(sector.holds(x - at.x, z - at.z), "the goal lies ahead");
+            }
+            Some(turn) => {
+                assert_eq!(primitive, turn, "sector {choice}: turns to face it");
+                assert_eq!(planner.goal_xz(), None);
+            }
+        }
+        planners.push((planner, sector));
+    }
+    // the left one, turning to its sector (world-fixed since the decision), finds a goal
+    // there (facing it with none left, it may take the nearest elsewhere)
+    let (planner, sector) = &mut planners[1];
+    let (mut on_the_left, mut primitive) = (0, Primitive::TurnLeft);
+    for seq in 2..22 {
+        s.step(primitive);
+        let obs = s.observe().unwrap();
+        let (h, p) = frame_of(&obs, k, 64, 64, seq);
+        primitive = planner.decide(&FrameView::new(&h, &p).unwrap(), false);
+        let at = obs.world_from_camera.translation();
+        if let Some((x, z)) = planner.goal_xz() {
+            on_the_left += sector.holds(x - at.x, z - at.z) as u32;
+        }
+    }
+    assert!(on_the_left > 0, "turned left, a goal on the left");
+}
+
+#[test]
+fn the_map_channels_turn_with_the_agent() {
+    use vantage_policy::MAP_CELL_M;
+    use vantage_runtime::agents::frontier::{yaw_of, MAP_PLANES};
+    let s = sim(7, 2, 64);
+    let k = s.config.intrinsics();
+    let start = s.observe().unwrap();
+    let forward = start.world_from_camera.rotation() * glam::Vec3::Z;
+    let behind = s
+        .render_at(&vantage_sim_bridge::sim::agent::camera_pose(
+            start.world_from_camera.translation(),
+            std::f32::consts::PI + yaw_of(forward.x, forward.z),
+        ))
+        .unwrap();
+    let mut planner = FrontierPolicy::new(FrontierConfig::closeup());
+    let (side, plane) = (32usize, 32 * 32);
+    let mut map = vec![0f32; MAP_PLANES * plane];
+    let (h, p) = frame_of(&start, k, 64, 64, 1);
+    let first = FrameView::new(&h, &p).unwrap();
+    planner.egocentric_map(&first, MAP_CELL_M, side, side, &mut map);
+    assert!(
+        map.iter().all(|&v| v == 0.0),
+        "nothing known before the first frame"
+    );
+    planner.decide(&first, false);
+    // the known floor's mass in the half ahead (rows 0..16) and the half behind
+    let halves = |map: &[f32]| {
+        let free = &map[plane..2 * plane];
+        (
+            free[..plane / 2].iter().sum::<f32>(),
+            free[plane / 2..].iter().sum::<f32>(),
+        )
+    };
+    planner.egocentric_map(&first, MAP_CELL_M, side, side, &mut map);
+    let (ahead, back) = halves(&map);
+    let obstacles: f32 = map[..plane].iter().sum();
+    let wanted: f32 = map[2 * plane..].iter().sum();
+    println!("facing the first view: floor ahead {ahead:.1}, behind {back:.1}, obstacles {obstacles:.1}, unseen surface {wanted:.1}");
+    assert!(
+        ahead > 4.0 * back.max(1.0),
+        "what the camera saw lies ahead"
+    );
+    assert!(obstacles > 1.0 && wanted > 0.0 && wanted <= obstacles);
+    // the same grid from the pose turned around: the known floor is now behind
+    let (h, p) = frame_of(&behind, k, 64, 64, 2);
+    let turned = FrameView::new(&h, &p).unwrap();
+    planner.egocentric_map(&turned, MAP_CELL_M, side, side, &mut map);
+    let (ahead_turned, back_turned) = halves(&map);
+    println!("turned around: floor ahead {ahead_turned:.1}, behind {back_turned:.1}");
+    assert!(
+        (back_turned - ahead).abs() < 0.1 * ahead && (ahead_turned - back).abs() <= 0.1 * ahead
     );
 }

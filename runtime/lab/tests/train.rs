@@ -142,3 +142,47 @@ fn checkpoints_load_into_the_loop_and_mismatches_are_refused() {
     let t2 = Trainer::open(c, out.path(), Some(dir.path()), false).unwrap();
     assert_eq!(t2.net.values().unwrap(), t.net.values().unwrap());
 }
+
+/// `goal_sector` with a decision every 4 frames: steps count frames, each decision is
+/// credited with the rewards of the frames it steered (a debug assertion in the worker
+/// fails when a frame's reward is dropped), and the checkpoint keeps the cadence and the
+/// map channels.
+#[test]
+fn a_goal_sector_run_decides_every_k_frames_and_keeps_every_reward() {
+    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
+    let stop = AtomicBool::new(false);
+    let mut c = trivial(5, 2 * 2 * 64);
+    c.envs = 2;
+    c.episode_steps = 64;
+    c.reward.mix = "surface".into();
+    c.net.actions = vantage_policy::ActionSet::GoalSector;
+    c.net.decide_every = 4;
+    c.net.seen = true;
+    c.net.map = true;
+    let dir = tempfile::tempdir().unwrap();
+    let mut t = Trainer::open(c.clone(), dir.path(), None, false).unwrap();
+    let summary = t.run(&stop, &quiet()).unwrap();
+    assert_eq!(
+        (summary.updates, summary.steps),
+        (2, 256),
+        "steps are frames"
+    );
+    let history = read_history(&dir.path().join("log.jsonl")).unwrap();
+    // a surface reward is the share of new surface in each frame: an episode that walks
+    // and turns for 64 frames sees some
+    assert!(
+        history.iter().all(|h| h.mean_return > 0.05),
+        "{:?}",
+        history[0].mean_return
+    );
+    let p = LearnedPolicy::from_checkpoint(dir.path(), Choice::Greedy, 0).unwrap();
+    assert_eq!(p.arch().decide_every, 4);
+    assert!(p.arch().obs.map);
+    assert_eq!(p.arch(), &t.net.arch);
+    // a cadence the action set cannot keep is refused by name
+    let mut bad = c.clone();
+    bad.net.actions = vantage_policy::ActionSet::Motions;
+    bad.net.map = false;
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.contains("decide_every"), "{e}");
+}

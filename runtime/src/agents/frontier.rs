@@ -129,7 +129,45 @@ pub struct FrontierPolicy {
     detour: Option<i32>,
     /// Decisions taken without any reachable frontier (exploration is complete or stuck).
     pub idle_decisions: u64,
+    /// Where a caller wants the next goal (a learned goal policy); None: the nearest.
+    sector: Option<Sector>,
 }
+
+/// A range of world bearings from the agent, for a goal: yaw (the agent's convention, 0
+/// along −z, positive left) within `half_width` of `centre`, radians.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sector {
+    pub centre: f32,
+    pub half_width: f32,
+}
+
+impl Sector {
+    /// One of three 120° sectors relative to a heading: 0 ahead (±60°), 1 left, 2 right.
+    pub fn of_choice(heading_yaw: f32, choice: usize) -> Sector {
+        let third = std::f32::consts::TAU / 3.0;
+        let offset = match choice {
+            0 => 0.0,
+            1 => third,
+            _ => -third,
+        };
+        Sector {
+            centre: heading_yaw + offset,
+            half_width: third / 2.0,
+        }
+    }
+
+    /// Whether the direction `(dx, dz)` lies in the sector.
+    pub fn holds(&self, dx: f32, dz: f32) -> bool {
+        let off = yaw_of(dx, dz) - self.centre;
+        let wrapped =
+            (off + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        wrapped.abs() <= self.half_width
+    }
+}
+
+/// Planes of [`FrontierPolicy::egocentric_map`]: obstacles, known free floor, and surface not
+/// yet seen from near (close-up views; 0 for the classic explorer).
+pub const MAP_PLANES: usize = 3;
 
 impl FrontierPolicy {
     pub fn new(config: FrontierConfig) -> Self {
@@ -158,6 +196,90 @@ impl FrontierPolicy {
             facing: None,
             detour: None,
             idle_decisions: 0,
+            sector: None,
+        }
+    }
+
+    /// The goal being pursued, world (x, z) of its cell's centre.
+    pub fn goal_xz(&self) -> Option<(f32, f32)> {
+        self.goal.map(|g| self.centre(g as usize))
+    }
+
+    /// Restricts the next goals to `sector` (None: the nearest anywhere), as seen from the
+    /// camera of `frame`. A goal being pursued outside the new sector is dropped. A sector
+    /// with no goal left falls back to the nearest one anywhere.
+    pub fn set_sector(&mut self, sector: Option<Sector>, frame: &FrameView) {
+        self.sector = sector;
+        let (Some(s), Some(g)) = (sector, self.goal) else {
+            return;
+        };
+        if frame.header.episode_id != self.episode {
+            return;
+        }
+        let t = frame.header.world_from_camera.translation_m;
+        let (x, z) = self.centre(g as usize);
+        if !s.holds(x - t[0], z - t[2]) {
+            self.goal = None;
+            self.goal_age = 0;
+        }
+    }
+
+    /// The grid around the camera of `frame`, turned to its heading, into `planes`
+    /// ([`MAP_PLANES`] planes of `width × height` cells of `cell_m` metres, channel-major):
+    /// row 0 lies ahead, the camera at the centre, column 0 to its left. Each cell is the
+    /// share of 3 × 3 samples in it that hit obstacles, known floor and surface still to
+    /// see from near. All zero before this episode's first frame is integrated. No allocation.
+    pub fn egocentric_map(
+        &self,
+        frame: &FrameView,
+        cell_m: f32,
+        width: usize,
+        height: usize,
+        planes: &mut [f32],
+    ) {
+        debug_assert_eq!(planes.len(), MAP_PLANES * width * height);
+        planes.fill(0.0);
+        if frame.header.episode_id != self.episode || self.origin.is_none() {
+            return;
+        }
+        let pose = frame.header.world_from_camera;
+        let rotation = Quat::from_array(pose.rotation_xyzw);
+        let t = Vec3::from_array(pose.translation_m);
+        let ahead = (rotation * Vec3::Z).with_y(0.0).normalize_or_zero();
+        let right = (rotation * Vec3::X).with_y(0.0).normalize_or_zero();
+        let plane = width * height;
+        let sample = 1.0 / 9.0;
+        for row in 0..height {
+            for col in 0..width {
+                let (mut obstacle, mut free, mut wanted) = (0.0f32, 0.0f32, 0.0f32);
+                for sy in 0..3 {
+                    for sx in 0..3 {
+                        let a =
+                            (height as f32 / 2.0 - row as f32 - (sy as f32 + 0.5) / 3.0) * cell_m;
+                        let r =
+                            (col as f32 - width as f32 / 2.0 + (sx as f32 + 0.5) / 3.0) * cell_m;
+                        let p = t + ahead * a + right * r;
+                        let Some((gr, gc)) = self.cell(p.x, p.z) else {
+                            continue;
+                        };
+                        let i = self.index(gr, gc);
+                        match self.cells[i] {
+                            OCCUPIED => {
+                                obstacle += sample;
+                                if self.close_seen.get(i) == Some(&0) {
+                                    wanted += sample;
+                                }
+                            }
+                            FREE => free += sample,
+                            _ => {}
+                        }
+                    }
+                }
+                let i = row * width + col;
+                planes[i] = obstacle;
+                planes[plane + i] = free;
+                planes[2 * plane + i] = wanted;
+            }
         }
     }
 
@@ -397,7 +519,7 @@ impl FrontierPolicy {
     /// Breadth-first search over traversable cells from `start`; returns the goal: the
     /// previous goal while it is still a reachable frontier (no dithering between equally
     /// near ones), else the nearest frontier at least a cell away.
-    fn search(&mut self, start: usize, looking: bool) -> Option<usize> {
+    fn search(&mut self, start: usize, looking: bool, sector: Option<Sector>) -> Option<usize> {
         self.generation = self.generation.wrapping_add(1);
         if self.generation == 0 {
             self.stamp.fill(0);
@@ -424,6 +546,13 @@ impl FrontierPolicy {
             let (r, c) = ((i / self.side) as i64, (i % self.side) as i64);
             (r - sr).pow(2) + (c - sc).pow(2) >= min_goal * min_goal
         };
+        let in_sector = |i: usize| {
+            sector.is_none_or(|s| {
+                let (r, c) = ((i / self.side) as i64, (i % self.side) as i64);
+                // the grid's rows run along +z, its columns along +x
+                s.holds((c - sc) as f32, (r - sr) as f32)
+            })
+        };
         let previous = self
             .goal
             .map(|g| g as usize)
@@ -432,7 +561,7 @@ impl FrontierPolicy {
         while head < self.queue.len() {
             let i = self.queue[head] as usize;
             head += 1;
-            if far_enough(i) && self.is_goal(i, looking) {
+            if far_enough(i) && self.is_goal(i, looking) && in_sector(i) {
                 if nearest.is_none() {
                     nearest = Some(i);
                 }
@@ -732,13 +861,37 @@ impl Policy for FrontierPolicy {
             return Primitive::TurnLeft;
         };
         let start = self.index(r, c);
-        let mut goal = self.search(start, false);
+        // a chosen sector first: its nearest frontier, else its nearest place to look from,
+        // else turn to face it (what lies there is unknown, or known and done); facing it
+        // and still nothing, the nearest goal anywhere
+        let mut goal = None;
+        if let Some(s) = self.sector {
+            goal = self
+                .search(start, false, Some(s))
+                .or_else(|| self.closeup().then(|| self.search(start, true, Some(s)))?);
+            let off = s.centre - yaw_of(forward.x, forward.z);
+            let off = (off + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+                - std::f32::consts::PI;
+            if goal.is_none() && off.abs() > self.config.turn_tolerance_deg.to_radians() {
+                self.goal = None;
+                let turn = if off > 0.0 {
+                    Primitive::TurnLeft
+                } else {
+                    Primitive::TurnRight
+                };
+                self.last_turn = Some(turn);
+                return turn;
+            }
+        }
+        if goal.is_none() {
+            goal = self.search(start, false, None);
+        }
         if goal.is_none() && self.closeup() {
             // no frontier left: close-up views. First face what is unseen from here.
             if let Some(turn) = self.face_unseen(r, c, t, forward) {
                 return turn;
             }
-            goal = self.search(start, true);
+            goal = self.search(start, true, None);
         }
         let Some(goal) = goal else {
             self.goal = None;

@@ -3,15 +3,20 @@
 //! Training reads each decision back ([`LearnedPolicy::take_decision`]); behaviour cloning
 //! lets a teacher (the frontier explorer) act while the same observations are recorded.
 //! With [`ActionSet::PlannerOrTurn`] the first output follows a frontier planner that sees
-//! every frame (its occupancy grid is the agent's memory), the other two turn.
+//! every frame (its occupancy grid is the agent's memory), the other two turn; with
+//! [`ActionSet::GoalSector`] the outputs choose where that planner goes next (ahead, left,
+//! right), every `decide_every` frames, and the map channels show the network its grid.
 
-use super::frontier::{FrontierConfig, FrontierPolicy};
+use super::frontier::{yaw_of, FrontierConfig, FrontierPolicy, Sector};
 use super::Policy;
 use crate::reward::surface::{SeenVoxels, SurfaceConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use vantage_policy::{checkpoint, ActionSet, Arch, Inference, PolicyError, ACTIONS, FEATURES};
+use vantage_policy::{
+    checkpoint, ActionSet, Arch, Inference, PolicyError, ACTIONS, FEATURES, MAP_CELL_M,
+    MAP_CHANNELS,
+};
 use vantage_sim_bridge::wire::{FrameView, Primitive};
 
 /// How an action is chosen from the logits.
@@ -49,7 +54,7 @@ pub struct LearnedPolicy {
     choice: Choice,
     rng: ChaCha8Rng,
     teacher: Option<Box<dyn Policy>>,
-    /// Training: after this many decisions in an episode, answer `Stop` (the episode is over).
+    /// Training: after this many frames in an episode, answer `Stop` (the episode is over).
     end_after: Option<u32>,
     episode: Option<u64>,
     step: u32,
@@ -91,9 +96,8 @@ impl SeenChannel {
         let (w, h) = (frame.header.width as usize, frame.header.height as usize);
         self.in_range.fill(0);
         self.seen.fill(0);
-        // about four samples per cell
-        let stride = ((w / ow.max(1)).min(h / oh.max(1)) / 2).max(1);
         let (in_range, seen) = (&mut self.in_range, &mut self.seen);
+        let stride = Self::stride(frame, ow, oh);
         self.voxels.query(frame, stride, |u, v, s| {
             if let Some(before) = s {
                 let cell = (v * oh / h) * ow + u * ow / w;
@@ -105,6 +109,18 @@ impl SeenChannel {
         for ((o, &n), &s) in out.iter_mut().zip(&self.in_range).zip(&self.seen) {
             *o = if n == 0 { 1.0 } else { s as f32 / n as f32 };
         }
+    }
+
+    /// Remembers `frame` without writing the channel (a frame between decisions).
+    pub fn remember(&mut self, frame: &FrameView, ow: usize, oh: usize) {
+        let stride = Self::stride(frame, ow, oh);
+        self.voxels.observe(frame, stride, |_, _, _| {});
+    }
+
+    /// About four samples per cell of an `ow × oh` channel.
+    fn stride(frame: &FrameView, ow: usize, oh: usize) -> usize {
+        let (w, h) = (frame.header.width as usize, frame.header.height as usize);
+        ((w / ow.max(1)).min(h / oh.max(1)) / 2).max(1)
     }
 }
 
@@ -120,7 +136,9 @@ impl LearnedPolicy {
         choice: Choice,
         seed: u64,
     ) -> Result<Self, PolicyError> {
-        let planner = (arch.actions == ActionSet::PlannerOrTurn)
+        let planner = arch
+            .actions
+            .has_planner()
             .then(|| FrontierPolicy::new(FrontierConfig::closeup()));
         let seen = arch
             .obs
@@ -172,6 +190,11 @@ impl LearnedPolicy {
         self.net.set_params(params)
     }
 
+    /// Training: the episode has run its `end_after` frames.
+    pub fn episode_over(&self) -> bool {
+        self.end_after.is_some_and(|n| self.step >= n)
+    }
+
     /// The last decision, once.
     pub fn take_decision(&mut self) -> Option<Recorded> {
         self.last.take()
@@ -203,11 +226,26 @@ impl Policy for LearnedPolicy {
                 s.clear();
             }
         }
-        if self.end_after.is_some_and(|n| self.step >= n) {
+        if self.episode_over() {
             self.last = None;
             return Primitive::Stop;
         }
-        let spec = self.net.arch.obs;
+        let arch = &self.net.arch;
+        let (spec, actions) = (arch.obs, arch.actions);
+        let (ow, oh) = (spec.width as usize, spec.height as usize);
+        if !self.step.is_multiple_of(arch.decide_every.max(1)) {
+            // between decisions (goal sectors): the memory and the planner see the frame, and
+            // the planner drives on towards the chosen sector
+            if let Some(s) = &mut self.seen {
+                s.remember(frame, ow, oh);
+            }
+            self.last = None;
+            self.step += 1;
+            return match &mut self.planner {
+                Some(p) => p.decide(frame, collided),
+                None => Primitive::Stop,
+            };
+        }
         if spec.depth && frame.depth_mm.is_none() {
             self.missing_depth += 1;
         }
@@ -220,7 +258,6 @@ impl Policy for LearnedPolicy {
             self.net.input_mut(),
         );
         if let Some(s) = &mut self.seen {
-            let (ow, oh) = (spec.width as usize, spec.height as usize);
             let offset = (3 + spec.depth as usize) * ow * oh;
             s.fill(
                 frame,
@@ -229,10 +266,25 @@ impl Policy for LearnedPolicy {
                 &mut self.net.input_mut()[offset..offset + ow * oh],
             );
         }
+        if let (true, Some(p)) = (spec.map, &self.planner) {
+            // the grid as the planner holds it before this frame (the frame is in the
+            // camera channels)
+            let offset = spec.map_offset();
+            p.egocentric_map(
+                frame,
+                MAP_CELL_M,
+                ow,
+                oh,
+                &mut self.net.input_mut()[offset..offset + MAP_CHANNELS * ow * oh],
+            );
+        }
         let features = vantage_policy::obs::features(&spec, self.step, collided, self.previous);
         let d = self.net.forward(&features);
-        // the planner sees every frame, whichever output is taken
-        let planned = self.planner.as_mut().map(|p| p.decide(frame, collided));
+        // planner_or_turn: the planner sees every frame, whichever output is taken
+        let planned = match (actions, &mut self.planner) {
+            (ActionSet::PlannerOrTurn, Some(p)) => Some(p.decide(frame, collided)),
+            _ => None,
+        };
         let action = match (&mut self.teacher, self.choice) {
             (Some(t), _) => {
                 let p = t.decide(frame, collided);
@@ -256,9 +308,18 @@ impl Policy for LearnedPolicy {
         });
         self.step += 1;
         self.previous = Some(action);
-        match planned {
-            Some(p) if action == 0 => p,
-            _ => Primitive::MOTIONS[action],
+        match (actions, &mut self.planner) {
+            (ActionSet::GoalSector, Some(planner)) => {
+                let rotation = glam::Quat::from_array(h.world_from_camera.rotation_xyzw);
+                let forward = rotation * glam::Vec3::Z;
+                let heading = yaw_of(forward.x, forward.z);
+                planner.set_sector(Some(Sector::of_choice(heading, action)), frame);
+                planner.decide(frame, collided)
+            }
+            _ => match planned {
+                Some(p) if action == 0 => p,
+                _ => Primitive::MOTIONS[action],
+            },
         }
     }
 

@@ -22,9 +22,15 @@ pub struct NetConfig {
     pub seen: bool,
     pub conv_channels: Vec<usize>,
     pub hidden: usize,
-    /// `motions` (the policy drives) or `planner_or_turn` (the frontier planner drives, the
-    /// policy decides when to look around).
+    /// …and the map channels (the planner's grid around the agent; a planner-backed
+    /// action set).
+    pub map: bool,
+    /// `motions` (the policy drives), `planner_or_turn` (the frontier planner drives, the
+    /// policy decides when to look around) or `goal_sector` (the policy chooses where the
+    /// planner goes next: ahead, left or right).
     pub actions: ActionSet,
+    /// Frames per decision (more than 1 with `goal_sector` only).
+    pub decide_every: u32,
 }
 
 impl Default for NetConfig {
@@ -35,9 +41,11 @@ impl Default for NetConfig {
             obs_height: a.obs.height,
             depth: a.obs.depth,
             seen: a.obs.seen,
+            map: a.obs.map,
             conv_channels: a.conv_channels,
             hidden: a.hidden,
             actions: a.actions,
+            decide_every: a.decide_every,
         }
     }
 }
@@ -103,12 +111,12 @@ impl ExternalConfig {
 pub struct TrainConfig {
     /// `procedural:A..B` (B exclusive), a glTF file, or a comma-separated list of either.
     pub scenes: String,
-    /// Environment steps (decisions) to train for, over all environments.
+    /// Environment steps (frames) to train for, over all environments.
     pub steps: u64,
     /// Environments (each a lock-step simulator and a loop over `local::Service`; with
     /// `external.prefixes`, one per bridge).
     pub envs: usize,
-    /// Decisions per episode (the episode then ends; start poses are seeded).
+    /// Frames per episode (the episode then ends; start poses are seeded).
     pub episode_steps: u32,
     /// Episodes each environment runs per PPO update.
     pub episodes_per_update: u32,
@@ -216,15 +224,17 @@ impl TrainConfig {
                 height: self.net.obs_height,
                 depth: self.net.depth,
                 seen: self.net.seen,
+                map: self.net.map,
                 episode_steps: self.episode_steps,
             },
             conv_channels: self.net.conv_channels.clone(),
             hidden: self.net.hidden,
             actions: self.net.actions,
+            decide_every: self.net.decide_every,
         }
     }
 
-    /// Decisions per update over all environments.
+    /// Frames per update over all environments (decisions: this / `net.decide_every`).
     pub fn batch(&self) -> usize {
         self.envs * self.episodes_per_update as usize * self.episode_steps as usize
     }
@@ -247,12 +257,19 @@ impl TrainConfig {
                 self.width, self.height
             ));
         }
-        if self.ppo.minibatches == 0 || self.ppo.minibatches > self.batch() {
+        let decisions = self.batch() / self.net.decide_every.max(1) as usize;
+        if self.ppo.minibatches == 0 || self.ppo.minibatches > decisions {
             return bad(format!(
-                "ppo.minibatches = {} must be in 1..={} (the batch)",
+                "ppo.minibatches = {} must be in 1..={decisions} (the decisions of an update)",
                 self.ppo.minibatches,
-                self.batch()
             ));
+        }
+        if self.bc.episodes > 0 && self.net.actions == ActionSet::GoalSector {
+            return bad(
+                "bc.episodes > 0 with net.actions = \"goal_sector\": the frontier teacher \
+                 takes steps, not sectors, so there is nothing to clone; set bc.episodes = 0"
+                    .into(),
+            );
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every must be > 0".into());

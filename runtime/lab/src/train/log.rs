@@ -34,8 +34,8 @@ pub struct UpdateLog {
 /// Wall-clock of one update.
 #[derive(Debug, Clone, Copy)]
 pub struct Timing {
-    /// Steps in the update's batch.
-    pub batch: usize,
+    /// Frames the update's episodes ran.
+    pub frames: usize,
     /// Rollout and optimisation, seconds.
     pub seconds: f64,
     pub ppo_seconds: f64,
@@ -58,7 +58,7 @@ impl UpdateLog {
         timing: Timing,
     ) -> Self {
         let Timing {
-            batch,
+            frames,
             seconds,
             ppo_seconds,
         } = timing;
@@ -75,7 +75,7 @@ impl UpdateLog {
             colmap_registered: mean_of(terms.iter().map(|t| t.colmap_registered)),
             psnr_db: mean_of(terms.iter().map(|t| t.psnr_db)),
             psnr_empty_db: mean_of(terms.iter().map(|t| t.psnr_empty_db)),
-            steps_per_s: batch as f64 / seconds.max(1e-9),
+            steps_per_s: frames as f64 / seconds.max(1e-9),
             update_seconds: seconds,
             ppo_seconds,
         }

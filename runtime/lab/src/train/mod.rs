@@ -468,7 +468,8 @@ impl Trainer {
             let stats = ppo::update(&self.net, &mut self.adam, &c.ppo, &batch, lr, &mut rng)?;
             self.push_params()?;
             self.state.update += 1;
-            self.state.steps += batch.len() as u64;
+            // frames: with decisions every few frames the batch holds fewer
+            self.state.steps += episodes.len() as u64 * c.episode_steps as u64;
             self.state.episodes += episodes.len() as u64;
             let returns: Vec<f32> = episodes.iter().map(Episode::ret).collect();
             let entry = UpdateLog::new(
@@ -478,7 +479,7 @@ impl Trainer {
                 &episodes_collisions(&episodes),
                 &stats,
                 log::Timing {
-                    batch: batch.len(),
+                    frames: episodes.len() * c.episode_steps as usize,
                     seconds: tu.elapsed().as_secs_f64(),
                     ppo_seconds: tp.elapsed().as_secs_f64(),
                 },

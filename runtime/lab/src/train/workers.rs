@@ -309,12 +309,20 @@ impl Rollout {
                 t.tick(self.ticks, &out);
             }
             if let (Some(credit), Some(score)) = (out.credit, out.score) {
-                if let Some(i) = ep
+                // the decision behind the action (with decisions every few frames, the last
+                // one at or before it: its reward is what the frames it steers earn)
+                match ep
                     .sequences
                     .iter()
-                    .rposition(|&s| s == credit.action_sequence)
+                    .rposition(|&s| s <= credit.action_sequence)
                 {
-                    ep.rewards[i] += score.reward;
+                    Some(i) => ep.rewards[i] += score.reward,
+                    // only a teacher's stop before any decision leaves a frame unclaimed
+                    None => debug_assert!(
+                        score.reward == 0.0 || ep.sequences.is_empty(),
+                        "a frame's reward {} belongs to no decision",
+                        score.reward
+                    ),
                 }
             }
             ep.collisions += out.collided as u32;
@@ -329,7 +337,7 @@ impl Rollout {
                 ep.rewards.push(0.0);
                 ep.sequences.push(out.action_sequence);
             }
-            let done = out.action == Some(Primitive::Stop) && ep.actions.len() >= steps as usize;
+            let done = out.action == Some(Primitive::Stop) && policy.episode_over();
             ticks += 1;
             if done || ticks >= cap {
                 break;
