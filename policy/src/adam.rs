@@ -32,11 +32,14 @@ impl Adam {
         })
     }
 
-    /// Gradients of every var (zeros for a var the loss does not reach).
+    /// Gradients of every var (zeros for a var the loss does not reach), detached: candle
+    /// leaves a var's gradient tracking the ops that made it (a weight's gradient refers to
+    /// the minibatch's activations), and moments built from it would keep every minibatch's
+    /// graph alive — training grew by about 0.5 MB a decision until the machine ran out.
     pub fn gradients(vars: &[Var], grads: &GradStore) -> Result<Vec<Tensor>> {
         vars.iter()
             .map(|v| match grads.get(v.as_tensor()) {
-                Some(g) => Ok(g.clone()),
+                Some(g) => Ok(g.detach()),
                 None => Ok(v.as_tensor().zeros_like()?),
             })
             .collect()
@@ -70,8 +73,9 @@ impl Adam {
             let denom = v.affine(1.0 / bc2, 0.0)?.sqrt()?.affine(1.0, self.eps)?;
             let update = m.affine(lr / bc1, 0.0)?.div(&denom)?;
             var.set(&var.as_tensor().sub(&update)?)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            // the moments are state, not a graph (whatever the caller's gradients track)
+            self.m[i] = m.detach();
+            self.v[i] = v.detach();
         }
         Ok(())
     }
@@ -131,6 +135,31 @@ mod tests {
             (v[0] - 0.9).abs() < 1e-6 && (v[1] + 1.9).abs() < 1e-6,
             "{v:?}"
         );
+    }
+
+    /// A later layer's gradient from a real backward pass tracks the earlier layer's
+    /// activations; after a step, neither the gradients taken nor the moments keep a graph,
+    /// so memory stays flat over updates.
+    #[test]
+    fn the_moments_keep_no_graph_of_the_minibatches() {
+        let dev = Device::Cpu;
+        let vars = [
+            Var::from_slice(&[1.0f32, -2.0, 0.5, 1.5], (2, 2), &dev).unwrap(),
+            Var::from_slice(&[0.3f32, -0.7], (1, 2), &dev).unwrap(),
+        ];
+        let mut adam = Adam::new(&vars, 1e-8).unwrap();
+        for step in 0..3 {
+            let x = Tensor::from_slice(&[0.5f32, step as f32, 1.0, -1.0], (2, 2), &dev).unwrap();
+            let hidden = vars[0].as_tensor().matmul(&x).unwrap().relu().unwrap();
+            let y = vars[1].as_tensor().matmul(&hidden).unwrap();
+            let grads = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+            // what candle hands back tracks the ops (the reason for detaching)
+            assert!(grads.get(vars[1].as_tensor()).unwrap().track_op());
+            let g = Adam::gradients(&vars, &grads).unwrap();
+            assert!(g.iter().all(|g| !g.track_op()));
+            adam.apply(&vars, &g, 0.01).unwrap();
+            assert!(adam.m.iter().chain(&adam.v).all(|t| !t.track_op()));
+        }
     }
 
     #[test]
