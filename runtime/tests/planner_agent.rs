@@ -12,7 +12,20 @@ use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 use vantage_runtime::agents::Policy;
 use vantage_sim_bridge::wire::{FrameHeader, FrameView, Primitive};
 
-/// A network whose policy head ignores its input and prefers output `action`.
+/// A greedy network of `arch` whose policy head ignores its input and prefers `action`.
+fn preferring(arch: Arch, action: usize) -> LearnedPolicy {
+    let mut params = vantage_policy::init::initial_values(&arch, 2);
+    for (shape, p) in arch.params().iter().zip(params.iter_mut()) {
+        match shape.name.as_str() {
+            "policy.weight" => p.fill(0.0),
+            "policy.bias" => p[action] = 10.0,
+            _ => {}
+        }
+    }
+    LearnedPolicy::new(arch, params, Choice::Greedy, 1).unwrap()
+}
+
+/// A `planner_or_turn` network that prefers output `action`.
 fn always(action: usize) -> LearnedPolicy {
     let arch = Arch {
         actions: ActionSet::PlannerOrTurn,
@@ -26,15 +39,7 @@ fn always(action: usize) -> LearnedPolicy {
         },
         ..Arch::default()
     };
-    let mut params = vantage_policy::init::initial_values(&arch, 2);
-    for (shape, p) in arch.params().iter().zip(params.iter_mut()) {
-        match shape.name.as_str() {
-            "policy.weight" => p.fill(0.0),
-            "policy.bias" => p[action] = 10.0,
-            _ => {}
-        }
-    }
-    LearnedPolicy::new(arch, params, Choice::Greedy, 1).unwrap()
+    preferring(arch, action)
 }
 
 /// The primitives an agent takes over `steps` closed-loop steps in procedural room `scene`,
@@ -165,15 +170,7 @@ fn sector_agent(action: usize, every: u32) -> LearnedPolicy {
         ..Arch::default()
     };
     assert_eq!(arch.obs.channels(), 8);
-    let mut params = vantage_policy::init::initial_values(&arch, 2);
-    for (shape, p) in arch.params().iter().zip(params.iter_mut()) {
-        match shape.name.as_str() {
-            "policy.weight" => p.fill(0.0),
-            "policy.bias" => p[action] = 10.0,
-            _ => {}
-        }
-    }
-    LearnedPolicy::new(arch, params, Choice::Greedy, 1).unwrap()
+    preferring(arch, action)
 }
 
 #[test]
