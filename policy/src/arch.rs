@@ -44,9 +44,13 @@ impl ObsSpec {
     pub fn channels(&self) -> usize {
         3 + self.depth as usize + self.seen as usize + MAP_CHANNELS * self.map as usize
     }
+    /// Where the seen channel starts in the input (after colour and depth).
+    pub fn seen_offset(&self) -> usize {
+        (3 + self.depth as usize) * (self.width * self.height) as usize
+    }
     /// Where the map channels start in the input (after colour, depth and seen).
     pub fn map_offset(&self) -> usize {
-        (3 + self.depth as usize + self.seen as usize) * (self.width * self.height) as usize
+        self.seen_offset() + self.seen as usize * (self.width * self.height) as usize
     }
     pub fn len(&self) -> usize {
         self.channels() * (self.width * self.height) as usize

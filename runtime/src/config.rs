@@ -465,7 +465,7 @@ impl RunConfig {
             );
         }
         if self.policy.kind == PolicyKind::Learned && self.policy.checkpoint.is_empty() {
-            return bad("policy.kind = \"learned\" needs policy.checkpoint (a run folder or its policy.json), e.g. --set policy.checkpoint=policies/sift_keyframe_novelty".into());
+            return bad("policy.kind = \"learned\" needs policy.checkpoint (a run folder or its policy.json), e.g. --set policy.checkpoint=policies/goal_sector".into());
         }
         Ok(())
     }

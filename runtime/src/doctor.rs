@@ -312,7 +312,7 @@ fn policy(config: &RunConfig) -> Check {
         Ok(p) => check("policy", Status::Ok,
                        format!("{} loads ({} parameters, {}×{} observation)", path.display(), p.arch().param_count(), p.arch().obs.width, p.arch().obs.height), ""),
         Err(e) => check("policy", Status::Fail, e.to_string(),
-                        "point policy.checkpoint at a trained checkpoint folder (e.g. /usr/share/vantage/policies/sift_keyframe_novelty)"),
+                        "point policy.checkpoint at a trained checkpoint folder (e.g. /usr/share/vantage/policies/goal_sector)"),
     }
 }
 

@@ -128,12 +128,12 @@ struct Drive {
     closeup_coverage: f32,
 }
 
-/// A frontier planner driven straight on the simulator (no loop): `steps` decisions at 64².
-fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize) -> Drive {
+/// A frontier planner driven straight on the simulator (no loop): `steps` decisions at
+/// `size`².
+fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32) -> Drive {
     use vantage_sim_bridge::wire::{
         frame_layout, write_depth_mm, DepthFormat, FrameHeader, FrameView, PoseQuality,
     };
-    let size = 64;
     let mut sim = Simulator::new(
         &SceneSource::Procedural(scene),
         SimConfig::sized(size, size),
@@ -204,8 +204,8 @@ fn closeup_views_walk_on_where_frontier_exploration_stops() {
     let steps = 256;
     let (mut gain, mut n) = (0.0, 0);
     for scene in [101u64, 105, 117, 128] {
-        let classic = drive(FrontierConfig::default(), scene, 0, steps);
-        let closeup = drive(FrontierConfig::closeup(), scene, 0, steps);
+        let classic = drive(FrontierConfig::default(), scene, 0, steps, 64);
+        let closeup = drive(FrontierConfig::closeup(), scene, 0, steps, 64);
         eprintln!(
             "procedural:{scene}: frontier {} forward, {:.2} m, {} idle, coverage {:.3}; closeup {} forward, {:.2} m, {} idle, coverage {:.3}",
             classic.forward, classic.path_m, classic.idle, classic.closeup_coverage,
@@ -232,7 +232,7 @@ fn closeup_views_walk_on_where_frontier_exploration_stops() {
 fn the_planners_keep_clear_of_what_they_mapped() {
     for scene in [100u64, 107, 110] {
         for config in [FrontierConfig::default(), FrontierConfig::closeup()] {
-            let d = drive(config, scene, 0, 512);
+            let d = drive(config, scene, 0, 512, 64);
             eprintln!(
                 "procedural:{scene} closeup {}: {} collisions, {:.2} m, {} idle",
                 config.closeup_m, d.collisions, d.path_m, d.idle
@@ -248,5 +248,28 @@ fn the_planners_keep_clear_of_what_they_mapped() {
                 d.path_m
             );
         }
+    }
+}
+
+/// A blocked step is marked where it was cut short. Started in the 0.4 m gap between a wall
+/// and a pillar, the planner's first steps slide along the pillar; it used to mark a patch
+/// straight ahead of every collision, which after a slide out of the gap is open floor, and
+/// so walled itself in: 0.7 m walked in 512 steps, turning on the spot (this scene and seed
+/// of the evaluation's unseen set, every planner-driven agent). Marked beside it, the way
+/// out stays open.
+#[test]
+fn a_slide_along_an_obstacle_does_not_wall_the_way_ahead() {
+    for config in [FrontierConfig::default(), FrontierConfig::closeup()] {
+        let d = drive(config, 221, 1, 256, 128);
+        eprintln!(
+            "procedural:221 seed 1 closeup {}: {} collisions, {:.2} m, {} idle",
+            config.closeup_m, d.collisions, d.path_m, d.idle
+        );
+        assert!(
+            d.path_m > 4.0,
+            "closeup_m {}: walked {:.2} m",
+            config.closeup_m,
+            d.path_m
+        );
     }
 }

@@ -265,7 +265,8 @@ fn a_chosen_sector_holds_the_goal_or_the_planner_turns_to_it() {
 #[test]
 fn the_map_channels_turn_with_the_agent() {
     use vantage_policy::MAP_CELL_M;
-    use vantage_runtime::agents::frontier::{yaw_of, MAP_PLANES};
+    use vantage_policy::MAP_CHANNELS;
+    use vantage_runtime::agents::frontier::yaw_of;
     let s = sim(7, 2, 64);
     let k = s.config.intrinsics();
     let start = s.observe().unwrap();
@@ -278,7 +279,7 @@ fn the_map_channels_turn_with_the_agent() {
         .unwrap();
     let mut planner = FrontierPolicy::new(FrontierConfig::closeup());
     let (side, plane) = (32usize, 32 * 32);
-    let mut map = vec![0f32; MAP_PLANES * plane];
+    let mut map = vec![0f32; MAP_CHANNELS * plane];
     let (h, p) = frame_of(&start, k, 64, 64, 1);
     let first = FrameView::new(&h, &p).unwrap();
     planner.egocentric_map(&first, MAP_CELL_M, side, side, &mut map);

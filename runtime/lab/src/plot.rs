@@ -1,4 +1,5 @@
-//! Top-down trajectory plot: free space in grey, the path in blue, keyframes in red.
+//! Top-down trajectory plot: free space in grey, the path in blue, keyframes in red, and
+//! an orange ring where a step was blocked (so a collision count can be traced to a place).
 
 use anyhow::Result;
 use std::path::Path;
@@ -10,6 +11,7 @@ pub fn trajectory_png(
     free: &FreeSpace,
     trajectory: &[Pose],
     keyframes: &[Pose],
+    collision_frames: &[usize],
 ) -> Result<()> {
     let scale = 4usize; // pixels per 5 cm cell
     let (w, h) = (free.cols * scale, free.rows * scale);
@@ -28,7 +30,8 @@ pub fn trajectory_png(
             }
         }
     }
-    let mut dot = |p: &Pose, colour: [u8; 3], radius: isize| {
+    // `inner` > 0 leaves a hole: a ring
+    let mut dot = |p: &Pose, colour: [u8; 3], radius: isize, inner: isize| {
         let t = p.translation();
         let x = ((t.x - free.origin.x) / vantage_sim_bridge::sim::navmesh::CELL_M * scale as f32)
             as isize;
@@ -42,6 +45,7 @@ pub fn trajectory_png(
                     && (px as usize) < w
                     && (py as usize) < h
                     && dx * dx + dy * dy <= radius * radius
+                    && dx * dx + dy * dy >= inner * inner
                 {
                     let i = 3 * (py as usize * w + px as usize);
                     rgb[i..i + 3].copy_from_slice(&colour);
@@ -50,10 +54,13 @@ pub fn trajectory_png(
         }
     };
     for p in trajectory {
-        dot(p, [40, 90, 220], 2);
+        dot(p, [40, 90, 220], 2, 0);
     }
     for p in keyframes {
-        dot(p, [220, 30, 30], 5);
+        dot(p, [220, 30, 30], 5, 0);
+    }
+    for p in collision_frames.iter().filter_map(|&i| trajectory.get(i)) {
+        dot(p, [245, 140, 0], 10, 7);
     }
     Ok(vantage_runtime::files::write_png_rgb(
         path, &rgb, w as u32, h as u32,

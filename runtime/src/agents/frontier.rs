@@ -9,6 +9,7 @@
 
 use super::Policy;
 use glam::{Quat, Vec3};
+use vantage_policy::MAP_CHANNELS;
 use vantage_sim_bridge::wire::{FrameView, PoseQuality, Primitive};
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -131,6 +132,9 @@ pub struct FrontierPolicy {
     pub idle_decisions: u64,
     /// Where a caller wants the next goal (a learned goal policy); None: the nearest.
     sector: Option<Sector>,
+    /// World (x, z) and heading (unit x, z) of the last forward step asked for: a collision
+    /// is placed where that step was cut short, not blindly ahead.
+    stepped_from: Option<((f32, f32), (f32, f32))>,
 }
 
 /// A range of world bearings from the agent, for a goal: yaw (the agent's convention, 0
@@ -158,16 +162,9 @@ impl Sector {
 
     /// Whether the direction `(dx, dz)` lies in the sector.
     pub fn holds(&self, dx: f32, dz: f32) -> bool {
-        let off = yaw_of(dx, dz) - self.centre;
-        let wrapped =
-            (off + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
-        wrapped.abs() <= self.half_width
+        wrap_angle(yaw_of(dx, dz) - self.centre).abs() <= self.half_width
     }
 }
-
-/// Planes of [`FrontierPolicy::egocentric_map`]: obstacles, known free floor, and surface not
-/// yet seen from near (close-up views; 0 for the classic explorer).
-pub const MAP_PLANES: usize = 3;
 
 impl FrontierPolicy {
     pub fn new(config: FrontierConfig) -> Self {
@@ -197,6 +194,7 @@ impl FrontierPolicy {
             detour: None,
             idle_decisions: 0,
             sector: None,
+            stepped_from: None,
         }
     }
 
@@ -225,7 +223,7 @@ impl FrontierPolicy {
     }
 
     /// The grid around the camera of `frame`, turned to its heading, into `planes`
-    /// ([`MAP_PLANES`] planes of `width × height` cells of `cell_m` metres, channel-major):
+    /// ([`MAP_CHANNELS`] planes of `width × height` cells of `cell_m` metres, channel-major):
     /// row 0 lies ahead, the camera at the centre, column 0 to its left. Each cell is the
     /// share of 3 × 3 samples in it that hit obstacles, known floor and surface still to
     /// see from near. All zero before this episode's first frame is integrated. No allocation.
@@ -237,7 +235,7 @@ impl FrontierPolicy {
         height: usize,
         planes: &mut [f32],
     ) {
-        debug_assert_eq!(planes.len(), MAP_PLANES * width * height);
+        debug_assert_eq!(planes.len(), MAP_CHANNELS * width * height);
         planes.fill(0.0);
         if frame.header.episode_id != self.episode || self.origin.is_none() {
             return;
@@ -369,6 +367,37 @@ impl FrontierPolicy {
         self.origin = None;
         self.goal = None;
         self.detour = None;
+        self.stepped_from = None;
+    }
+
+    /// After a blocked step, marks the obstacle the depth did not show (too low, too thin, a
+    /// corner at the edge of the view) where it stopped the body: along the part of the
+    /// step that was not travelled. A step the simulator slid along a wall mostly moved;
+    /// what blocked it lies to the side, and the way ahead stays open (marking it ahead
+    /// walled a robot in after a slide out of a narrow gap). Returns whether the step was
+    /// mostly lost (then the robot turns before trying forward again).
+    fn mark_collision(&mut self, t: Vec3, forward: Vec3) -> bool {
+        let ahead = forward.with_y(0.0).normalize_or_zero();
+        let (blocked, lost) = match self.stepped_from {
+            Some(((x0, z0), (ax, az))) => {
+                let wanted = Vec3::new(ax, 0.0, az) * self.config.forward_m;
+                let moved = Vec3::new(t.x - x0, 0.0, t.z - z0);
+                let missing = wanted - moved;
+                let lost = missing.length() > 0.5 * self.config.forward_m;
+                (missing.try_normalize().unwrap_or(ahead), lost)
+            }
+            None => (ahead, true),
+        };
+        let side = Vec3::new(-blocked.z, 0.0, blocked.x);
+        for along in [0.15f32, 0.25] {
+            for across in [-0.1f32, 0.0, 0.1] {
+                let p = t + blocked * along + side * across;
+                if let Some((r, c)) = self.cell(p.x, p.z) {
+                    self.mark_occupied(r, c);
+                }
+            }
+        }
+        lost
     }
 
     fn cell(&self, x: f32, z: f32) -> Option<(i32, i32)> {
@@ -789,11 +818,16 @@ pub fn yaw_of(x: f32, z: f32) -> f32 {
     (-x).atan2(-z)
 }
 
-/// The signed turn, in (−π, π], from a camera looking along `forward` to world `target`
+/// The signed turn, in [−π, π), from a camera looking along `forward` to world `target`
 /// seen from `at` (positive: turn left).
 pub fn heading_error(at: Vec3, forward: Vec3, target_x: f32, target_z: f32) -> f32 {
     let error = yaw_of(target_x - at.x, target_z - at.z) - yaw_of(forward.x, forward.z);
-    (error + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
+    wrap_angle(error)
+}
+
+/// An angle wrapped into [−π, π), radians.
+pub fn wrap_angle(a: f32) -> f32 {
+    (a + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI
 }
 
 impl Policy for FrontierPolicy {
@@ -828,6 +862,21 @@ impl Policy for FrontierPolicy {
     }
 
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
+        let choice = self.choose(frame, collided);
+        let pose = frame.header.world_from_camera;
+        let forward = Quat::from_array(pose.rotation_xyzw) * Vec3::Z;
+        let ahead = forward.with_y(0.0).normalize_or_zero();
+        self.stepped_from = (choice == Primitive::MoveForward).then_some((
+            (pose.translation_m[0], pose.translation_m[2]),
+            (ahead.x, ahead.z),
+        ));
+        choice
+    }
+}
+
+impl FrontierPolicy {
+    /// One decision (see [`Policy::decide`]); `decide` remembers the step it asks for.
+    fn choose(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         if frame.pose_quality() == PoseQuality::Invalid {
             return Primitive::TurnLeft;
         }
@@ -841,21 +890,11 @@ impl Policy for FrontierPolicy {
         let t = Vec3::from_array(pose.translation_m);
         let forward = rotation * Vec3::Z;
         if collided {
-            // something the depth did not show (too low, too thin, a corner at the edge of
-            // the view): block a patch ahead, and turn before trying forward again
-            let ahead = forward.with_y(0.0).normalize_or_zero();
-            let side = Vec3::new(-ahead.z, 0.0, ahead.x);
-            for along in [0.15f32, 0.25, 0.35] {
-                for across in [-0.1f32, 0.0, 0.1] {
-                    let p = t + ahead * along + side * across;
-                    if let Some((r, c)) = self.cell(p.x, p.z) {
-                        self.mark_occupied(r, c);
-                    }
-                }
+            if self.mark_collision(t, forward) {
+                self.recovery_turns = 3;
             }
             self.goal = None;
             self.detour = None;
-            self.recovery_turns = 3;
         }
         let Some((r, c)) = self.cell(t.x, t.z) else {
             return Primitive::TurnLeft;
@@ -869,9 +908,7 @@ impl Policy for FrontierPolicy {
             goal = self
                 .search(start, false, Some(s))
                 .or_else(|| self.closeup().then(|| self.search(start, true, Some(s)))?);
-            let off = s.centre - yaw_of(forward.x, forward.z);
-            let off = (off + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
-                - std::f32::consts::PI;
+            let off = wrap_angle(s.centre - yaw_of(forward.x, forward.z));
             if goal.is_none() && off.abs() > self.config.turn_tolerance_deg.to_radians() {
                 self.goal = None;
                 let turn = if off > 0.0 {

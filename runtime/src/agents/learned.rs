@@ -258,7 +258,7 @@ impl Policy for LearnedPolicy {
             self.net.input_mut(),
         );
         if let Some(s) = &mut self.seen {
-            let offset = (3 + spec.depth as usize) * ow * oh;
+            let offset = spec.seen_offset();
             s.fill(
                 frame,
                 ow,

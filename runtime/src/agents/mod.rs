@@ -94,7 +94,7 @@ impl Default for AgentOptions {
 }
 
 #[derive(Debug, thiserror::Error)]
-#[error("agent {0:?}: not `random`, `scripted`, `frontier`, `closeup`, or a checkpoint (a folder with policy.json, e.g. policies/sift_keyframe_novelty)")]
+#[error("agent {0:?}: not `random`, `scripted`, `frontier`, `closeup`, or a checkpoint (a folder with policy.json, e.g. policies/goal_sector)")]
 pub struct UnknownAgent(pub String);
 
 impl std::str::FromStr for AgentSpec {

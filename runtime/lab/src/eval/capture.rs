@@ -41,7 +41,8 @@ pub struct Capture {
     /// The frames held out of mapping (every `hold_out_every`-th), and their indices.
     pub held_out: Vec<OwnedFrame>,
     pub held_out_frames: Vec<usize>,
-    pub collisions: u32,
+    /// The frames whose step was blocked (the pose where the body stopped), in order.
+    pub collision_frames: Vec<usize>,
     /// Share of the scene's surface samples seen within the view limits by the mapped
     /// frames / by any frame.
     pub completion_keyframes: f32,
@@ -52,6 +53,10 @@ pub struct Capture {
 impl Capture {
     pub fn path_length_m(&self) -> f32 {
         path_length_m(&self.trajectory)
+    }
+
+    pub fn collisions(&self) -> u32 {
+        self.collision_frames.len() as u32
     }
 
     /// The frames that went into the map, with their indices.
@@ -130,7 +135,7 @@ pub fn capture(
     let (mut mapped, mut mapped_frames) = (Vec::new(), Vec::new());
     let (mut held_out, mut held_out_frames) = (Vec::new(), Vec::new());
     let mut trace = Vec::new();
-    let mut collisions = 0;
+    let mut collision_frames = Vec::new();
     for step in 0..=spec.steps {
         let before = mapped.len();
         let out = lp.tick(&clock, |frame, score| {
@@ -163,7 +168,12 @@ pub fn capture(
                 held_out_frames.push(i);
             }
         })?;
-        collisions += out.collided as u32;
+        if out.collided {
+            let frame = trajectory.len().saturating_sub(1);
+            let t = trajectory.last().map(|p| p.translation_m);
+            tracing::debug!(step, frame, at = ?t, "collision");
+            collision_frames.push(frame);
+        }
         if let Some((fit, views)) = map.as_mut() {
             for f in &mapped[before..] {
                 fit.add(&f.view(), &f.header.world_from_camera);
@@ -193,7 +203,7 @@ pub fn capture(
         mapped_frames,
         held_out,
         held_out_frames,
-        collisions,
+        collision_frames,
         completion_keyframes: frac(&seen_kf),
         completion_frames: frac(&seen_any),
         trace,

@@ -12,7 +12,7 @@ use vantage_sim_bridge::sim::SceneSource;
 #[derive(clap::Args, Debug, Clone)]
 pub struct CaptureArgs {
     /// `random`, `frontier`, `coverage` (the privileged upper bound), or a checkpoint (a
-    /// run folder or its policy.json, e.g. policies/sift_keyframe_novelty, optionally with
+    /// run folder or its policy.json, e.g. policies/goal_sector, optionally with
     /// `@greedy` or `@sampled`).
     #[arg(long)]
     pub agent: String,

@@ -590,7 +590,7 @@ pub fn evaluate(
         completion: capture.completion_keyframes,
         completion_all_frames: capture.completion_frames,
         path_length_m: capture.path_length_m(),
-        collisions: capture.collisions,
+        collisions: capture.collisions(),
         ground_truth,
         colmap,
         trace,

@@ -107,6 +107,7 @@ pub fn write(dir: &Path, e: &Evaluated) -> Result<(), EvalError> {
         &e.sim.free,
         &e.capture.trajectory,
         &keyframe_poses,
+        &e.capture.collision_frames,
     )
     .map_err(report_err)?;
     vantage_runtime::files::write_atomic(&dir.join("map.ply"), &e.map_ply).map_err(report_err)?;
