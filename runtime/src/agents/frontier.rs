@@ -28,6 +28,11 @@ pub struct FrontierConfig {
     pub max_range_m: f32,
     /// Every n-th pixel in x and y is integrated.
     pub pixel_stride: u32,
+    /// But at most this many columns (and rows) of a frame: a frame wider than
+    /// `pixel_stride × rays_across` is sampled more sparsely, so the planner costs the same
+    /// and maps alike at 256² as at the 128² it is evaluated and trained at (the depth rays
+    /// were most of a 256² decision: 0.57 ms of it at stride 4, 0.23 ms at 8).
+    pub rays_across: u32,
     /// Cells within this distance of an obstacle are not traversable, metres.
     pub robot_radius_m: f32,
     /// Heading error below which the follower moves forward, degrees.
@@ -68,6 +73,7 @@ impl Default for FrontierConfig {
             obstacle_max_m: 1.9,
             max_range_m: 5.0,
             pixel_stride: 4,
+            rays_across: 32,
             robot_radius_m: 0.2,
             turn_tolerance_deg: 15.0,
             lookahead_cells: 5,
@@ -474,7 +480,8 @@ impl FrontierPolicy {
         let floor_y = t.y - self.config.camera_height_m;
         let k = h.intrinsics;
         let (w, ht) = (h.width as usize, h.height as usize);
-        let stride = self.config.pixel_stride.max(1) as usize;
+        let across = self.config.rays_across.max(1) as usize;
+        let stride = (self.config.pixel_stride.max(1) as usize).max(w.max(ht) / across);
         for v in (stride / 2..ht).step_by(stride) {
             for u in (stride / 2..w).step_by(stride) {
                 let mm = depth[v * w + u];
