@@ -58,9 +58,11 @@ fn stages(c: &mut Criterion) {
     });
     let view = FrameView::new(&ha, &pa).unwrap();
     let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(std::path::Path::new(
-        "policies/sift_keyframe_novelty",
+        "policies/goal_sector",
     ));
-    let mut policy = LearnedPolicy::from_checkpoint(&checkpoint, Choice::Greedy, 0)
+    // the default policy as it ships: a network decision every 8th call, the planner's
+    // step on the others
+    let mut policy = LearnedPolicy::from_checkpoint(&checkpoint, Choice::Sample, 0)
         .expect("the committed policy loads");
     group.bench_function("policy_decide", |b| {
         b.iter(|| policy.decide(black_box(&view), false))

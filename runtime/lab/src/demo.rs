@@ -35,8 +35,12 @@ pub struct DemoArgs {
     #[arg(long, value_enum, default_value_t = DemoPolicy::Learned)]
     pub policy: DemoPolicy,
     /// The checkpoint `--policy learned` runs (a run folder or its policy.json).
-    #[arg(long, default_value = "policies/sift_keyframe_novelty")]
+    #[arg(long, default_value = "policies/goal_sector")]
     pub checkpoint: PathBuf,
+    /// A learned policy takes its most likely action; without this it samples (seeded by
+    /// --seed), as the default policy was evaluated (docs/agent-unseen.md).
+    #[arg(long)]
+    pub greedy: bool,
     /// Report folder.
     #[arg(long, short, default_value = "demo-report")]
     pub output: PathBuf,
@@ -85,7 +89,7 @@ pub enum DemoPolicy {
     Scripted,
     /// Seeded uniform random primitives.
     Random,
-    /// A trained PPO checkpoint (`--checkpoint`), greedy.
+    /// A trained PPO checkpoint (`--checkpoint`), sampling unless `--greedy`.
     Learned,
 }
 
@@ -269,6 +273,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     };
     config.policy.checkpoint = resolve_checkpoint(&args.checkpoint).display().to_string();
     config.policy.seed = args.seed;
+    config.policy.greedy = args.greedy;
     let mut command = match args.source {
         DemoSource::Sim => {
             let mut c = Command::new(exe);
@@ -393,6 +398,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 &free,
                 &summary.trajectory,
                 &keyframe_poses,
+                &[],
             )?;
             match sink {
                 Some(sink) => Some(map_report(dir, &source, args.seed, &mut sink.map, w, h)?),

@@ -68,9 +68,9 @@ pub(crate) fn spawn_sim(prefix: &str, (w, h): (u32, u32), rate: f64) -> Result<C
 }
 
 /// The policy the loop benchmarks run unless told otherwise.
-pub const DEFAULT_CHECKPOINT: &str = "policies/sift_keyframe_novelty";
+pub const DEFAULT_CHECKPOINT: &str = "policies/goal_sector";
 
-/// The committed SIFT-keyframe policy (greedy) at `rate` Hz for `seconds` on `prefix`.
+/// The default policy (sampling, as it ships) at `rate` Hz for `seconds` on `prefix`.
 pub(crate) fn loop_config(
     prefix: String,
     (width, height): (u32, u32),
@@ -116,7 +116,8 @@ fn loop_config_of(
         ..base
     };
     config.policy.kind = PolicyKind::Learned;
-    config.policy.greedy = true;
+    // as packaging/config.toml ships it; a sample costs one uniform draw more than argmax
+    config.policy.greedy = false;
     config.mapper.enabled = mapper;
     config.source.wait_s = 30.0;
     config
