@@ -78,7 +78,8 @@ impl Panel {
 /// Short numbers for tick labels.
 pub fn fmt_num(v: f64) -> String {
     let a = v.abs();
-    if a == 0.0 {
+    // a tick at zero computed as a sum of steps comes out as ±1e-18
+    if a < 1e-12 {
         "0".into()
     } else if a >= 1e6 {
         format!("{:.1}M", v / 1e6)
@@ -121,6 +122,21 @@ fn range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
 }
 
 type Error = Box<dyn std::error::Error + Send + Sync>;
+
+/// Lines with more points than this are drawn raw and faint, with their running mean.
+const DENSE: usize = 150;
+
+/// The centred running mean of `pts` over a window of about a fortieth of them (at least 5).
+fn running_mean(pts: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let half = (pts.len() / 80).max(2);
+    (0..pts.len())
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(pts.len()));
+            let mean = pts[a..b].iter().map(|p| p.1).sum::<f64>() / (b - a) as f64;
+            (pts[i].0, mean)
+        })
+        .collect()
+}
 
 fn draw_panel(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
@@ -172,6 +188,15 @@ fn draw_panel(
         let colour = PALETTE[k % PALETTE.len()];
         let series = if pts.len() == 1 {
             chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, colour.filled())))?
+        } else if pts.len() > DENSE {
+            // hundreds of noisy updates: the raw values faint and thin (plotters draws
+            // a 2-px line through dense steep segments as spikes out of the panel), their
+            // running mean over it
+            chart.draw_series(LineSeries::new(
+                pts.iter().copied(),
+                colour.mix(0.3).stroke_width(1),
+            ))?;
+            chart.draw_series(LineSeries::new(running_mean(pts), colour.stroke_width(2)))?
         } else {
             chart.draw_series(LineSeries::new(pts.iter().copied(), colour.stroke_width(2)))?
         };
@@ -252,5 +277,32 @@ mod tests {
         assert_eq!(fmt_num(25000.0), "25k");
         assert_eq!(fmt_num(0.25), "0.250");
         assert_eq!(fmt_num(2.5e6), "2.5M");
+    }
+
+    /// Hundreds of noisy updates (a long training run) stay inside their panel: the line
+    /// colour never reaches the title strip above the plot, and the running mean follows
+    /// the trend, not the noise.
+    #[test]
+    fn a_dense_noisy_line_stays_in_its_panel() {
+        let pts: Vec<(f64, f64)> = (0..900)
+            .map(|i| (i as f64 * 2048.0, 1.0 + (i % 2) as f64 + i as f64 / 900.0))
+            .collect();
+        let mean = running_mean(&pts);
+        assert_eq!(mean.len(), pts.len());
+        assert!(mean.iter().zip(&pts).all(|(m, p)| m.0 == p.0));
+        assert!((mean[450].1 - (1.5 + 0.5)).abs() < 0.05, "{:?}", mean[450]);
+        let panels = vec![
+            Panel::new("mean return", Axis::linear("steps"), Axis::linear("return"))
+                .line("return", pts),
+        ];
+        let (rgb, w, _) = draw(&panels, 1).unwrap();
+        let in_title = (0..24u32)
+            .flat_map(|y| (0..w).map(move |x| (x, y)))
+            .filter(|&(x, y)| {
+                let i = ((y * w + x) * 3) as usize;
+                rgb[i..i + 3] == [PALETTE[0].0, PALETTE[0].1, PALETTE[0].2]
+            })
+            .count();
+        assert_eq!(in_title, 0, "line pixels in the title strip");
     }
 }

@@ -1,11 +1,13 @@
-//! `vantage curves`: the learning curves of training runs overlaid in one PNG.
+//! `vantage curves`: the learning curves of training runs overlaid in one PNG; of one run,
+//! its six panels as training draws them (`curves.png`), redrawn from its log.
 
 use anyhow::Result;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct CurvesArgs {
-    /// Run folders (each with its log.jsonl). Repeatable.
+    /// Run folders (each with its log.jsonl). Repeatable; one run gets the six panels that
+    /// training writes to its curves.png.
     #[arg(long = "run", required = true)]
     pub runs: Vec<PathBuf>,
     #[arg(short, long, default_value = "curves.png")]
@@ -13,7 +15,19 @@ pub struct CurvesArgs {
 }
 
 pub fn run(args: CurvesArgs) -> Result<()> {
-    vantage_lab::train::log::compare_runs(&args.output, &args.runs)?;
+    use vantage_lab::train::log;
+    match args.runs.as_slice() {
+        [one] => {
+            let history = log::read_history(&one.join("log.jsonl"))?;
+            anyhow::ensure!(
+                !history.is_empty(),
+                "{}: no log.jsonl entries (is it a run folder?)",
+                one.display()
+            );
+            log::plot_curves(&args.output, &history)?
+        }
+        runs => log::compare_runs(&args.output, runs)?,
+    }
     println!("written to {}", args.output.display());
     Ok(())
 }
