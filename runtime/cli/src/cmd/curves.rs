@@ -17,15 +17,7 @@ pub struct CurvesArgs {
 pub fn run(args: CurvesArgs) -> Result<()> {
     use vantage_lab::train::log;
     match args.runs.as_slice() {
-        [one] => {
-            let history = log::read_history(&one.join("log.jsonl"))?;
-            anyhow::ensure!(
-                !history.is_empty(),
-                "{}: no log.jsonl entries (is it a run folder?)",
-                one.display()
-            );
-            log::plot_curves(&args.output, &history)?
-        }
+        [one] => log::plot_curves(&args.output, &log::read_run(one)?)?,
         runs => log::compare_runs(&args.output, runs)?,
     }
     println!("written to {}", args.output.display());

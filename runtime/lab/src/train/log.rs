@@ -193,6 +193,18 @@ pub fn read_history(path: &Path) -> Result<Vec<UpdateLog>, TrainError> {
         .collect()
 }
 
+/// The update log of run folder `dir`; an error when it has none (not a run folder).
+pub fn read_run(dir: &Path) -> Result<Vec<UpdateLog>, TrainError> {
+    let history = read_history(&dir.join("log.jsonl"))?;
+    if history.is_empty() {
+        return Err(TrainError::Run(format!(
+            "{}: no log.jsonl entries (is it a run folder?)",
+            dir.display()
+        )));
+    }
+    Ok(history)
+}
+
 /// (title, y axis with its unit, value)
 type Metric = (&'static str, &'static str, fn(&UpdateLog) -> f32);
 
@@ -247,14 +259,7 @@ pub fn compare_runs(path: &Path, runs: &[PathBuf]) -> Result<(), TrainError> {
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_else(|| r.display().to_string());
-        let h = read_history(&r.join("log.jsonl"))?;
-        if h.is_empty() {
-            return Err(TrainError::Run(format!(
-                "{}: no log.jsonl entries (is it a run folder?)",
-                r.display()
-            )));
-        }
-        histories.push((label, h));
+        histories.push((label, read_run(r)?));
     }
     let panels: Vec<crate::chart::Panel> = metrics
         .iter()
