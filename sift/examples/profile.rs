@@ -36,9 +36,10 @@ fn main() {
         .collect();
     times.sort_by(f64::total_cmp);
     println!(
-        "{size}²: {} keypoints, ms per frame: min {:.2} median {:.2}",
+        "{size}²: {} keypoints, ms per frame: min {:.2} p25 {:.2} median {:.2}",
         f.len(),
         times[0],
+        times[frames / 4],
         times[frames / 2]
     );
 }

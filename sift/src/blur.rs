@@ -32,6 +32,9 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
     }
 }
 
+/// Output columns summed at once: four AVX2 registers of sums.
+const BLOCK: usize = 32;
+
 /// Scratch for [`Blur::run`], sized for the largest image and kernel.
 #[derive(Debug, Clone)]
 pub struct Blur {
@@ -42,7 +45,7 @@ pub struct Blur {
 impl Blur {
     pub fn new(max_width: usize, max_pixels: usize, max_taps: usize) -> Self {
         Blur {
-            padded: vec![0.0; max_width + max_taps],
+            padded: vec![0.0; max_width + max_taps + BLOCK],
             tmp: vec![0.0; max_pixels],
         }
     }
@@ -75,9 +78,10 @@ fn run_portable<const AVX2: bool>(
     k: &[f32],
 ) {
     let r = k.len() / 2;
-    let padded = &mut b.padded[..w + 2 * r];
+    let padded = &mut b.padded[..w + 2 * r + BLOCK];
     let tmp = &mut b.tmp[..w * h];
-    // horizontal: each row padded by reflection, then one multiply-add per tap
+    // horizontal: each row padded by reflection, then per block of outputs one multiply-add
+    // per pair of taps (the kernel is symmetric), the block's sums kept in registers
     for y in 0..h {
         let row = &src[y * w..(y + 1) * w];
         padded[r..r + w].copy_from_slice(row);
@@ -86,35 +90,73 @@ fn run_portable<const AVX2: bool>(
             padded[r + w + i] = row[reflect101((w + i) as isize, w)];
         }
         let out = &mut tmp[y * w..(y + 1) * w];
-        // the kernel is symmetric: one multiply per pair of taps
-        for (o, &v) in out.iter_mut().zip(&padded[r..r + w]) {
+        let mut x = 0;
+        while x + BLOCK <= w {
+            let mut acc = [0f32; BLOCK];
+            let centre = &padded[r + x..r + x + BLOCK];
+            for l in 0..BLOCK {
+                acc[l] = k[r] * centre[l];
+            }
+            for t in 0..r {
+                let (a, c) = (
+                    &padded[x + t..x + t + BLOCK],
+                    &padded[x + 2 * r - t..][..BLOCK],
+                );
+                for l in 0..BLOCK {
+                    acc[l] += k[t] * (a[l] + c[l]);
+                }
+            }
+            out[x..x + BLOCK].copy_from_slice(&acc);
+            x += BLOCK;
+        }
+        for (o, &v) in out[x..].iter_mut().zip(&padded[r + x..r + w]) {
             *o = k[r] * v;
         }
         for t in 0..r {
-            let kt = k[t];
             axpy2::<AVX2>(
-                out,
-                &padded[t..t + w],
-                &padded[2 * r - t..2 * r - t + w],
-                kt,
+                &mut out[x..],
+                &padded[t + x..t + w],
+                &padded[2 * r - t + x..2 * r - t + w],
+                k[t],
             );
         }
     }
-    // vertical: each output row a weighted sum of whole input rows
+    // vertical: each output row a weighted sum of whole input rows, a block of columns at a
+    // time
     for y in 0..h {
         let out = &mut dst[y * w..(y + 1) * w];
-        for (o, &v) in out.iter_mut().zip(&tmp[y * w..(y + 1) * w]) {
+        let rows_at = |t: usize| {
+            let ya = reflect101(y as isize + t as isize - r as isize, h);
+            let yb = reflect101(y as isize + r as isize - t as isize, h);
+            (ya * w, yb * w)
+        };
+        let mut x = 0;
+        while x + BLOCK <= w {
+            let mut acc = [0f32; BLOCK];
+            let centre = &tmp[y * w + x..y * w + x + BLOCK];
+            for l in 0..BLOCK {
+                acc[l] = k[r] * centre[l];
+            }
+            for t in 0..r {
+                let (ya, yb) = rows_at(t);
+                let (a, c) = (&tmp[ya + x..ya + x + BLOCK], &tmp[yb + x..yb + x + BLOCK]);
+                for l in 0..BLOCK {
+                    acc[l] += k[t] * (a[l] + c[l]);
+                }
+            }
+            out[x..x + BLOCK].copy_from_slice(&acc);
+            x += BLOCK;
+        }
+        for (o, &v) in out[x..].iter_mut().zip(&tmp[y * w + x..(y + 1) * w]) {
             *o = k[r] * v;
         }
         for t in 0..r {
-            let kt = k[t];
-            let ya = reflect101(y as isize + t as isize - r as isize, h);
-            let yb = reflect101(y as isize + r as isize - t as isize, h);
+            let (ya, yb) = rows_at(t);
             axpy2::<AVX2>(
-                out,
-                &tmp[ya * w..(ya + 1) * w],
-                &tmp[yb * w..(yb + 1) * w],
-                kt,
+                &mut out[x..],
+                &tmp[ya + x..ya + w],
+                &tmp[yb + x..yb + w],
+                k[t],
             );
         }
     }

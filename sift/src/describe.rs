@@ -15,6 +15,22 @@ const DESCR_MAG_THR: f32 = 0.2;
 const INT_DESCR_FCTR: f32 = 512.0;
 /// Largest descriptor window radius kept (a keypoint of σ 3.6 octave pixels needs 38).
 const MAX_RADIUS: usize = 63;
+const HIST: usize = (D + 2) * (D + 2) * (N + 2);
+/// A window row's samples are computed in whole vectors of this many.
+const LANES: usize = 8;
+/// Samples a window row can hold, rounded up to whole vectors.
+const ROW: usize = 2 * MAX_RADIUS + 1 + LANES;
+/// 0, 1, 2, …: a sample's offset along its row as a float, read rather than converted (an
+/// integer-to-float conversion per lane does not vectorise).
+const STEPS: [f32; ROW] = {
+    let mut s = [0f32; ROW];
+    let mut i = 0;
+    while i < ROW {
+        s[i] = i as f32;
+        i += 1;
+    }
+    s
+};
 
 /// Magnitude and angle (degrees, [0, 360)) of one level; zero on the one-pixel border.
 #[derive(Debug, Clone)]
@@ -37,8 +53,9 @@ impl Gradients {
         for &(w, h) in &p.dims {
             for _ in 0..layers {
                 slots.push(LevelGradients {
-                    mag: vec![0.0; w * h],
-                    ori: vec![0.0; w * h],
+                    // a row's samples are read in whole vectors: LANES of slack at the end
+                    mag: vec![0.0; w * h + LANES],
+                    ori: vec![0.0; w * h + LANES],
                 });
             }
         }
@@ -202,14 +219,15 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
         .min(((w * w + h * h) as f64).sqrt() as usize);
     let (cos_t, sin_t) = (cos_t / hist_width, sin_t / hist_width);
     // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
-    let mut e = [0f32; 2 * MAX_RADIUS + 1];
+    let mut e = [0f32; ROW];
     let inv_hw2 = 1.0 / (hist_width * hist_width);
     for (k, v) in e.iter_mut().enumerate().take(2 * radius + 1) {
         let d = k as f32 - radius as f32;
         *v = (d * d * inv_hw2 * exp_scale).exp();
     }
-    const HIST: usize = (D + 2) * (D + 2) * (N + 2);
-    let mut hist = [0f32; HIST];
+    let mut hists = [[0f32; HIST]; 4];
+    let mut votes = [[0f32; ROW]; 8];
+    let mut cells = [0u32; ROW];
     let r = radius as isize;
     let half = (D / 2) as f32 - 0.5;
     let row = (D + 2) * (N + 2);
@@ -241,32 +259,30 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
         if j1 < j0 {
             continue;
         }
-        // bins, angle bins and weighted magnitudes of the row's samples (vectorised), then
-        // their trilinear votes (scalar: they scatter)
+        // per sample (vectorised, branch-free): the first cell and orientation bin of its
+        // eight votes and their weights; then the votes, two adjacent orientation bins at a
+        // time, into one of four histograms in turn (neighbouring samples
+        // mostly vote into the same bins: one histogram would chain every add on the last)
         let n = (j1 - j0 + 1) as usize;
+        // whole vectors: the samples past n (the gradients' slack or the next pixels) vote 0
+        let nv = n.div_ceil(LANES) * LANES;
         let k0 = y as usize * w + (pt_x + j0) as usize;
-        let (mags, oris) = (&g.mag[k0..k0 + n], &g.ori[k0..k0 + n]);
-        let ew = &e[(j0 + r) as usize..(j0 + r) as usize + n];
+        let (mags, oris) = (&g.mag[k0..k0 + nv], &g.ori[k0..k0 + nv]);
+        let ew = &e[(j0 + r) as usize..(j0 + r) as usize + nv];
         let ei = e[(i + r) as usize];
         let (jf0, fi) = (j0 as f32, i as f32);
-        let mut rb = [0f32; 2 * MAX_RADIUS + 1];
-        let mut cb = [0f32; 2 * MAX_RADIUS + 1];
-        let mut ob = [0f32; 2 * MAX_RADIUS + 1];
-        let mut mg = [0f32; 2 * MAX_RADIUS + 1];
-        for t in 0..n {
-            let j = jf0 + t as f32;
-            rb[t] = j * sin_t + fi * cos_t + half;
-            cb[t] = j * cos_t - fi * sin_t + half;
+        let cells = &mut cells[..nv];
+        for t in 0..nv {
+            let j = jf0 + STEPS[t];
+            let rbin = j * sin_t + fi * cos_t + half;
+            let cbin = j * cos_t - fi * sin_t + half;
             let o = (oris[t] - ori) * bins_per_deg;
-            ob[t] = if o < 0.0 { o + N as f32 } else { o };
-            mg[t] = mags[t] * ei * ew[t];
-        }
-        for t in 0..n {
-            let (rbin, cbin, obin, mag) = (rb[t], cb[t], ob[t], mg[t]);
-            // the interval is computed in floats: keep the exact test for its ends
-            if !(rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32) {
-                continue;
-            }
+            let obin = if o < 0.0 { o + N as f32 } else { o };
+            // the interval is computed in floats: the exact test for its ends zeroes the votes
+            let inside = rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32 && t < n;
+            let m = mags[t] * ei * ew[t];
+            let mag = if inside { m } else { 0.0 };
+            let (rbin, cbin) = if inside { (rbin, cbin) } else { (0.0, 0.0) };
             let (r0, c0) = (cell_floor(rbin), cell_floor(cbin));
             // SAFETY: obin is in [0, N] (wrapped above)
             let o_floor = unsafe { obin.to_int_unchecked::<i32>() };
@@ -283,25 +299,39 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             let v_rc01 = v_r0 * cf;
             let v_rc00 = v_r0 - v_rc01;
             let v_rco111 = v_rc11 * of;
-            let v_rco110 = v_rc11 - v_rco111;
             let v_rco101 = v_rc10 * of;
-            let v_rco100 = v_rc10 - v_rco101;
             let v_rco011 = v_rc01 * of;
-            let v_rco010 = v_rc01 - v_rco011;
             let v_rco001 = v_rc00 * of;
-            let v_rco000 = v_rc00 - v_rco001;
-            let idx = (((r0 + 1) as usize * (D + 2)) + (c0 + 1) as usize) * (N + 2) + o0 as usize;
+            votes[0][t] = v_rc00 - v_rco001;
+            votes[1][t] = v_rco001;
+            votes[2][t] = v_rc01 - v_rco011;
+            votes[3][t] = v_rco011;
+            votes[4][t] = v_rc10 - v_rco101;
+            votes[5][t] = v_rco101;
+            votes[6][t] = v_rc11 - v_rco111;
+            votes[7][t] = v_rco111;
+            cells[t] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * (N as i32 + 2) + o0) as u32;
+        }
+        for (t, &idx) in cells[..n].iter().enumerate() {
+            let hist = &mut hists[t & 3];
+            let idx = idx as usize;
             let cell = &mut hist[idx..idx + row + N + 4];
-            cell[0] += v_rco000;
-            cell[1] += v_rco001;
-            cell[N + 2] += v_rco010;
-            cell[N + 3] += v_rco011;
-            cell[row] += v_rco100;
-            cell[row + 1] += v_rco101;
-            cell[row + N + 2] += v_rco110;
-            cell[row + N + 3] += v_rco111;
+            for (k, at) in [0, N + 2, row, row + N + 2].into_iter().enumerate() {
+                cell[at] += votes[2 * k][t];
+                cell[at + 1] += votes[2 * k + 1][t];
+            }
         }
     }
+    let mut hist = [0f32; HIST];
+    for (k, h) in hist.iter_mut().enumerate() {
+        *h = (hists[0][k] + hists[1][k]) + (hists[2][k] + hists[3][k]);
+    }
+    finish(hist)
+}
+
+/// The descriptor from its `(D+2)×(D+2)×(N+2)` histogram: the orientation wrap, the 0.2
+/// clamp and the scale to 0–255.
+fn finish(mut hist: [f32; HIST]) -> Descriptor {
     let mut dst = [0f32; D * D * N];
     for i in 0..D {
         for j in 0..D {
@@ -367,6 +397,99 @@ mod tests {
             let d = describe(&kp, &g, w, h);
             assert!(d.iter().all(|v| (0.0..=255.0).contains(v)), "{kp:?}");
         }
+    }
+
+    /// OpenCV's loop as it is written: every sample of the square window, one histogram,
+    /// the window weight as one `exp`.
+    fn plain_descriptor(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
+        let scale = 2f32.powi(-kp.octave);
+        let scl = kp.size * scale * 0.5;
+        let ori = if (360.0 - kp.angle - 360.0).abs() < f32::EPSILON {
+            0.0
+        } else {
+            360.0 - kp.angle
+        };
+        let (cx, cy) = (
+            (kp.x * scale).round() as isize,
+            (kp.y * scale).round() as isize,
+        );
+        let hw = DESCR_SCL_FCTR * scl;
+        let radius = ((hw * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round() as isize)
+            .min(MAX_RADIUS as isize);
+        let (sin_t, cos_t) = ori.to_radians().sin_cos();
+        let (sin_t, cos_t) = (sin_t / hw, cos_t / hw);
+        let mut hist = [0f32; HIST];
+        for i in -radius..=radius {
+            for j in -radius..=radius {
+                let r_rot = j as f32 * sin_t + i as f32 * cos_t;
+                let c_rot = j as f32 * cos_t - i as f32 * sin_t;
+                let (rbin, cbin) = (r_rot + D as f32 / 2.0 - 0.5, c_rot + D as f32 / 2.0 - 0.5);
+                let (y, x) = (cy + i, cx + j);
+                let inside = rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32;
+                if !inside || y <= 0 || y >= h as isize - 1 || x <= 0 || x >= w as isize - 1 {
+                    continue;
+                }
+                let k = y as usize * w + x as usize;
+                let weight = ((i * i + j * j) as f32 / (hw * hw) * -(2.0 / 16.0)).exp();
+                let mag = g.mag[k] * weight;
+                let obin = ((g.ori[k] - ori) * (N as f32 / 360.0)).rem_euclid(N as f32);
+                let (r0, c0, o0) = (rbin.floor(), cbin.floor(), obin.floor());
+                let (rf, cf, of) = (rbin - r0, cbin - c0, obin - o0);
+                for (dr, wr) in [(0, 1.0 - rf), (1, rf)] {
+                    for (dc, wc) in [(0, 1.0 - cf), (1, cf)] {
+                        for (dk, wo) in [(0, 1.0 - of), (1, of)] {
+                            let cell = ((r0 as i32 + 1 + dr) as usize * (D + 2)
+                                + (c0 as i32 + 1 + dc) as usize)
+                                * (N + 2)
+                                + o0 as usize
+                                + dk;
+                            hist[cell] += mag * wr * wc * wo;
+                        }
+                    }
+                }
+            }
+        }
+        finish(hist)
+    }
+
+    /// The vectorised descriptor against the plain loop, on generated keypoints of a noisy
+    /// level: the same to within one unit of 0–255 (the sums run in another order and the
+    /// window weight is factored).
+    #[test]
+    fn the_fast_descriptor_is_the_plain_loop() {
+        let (w, h) = (96usize, 80usize);
+        let mut rng = crate::rng::Rng::new(11);
+        let mut unit = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
+        let img: Vec<f32> = (0..w * h)
+            .map(|i| 128.0 + 60.0 * ((i % w) as f32 * 0.3).sin() + unit() * 60.0)
+            .collect();
+        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
+        p.gauss[1].copy_from_slice(&img);
+        let mut grads = Gradients::new(&p, 3);
+        let g = grads.level(&p.gauss[1], 0, 1, w, h).clone();
+        let (mut entries, mut equal, mut worst) = (0usize, 0usize, 0f32);
+        for _ in 0..500 {
+            let kp = Keypoint {
+                x: (4.0 + unit() * (w as f32 - 8.0)) / 2.0,
+                y: (4.0 + unit() * (h as f32 - 8.0)) / 2.0,
+                size: 1.5 + unit() * 6.0,
+                angle: unit() * 360.0,
+                response: 1.0,
+                octave: -1,
+                layer: 1,
+            };
+            let (fast, plain) = (describe(&kp, &g, w, h), plain_descriptor(&kp, &g, w, h));
+            for (a, b) in fast.iter().zip(&plain) {
+                entries += 1;
+                equal += (a == b) as usize;
+                worst = worst.max((a - b).abs());
+            }
+        }
+        assert!(worst <= 1.0, "an entry differs by {worst}");
+        assert!(
+            equal as f32 >= 0.99 * entries as f32,
+            "{equal} of {entries} equal"
+        );
     }
 
     #[test]

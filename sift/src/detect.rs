@@ -28,6 +28,8 @@ pub struct Detector {
     overflow: usize,
     /// One row's prefilter result.
     mask: Vec<u8>,
+    /// The kept keypoints' indices in the order they are described.
+    order: Vec<u32>,
 }
 
 /// A refined extremum, in its octave's pixels.
@@ -55,6 +57,7 @@ impl Detector {
             candidates: Vec::with_capacity(params.capacity()),
             overflow: 0,
             mask: vec![0; width.max(1) * if params.upsample { 2 } else { 1 }],
+            order: Vec::with_capacity(params.capacity()),
         }
     }
 
@@ -92,15 +95,29 @@ impl Detector {
         out.descriptors.clear();
         out.overflow = self.overflow;
         let first = if self.params.upsample { -1 } else { 0 };
-        for kp in self.candidates.iter() {
+        let levels = self.pyramid.levels;
+        let level_of = |kp: &Keypoint| (kp.octave - first) as usize * levels + kp.layer as usize;
+        // described level by level, top to bottom, so that neighbouring windows share the
+        // cache lines of their gradients; stored in the candidates' order
+        self.order.clear();
+        self.order.extend(0..self.candidates.len() as u32);
+        let c = &self.candidates;
+        self.order
+            .sort_unstable_by_key(|&i| (level_of(&c[i as usize]), c[i as usize].y.to_bits()));
+        out.keypoints.extend_from_slice(c);
+        out.descriptors.resize(c.len(), [0.0; 128]);
+        for &i in &self.order {
+            let kp = &c[i as usize];
             let o = (kp.octave - first) as usize;
-            let level = o * self.pyramid.levels + kp.layer as usize;
             let (w, h) = self.pyramid.dims[o];
-            let g = self
-                .grads
-                .level(&self.pyramid.gauss[level], o, kp.layer as usize, w, h);
-            out.keypoints.push(*kp);
-            out.descriptors.push(describe(kp, g, w, h));
+            let g = self.grads.level(
+                &self.pyramid.gauss[level_of(kp)],
+                o,
+                kp.layer as usize,
+                w,
+                h,
+            );
+            out.descriptors[i as usize] = describe(kp, g, w, h);
         }
     }
 
