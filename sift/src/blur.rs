@@ -32,14 +32,19 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
     }
 }
 
-/// Output columns summed at once: four AVX2 registers of sums.
-const BLOCK: usize = 32;
+/// Output columns summed at once: eight AVX2 registers of sums, enough independent chains
+/// of adds to keep both floating-point ports busy.
+const BLOCK: usize = 64;
+/// Columns of one vertical strip (1 KiB a row: a 27-tap window's rows take 27 KiB).
+const STRIP: usize = 4 * BLOCK;
 
 /// Scratch for [`Blur::run`], sized for the largest image and kernel.
 #[derive(Debug, Clone)]
 pub struct Blur {
     padded: Vec<f32>,
     tmp: Vec<f32>,
+    /// Per pair of taps, the offsets of the two rows the vertical pass reads.
+    rows: Vec<(usize, usize)>,
 }
 
 impl Blur {
@@ -47,6 +52,7 @@ impl Blur {
         Blur {
             padded: vec![0.0; max_width + max_taps + BLOCK],
             tmp: vec![0.0; max_pixels],
+            rows: vec![(0, 0); max_taps / 2],
         }
     }
 
@@ -121,44 +127,50 @@ fn run_portable<const AVX2: bool>(
             );
         }
     }
-    // vertical: each output row a weighted sum of whole input rows, a block of columns at a
-    // time
-    for y in 0..h {
-        let out = &mut dst[y * w..(y + 1) * w];
-        let rows_at = |t: usize| {
-            let ya = reflect101(y as isize + t as isize - r as isize, h);
-            let yb = reflect101(y as isize + r as isize - t as isize, h);
-            (ya * w, yb * w)
-        };
-        let mut x = 0;
-        while x + BLOCK <= w {
-            let mut acc = [0f32; BLOCK];
-            let centre = &tmp[y * w + x..y * w + x + BLOCK];
-            for l in 0..BLOCK {
-                acc[l] = k[r] * centre[l];
+    // vertical: each output row a weighted sum of input rows, in strips of columns narrow
+    // enough that the rows a tap window spans stay in the L1 cache from one output row to
+    // the next, a block of columns at a time
+    let rows = &mut b.rows[..r];
+    let mut x0 = 0;
+    while x0 < w {
+        let x1 = (x0 + STRIP).min(w);
+        for y in 0..h {
+            let out = &mut dst[y * w..(y + 1) * w];
+            // the offsets of the rows each pair of taps reads
+            for (t, at) in rows.iter_mut().enumerate() {
+                let ya = reflect101(y as isize + t as isize - r as isize, h);
+                let yb = reflect101(y as isize + r as isize - t as isize, h);
+                *at = (ya * w, yb * w);
             }
-            for t in 0..r {
-                let (ya, yb) = rows_at(t);
-                let (a, c) = (&tmp[ya + x..ya + x + BLOCK], &tmp[yb + x..yb + x + BLOCK]);
+            let mut x = x0;
+            while x + BLOCK <= x1 {
+                let mut acc = [0f32; BLOCK];
+                let centre = &tmp[y * w + x..y * w + x + BLOCK];
                 for l in 0..BLOCK {
-                    acc[l] += k[t] * (a[l] + c[l]);
+                    acc[l] = k[r] * centre[l];
                 }
+                for (t, &(ya, yb)) in rows.iter().enumerate() {
+                    let (a, c) = (&tmp[ya + x..ya + x + BLOCK], &tmp[yb + x..yb + x + BLOCK]);
+                    for l in 0..BLOCK {
+                        acc[l] += k[t] * (a[l] + c[l]);
+                    }
+                }
+                out[x..x + BLOCK].copy_from_slice(&acc);
+                x += BLOCK;
             }
-            out[x..x + BLOCK].copy_from_slice(&acc);
-            x += BLOCK;
+            for (o, &v) in out[x..x1].iter_mut().zip(&tmp[y * w + x..y * w + x1]) {
+                *o = k[r] * v;
+            }
+            for (t, &(ya, yb)) in rows.iter().enumerate() {
+                axpy2::<AVX2>(
+                    &mut out[x..x1],
+                    &tmp[ya + x..ya + x1],
+                    &tmp[yb + x..yb + x1],
+                    k[t],
+                );
+            }
         }
-        for (o, &v) in out[x..].iter_mut().zip(&tmp[y * w + x..(y + 1) * w]) {
-            *o = k[r] * v;
-        }
-        for t in 0..r {
-            let (ya, yb) = rows_at(t);
-            axpy2::<AVX2>(
-                &mut out[x..],
-                &tmp[ya + x..ya + w],
-                &tmp[yb + x..yb + w],
-                k[t],
-            );
-        }
+        x0 = x1;
     }
 }
 
@@ -219,9 +231,15 @@ mod tests {
     /// Against a direct 2-D sum with the same border: the separable passes agree.
     #[test]
     fn separable_equals_direct_convolution() {
-        let (w, h) = (9, 6);
+        // a frame narrower than a block, and one of several strips, blocks and a remainder
+        for (w, h, sigma) in [(9, 6, 1.2), (3 * STRIP / 2 + BLOCK + 5, 37, 3.1)] {
+            separable_equals_direct(w, h, sigma);
+        }
+    }
+
+    fn separable_equals_direct(w: usize, h: usize, sigma: f32) {
         let src: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 23) as f32).collect();
-        let k = gaussian_kernel(1.2);
+        let k = gaussian_kernel(sigma);
         let r = k.len() as isize / 2;
         let mut dst = vec![0.0; w * h];
         Blur::new(w, w * h, k.len()).run(&src, &mut dst, w, h, &k);

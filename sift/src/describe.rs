@@ -39,12 +39,15 @@ pub struct LevelGradients {
     pub ori: Vec<f32>,
 }
 
-/// One slot per octave and layer 1..=layers, filled lazily each frame.
+/// One slot per octave and layer 1..=layers, filled lazily each frame, row by row as the
+/// keypoints (which come top to bottom) need them: the rows just computed are still in the
+/// cache when they are read.
 #[derive(Debug, Clone)]
 pub struct Gradients {
     layers: usize,
     slots: Vec<LevelGradients>,
-    fresh: Vec<bool>,
+    /// Per slot, the rows computed this frame (from the top).
+    done: Vec<usize>,
 }
 
 impl Gradients {
@@ -63,38 +66,37 @@ impl Gradients {
         Gradients {
             layers,
             slots,
-            fresh: vec![false; n],
+            done: vec![0; n],
         }
     }
 
     pub fn reset(&mut self) {
-        self.fresh.fill(false);
+        self.done.fill(0);
     }
 
-    /// The gradients of octave `o`, layer `layer` (1..=layers), computing them if this frame
-    /// has not yet.
+    /// The gradients of octave `o`, layer `layer` (1..=layers), with at least its first
+    /// `rows` rows computed this frame (the border rows stay zero).
     pub fn level(
         &mut self,
         img: &[f32],
         o: usize,
         layer: usize,
-        w: usize,
-        h: usize,
+        (w, h): (usize, usize),
+        rows: usize,
     ) -> &LevelGradients {
         let slot = o * self.layers + layer - 1;
-        if !self.fresh[slot] {
-            let g = &mut self.slots[slot];
-            for y in 1..h.saturating_sub(1) {
-                let (up, mid, down) = (
-                    &img[(y - 1) * w..y * w],
-                    &img[y * w..(y + 1) * w],
-                    &img[(y + 1) * w..(y + 2) * w],
-                );
-                let k = y * w;
-                gradient_row(up, mid, down, &mut g.mag[k..k + w], &mut g.ori[k..k + w]);
-            }
-            self.fresh[slot] = true;
+        let rows = rows.min(h.saturating_sub(1));
+        let g = &mut self.slots[slot];
+        for y in self.done[slot].max(1)..rows {
+            let (up, mid, down) = (
+                &img[(y - 1) * w..y * w],
+                &img[y * w..(y + 1) * w],
+                &img[(y + 1) * w..(y + 2) * w],
+            );
+            let k = y * w;
+            gradient_row(up, mid, down, &mut g.mag[k..k + w], &mut g.ori[k..k + w]);
         }
+        self.done[slot] = self.done[slot].max(rows);
         &self.slots[slot]
     }
 }
@@ -198,25 +200,59 @@ unsafe fn describe_avx2(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -
     describe_portable(kp, g, w, h)
 }
 
+/// Where a keypoint's descriptor window lies on its level.
+struct Window {
+    /// The keypoint's pixel on the level.
+    pt_x: isize,
+    pt_y: isize,
+    radius: usize,
+    hist_width: f32,
+    /// The keypoint's angle as OpenCV's descriptor uses it, degrees.
+    ori: f32,
+}
+
+impl Window {
+    fn of(kp: &Keypoint, w: usize, h: usize) -> Self {
+        // back into the octave's pixels
+        let scale = 2f32.powi(-kp.octave);
+        let scl = kp.size * scale * 0.5;
+        let mut ori = 360.0 - kp.angle;
+        if (ori - 360.0).abs() < f32::EPSILON {
+            ori = 0.0;
+        }
+        let hist_width = DESCR_SCL_FCTR * scl;
+        let radius = ((hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round()
+            as usize)
+            .min(MAX_RADIUS)
+            .min(((w * w + h * h) as f64).sqrt() as usize);
+        Window {
+            pt_x: (kp.x * scale).round() as isize,
+            pt_y: (kp.y * scale).round() as isize,
+            radius,
+            hist_width,
+            ori,
+        }
+    }
+}
+
+/// The rows of its level (from the top, exclusive) that `kp`'s descriptor reads.
+pub fn rows_read(kp: &Keypoint, w: usize, h: usize) -> usize {
+    let win = Window::of(kp, w, h);
+    (win.pt_y + win.radius as isize + 1).clamp(0, h as isize) as usize
+}
+
 #[inline(always)]
 fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
-    // back into the octave's pixels
-    let scale = 2f32.powi(-kp.octave);
-    let (px, py) = (kp.x * scale, kp.y * scale);
-    let scl = kp.size * scale * 0.5;
-    let mut ori = 360.0 - kp.angle;
-    if (ori - 360.0).abs() < f32::EPSILON {
-        ori = 0.0;
-    }
-    let (pt_x, pt_y) = (px.round() as isize, py.round() as isize);
+    let Window {
+        pt_x,
+        pt_y,
+        radius,
+        hist_width,
+        ori,
+    } = Window::of(kp, w, h);
     let (sin_t, cos_t) = ori.to_radians().sin_cos();
     let bins_per_deg = N as f32 / 360.0;
     let exp_scale = -1.0 / (D as f32 * D as f32 * 0.5);
-    let hist_width = DESCR_SCL_FCTR * scl;
-    let radius = ((hist_width * std::f32::consts::SQRT_2 * (D as f32 + 1.0) * 0.5).round()
-        as usize)
-        .min(MAX_RADIUS)
-        .min(((w * w + h * h) as f64).sqrt() as usize);
     let (cos_t, sin_t) = (cos_t / hist_width, sin_t / hist_width);
     // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
     let mut e = [0f32; ROW];
@@ -331,6 +367,7 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
 
 /// The descriptor from its `(D+2)×(D+2)×(N+2)` histogram: the orientation wrap, the 0.2
 /// clamp and the scale to 0–255.
+#[inline(always)]
 fn finish(mut hist: [f32; HIST]) -> Descriptor {
     let mut dst = [0f32; D * D * N];
     for i in 0..D {
@@ -379,7 +416,7 @@ mod tests {
         let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
         p.gauss[1].copy_from_slice(&img);
         let mut grads = Gradients::new(&p, 3);
-        let g = grads.level(&p.gauss[1], 0, 1, w, h).clone();
+        let g = grads.level(&p.gauss[1], 0, 1, (w, h), h).clone();
         for i in 0..20_000 {
             let kp = Keypoint {
                 x: unit() * (w as f32 - 1.0) / 2.0,
@@ -466,7 +503,7 @@ mod tests {
         let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
         p.gauss[1].copy_from_slice(&img);
         let mut grads = Gradients::new(&p, 3);
-        let g = grads.level(&p.gauss[1], 0, 1, w, h).clone();
+        let g = grads.level(&p.gauss[1], 0, 1, (w, h), h).clone();
         let (mut entries, mut equal, mut worst) = (0usize, 0usize, 0f32);
         for _ in 0..500 {
             let kp = Keypoint {

@@ -2,7 +2,7 @@
 //! `findScaleSpaceExtrema`, `adjustLocalExtrema`, `calcOrientationHist`,
 //! `removeDuplicatedSorted` and `retainBest`), then the descriptors.
 
-use crate::describe::{describe, Gradients};
+use crate::describe::{describe, rows_read, Gradients, LevelGradients};
 use crate::pyramid::Pyramid;
 use crate::{Features, Keypoint, Params};
 
@@ -15,6 +15,8 @@ const ORI_SIG_FCTR: f32 = 1.5;
 const ORI_PEAK_RATIO: f32 = 0.8;
 /// Largest orientation window radius kept (σ of 3.6 octave pixels needs 16).
 const MAX_ORI_RADIUS: usize = 40;
+/// Samples in one row of the largest orientation window.
+const ORI_ROW: usize = 2 * MAX_ORI_RADIUS + 1;
 
 /// Detects and describes SIFT features on grey images of one size.
 #[derive(Debug, Clone)]
@@ -114,8 +116,8 @@ impl Detector {
                 &self.pyramid.gauss[level_of(kp)],
                 o,
                 kp.layer as usize,
-                w,
-                h,
+                (w, h),
+                rows_read(kp, w, h),
             );
             out.descriptors[i as usize] = describe(kp, g, w, h);
         }
@@ -132,70 +134,31 @@ impl Detector {
         let base = o * per + layer;
         let span = w - 2 * BORDER;
         for r in BORDER..h - BORDER {
-            // a vectorised first cut (above the threshold and an extremum of its four
-            // neighbours in the layer), then the full 26-neighbour test on what is left
+            // the full test (above the threshold and an extremum of its 26 neighbours),
+            // vectorised, then refinement of the few that pass
             {
-                let dog = &self.pyramid.dog[base];
-                prefilter(
-                    &dog[(r - 1) * w + BORDER..(r - 1) * w + BORDER + span],
-                    &dog[r * w + BORDER - 1..r * w + BORDER + span + 1],
-                    &dog[(r + 1) * w + BORDER..(r + 1) * w + BORDER + span],
-                    threshold,
-                    &mut self.mask[..span],
-                );
+                let dog = &self.pyramid.dog;
+                let row =
+                    |l: usize, y: usize| &dog[l][y * w + BORDER - 1..y * w + BORDER + span + 1];
+                let rows =
+                    [base - 1, base, base + 1].map(|l| [row(l, r - 1), row(l, r), row(l, r + 1)]);
+                extrema(rows, threshold, &mut self.mask[..span]);
             }
-            for i in 0..span {
-                if self.mask[i] == 0 {
+            let mut i = 0;
+            while i < span {
+                // eight at a time past the (many) pixels that are not extrema
+                if i + 8 <= span && self.mask[i..i + 8] == [0; 8] {
+                    i += 8;
                     continue;
                 }
-                let c = BORDER + i;
-                let val = self.pyramid.dog[base][r * w + c];
-                if !self.is_extremum(base, w, r, c, val) {
-                    continue;
+                if self.mask[i] != 0 {
+                    if let Some(e) = self.refine(o, layer, r, BORDER + i) {
+                        self.orient(o, e);
+                    }
                 }
-                if let Some(e) = self.refine(o, layer, r, c) {
-                    self.orient(o, e);
-                }
+                i += 1;
             }
         }
-    }
-
-    fn is_extremum(&self, base: usize, w: usize, r: usize, c: usize, val: f32) -> bool {
-        let dog = &self.pyramid.dog;
-        let k = r * w + c;
-        // the same layer's eight neighbours first (most pixels fail there), then the 18 of
-        // the layers above and below
-        let offsets = [
-            k - 1,
-            k + 1,
-            k - w - 1,
-            k - w,
-            k - w + 1,
-            k + w - 1,
-            k + w,
-            k + w + 1,
-        ];
-        let cur = &dog[base];
-        if val > 0.0 {
-            if offsets.iter().any(|&o| cur[o] > val) {
-                return false;
-            }
-            for img in [&dog[base - 1], &dog[base + 1]] {
-                if img[k] > val || offsets.iter().any(|&o| img[o] > val) {
-                    return false;
-                }
-            }
-        } else {
-            if offsets.iter().any(|&o| cur[o] < val) {
-                return false;
-            }
-            for img in [&dog[base - 1], &dog[base + 1]] {
-                if img[k] < val || offsets.iter().any(|&o| img[o] < val) {
-                    return false;
-                }
-            }
-        }
-        true
     }
 
     /// Quadratic fit of the DoG around (r, c, layer), moving to the neighbour up to five
@@ -307,38 +270,20 @@ impl Detector {
         let sigma_w = ORI_SIG_FCTR * scl_octv;
         let (w, h) = self.pyramid.dims[o];
         let level = o * self.pyramid.levels + e.layer;
-        let g = self
-            .grads
-            .level(&self.pyramid.gauss[level], o, e.layer, w, h);
-        let mut weights = [0f32; 2 * MAX_ORI_RADIUS + 1];
+        let g = self.grads.level(
+            &self.pyramid.gauss[level],
+            o,
+            e.layer,
+            (w, h),
+            e.r + radius + 1,
+        );
+        let mut weights = [0f32; ORI_ROW];
         let expf_scale = -1.0 / (2.0 * sigma_w * sigma_w);
         for (i, wgt) in weights.iter_mut().enumerate().take(2 * radius + 1) {
             let d = i as f32 - radius as f32;
             *wgt = (d * d * expf_scale).exp();
         }
-        let mut raw = [0f32; ORI_BINS];
-        let (r0, c0) = (e.r as isize, e.c as isize);
-        for i in -(radius as isize)..=radius as isize {
-            let y = r0 + i;
-            if y <= 0 || y >= h as isize - 1 {
-                continue;
-            }
-            for j in -(radius as isize)..=radius as isize {
-                let x = c0 + j;
-                if x <= 0 || x >= w as isize - 1 {
-                    continue;
-                }
-                let k = y as usize * w + x as usize;
-                let wgt = weights[(i + radius as isize) as usize]
-                    * weights[(j + radius as isize) as usize];
-                // round half up: the angle is never negative
-                let mut bin = ((ORI_BINS as f32 / 360.0) * g.ori[k] + 0.5) as usize;
-                if bin >= ORI_BINS {
-                    bin -= ORI_BINS;
-                }
-                raw[bin] += wgt * g.mag[k];
-            }
-        }
+        let raw = orientation_votes(g, (w, h), (e.r, e.c), radius, &weights);
         let n = ORI_BINS;
         let mut hist = [0f32; ORI_BINS];
         for i in 0..n {
@@ -383,34 +328,127 @@ impl Detector {
     }
 }
 
-/// `mask[i]` = 1 where `mid[i + 1]` is above `threshold` in magnitude and, by sign, no smaller
-/// (or no larger) than its left, right, upper and lower neighbours. `mid` has one extra
-/// sample at each end; `up` and `down` are aligned with `mask`.
-fn prefilter(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
+/// The raw 36-bin orientation histogram of the window of `radius` round `(r, c)`, each
+/// sample's magnitude weighted by `weights[i] · weights[j]`.
+fn orientation_votes(
+    g: &LevelGradients,
+    dims: (usize, usize),
+    at: (usize, usize),
+    radius: usize,
+    weights: &[f32; ORI_ROW],
+) -> [f32; ORI_BINS] {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked above)
-        return unsafe { prefilter_avx2(up, mid, down, threshold, mask) };
+        return unsafe { orientation_votes_avx2(g, dims, at, radius, weights) };
     }
-    prefilter_portable(up, mid, down, threshold, mask)
+    orientation_votes_portable(g, dims, at, radius, weights)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn prefilter_avx2(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
-    prefilter_portable(up, mid, down, threshold, mask)
+unsafe fn orientation_votes_avx2(
+    g: &LevelGradients,
+    dims: (usize, usize),
+    at: (usize, usize),
+    radius: usize,
+    weights: &[f32; ORI_ROW],
+) -> [f32; ORI_BINS] {
+    orientation_votes_portable(g, dims, at, radius, weights)
 }
 
 #[inline(always)]
-fn prefilter_portable(up: &[f32], mid: &[f32], down: &[f32], threshold: f32, mask: &mut [u8]) {
+fn orientation_votes_portable(
+    g: &LevelGradients,
+    (w, h): (usize, usize),
+    (r, c): (usize, usize),
+    radius: usize,
+    weights: &[f32; ORI_ROW],
+) -> [f32; ORI_BINS] {
+    // per row: the samples' bins and weighted magnitudes in whole vectors, then their
+    // votes into one of four histograms in turn (neighbours mostly share a bin)
+    let mut raws = [[0f32; ORI_BINS]; 4];
+    let mut bins = [0u32; ORI_ROW];
+    let mut votes = [0f32; ORI_ROW];
+    let (r0, c0) = (r as isize, c as isize);
+    let rad = radius as isize;
+    // columns 1..=w−2 of the window: gradients are zero on the border
+    let j0 = (-rad).max(1 - c0);
+    let j1 = rad.min(w as isize - 2 - c0);
+    if j1 >= j0 {
+        let n = (j1 - j0 + 1) as usize;
+        let wj = &weights[(j0 + rad) as usize..(j0 + rad) as usize + n];
+        for i in -rad..=rad {
+            let y = r0 + i;
+            if y <= 0 || y >= h as isize - 1 {
+                continue;
+            }
+            let k0 = y as usize * w + (c0 + j0) as usize;
+            let (mags, oris) = (&g.mag[k0..k0 + n], &g.ori[k0..k0 + n]);
+            let wi = weights[(i + rad) as usize];
+            for t in 0..n {
+                // round half up: the angle is never negative
+                // SAFETY: ori is in [0, 360), so the product is in [0.5, 36.5)
+                let b = unsafe {
+                    ((ORI_BINS as f32 / 360.0) * oris[t] + 0.5).to_int_unchecked::<u32>()
+                };
+                bins[t] = if b >= ORI_BINS as u32 {
+                    b - ORI_BINS as u32
+                } else {
+                    b
+                };
+                votes[t] = wi * wj[t] * mags[t];
+            }
+            for (t, (&b, &v)) in bins[..n].iter().zip(&votes[..n]).enumerate() {
+                raws[t & 3][b as usize] += v;
+            }
+        }
+    }
+    let mut raw = [0f32; ORI_BINS];
+    for (k, v) in raw.iter_mut().enumerate() {
+        *v = (raws[0][k] + raws[1][k]) + (raws[2][k] + raws[3][k]);
+    }
+    raw
+}
+
+/// `mask[i]` = 1 where the centre sample `rows[1][1][i + 1]` is above `threshold` in magnitude
+/// and, by sign, no smaller (or no larger) than its 26 neighbours: `rows[l][y]` is row y − 1,
+/// y, y + 1 of the layer below, this one and the one above, each with one extra sample at
+/// each end.
+fn extrema(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked above)
+        return unsafe { extrema_avx2(rows, threshold, mask) };
+    }
+    extrema_portable(rows, threshold, mask)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn extrema_avx2(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
+    extrema_portable(rows, threshold, mask)
+}
+
+#[inline(always)]
+fn extrema_portable(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
     let n = mask.len();
-    let (up, down) = (&up[..n], &down[..n]);
-    let (left, centre, right) = (&mid[..n], &mid[1..n + 1], &mid[2..n + 2]);
+    let rows = rows.map(|layer| layer.map(|row| &row[..n + 2]));
+    // plain compares (no NaN handling: the DoG is finite), one vmaxps / vminps each
+    let max = |a: f32, b: f32| if a > b { a } else { b };
+    let min = |a: f32, b: f32| if a < b { a } else { b };
     for i in 0..n {
-        let v = centre[i];
-        let max = v >= left[i] && v >= right[i] && v >= up[i] && v >= down[i];
-        let min = v <= left[i] && v <= right[i] && v <= up[i] && v <= down[i];
-        let keep = (v > threshold && max) | (v < -threshold && min);
+        let v = rows[1][1][i + 1];
+        // over the 3×3×3 cube, the centre included: v ≥ its max ⇔ no neighbour is above v
+        let (mut hi, mut lo) = (v, v);
+        for layer in &rows {
+            for row in layer {
+                let (a, b, c) = (row[i], row[i + 1], row[i + 2]);
+                hi = max(hi, max(max(a, b), c));
+                lo = min(lo, min(min(a, b), c));
+            }
+        }
+        let keep = (v > threshold && v >= hi) | (v < -threshold && v <= lo);
         mask[i] = keep as u8;
     }
 }
@@ -521,6 +559,47 @@ mod tests {
         assert_eq!(f.len(), 5);
         assert_eq!(f.descriptors.len(), 5);
         assert!(f.keypoints.capacity() == 5);
+    }
+
+    /// The vectorised 26-neighbour test against the plain one on a noisy 3-layer stack with
+    /// plateaus (ties keep a pixel, as in OpenCV).
+    #[test]
+    fn the_extremum_mask_is_the_26_neighbour_test() {
+        let (w, h, n) = (40usize, 5usize, 38usize);
+        let mut rng = crate::rng::Rng::new(5);
+        let layers: Vec<Vec<f32>> = (0..3)
+            .map(|_| {
+                (0..w * h)
+                    .map(|_| ((rng.next_u64() % 9) as f32 - 4.0) * 1.5)
+                    .collect()
+            })
+            .collect();
+        let threshold = 1.0;
+        let mut found = 0;
+        for r in 1..h - 1 {
+            let row = |l: usize, y: usize| &layers[l][y * w..(y + 1) * w];
+            let rows = [0, 1, 2].map(|l| [row(l, r - 1), row(l, r), row(l, r + 1)]);
+            let mut mask = vec![0u8; n];
+            extrema(rows, threshold, &mut mask);
+            for i in 0..n {
+                let v = layers[1][r * w + i + 1];
+                let mut hi = true;
+                let mut lo = true;
+                for l in 0..3 {
+                    for dy in 0..3 {
+                        for dx in 0..3 {
+                            let u = layers[l][(r + dy - 1) * w + i + dx];
+                            hi &= u <= v;
+                            lo &= u >= v;
+                        }
+                    }
+                }
+                let want = (v > threshold && hi) || (v < -threshold && lo);
+                assert_eq!(mask[i] == 1, want, "row {r}, sample {i}");
+                found += want as usize;
+            }
+        }
+        assert!(found > 0, "the case has extrema to find");
     }
 
     #[test]

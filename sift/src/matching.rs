@@ -18,41 +18,61 @@ pub fn ratio_matches(a: &Features, b: &Features, ratio: f32, out: &mut Vec<Match
         return 0;
     }
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked above)
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA (checked above)
         unsafe { match_avx2(&a.descriptors, &b.descriptors, ratio, out) };
         return out.len();
     }
-    match_portable(&a.descriptors, &b.descriptors, ratio, out);
+    match_portable::<false>(&a.descriptors, &b.descriptors, ratio, out);
     out.len()
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn match_avx2(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>) {
-    match_portable(a, b, ratio, out)
+    match_portable::<true>(a, b, ratio, out)
 }
 
+/// Squared L2 distance. The entries are whole numbers in 0–255, so every partial sum
+/// (at most 128 · 255² < 2²⁴) is exact in f32: fused multiply-adds and any order of the
+/// sum give the same distance bit for bit. `FMA`: the CPU has it (otherwise `mul_add`
+/// would be a library call).
 #[inline(always)]
-fn squared_distance(x: &Descriptor, y: &Descriptor) -> f32 {
-    // eight independent lanes, so the sum vectorises without reassociating floats
-    let mut acc = [0f32; 8];
-    for (xs, ys) in x.chunks_exact(8).zip(y.chunks_exact(8)) {
+fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
+    // four independent sums of eight lanes (one chain of dependent adds would wait on
+    // each), reduced as a tree
+    let mut acc = [[0f32; 8]; 4];
+    for (c, (xs, ys)) in x.chunks_exact(8).zip(y.chunks_exact(8)).enumerate() {
+        let acc = &mut acc[c % 4];
         for l in 0..8 {
             let d = xs[l] - ys[l];
-            acc[l] += d * d;
+            acc[l] = if FMA {
+                d.mul_add(d, acc[l])
+            } else {
+                acc[l] + d * d
+            };
         }
     }
-    acc.iter().sum()
+    let mut s = [0f32; 8];
+    for l in 0..8 {
+        s[l] = (acc[0][l] + acc[1][l]) + (acc[2][l] + acc[3][l]);
+    }
+    let s = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
+    (s[0] + s[2]) + (s[1] + s[3])
 }
 
 #[inline(always)]
-fn match_portable(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>) {
+fn match_portable<const FMA: bool>(
+    a: &[Descriptor],
+    b: &[Descriptor],
+    ratio: f32,
+    out: &mut Vec<Match>,
+) {
     let r2 = ratio * ratio;
     for (i, da) in a.iter().enumerate() {
         let (mut best, mut second, mut best_j) = (f32::INFINITY, f32::INFINITY, 0usize);
         for (j, db) in b.iter().enumerate() {
-            let d = squared_distance(da, db);
+            let d = squared_distance::<FMA>(da, db);
             if d < best {
                 second = best;
                 best = d;
@@ -81,6 +101,26 @@ mod tests {
             d[i] = x;
         }
         d
+    }
+
+    /// Whole-number entries make every partial sum exact: fused and plain sums agree to the
+    /// bit, so the matches do not depend on the CPU.
+    #[test]
+    fn fused_and_plain_distances_are_equal() {
+        let mut rng = crate::rng::Rng::new(3);
+        let mut desc = || {
+            let mut d = [0f32; 128];
+            for v in d.iter_mut() {
+                *v = (rng.next_u64() % 256) as f32;
+            }
+            d
+        };
+        for _ in 0..200 {
+            let (x, y) = (desc(), desc());
+            let plain: f32 = x.iter().zip(&y).map(|(a, b)| (a - b) * (a - b)).sum();
+            assert_eq!(squared_distance::<true>(&x, &y), plain);
+            assert_eq!(squared_distance::<false>(&x, &y), plain);
+        }
     }
 
     #[test]

@@ -23,6 +23,8 @@ pub struct Pyramid {
     kernels: Vec<Vec<f32>>,
     upsample: bool,
     input: Vec<f32>,
+    /// The input's rows widened 2× (upsampling only).
+    wide: Vec<f32>,
     base: Vec<f32>,
     blur: Blur,
 }
@@ -79,6 +81,14 @@ impl Pyramid {
             kernels,
             upsample: params.upsample,
             input: vec![0.0; width * height],
+            wide: vec![
+                0.0;
+                if params.upsample {
+                    2 * width * height
+                } else {
+                    0
+                }
+            ],
             base: vec![0.0; bw * bh],
             blur: Blur::new(bw, bw * bh, max_taps),
         }
@@ -91,7 +101,7 @@ impl Pyramid {
         }
         let (bw, bh) = self.dims[0];
         if self.upsample {
-            upsample2(&self.input, width, height, &mut self.base);
+            upsample2(&self.input, width, height, &mut self.wide, &mut self.base);
         } else {
             self.base.copy_from_slice(&self.input);
         }
@@ -133,23 +143,29 @@ impl Pyramid {
 }
 
 /// 2× bilinear enlargement with pixel centres aligned (`INTER_LINEAR`): each output pixel is
-/// ¾ of its nearer and ¼ of its farther input neighbour on each axis, edges clamped.
-fn upsample2(src: &[f32], w: usize, h: usize, dst: &mut [f32]) {
+/// ¾ of its nearer and ¼ of its farther input neighbour on each axis, edges clamped. Each
+/// input row is widened once into `wide` (`2w × h`); the rows are then blended whole.
+fn upsample2(src: &[f32], w: usize, h: usize, wide: &mut [f32], dst: &mut [f32]) {
     let dw = 2 * w;
-    let pick = |i: usize, n: usize, odd: bool| -> (usize, usize) {
-        if odd {
-            (i, (i + 1).min(n - 1))
-        } else {
-            (i, i.saturating_sub(1))
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        let out = &mut wide[y * dw..(y + 1) * dw];
+        for x in 0..w {
+            let (left, right) = (row[x.saturating_sub(1)], row[(x + 1).min(w - 1)]);
+            out[2 * x] = 0.75 * row[x] + 0.25 * left;
+            out[2 * x + 1] = 0.75 * row[x] + 0.25 * right;
         }
-    };
+    }
     for oy in 0..2 * h {
-        let (y0, y1) = pick(oy / 2, h, oy % 2 == 1);
-        for ox in 0..dw {
-            let (x0, x1) = pick(ox / 2, w, ox % 2 == 1);
-            let near = 0.75 * src[y0 * w + x0] + 0.25 * src[y0 * w + x1];
-            let far = 0.75 * src[y1 * w + x0] + 0.25 * src[y1 * w + x1];
-            dst[oy * dw + ox] = 0.75 * near + 0.25 * far;
+        let y0 = oy / 2;
+        let y1 = if oy % 2 == 1 {
+            (y0 + 1).min(h - 1)
+        } else {
+            y0.saturating_sub(1)
+        };
+        let (near, far) = (&wide[y0 * dw..(y0 + 1) * dw], &wide[y1 * dw..(y1 + 1) * dw]);
+        for ((d, &n), &f) in dst[oy * dw..(oy + 1) * dw].iter_mut().zip(near).zip(far) {
+            *d = 0.75 * n + 0.25 * f;
         }
     }
 }
@@ -175,7 +191,7 @@ mod tests {
     fn upsampling_a_ramp_interpolates_between_pixel_centres() {
         let src = [0.0, 4.0, 8.0, 12.0];
         let mut dst = [0.0; 8 * 2];
-        upsample2(&src, 4, 1, &mut dst);
+        upsample2(&src, 4, 1, &mut [0.0; 8], &mut dst);
         assert_eq!(&dst[..8], &[0.0, 1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 12.0]);
     }
 }
