@@ -35,23 +35,23 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
 /// Output columns summed at once: eight AVX2 registers of sums, enough independent chains
 /// of adds to keep both floating-point ports busy.
 const BLOCK: usize = 64;
-/// Columns of one vertical strip (1 KiB a row: a 27-tap window's rows take 27 KiB).
-const STRIP: usize = 4 * BLOCK;
 
-/// Scratch for [`Blur::run`], sized for the largest image and kernel.
+/// Scratch for [`Blur::run`], sized for the widest image and the largest kernel.
 #[derive(Debug, Clone)]
 pub struct Blur {
-    padded: Vec<f32>,
-    tmp: Vec<f32>,
-    /// Per pair of taps, the offsets of the two rows the vertical pass reads.
+    /// A block's samples where they reach past a row's end.
+    edge: Vec<f32>,
+    /// The last `taps` rows filtered horizontally, row `y` in slot `y % taps`.
+    ring: Vec<f32>,
+    /// Per pair of taps, the offsets in `ring` of the two rows the vertical pass reads.
     rows: Vec<(usize, usize)>,
 }
 
 impl Blur {
-    pub fn new(max_width: usize, max_pixels: usize, max_taps: usize) -> Self {
+    pub fn new(max_width: usize, max_taps: usize) -> Self {
         Blur {
-            padded: vec![0.0; max_width + max_taps + BLOCK],
-            tmp: vec![0.0; max_pixels],
+            edge: vec![0.0; max_taps + BLOCK],
+            ring: vec![0.0; max_width * max_taps],
             rows: vec![(0, 0); max_taps / 2],
         }
     }
@@ -59,8 +59,9 @@ impl Blur {
     /// `dst = kernel ⊛ src` over a `w × h` image.
     pub fn run(&mut self, src: &[f32], dst: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked above)
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked above)
             return unsafe { run_avx2(self, src, dst, w, h, kernel) };
         }
         run_portable::<false>(self, src, dst, w, h, kernel)
@@ -68,12 +69,16 @@ impl Blur {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn run_avx2(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
     run_portable::<true>(b, src, dst, w, h, k)
 }
 
-/// `AVX2`: the caller has checked that the CPU has AVX2 (the inner loop then uses it).
+/// One pass down the image: each input row is filtered horizontally into the ring as soon as
+/// the first output row needs it, and each output row is summed from the ring's rows, so
+/// the intermediate image never leaves the cache (a whole intermediate image made the
+/// vertical pass wait on memory). `AVX2`: the caller has checked that the CPU has AVX2 and
+/// FMA (the inner loops use them).
 #[inline(always)]
 fn run_portable<const AVX2: bool>(
     b: &mut Blur,
@@ -84,93 +89,124 @@ fn run_portable<const AVX2: bool>(
     k: &[f32],
 ) {
     let r = k.len() / 2;
-    let padded = &mut b.padded[..w + 2 * r + BLOCK];
-    let tmp = &mut b.tmp[..w * h];
-    // horizontal: each row padded by reflection, then per block of outputs one multiply-add
-    // per pair of taps (the kernel is symmetric), the block's sums kept in registers
+    // every row a window needs is among the last 2r + 1 filtered (or all of them)
+    let slots = (2 * r + 1).min(h);
+    let ring = &mut b.ring[..slots * w];
+    let rows = &mut b.rows[..r];
+    let mut next = 0;
     for y in 0..h {
-        let row = &src[y * w..(y + 1) * w];
-        padded[r..r + w].copy_from_slice(row);
-        for i in 0..r {
-            padded[r - 1 - i] = row[reflect101(-(i as isize) - 1, w)];
-            padded[r + w + i] = row[reflect101((w + i) as isize, w)];
+        while next <= (y + r).min(h - 1) {
+            let slot = next % slots;
+            horizontal::<AVX2>(
+                &src[next * w..(next + 1) * w],
+                &mut b.edge,
+                &mut ring[slot * w..(slot + 1) * w],
+                k,
+            );
+            next += 1;
         }
-        let out = &mut tmp[y * w..(y + 1) * w];
+        let at = |row: isize| reflect101(row, h) % slots * w;
+        for (t, pair) in rows.iter_mut().enumerate() {
+            *pair = (
+                at(y as isize + t as isize - r as isize),
+                at(y as isize + r as isize - t as isize),
+            );
+        }
+        let centre = at(y as isize);
+        let out = &mut dst[y * w..(y + 1) * w];
         let mut x = 0;
         while x + BLOCK <= w {
             let mut acc = [0f32; BLOCK];
-            let centre = &padded[r + x..r + x + BLOCK];
+            let c = &ring[centre + x..centre + x + BLOCK];
             for l in 0..BLOCK {
-                acc[l] = k[r] * centre[l];
+                acc[l] = k[r] * c[l];
             }
-            for t in 0..r {
-                let (a, c) = (
-                    &padded[x + t..x + t + BLOCK],
-                    &padded[x + 2 * r - t..][..BLOCK],
-                );
+            for (t, &(ya, yb)) in rows.iter().enumerate() {
+                let (a, c) = (&ring[ya + x..ya + x + BLOCK], &ring[yb + x..yb + x + BLOCK]);
                 for l in 0..BLOCK {
-                    acc[l] += k[t] * (a[l] + c[l]);
+                    acc[l] = tap::<AVX2>(acc[l], k[t], a[l] + c[l]);
                 }
             }
             out[x..x + BLOCK].copy_from_slice(&acc);
             x += BLOCK;
         }
-        for (o, &v) in out[x..].iter_mut().zip(&padded[r + x..r + w]) {
+        for (o, &v) in out[x..].iter_mut().zip(&ring[centre + x..centre + w]) {
             *o = k[r] * v;
         }
-        for t in 0..r {
+        for (t, &(ya, yb)) in rows.iter().enumerate() {
             axpy2::<AVX2>(
                 &mut out[x..],
-                &padded[t + x..t + w],
-                &padded[2 * r - t + x..2 * r - t + w],
+                &ring[ya + x..ya + w],
+                &ring[yb + x..yb + w],
                 k[t],
             );
         }
     }
-    // vertical: each output row a weighted sum of input rows, in strips of columns narrow
-    // enough that the rows a tap window spans stay in the L1 cache from one output row to
-    // the next, a block of columns at a time
-    let rows = &mut b.rows[..r];
-    let mut x0 = 0;
-    while x0 < w {
-        let x1 = (x0 + STRIP).min(w);
-        for y in 0..h {
-            let out = &mut dst[y * w..(y + 1) * w];
-            // the offsets of the rows each pair of taps reads
-            for (t, at) in rows.iter_mut().enumerate() {
-                let ya = reflect101(y as isize + t as isize - r as isize, h);
-                let yb = reflect101(y as isize + r as isize - t as isize, h);
-                *at = (ya * w, yb * w);
-            }
-            let mut x = x0;
-            while x + BLOCK <= x1 {
-                let mut acc = [0f32; BLOCK];
-                let centre = &tmp[y * w + x..y * w + x + BLOCK];
-                for l in 0..BLOCK {
-                    acc[l] = k[r] * centre[l];
-                }
-                for (t, &(ya, yb)) in rows.iter().enumerate() {
-                    let (a, c) = (&tmp[ya + x..ya + x + BLOCK], &tmp[yb + x..yb + x + BLOCK]);
-                    for l in 0..BLOCK {
-                        acc[l] += k[t] * (a[l] + c[l]);
-                    }
-                }
-                out[x..x + BLOCK].copy_from_slice(&acc);
-                x += BLOCK;
-            }
-            for (o, &v) in out[x..x1].iter_mut().zip(&tmp[y * w + x..y * w + x1]) {
-                *o = k[r] * v;
-            }
-            for (t, &(ya, yb)) in rows.iter().enumerate() {
-                axpy2::<AVX2>(
-                    &mut out[x..x1],
-                    &tmp[ya + x..ya + x1],
-                    &tmp[yb + x..yb + x1],
-                    k[t],
-                );
+}
+
+/// One row filtered horizontally, per block of outputs one multiply-add per pair of taps (the
+/// kernel is symmetric), the block's sums in registers. Blocks inside the row read it where
+/// it lies; only those at its ends copy their samples, reflected, into `edge`.
+#[inline(always)]
+fn horizontal<const AVX2: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], k: &[f32]) {
+    let (w, r) = (row.len(), k.len() / 2);
+    let mut x = 0;
+    while x + BLOCK <= w {
+        let p = samples(row, edge, x as isize - r as isize, BLOCK + 2 * r);
+        let mut acc = [0f32; BLOCK];
+        let centre = &p[r..r + BLOCK];
+        for l in 0..BLOCK {
+            acc[l] = k[r] * centre[l];
+        }
+        for t in 0..r {
+            let (a, c) = (&p[t..t + BLOCK], &p[2 * r - t..2 * r - t + BLOCK]);
+            for l in 0..BLOCK {
+                acc[l] = tap::<AVX2>(acc[l], k[t], a[l] + c[l]);
             }
         }
-        x0 = x1;
+        out[x..x + BLOCK].copy_from_slice(&acc);
+        x += BLOCK;
+    }
+    if x == w {
+        return;
+    }
+    let n = w - x;
+    let p = samples(row, edge, x as isize - r as isize, n + 2 * r);
+    for (o, &v) in out[x..].iter_mut().zip(&p[r..r + n]) {
+        *o = k[r] * v;
+    }
+    for t in 0..r {
+        axpy2::<AVX2>(
+            &mut out[x..],
+            &p[t..t + n],
+            &p[2 * r - t..2 * r - t + n],
+            k[t],
+        );
+    }
+}
+
+/// Samples `x0 .. x0 + len` of `row`, reflected past its ends (`BORDER_REFLECT_101`): the
+/// row itself where they lie inside it, else a copy in `edge`.
+#[inline(always)]
+fn samples<'a>(row: &'a [f32], edge: &'a mut [f32], x0: isize, len: usize) -> &'a [f32] {
+    let w = row.len();
+    if x0 >= 0 && x0 as usize + len <= w {
+        return &row[x0 as usize..x0 as usize + len];
+    }
+    for (i, e) in edge[..len].iter_mut().enumerate() {
+        *e = row[reflect101(x0 + i as isize, w)];
+    }
+    &edge[..len]
+}
+
+/// `acc + k · v`, fused when `FMA` (the caller has checked the CPU has it: otherwise
+/// `mul_add` is a library call).
+#[inline(always)]
+fn tap<const FMA: bool>(acc: f32, k: f32, v: f32) -> f32 {
+    if FMA {
+        k.mul_add(v, acc)
+    } else {
+        acc + k * v
     }
 }
 
@@ -231,8 +267,9 @@ mod tests {
     /// Against a direct 2-D sum with the same border: the separable passes agree.
     #[test]
     fn separable_equals_direct_convolution() {
-        // a frame narrower than a block, and one of several strips, blocks and a remainder
-        for (w, h, sigma) in [(9, 6, 1.2), (3 * STRIP / 2 + BLOCK + 5, 37, 3.1)] {
+        // a frame narrower than a block; one of blocks and a remainder; one shorter than
+        // the kernel (the ring holds every row)
+        for (w, h, sigma) in [(9, 6, 1.2), (3 * BLOCK + 5, 37, 3.1), (70, 9, 2.5)] {
             separable_equals_direct(w, h, sigma);
         }
     }
@@ -242,7 +279,7 @@ mod tests {
         let k = gaussian_kernel(sigma);
         let r = k.len() as isize / 2;
         let mut dst = vec![0.0; w * h];
-        Blur::new(w, w * h, k.len()).run(&src, &mut dst, w, h, &k);
+        Blur::new(w, k.len()).run(&src, &mut dst, w, h, &k);
         for y in 0..h {
             for x in 0..w {
                 let mut s = 0.0f64;

@@ -266,6 +266,7 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
     let mut cells = [0u32; ROW];
     let r = radius as isize;
     let half = (D / 2) as f32 - 0.5;
+    let (inv_cos, inv_sin) = (1.0 / cos_t, 1.0 / sin_t);
     let row = (D + 2) * (N + 2);
     for i in -r..=r {
         let y = pt_y + i;
@@ -273,8 +274,13 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             continue;
         }
         // the j for which both bins are inside (−1, D): four linear bounds on j
+        // (a bound one ulp off is harmless: the range keeps a sample of margin at each end
+        // and the exact test below decides)
         let (mut lo, mut hi) = (-r as f32, r as f32);
-        for (slope, offset) in [(cos_t, -(i as f32) * sin_t), (sin_t, i as f32 * cos_t)] {
+        for (slope, inv, offset) in [
+            (cos_t, inv_cos, -(i as f32) * sin_t),
+            (sin_t, inv_sin, i as f32 * cos_t),
+        ] {
             // −1 < slope·j + offset + half < D
             let (a, b) = (-1.0 - half - offset, D as f32 - half - offset);
             if slope.abs() < 1e-12 {
@@ -283,7 +289,7 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
                     hi = 0.0;
                 }
             } else {
-                let (p, q) = (a / slope, b / slope);
+                let (p, q) = (a * inv, b * inv);
                 lo = lo.max(p.min(q));
                 hi = hi.min(p.max(q));
             }

@@ -5,6 +5,7 @@
 use crate::describe::{describe, rows_read, Gradients, LevelGradients};
 use crate::pyramid::Pyramid;
 use crate::{Features, Keypoint, Params};
+use std::collections::BinaryHeap;
 
 /// Extrema closer than this to an octave's edge are skipped.
 const BORDER: usize = 5;
@@ -26,6 +27,10 @@ pub struct Detector {
     pub height: usize,
     pyramid: Pyramid,
     grads: Gradients,
+    /// The strongest refined extrema of the frame (the weakest on top, to be replaced).
+    extrema: BinaryHeap<Weakest>,
+    /// The same, strongest first.
+    ranked: Vec<Extremum>,
     candidates: Vec<Keypoint>,
     overflow: usize,
     /// One row's prefilter result.
@@ -35,7 +40,9 @@ pub struct Detector {
 }
 
 /// A refined extremum, in its octave's pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Extremum {
+    octave: usize,
     r: usize,
     c: usize,
     layer: usize,
@@ -43,6 +50,30 @@ struct Extremum {
     xc: f32,
     xi: f32,
     contrast: f32,
+}
+
+impl Extremum {
+    fn response(&self) -> f32 {
+        self.contrast.abs()
+    }
+}
+
+/// An extremum ordered by weakness, so that a max-heap keeps the weakest on top.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Weakest(Extremum);
+
+impl Eq for Weakest {}
+
+impl PartialOrd for Weakest {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Weakest {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.0.response().total_cmp(&self.0.response())
+    }
 }
 
 impl Detector {
@@ -56,6 +87,8 @@ impl Detector {
             height,
             grads,
             pyramid,
+            extrema: BinaryHeap::with_capacity(params.capacity()),
+            ranked: Vec::with_capacity(params.capacity()),
             candidates: Vec::with_capacity(params.capacity()),
             overflow: 0,
             mask: vec![0; width.max(1) * if params.upsample { 2 } else { 1 }],
@@ -78,6 +111,30 @@ impl Detector {
         for o in 0..self.pyramid.octaves {
             for layer in 1..=layers {
                 self.scan(o, layer);
+            }
+        }
+        // OpenCV orients every extremum, then keeps the strongest keypoints; a keypoint's
+        // response is its extremum's, so orienting the extrema strongest first until the cap
+        // is reached (and every tie of the last) keeps the same keypoints for less work
+        self.ranked.clear();
+        self.ranked.extend(self.extrema.drain().map(|w| w.0));
+        self.ranked.sort_unstable_by(|a, b| {
+            b.response()
+                .total_cmp(&a.response())
+                .then((a.octave, a.layer, a.r, a.c).cmp(&(b.octave, b.layer, b.r, b.c)))
+        });
+        // two scan pixels can refine to one extremum: OpenCV drops the copies' keypoints
+        self.ranked.dedup();
+        let kept = self.params.kept();
+        let mut cut = None;
+        for k in 0..self.ranked.len() {
+            let e = self.ranked[k];
+            if cut.is_some_and(|r: f32| e.response() < r) {
+                break;
+            }
+            self.orient(e);
+            if cut.is_none() && self.params.max_features > 0 && self.candidates.len() >= kept {
+                cut = Some(e.response());
             }
         }
         // OpenCV: sort, drop exact duplicates, keep the strongest
@@ -153,10 +210,24 @@ impl Detector {
                 }
                 if self.mask[i] != 0 {
                     if let Some(e) = self.refine(o, layer, r, BORDER + i) {
-                        self.orient(o, e);
+                        self.keep(e);
                     }
                 }
                 i += 1;
+            }
+        }
+    }
+
+    /// Holds `e` among the frame's strongest extrema, or counts it dropped.
+    fn keep(&mut self, e: Extremum) {
+        if self.extrema.len() < self.extrema.capacity() {
+            self.extrema.push(Weakest(e));
+            return;
+        }
+        self.overflow += 1;
+        if let Some(mut weakest) = self.extrema.peek_mut() {
+            if e.response() > weakest.0.response() {
+                *weakest = Weakest(e);
             }
         }
     }
@@ -247,6 +318,7 @@ impl Detector {
             return None;
         }
         Some(Extremum {
+            octave: o,
             r,
             c,
             layer,
@@ -258,7 +330,8 @@ impl Detector {
     }
 
     /// The dominant orientations of a refined extremum; one keypoint each.
-    fn orient(&mut self, o: usize, e: Extremum) {
+    fn orient(&mut self, e: Extremum) {
+        let o = e.octave;
         let p = &self.params;
         let layers = p.octave_layers as f32;
         let first: i32 = if p.upsample { -1 } else { 0 };
@@ -559,6 +632,81 @@ mod tests {
         assert_eq!(f.len(), 5);
         assert_eq!(f.descriptors.len(), 5);
         assert!(f.keypoints.capacity() == 5);
+    }
+
+    /// With a cap of four, the keypoints kept are those of the strongest blobs, wherever the
+    /// scan met them (the extrema are oriented strongest first).
+    #[test]
+    fn the_cap_keeps_the_strongest_blobs() {
+        let (w, h) = (64usize, 64usize);
+        let mut img = vec![60u8; w * h];
+        let mut centres = Vec::new();
+        for k in 0..16 {
+            // the strongest blobs at the bottom of the image, scanned last
+            let (bx, by) = (k % 4, k / 4);
+            let (cx, cy) = (8.0 + bx as f32 * 16.0, 8.0 + by as f32 * 16.0);
+            let amp = 20.0 + 10.0 * k as f32;
+            for y in 0..h {
+                for x in 0..w {
+                    let d2 = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+                    let v = 60.0 + amp * (-d2 / (2.0 * 2.0 * 2.0)).exp();
+                    let p = &mut img[y * w + x];
+                    *p = (*p).max(v as u8);
+                }
+            }
+            centres.push((cx, cy));
+        }
+        let params = Params {
+            max_features: 4,
+            ..Params::default()
+        };
+        let mut d = Detector::new(params, w, h);
+        let mut f = Features::for_params(&params);
+        d.detect(&img, &mut f);
+        assert_eq!(f.len(), 4);
+        for kp in &f.keypoints {
+            let nearest = (0..16)
+                .min_by(|&a, &b| {
+                    let da = (kp.x - centres[a].0).hypot(kp.y - centres[a].1);
+                    let db = (kp.x - centres[b].0).hypot(kp.y - centres[b].1);
+                    da.total_cmp(&db)
+                })
+                .unwrap();
+            assert!(
+                nearest >= 12,
+                "a keypoint of blob {nearest} at ({}, {})",
+                kp.x,
+                kp.y
+            );
+        }
+    }
+
+    /// Past its capacity the detector holds the strongest extrema, not the first found.
+    #[test]
+    fn a_full_buffer_keeps_the_strongest_extrema() {
+        let mut d = Detector::new(Params::default(), 32, 32);
+        let cap = d.extrema.capacity();
+        let mut rng = crate::rng::Rng::new(9);
+        let mut all: Vec<f32> = (0..cap + 1000)
+            .map(|_| (rng.next_u64() % 100_000) as f32 / 100.0)
+            .collect();
+        for (k, &contrast) in all.iter().enumerate() {
+            d.keep(Extremum {
+                octave: 0,
+                r: k,
+                c: 0,
+                layer: 1,
+                xr: 0.0,
+                xc: 0.0,
+                xi: 0.0,
+                contrast: if k % 2 == 0 { contrast } else { -contrast },
+            });
+        }
+        assert_eq!(d.overflow, 1000);
+        let mut held: Vec<f32> = d.extrema.iter().map(|w| w.0.response()).collect();
+        held.sort_by(|a, b| b.total_cmp(a));
+        all.sort_by(|a, b| b.total_cmp(a));
+        assert_eq!(held, all[..cap]);
     }
 
     /// The vectorised 26-neighbour test against the plain one on a noisy 3-layer stack with

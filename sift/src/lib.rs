@@ -10,8 +10,10 @@
 //!
 //! Where it differs from OpenCV, on purpose: gradients (magnitude and angle) are computed
 //! once per pyramid level that holds a keypoint rather than per sample (same values, less
-//! work); a frame's candidates are capped at [`Params::capacity`] (the overflow is counted,
-//! not stored); ties at the feature cap are cut at the cap.
+//! work); only the strongest extrema are oriented, until the feature cap is reached (the
+//! keypoints OpenCV would keep, for less work); a frame keeps at most [`Params::capacity`]
+//! extrema, the strongest (the overflow is counted); ties at the feature cap are cut at the
+//! cap.
 
 // The linear algebra and the image loops index as the formulas they follow do.
 #![allow(clippy::needless_range_loop)]
@@ -58,9 +60,9 @@ impl Default for Params {
 }
 
 impl Params {
-    /// Candidates kept per frame before the cap: room for every keypoint of a textured frame
-    /// and its extra orientations. Beyond it, candidates are counted in
-    /// [`Features::overflow`] and dropped.
+    /// Extrema (and keypoints) held per frame before the cap: room for every keypoint of a
+    /// textured frame and its extra orientations. Beyond it, the weakest extrema are
+    /// dropped and counted in [`Features::overflow`].
     pub fn capacity(&self) -> usize {
         if self.max_features == 0 {
             8192
@@ -105,7 +107,8 @@ pub type Descriptor = [f32; 128];
 pub struct Features {
     pub keypoints: Vec<Keypoint>,
     pub descriptors: Vec<Descriptor>,
-    /// Candidates dropped because the detector's buffer was full.
+    /// Extrema beyond [`Params::capacity`] (the weakest are the ones dropped), and keypoints
+    /// that did not fit the candidates' buffer.
     pub overflow: usize,
 }
 

@@ -90,7 +90,7 @@ impl Pyramid {
                 }
             ],
             base: vec![0.0; bw * bh],
-            blur: Blur::new(bw, bw * bh, max_taps),
+            blur: Blur::new(bw, max_taps),
         }
     }
 

@@ -26,9 +26,10 @@ pub struct SiftRow {
     pub detect: Timing,
     pub matching: Timing,
     pub total: Timing,
-    /// Mean detect + match as a share of a 100 ms tick.
+    /// Median detect + match as a share of a 100 ms tick.
     pub share_of_10hz_tick: f64,
-    /// OpenCV single-threaded's mean total at this size ÷ this row's.
+    /// OpenCV single-threaded's median total at this size ÷ this row's (medians: a shared
+    /// VM's slow spells move means by tens of percent).
     pub speedup_vs_opencv_1_thread: f64,
 }
 
@@ -39,7 +40,22 @@ pub struct SiftBench {
     pub rows: Vec<SiftRow>,
 }
 
-/// `repetitions` timed detect+match pairs per row (after one untimed warm-up).
+/// One engine's timings at one size.
+struct Run {
+    engine: SiftBackend,
+    threads: i32,
+    sift: SiftEngine,
+    first: Features,
+    second: Features,
+    detect: Vec<f64>,
+    matching: Vec<f64>,
+    total: Vec<f64>,
+    inliers: usize,
+}
+
+/// `repetitions` timed detect+match pairs per row (after one untimed warm-up), the engines
+/// taking turns repetition by repetition so that a slow spell of a shared machine falls on
+/// all of them alike.
 pub fn run(repetitions: usize) -> Result<SiftBench> {
     let default_threads = opencv::core::get_num_threads()?;
     let mut rows: Vec<SiftRow> = Vec::new();
@@ -51,13 +67,12 @@ pub fn run(repetitions: usize) -> Result<SiftBench> {
         let a = sim.observe()?;
         let yaw = sim.agent.yaw_rad + 10f32.to_radians();
         let b = sim.render_at(&camera_pose(a.world_from_camera.translation(), yaw))?;
-        let runs = [
+        let mut runs = Vec::new();
+        for (engine, threads) in [
             (SiftBackend::OpenCv, 1),
             (SiftBackend::OpenCv, default_threads),
             (SiftBackend::Native, 1),
-        ];
-        let mut baseline = None;
-        for (engine, threads) in runs {
+        ] {
             opencv::core::set_num_threads(threads)?;
             let mut sift = SiftEngine::new(SiftConfig {
                 working_width: working,
@@ -65,43 +80,56 @@ pub fn run(repetitions: usize) -> Result<SiftBench> {
                 engine,
                 ..SiftConfig::default()
             })?;
-            let (mut fa, mut fb) = (Features::default(), Features::default());
-            sift.detect(&a.rgb, w, h, &mut fa)?;
-            let (mut detect, mut matching, mut total) = (Vec::new(), Vec::new(), Vec::new());
-            let mut inliers = 0;
-            for _ in 0..repetitions + 1 {
+            let mut first = Features::default();
+            sift.detect(&a.rgb, w, h, &mut first)?;
+            runs.push(Run {
+                engine,
+                threads,
+                sift,
+                first,
+                second: Features::default(),
+                detect: Vec::new(),
+                matching: Vec::new(),
+                total: Vec::new(),
+                inliers: 0,
+            });
+        }
+        // the first repetition warms up and is dropped
+        for rep in 0..repetitions + 1 {
+            for run in runs.iter_mut() {
+                opencv::core::set_num_threads(run.threads)?;
                 let t0 = Instant::now();
-                sift.detect(&b.rgb, w, h, &mut fb)?;
+                run.sift.detect(&b.rgb, w, h, &mut run.second)?;
                 let t1 = Instant::now();
-                inliers = sift.match_pair(&fa, &fb, &k, w)?.inliers;
+                run.inliers = run.sift.match_pair(&run.first, &run.second, &k, w)?.inliers;
                 let t2 = Instant::now();
-                detect.push((t1 - t0).as_secs_f64() * 1e3);
-                matching.push((t2 - t1).as_secs_f64() * 1e3);
-                total.push((t2 - t0).as_secs_f64() * 1e3);
+                if rep > 0 {
+                    run.detect.push((t1 - t0).as_secs_f64() * 1e3);
+                    run.matching.push((t2 - t1).as_secs_f64() * 1e3);
+                    run.total.push((t2 - t0).as_secs_f64() * 1e3);
+                }
             }
-            // drop the warm-up
-            let (detect, matching, total) = (
-                Timing::of(detect[1..].to_vec()),
-                Timing::of(matching[1..].to_vec()),
-                Timing::of(total[1..].to_vec()),
-            );
-            let base = *baseline.get_or_insert(total.mean_ms);
+        }
+        let mut baseline = None;
+        for run in runs {
+            let total = Timing::of(run.total);
+            let base = *baseline.get_or_insert(total.p50_ms);
             rows.push(SiftRow {
                 width: w,
                 height: h,
                 working_width: working,
-                engine,
-                threads: if engine == SiftBackend::Native {
+                engine: run.engine,
+                threads: if run.engine == SiftBackend::Native {
                     1
                 } else {
-                    threads
+                    run.threads
                 },
-                keypoints: fb.len(),
-                inliers,
-                detect,
-                matching,
-                share_of_10hz_tick: total.mean_ms / 100.0,
-                speedup_vs_opencv_1_thread: base / total.mean_ms,
+                keypoints: run.second.len(),
+                inliers: run.inliers,
+                detect: Timing::of(run.detect),
+                matching: Timing::of(run.matching),
+                share_of_10hz_tick: total.p50_ms / 100.0,
+                speedup_vs_opencv_1_thread: base / total.p50_ms,
                 total,
             });
         }
@@ -147,13 +175,14 @@ pub fn table(b: &SiftBench) -> String {
             r.threads,
             r.keypoints,
             r.inliers,
-            r.detect.mean_ms,
-            r.matching.mean_ms,
-            r.total.mean_ms,
+            r.detect.p50_ms,
+            r.matching.p50_ms,
+            r.total.p50_ms,
             r.share_of_10hz_tick * 100.0,
             r.speedup_vs_opencv_1_thread
         );
     }
-    s += "vs OpenCV×1: OpenCV single-threaded's mean total at the same size ÷ the row's (same run)\n";
+    s += "medians; the engines take turns each repetition; vs OpenCV×1: OpenCV \
+        single-threaded's median total at the same size ÷ the row's (same run)\n";
     s
 }
