@@ -193,10 +193,23 @@ fn samples<'a>(row: &'a [f32], edge: &'a mut [f32], x0: isize, len: usize) -> &'
     if x0 >= 0 && x0 as usize + len <= w {
         return &row[x0 as usize..x0 as usize + len];
     }
-    for (i, e) in edge[..len].iter_mut().enumerate() {
-        *e = row[reflect101(x0 + i as isize, w)];
+    // the part inside the row copied whole; only the samples past its ends reflected
+    let (lo, hi) = (
+        x0.max(0) as usize,
+        (x0 + len as isize).clamp(0, w as isize) as usize,
+    );
+    let edge = &mut edge[..len];
+    if lo < hi {
+        let at = (lo as isize - x0) as usize;
+        edge[at..at + hi - lo].copy_from_slice(&row[lo..hi]);
     }
-    &edge[..len]
+    for (i, e) in edge.iter_mut().enumerate() {
+        let x = x0 + i as isize;
+        if x < 0 || x >= w as isize {
+            *e = row[reflect101(x, w)];
+        }
+    }
+    edge
 }
 
 /// `acc + k · v`, fused when `FMA` (the caller has checked the CPU has it: otherwise
