@@ -12,6 +12,7 @@ use vantage_runtime::config::{PolicyKind, RunConfig};
 use vantage_runtime::files::{write_atomic, write_png_rgb};
 use vantage_runtime::keyframes::consumer::KeyframeSink;
 use vantage_runtime::keyframes::splat::SplatMapperSink;
+use vantage_runtime::reward::sift::SiftBackend;
 use vantage_runtime::run::run_real_time;
 use vantage_sim_bridge::child::ChildGuard;
 use vantage_sim_bridge::sim::{navmesh::FreeSpace, SceneSource, SimConfig, Simulator};
@@ -48,12 +49,23 @@ pub struct DemoArgs {
     /// (sim-bridge/python) serving its stand-in simulator or Habitat-Sim with --scene.
     #[arg(long, value_enum, default_value_t = DemoSource::Sim)]
     pub source: DemoSource,
+    /// Whose SIFT scores the keyframes: our allocation-free engine (the demo's default: the
+    /// tick allocates nothing on either heap) or OpenCV's (`vantage run`'s default,
+    /// docs/design.md "The SIFT engine").
+    #[arg(long, value_enum, default_value_t = DemoSift::Native)]
+    pub sift_engine: DemoSift,
     /// The Python for `--source python|habitat` (default: $VANTAGE_PYTHON, else the
     /// repository's .venv, else python3). Habitat needs the conda environment's Python.
     #[arg(long)]
     pub python: Option<PathBuf>,
     #[command(flatten)]
     pub record: vantage_record::RecordArgs,
+}
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DemoSift {
+    Native,
+    Opencv,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -274,6 +286,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
     config.policy.checkpoint = resolve_checkpoint(&args.checkpoint).display().to_string();
     config.policy.seed = args.seed;
     config.policy.greedy = args.greedy;
+    config.reward.sift.engine = match args.sift_engine {
+        DemoSift::Native => SiftBackend::Native,
+        DemoSift::Opencv => SiftBackend::OpenCv,
+    };
     let mut command = match args.source {
         DemoSource::Sim => {
             let mut c = Command::new(exe);
