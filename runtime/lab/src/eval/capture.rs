@@ -168,6 +168,12 @@ pub fn capture(
                 held_out_frames.push(i);
             }
         })?;
+        if let (Some(action), Some(pose)) = (out.action, trajectory.last()) {
+            // OpenCV axes: the camera looks along +z
+            let f = pose.rotation() * glam::Vec3::Z;
+            let at = pose.translation_m;
+            tracing::trace!(step, ?at, forward = ?(f.x, f.z), ?action, "step");
+        }
         if out.collided {
             let frame = trajectory.len().saturating_sub(1);
             let t = trajectory.last().map(|p| p.translation_m);
