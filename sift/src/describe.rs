@@ -101,27 +101,11 @@ impl Gradients {
     }
 }
 
-/// Central differences of one row (`dy` up minus down, OpenCV's sign), as magnitude and
-/// angle; the row's first and last pixels are left alone.
-fn gradient_row(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked above)
-        return unsafe { gradient_row_avx2(up, mid, down, mag, ori) };
-    }
-    gradient_row_portable(up, mid, down, mag, ori)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn gradient_row_avx2(
-    up: &[f32],
-    mid: &[f32],
-    down: &[f32],
-    mag: &mut [f32],
-    ori: &mut [f32],
-) {
-    gradient_row_portable(up, mid, down, mag, ori)
+crate::simd::dispatch! {
+    /// Central differences of one row (`dy` up minus down, OpenCV's sign), as magnitude and
+    /// angle; the row's first and last pixels are left alone.
+    fn gradient_row(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32])
+        = gradient_row_portable;
 }
 
 #[inline(always)]
@@ -184,20 +168,10 @@ fn cell_floor(v: f32) -> i32 {
     (unsafe { (v + 1.0).to_int_unchecked::<i32>() } - 1).min(D as i32 - 1)
 }
 
-/// The descriptor of `kp` on its level's gradients `g` (`w × h`, the level's octave).
-pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked above)
-        return unsafe { describe_avx2(kp, g, w, h) };
-    }
-    describe_portable(kp, g, w, h)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn describe_avx2(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
-    describe_portable(kp, g, w, h)
+crate::simd::dispatch! {
+    /// The descriptor of `kp` on its level's gradients `g` (`w × h`, the level's octave).
+    pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor
+        = describe_portable;
 }
 
 /// Where a keypoint's descriptor window lies on its level.

@@ -401,33 +401,16 @@ impl Detector {
     }
 }
 
-/// The raw 36-bin orientation histogram of the window of `radius` round `(r, c)`, each
-/// sample's magnitude weighted by `weights[i] · weights[j]`.
-fn orientation_votes(
-    g: &LevelGradients,
-    dims: (usize, usize),
-    at: (usize, usize),
-    radius: usize,
-    weights: &[f32; ORI_ROW],
-) -> [f32; ORI_BINS] {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked above)
-        return unsafe { orientation_votes_avx2(g, dims, at, radius, weights) };
-    }
-    orientation_votes_portable(g, dims, at, radius, weights)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn orientation_votes_avx2(
-    g: &LevelGradients,
-    dims: (usize, usize),
-    at: (usize, usize),
-    radius: usize,
-    weights: &[f32; ORI_ROW],
-) -> [f32; ORI_BINS] {
-    orientation_votes_portable(g, dims, at, radius, weights)
+crate::simd::dispatch! {
+    /// The raw 36-bin orientation histogram of the window of `radius` round `(r, c)`, each
+    /// sample's magnitude weighted by `weights[i] · weights[j]`.
+    fn orientation_votes(
+        g: &LevelGradients,
+        dims: (usize, usize),
+        at: (usize, usize),
+        radius: usize,
+        weights: &[f32; ORI_ROW],
+    ) -> [f32; ORI_BINS] = orientation_votes_portable;
 }
 
 #[inline(always)]
@@ -484,23 +467,12 @@ fn orientation_votes_portable(
     raw
 }
 
-/// `mask[i]` = 1 where the centre sample `rows[1][1][i + 1]` is above `threshold` in magnitude
-/// and, by sign, no smaller (or no larger) than its 26 neighbours: `rows[l][y]` is row y − 1,
-/// y, y + 1 of the layer below, this one and the one above, each with one extra sample at
-/// each end.
-fn extrema(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked above)
-        return unsafe { extrema_avx2(rows, threshold, mask) };
-    }
-    extrema_portable(rows, threshold, mask)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn extrema_avx2(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
-    extrema_portable(rows, threshold, mask)
+crate::simd::dispatch! {
+    /// `mask[i]` = 1 where the centre sample `rows[1][1][i + 1]` is above `threshold` in
+    /// magnitude and, by sign, no smaller (or no larger) than its 26 neighbours:
+    /// `rows[l][y]` is row y − 1, y, y + 1 of the layer below, this one and the one above,
+    /// each with one extra sample at each end.
+    fn extrema(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) = extrema_portable;
 }
 
 #[inline(always)]

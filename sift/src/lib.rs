@@ -27,6 +27,7 @@ mod image;
 pub mod matching;
 mod pyramid;
 mod rng;
+mod simd;
 
 pub use detect::Detector;
 pub use essential::{EssentialRansac, RansacParams};
