@@ -1,7 +1,10 @@
 //! Separable Gaussian blur on f32 images with OpenCV's kernel (size `round(8σ + 1) | 1`,
-//! normalised in f64) and border (`BORDER_REFLECT_101`). Both passes are written as
-//! row-wide multiply-adds so the compiler vectorises them; on x86-64 with AVX2 the same code
-//! is compiled a second time for it and chosen at run time.
+//! normalised in f64) and border (`BORDER_REFLECT_101`), in one pass down the image through
+//! a ring of horizontally filtered rows. The sums of a block of outputs are written as
+//! plain multiply-adds so the compiler vectorises them; on x86-64 with AVX2 and FMA the same
+//! code is compiled a second time for them and chosen at run time.
+
+use crate::simd::mul_add;
 
 /// The kernel `cv::getGaussianKernel(round(8σ+1)|1, σ)` gives.
 pub fn gaussian_kernel(sigma: f32) -> Vec<f32> {
@@ -41,7 +44,8 @@ const BLOCK: usize = 64;
 pub struct Blur {
     /// A block's samples where they reach past a row's end.
     edge: Vec<f32>,
-    /// The last `taps` rows filtered horizontally, row `y` in slot `y % taps`.
+    /// The last rows filtered horizontally (as many as the kernel has taps, or the image
+    /// rows), row `y` in slot `y % slots`.
     ring: Vec<f32>,
     /// Per pair of taps, the offsets in `ring` of the two rows the vertical pass reads.
     rows: Vec<(usize, usize)>,
@@ -58,29 +62,22 @@ impl Blur {
 
     /// `dst = kernel ⊛ src` over a `w × h` image.
     pub fn run(&mut self, src: &[f32], dst: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has AVX2 and FMA (checked above)
-            return unsafe { run_avx2(self, src, dst, w, h, kernel) };
-        }
-        run_portable::<false>(self, src, dst, w, h, kernel)
+        blur(self, src, dst, w, h, kernel)
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn run_avx2(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32]) {
-    run_portable::<true>(b, src, dst, w, h, k)
+crate::simd::dispatch! {
+    fn blur(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32])
+        = blur_portable::<FAST>;
 }
 
 /// One pass down the image: each input row is filtered horizontally into the ring as soon as
 /// the first output row needs it, and each output row is summed from the ring's rows, so
 /// the intermediate image never leaves the cache (a whole intermediate image made the
-/// vertical pass wait on memory). `AVX2`: the caller has checked that the CPU has AVX2 and
-/// FMA (the inner loops use them).
+/// vertical pass wait on memory). `FAST`: the CPU has AVX2 and FMA (the inner loops use
+/// them).
 #[inline(always)]
-fn run_portable<const AVX2: bool>(
+fn blur_portable<const FAST: bool>(
     b: &mut Blur,
     src: &[f32],
     dst: &mut [f32],
@@ -97,7 +94,7 @@ fn run_portable<const AVX2: bool>(
     for y in 0..h {
         while next <= (y + r).min(h - 1) {
             let slot = next % slots;
-            horizontal::<AVX2>(
+            horizontal::<FAST>(
                 &src[next * w..(next + 1) * w],
                 &mut b.edge,
                 &mut ring[slot * w..(slot + 1) * w],
@@ -124,7 +121,7 @@ fn run_portable<const AVX2: bool>(
             for (t, &(ya, yb)) in rows.iter().enumerate() {
                 let (a, c) = (&ring[ya + x..ya + x + BLOCK], &ring[yb + x..yb + x + BLOCK]);
                 for l in 0..BLOCK {
-                    acc[l] = tap::<AVX2>(acc[l], k[t], a[l] + c[l]);
+                    acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
                 }
             }
             out[x..x + BLOCK].copy_from_slice(&acc);
@@ -134,7 +131,7 @@ fn run_portable<const AVX2: bool>(
             *o = k[r] * v;
         }
         for (t, &(ya, yb)) in rows.iter().enumerate() {
-            axpy2::<AVX2>(
+            axpy2::<FAST>(
                 &mut out[x..],
                 &ring[ya + x..ya + w],
                 &ring[yb + x..yb + w],
@@ -148,7 +145,7 @@ fn run_portable<const AVX2: bool>(
 /// kernel is symmetric), the block's sums in registers. Blocks inside the row read it where
 /// it lies; only those at its ends copy their samples, reflected, into `edge`.
 #[inline(always)]
-fn horizontal<const AVX2: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], k: &[f32]) {
+fn horizontal<const FAST: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], k: &[f32]) {
     let (w, r) = (row.len(), k.len() / 2);
     let mut x = 0;
     while x + BLOCK <= w {
@@ -161,7 +158,7 @@ fn horizontal<const AVX2: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], 
         for t in 0..r {
             let (a, c) = (&p[t..t + BLOCK], &p[2 * r - t..2 * r - t + BLOCK]);
             for l in 0..BLOCK {
-                acc[l] = tap::<AVX2>(acc[l], k[t], a[l] + c[l]);
+                acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
             }
         }
         out[x..x + BLOCK].copy_from_slice(&acc);
@@ -176,7 +173,7 @@ fn horizontal<const AVX2: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], 
         *o = k[r] * v;
     }
     for t in 0..r {
-        axpy2::<AVX2>(
+        axpy2::<FAST>(
             &mut out[x..],
             &p[t..t + n],
             &p[2 * r - t..2 * r - t + n],
@@ -212,25 +209,14 @@ fn samples<'a>(row: &'a [f32], edge: &'a mut [f32], x0: isize, len: usize) -> &'
     edge
 }
 
-/// `acc + k · v`, fused when `FMA` (the caller has checked the CPU has it: otherwise
-/// `mul_add` is a library call).
+/// `out += k · (a + b)`, eight lanes at a time with `FAST` (AVX2, which [`Blur::run`] has
+/// checked once, rather than every row and tap).
 #[inline(always)]
-fn tap<const FMA: bool>(acc: f32, k: f32, v: f32) -> f32 {
-    if FMA {
-        k.mul_add(v, acc)
-    } else {
-        acc + k * v
-    }
-}
-
-/// `out += k · (a + b)`, eight lanes at a time with `AVX2` (which [`Blur::run`] has checked
-/// once, rather than every row and tap).
-#[inline(always)]
-fn axpy2<const AVX2: bool>(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
+fn axpy2<const FAST: bool>(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
     let n = out.len().min(a.len()).min(b.len());
     let mut x = 0;
     #[cfg(target_arch = "x86_64")]
-    if AVX2 {
+    if FAST {
         use std::arch::x86_64::*;
         // SAFETY: AVX2 is present (the caller checked); every access is below n, within all
         // three slices

@@ -39,9 +39,9 @@ pub struct LevelGradients {
     pub ori: Vec<f32>,
 }
 
-/// One slot per octave and layer 1..=layers, filled lazily each frame, row by row as the
-/// keypoints (which come top to bottom) need them: the rows just computed are still in the
-/// cache when they are read.
+/// One slot per octave and layer 1..=layers, filled lazily each frame, down to the lowest
+/// row a keypoint has needed so far: levels no keypoint reaches, and their lower rows, are
+/// never computed, and the descriptors (taken top to bottom) read rows just computed.
 #[derive(Debug, Clone)]
 pub struct Gradients {
     layers: usize,
@@ -277,8 +277,7 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
         }
         // per sample (vectorised, branch-free): the first cell and orientation bin of its
         // eight votes and their weights; then the votes, two adjacent orientation bins at a
-        // time, into one of four histograms in turn (neighbouring samples
-        // mostly vote into the same bins: one histogram would chain every add on the last)
+        // time, into one of four histograms in turn (`simd::sum4`)
         let n = (j1 - j0 + 1) as usize;
         // whole vectors: the samples past n (the gradients' slack or the next pixels) vote 0
         let nv = n.div_ceil(LANES) * LANES;
@@ -338,11 +337,7 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             }
         }
     }
-    let mut hist = [0f32; HIST];
-    for (k, h) in hist.iter_mut().enumerate() {
-        *h = (hists[0][k] + hists[1][k]) + (hists[2][k] + hists[3][k]);
-    }
-    finish(hist)
+    finish(crate::simd::sum4(&hists))
 }
 
 /// The descriptor from its `(D+2)×(D+2)×(N+2)` histogram: the orientation wrap, the 0.2

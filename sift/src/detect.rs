@@ -422,7 +422,7 @@ fn orientation_votes_portable(
     weights: &[f32; ORI_ROW],
 ) -> [f32; ORI_BINS] {
     // per row: the samples' bins and weighted magnitudes in whole vectors, then their
-    // votes into one of four histograms in turn (neighbours mostly share a bin)
+    // votes into one of four histograms in turn (`simd::sum4`)
     let mut raws = [[0f32; ORI_BINS]; 4];
     let mut bins = [0u32; ORI_ROW];
     let mut votes = [0f32; ORI_ROW];
@@ -460,11 +460,7 @@ fn orientation_votes_portable(
             }
         }
     }
-    let mut raw = [0f32; ORI_BINS];
-    for (k, v) in raw.iter_mut().enumerate() {
-        *v = (raws[0][k] + raws[1][k]) + (raws[2][k] + raws[3][k]);
-    }
-    raw
+    crate::simd::sum4(&raws)
 }
 
 crate::simd::dispatch! {

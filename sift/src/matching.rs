@@ -1,6 +1,7 @@
 //! Brute-force nearest-two matching with Lowe's ratio test (OpenCV's `BFMatcher(NORM_L2)`
 //! with `knnMatch(k = 2)`), compiled a second time for AVX2 and chosen at run time.
 
+use crate::simd::mul_add;
 use crate::{Descriptor, Features};
 
 /// A ratio-test match: index into the first frame's and the second frame's keypoints.
@@ -17,26 +18,18 @@ pub fn ratio_matches(a: &Features, b: &Features, ratio: f32, out: &mut Vec<Match
     if a.is_empty() || b.len() < 2 {
         return 0;
     }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX2 and FMA (checked above)
-        unsafe { match_avx2(&a.descriptors, &b.descriptors, ratio, out) };
-        return out.len();
-    }
-    match_portable::<false>(&a.descriptors, &b.descriptors, ratio, out);
+    match_descriptors(&a.descriptors, &b.descriptors, ratio, out);
     out.len()
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn match_avx2(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>) {
-    match_portable::<true>(a, b, ratio, out)
+crate::simd::dispatch! {
+    fn match_descriptors(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>)
+        = match_portable::<FAST>;
 }
 
 /// Squared L2 distance. The entries are whole numbers in 0–255, so every partial sum
 /// (at most 128 · 255² < 2²⁴) is exact in f32: fused multiply-adds and any order of the
-/// sum give the same distance bit for bit. `FMA`: the CPU has it (otherwise `mul_add`
-/// would be a library call).
+/// sum give the same distance bit for bit. `FMA`: the CPU has it.
 #[inline(always)]
 fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
     // four independent sums of eight lanes (one chain of dependent adds would wait on
@@ -46,11 +39,7 @@ fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
         let acc = &mut acc[c % 4];
         for l in 0..8 {
             let d = xs[l] - ys[l];
-            acc[l] = if FMA {
-                d.mul_add(d, acc[l])
-            } else {
-                acc[l] + d * d
-            };
+            acc[l] = mul_add::<FMA>(d, d, acc[l]);
         }
     }
     let mut s = [0f32; 8];
@@ -62,7 +51,7 @@ fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
 }
 
 #[inline(always)]
-fn match_portable<const FMA: bool>(
+fn match_portable<const FAST: bool>(
     a: &[Descriptor],
     b: &[Descriptor],
     ratio: f32,
@@ -72,7 +61,7 @@ fn match_portable<const FMA: bool>(
     for (i, da) in a.iter().enumerate() {
         let (mut best, mut second, mut best_j) = (f32::INFINITY, f32::INFINITY, 0usize);
         for (j, db) in b.iter().enumerate() {
-            let d = squared_distance::<FMA>(da, db);
+            let d = squared_distance::<FAST>(da, db);
             if d < best {
                 second = best;
                 best = d;

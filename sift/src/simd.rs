@@ -1,9 +1,12 @@
-//! The run-time choice of a kernel's AVX2 build.
+//! The run-time choice of a kernel's AVX2 build, and what the kernels share for it.
 
 /// `fn NAME(args) -> T = PORTABLE;` defines `NAME`, which calls `PORTABLE(args)` compiled a
 /// second time for AVX2 when the CPU has it (checked at each call: a cached flag), and as it
 /// is otherwise. `PORTABLE` is `#[inline(always)]` plain Rust written so that the compiler
 /// vectorises it; inlined into the AVX2 copy, its loops run on 256-bit lanes.
+///
+/// `= PORTABLE::<FAST>;` does the same for AVX2 with FMA, and passes whether they are there
+/// as `PORTABLE`'s one const parameter (for [`mul_add`] and explicit intrinsics).
 macro_rules! dispatch {
     (
         $(#[$meta:meta])*
@@ -23,6 +26,45 @@ macro_rules! dispatch {
             $portable($($arg),*)
         }
     };
+    (
+        $(#[$meta:meta])*
+        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
+            = $portable:ident::<FAST>;
+    ) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
+                    $portable::<true>($($arg),*)
+                }
+                // SAFETY: the CPU has AVX2 and FMA (checked above)
+                return unsafe { avx2_fma($($arg),*) };
+            }
+            $portable::<false>($($arg),*)
+        }
+    };
 }
 
 pub(crate) use dispatch;
+
+/// `a · b + c`, fused when `FMA` (the CPU has it: otherwise `mul_add` is a library call).
+#[inline(always)]
+pub(crate) fn mul_add<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// The sum of four partial histograms, pairwise. A kernel that scatters votes takes them in
+/// turn, so that neighbouring samples (which mostly vote into the same bins) do not wait on
+/// each other's adds.
+#[inline(always)]
+pub(crate) fn sum4<const N: usize>(parts: &[[f32; N]; 4]) -> [f32; N] {
+    std::array::from_fn(|k| (parts[0][k] + parts[1][k]) + (parts[2][k] + parts[3][k]))
+}
