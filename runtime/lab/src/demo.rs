@@ -49,23 +49,17 @@ pub struct DemoArgs {
     /// (sim-bridge/python) serving its stand-in simulator or Habitat-Sim with --scene.
     #[arg(long, value_enum, default_value_t = DemoSource::Sim)]
     pub source: DemoSource,
-    /// Whose SIFT scores the keyframes: our allocation-free engine (the demo's default: the
-    /// tick allocates nothing on either heap) or OpenCV's (`vantage run`'s default,
-    /// docs/design.md "The SIFT engine").
-    #[arg(long, value_enum, default_value_t = DemoSift::Native)]
-    pub sift_engine: DemoSift,
+    /// Whose SIFT scores the keyframes: `native`, our allocation-free engine (the demo's
+    /// default: the tick allocates nothing on either heap), or `opencv`, OpenCV's
+    /// (`vantage run`'s default, docs/design.md "The SIFT engine").
+    #[arg(long, default_value_t = SiftBackend::Native)]
+    pub sift_engine: SiftBackend,
     /// The Python for `--source python|habitat` (default: $VANTAGE_PYTHON, else the
     /// repository's .venv, else python3). Habitat needs the conda environment's Python.
     #[arg(long)]
     pub python: Option<PathBuf>,
     #[command(flatten)]
     pub record: vantage_record::RecordArgs,
-}
-
-#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DemoSift {
-    Native,
-    Opencv,
 }
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -286,10 +280,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     config.policy.checkpoint = resolve_checkpoint(&args.checkpoint).display().to_string();
     config.policy.seed = args.seed;
     config.policy.greedy = args.greedy;
-    config.reward.sift.engine = match args.sift_engine {
-        DemoSift::Native => SiftBackend::Native,
-        DemoSift::Opencv => SiftBackend::OpenCv,
-    };
+    config.reward.sift.engine = args.sift_engine;
     let mut command = match args.source {
         DemoSource::Sim => {
             let mut c = Command::new(exe);

@@ -32,6 +32,20 @@ pub enum SiftBackend {
     OpenCv,
 }
 
+/// As in the configuration (`native`, `opencv`), for command-line flags.
+impl std::str::FromStr for SiftBackend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "native" => Ok(SiftBackend::Native),
+            "opencv" => Ok(SiftBackend::OpenCv),
+            _ => Err(format!(
+                "unknown SIFT engine {s:?}: expected native or opencv"
+            )),
+        }
+    }
+}
+
 impl std::fmt::Display for SiftBackend {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {

@@ -168,11 +168,13 @@ pub fn capture(
                 held_out_frames.push(i);
             }
         })?;
-        if let (Some(action), Some(pose)) = (out.action, trajectory.last()) {
-            // OpenCV axes: the camera looks along +z
-            let f = pose.rotation() * glam::Vec3::Z;
-            let at = pose.translation_m;
-            tracing::trace!(step, ?at, forward = ?(f.x, f.z), ?action, "step");
+        if tracing::enabled!(tracing::Level::TRACE) {
+            if let (Some(action), Some(pose)) = (out.action, trajectory.last()) {
+                // OpenCV axes: the camera looks along +z
+                let f = pose.rotation() * glam::Vec3::Z;
+                let at = pose.translation_m;
+                tracing::trace!(step, ?at, forward = ?(f.x, f.z), ?action, "step");
+            }
         }
         if out.collided {
             let frame = trajectory.len().saturating_sub(1);
