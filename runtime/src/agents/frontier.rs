@@ -57,9 +57,11 @@ pub struct FrontierConfig {
     /// Angle of a turn (the simulator's and Habitat's 10°), degrees.
     pub turn_deg: f32,
     /// A forward step, and the line to the waypoint the follower steers to, keep this far
-    /// from every obstacle cell's square (the body's 0.1 m radius and 2 cm), metres. The path's
-    /// cells keep `robot_radius_m`, but a follower that cuts a corner towards a waypoint a
-    /// few cells on, or starts from beside a wall, does not.
+    /// from every obstacle cell's square, metres: the simulator stops the body 0.10–0.15 m
+    /// from a face (its navigation grid's 5 cm cells dilate obstacles by the radius rounded
+    /// up), so its worst case and 2 cm. The path's cells keep `robot_radius_m`, but a follower
+    /// that cuts a corner towards a waypoint a few cells on, or starts from beside a wall,
+    /// does not.
     pub clearance_m: f32,
 }
 
@@ -82,7 +84,7 @@ impl Default for FrontierConfig {
             closeup_m: 0.0,
             forward_m: 0.25,
             turn_deg: 10.0,
-            clearance_m: 0.12,
+            clearance_m: 0.17,
         }
     }
 }
