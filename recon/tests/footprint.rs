@@ -126,3 +126,69 @@ fn the_footprint_path_renders_the_reference_image_and_its_gradients() {
     }
     compare(5, 300, 3, 40, 24, Cutoffs::smooth());
 }
+
+/// The opacity-aware radius (`Cutoffs::extent`): a faint splat lands in fewer tiles, and no
+/// pixel changes — the same scene binned at the full 3σ renders the same image to the bit.
+#[test]
+fn faint_splats_land_in_fewer_tiles_and_no_pixel_changes() {
+    let (width, height) = (96, 80);
+    let cutoffs = Cutoffs::default();
+    let mut g = scene(6, 2000, 0);
+    // a few too faint to reach the cut-off anywhere, a few just above it
+    for i in 0..40 {
+        g.opacity_logits[i] =
+            vantage_recon::gaussians::logit(if i % 2 == 0 { 0.003 } else { 0.0045 });
+    }
+    let cam = Camera::look_at(Vec3::new(0.2, -0.1, 3.0), Vec3::ZERO, width, height, 1.1);
+    let mut splats = Vec::new();
+    project(&g, &cam, &cutoffs, &mut splats);
+    assert!(
+        !splats.iter().any(|s| s.index < 40 && s.index % 2 == 0),
+        "a splat below the cut-off at its centre was kept"
+    );
+    let just_above = splats.iter().filter(|s| s.index < 40).count();
+    assert!(
+        just_above > 0,
+        "no splat just above the cut-off was in view"
+    );
+    // the same splats at the full extent: 3σ of the 2D covariance's largest eigenvalue
+    let mut full = splats.clone();
+    let mut shrunk = 0;
+    for s in &mut full {
+        let (a, b, c) = (s.conic.x, s.conic.y, s.conic.z);
+        let det = a * c - b * b;
+        let (ca, cc) = (c / det, a / det);
+        let cb = -b / det;
+        let mid = 0.5 * (ca + cc);
+        let lambda = mid + (mid * mid - (ca * cc - cb * cb)).max(0.1).sqrt();
+        let r = (cutoffs.sigma_extent * lambda.sqrt()).ceil();
+        if r > s.radius {
+            shrunk += 1;
+        }
+        s.radius = s.radius.max(r);
+    }
+    let bg = Vec3::new(0.1, 0.2, 0.3);
+    let render = |splats: &[Projected]| {
+        let mut tiles = Tiles::default();
+        bin_tiles(splats, width, height, &mut tiles);
+        let mut out = Rendered::default();
+        rasterize(
+            Pass::new(splats, &tiles, bg, &cutoffs),
+            width,
+            height,
+            &mut out,
+        );
+        (tiles.lists.len(), out)
+    };
+    let (pairs, bounded) = render(&splats);
+    let (full_pairs, reference) = render(&full);
+    assert!(
+        shrunk > splats.len() / 10 && pairs < full_pairs,
+        "the bound shrank {shrunk} of {} splats, {pairs} intersections against {full_pairs}",
+        splats.len()
+    );
+    let what = format!("{pairs} intersections against {full_pairs}");
+    same(&bounded.colour, &reference.colour, &what, "colour");
+    same(&bounded.depth, &reference.depth, &what, "depth");
+    same(&bounded.final_t, &reference.final_t, &what, "final T");
+}

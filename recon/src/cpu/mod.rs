@@ -75,7 +75,28 @@ impl Cutoffs {
             sigma_extent: 7.0,
         }
     }
+
+    /// How many standard deviations a splat of this opacity reaches: `sigma_extent`, or
+    /// fewer where `opacity · exp(-d²/2)` falls below `alpha_min` first (gsplat's
+    /// opacity-aware radius: a faint splat lands in fewer tiles' lists and no pixel it could
+    /// blend into is lost); `None` when it can blend nowhere.
+    pub fn extent(&self, opacity: f32) -> Option<f32> {
+        if self.alpha_min <= 0.0 {
+            return Some(self.sigma_extent);
+        }
+        // d² ≤ 2 ln(opacity / alpha_min), with a margin far above the rounding of ln and exp
+        let reach = 2.0 * (opacity / self.alpha_min).ln() + REACH_MARGIN;
+        if reach.is_nan() || reach < 0.0 {
+            return None;
+        }
+        Some(self.sigma_extent.min(reach.sqrt()))
+    }
 }
+
+/// Added to a splat's reach (in squared standard deviations) before it bounds the tiles it
+/// lands in, so that rounding never drops a pixel the cut-off keeps. The WGSL kernels are
+/// given this value.
+pub(crate) const REACH_MARGIN: f32 = 1e-3;
 /// Alpha is clamped to this.
 pub const ALPHA_MAX: f32 = 0.99;
 /// A pixel stops blending when transmittance would drop below this.

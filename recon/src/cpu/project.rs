@@ -14,7 +14,7 @@ pub struct Projected {
     pub depth: f32,
     /// Inverse 2D covariance `(a, b, c)` for `[[a, b], [b, c]]`.
     pub conic: Vec3,
-    /// Extent (`Cutoffs::sigma_extent` σ), pixels.
+    /// Extent ([`Cutoffs::extent`] σ), pixels.
     pub radius: f32,
     pub colour: Vec3,
     pub opacity: f32,
@@ -90,7 +90,11 @@ pub fn project(g: &Gaussians, cam: &Camera, cutoffs: &Cutoffs, out: &mut Vec<Pro
         let conic = Vec3::new(cov.z / det, -cov.y / det, cov.x / det);
         let mid = 0.5 * (cov.x + cov.z);
         let lambda = mid + (mid * mid - det).max(0.1).sqrt();
-        let radius = (cutoffs.sigma_extent * lambda.sqrt()).ceil();
+        let opacity = g.opacity(i);
+        let Some(extent) = cutoffs.extent(opacity) else {
+            continue;
+        };
+        let radius = (extent * lambda.sqrt()).ceil();
         let uv = Vec2::new(cam.fx * p.x / p.z + cam.cx, cam.fy * p.y / p.z + cam.cy);
         if uv.x + radius < 0.0
             || uv.y + radius < 0.0
@@ -106,7 +110,7 @@ pub fn project(g: &Gaussians, cam: &Camera, cutoffs: &Cutoffs, out: &mut Vec<Pro
             conic,
             radius,
             colour: g.colour(i, cam.centre),
-            opacity: g.opacity(i),
+            opacity,
         });
     }
 }

@@ -104,7 +104,9 @@ impl Kernel {
         with_common: bool,
     ) -> Kernel {
         let code = if with_common {
-            format!("{COMMON}\n{source}")
+            // the reach margin is the CPU path's own constant, so the two bin alike
+            let margin = crate::cpu::REACH_MARGIN;
+            format!("{COMMON}\nconst REACH_MARGIN: f32 = {margin:e};\n{source}")
         } else {
             source.to_string()
         };

@@ -1,5 +1,5 @@
 // project: one thread per Gaussian. 3D covariance → 2D conic, near-plane and frustum culling,
-// radius, and the number of 16×16 tiles the splat touches (0 when culled).
+// opacity-aware radius, and the number of 16×16 tiles the splat touches (0 when culled).
 
 @group(0) @binding(0) var<uniform> cam: Camera;
 // 4 × vec4 per Gaussian: (mean, opacity logit), (log-scale, _), (quaternion xyzw), (SH DC, _)
@@ -56,7 +56,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let conic = vec3<f32>(c / det, -b / det, a / det);
     let mid = 0.5 * (a + c);
     let lambda = mid + sqrt(max(mid * mid - det, 0.1));
-    let radius = ceil(bitcast<f32>(cam.params.y) * sqrt(lambda));
+    let opacity = 1.0 / (1.0 + exp(-p0.w));
+    // opacity-aware extent (`Cutoffs::extent`): a faint splat reaches fewer σ before its
+    // alpha falls below the cut-off, so it lands in fewer tiles' lists
+    var extent = bitcast<f32>(cam.params.y);
+    let alpha_min = bitcast<f32>(cam.params.z);
+    if (alpha_min > 0.0) {
+        let reach = 2.0 * log(opacity / alpha_min) + REACH_MARGIN;
+        if (!(reach >= 0.0)) {
+            return;
+        }
+        extent = min(extent, sqrt(reach));
+    }
+    let radius = ceil(extent * sqrt(lambda));
     let uv = vec2<f32>(fx * p.x / p.z + cam.k.z, fy * p.y / p.z + cam.k.w);
     let wf = f32(cam.size.x);
     let hf = f32(cam.size.y);
@@ -64,7 +76,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         return;
     }
     let tb = tile_bounds(uv, radius, cam.size);
-    let opacity = 1.0 / (1.0 + exp(-p0.w));
     var raw = vec3<f32>(0.5) + params[4u * i + 3u].xyz * SH_C0;
     let rest = sh_rest_count(cam.params.w);
     if (rest > 0u) {
