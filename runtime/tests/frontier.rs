@@ -114,6 +114,13 @@ fn frontier_sees_more_of_the_scene_than_a_random_walk() {
             random.coverage, random.forward, random.collisions, random.distinct_cells
         );
         assert!(frontier.coverage > random.coverage, "scene {scene}");
+        // with the clearance measured cell by cell, the frontier run of procedural:7 seed 2
+        // took 1 forward step in 200: a step along an obstacle it stood within the
+        // clearance of came nearer to the obstacle's next cell
+        assert!(
+            frontier.forward >= 20,
+            "scene {scene}: frontier hardly walks"
+        );
         assert!(frontier.collisions < random.collisions, "scene {scene}");
     }
 }

@@ -174,19 +174,33 @@ fn sector_agent(action: usize, every: u32) -> LearnedPolicy {
 }
 
 #[test]
-fn a_goal_sector_network_decides_every_k_frames_and_its_sector_steers_the_planner() {
+fn a_goal_sector_network_decides_every_k_frames_or_after_the_turn_and_its_sector_steers() {
     let (mut s, steps) = (sim(3, 3, 64), 96);
     let k = s.config.intrinsics();
     let mut agent = sector_agent(1, 8);
-    let (mut decisions, mut collided) = (0, false);
+    let (mut decided_at, mut collided) = (Vec::new(), false);
     for i in 0..steps {
         let obs = s.observe().unwrap();
         let (h, p) = frame_of(&obs, k, 64, 64, i as u64 + 1);
         let primitive = agent.decide(&FrameView::new(&h, &p).unwrap(), collided);
-        decisions += agent.take_decision().is_some() as usize;
+        if agent.take_decision().is_some() {
+            decided_at.push(i);
+        }
         collided = s.step(primitive).collided;
     }
-    assert_eq!(decisions, steps / 8, "one decision every 8 frames");
+    // the first frame decides; then every 8 frames, or up to 3 × 8 while the planner is
+    // still turning to the last decision's goal (always "left" keeps it turning)
+    let gaps: Vec<usize> = decided_at.windows(2).map(|w| w[1] - w[0]).collect();
+    println!("decisions at {decided_at:?}");
+    assert_eq!(decided_at[0], 0);
+    assert!(
+        gaps.iter().all(|g| (8..=24).contains(g)),
+        "a decision every 8 to 24 frames: {gaps:?}"
+    );
+    assert!(
+        gaps.iter().any(|&g| g > 8),
+        "no decision waited for a turn: {gaps:?}"
+    );
     // always ahead walks; always left (or right) of wherever it faces turns on the spot
     let mut paths = Vec::new();
     for action in 0..3 {

@@ -140,6 +140,8 @@ pub struct FrontierPolicy {
     pub idle_decisions: u64,
     /// Where a caller wants the next goal (a learned goal policy); None: the nearest.
     sector: Option<Sector>,
+    /// The last step asked for was a turn towards the goal in hand.
+    turning_to_goal: bool,
     /// World (x, z) and heading (unit x, z) of the last forward step asked for: a collision
     /// is placed where that step was cut short, not blindly ahead.
     stepped_from: Option<((f32, f32), (f32, f32))>,
@@ -202,6 +204,7 @@ impl FrontierPolicy {
             detour: None,
             idle_decisions: 0,
             sector: None,
+            turning_to_goal: false,
             stepped_from: None,
         }
     }
@@ -209,6 +212,12 @@ impl FrontierPolicy {
     /// The goal being pursued, world (x, z) of its cell's centre.
     pub fn goal_xz(&self) -> Option<(f32, f32)> {
         self.goal.map(|g| self.centre(g as usize))
+    }
+
+    /// Whether the last step asked for was a turn towards the goal in hand (not yet facing
+    /// it): a new sector chosen now would be taken relative to a heading on its way round.
+    pub fn turning_to_goal(&self) -> bool {
+        self.turning_to_goal
     }
 
     /// Restricts the next goals to `sector` (None: the nearest anywhere), as seen from the
@@ -376,6 +385,10 @@ impl FrontierPolicy {
         self.goal = None;
         self.detour = None;
         self.stepped_from = None;
+        self.turning_to_goal = false;
+        self.last_turn = None;
+        self.recovery_turns = 0;
+        self.goal_age = 0;
     }
 
     /// After a blocked step, marks the obstacle the depth did not show (too low, too thin, a
@@ -726,45 +739,53 @@ impl FrontierPolicy {
 
     /// Whether every point of the segment keeps `clearance_m` from every obstacle cell,
     /// taken as its whole square (the surface lies somewhere inside it), or at least does
-    /// not come nearer to it than the start; checked every half cell.
+    /// not come nearer to the obstacles than the start is to the nearest of them; checked
+    /// every half cell. A robot that stands within the clearance (started or slid beside a
+    /// wall) may so walk along the wall or away from it, not towards it; measured cell by
+    /// cell, a step along the wall came nearer to the wall's next cell and was refused, and
+    /// a robot started 0.15 m from a wall never moved.
     fn clear_line(&self, (x0, z0): (f32, f32), (x1, z1): (f32, f32)) -> bool {
-        let Some((ox, oz)) = self.origin else {
-            return false;
-        };
         let cell = self.config.cell_m;
         let clearance = self.config.clearance_m;
         let k = (clearance / cell).ceil() as i32 + 1;
         let length = ((x1 - x0).powi(2) + (z1 - z0).powi(2)).sqrt();
         let samples = (length / (0.5 * cell)).ceil().max(1.0) as usize;
+        // the least squared distance a point may come to an obstacle: the clearance's, or
+        // the start's own where it stands nearer
+        let Some(start) = self.nearest_obstacle2((x0, z0), k) else {
+            return false;
+        };
+        let allowed = (clearance * clearance).min(start - 1e-6);
         for s in 0..=samples {
             let f = s as f32 / samples as f32;
-            let (x, z) = (x0 + f * (x1 - x0), z0 + f * (z1 - z0));
-            let Some((r, c)) = self.cell(x, z) else {
-                return false;
-            };
-            for dr in -k..=k {
-                for dc in -k..=k {
-                    let (rr, cc) = (r + dr, c + dc);
-                    if !self.inside(rr, cc) || self.cells[self.index(rr, cc)] != OCCUPIED {
-                        continue;
-                    }
-                    // squared distance from a point to the cell's square
-                    let (cx, cz) = (ox + (cc as f32 + 0.5) * cell, oz + (rr as f32 + 0.5) * cell);
-                    let d2 = |x: f32, z: f32| {
-                        let dx = ((x - cx).abs() - 0.5 * cell).max(0.0);
-                        let dz = ((z - cz).abs() - 0.5 * cell).max(0.0);
-                        dx * dx + dz * dz
-                    };
-                    // too near, and nearer than at the start: a robot that already stands
-                    // within the clearance (after a slide) may still move away
-                    let d = d2(x, z);
-                    if d < clearance * clearance && d < d2(x0, z0) - 1e-6 {
-                        return false;
-                    }
-                }
+            match self.nearest_obstacle2((x0 + f * (x1 - x0), z0 + f * (z1 - z0)), k) {
+                Some(d) if d >= allowed => {}
+                _ => return false,
             }
         }
         true
+    }
+
+    /// The squared distance from `(x, z)` to the nearest obstacle cell's square within `k`
+    /// cells (infinite with none); None off the grid.
+    fn nearest_obstacle2(&self, (x, z): (f32, f32), k: i32) -> Option<f32> {
+        let (ox, oz) = self.origin?;
+        let cell = self.config.cell_m;
+        let (r, c) = self.cell(x, z)?;
+        let mut nearest = f32::INFINITY;
+        for dr in -k..=k {
+            for dc in -k..=k {
+                let (rr, cc) = (r + dr, c + dc);
+                if !self.inside(rr, cc) || self.cells[self.index(rr, cc)] != OCCUPIED {
+                    continue;
+                }
+                let (cx, cz) = (ox + (cc as f32 + 0.5) * cell, oz + (rr as f32 + 0.5) * cell);
+                let dx = ((x - cx).abs() - 0.5 * cell).max(0.0);
+                let dz = ((z - cz).abs() - 0.5 * cell).max(0.0);
+                nearest = nearest.min(dx * dx + dz * dz);
+            }
+        }
+        Some(nearest)
     }
 
     fn centre(&self, i: usize) -> (f32, f32) {
@@ -872,6 +893,16 @@ impl Policy for FrontierPolicy {
 
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         let choice = self.choose(frame, collided);
+        self.turning_to_goal = choice != Primitive::MoveForward && self.goal.is_some();
+        tracing::trace!(
+            step = frame.header.sequence,
+            goal = ?self.goal.map(|g| self.centre(g as usize)),
+            sector = ?self.sector.map(|s| s.centre.to_degrees()),
+            detour = ?self.detour,
+            given_up = self.given_up.iter().filter(|&&g| g != 0).count(),
+            ?choice,
+            "planner"
+        );
         let pose = frame.header.world_from_camera;
         let forward = Quat::from_array(pose.rotation_xyzw) * Vec3::Z;
         let ahead = forward.with_y(0.0).normalize_or_zero();
@@ -882,6 +913,13 @@ impl Policy for FrontierPolicy {
         choice
     }
 }
+
+/// A turn under way keeps its direction for the goal it turns to, and for a new goal within
+/// this angle of the heading on the other side (a goal shifting as the turning camera maps
+/// cells moves by tens of degrees); for a new goal farther on the other side, the turn
+/// reverses. Keeping it always turned the agent the long way round to a new goal 80° on the
+/// other side: 28 turns instead of 8 (procedural:203, seed 1, its first steps).
+const KEEP_TURNING_DEG: f32 = 45.0;
 
 impl FrontierPolicy {
     /// One decision (see [`Policy::decide`]); `decide` remembers the step it asks for.
@@ -944,7 +982,8 @@ impl FrontierPolicy {
             self.idle_decisions += 1;
             return Primitive::TurnLeft;
         };
-        if self.goal == Some(goal as u32) {
+        let same_goal = self.goal == Some(goal as u32);
+        if same_goal {
             self.goal_age += 1;
             if self.goal_age > self.config.goal_patience {
                 self.given_up[goal] = 1;
@@ -1000,10 +1039,13 @@ impl FrontierPolicy {
             Primitive::MoveForward
         };
         // no left-right dithering while the goal shifts under a turning camera: keep
-        // turning the way we were until the heading is within tolerance
+        // turning the way we were until the heading is within tolerance — unless a new
+        // goal lies well to the other side, which the old way round reached only after
+        // most of a full turn
+        let keep = same_goal || error.abs() <= KEEP_TURNING_DEG.to_radians();
         let choice = match (self.last_turn, choice) {
-            (Some(Primitive::TurnLeft), Primitive::TurnRight) => Primitive::TurnLeft,
-            (Some(Primitive::TurnRight), Primitive::TurnLeft) => Primitive::TurnRight,
+            (Some(Primitive::TurnLeft), Primitive::TurnRight) if keep => Primitive::TurnLeft,
+            (Some(Primitive::TurnRight), Primitive::TurnLeft) if keep => Primitive::TurnRight,
             _ => choice,
         };
         self.last_turn = (choice != Primitive::MoveForward).then_some(choice);

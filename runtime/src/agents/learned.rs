@@ -5,7 +5,8 @@
 //! With [`ActionSet::PlannerOrTurn`] the first output follows a frontier planner that sees
 //! every frame (its occupancy grid is the agent's memory), the other two turn; with
 //! [`ActionSet::GoalSector`] the outputs choose where that planner goes next (ahead, left,
-//! right), every `decide_every` frames, and the map channels show the network its grid.
+//! right), every `decide_every` frames (later while the planner still turns to its goal),
+//! and the map channels show the network its grid.
 
 use super::frontier::{yaw_of, FrontierConfig, FrontierPolicy, Sector};
 use super::Policy;
@@ -58,6 +59,8 @@ pub struct LearnedPolicy {
     end_after: Option<u32>,
     episode: Option<u64>,
     step: u32,
+    /// Frames since the last decision (goal sectors decide every few frames).
+    since_decision: u32,
     previous: Option<usize>,
     last: Option<Recorded>,
     /// Frames without depth for a depth-using network (the depth channel reads 0).
@@ -154,6 +157,7 @@ impl LearnedPolicy {
             end_after: None,
             episode: None,
             step: 0,
+            since_decision: 0,
             previous: None,
             last: None,
             missing_depth: 0,
@@ -221,6 +225,7 @@ impl Policy for LearnedPolicy {
         if self.episode != Some(h.episode_id) {
             self.episode = Some(h.episode_id);
             self.step = 0;
+            self.since_decision = u32::MAX;
             self.previous = None;
             if let Some(s) = &mut self.seen {
                 s.clear();
@@ -233,7 +238,7 @@ impl Policy for LearnedPolicy {
         let arch = &self.net.arch;
         let (spec, actions) = (arch.obs, arch.actions);
         let (ow, oh) = (spec.width as usize, spec.height as usize);
-        if !self.step.is_multiple_of(arch.decide_every.max(1)) {
+        if !self.decision_due(arch.decide_every) {
             // between decisions (goal sectors): the memory and the planner see the frame, and
             // the planner drives on towards the chosen sector
             if let Some(s) = &mut self.seen {
@@ -241,6 +246,7 @@ impl Policy for LearnedPolicy {
             }
             self.last = None;
             self.step += 1;
+            self.since_decision += 1;
             return match &mut self.planner {
                 Some(p) => p.decide(frame, collided),
                 None => Primitive::Stop,
@@ -307,6 +313,7 @@ impl Policy for LearnedPolicy {
             features,
         });
         self.step += 1;
+        self.since_decision = 1;
         self.previous = Some(action);
         match (actions, &mut self.planner) {
             (ActionSet::GoalSector, Some(planner)) => {
@@ -325,6 +332,27 @@ impl Policy for LearnedPolicy {
 
     fn as_any_mut(&mut self) -> Option<&mut dyn std::any::Any> {
         Some(self)
+    }
+}
+
+/// A decision that falls due while the planner is still turning to the last one's goal waits
+/// for the turn, up to this many times the cadence. A side sector's goal can lie 180° off,
+/// 18 turns of 10°, more than the 8 frames between decisions: deciding mid-turn took the
+/// next sector relative to a heading on its way round, so a network that kept choosing
+/// "left" spun on the spot for the rest of the episode, and one choosing a side with no goal
+/// turned back and forth between that side and the nearest goal elsewhere.
+const DECISION_WAIT: u32 = 3;
+
+impl LearnedPolicy {
+    /// Whether this frame takes a decision: the episode's first, then every `every` frames,
+    /// unless the planner is still turning to its goal (at most [`DECISION_WAIT`]·`every`).
+    fn decision_due(&self, every: u32) -> bool {
+        let every = every.max(1);
+        if self.since_decision < every {
+            return false;
+        }
+        let turning = self.planner.as_ref().is_some_and(|p| p.turning_to_goal());
+        every == 1 || !turning || self.since_decision >= DECISION_WAIT * every
     }
 }
 
