@@ -742,8 +742,8 @@ impl FrontierPolicy {
     /// not come nearer to the obstacles than the start is to the nearest of them; checked
     /// every half cell. A robot that stands within the clearance (started or slid beside a
     /// wall) may so walk along the wall or away from it, not towards it; measured cell by
-    /// cell, a step along the wall came nearer to the wall's next cell and was refused, and
-    /// a robot started 0.15 m from a wall never moved.
+    /// cell, a step along the wall came nearer to the wall's next cell and was refused
+    /// (frontier on procedural:7 seed 2 took 1 forward step in 200).
     fn clear_line(&self, (x0, z0): (f32, f32), (x1, z1): (f32, f32)) -> bool {
         let cell = self.config.cell_m;
         let clearance = self.config.clearance_m;
