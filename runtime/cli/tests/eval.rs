@@ -436,12 +436,12 @@ fn the_committed_matrices_load_and_the_quick_matrix_runs() {
     );
     let rows = experiment::read_rows(&tmp.path().join("results.jsonl")).unwrap();
     // every agent on the first scene of each of the four groups, each run once
-    assert_eq!(rows.len(), 8 * 4);
+    assert_eq!(rows.len(), 10 * 4);
     let cells: std::collections::BTreeSet<_> = rows
         .iter()
         .map(|r| (r.result.agent.clone(), r.result.scene.clone()))
         .collect();
-    assert_eq!(cells.len(), 8 * 4, "no cell run by both workers");
+    assert_eq!(cells.len(), 10 * 4, "no cell run by both workers");
     assert!(rows
         .iter()
         .all(|r| r.result.steps == 64 && r.result.colmap.is_none()));
