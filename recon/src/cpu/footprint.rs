@@ -42,8 +42,8 @@ fn footprint(
     if cutoffs.alpha_min <= 0.0 {
         return full;
     }
-    // alpha ≥ alpha_min ⇔ opacity · exp(p) ≥ alpha_min ⇔ dᵀQd ≤ 2 ln(opacity / alpha_min)
-    let reach = 2.0 * (s.opacity / cutoffs.alpha_min).ln();
+    // alpha ≥ alpha_min ⇔ dᵀQd ≤ reach
+    let reach = cutoffs.reach(s.opacity);
     if reach.is_nan() || reach < 0.0 {
         return None;
     }

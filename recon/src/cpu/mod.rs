@@ -84,12 +84,19 @@ impl Cutoffs {
         if self.alpha_min <= 0.0 {
             return Some(self.sigma_extent);
         }
-        // d² ≤ 2 ln(opacity / alpha_min), with a margin far above the rounding of ln and exp
-        let reach = 2.0 * (opacity / self.alpha_min).ln() + REACH_MARGIN;
+        // with a margin far above the rounding of ln and exp
+        let reach = self.reach(opacity) + REACH_MARGIN;
         if reach.is_nan() || reach < 0.0 {
             return None;
         }
         Some(self.sigma_extent.min(reach.sqrt()))
+    }
+
+    /// The squared Mahalanobis distance within which a splat of this opacity passes
+    /// `alpha_min`: alpha ≥ alpha_min ⇔ opacity · exp(-d²/2) ≥ alpha_min ⇔
+    /// d² ≤ 2 ln(opacity / alpha_min). Negative where it passes nowhere.
+    pub fn reach(&self, opacity: f32) -> f32 {
+        2.0 * (opacity / self.alpha_min).ln()
     }
 }
 

@@ -140,8 +140,6 @@ pub struct FrontierPolicy {
     pub idle_decisions: u64,
     /// Where a caller wants the next goal (a learned goal policy); None: the nearest.
     sector: Option<Sector>,
-    /// The last step asked for was a turn towards the goal in hand.
-    turning_to_goal: bool,
     /// World (x, z) and heading (unit x, z) of the last forward step asked for: a collision
     /// is placed where that step was cut short, not blindly ahead.
     stepped_from: Option<((f32, f32), (f32, f32))>,
@@ -204,7 +202,6 @@ impl FrontierPolicy {
             detour: None,
             idle_decisions: 0,
             sector: None,
-            turning_to_goal: false,
             stepped_from: None,
         }
     }
@@ -217,7 +214,8 @@ impl FrontierPolicy {
     /// Whether the last step asked for was a turn towards the goal in hand (not yet facing
     /// it): a new sector chosen now would be taken relative to a heading on its way round.
     pub fn turning_to_goal(&self) -> bool {
-        self.turning_to_goal
+        // `decide` keeps where a forward step started, and None for a turn
+        self.goal.is_some() && self.stepped_from.is_none()
     }
 
     /// Restricts the next goals to `sector` (None: the nearest anywhere), as seen from the
@@ -385,7 +383,6 @@ impl FrontierPolicy {
         self.goal = None;
         self.detour = None;
         self.stepped_from = None;
-        self.turning_to_goal = false;
         self.last_turn = None;
         self.recovery_turns = 0;
         self.goal_age = 0;
@@ -893,7 +890,6 @@ impl Policy for FrontierPolicy {
 
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         let choice = self.choose(frame, collided);
-        self.turning_to_goal = choice != Primitive::MoveForward && self.goal.is_some();
         tracing::trace!(
             step = frame.header.sequence,
             goal = ?self.goal.map(|g| self.centre(g as usize)),

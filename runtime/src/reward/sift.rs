@@ -36,13 +36,10 @@ pub enum SiftBackend {
 impl std::str::FromStr for SiftBackend {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "native" => Ok(SiftBackend::Native),
-            "opencv" => Ok(SiftBackend::OpenCv),
-            _ => Err(format!(
-                "unknown SIFT engine {s:?}: expected native or opencv"
-            )),
-        }
+        [SiftBackend::Native, SiftBackend::OpenCv]
+            .into_iter()
+            .find(|b| b.to_string() == s)
+            .ok_or_else(|| format!("unknown SIFT engine {s:?}: expected native or opencv"))
     }
 }
 
