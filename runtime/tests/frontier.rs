@@ -133,6 +133,8 @@ struct Drive {
     collisions: u32,
     /// Share of the surface seen within 3 m and 75° (the evaluation's completion).
     closeup_coverage: f32,
+    /// The most turns in one direction in a row towards one goal.
+    longest_turn: u32,
 }
 
 /// A frontier planner driven straight on the simulator (no loop): `steps` decisions at
@@ -157,6 +159,7 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32)
     let (len, depth_offset) = frame_layout(size, size, true);
     let mut words = vec![0u16; len.div_ceil(2)];
     let (mut forward, mut path_m, mut collided, mut collisions) = (0, 0.0, false, 0);
+    let (mut turn, mut longest_turn) = ((None, None, 0), 0);
     for step in 0..steps {
         let obs = sim.observe().unwrap();
         let k = sim.config.intrinsics();
@@ -189,6 +192,13 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32)
         let frame = FrameView::new(&header, &bytes[..len]).unwrap();
         let action = policy.decide(&frame, collided);
         forward += (action == Primitive::MoveForward) as u32;
+        let goal = policy.goal_xz();
+        turn = match turn {
+            (Some(a), g, n) if a == action && g == goal && goal.is_some() => (Some(a), g, n + 1),
+            _ if action == Primitive::MoveForward => (None, None, 0),
+            _ => (Some(action), goal, 1),
+        };
+        longest_turn = longest_turn.max(turn.2);
         let m = sim.step(action);
         collided = m.collided;
         collisions += collided as u32;
@@ -200,6 +210,28 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32)
         idle: policy.idle_decisions,
         collisions,
         closeup_coverage: seen.iter().filter(|s| **s).count() as f32 / seen.len() as f32,
+        longest_turn,
+    }
+}
+
+/// A turn to a goal goes the short way round: at most half a turn (18 of 10°, and one for
+/// the tolerance) in one direction towards one goal. A turn under way used to keep its
+/// direction for a new goal a little to the other side and then treat it as that goal's
+/// own, so it went the long way round to it; goal_sector on procedural:7 seed 0 walked
+/// 0.5 m in its first 64 steps (4 m now). Training scenes, the closeup planner.
+#[test]
+fn a_turn_to_a_goal_goes_the_short_way_round() {
+    for (scene, seed) in [(3u64, 0u64), (7, 0), (7, 1), (19, 1), (22, 1)] {
+        let d = drive(FrontierConfig::closeup(), scene, seed, 256, 128);
+        eprintln!(
+            "procedural:{scene} seed {seed}: longest turn to one goal {}, {:.2} m",
+            d.longest_turn, d.path_m
+        );
+        assert!(
+            d.longest_turn <= 19,
+            "procedural:{scene} seed {seed}: {} turns in a row to one goal",
+            d.longest_turn
+        );
     }
 }
 

@@ -122,7 +122,8 @@ pub struct FrontierPolicy {
     goal_age: u32,
     /// Turns still to make after a collision before moving forward again.
     recovery_turns: u32,
-    last_turn: Option<Primitive>,
+    /// The last turn asked for, and the goal it turns to (None: to a sector or a surface).
+    last_turn: Option<(Primitive, Option<u32>)>,
     /// Cells given up as goals (1) for this episode.
     given_up: Vec<u8>,
     /// Close-up views: occupied cells seen from within `closeup_m` (or given up) are 1.
@@ -821,7 +822,7 @@ impl FrontierPolicy {
         } else {
             Primitive::TurnRight
         };
-        self.last_turn = Some(turn);
+        self.last_turn = Some((turn, None));
         Some(turn)
     }
 }
@@ -890,8 +891,12 @@ impl Policy for FrontierPolicy {
 
     fn decide(&mut self, frame: &FrameView, collided: bool) -> Primitive {
         let choice = self.choose(frame, collided);
+        let pose = frame.header.world_from_camera;
+        let forward = Quat::from_array(pose.rotation_xyzw) * Vec3::Z;
         tracing::trace!(
             step = frame.header.sequence,
+            at = ?(pose.translation_m[0], pose.translation_m[2]),
+            yaw = yaw_of(forward.x, forward.z).to_degrees(),
             goal = ?self.goal.map(|g| self.centre(g as usize)),
             sector = ?self.sector.map(|s| s.centre.to_degrees()),
             detour = ?self.detour,
@@ -899,8 +904,6 @@ impl Policy for FrontierPolicy {
             ?choice,
             "planner"
         );
-        let pose = frame.header.world_from_camera;
-        let forward = Quat::from_array(pose.rotation_xyzw) * Vec3::Z;
         let ahead = forward.with_y(0.0).normalize_or_zero();
         self.stepped_from = (choice == Primitive::MoveForward).then_some((
             (pose.translation_m[0], pose.translation_m[2]),
@@ -909,13 +912,6 @@ impl Policy for FrontierPolicy {
         choice
     }
 }
-
-/// A turn under way keeps its direction for the goal it turns to, and for a new goal within
-/// this angle of the heading on the other side (a goal shifting as the turning camera maps
-/// cells moves by tens of degrees); for a new goal farther on the other side, the turn
-/// reverses. Keeping it always turned the agent the long way round to a new goal 80° on the
-/// other side: 28 turns instead of 8 (procedural:203, seed 1, its first steps).
-const KEEP_TURNING_DEG: f32 = 45.0;
 
 impl FrontierPolicy {
     /// One decision (see [`Policy::decide`]); `decide` remembers the step it asks for.
@@ -959,8 +955,16 @@ impl FrontierPolicy {
                 } else {
                     Primitive::TurnRight
                 };
-                self.last_turn = Some(turn);
+                self.last_turn = Some((turn, None));
                 return turn;
+            }
+            if goal.is_none() {
+                // faced and empty: the nearest goal anywhere until the next sector. Kept, a
+                // turn to a goal (or an unseen surface) elsewhere left the sector's
+                // tolerance and the next decision turned back to it: the goal_sector agent
+                // turned left and right on the spot for its first 8 frames (procedural:7,
+                // seed 0)
+                self.sector = None;
             }
         }
         if goal.is_none() {
@@ -1034,17 +1038,19 @@ impl FrontierPolicy {
         } else {
             Primitive::MoveForward
         };
-        // no left-right dithering while the goal shifts under a turning camera: keep
-        // turning the way we were until the heading is within tolerance — unless a new
-        // goal lies well to the other side, which the old way round reached only after
-        // most of a full turn
-        let keep = same_goal || error.abs() <= KEEP_TURNING_DEG.to_radians();
+        // no left-right dithering while the goal's waypoint shifts under a turning camera:
+        // a turn keeps its direction for the goal it was chosen for; a new goal is turned to
+        // the short way. Kept for a new goal too, a turn went the long way round to one 80°
+        // on the other side (28 turns instead of 8, procedural:203 seed 1); kept for one
+        // within 45°, it then counted as that goal's own and went the long way round as well
+        // (33 turns in a row: `a_turn_to_a_goal_goes_the_short_way_round`)
+        let keep = self.last_turn.is_some_and(|(_, g)| g == Some(goal as u32));
         let choice = match (self.last_turn, choice) {
-            (Some(Primitive::TurnLeft), Primitive::TurnRight) if keep => Primitive::TurnLeft,
-            (Some(Primitive::TurnRight), Primitive::TurnLeft) if keep => Primitive::TurnRight,
+            (Some((Primitive::TurnLeft, _)), Primitive::TurnRight) if keep => Primitive::TurnLeft,
+            (Some((Primitive::TurnRight, _)), Primitive::TurnLeft) if keep => Primitive::TurnRight,
             _ => choice,
         };
-        self.last_turn = (choice != Primitive::MoveForward).then_some(choice);
+        self.last_turn = (choice != Primitive::MoveForward).then_some((choice, Some(goal as u32)));
         choice
     }
 }
