@@ -7,6 +7,15 @@ use crate::{ObsSpec, ACTIONS, FEATURES};
 /// Depth that maps to 1.0 in the depth channel, metres.
 pub const DEPTH_SCALE_M: f32 = 10.0;
 
+/// The source range `start..end` of output bin `i` of `bins` over `len` samples, for a box
+/// filter: at least one sample (where bins outnumber samples, neighbours share one), never
+/// past `len`.
+pub fn box_bin(i: usize, bins: usize, len: usize) -> (usize, usize) {
+    let start = i * len / bins;
+    let end = ((i + 1) * len / bins).max(start + 1).min(len);
+    (start, end)
+}
+
 /// Encodes an RGB8 frame (`width × height`, row-major) and its optional depth in millimetres
 /// into `out` (`spec.len()` values). A spec with depth and a frame without writes 0s. The
 /// seen channel (the last) is left as it is: the agent that keeps the memory writes it.
@@ -22,16 +31,9 @@ pub fn encode(
     let plane = ow * oh;
     debug_assert_eq!(out.len(), spec.len());
     for oy in 0..oh {
-        let (y0, y1) = (
-            oy * height / oh,
-            ((oy + 1) * height / oh).max(oy * height / oh + 1),
-        );
+        let (y0, y1) = box_bin(oy, oh, height);
         for ox in 0..ow {
-            let (x0, x1) = (
-                ox * width / ow,
-                ((ox + 1) * width / ow).max(ox * width / ow + 1),
-            );
-            let (x1, y1) = (x1.min(width), y1.min(height));
+            let (x0, x1) = box_bin(ox, ow, width);
             // whole row segments, so the sums run without a bounds check or a branch per
             // pixel; depth sums are exact integers (an invalid 0 adds nothing)
             let mut sum = [0u32; 3];

@@ -331,37 +331,33 @@ pub fn loss_with(
 mod tests {
     use super::*;
 
-    /// The blur as first written: every tap bounds-checked, one output at a time.
+    /// The blur as first written: every tap bounds-checked, one output at a time, a pass
+    /// along x and then one along y.
     fn naive_blur(src: &[f32], w: usize, h: usize) -> Vec<f32> {
         let k = kernel();
         let r = (WINDOW / 2) as isize;
-        let mut tmp = vec![0.0f32; w * h];
-        let mut out = vec![0.0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (i, kv) in k.iter().enumerate() {
-                    let xx = x as isize + i as isize - r;
-                    if xx >= 0 && (xx as usize) < w {
-                        s += kv * src[y * w + xx as usize];
-                    }
-                }
-                tmp[y * w + x] = s;
-            }
-        }
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (i, kv) in k.iter().enumerate() {
-                    let yy = y as isize + i as isize - r;
-                    if yy >= 0 && (yy as usize) < h {
-                        s += kv * tmp[yy as usize * w + x];
-                    }
-                }
-                out[y * w + x] = s;
-            }
-        }
-        out
+        let pass = |src: &[f32], along_x: bool| -> Vec<f32> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    let (at, len) = if along_x { (x, w) } else { (y, h) };
+                    k.iter().enumerate().fold(0.0, |s, (j, kv)| {
+                        let p = at as isize + j as isize - r;
+                        if p < 0 || p as usize >= len {
+                            return s;
+                        }
+                        let p = p as usize;
+                        s + kv
+                            * if along_x {
+                                src[y * w + p]
+                            } else {
+                                src[p * w + x]
+                            }
+                    })
+                })
+                .collect()
+        };
+        pass(&pass(src, true), false)
     }
 
     #[test]

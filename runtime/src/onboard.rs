@@ -15,7 +15,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::Service;
 use thiserror::Error;
-use vantage_sim_bridge::node::{node, port, PortError};
+use vantage_sim_bridge::node::{node, port, publisher, subscriber, PortError};
 use vantage_sim_bridge::wire::*;
 
 #[derive(Debug, Error)]
@@ -290,19 +290,13 @@ impl<S: Service> OnboardLoop<S> {
     ) -> Result<Self, LoopError> {
         let node = node::<S>()?;
         let frame_service = open_frame_service(&node, &names.frames)?;
-        let frames = frame_service.subscriber_builder().create().map_err(port)?;
+        let frames = subscriber(&frame_service)?;
         let frame_event = open_frame_event(&node, &names.frame_event)?
             .listener_builder()
             .create()
             .map_err(port)?;
-        let results = open_step_result_service(&node, &names.step_results)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
-        let actions = open_action_service(&node, &names.actions)?
-            .publisher_builder()
-            .create()
-            .map_err(port)?;
+        let results = subscriber(&open_step_result_service(&node, &names.step_results)?)?;
+        let actions = publisher(&open_action_service(&node, &names.actions)?)?;
         let keyframes = open_keyframe_service(&node, &names.keyframes)?
             .publisher_builder()
             .initial_max_slice_len(settings.keyframe_slot_bytes.max(1))
@@ -313,10 +307,7 @@ impl<S: Service> OnboardLoop<S> {
             .notifier_builder()
             .create()
             .map_err(port)?;
-        let telemetry = open_telemetry_service(&node, &names.telemetry)?
-            .publisher_builder()
-            .create()
-            .map_err(port)?;
+        let telemetry = publisher(&open_telemetry_service(&node, &names.telemetry)?)?;
         let c_malloc = alloc_probe::c_heap_counter();
         Ok(OnboardLoop {
             frame_service,

@@ -8,9 +8,7 @@ use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPoli
 use vantage_runtime::clock::{Clock, SimClock};
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
-use vantage_sim_bridge::sim::{
-    mark_visible, sample_surface, SceneSource, SimConfig, Simulator, ViewLimits,
-};
+use vantage_sim_bridge::sim::{mark_visible, sample_surface, ViewLimits};
 use vantage_sim_bridge::wire::{ClockDomain, Primitive, ServiceNames};
 use vantage_testkit::unique_prefix;
 
@@ -24,12 +22,7 @@ struct Run {
 fn explore(policy: Box<dyn Policy>, scene: u64, seed: u64, steps: usize) -> Run {
     let names = ServiceNames::with_prefix(&unique_prefix("frontier"));
     let (w, h) = (64, 64);
-    let sim = Simulator::new(
-        &SceneSource::Procedural(scene),
-        SimConfig::sized(w, h),
-        seed,
-    )
-    .unwrap();
+    let sim = vantage_testkit::sim(scene, w, h, seed);
     let points = sample_surface(&sim.scene, 4000, 1);
     let mut seen = vec![false; points.len()];
     let mut server =
@@ -140,15 +133,8 @@ struct Drive {
 /// A frontier planner driven straight on the simulator (no loop): `steps` decisions at
 /// `size`².
 fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32) -> Drive {
-    use vantage_sim_bridge::wire::{
-        frame_layout, write_depth_mm, DepthFormat, FrameHeader, FrameView, PoseQuality,
-    };
-    let mut sim = Simulator::new(
-        &SceneSource::Procedural(scene),
-        SimConfig::sized(size, size),
-        seed,
-    )
-    .unwrap();
+    use vantage_sim_bridge::wire::FrameView;
+    let mut sim = vantage_testkit::sim(scene, size, size, seed);
     let points = sample_surface(&sim.scene, 4000, 1);
     let mut seen = vec![false; points.len()];
     let limits = ViewLimits {
@@ -156,8 +142,6 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32)
         max_angle_deg: 75.0,
     };
     let mut policy = FrontierPolicy::new(config);
-    let (len, depth_offset) = frame_layout(size, size, true);
-    let mut words = vec![0u16; len.div_ceil(2)];
     let (mut forward, mut path_m, mut collided, mut collisions) = (0, 0.0, false, 0);
     let (mut turn, mut longest_turn) = ((None, None, 0), 0);
     for step in 0..steps {
@@ -173,23 +157,8 @@ fn drive(config: FrontierConfig, scene: u64, seed: u64, steps: usize, size: u32)
             &obs.depth_m,
             &limits,
         );
-        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut words);
-        bytes[..obs.rgb.len()].copy_from_slice(&obs.rgb);
-        write_depth_mm(&obs.depth_m, &mut bytes[depth_offset as usize..len]);
-        let header = FrameHeader {
-            sequence: step as u64 + 1,
-            episode_id: 1,
-            world_from_camera: obs.world_from_camera,
-            pose_quality: PoseQuality::GroundTruth as u32,
-            intrinsics: k,
-            width: size,
-            height: size,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset,
-            ..FrameHeader::default()
-        };
-        let bytes: &[u8] = bytemuck::cast_slice(&words);
-        let frame = FrameView::new(&header, &bytes[..len]).unwrap();
+        let (header, payload) = vantage_testkit::frame_of(&obs, k, size, size, step as u64 + 1);
+        let frame = FrameView::new(&header, &payload).unwrap();
         let action = policy.decide(&frame, collided);
         forward += (action == Primitive::MoveForward) as u32;
         let goal = policy.goal_xz();

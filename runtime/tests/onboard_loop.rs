@@ -55,11 +55,8 @@ fn reward_is_credited_to_the_action_that_produced_the_frame() {
     );
     let (names, mut server, mut lp) = room_7("credit", 64, policy, LoopSettings::default());
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let telemetry = open_telemetry_service(&node, &names.telemetry)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let telemetry =
+        vantage_testkit::subscriber(open_telemetry_service(&node, &names.telemetry).unwrap());
 
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
@@ -120,16 +117,13 @@ fn sized_32(
 ) {
     let names = ServiceNames::with_prefix(&unique_prefix(test));
     let cam = FakeCamera::<local::Service>::new(&names, 32, 32);
-    let mut lp = OnboardLoop::<local::Service>::new(
+    let mut lp = random_loop(
         &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
         LoopSettings {
             expect_size: Some((32, 32)),
             ..LoopSettings::default()
         },
-    )
-    .unwrap();
+    );
     lp.start_lock_step().unwrap();
     (names, cam, lp)
 }
@@ -234,13 +228,7 @@ fn every_queued_frame_is_checked_not_only_the_newest() {
 #[test]
 fn an_absent_source_is_a_clear_error_naming_the_service() {
     let names = ServiceNames::with_prefix(&unique_prefix("absent"));
-    let lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let lp = random_loop(&names, LoopSettings::default());
     assert!(!lp.source_present());
     let mut clock = SimClock::default();
     let err = lp
@@ -261,6 +249,29 @@ fn an_absent_source_is_a_clear_error_naming_the_service() {
         .unwrap();
 }
 
+/// A new (not started) loop on `names` with a seeded random policy and a scorer that keys
+/// every frame.
+fn random_loop(names: &ServiceNames, settings: LoopSettings) -> OnboardLoop<local::Service> {
+    OnboardLoop::<local::Service>::new(
+        names,
+        Box::new(RandomPolicy::new(1)),
+        Box::new(EveryFrame),
+        settings,
+    )
+    .unwrap()
+}
+
+/// Drains `actions`: the last action sent is `Stop`, and it was sent once.
+fn assert_one_stop_last(actions: &ActionSub) {
+    let mut primitives = Vec::new();
+    while let Some(a) = actions.receive().unwrap() {
+        primitives.push(a.payload().decode().unwrap());
+    }
+    assert_eq!(primitives.last(), Some(&Primitive::Stop), "{primitives:?}");
+    let stops = primitives.iter().filter(|p| **p == Primitive::Stop).count();
+    assert_eq!(stops, 1, "{primitives:?}");
+}
+
 type ActionSub = iceoryx2::port::subscriber::Subscriber<local::Service, Action, ()>;
 
 /// A new (not started) loop with a random policy and a scorer that keys every frame, and a
@@ -275,18 +286,8 @@ fn watched_loop(
 ) {
     let names = ServiceNames::with_prefix(&unique_prefix(test));
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let actions = open_action_service(&node, &names.actions)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let actions = vantage_testkit::subscriber(open_action_service(&node, &names.actions).unwrap());
+    let lp = random_loop(&names, LoopSettings::default());
     (names, node, actions, lp)
 }
 
@@ -312,15 +313,7 @@ fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
         lp.counters.source_losses, 1,
         "lost once, stop published once"
     );
-    let mut primitives = Vec::new();
-    while let Some(a) = actions.receive().unwrap() {
-        primitives.push(a.payload().decode().unwrap());
-    }
-    assert_eq!(primitives.last(), Some(&Primitive::Stop), "{primitives:?}");
-    assert_eq!(
-        primitives.iter().filter(|p| **p == Primitive::Stop).count(),
-        1
-    );
+    assert_one_stop_last(&actions);
 
     // a restarted source: sequence from 1 and its own clock from 0 again
     let mut cam = FakeCamera::<local::Service>::new(&names, 32, 32);
@@ -351,13 +344,7 @@ fn a_lost_source_keeps_the_rate_publishes_stop_and_is_picked_up_again() {
 fn every_frame_a_keyframe(
     names: &ServiceNames,
 ) -> (OnboardLoop<local::Service>, FakeCamera<local::Service>) {
-    let mut lp = OnboardLoop::<local::Service>::new(
-        names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let mut lp = random_loop(names, LoopSettings::default());
     lp.start_lock_step().unwrap();
     (lp, FakeCamera::<local::Service>::new(names, 32, 32))
 }
@@ -538,15 +525,7 @@ fn the_lifecycle_is_new_start_ticks_stop() {
             ..
         })
     ));
-    let mut primitives = Vec::new();
-    while let Some(a) = actions.receive().unwrap() {
-        primitives.push(a.payload().decode().unwrap());
-    }
-    assert_eq!(primitives.last(), Some(&Primitive::Stop), "{primitives:?}");
-    assert_eq!(
-        primitives.iter().filter(|p| **p == Primitive::Stop).count(),
-        1
-    );
+    assert_one_stop_last(&actions);
     assert_eq!(
         lp.counters.frames, 3,
         "counters stay readable for the report"
@@ -556,13 +535,7 @@ fn the_lifecycle_is_new_start_ticks_stop() {
 #[test]
 fn a_real_time_start_without_a_source_names_the_service() {
     let names = ServiceNames::with_prefix(&unique_prefix("nostart"));
-    let mut lp = OnboardLoop::<local::Service>::new(
-        &names,
-        Box::new(RandomPolicy::new(1)),
-        Box::new(EveryFrame),
-        LoopSettings::default(),
-    )
-    .unwrap();
+    let mut lp = random_loop(&names, LoopSettings::default());
     let mut clock = SimClock::default();
     let e = lp
         .start(&mut clock, Some(500_000_000), &AtomicBool::new(false))

@@ -7,7 +7,7 @@
 //! that is still starting has no subscriber yet and iceoryx2 keeps no history on control
 //! services; bridges answer a repeated request id without acting twice.
 
-use crate::node::{node, port};
+use crate::node::{node, port, publisher, subscriber};
 use crate::wire::*;
 use iceoryx2::prelude::*;
 use iceoryx2::service::Service;
@@ -72,18 +72,9 @@ pub struct SimControl<S: Service> {
 impl<S: Service> SimControl<S> {
     pub fn new(names: &ServiceNames) -> Result<Self, ControlError> {
         let node = node::<S>()?;
-        let requests = open_control_service(&node, &names.control)?
-            .publisher_builder()
-            .create()
-            .map_err(port)?;
-        let replies = open_control_reply_service(&node, &names.control_replies)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
-        let views = open_frame_service(&node, &names.views)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
+        let requests = publisher(&open_control_service(&node, &names.control)?)?;
+        let replies = subscriber(&open_control_reply_service(&node, &names.control_replies)?)?;
+        let views = subscriber(&open_frame_service(&node, &names.views)?)?;
         Ok(SimControl {
             names: names.clone(),
             requests,

@@ -16,6 +16,34 @@ pub fn port<E: std::fmt::Debug>(e: E) -> PortError {
     PortError(format!("{e:?}"))
 }
 
+type Factory<S, P, H> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>;
+
+/// A subscriber on `service` (a factory of the wire's `open_*_service`) with iceoryx2's
+/// defaults.
+pub fn subscriber<S, P, H>(
+    service: &Factory<S, P, H>,
+) -> Result<iceoryx2::port::subscriber::Subscriber<S, P, H>, PortError>
+where
+    S: Service,
+    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
+    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+{
+    service.subscriber_builder().create().map_err(port)
+}
+
+/// A publisher on `service` with iceoryx2's defaults (a payload of fixed size: a slice
+/// payload wants its maximum length set).
+pub fn publisher<S, P, H>(
+    service: &Factory<S, P, H>,
+) -> Result<iceoryx2::port::publisher::Publisher<S, P, H>, PortError>
+where
+    S: Service,
+    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
+    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+{
+    service.publisher_builder().create().map_err(port)
+}
+
 /// A node for one of vantage's ports: signals are left to the process (the loop and the
 /// bridge install their own Ctrl-C handling), and the resources of nodes whose processes
 /// died (a killed camera driver, a crashed bridge) are removed first, so a restart finds

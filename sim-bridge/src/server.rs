@@ -9,7 +9,7 @@
 //! or a view rendered at a given pose (published on `<prefix>/sim/views`), so evaluation and
 //! training can drive a simulator in another process — this one, or the Python bridge.
 
-use crate::node::{node, port};
+use crate::node::{node, port, publisher, subscriber};
 use crate::sim::Simulator;
 use crate::wire::*;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -155,22 +155,16 @@ impl<S: Service> BridgeServer<S> {
             .notifier_builder()
             .create()
             .map_err(port)?;
-        let actions = open_action_service(&node, &config.names.actions)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
-        let results = open_step_result_service(&node, &config.names.step_results)?
-            .publisher_builder()
-            .create()
-            .map_err(port)?;
-        let control = open_control_service(&node, &config.names.control)?
-            .subscriber_builder()
-            .create()
-            .map_err(port)?;
-        let replies = open_control_reply_service(&node, &config.names.control_replies)?
-            .publisher_builder()
-            .create()
-            .map_err(port)?;
+        let actions = subscriber(&open_action_service(&node, &config.names.actions)?)?;
+        let results = publisher(&open_step_result_service(
+            &node,
+            &config.names.step_results,
+        )?)?;
+        let control = subscriber(&open_control_service(&node, &config.names.control)?)?;
+        let replies = publisher(&open_control_reply_service(
+            &node,
+            &config.names.control_replies,
+        )?)?;
         let views = frame_publisher(&node, &config.names.views, frame_len)?;
         Ok(BridgeServer {
             depth_scratch: vec![0.0; (w * h) as usize],

@@ -295,6 +295,29 @@ impl Default for FrameHeader {
     }
 }
 
+impl FrameHeader {
+    /// An RGB8 frame of `width × height` with its u16-millimetre depth plane, at
+    /// `world_from_camera` with a ground-truth pose: the simulator's frame, which tests and
+    /// tools build beside it. Sequence, episode and timestamps stay at their defaults.
+    pub fn rgbd(
+        width: u32,
+        height: u32,
+        intrinsics: Intrinsics,
+        world_from_camera: Pose,
+    ) -> FrameHeader {
+        FrameHeader {
+            world_from_camera,
+            pose_quality: PoseQuality::GroundTruth as u32,
+            intrinsics,
+            width,
+            height,
+            depth_format: DepthFormat::U16Millimetres as u32,
+            depth_offset: frame_layout(width, height, true).1,
+            ..FrameHeader::default()
+        }
+    }
+}
+
 /// Size in bytes and depth offset of a frame payload with the given geometry.
 pub fn frame_layout(width: u32, height: u32, with_depth: bool) -> (usize, u32) {
     let colour = width as usize * height as usize * PixelFormat::Rgb8.bytes_per_pixel();

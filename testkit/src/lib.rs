@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 pub use vantage_sim_bridge::child::ChildGuard;
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
+use vantage_sim_bridge::wire::{frame_layout, write_depth_mm, FrameHeader, Intrinsics};
 
 /// An `XDG_RUNTIME_DIR` for this process and its children (Mesa wants one), set once.
 pub fn xdg() -> PathBuf {
@@ -36,6 +37,27 @@ pub fn sim(scene: u64, width: u32, height: u32, seed: u64) -> Simulator {
         seed,
     )
     .expect("starting the embedded simulator (is a Vulkan device, e.g. lavapipe, installed?)")
+}
+
+/// A frame header and payload (colour, then u16 mm depth) for a simulator observation in
+/// episode 1, so a scorer or policy can be driven without IPC.
+pub fn frame_of(
+    obs: &vantage_sim_bridge::sim::Observation,
+    k: Intrinsics,
+    width: u32,
+    height: u32,
+    sequence: u64,
+) -> (FrameHeader, Vec<u8>) {
+    let (len, depth_offset) = frame_layout(width, height, true);
+    let mut payload = vec![0u8; len];
+    payload[..obs.rgb.len()].copy_from_slice(&obs.rgb);
+    write_depth_mm(&obs.depth_m, &mut payload[depth_offset as usize..]);
+    let header = FrameHeader {
+        sequence,
+        episode_id: 1,
+        ..FrameHeader::rgbd(width, height, k, obs.world_from_camera)
+    };
+    (header, payload)
 }
 
 /// The test process's one GPU device (lavapipe without a GPU), opened once and shared, as a
@@ -134,4 +156,16 @@ pub fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
     out.extend(b"BIN\0");
     out.extend(&bin);
     out
+}
+
+/// A subscriber on `service`, for a test that watches what a port sends.
+pub fn subscriber<S, P, H>(
+    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>,
+) -> iceoryx2::port::subscriber::Subscriber<S, P, H>
+where
+    S: iceoryx2::service::Service,
+    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
+    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+{
+    vantage_sim_bridge::node::subscriber(&service).expect("a subscriber on the service")
 }

@@ -44,11 +44,8 @@ fn frames_match_an_in_process_render_and_lock_step_answers_actions() {
         .publisher_builder()
         .create()
         .unwrap();
-    let results = open_step_result_service(&node, &names.step_results)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let results =
+        vantage_testkit::subscriber(open_step_result_service(&node, &names.step_results).unwrap());
 
     let server = {
         let (names, source, stop) = (names.clone(), source.clone(), stop.clone());

@@ -176,17 +176,11 @@ fn plausible_frame() -> impl Strategy<Value = (FrameHeader, Vec<u8>)> {
         any::<u64>(),
     )
         .prop_map(|((w, h), (fx, fy, cx, cy), pose, quality, seq)| {
-            let (len, depth_offset) = frame_layout(w, h, true);
+            let (len, _) = frame_layout(w, h, true);
             let header = FrameHeader {
                 sequence: seq,
-                world_from_camera: pose,
                 pose_quality: quality,
-                intrinsics: Intrinsics { fx, fy, cx, cy },
-                width: w,
-                height: h,
-                depth_format: 1,
-                depth_offset,
-                ..FrameHeader::default()
+                ..FrameHeader::rgbd(w, h, Intrinsics { fx, fy, cx, cy }, pose)
             };
             let mut s = seq | 1;
             let payload = (0..len)

@@ -59,33 +59,19 @@ fn plyfile_reads_every_3dgs_property_of_our_maps() {
                 .iter()
                 .map(|v| v.as_f64().unwrap() as f32)
                 .collect();
-            let q = g.rotations[i];
-            let mut want = vec![
-                g.means[i].x,
-                g.means[i].y,
-                g.means[i].z,
-                0.0,
-                0.0,
-                0.0,
-                g.sh_dc[i].x,
-                g.sh_dc[i].y,
-                g.sh_dc[i].z,
-            ];
-            // f_rest channel-major, as 3DGS writes it: all of red's bands, then green's, blue's
-            for c in 0..3 {
-                want.extend((0..rest).map(|k| g.sh_rest[i][k][c]));
-            }
-            // logit opacity, log scales, quaternion w first
-            want.extend([
-                g.opacity_logits[i],
-                g.log_scales[i].x,
-                g.log_scales[i].y,
-                g.log_scales[i].z,
-                q[3],
-                q[0],
-                q[1],
-                q[2],
-            ]);
+            // position, a zero normal, the DC colour; f_rest channel-major, as 3DGS writes it
+            // (all of red's bands, then green's, blue's); logit opacity, log scales, the
+            // quaternion w first
+            let [qx, qy, qz, qw] = g.rotations[i];
+            let sh_rest = &g.sh_rest[i];
+            let want: Vec<f32> = (g.means[i].to_array().into_iter())
+                .chain([0.0; 3])
+                .chain(g.sh_dc[i].to_array())
+                .chain((0..3).flat_map(|c| (0..rest).map(move |k| sh_rest[k][c])))
+                .chain([g.opacity_logits[i]])
+                .chain(g.log_scales[i].to_array())
+                .chain([qw, qx, qy, qz])
+                .collect();
             assert_eq!(row, want, "degree {degree}, Gaussian {i}");
         }
         // and back through our own reader

@@ -115,11 +115,8 @@ fn conformance(prefix: &str, bridge: &str) {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .unwrap();
-    let frames: Frames = open_frame_service(&node, &names.frames)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let frames: Frames =
+        vantage_testkit::subscriber(open_frame_service(&node, &names.frames).unwrap());
     let mut control = SimControl::<ipc::Service>::new(&names).unwrap();
 
     // a new episode: its first frame answers no action and carries the new episode id
@@ -267,16 +264,8 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
     )
     .unwrap();
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let frames = open_frame_service(&node, &names.frames)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
-    let views = open_frame_service(&node, &names.views)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let frames = vantage_testkit::subscriber(open_frame_service(&node, &names.frames).unwrap());
+    let views = vantage_testkit::subscriber(open_frame_service(&node, &names.views).unwrap());
     server.new_episode(None, 3, monotonic_ns()).unwrap();
     let first = frames
         .receive()

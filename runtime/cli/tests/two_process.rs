@@ -50,11 +50,7 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     let prefix = unique_prefix("twoproc");
     let names = ServiceNames::with_prefix(&prefix);
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let actions = open_action_service(&node, &names.actions)
-        .unwrap()
-        .subscriber_builder()
-        .create()
-        .unwrap();
+    let actions = vantage_testkit::subscriber(open_action_service(&node, &names.actions).unwrap());
     let mut lp = OnboardLoop::<ipc::Service>::new(
         &names,
         Box::new(RandomPolicy::new(3)),

@@ -276,19 +276,18 @@ mod tests {
 
     fn keyframe(quality: PoseQuality, t: [f32; 3]) -> (KeyframeHeader, Vec<u16>) {
         let (w, h) = (4, 2);
-        let (len, depth_offset) = frame_layout(w, h, true);
+        let (len, _) = frame_layout(w, h, true);
         let frame = FrameHeader {
-            width: w,
-            height: h,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset,
             pose_quality: quality as u32,
-            world_from_camera: Pose {
-                translation_m: t,
-                ..Pose::IDENTITY
-            },
-            intrinsics: Intrinsics::from_hfov(w, h, 1.2),
-            ..FrameHeader::default()
+            ..FrameHeader::rgbd(
+                w,
+                h,
+                Intrinsics::from_hfov(w, h, 1.2),
+                Pose {
+                    translation_m: t,
+                    ..Pose::IDENTITY
+                },
+            )
         };
         let header = KeyframeHeader {
             frame,

@@ -150,7 +150,7 @@ impl KeyframeSink for SplatMapperSink {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vantage_sim_bridge::wire::{frame_layout, DepthFormat, FrameHeader};
+    use vantage_sim_bridge::wire::{frame_layout, FrameHeader};
 
     #[test]
     fn downsampling_averages_colour_and_valid_depth_and_scales_the_camera() {
@@ -163,14 +163,12 @@ mod tests {
             payload[off as usize + 2 * i..off as usize + 2 * i + 2]
                 .copy_from_slice(&mm.to_ne_bytes());
         }
-        let header = FrameHeader {
-            width: w,
-            height: h,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset: off,
-            intrinsics: Intrinsics::from_hfov(w, h, 90f32.to_radians()),
-            ..FrameHeader::default()
-        };
+        let header = FrameHeader::rgbd(
+            w,
+            h,
+            Intrinsics::from_hfov(w, h, 90f32.to_radians()),
+            Pose::IDENTITY,
+        );
         let frame = FrameView::new(&header, &payload).unwrap();
         let (rgb, depth) = downsample(&frame, 2);
         assert_eq!(rgb.len(), 4 * 2 * 3);

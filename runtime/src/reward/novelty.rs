@@ -114,18 +114,12 @@ impl NoveltyScorer {
 /// Area-averaged grey (BT.601 weights) thumbnail of an RGB8 image.
 pub fn grey_thumbnail(rgb: &[u8], width: usize, height: usize, out: &mut [u8; THUMB * THUMB]) {
     for ty in 0..THUMB {
-        let (y0, y1) = (
-            ty * height / THUMB,
-            ((ty + 1) * height / THUMB).max(ty * height / THUMB + 1),
-        );
+        let (y0, y1) = vantage_policy::obs::box_bin(ty, THUMB, height);
         for tx in 0..THUMB {
-            let (x0, x1) = (
-                tx * width / THUMB,
-                ((tx + 1) * width / THUMB).max(tx * width / THUMB + 1),
-            );
+            let (x0, x1) = vantage_policy::obs::box_bin(tx, THUMB, width);
             let (mut sum, mut count) = (0u32, 0u32);
-            for y in y0..y1.min(height) {
-                for x in x0..x1.min(width) {
+            for y in y0..y1 {
+                for x in x0..x1 {
                     let p = &rgb[(y * width + x) * 3..(y * width + x) * 3 + 3];
                     sum += 299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32;
                     count += 1;

@@ -258,9 +258,7 @@ impl Scorer for SurfaceScorer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use vantage_sim_bridge::wire::{
-        frame_layout, ClockDomain, DepthFormat, FrameHeader, Intrinsics, Pose,
-    };
+    use vantage_sim_bridge::wire::{frame_layout, ClockDomain, FrameHeader, Intrinsics, Pose};
 
     /// A 16×16 frame at `x` on the x axis, the identity rotation (looking along +z), at a
     /// wall `d_mm` away.
@@ -275,17 +273,15 @@ mod tests {
             clock_domain: ClockDomain::Virtual as u32,
             sequence: 1,
             episode_id: 1,
-            world_from_camera: Pose {
-                translation_m: [x, 1.5, 0.0],
-                rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
-            },
-            pose_quality: PoseQuality::GroundTruth as u32,
-            intrinsics: Intrinsics::from_hfov(w, h, 90f32.to_radians()),
-            width: w,
-            height: h,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset,
-            ..FrameHeader::default()
+            ..FrameHeader::rgbd(
+                w,
+                h,
+                Intrinsics::from_hfov(w, h, 90f32.to_radians()),
+                Pose {
+                    translation_m: [x, 1.5, 0.0],
+                    rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                },
+            )
         };
         (header, payload)
     }

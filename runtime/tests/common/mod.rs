@@ -38,23 +38,20 @@ impl<S: Service> FakeCamera<S> {
 
     /// A valid header for the next frame at `t_ns`, camera at `x` metres along +x.
     pub fn header(&self, t_ns: u64, x: f32) -> FrameHeader {
-        let (_, depth_offset) = frame_layout(self.width, self.height, true);
         FrameHeader {
             clock_domain: ClockDomain::Virtual as u32,
             sequence: self.sequence + 1,
             capture_timestamp_ns: t_ns,
             episode_id: 1,
-            world_from_camera: Pose {
-                translation_m: [x, 1.5, 0.0],
-                rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
-            },
-            pose_quality: PoseQuality::GroundTruth as u32,
-            intrinsics: Intrinsics::from_hfov(self.width, self.height, 90f32.to_radians()),
-            width: self.width,
-            height: self.height,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset,
-            ..FrameHeader::default()
+            ..FrameHeader::rgbd(
+                self.width,
+                self.height,
+                Intrinsics::from_hfov(self.width, self.height, 90f32.to_radians()),
+                Pose {
+                    translation_m: [x, 1.5, 0.0],
+                    rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                },
+            )
         }
     }
 
@@ -137,33 +134,8 @@ impl Scorer for Moved {
     }
 }
 
-/// A frame header and payload (colour + u16 mm depth) for a simulator observation, so a
-/// scorer or policy can be driven without IPC.
-pub fn frame_of(
-    obs: &vantage_sim_bridge::sim::Observation,
-    k: Intrinsics,
-    width: u32,
-    height: u32,
-    sequence: u64,
-) -> (FrameHeader, Vec<u8>) {
-    let (len, depth_offset) = frame_layout(width, height, true);
-    let mut payload = vec![0u8; len];
-    payload[..obs.rgb.len()].copy_from_slice(&obs.rgb);
-    vantage_sim_bridge::wire::write_depth_mm(&obs.depth_m, &mut payload[depth_offset as usize..]);
-    let header = FrameHeader {
-        sequence,
-        episode_id: 1,
-        world_from_camera: obs.world_from_camera,
-        pose_quality: PoseQuality::GroundTruth as u32,
-        intrinsics: k,
-        width,
-        height,
-        depth_format: DepthFormat::U16Millimetres as u32,
-        depth_offset,
-        ..FrameHeader::default()
-    };
-    (header, payload)
-}
+#[allow(unused_imports)] // not every test binary drives a scorer by hand
+pub use vantage_testkit::frame_of;
 
 /// The embedded simulator on procedural scene `scene`, `size`² frames, start pose `seed`.
 pub fn sim(scene: u64, seed: u64, size: u32) -> vantage_sim_bridge::sim::Simulator {

@@ -35,18 +35,15 @@ fn main() {
             capture_timestamp_ns: 1_000 + sequence,
             answers_action: 77,
             episode_id: 5,
-            world_from_camera: Pose {
-                translation_m: [1.0, 1.5, -2.0],
-                rotation_xyzw: [0.0, 0.70710677, 0.0, 0.70710677],
-            },
-            pose_quality: PoseQuality::GroundTruth as u32,
-            intrinsics: Intrinsics::from_hfov(w, h, 90f32.to_radians()),
-            width: w,
-            height: h,
-            pixel_format: PixelFormat::Rgb8 as u32,
-            depth_format: DepthFormat::U16Millimetres as u32,
-            depth_offset,
-            ..Default::default()
+            ..FrameHeader::rgbd(
+                w,
+                h,
+                Intrinsics::from_hfov(w, h, 90f32.to_radians()),
+                Pose {
+                    translation_m: [1.0, 1.5, -2.0],
+                    rotation_xyzw: [0.0, 0.70710677, 0.0, 0.70710677],
+                },
+            )
         };
         let colour_len = depth_offset as usize;
         let sample = sample.write_from_fn(|i| {

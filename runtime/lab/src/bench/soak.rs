@@ -297,24 +297,18 @@ fn rss_mib(pid: u32) -> Option<f64> {
 
 /// A frame of the loop's size, valid but for the one thing `kind` breaks.
 fn malformed(kind: Malformed, (w, h): (u32, u32), sequence: u64) -> (FrameHeader, usize) {
-    let (len, depth_offset) = frame_layout(w, h, true);
+    let (len, _) = frame_layout(w, h, true);
+    let intrinsics = Intrinsics {
+        fx: w as f32 / 2.0,
+        fy: w as f32 / 2.0,
+        cx: w as f32 / 2.0,
+        cy: h as f32 / 2.0,
+    };
     let mut header = FrameHeader {
         sequence,
         capture_timestamp_ns: monotonic_ns(),
         episode_id: 1,
-        pose_quality: PoseQuality::GroundTruth as u32,
-        intrinsics: Intrinsics {
-            fx: w as f32 / 2.0,
-            fy: w as f32 / 2.0,
-            cx: w as f32 / 2.0,
-            cy: h as f32 / 2.0,
-        },
-        width: w,
-        height: h,
-        pixel_format: PixelFormat::Rgb8 as u32,
-        depth_format: DepthFormat::U16Millimetres as u32,
-        depth_offset,
-        ..FrameHeader::default()
+        ..FrameHeader::rgbd(w, h, intrinsics, Pose::IDENTITY)
     };
     let mut len = len;
     match kind {
