@@ -11,6 +11,7 @@ use vantage_runtime::agents::RandomPolicy;
 use vantage_runtime::clock::{Clock, FixedRate, SimClock};
 use vantage_runtime::keyframes::consumer::{KeyframeConsumer, MapperThread, PoseLog};
 use vantage_runtime::onboard::{Lifecycle, LoopError, LoopSettings, OnboardLoop, Rejections};
+use vantage_sim_bridge::node::subscriber;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
@@ -55,8 +56,7 @@ fn reward_is_credited_to_the_action_that_produced_the_frame() {
     );
     let (names, mut server, mut lp) = room_7("credit", 64, policy, LoopSettings::default());
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let telemetry =
-        vantage_testkit::subscriber(open_telemetry_service(&node, &names.telemetry).unwrap());
+    let telemetry = subscriber(&open_telemetry_service(&node, &names.telemetry).unwrap()).unwrap();
 
     let mut clock = SimClock::default();
     server.publish_frame(0, ClockDomain::Virtual, 0).unwrap();
@@ -286,7 +286,7 @@ fn watched_loop(
 ) {
     let names = ServiceNames::with_prefix(&unique_prefix(test));
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let actions = vantage_testkit::subscriber(open_action_service(&node, &names.actions).unwrap());
+    let actions = subscriber(&open_action_service(&node, &names.actions).unwrap()).unwrap();
     let lp = random_loop(&names, LoopSettings::default());
     (names, node, actions, lp)
 }

@@ -157,15 +157,3 @@ pub fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
     out.extend(&bin);
     out
 }
-
-/// A subscriber on `service`, for a test that watches what a port sends.
-pub fn subscriber<S, P, H>(
-    service: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>,
-) -> iceoryx2::port::subscriber::Subscriber<S, P, H>
-where
-    S: iceoryx2::service::Service,
-    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
-    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
-{
-    vantage_sim_bridge::node::subscriber(&service).expect("a subscriber on the service")
-}

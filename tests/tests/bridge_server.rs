@@ -7,6 +7,7 @@ use iceoryx2::prelude::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use vantage_sim_bridge::node::subscriber;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::*;
@@ -45,7 +46,7 @@ fn frames_match_an_in_process_render_and_lock_step_answers_actions() {
         .create()
         .unwrap();
     let results =
-        vantage_testkit::subscriber(open_step_result_service(&node, &names.step_results).unwrap());
+        subscriber(&open_step_result_service(&node, &names.step_results).unwrap()).unwrap();
 
     let server = {
         let (names, source, stop) = (names.clone(), source.clone(), stop.clone());

@@ -12,6 +12,7 @@ use vantage_lab::train::config::TrainConfig;
 use vantage_lab::train::log::{read_history, UpdateLog};
 use vantage_lab::train::{TrainSummary, Trainer};
 use vantage_sim_bridge::control::{ControlError, SimControl};
+use vantage_sim_bridge::node::subscriber;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, BridgeStats, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::{open_frame_service, FrameHeader, FrameView, Pose, ServiceNames};
@@ -115,8 +116,7 @@ fn conformance(prefix: &str, bridge: &str) {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .unwrap();
-    let frames: Frames =
-        vantage_testkit::subscriber(open_frame_service(&node, &names.frames).unwrap());
+    let frames: Frames = subscriber(&open_frame_service(&node, &names.frames).unwrap()).unwrap();
     let mut control = SimControl::<ipc::Service>::new(&names).unwrap();
 
     // a new episode: its first frame answers no action and carries the new episode id
@@ -264,8 +264,8 @@ fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
     )
     .unwrap();
     let node = NodeBuilder::new().create::<local::Service>().unwrap();
-    let frames = vantage_testkit::subscriber(open_frame_service(&node, &names.frames).unwrap());
-    let views = vantage_testkit::subscriber(open_frame_service(&node, &names.views).unwrap());
+    let frames = subscriber(&open_frame_service(&node, &names.frames).unwrap()).unwrap();
+    let views = subscriber(&open_frame_service(&node, &names.views).unwrap()).unwrap();
     server.new_episode(None, 3, monotonic_ns()).unwrap();
     let first = frames
         .receive()

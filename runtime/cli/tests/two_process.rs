@@ -13,6 +13,7 @@ use vantage_runtime::clock::RealClock;
 use vantage_runtime::onboard::{LoopSettings, OnboardLoop};
 use vantage_runtime::reward::keyframe::{KeyframeConfig, SiftKeyframeScorer};
 use vantage_runtime::reward::sift::SiftConfig;
+use vantage_sim_bridge::node::subscriber;
 use vantage_sim_bridge::wire::*;
 use vantage_testkit::unique_prefix;
 use vantage_testkit::ChildGuard;
@@ -50,7 +51,7 @@ fn sim_and_loop_in_two_processes_survive_a_killed_source() {
     let prefix = unique_prefix("twoproc");
     let names = ServiceNames::with_prefix(&prefix);
     let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
-    let actions = vantage_testkit::subscriber(open_action_service(&node, &names.actions).unwrap());
+    let actions = subscriber(&open_action_service(&node, &names.actions).unwrap()).unwrap();
     let mut lp = OnboardLoop::<ipc::Service>::new(
         &names,
         Box::new(RandomPolicy::new(3)),

@@ -947,18 +947,18 @@ impl FrontierPolicy {
             goal = self
                 .search(start, false, Some(s))
                 .or_else(|| self.closeup().then(|| self.search(start, true, Some(s)))?);
-            let off = wrap_angle(s.centre - yaw_of(forward.x, forward.z));
-            if goal.is_none() && off.abs() > self.config.turn_tolerance_deg.to_radians() {
-                self.goal = None;
-                let turn = if off > 0.0 {
-                    Primitive::TurnLeft
-                } else {
-                    Primitive::TurnRight
-                };
-                self.last_turn = Some((turn, None));
-                return turn;
-            }
             if goal.is_none() {
+                let off = wrap_angle(s.centre - yaw_of(forward.x, forward.z));
+                if off.abs() > self.config.turn_tolerance_deg.to_radians() {
+                    self.goal = None;
+                    let turn = if off > 0.0 {
+                        Primitive::TurnLeft
+                    } else {
+                        Primitive::TurnRight
+                    };
+                    self.last_turn = Some((turn, None));
+                    return turn;
+                }
                 // faced and empty: the nearest goal anywhere until the next sector. Kept, a
                 // turn to a goal (or an unseen surface) elsewhere left the sector's
                 // tolerance and the next decision turned back to it: the goal_sector agent
