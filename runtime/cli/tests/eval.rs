@@ -5,7 +5,7 @@
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use vantage_lab::episode::colmap::parse_images_txt;
-use vantage_lab::eval::experiment::{self, ExperimentConfig, SceneGroup};
+use vantage_lab::eval::experiment::{self, ExperimentConfig, Row, SceneGroup};
 use vantage_lab::eval::export::{self, ExportFormat};
 use vantage_lab::eval::fit::MapBudget;
 use vantage_lab::eval::{self as ev, AgentSpec, ColmapSettings, EvalAgent, EvalRun, EvalSettings};
@@ -372,6 +372,44 @@ fn experiment_smoke_resumes_and_reports() {
     assert_eq!((s.ran, s.already_done), (1, 7));
     text = std::fs::read_to_string(&config.results).unwrap();
     assert_eq!(text.lines().count(), 8);
+    // a learned agent's rows carry its weights; rows of weights since retrained are left
+    // out of the report and run again, not taken for the current policy's
+    let rows = experiment::read_rows(&config.results).unwrap();
+    let learned: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.result.agent == "novelty@greedy")
+        .collect();
+    assert_eq!(learned.len(), 2);
+    let now = config.weights()["novelty@greedy"].clone().unwrap();
+    assert!(learned
+        .iter()
+        .all(|r| r.result.policy_weights.as_deref() == Some(now.as_str())));
+    assert!(rows
+        .iter()
+        .filter(|r| r.result.agent != "novelty@greedy")
+        .all(|r| r.result.policy_weights.is_none()));
+    let retrained: String = text
+        .lines()
+        .map(|l| {
+            l.replace(
+                &format!("\"policy_weights\":\"{now}\""),
+                "\"policy_weights\":\"0123456789abcdef\"",
+            ) + "\n"
+        })
+        .collect();
+    std::fs::write(&config.results, &retrained).unwrap();
+    let rows = experiment::read_rows(&config.results).unwrap();
+    let md = vantage_lab::eval::results::render(&config, &rows, "results");
+    assert!(
+        md.contains("(6 of 8 runs at these settings; 2 rows measured with a policy's earlier weights are left out;"),
+        "{md}"
+    );
+    let s = experiment::run(&config, &AtomicBool::new(false), &bar).unwrap();
+    assert_eq!((s.ran, s.already_done), (2, 6));
+    let rows = experiment::read_rows(&config.results).unwrap();
+    assert_eq!(rows.len(), 10);
+    let md = vantage_lab::eval::results::render(&config, &rows, "results");
+    assert!(md.contains("(8 of 8 runs at these settings; 2 rows measured with a policy's earlier weights are left out;"), "{md}");
     // a row of the retired protocol is refused by name, not mixed in
     let old = tmp.path().join("v1.jsonl");
     std::fs::write(

@@ -4,6 +4,7 @@
 
 use super::{evaluate, io, EvalAgent, EvalError, EvalResult, EvalRun, EvalSettings};
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -118,6 +119,32 @@ impl ExperimentConfig {
             "{:016x}",
             vantage_policy::checkpoint::fnv1a64(text.as_bytes())
         )
+    }
+
+    /// Each listed agent's label and its [`EvalAgent::weights`] now: a row of a learned
+    /// agent counts only if it was measured with these weights. An agent that does not
+    /// parse or load maps to None (its rows then count only if they carry no weights).
+    pub fn weights(&self) -> HashMap<String, Option<String>> {
+        self.agents
+            .iter()
+            .filter_map(|a| a.parse::<EvalAgent>().ok())
+            .map(|a| (a.label(), a.weights().ok().flatten()))
+            .collect()
+    }
+
+    /// Whether `row` is a result of this matrix as it stands: these settings, this
+    /// protocol and, for a learned agent, the weights in `weights` ([`Self::weights`]).
+    pub fn is_current(
+        &self,
+        row: &Row,
+        fingerprint: &str,
+        weights: &HashMap<String, Option<String>>,
+    ) -> bool {
+        row.fingerprint == fingerprint
+            && row.result.protocol == super::PROTOCOL
+            && weights
+                .get(&row.result.agent)
+                .is_none_or(|w| *w == row.result.policy_weights)
     }
 
     /// Every (seed, group, scene, agent) in run order: a seed's whole matrix before the next
@@ -327,13 +354,13 @@ pub fn run_worker(
             resolve_scene(s)?;
         }
     }
+    let weights = config.weights();
     let done = |rows: &[Row], cell: &Cell, label: &str| {
         let scene = resolve_scene(&cell.scene)
             .map(|s| s.to_string())
             .unwrap_or_default();
         rows.iter().any(|r| {
-            r.fingerprint == fingerprint
-                && r.result.protocol == super::PROTOCOL
+            config.is_current(r, &fingerprint, &weights)
                 && r.result.agent == label
                 && r.result.scene == scene
                 && r.result.seed == cell.seed

@@ -117,6 +117,19 @@ impl EvalAgent {
         }
     }
 
+    /// A learned agent's weights checksum (its checkpoint's `weights_fnv1a64`, the file
+    /// checked against it); None for the others. Rows carry it, so a result measured with
+    /// weights since retrained is never taken for the current policy's.
+    pub fn weights(&self) -> Result<Option<String>, EvalError> {
+        Ok(match self {
+            EvalAgent::Onboard {
+                spec: AgentSpec::Learned(path),
+                ..
+            } => Some(vantage_policy::checkpoint::load(path)?.0.weights_fnv1a64),
+            _ => None,
+        })
+    }
+
     /// The policy for one run on `sim`'s scene, its sampling seeded by `seed`.
     pub fn make(
         &self,
@@ -326,6 +339,9 @@ pub struct EvalResult {
     /// [`PROTOCOL`]: rows of another protocol are not mixed in.
     pub protocol: u32,
     pub agent: String,
+    /// A learned agent's [`EvalAgent::weights`]; absent for the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_weights: Option<String>,
     pub scene: String,
     pub seed: u64,
     pub steps: u32,
@@ -582,6 +598,7 @@ pub fn evaluate(
     let result = EvalResult {
         protocol: PROTOCOL,
         agent: run.agent.label(),
+        policy_weights: run.agent.weights()?,
         scene: run.scene.to_string(),
         seed: run.seed,
         steps: settings.steps,

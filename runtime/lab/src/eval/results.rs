@@ -123,8 +123,19 @@ fn scene_psnr(r: &Row) -> Option<f32> {
 }
 
 pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
+    let all = rows;
     let rows = current(config, rows);
     let fp = config.fingerprint();
+    // rows of a policy since retrained stay in the file, out of the tables
+    let weights = config.weights();
+    let stale = all
+        .iter()
+        .filter(|r| {
+            r.fingerprint == fp
+                && r.result.protocol == super::PROTOCOL
+                && !config.is_current(r, &fp, &weights)
+        })
+        .count();
     let agents: Vec<String> = config.agents.iter().map(|a| label(a)).collect();
     let groups: Vec<&str> = config.groups.iter().map(|g| g.name.as_str()).collect();
     let of = |agent: &str, group: Option<&str>| -> Vec<&Row> {
@@ -150,6 +161,10 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let others = match rows.len() - done {
         0 => String::new(),
         n => format!("; {n} more rows in the file are of runs this matrix does not list"),
+    };
+    let others = match stale {
+        0 => others,
+        n => format!("{others}; {n} rows measured with a policy's earlier weights are left out"),
     };
     let cpu_s: f64 = rows
         .iter()
@@ -441,9 +456,10 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
 /// repeated.
 fn current<'a>(config: &ExperimentConfig, rows: &'a [Row]) -> Vec<&'a Row> {
     let fp = config.fingerprint();
+    let weights = config.weights();
     let mut seen = std::collections::HashSet::new();
     rows.iter()
-        .filter(|r| r.fingerprint == fp && r.result.protocol == super::PROTOCOL)
+        .filter(|r| config.is_current(r, &fp, &weights))
         .filter(|r| {
             seen.insert((
                 r.result.agent.clone(),
