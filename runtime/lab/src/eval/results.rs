@@ -4,7 +4,7 @@
 
 use super::experiment::{run_folder, ExperimentConfig, Row};
 use super::{EvalAgent, EvalError};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write;
 use std::path::Path;
 
@@ -124,10 +124,10 @@ fn scene_psnr(r: &Row) -> Option<f32> {
 
 pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let all = rows;
-    let rows = current(config, rows);
     let fp = config.fingerprint();
-    // rows of a policy since retrained stay in the file, out of the tables
     let weights = config.weights();
+    let rows = current(config, rows, &weights);
+    // rows of a policy since retrained stay in the file, out of the tables
     let stale = all
         .iter()
         .filter(|r| {
@@ -454,12 +454,15 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
 
 /// The rows at the config's settings and protocol, the first of any (agent, scene, seed)
 /// repeated.
-fn current<'a>(config: &ExperimentConfig, rows: &'a [Row]) -> Vec<&'a Row> {
+fn current<'a>(
+    config: &ExperimentConfig,
+    rows: &'a [Row],
+    weights: &HashMap<String, Option<String>>,
+) -> Vec<&'a Row> {
     let fp = config.fingerprint();
-    let weights = config.weights();
     let mut seen = std::collections::HashSet::new();
     rows.iter()
-        .filter(|r| config.is_current(r, &fp, &weights))
+        .filter(|r| config.is_current(r, &fp, weights))
         .filter(|r| {
             seen.insert((
                 r.result.agent.clone(),
@@ -499,7 +502,7 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
         .unwrap_or(Path::new("."));
     let assets = dir.join(&stem);
     std::fs::create_dir_all(assets.join("examples")).map_err(super::io(&assets))?;
-    let current = current(config, rows);
+    let current = current(config, rows, &config.weights());
     let agents: Vec<String> = config.agents.iter().map(|a| label(a)).collect();
     let panel = |title: &str, unit: &str, f: &dyn Fn(&super::capture::TracePoint) -> f32| {
         crate::chart::Panel {
