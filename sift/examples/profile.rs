@@ -1,18 +1,23 @@
 //! Runs the detector on a synthetic textured image in a loop, for a profiler:
-//! `cargo run --release -p vantage-sift --example profile -- [size] [frames]`.
+//! `cargo run --release -p vantage-sift --example profile -- [size] [frames] [evict MiB]`.
+//! With `evict`, that many MiB are written between frames, as the loop's other stages (or
+//! the other engines of `vantage bench sift`) push the detector's buffers out of the cache.
 
 use vantage_sift::{Detector, Features, Params};
 
 fn main() {
-    let args: Vec<usize> = std::env::args()
-        .skip(1)
-        .map(|a| a.parse().unwrap())
-        .collect();
-    let (size, frames) = (*args.first().unwrap_or(&128), *args.get(1).unwrap_or(&200));
-    let mut img = vec![0u8; size * size];
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let arg = |i: usize, default: usize| args.get(i).map_or(default, |a| a.parse().unwrap());
+    // `W` or `WxH`
+    let (width, height) = match args.first().map(|a| a.split_once('x')) {
+        Some(Some((w, h))) => (w.parse().unwrap(), h.parse().unwrap()),
+        _ => (arg(0, 128), arg(0, 128)),
+    };
+    let frames = arg(1, 200);
+    let mut img = vec![0u8; width * height];
     let mut s = 1u64;
     for (i, p) in img.iter_mut().enumerate() {
-        let (x, y) = ((i % size) as f32, (i / size) as f32);
+        let (x, y) = ((i % width) as f32, (i / width) as f32);
         s = s
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
@@ -25,10 +30,13 @@ fn main() {
         *p = v.clamp(0.0, 255.0) as u8;
     }
     let params = Params::default();
-    let mut d = Detector::new(params, size, size);
+    let mut d = Detector::new(params, width, height);
     let mut f = Features::for_params(&params);
+    let mut other = vec![0u8; arg(2, 0) << 20];
     let mut times: Vec<f64> = (0..frames)
-        .map(|_| {
+        .map(|i| {
+            other.fill(i as u8);
+            std::hint::black_box(&other);
             let t = std::time::Instant::now();
             d.detect(&img, &mut f);
             t.elapsed().as_secs_f64() * 1e3
@@ -36,7 +44,7 @@ fn main() {
         .collect();
     times.sort_by(f64::total_cmp);
     println!(
-        "{size}²: {} keypoints, ms per frame: min {:.2} p25 {:.2} median {:.2}",
+        "{width}x{height}: {} keypoints, ms per frame: min {:.2} p25 {:.2} median {:.2}",
         f.len(),
         times[0],
         times[frames / 4],

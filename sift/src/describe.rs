@@ -15,7 +15,52 @@ const DESCR_MAG_THR: f32 = 0.2;
 const INT_DESCR_FCTR: f32 = 512.0;
 /// Largest descriptor window radius kept (a keypoint of σ 3.6 octave pixels needs 38).
 const MAX_RADIUS: usize = 63;
-const HIST: usize = (D + 2) * (D + 2) * (N + 2);
+/// Spatial cells of the histogram: the 4×4 of the descriptor and a border of one that the
+/// interpolation spills into (dropped).
+const CELLS: usize = (D + 2) * (D + 2);
+/// One histogram: per cell, its orientation bins, one vector (the wrap from bin N − 1 to 0
+/// made as a vote is cast, not after).
+#[derive(Clone, Copy)]
+#[repr(align(32))]
+struct Hist([[f32; N]; CELLS]);
+
+/// Row o: 1 in bin o. With [`TO_NEXT`], `ONE_HOT[o] + of · TO_NEXT[o]` is a sample's
+/// orientation vote: 1 − of in bin o, of in bin o + 1 (mod N).
+const ONE_HOT: [[f32; N]; N] = {
+    let mut t = [[0f32; N]; N];
+    let mut o = 0;
+    while o < N {
+        t[o][o] = 1.0;
+        o += 1;
+    }
+    t
+};
+/// Row o: −1 in bin o, +1 in bin o + 1 (mod N).
+const TO_NEXT: [[f32; N]; N] = {
+    let mut t = [[0f32; N]; N];
+    let mut o = 0;
+    while o < N {
+        t[o][o] = -1.0;
+        t[o][(o + 1) % N] = 1.0;
+        o += 1;
+    }
+    t
+};
+
+/// Partial histograms the samples vote into in turn, so that neighbouring samples (which
+/// mostly vote into the same cells) do not wait on each other's adds through memory.
+const PARTS: usize = 8;
+
+/// The sum of the partial histograms, pairwise.
+#[inline(always)]
+fn sum_parts(parts: &[Hist; PARTS]) -> [[f32; N]; CELLS] {
+    std::array::from_fn(|c| {
+        std::array::from_fn(|l| {
+            let p = |k: usize| parts[k].0[c][l];
+            ((p(0) + p(1)) + (p(2) + p(3))) + ((p(4) + p(5)) + (p(6) + p(7)))
+        })
+    })
+}
 /// A window row's samples are computed in whole vectors of this many.
 const LANES: usize = 8;
 /// Samples a window row can hold, rounded up to whole vectors.
@@ -235,13 +280,15 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
         let d = k as f32 - radius as f32;
         *v = (d * d * inv_hw2 * exp_scale).exp();
     }
-    let mut hists = [[0f32; HIST]; 4];
-    let mut votes = [[0f32; ROW]; 8];
+    let mut hists = [Hist([[0f32; N]; CELLS]); PARTS];
+    // per sample: its four cells' weights (magnitude × window × spatial interpolation),
+    // its orientation bin's fraction, and first cell × N + orientation bin
+    let mut weights = [[0f32; ROW]; 4];
+    let mut fracs = [0f32; ROW];
     let mut cells = [0u32; ROW];
     let r = radius as isize;
     let half = (D / 2) as f32 - 0.5;
     let (inv_cos, inv_sin) = (1.0 / cos_t, 1.0 / sin_t);
-    let row = (D + 2) * (N + 2);
     for i in -r..=r {
         let y = pt_y + i;
         if y <= 0 || y >= h as isize - 1 {
@@ -275,9 +322,9 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
         if j1 < j0 {
             continue;
         }
-        // per sample (vectorised, branch-free): the first cell and orientation bin of its
-        // eight votes and their weights; then the votes, two adjacent orientation bins at a
-        // time, into one of four histograms in turn (`simd::sum4`)
+        // per sample (vectorised, branch-free): its first cell and orientation bin, the four
+        // cells' weights and the orientation fraction; then the votes, a whole cell's
+        // orientation vector at a time, into one of the partial histograms in turn
         let n = (j1 - j0 + 1) as usize;
         // whole vectors: the samples past n (the gradients' slack or the next pixels) vote 0
         let nv = n.div_ceil(LANES) * LANES;
@@ -310,47 +357,42 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             let v_r1 = mag * rf;
             let v_r0 = mag - v_r1;
             let v_rc11 = v_r1 * cf;
-            let v_rc10 = v_r1 - v_rc11;
             let v_rc01 = v_r0 * cf;
-            let v_rc00 = v_r0 - v_rc01;
-            let v_rco111 = v_rc11 * of;
-            let v_rco101 = v_rc10 * of;
-            let v_rco011 = v_rc01 * of;
-            let v_rco001 = v_rc00 * of;
-            votes[0][t] = v_rc00 - v_rco001;
-            votes[1][t] = v_rco001;
-            votes[2][t] = v_rc01 - v_rco011;
-            votes[3][t] = v_rco011;
-            votes[4][t] = v_rc10 - v_rco101;
-            votes[5][t] = v_rco101;
-            votes[6][t] = v_rc11 - v_rco111;
-            votes[7][t] = v_rco111;
-            cells[t] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * (N as i32 + 2) + o0) as u32;
+            weights[0][t] = v_r0 - v_rc01;
+            weights[1][t] = v_rc01;
+            weights[2][t] = v_r1 - v_rc11;
+            weights[3][t] = v_rc11;
+            fracs[t] = of;
+            cells[t] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * N as i32 + o0) as u32;
         }
         for (t, &idx) in cells[..n].iter().enumerate() {
-            let hist = &mut hists[t & 3];
-            let idx = idx as usize;
-            let cell = &mut hist[idx..idx + row + N + 4];
-            for (k, at) in [0, N + 2, row, row + N + 2].into_iter().enumerate() {
-                cell[at] += votes[2 * k][t];
-                cell[at + 1] += votes[2 * k + 1][t];
+            let (cell, o0) = (idx as usize / N, idx as usize % N);
+            // 1 − of in bin o0 and of in the next (wrapped): two table rows and one multiply-add
+            let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
+            let of = fracs[t];
+            let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
+            let hist = &mut hists[t % PARTS].0;
+            for (k, at) in [0, 1, D + 2, D + 3].into_iter().enumerate() {
+                let wk = weights[k][t];
+                let bins = &mut hist[cell + at];
+                for l in 0..N {
+                    bins[l] += ov[l] * wk;
+                }
             }
         }
     }
-    finish(crate::simd::sum4(&hists))
+    finish(sum_parts(&hists))
 }
 
-/// The descriptor from its `(D+2)×(D+2)×(N+2)` histogram: the orientation wrap, the 0.2
-/// clamp and the scale to 0–255.
+/// The descriptor from its `(D+2)×(D+2)` cells of `N` bins: the inner 4×4, the 0.2 clamp
+/// and the scale to 0–255.
 #[inline(always)]
-fn finish(mut hist: [f32; HIST]) -> Descriptor {
+fn finish(hist: [[f32; N]; CELLS]) -> Descriptor {
     let mut dst = [0f32; D * D * N];
     for i in 0..D {
         for j in 0..D {
-            let idx = ((i + 1) * (D + 2) + (j + 1)) * (N + 2);
-            hist[idx] += hist[idx + N];
-            hist[idx + 1] += hist[idx + N + 1];
-            dst[(i * D + j) * N..(i * D + j + 1) * N].copy_from_slice(&hist[idx..idx + N]);
+            let cell = (i + 1) * (D + 2) + (j + 1);
+            dst[(i * D + j) * N..(i * D + j + 1) * N].copy_from_slice(&hist[cell]);
         }
     }
     let nrm2: f32 = dst.iter().map(|v| v * v).sum();
@@ -430,7 +472,7 @@ mod tests {
             .min(MAX_RADIUS as isize);
         let (sin_t, cos_t) = ori.to_radians().sin_cos();
         let (sin_t, cos_t) = (sin_t / hw, cos_t / hw);
-        let mut hist = [0f32; HIST];
+        let mut hist = [[0f32; N]; CELLS];
         for i in -radius..=radius {
             for j in -radius..=radius {
                 let r_rot = j as f32 * sin_t + i as f32 * cos_t;
@@ -450,12 +492,9 @@ mod tests {
                 for (dr, wr) in [(0, 1.0 - rf), (1, rf)] {
                     for (dc, wc) in [(0, 1.0 - cf), (1, cf)] {
                         for (dk, wo) in [(0, 1.0 - of), (1, of)] {
-                            let cell = ((r0 as i32 + 1 + dr) as usize * (D + 2)
-                                + (c0 as i32 + 1 + dc) as usize)
-                                * (N + 2)
-                                + o0 as usize
-                                + dk;
-                            hist[cell] += mag * wr * wc * wo;
+                            let cell = (r0 as i32 + 1 + dr) as usize * (D + 2)
+                                + (c0 as i32 + 1 + dc) as usize;
+                            hist[cell][(o0 as usize + dk) % N] += mag * wr * wc * wo;
                         }
                     }
                 }

@@ -33,8 +33,14 @@ pub struct Detector {
     ranked: Vec<Extremum>,
     candidates: Vec<Keypoint>,
     overflow: usize,
-    /// One row's prefilter result.
+    /// One row's extremum test result.
     mask: Vec<u8>,
+    /// Per DoG layer of an octave, one row's 3×3 maximum and minimum ([`window3`]).
+    window_max: Vec<Vec<f32>>,
+    window_min: Vec<Vec<f32>>,
+    /// The 3-row maximum and minimum a [`window3`] call reduces across.
+    column_max: Vec<f32>,
+    column_min: Vec<f32>,
     /// The kept keypoints' indices in the order they are described.
     order: Vec<u32>,
 }
@@ -81,6 +87,8 @@ impl Detector {
     pub fn new(params: Params, width: usize, height: usize) -> Self {
         let pyramid = Pyramid::new(&params, width, height);
         let grads = Gradients::new(&pyramid, params.octave_layers);
+        // the widest octave's row
+        let row = width.max(1) * if params.upsample { 2 } else { 1 };
         Detector {
             params,
             width,
@@ -91,7 +99,11 @@ impl Detector {
             ranked: Vec::with_capacity(params.capacity()),
             candidates: Vec::with_capacity(params.capacity()),
             overflow: 0,
-            mask: vec![0; width.max(1) * if params.upsample { 2 } else { 1 }],
+            mask: vec![0; row],
+            window_max: vec![vec![0.0; row]; params.octave_layers + 2],
+            window_min: vec![vec![0.0; row]; params.octave_layers + 2],
+            column_max: vec![0.0; row + 2],
+            column_min: vec![0.0; row + 2],
             order: Vec::with_capacity(params.capacity()),
         }
     }
@@ -107,11 +119,8 @@ impl Detector {
         self.grads.reset();
         self.candidates.clear();
         self.overflow = 0;
-        let layers = self.params.octave_layers;
         for o in 0..self.pyramid.octaves {
-            for layer in 1..=layers {
-                self.scan(o, layer);
-            }
+            self.scan(o);
         }
         // OpenCV orients every extremum, then keeps the strongest keypoints; a keypoint's
         // response is its extremum's, so orienting the extrema strongest first until the cap
@@ -180,40 +189,57 @@ impl Detector {
         }
     }
 
-    fn scan(&mut self, o: usize, layer: usize) {
+    /// Every layer of octave `o`, row by row: each DoG layer's 3×3 maximum and minimum of
+    /// the row once ([`window3`], from the Gaussian levels), then per layer the test against
+    /// its own and its two neighbours' ([`extrema`]), and refinement of the few that pass.
+    fn scan(&mut self, o: usize) {
         let (w, h) = self.pyramid.dims[o];
         if w <= 2 * BORDER || h <= 2 * BORDER {
             return;
         }
         let layers = self.params.octave_layers;
         let threshold = (0.5 * self.params.contrast_threshold / layers as f32 * 255.0).floor();
-        let per = self.pyramid.levels - 1;
-        let base = o * per + layer;
+        let levels = self.pyramid.levels;
         let span = w - 2 * BORDER;
         for r in BORDER..h - BORDER {
-            // the full test (above the threshold and an extremum of its 26 neighbours),
-            // vectorised, then refinement of the few that pass
-            {
-                let dog = &self.pyramid.dog;
-                let row =
-                    |l: usize, y: usize| &dog[l][y * w + BORDER - 1..y * w + BORDER + span + 1];
-                let rows =
-                    [base - 1, base, base + 1].map(|l| [row(l, r - 1), row(l, r), row(l, r + 1)]);
-                extrema(rows, threshold, &mut self.mask[..span]);
+            let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
+            // rows y − 1, y, y + 1 of Gaussian level l, one extra sample at each end
+            let rows = move |l: usize| {
+                [r - 1, r, r + 1].map(|y| &gauss[l][y * w + BORDER - 1..y * w + BORDER + span + 1])
+            };
+            for l in 0..levels - 1 {
+                window3(
+                    rows(l),
+                    rows(l + 1),
+                    &mut self.column_max[..span + 2],
+                    &mut self.column_min[..span + 2],
+                    &mut self.window_max[l][..span],
+                    &mut self.window_min[l][..span],
+                );
             }
-            let mut i = 0;
-            while i < span {
-                // eight at a time past the (many) pixels that are not extrema
-                if i + 8 <= span && self.mask[i..i + 8] == [0; 8] {
-                    i += 8;
-                    continue;
+            for layer in 1..=layers {
+                {
+                    let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
+                    let (below, above) = (&gauss[layer][r * w..], &gauss[layer + 1][r * w..]);
+                    let his = [layer - 1, layer, layer + 1].map(|l| &self.window_max[l][..span]);
+                    let los = [layer - 1, layer, layer + 1].map(|l| &self.window_min[l][..span]);
+                    let centre = [&below[BORDER..BORDER + span], &above[BORDER..BORDER + span]];
+                    extrema(centre, his, los, threshold, &mut self.mask[..span]);
                 }
-                if self.mask[i] != 0 {
-                    if let Some(e) = self.refine(o, layer, r, BORDER + i) {
-                        self.keep(e);
+                let mut i = 0;
+                while i < span {
+                    // eight at a time past the (many) pixels that are not extrema
+                    if i + 8 <= span && self.mask[i..i + 8] == [0; 8] {
+                        i += 8;
+                        continue;
                     }
+                    if self.mask[i] != 0 {
+                        if let Some(e) = self.refine(o, layer, r, BORDER + i) {
+                            self.keep(e);
+                        }
+                    }
+                    i += 1;
                 }
-                i += 1;
             }
         }
     }
@@ -238,19 +264,18 @@ impl Detector {
         let p = &self.params;
         let layers = p.octave_layers;
         let (w, h) = self.pyramid.dims[o];
-        let per = self.pyramid.levels - 1;
+        let levels = self.pyramid.levels;
         let img_scale = 1.0 / 255.0;
         let deriv = img_scale * 0.5;
         let second = img_scale;
         let cross = img_scale * 0.25;
         let (mut xi, mut xr, mut xc) = (0.0f32, 0.0f32, 0.0f32);
         let mut converged = false;
+        let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
         let derivs = |layer: usize, r: usize, c: usize| {
-            let idx = o * per + layer;
-            let img = &self.pyramid.dog[idx];
-            let prev = &self.pyramid.dog[idx - 1];
-            let next = &self.pyramid.dog[idx + 1];
-            let at = |m: &[f32], y: usize, x: usize| m[y * w + x];
+            // DoG layer l is Gaussian level l + 1 minus level l
+            let (img, prev, next) = (layer, layer - 1, layer + 1);
+            let at = |l: usize, y: usize, x: usize| gauss[l + 1][y * w + x] - gauss[l][y * w + x];
             let d = [
                 (at(img, r, c + 1) - at(img, r, c - 1)) * deriv,
                 (at(img, r + 1, c) - at(img, r - 1, c)) * deriv,
@@ -464,31 +489,100 @@ fn orientation_votes_portable(
 }
 
 crate::simd::dispatch! {
-    /// `mask[i]` = 1 where the centre sample `rows[1][1][i + 1]` is above `threshold` in
-    /// magnitude and, by sign, no smaller (or no larger) than its 26 neighbours:
-    /// `rows[l][y]` is row y − 1, y, y + 1 of the layer below, this one and the one above,
-    /// each with one extra sample at each end.
-    fn extrema(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) = extrema_portable;
+    /// `hi[i]` and `lo[i]`: the largest and smallest DoG sample of the 3×3 around column
+    /// `i + 1`, the DoG being `above − below`: rows y − 1, y, y + 1 of two Gaussian levels,
+    /// with one extra sample at each end (`col_hi` and `col_lo` hold the three rows'
+    /// reduction, `hi.len() + 2`).
+    fn window3(
+        below: [&[f32]; 3],
+        above: [&[f32]; 3],
+        col_hi: &mut [f32],
+        col_lo: &mut [f32],
+        hi: &mut [f32],
+        lo: &mut [f32],
+    ) = window3_portable;
+}
+
+// plain compares (no NaN handling: the DoG is finite), one vmaxps / vminps each
+#[inline(always)]
+fn max(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
 }
 
 #[inline(always)]
-fn extrema_portable(rows: [[&[f32]; 3]; 3], threshold: f32, mask: &mut [u8]) {
-    let n = mask.len();
-    let rows = rows.map(|layer| layer.map(|row| &row[..n + 2]));
-    // plain compares (no NaN handling: the DoG is finite), one vmaxps / vminps each
-    let max = |a: f32, b: f32| if a > b { a } else { b };
-    let min = |a: f32, b: f32| if a < b { a } else { b };
+fn min(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+#[inline(always)]
+fn window3_portable(
+    below: [&[f32]; 3],
+    above: [&[f32]; 3],
+    col_hi: &mut [f32],
+    col_lo: &mut [f32],
+    hi: &mut [f32],
+    lo: &mut [f32],
+) {
+    let n = hi.len();
+    let (col_hi, col_lo) = (&mut col_hi[..n + 2], &mut col_lo[..n + 2]);
+    let (below, above) = (
+        below.map(|row| &row[..n + 2]),
+        above.map(|row| &row[..n + 2]),
+    );
+    for i in 0..n + 2 {
+        let (a, b, c) = (
+            above[0][i] - below[0][i],
+            above[1][i] - below[1][i],
+            above[2][i] - below[2][i],
+        );
+        col_hi[i] = max(max(a, b), c);
+        col_lo[i] = min(min(a, b), c);
+    }
+    let lo = &mut lo[..n];
     for i in 0..n {
-        let v = rows[1][1][i + 1];
-        // over the 3×3×3 cube, the centre included: v ≥ its max ⇔ no neighbour is above v
-        let (mut hi, mut lo) = (v, v);
-        for layer in &rows {
-            for row in layer {
-                let (a, b, c) = (row[i], row[i + 1], row[i + 2]);
-                hi = max(hi, max(max(a, b), c));
-                lo = min(lo, min(min(a, b), c));
-            }
-        }
+        hi[i] = max(max(col_hi[i], col_hi[i + 1]), col_hi[i + 2]);
+        lo[i] = min(min(col_lo[i], col_lo[i + 1]), col_lo[i + 2]);
+    }
+}
+
+crate::simd::dispatch! {
+    /// `mask[i]` = 1 where the DoG sample `centre[1][i] − centre[0][i]` is above `threshold`
+    /// in magnitude and, by sign, no smaller (or no larger) than its 26 neighbours: `his`
+    /// and `los` are the 3×3 maxima and minima ([`window3`]) of the layer below, its own and
+    /// the one above. Its own window holds the centre, so `v ≥ max` ⇔ no neighbour is above
+    /// `v`.
+    fn extrema(
+        centre: [&[f32]; 2],
+        his: [&[f32]; 3],
+        los: [&[f32]; 3],
+        threshold: f32,
+        mask: &mut [u8],
+    ) = extrema_portable;
+}
+
+#[inline(always)]
+fn extrema_portable(
+    centre: [&[f32]; 2],
+    his: [&[f32]; 3],
+    los: [&[f32]; 3],
+    threshold: f32,
+    mask: &mut [u8],
+) {
+    let n = mask.len();
+    let (below, above) = (&centre[0][..n], &centre[1][..n]);
+    let (his, los) = (his.map(|r| &r[..n]), los.map(|r| &r[..n]));
+    for i in 0..n {
+        let v = above[i] - below[i];
+        let hi = max(max(his[0][i], his[1][i]), his[2][i]);
+        let lo = min(min(los[0][i], los[1][i]), los[2][i]);
         let keep = (v > threshold && v >= hi) | (v < -threshold && v <= lo);
         mask[i] = keep as u8;
     }
@@ -677,7 +771,7 @@ mod tests {
         assert_eq!(held, all[..cap]);
     }
 
-    /// The vectorised 26-neighbour test against the plain one on a noisy 3-layer stack with
+    /// The separable, vectorised 26-neighbour test against the plain one on a noisy 3-layer stack with
     /// plateaus (ties keep a pixel, as in OpenCV).
     #[test]
     fn the_extremum_mask_is_the_26_neighbour_test() {
@@ -690,13 +784,39 @@ mod tests {
                     .collect()
             })
             .collect();
+        // Gaussian levels whose differences are the layers (exactly: small multiples of 1.5)
+        let mut gauss = vec![vec![0f32; w * h]];
+        for l in 0..3 {
+            let next: Vec<f32> = gauss[l]
+                .iter()
+                .zip(&layers[l])
+                .map(|(g, d)| g + d)
+                .collect();
+            gauss.push(next);
+        }
         let threshold = 1.0;
         let mut found = 0;
         for r in 1..h - 1 {
-            let row = |l: usize, y: usize| &layers[l][y * w..(y + 1) * w];
-            let rows = [0, 1, 2].map(|l| [row(l, r - 1), row(l, r), row(l, r + 1)]);
+            let rows = |l: usize| [r - 1, r, r + 1].map(|y| &gauss[l][y * w..(y + 1) * w]);
+            let (mut his, mut los) = (vec![vec![0.0; n]; 3], vec![vec![0.0; n]; 3]);
+            let (mut col_hi, mut col_lo) = (vec![0.0; n + 2], vec![0.0; n + 2]);
+            for l in 0..3 {
+                window3(
+                    rows(l),
+                    rows(l + 1),
+                    &mut col_hi,
+                    &mut col_lo,
+                    &mut his[l],
+                    &mut los[l],
+                );
+            }
             let mut mask = vec![0u8; n];
-            extrema(rows, threshold, &mut mask);
+            let (his, los) = (
+                [0, 1, 2].map(|l| &his[l][..]),
+                [0, 1, 2].map(|l| &los[l][..]),
+            );
+            let centre = [1, 2].map(|l| &gauss[l][r * w + 1..r * w + 1 + n]);
+            extrema(centre, his, los, threshold, &mut mask);
             for i in 0..n {
                 let v = layers[1][r * w + i + 1];
                 let mut hi = true;

@@ -1,5 +1,7 @@
-//! The Gaussian and difference-of-Gaussian pyramids (OpenCV's `buildGaussianPyramid` and
-//! `buildDoGPyramid`), every level allocated once for one working size.
+//! The Gaussian pyramid (OpenCV's `buildGaussianPyramid`), every level allocated once for
+//! one working size. The difference-of-Gaussian pyramid (`buildDoGPyramid`) is not stored:
+//! the detector takes its rows' differences as it scans (the same values, one subtraction
+//! each), which saves writing and reading back five images an octave.
 
 use crate::blur::{gaussian_kernel, Blur};
 use crate::Params;
@@ -16,8 +18,6 @@ pub struct Pyramid {
     pub dims: Vec<(usize, usize)>,
     /// `octaves × levels` images, octave-major.
     pub gauss: Vec<Vec<f32>>,
-    /// `octaves × (levels − 1)` images.
-    pub dog: Vec<Vec<f32>>,
     base_kernel: Vec<f32>,
     /// Kernel taking level i−1 to level i (index 0 unused).
     kernels: Vec<Vec<f32>>,
@@ -62,13 +62,9 @@ impl Pyramid {
             .max()
             .unwrap_or(1);
         let mut gauss = Vec::with_capacity(octaves * levels);
-        let mut dog = Vec::with_capacity(octaves * (levels - 1));
         for &(w, h) in &dims {
             for _ in 0..levels {
                 gauss.push(vec![0.0; w * h]);
-            }
-            for _ in 0..levels - 1 {
-                dog.push(vec![0.0; w * h]);
             }
         }
         Pyramid {
@@ -76,7 +72,6 @@ impl Pyramid {
             levels,
             dims,
             gauss,
-            dog,
             base_kernel,
             kernels,
             upsample: params.upsample,
@@ -94,7 +89,7 @@ impl Pyramid {
         }
     }
 
-    /// Builds both pyramids from a `width × height` grey image.
+    /// Builds the pyramid from a `width × height` grey image.
     pub fn build(&mut self, grey: &[u8], width: usize, height: usize) {
         for (f, &g) in self.input.iter_mut().zip(grey) {
             *f = g as f32;
@@ -129,13 +124,6 @@ impl Pyramid {
                     }
                 } else {
                     self.blur.run(&done[idx - 1], dst, w, h, &self.kernels[i]);
-                }
-            }
-            for i in 0..levels - 1 {
-                let (a, b) = (&self.gauss[o * levels + i], &self.gauss[o * levels + i + 1]);
-                let d = &mut self.dog[o * (levels - 1) + i];
-                for ((d, &a), &b) in d.iter_mut().zip(a).zip(b) {
-                    *d = b - a;
                 }
             }
         }

@@ -15,6 +15,15 @@ macro_rules! dispatch {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
+            if $crate::simd::avx512() {
+                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                    $portable($($arg),*)
+                }
+                // SAFETY: the CPU has AVX-512 F/VL/BW/DQ, AVX2 and FMA (checked above)
+                return unsafe { avx512($($arg),*) };
+            }
+            #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2") {
                 #[target_feature(enable = "avx2")]
                 unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
@@ -34,6 +43,15 @@ macro_rules! dispatch {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
+            if $crate::simd::avx512() {
+                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
+                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                    $portable::<true>($($arg),*)
+                }
+                // SAFETY: the CPU has AVX-512 F/VL/BW/DQ, AVX2 and FMA (checked above)
+                return unsafe { avx512($($arg),*) };
+            }
+            #[cfg(target_arch = "x86_64")]
             if std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma")
             {
@@ -50,6 +68,14 @@ macro_rules! dispatch {
 }
 
 pub(crate) use dispatch;
+
+/// Whether the kernels' AVX-512 build runs: the CPU has F, VL, BW and DQ (and AVX2 and FMA).
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn avx512() -> bool {
+    use std::arch::is_x86_feature_detected as has;
+    has!("avx512f") && has!("avx512vl") && has!("avx512bw") && has!("avx512dq") && has!("fma")
+}
 
 /// `a · b + c`, fused when `FMA` (the CPU has it: otherwise `mul_add` is a library call).
 #[inline(always)]
