@@ -3,7 +3,7 @@
 //! With `evict`, that many MiB are written between frames, as the loop's other stages (or
 //! the other engines of `vantage bench sift`) push the detector's buffers out of the cache.
 
-use vantage_sift::{Detector, Features, Params};
+use vantage_sift::{ratio_matches, Detector, Features, Params};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -48,6 +48,29 @@ fn main() {
         f.len(),
         times[0],
         times[frames / 4],
+        times[frames / 2]
+    );
+    // the ratio test against the same frame shifted three pixels left
+    let shifted: Vec<u8> = (0..width * height)
+        .map(|i| img[(i / width) * width + (i % width + 3).min(width - 1)])
+        .collect();
+    let mut g = Features::for_params(&params);
+    d.detect(&shifted, &mut g);
+    let mut matches = Vec::with_capacity(params.kept());
+    let mut times: Vec<f64> = (0..frames)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            ratio_matches(&f, &g, 0.75, &mut matches);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    println!(
+        "ratio test, {} × {} features: {} matches, ms: min {:.3} median {:.3}",
+        f.len(),
+        g.len(),
+        matches.len(),
+        times[0],
         times[frames / 2]
     );
 }

@@ -39,47 +39,96 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
 /// of adds to keep both floating-point ports busy.
 const BLOCK: usize = 64;
 
-/// Scratch for [`Blur::run`], sized for the widest image and the largest kernel.
+/// Scratch for [`Blur::pump`], sized for the widest image and the largest
+/// kernel.
 #[derive(Debug, Clone)]
 pub struct Blur {
-    /// A block's samples where they reach past a row's end.
-    edge: Vec<f32>,
-    /// The last rows filtered horizontally (as many as the kernel has taps, or the image
-    /// rows), row `y` in slot `y % slots`.
-    ring: Vec<f32>,
-    /// Per pair of taps, the offsets in `ring` of the two rows the vertical pass reads.
+    /// The row being filtered horizontally, reflected `r` samples past each end.
+    padded: Vec<f32>,
+    /// Per pair of taps, the offsets in a ring of the two rows the vertical pass reads.
     rows: Vec<(usize, usize)>,
+}
+
+/// How far one image's blur has gone: the source rows filtered into its ring, and the rows
+/// of the result written.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Progress {
+    pub filtered: usize,
+    pub done: usize,
+}
+
+/// The ring a blur of `width`-wide images with `taps` taps needs: its last rows filtered
+/// horizontally (as many as the kernel has taps, or the image rows), row `y` in slot
+/// `y % slots`.
+pub fn ring_for(width: usize, taps: usize) -> Vec<f32> {
+    vec![0.0; width * taps]
 }
 
 impl Blur {
     pub fn new(max_width: usize, max_taps: usize) -> Self {
         Blur {
-            edge: vec![0.0; max_taps + BLOCK],
-            ring: vec![0.0; max_width * max_taps],
+            padded: vec![0.0; max_width + max_taps],
             rows: vec![(0, 0); max_taps / 2],
         }
     }
 
-    /// `dst = kernel ⊛ src` over a `w × h` image.
+    /// `dst = kernel ⊛ src` over a `w × h` image, in one go (allocates its ring).
+    #[cfg(test)]
     pub fn run(&mut self, src: &[f32], dst: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
-        blur(self, src, dst, w, h, kernel)
+        let mut ring = ring_for(w, kernel.len());
+        let mut at = Progress::default();
+        self.pump(&mut ring, &mut at, src, h, h, dst, (w, h), kernel);
+    }
+
+    /// Goes on with a blur down the image (`at`, its `ring`: [`ring_for`]) as far as the
+    /// source's first `ready` rows allow, writing at most the result's first `until` rows.
+    /// A pyramid level is blurred this way while the one before it is being written, so
+    /// that each row is read again while it is still in the cache.
+    #[allow(clippy::too_many_arguments)]
+    pub fn pump(
+        &mut self,
+        ring: &mut [f32],
+        at: &mut Progress,
+        src: &[f32],
+        ready: usize,
+        until: usize,
+        dst: &mut [f32],
+        (w, h): (usize, usize),
+        kernel: &[f32],
+    ) {
+        blur_rows(self, ring, at, src, ready, until, dst, w, h, kernel)
     }
 }
 
 crate::simd::dispatch! {
-    fn blur(b: &mut Blur, src: &[f32], dst: &mut [f32], w: usize, h: usize, k: &[f32])
-        = blur_portable::<FAST>;
+    #[allow(clippy::too_many_arguments)]
+    fn blur_rows(
+        b: &mut Blur,
+        ring: &mut [f32],
+        at: &mut Progress,
+        src: &[f32],
+        ready: usize,
+        until: usize,
+        dst: &mut [f32],
+        w: usize,
+        h: usize,
+        k: &[f32],
+    ) = blur_rows_portable::<FAST>;
 }
 
-/// One pass down the image: each input row is filtered horizontally into the ring as soon as
-/// the first output row needs it, and each output row is summed from the ring's rows, so
-/// the intermediate image never leaves the cache (a whole intermediate image made the
-/// vertical pass wait on memory). `FAST`: the CPU has AVX2 and FMA (the inner loops use
-/// them).
+/// Down the image: each source row is filtered horizontally into the ring as soon as the
+/// next output row needs it, and each output row is summed from the ring's rows, so the
+/// intermediate image never leaves the cache (a whole intermediate image made the vertical
+/// pass wait on memory). `FAST`: the CPU has AVX2 and FMA (the inner loops use them).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn blur_portable<const FAST: bool>(
+fn blur_rows_portable<const FAST: bool>(
     b: &mut Blur,
+    ring: &mut [f32],
+    at: &mut Progress,
     src: &[f32],
+    ready: usize,
+    until: usize,
     dst: &mut [f32],
     w: usize,
     h: usize,
@@ -88,158 +137,117 @@ fn blur_portable<const FAST: bool>(
     let r = k.len() / 2;
     // every row a window needs is among the last 2r + 1 filtered (or all of them)
     let slots = (2 * r + 1).min(h);
-    let ring = &mut b.ring[..slots * w];
+    let ring = &mut ring[..slots * w];
     let rows = &mut b.rows[..r];
-    let mut next = 0;
-    for y in 0..h {
-        while next <= (y + r).min(h - 1) {
-            let slot = next % slots;
+    while at.done < until.min(h) {
+        let y = at.done;
+        let last = (y + r).min(h - 1);
+        if last >= ready {
+            return;
+        }
+        while at.filtered <= last {
+            let (next, slot) = (at.filtered, at.filtered % slots);
             horizontal::<FAST>(
                 &src[next * w..(next + 1) * w],
-                &mut b.edge,
+                &mut b.padded,
                 &mut ring[slot * w..(slot + 1) * w],
                 k,
             );
-            next += 1;
+            at.filtered += 1;
         }
-        let at = |row: isize| reflect101(row, h) % slots * w;
+        let pos = |row: isize| reflect101(row, h) % slots * w;
         for (t, pair) in rows.iter_mut().enumerate() {
             *pair = (
-                at(y as isize + t as isize - r as isize),
-                at(y as isize + r as isize - t as isize),
+                pos(y as isize + t as isize - r as isize),
+                pos(y as isize + r as isize - t as isize),
             );
         }
-        let centre = at(y as isize);
+        let centre = &ring[pos(y as isize)..][..w];
         let out = &mut dst[y * w..(y + 1) * w];
-        let mut x = 0;
-        while x + BLOCK <= w {
-            let mut acc = [0f32; BLOCK];
-            let c = &ring[centre + x..centre + x + BLOCK];
-            for l in 0..BLOCK {
-                acc[l] = k[r] * c[l];
-            }
-            for (t, &(ya, yb)) in rows.iter().enumerate() {
-                let (a, c) = (&ring[ya + x..ya + x + BLOCK], &ring[yb + x..yb + x + BLOCK]);
-                for l in 0..BLOCK {
-                    acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
-                }
-            }
-            out[x..x + BLOCK].copy_from_slice(&acc);
-            x += BLOCK;
-        }
-        for (o, &v) in out[x..].iter_mut().zip(&ring[centre + x..centre + w]) {
-            *o = k[r] * v;
-        }
-        for (t, &(ya, yb)) in rows.iter().enumerate() {
-            axpy2::<FAST>(
-                &mut out[x..],
-                &ring[ya + x..ya + w],
-                &ring[yb + x..yb + w],
-                k[t],
-            );
-        }
+        // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
+        let mut x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, 0);
+        x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
+        x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
+        vertical::<FAST, 1>(ring, rows, centre, k, out, x);
+        at.done += 1;
     }
 }
 
-/// One row filtered horizontally, per block of outputs one multiply-add per pair of taps (the
-/// kernel is symmetric), the block's sums in registers. Blocks inside the row read it where
-/// it lies; only those at its ends copy their samples, reflected, into `edge`.
+/// The outputs from `x` on of one row of the vertical pass, `B` at a time while a whole block
+/// is left; returns where it stopped. Per block, one multiply-add per pair of taps (the
+/// kernel is symmetric), the block's sums in registers.
 #[inline(always)]
-fn horizontal<const FAST: bool>(row: &[f32], edge: &mut [f32], out: &mut [f32], k: &[f32]) {
-    let (w, r) = (row.len(), k.len() / 2);
-    let mut x = 0;
-    while x + BLOCK <= w {
-        let p = samples(row, edge, x as isize - r as isize, BLOCK + 2 * r);
-        let mut acc = [0f32; BLOCK];
-        let centre = &p[r..r + BLOCK];
-        for l in 0..BLOCK {
-            acc[l] = k[r] * centre[l];
+fn vertical<const FAST: bool, const B: usize>(
+    ring: &[f32],
+    rows: &[(usize, usize)],
+    centre: &[f32],
+    k: &[f32],
+    out: &mut [f32],
+    mut x: usize,
+) -> usize {
+    let (w, r) = (out.len(), k.len() / 2);
+    while x + B <= w {
+        let mut acc = [0f32; B];
+        let c = &centre[x..x + B];
+        for l in 0..B {
+            acc[l] = k[r] * c[l];
         }
-        for t in 0..r {
-            let (a, c) = (&p[t..t + BLOCK], &p[2 * r - t..2 * r - t + BLOCK]);
-            for l in 0..BLOCK {
+        for (t, &(ya, yb)) in rows.iter().enumerate() {
+            let (a, c) = (&ring[ya + x..ya + x + B], &ring[yb + x..yb + x + B]);
+            for l in 0..B {
                 acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
             }
         }
-        out[x..x + BLOCK].copy_from_slice(&acc);
-        x += BLOCK;
+        out[x..x + B].copy_from_slice(&acc);
+        x += B;
     }
-    if x == w {
-        return;
-    }
-    let n = w - x;
-    let p = samples(row, edge, x as isize - r as isize, n + 2 * r);
-    for (o, &v) in out[x..].iter_mut().zip(&p[r..r + n]) {
-        *o = k[r] * v;
-    }
-    for t in 0..r {
-        axpy2::<FAST>(
-            &mut out[x..],
-            &p[t..t + n],
-            &p[2 * r - t..2 * r - t + n],
-            k[t],
-        );
-    }
+    x
 }
 
-/// Samples `x0 .. x0 + len` of `row`, reflected past its ends (`BORDER_REFLECT_101`): the
-/// row itself where they lie inside it, else a copy in `edge`.
+/// One row filtered horizontally: copied once with its reflected ends into `padded`, then
+/// summed in blocks as [`vertical`] does, every block reading `padded` where it lies.
 #[inline(always)]
-fn samples<'a>(row: &'a [f32], edge: &'a mut [f32], x0: isize, len: usize) -> &'a [f32] {
-    let w = row.len();
-    if x0 >= 0 && x0 as usize + len <= w {
-        return &row[x0 as usize..x0 as usize + len];
+fn horizontal<const FAST: bool>(row: &[f32], padded: &mut [f32], out: &mut [f32], k: &[f32]) {
+    let (w, r) = (row.len(), k.len() / 2);
+    let p = &mut padded[..w + 2 * r];
+    p[r..r + w].copy_from_slice(row);
+    for i in 0..r {
+        p[r - 1 - i] = row[reflect101(-1 - i as isize, w)];
+        p[r + w + i] = row[reflect101((w + i) as isize, w)];
     }
-    // the part inside the row copied whole; only the samples past its ends reflected
-    let (lo, hi) = (
-        x0.max(0) as usize,
-        (x0 + len as isize).clamp(0, w as isize) as usize,
-    );
-    let edge = &mut edge[..len];
-    if lo < hi {
-        let at = (lo as isize - x0) as usize;
-        edge[at..at + hi - lo].copy_from_slice(&row[lo..hi]);
-    }
-    for (i, e) in edge.iter_mut().enumerate() {
-        let x = x0 + i as isize;
-        if x < 0 || x >= w as isize {
-            *e = row[reflect101(x, w)];
+    let p = &*p;
+    let mut x = horizontal_blocks::<FAST, BLOCK>(p, out, k, 0);
+    x = horizontal_blocks::<FAST, 16>(p, out, k, x);
+    x = horizontal_blocks::<FAST, 4>(p, out, k, x);
+    horizontal_blocks::<FAST, 1>(p, out, k, x);
+}
+
+/// The outputs from `x` on, `B` at a time while a whole block is left (`p`: the padded row).
+#[inline(always)]
+fn horizontal_blocks<const FAST: bool, const B: usize>(
+    p: &[f32],
+    out: &mut [f32],
+    k: &[f32],
+    mut x: usize,
+) -> usize {
+    let (w, r) = (out.len(), k.len() / 2);
+    while x + B <= w {
+        let q = &p[x..x + B + 2 * r];
+        let mut acc = [0f32; B];
+        let centre = &q[r..r + B];
+        for l in 0..B {
+            acc[l] = k[r] * centre[l];
         }
-    }
-    edge
-}
-
-/// `out += k · (a + b)`, eight lanes at a time with `FAST` (AVX2, which [`Blur::run`] has
-/// checked once, rather than every row and tap).
-#[inline(always)]
-fn axpy2<const FAST: bool>(out: &mut [f32], a: &[f32], b: &[f32], k: f32) {
-    let n = out.len().min(a.len()).min(b.len());
-    let mut x = 0;
-    #[cfg(target_arch = "x86_64")]
-    if FAST {
-        use std::arch::x86_64::*;
-        // SAFETY: AVX2 is present (the caller checked); every access is below n, within all
-        // three slices
-        unsafe {
-            let kv = _mm256_set1_ps(k);
-            while x + 8 <= n {
-                let s = _mm256_add_ps(
-                    _mm256_loadu_ps(a.as_ptr().add(x)),
-                    _mm256_loadu_ps(b.as_ptr().add(x)),
-                );
-                let o = _mm256_loadu_ps(out.as_ptr().add(x));
-                _mm256_storeu_ps(
-                    out.as_mut_ptr().add(x),
-                    _mm256_add_ps(o, _mm256_mul_ps(kv, s)),
-                );
-                x += 8;
+        for t in 0..r {
+            let (a, c) = (&q[t..t + B], &q[2 * r - t..2 * r - t + B]);
+            for l in 0..B {
+                acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
             }
         }
+        out[x..x + B].copy_from_slice(&acc);
+        x += B;
     }
-    while x < n {
-        out[x] += k * (a[x] + b[x]);
-        x += 1;
-    }
+    x
 }
 
 #[cfg(test)]
@@ -270,6 +278,35 @@ mod tests {
         // the kernel (the ring holds every row)
         for (w, h, sigma) in [(9, 6, 1.2), (3 * BLOCK + 5, 37, 3.1), (70, 9, 2.5)] {
             separable_equals_direct(w, h, sigma);
+        }
+    }
+
+    /// A blur pumped a few source rows at a time, as a pyramid level follows the one before
+    /// it, writes the image [`Blur::run`] does.
+    #[test]
+    fn pumped_row_by_row_equals_a_whole_run() {
+        for (w, h, sigma) in [(70usize, 41usize, 2.5f32), (9, 4, 1.6), (130, 30, 3.1)] {
+            let src: Vec<f32> = (0..w * h).map(|i| ((i * 53) % 31) as f32).collect();
+            let k = gaussian_kernel(sigma);
+            let mut blur = Blur::new(w, k.len());
+            let mut whole = vec![0.0; w * h];
+            blur.run(&src, &mut whole, w, h, &k);
+            let (mut ring, mut at) = (ring_for(w, k.len()), Progress::default());
+            let mut pumped = vec![0.0; w * h];
+            for ready in (1..=h).step_by(3).chain([h]) {
+                blur.pump(&mut ring, &mut at, &src, ready, h, &mut pumped, (w, h), &k);
+                // a row is written once every source row its window reads is there
+                let r = k.len() / 2;
+                assert_eq!(
+                    at.done,
+                    if ready == h {
+                        h
+                    } else {
+                        (ready).saturating_sub(r)
+                    }
+                );
+            }
+            assert_eq!(pumped, whole);
         }
     }
 

@@ -203,16 +203,6 @@ pub fn floor_i(v: f32) -> i32 {
     t - ((t as f32) > v) as i32
 }
 
-/// `floor` of a spatial bin coordinate in (−1, D): `trunc(v + 1) − 1`, except that `v + 1`
-/// rounds up to `D + 1` just below `D` (3.9999998 + 1 = 5 in f32), which indexed past the
-/// histogram (found by `vantage bench sift` at 256²): hence the `min`.
-#[inline(always)]
-fn cell_floor(v: f32) -> i32 {
-    debug_assert!(v > -1.0 && v < D as f32);
-    // SAFETY: v + 1 is in (0, D + 1]
-    (unsafe { (v + 1.0).to_int_unchecked::<i32>() } - 1).min(D as i32 - 1)
-}
-
 crate::simd::dispatch! {
     /// The descriptor of `kp` on its level's gradients `g` (`w × h`, the level's octave).
     pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor
@@ -345,15 +335,11 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             let m = mags[t] * ei * ew[t];
             let mag = if inside { m } else { 0.0 };
             let (rbin, cbin) = if inside { (rbin, cbin) } else { (0.0, 0.0) };
-            let (r0, c0) = (cell_floor(rbin), cell_floor(cbin));
-            // SAFETY: obin is in [0, N] (wrapped above)
-            let o_floor = unsafe { obin.to_int_unchecked::<i32>() };
-            let (rf, cf, of) = (rbin - r0 as f32, cbin - c0 as f32, obin - o_floor as f32);
-            let o0 = if o_floor >= N as i32 {
-                o_floor - N as i32
-            } else {
-                o_floor
-            };
+            // floors in floats (one rounding instruction each in the SIMD builds) and one
+            // conversion, of the cell index
+            let (r0, c0, o0) = (rbin.floor(), cbin.floor(), obin.floor());
+            let (rf, cf, of) = (rbin - r0, cbin - c0, obin - o0);
+            let o0 = if o0 >= N as f32 { o0 - N as f32 } else { o0 };
             let v_r1 = mag * rf;
             let v_r0 = mag - v_r1;
             let v_rc11 = v_r1 * cf;
@@ -363,18 +349,22 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
             weights[2][t] = v_r1 - v_rc11;
             weights[3][t] = v_rc11;
             fracs[t] = of;
-            cells[t] = (((r0 + 1) * (D as i32 + 2) + c0 + 1) * N as i32 + o0) as u32;
+            let cell = ((r0 + 1.0) * (D + 2) as f32 + c0 + 1.0) * N as f32 + o0;
+            // SAFETY: a small whole number: r0 and c0 are in [−1, D − 1], o0 in [0, N − 1]
+            cells[t] = unsafe { cell.to_int_unchecked::<i32>() } as u32;
         }
         for (t, &idx) in cells[..n].iter().enumerate() {
-            let (cell, o0) = (idx as usize / N, idx as usize % N);
+            // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the compiler see
+            // that the sample's cells lie inside the histogram, and check nothing per vote
+            let (cell, o0) = ((idx as usize / N).min(CELLS - (D + 4)), idx as usize % N);
             // 1 − of in bin o0 and of in the next (wrapped): two table rows and one multiply-add
             let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
             let of = fracs[t];
             let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
-            let hist = &mut hists[t % PARTS].0;
+            let block = &mut hists[t % PARTS].0[cell..cell + D + 4];
             for (k, at) in [0, 1, D + 2, D + 3].into_iter().enumerate() {
                 let wk = weights[k][t];
-                let bins = &mut hist[cell + at];
+                let bins = &mut block[at];
                 for l in 0..N {
                     bins[l] += ov[l] * wk;
                 }
@@ -412,15 +402,6 @@ fn finish(hist: [[f32; N]; CELLS]) -> Descriptor {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_bin_coordinate_just_below_the_last_cell_stays_in_it() {
-        let below = f32::from_bits(4f32.to_bits() - 1);
-        assert_eq!(cell_floor(below), 3);
-        assert_eq!(cell_floor(-0.5), -1);
-        assert_eq!(cell_floor(0.0), 0);
-        assert_eq!(cell_floor(2.7), 2);
-    }
 
     /// Generated keypoints anywhere on a level (edges, every angle, small and large sizes):
     /// never out of bounds, values in 0–255.

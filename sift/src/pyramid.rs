@@ -3,7 +3,7 @@
 //! the detector takes its rows' differences as it scans (the same values, one subtraction
 //! each), which saves writing and reading back five images an octave.
 
-use crate::blur::{gaussian_kernel, Blur};
+use crate::blur::{gaussian_kernel, ring_for, Blur, Progress};
 use crate::Params;
 
 /// Blur assumed already in the camera image (Lowe's 0.5).
@@ -27,6 +27,10 @@ pub struct Pyramid {
     wide: Vec<f32>,
     base: Vec<f32>,
     blur: Blur,
+    /// Per level, the ring of its blur (level 0's for the first octave's base kernel).
+    rings: Vec<Vec<f32>>,
+    /// Per level, how far its blur has gone in the octave being built.
+    progress: Vec<Progress>,
 }
 
 impl Pyramid {
@@ -67,6 +71,12 @@ impl Pyramid {
                 gauss.push(vec![0.0; w * h]);
             }
         }
+        let rings = (0..levels)
+            .map(|i| {
+                let taps = if i == 0 { &base_kernel } else { &kernels[i] }.len();
+                ring_for(bw, taps)
+            })
+            .collect();
         Pyramid {
             octaves,
             levels,
@@ -86,6 +96,8 @@ impl Pyramid {
             ],
             base: vec![0.0; bw * bh],
             blur: Blur::new(bw, max_taps),
+            rings,
+            progress: vec![Progress::default(); levels],
         }
     }
 
@@ -100,30 +112,39 @@ impl Pyramid {
         } else {
             self.base.copy_from_slice(&self.input);
         }
-        self.blur
-            .run(&self.base, &mut self.gauss[0], bw, bh, &self.base_kernel);
         let levels = self.levels;
         let layers = levels - 3;
+        // an octave's levels are made together, down the image: each level's blur takes the
+        // rows of the one before as they are written, while they are still in the cache
+        // (one level after another read each back from memory at the larger sizes)
         for o in 0..self.octaves {
             let (w, h) = self.dims[o];
-            for i in 0..levels {
-                let idx = o * levels + i;
-                if idx == 0 {
-                    continue;
-                }
-                let (done, rest) = self.gauss.split_at_mut(idx);
-                let dst = &mut rest[0];
-                if i == 0 {
+            self.progress.fill(Progress::default());
+            let (done, octave) = self.gauss.split_at_mut(o * levels);
+            let octave = &mut octave[..levels];
+            for y in 0..h {
+                if o == 0 {
+                    let at = &mut self.progress[0];
+                    let k = &self.base_kernel;
+                    let (ring, dst) = (&mut self.rings[0], &mut octave[0]);
+                    self.blur
+                        .pump(ring, at, &self.base, bh, y + 1, dst, (bw, bh), k);
+                } else {
                     // every other pixel of the previous octave's level `layers` (2σ)
                     let src = &done[(o - 1) * levels + layers];
                     let pw = self.dims[o - 1].0;
-                    for y in 0..h {
-                        for x in 0..w {
-                            dst[y * w + x] = src[2 * y * pw + 2 * x];
-                        }
+                    for (x, d) in octave[0][y * w..(y + 1) * w].iter_mut().enumerate() {
+                        *d = src[2 * y * pw + 2 * x];
                     }
-                } else {
-                    self.blur.run(&done[idx - 1], dst, w, h, &self.kernels[i]);
+                    self.progress[0].done = y + 1;
+                }
+                for i in 1..levels {
+                    let ready = self.progress[i - 1].done;
+                    let (before, rest) = octave.split_at_mut(i);
+                    let (at, ring) = (&mut self.progress[i], &mut self.rings[i]);
+                    let k = &self.kernels[i];
+                    self.blur
+                        .pump(ring, at, &before[i - 1], ready, h, &mut rest[0], (w, h), k);
                 }
             }
         }
