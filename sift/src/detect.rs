@@ -187,6 +187,7 @@ impl Detector {
             );
             out.descriptors[i as usize] = describe(kp, g, w, h);
         }
+        out.pack();
     }
 
     /// Every layer of octave `o`, row by row: each DoG layer's 3×3 maximum and minimum of

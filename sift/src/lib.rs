@@ -32,6 +32,7 @@ mod simd;
 pub use detect::Detector;
 pub use essential::{EssentialRansac, RansacParams};
 pub use image::{grey_from_rgb, Resampler};
+use matching::Packed;
 pub use matching::{ratio_matches, Match};
 
 /// Detector settings; [`Params::default`] is OpenCV's `SIFT::create(500, 3, 0.04, 10, 1.6)`.
@@ -111,6 +112,9 @@ pub struct Features {
     /// Extrema beyond [`Params::capacity`] (the weakest are the ones dropped), and keypoints
     /// that did not fit the candidates' buffer.
     pub overflow: usize,
+    /// The descriptors as 16-bit integers laid out for [`ratio_matches`]' dot products,
+    /// made by the detector (or [`Features::pack`]).
+    packed: Packed,
 }
 
 impl Features {
@@ -119,8 +123,17 @@ impl Features {
             keypoints: Vec::with_capacity(params.kept()),
             descriptors: Vec::with_capacity(params.kept()),
             overflow: 0,
+            packed: Packed::with_capacity(params.kept()),
         }
     }
+
+    /// Lays the descriptors out for matching again, after they were set or changed by hand
+    /// (the detector does it itself); until then [`ratio_matches`] takes the slower path
+    /// that reads `descriptors` directly.
+    pub fn pack(&mut self) {
+        self.packed.pack(&self.descriptors);
+    }
+
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }

@@ -1,5 +1,12 @@
 //! Brute-force nearest-two matching with Lowe's ratio test (OpenCV's `BFMatcher(NORM_L2)`
-//! with `knnMatch(k = 2)`), compiled a second time for AVX2 and chosen at run time.
+//! with `knnMatch(k = 2)`).
+//!
+//! A descriptor's entries are whole numbers in 0–255, so its squared distances are whole
+//! numbers below 2²⁴, exact in f32 and in i32 however they are summed. The detector's
+//! features are matched as `|a|² + |b|² − 2 a·b` with the dot products on 16-bit integers
+//! (AVX-512 VNNI's `vpdpwssd`: 32 products a vector, sixteen of the second frame's features
+//! at a time), which gives the same distances, matches and order as the direct sum of
+//! squared differences — the path for features that were not packed, and the tests' oracle.
 
 use crate::simd::mul_add;
 use crate::{Descriptor, Features};
@@ -18,8 +25,268 @@ pub fn ratio_matches(a: &Features, b: &Features, ratio: f32, out: &mut Vec<Match
     if a.is_empty() || b.len() < 2 {
         return 0;
     }
-    match_descriptors(&a.descriptors, &b.descriptors, ratio, out);
+    if a.packed.holds(&a.descriptors) && b.packed.holds(&b.descriptors) {
+        match_packed(&a.packed, &b.packed, ratio, out);
+    } else {
+        match_descriptors(&a.descriptors, &b.descriptors, ratio, out);
+    }
     out.len()
+}
+
+/// Pairs of entries in a descriptor.
+const PAIRS: usize = 64;
+/// The second frame's features are read this many at a time (two vectors of 16 sums).
+const COLS: usize = 32;
+/// The squared norm of a padding column: far above any distance (< 2²⁴), and no sum with
+/// one overflows.
+const PAD_NORM: i32 = 1 << 29;
+
+/// One frame's descriptors as 16-bit integers, two to an `i32` (`lo | hi << 16`), in both
+/// layouts the dot products read; sized once for the feature cap.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Packed {
+    /// Per feature, its pairs: the first frame's side, one broadcast at a time.
+    rows: Vec<[i32; PAIRS]>,
+    /// Pair k of feature j at `k · cols + j`: the second frame's side, read `COLS` features
+    /// at a time.
+    columns: Vec<i32>,
+    /// The features rounded up to whole blocks of `COLS`.
+    cols: usize,
+    /// Squared norms, `PAD_NORM` past the last feature.
+    norms: Vec<i32>,
+    /// The features packed; `usize::MAX` when the descriptors are not whole numbers in
+    /// 0–255 (then only the direct path matches them).
+    len: usize,
+}
+
+impl Packed {
+    pub(crate) fn with_capacity(n: usize) -> Self {
+        let cols = n.div_ceil(COLS) * COLS;
+        Packed {
+            rows: Vec::with_capacity(n),
+            columns: Vec::with_capacity(PAIRS * cols),
+            cols: 0,
+            norms: Vec::with_capacity(cols),
+            len: 0,
+        }
+    }
+
+    pub(crate) fn pack(&mut self, descriptors: &[Descriptor]) {
+        let n = descriptors.len();
+        let whole = |v: f32| (0.0..=255.0).contains(&v) && v.fract() == 0.0;
+        if !descriptors.iter().all(|d| d.iter().all(|&v| whole(v))) {
+            self.len = usize::MAX;
+            return;
+        }
+        self.cols = n.div_ceil(COLS) * COLS;
+        self.rows.clear();
+        self.rows.extend(
+            descriptors
+                .iter()
+                .map(|d| std::array::from_fn(|k| d[2 * k] as i32 | (d[2 * k + 1] as i32) << 16)),
+        );
+        self.columns.clear();
+        self.columns.resize(PAIRS * self.cols, 0);
+        for (j, row) in self.rows.iter().enumerate() {
+            for (k, &pair) in row.iter().enumerate() {
+                self.columns[k * self.cols + j] = pair;
+            }
+        }
+        self.norms.clear();
+        self.norms.extend(
+            descriptors
+                .iter()
+                .map(|d| d.iter().map(|&v| (v as i32) * (v as i32)).sum::<i32>()),
+        );
+        self.norms.resize(self.cols, PAD_NORM);
+        self.len = n;
+    }
+
+    /// Whether this is `descriptors`' packing (by count: the detector packs what it writes,
+    /// and [`Features::pack`] says to pack again after a change by hand).
+    fn holds(&self, descriptors: &[Descriptor]) -> bool {
+        self.len == descriptors.len()
+    }
+}
+
+/// The nearest two of one feature of the first frame, as the direct loop finds them: the
+/// first of equal nearest, and the second counted with repeats.
+#[derive(Clone, Copy)]
+struct Nearest {
+    best: i32,
+    second: i32,
+    at: u32,
+}
+
+impl Nearest {
+    const NONE: Nearest = Nearest {
+        best: i32::MAX,
+        second: i32::MAX,
+        at: 0,
+    };
+
+    #[inline(always)]
+    fn add(&mut self, d: i32, j: u32) {
+        if d < self.best {
+            self.second = self.best;
+            self.best = d;
+            self.at = j;
+        } else if d < self.second {
+            self.second = d;
+        }
+    }
+
+    /// The ratio test on distances: best < ratio · second ⇔ best² < ratio² · second².
+    fn keep(&self, r2: f32) -> bool {
+        (self.best as f32) < r2 * self.second as f32
+    }
+}
+
+fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
+    #[cfg(target_arch = "x86_64")]
+    if vnni::available() {
+        // SAFETY: the CPU has AVX-512 F, BW and VNNI (checked above)
+        return unsafe { vnni::match_packed(a, b, ratio, out) };
+    }
+    match_packed_plain(a, b, ratio, out)
+}
+
+crate::simd::dispatch! {
+    fn match_packed_plain(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>)
+        = match_packed_portable;
+}
+
+#[inline(always)]
+fn match_packed_portable(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
+    let r2 = ratio * ratio;
+    for (i, row) in a.rows.iter().enumerate() {
+        let mut near = Nearest::NONE;
+        for jb in (0..b.cols).step_by(COLS) {
+            let mut dot = [0i32; COLS];
+            for (k, &pa) in row.iter().enumerate() {
+                let (a0, a1) = (pa as i16 as i32, pa >> 16);
+                let col = &b.columns[k * b.cols + jb..k * b.cols + jb + COLS];
+                for l in 0..COLS {
+                    dot[l] += a0 * (col[l] as i16 as i32) + a1 * (col[l] >> 16);
+                }
+            }
+            for l in 0..COLS {
+                let d = a.norms[i] + b.norms[jb + l] - 2 * dot[l];
+                near.add(d, (jb + l) as u32);
+            }
+        }
+        if near.keep(r2) {
+            out.push(Match {
+                a: i as u32,
+                b: near.at,
+            });
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod vnni {
+    use super::{Match, Nearest, Packed, COLS, PAIRS};
+    use std::arch::x86_64::*;
+
+    pub fn available() -> bool {
+        use std::arch::is_x86_feature_detected as has;
+        has!("avx512f") && has!("avx512bw") && has!("avx512vnni")
+    }
+
+    /// First-frame features taken together: each pair of the second frame's entries loaded
+    /// is multiplied into this many.
+    const TILE: usize = 4;
+
+    /// [`super::match_packed_portable`] four features of `a` and 32 of `b` at a time, the
+    /// nearest two kept per lane (a lane sees its columns in order) and merged at the end.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F, BW and VNNI.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
+        let r2 = ratio * ratio;
+        let n = a.rows.len();
+        assert!(b.columns.len() >= PAIRS * b.cols && b.norms.len() >= b.cols);
+        let lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+        for i0 in (0..n).step_by(TILE) {
+            // past the last feature, the last again (its results are dropped)
+            let rows: [&[i32; PAIRS]; TILE] = std::array::from_fn(|t| &a.rows[(i0 + t).min(n - 1)]);
+            let na: [__m512i; TILE] =
+                std::array::from_fn(|t| _mm512_set1_epi32(a.norms[(i0 + t).min(n - 1)]));
+            let mut best = [_mm512_set1_epi32(i32::MAX); TILE];
+            let mut second = best;
+            let mut at = [_mm512_setzero_si512(); TILE];
+            for jb in (0..b.cols).step_by(COLS) {
+                let mut acc = [[_mm512_setzero_si512(); 2]; TILE];
+                for k in 0..PAIRS {
+                    // SAFETY: k · cols + jb + 32 ≤ PAIRS · cols (asserted above)
+                    let col = b.columns.as_ptr().add(k * b.cols + jb);
+                    let (c0, c1) = (
+                        _mm512_loadu_si512(col.cast()),
+                        _mm512_loadu_si512(col.add(16).cast()),
+                    );
+                    for t in 0..TILE {
+                        let pa = _mm512_set1_epi32(rows[t][k]);
+                        acc[t][0] = _mm512_dpwssd_epi32(acc[t][0], pa, c0);
+                        acc[t][1] = _mm512_dpwssd_epi32(acc[t][1], pa, c1);
+                    }
+                }
+                for h in 0..2 {
+                    // SAFETY: jb + 32 ≤ cols ≤ norms.len() (asserted above)
+                    let nb = _mm512_loadu_si512(b.norms.as_ptr().add(jb + 16 * h).cast());
+                    let j = _mm512_add_epi32(lanes, _mm512_set1_epi32((jb + 16 * h) as i32));
+                    for t in 0..TILE {
+                        let d = _mm512_sub_epi32(
+                            _mm512_add_epi32(na[t], nb),
+                            _mm512_slli_epi32::<1>(acc[t][h]),
+                        );
+                        // per lane, Nearest::add
+                        let lt = _mm512_cmplt_epi32_mask(d, best[t]);
+                        second[t] =
+                            _mm512_mask_blend_epi32(lt, _mm512_min_epi32(second[t], d), best[t]);
+                        best[t] = _mm512_mask_blend_epi32(lt, best[t], d);
+                        at[t] = _mm512_mask_blend_epi32(lt, at[t], j);
+                    }
+                }
+            }
+            for t in 0..TILE.min(n - i0) {
+                let (mut bl, mut sl, mut al) = ([0i32; 16], [0i32; 16], [0i32; 16]);
+                _mm512_storeu_si512(bl.as_mut_ptr().cast(), best[t]);
+                _mm512_storeu_si512(sl.as_mut_ptr().cast(), second[t]);
+                _mm512_storeu_si512(al.as_mut_ptr().cast(), at[t]);
+                let near = merge(&bl, &sl, &al);
+                if near.keep(r2) {
+                    out.push(Match {
+                        a: (i0 + t) as u32,
+                        b: near.at,
+                    });
+                }
+            }
+        }
+    }
+
+    /// The lanes' nearest two as one: the smallest best (the first column among equals),
+    /// and as second the smallest of the other lanes' bests and every lane's second.
+    fn merge(best: &[i32; 16], second: &[i32; 16], at: &[i32; 16]) -> Nearest {
+        let mut win = 0;
+        for l in 1..16 {
+            if (best[l], at[l]) < (best[win], at[win]) {
+                win = l;
+            }
+        }
+        let mut s = second[win];
+        for l in 0..16 {
+            if l != win {
+                s = s.min(best[l]).min(second[l]);
+            }
+        }
+        Nearest {
+            best: best[win],
+            second: s,
+            at: at[win] as u32,
+        }
+    }
 }
 
 crate::simd::dispatch! {
@@ -110,6 +377,76 @@ mod tests {
             assert_eq!(squared_distance::<true>(&x, &y), plain);
             assert_eq!(squared_distance::<false>(&x, &y), plain);
         }
+    }
+
+    /// The packed path (and its VNNI build, where the CPU has it) against the direct sums,
+    /// on features that share many distances (entries from a few values; copies in the
+    /// second frame, some altered a little): the same matches in the same order, with ties
+    /// and the padding columns of a partial block.
+    #[test]
+    fn packed_matching_is_the_direct_loop() {
+        let mut rng = crate::rng::Rng::new(9);
+        for (na, nb, values) in [
+            (37usize, 45usize, 3u64),
+            (64, 33, 256),
+            (5, 2, 2),
+            (130, 97, 40),
+        ] {
+            let step = 255 / (values - 1).max(1);
+            let mut random = |_| -> Descriptor {
+                std::array::from_fn(|_| ((rng.next_u64() % values) * step) as f32)
+            };
+            let mut a = Features {
+                descriptors: (0..na).map(&mut random).collect(),
+                keypoints: vec![Default::default(); na],
+                ..Default::default()
+            };
+            let descriptors = (0..nb)
+                .map(|j| match j % 3 {
+                    0 => a.descriptors[(j * 7) % na],
+                    1 => {
+                        let mut d = a.descriptors[(j * 5) % na];
+                        d[j % 128] = (d[j % 128] + 1.0).min(255.0);
+                        d
+                    }
+                    _ => random(j),
+                })
+                .collect();
+            let mut b = Features {
+                descriptors,
+                keypoints: vec![Default::default(); nb],
+                ..Default::default()
+            };
+            let (mut direct, mut packed, mut plain) = (Vec::new(), Vec::new(), Vec::new());
+            ratio_matches(&a, &b, 0.9, &mut direct);
+            a.pack();
+            b.pack();
+            assert!(a.packed.holds(&a.descriptors) && b.packed.holds(&b.descriptors));
+            ratio_matches(&a, &b, 0.9, &mut packed);
+            match_packed_portable(&a.packed, &b.packed, 0.9, &mut plain);
+            assert_eq!(packed, direct, "{na} × {nb}");
+            assert_eq!(plain, direct, "{na} × {nb}");
+            // entries of 0 or 255 only: the copy altered by one is often the copy itself, and
+            // ties are not matches
+            assert!(
+                values == 2 || !direct.is_empty(),
+                "{na} × {nb}: the case has matches"
+            );
+        }
+    }
+
+    /// A descriptor that is not whole numbers in 0–255 is matched by the direct path.
+    #[test]
+    fn unpackable_descriptors_take_the_direct_path() {
+        let mut f = Features {
+            descriptors: vec![feature(&[(0, 0.5)]), feature(&[(1, 300.0)])],
+            keypoints: vec![Default::default(); 2],
+            ..Default::default()
+        };
+        f.pack();
+        assert!(!f.packed.holds(&f.descriptors));
+        let mut out = Vec::new();
+        assert_eq!(ratio_matches(&f, &f, 0.75, &mut out), 2);
     }
 
     #[test]
