@@ -266,9 +266,10 @@ fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> D
     // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
     let mut e = [0f32; ROW];
     let inv_hw2 = 1.0 / (hist_width * hist_width);
-    for (k, v) in e.iter_mut().enumerate().take(2 * radius + 1) {
-        let d = k as f32 - radius as f32;
-        *v = (d * d * inv_hw2 * exp_scale).exp();
+    // symmetric about the centre: half the exponentials
+    for d in 0..=radius {
+        let v = ((d * d) as f32 * inv_hw2 * exp_scale).exp();
+        (e[radius + d], e[radius - d]) = (v, v);
     }
     let mut hists = [Hist([[0f32; N]; CELLS]); PARTS];
     // per sample: its four cells' weights (magnitude × window × spatial interpolation),

@@ -378,9 +378,10 @@ impl Detector {
         );
         let mut weights = [0f32; ORI_ROW];
         let expf_scale = -1.0 / (2.0 * sigma_w * sigma_w);
-        for (i, wgt) in weights.iter_mut().enumerate().take(2 * radius + 1) {
-            let d = i as f32 - radius as f32;
-            *wgt = (d * d * expf_scale).exp();
+        // symmetric about the centre: half the exponentials
+        for d in 0..=radius {
+            let v = ((d * d) as f32 * expf_scale).exp();
+            (weights[radius + d], weights[radius - d]) = (v, v);
         }
         let raw = orientation_votes(g, (w, h), (e.r, e.c), radius, &weights);
         let n = ORI_BINS;

@@ -73,18 +73,22 @@ impl Packed {
 
     pub(crate) fn pack(&mut self, descriptors: &[Descriptor]) {
         let n = descriptors.len();
-        let whole = |v: f32| (0.0..=255.0).contains(&v) && v.fract() == 0.0;
+        // whole numbers in 0–255 (`as u8` saturates, and NaN becomes 0)
+        let whole = |v: f32| (v as u8) as f32 == v;
         if !descriptors.iter().all(|d| d.iter().all(|&v| whole(v))) {
             self.len = usize::MAX;
             return;
         }
         self.cols = n.div_ceil(COLS) * COLS;
         self.rows.clear();
-        self.rows.extend(
-            descriptors
-                .iter()
-                .map(|d| std::array::from_fn(|k| d[2 * k] as i32 | (d[2 * k + 1] as i32) << 16)),
-        );
+        self.norms.clear();
+        for d in descriptors {
+            let e: [i32; 128] = std::array::from_fn(|k| d[k] as i32);
+            self.rows
+                .push(std::array::from_fn(|k| e[2 * k] | e[2 * k + 1] << 16));
+            self.norms.push(e.iter().map(|v| v * v).sum());
+        }
+        self.norms.resize(self.cols, PAD_NORM);
         self.columns.clear();
         self.columns.resize(PAIRS * self.cols, 0);
         for (j, row) in self.rows.iter().enumerate() {
@@ -92,13 +96,6 @@ impl Packed {
                 self.columns[k * self.cols + j] = pair;
             }
         }
-        self.norms.clear();
-        self.norms.extend(
-            descriptors
-                .iter()
-                .map(|d| d.iter().map(|&v| (v as i32) * (v as i32)).sum::<i32>()),
-        );
-        self.norms.resize(self.cols, PAD_NORM);
         self.len = n;
     }
 
