@@ -1,5 +1,7 @@
 //! Runs the detector on a synthetic textured image in a loop, for a profiler:
-//! `cargo run --release -p vantage-sift --example profile -- [size] [frames] [evict MiB]`.
+//! `cargo run --release -p vantage-sift --example profile -- [size] [frames] [evict MiB]
+//! [grey file]` (`size` is `W` or `WxH`; a grey file, `W × H` bytes, replaces the synthetic
+//! image, e.g. a simulator render's grey).
 //! With `evict`, that many MiB are written between frames, as the loop's other stages (or
 //! the other engines of `vantage bench sift`) push the detector's buffers out of the cache.
 
@@ -28,6 +30,10 @@ fn main() {
             + 20.0 * (x * 0.5 + (y * 0.3).sin() * 4.0).sin()
             + noise;
         *p = v.clamp(0.0, 255.0) as u8;
+    }
+    if let Some(path) = args.get(3) {
+        img = std::fs::read(path).expect("reading the grey file");
+        assert_eq!(img.len(), width * height, "the grey file is not {width}x{height}");
     }
     let params = Params::default();
     let mut d = Detector::new(params, width, height);
