@@ -33,22 +33,23 @@ fn main() {
     }
     if let Some(path) = args.get(3) {
         img = std::fs::read(path).expect("reading the grey file");
-        assert_eq!(img.len(), width * height, "the grey file is not {width}x{height}");
+        assert_eq!(
+            img.len(),
+            width * height,
+            "the grey file is not {width}x{height}"
+        );
     }
     let params = Params::default();
     let mut d = Detector::new(params, width, height);
     let mut f = Features::for_params(&params);
     let mut other = vec![0u8; arg(2, 0) << 20];
-    let mut times: Vec<f64> = (0..frames)
-        .map(|i| {
-            other.fill(i as u8);
-            std::hint::black_box(&other);
-            let t = std::time::Instant::now();
-            d.detect(&img, &mut f);
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
+    let times = timed(frames, |i| {
+        other.fill(i as u8);
+        std::hint::black_box(&other);
+        let t = std::time::Instant::now();
+        d.detect(&img, &mut f);
+        t.elapsed()
+    });
     println!(
         "{width}x{height}: {} keypoints, ms per frame: min {:.2} p25 {:.2} median {:.2}",
         f.len(),
@@ -63,14 +64,11 @@ fn main() {
     let mut g = Features::for_params(&params);
     d.detect(&shifted, &mut g);
     let mut matches = Vec::with_capacity(params.kept());
-    let mut times: Vec<f64> = (0..frames)
-        .map(|_| {
-            let t = std::time::Instant::now();
-            ratio_matches(&f, &g, 0.75, &mut matches);
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
+    let times = timed(frames, |_| {
+        let t = std::time::Instant::now();
+        ratio_matches(&f, &g, 0.75, &mut matches);
+        t.elapsed()
+    });
     println!(
         "ratio test, {} × {} features: {} matches, ms: min {:.3} median {:.3}",
         f.len(),
@@ -79,4 +77,11 @@ fn main() {
         times[0],
         times[frames / 2]
     );
+}
+
+/// `run(i)` for i in 0..n, its durations in ms, sorted.
+fn timed(n: usize, mut run: impl FnMut(usize) -> std::time::Duration) -> Vec<f64> {
+    let mut times: Vec<f64> = (0..n).map(|i| run(i).as_secs_f64() * 1e3).collect();
+    times.sort_by(f64::total_cmp);
+    times
 }

@@ -1,8 +1,8 @@
 //! Separable Gaussian blur on f32 images with OpenCV's kernel (size `round(8σ + 1) | 1`,
 //! normalised in f64) and border (`BORDER_REFLECT_101`), in one pass down the image through
 //! a ring of horizontally filtered rows. The sums of a block of outputs are written as
-//! plain multiply-adds so the compiler vectorises them; on x86-64 with AVX2 and FMA the same
-//! code is compiled a second time for them and chosen at run time.
+//! plain multiply-adds so the compiler vectorises them; on x86-64 the same code is compiled
+//! again for AVX2 with FMA and for AVX-512 and chosen at run time (`simd::dispatch`).
 
 use crate::simd::mul_add;
 
@@ -39,7 +39,7 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
 /// of adds to keep both floating-point ports busy.
 const BLOCK: usize = 64;
 
-/// Scratch for [`Blur::pump`], sized for the widest image and the largest
+/// Scratch for [`pump`], sized for the widest image and the largest
 /// kernel.
 #[derive(Debug, Clone)]
 pub struct Blur {
@@ -77,32 +77,23 @@ impl Blur {
     pub fn run(&mut self, src: &[f32], dst: &mut [f32], w: usize, h: usize, kernel: &[f32]) {
         let mut ring = ring_for(w, kernel.len());
         let mut at = Progress::default();
-        self.pump(&mut ring, &mut at, src, h, h, dst, (w, h), kernel);
-    }
-
-    /// Goes on with a blur down the image (`at`, its `ring`: [`ring_for`]) as far as the
-    /// source's first `ready` rows allow, writing at most the result's first `until` rows.
-    /// A pyramid level is blurred this way while the one before it is being written, so
-    /// that each row is read again while it is still in the cache.
-    #[allow(clippy::too_many_arguments)]
-    pub fn pump(
-        &mut self,
-        ring: &mut [f32],
-        at: &mut Progress,
-        src: &[f32],
-        ready: usize,
-        until: usize,
-        dst: &mut [f32],
-        (w, h): (usize, usize),
-        kernel: &[f32],
-    ) {
-        blur_rows(self, ring, at, src, ready, until, dst, w, h, kernel)
+        pump(self, &mut ring, &mut at, src, h, h, dst, w, h, kernel);
     }
 }
 
 crate::simd::dispatch! {
+    /// Goes on with a blur of a `w × h` image down the image (`at`, its `ring`:
+    /// [`ring_for`]) as far as the source's first `ready` rows allow, writing at most the
+    /// result's first `until` rows. A pyramid level is blurred this way while the one
+    /// before it is being written, so that each row is read again while it is still in the
+    /// cache.
+    ///
+    /// Each source row is filtered horizontally into the ring as soon as the
+    /// next output row needs it, and each output row is summed from the ring's rows, so the
+    /// intermediate image never leaves the cache (a whole intermediate image made the vertical
+    /// pass wait on memory). `FAST`: a SIMD build (the inner loops fuse their multiply-adds).
     #[allow(clippy::too_many_arguments)]
-    fn blur_rows(
+    pub fn pump(
         b: &mut Blur,
         ring: &mut [f32],
         at: &mut Progress,
@@ -113,63 +104,44 @@ crate::simd::dispatch! {
         w: usize,
         h: usize,
         k: &[f32],
-    ) = blur_rows_portable::<FAST>;
-}
-
-/// Down the image: each source row is filtered horizontally into the ring as soon as the
-/// next output row needs it, and each output row is summed from the ring's rows, so the
-/// intermediate image never leaves the cache (a whole intermediate image made the vertical
-/// pass wait on memory). `FAST`: the CPU has AVX2 and FMA (the inner loops use them).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn blur_rows_portable<const FAST: bool>(
-    b: &mut Blur,
-    ring: &mut [f32],
-    at: &mut Progress,
-    src: &[f32],
-    ready: usize,
-    until: usize,
-    dst: &mut [f32],
-    w: usize,
-    h: usize,
-    k: &[f32],
-) {
-    let r = k.len() / 2;
-    // every row a window needs is among the last 2r + 1 filtered (or all of them)
-    let slots = (2 * r + 1).min(h);
-    let ring = &mut ring[..slots * w];
-    let rows = &mut b.rows[..r];
-    while at.done < until.min(h) {
-        let y = at.done;
-        let last = (y + r).min(h - 1);
-        if last >= ready {
-            return;
+    ) {
+        let r = k.len() / 2;
+        // every row a window needs is among the last 2r + 1 filtered (or all of them)
+        let slots = (2 * r + 1).min(h);
+        let ring = &mut ring[..slots * w];
+        let rows = &mut b.rows[..r];
+        while at.done < until.min(h) {
+            let y = at.done;
+            let last = (y + r).min(h - 1);
+            if last >= ready {
+                return;
+            }
+            while at.filtered <= last {
+                let (next, slot) = (at.filtered, at.filtered % slots);
+                horizontal::<FAST>(
+                    &src[next * w..(next + 1) * w],
+                    &mut b.padded,
+                    &mut ring[slot * w..(slot + 1) * w],
+                    k,
+                );
+                at.filtered += 1;
+            }
+            let pos = |row: isize| reflect101(row, h) % slots * w;
+            for (t, pair) in rows.iter_mut().enumerate() {
+                *pair = (
+                    pos(y as isize + t as isize - r as isize),
+                    pos(y as isize + r as isize - t as isize),
+                );
+            }
+            let centre = &ring[pos(y as isize)..][..w];
+            let out = &mut dst[y * w..(y + 1) * w];
+            // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
+            let mut x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, 0);
+            x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
+            x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
+            vertical::<FAST, 1>(ring, rows, centre, k, out, x);
+            at.done += 1;
         }
-        while at.filtered <= last {
-            let (next, slot) = (at.filtered, at.filtered % slots);
-            horizontal::<FAST>(
-                &src[next * w..(next + 1) * w],
-                &mut b.padded,
-                &mut ring[slot * w..(slot + 1) * w],
-                k,
-            );
-            at.filtered += 1;
-        }
-        let pos = |row: isize| reflect101(row, h) % slots * w;
-        for (t, pair) in rows.iter_mut().enumerate() {
-            *pair = (
-                pos(y as isize + t as isize - r as isize),
-                pos(y as isize + r as isize - t as isize),
-            );
-        }
-        let centre = &ring[pos(y as isize)..][..w];
-        let out = &mut dst[y * w..(y + 1) * w];
-        // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
-        let mut x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, 0);
-        x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
-        x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
-        vertical::<FAST, 1>(ring, rows, centre, k, out, x);
-        at.done += 1;
     }
 }
 
@@ -294,7 +266,18 @@ mod tests {
             let (mut ring, mut at) = (ring_for(w, k.len()), Progress::default());
             let mut pumped = vec![0.0; w * h];
             for ready in (1..=h).step_by(3).chain([h]) {
-                blur.pump(&mut ring, &mut at, &src, ready, h, &mut pumped, (w, h), &k);
+                pump(
+                    &mut blur,
+                    &mut ring,
+                    &mut at,
+                    &src,
+                    ready,
+                    h,
+                    &mut pumped,
+                    w,
+                    h,
+                    &k,
+                );
                 // a row is written once every source row its window reads is there
                 let r = k.len() / 2;
                 assert_eq!(

@@ -149,24 +149,20 @@ impl Gradients {
 crate::simd::dispatch! {
     /// Central differences of one row (`dy` up minus down, OpenCV's sign), as magnitude and
     /// angle; the row's first and last pixels are left alone.
-    fn gradient_row(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32])
-        = gradient_row_portable;
-}
-
-#[inline(always)]
-fn gradient_row_portable(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32]) {
-    let w = mid.len();
-    if w < 3 {
-        return;
-    }
-    let (mag, ori) = (&mut mag[1..w - 1], &mut ori[1..w - 1]);
-    let (right, left) = (&mid[2..], &mid[..w - 2]);
-    let (up, down) = (&up[1..w - 1], &down[1..w - 1]);
-    for i in 0..w - 2 {
-        let dx = right[i] - left[i];
-        let dy = up[i] - down[i];
-        mag[i] = (dx * dx + dy * dy).sqrt();
-        ori[i] = atan2_deg(dy, dx);
+    fn gradient_row(up: &[f32], mid: &[f32], down: &[f32], mag: &mut [f32], ori: &mut [f32]) {
+        let w = mid.len();
+        if w < 3 {
+            return;
+        }
+        let (mag, ori) = (&mut mag[1..w - 1], &mut ori[1..w - 1]);
+        let (right, left) = (&mid[2..], &mid[..w - 2]);
+        let (up, down) = (&up[1..w - 1], &down[1..w - 1]);
+        for i in 0..w - 2 {
+            let dx = right[i] - left[i];
+            let dy = up[i] - down[i];
+            mag[i] = (dx * dx + dy * dy).sqrt();
+            ori[i] = atan2_deg(dy, dx);
+        }
     }
 }
 
@@ -205,8 +201,129 @@ pub fn floor_i(v: f32) -> i32 {
 
 crate::simd::dispatch! {
     /// The descriptor of `kp` on its level's gradients `g` (`w × h`, the level's octave).
-    pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor
-        = describe_portable;
+    pub fn describe(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
+        let Window {
+            pt_x,
+            pt_y,
+            radius,
+            hist_width,
+            ori,
+        } = Window::of(kp, w, h);
+        let (sin_t, cos_t) = ori.to_radians().sin_cos();
+        let bins_per_deg = N as f32 / 360.0;
+        let exp_scale = -1.0 / (D as f32 * D as f32 * 0.5);
+        let (cos_t, sin_t) = (cos_t / hist_width, sin_t / hist_width);
+        // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
+        let mut e = [0f32; ROW];
+        let inv_hw2 = 1.0 / (hist_width * hist_width);
+        // symmetric about the centre: half the exponentials
+        for d in 0..=radius {
+            let v = ((d * d) as f32 * inv_hw2 * exp_scale).exp();
+            (e[radius + d], e[radius - d]) = (v, v);
+        }
+        let mut hists = [Hist([[0f32; N]; CELLS]); PARTS];
+        // per sample: its four cells' weights (magnitude × window × spatial interpolation),
+        // its orientation bin's fraction, and first cell × N + orientation bin
+        let mut weights = [[0f32; ROW]; 4];
+        let mut fracs = [0f32; ROW];
+        let mut cells = [0u32; ROW];
+        let r = radius as isize;
+        let half = (D / 2) as f32 - 0.5;
+        let (inv_cos, inv_sin) = (1.0 / cos_t, 1.0 / sin_t);
+        for i in -r..=r {
+            let y = pt_y + i;
+            if y <= 0 || y >= h as isize - 1 {
+                continue;
+            }
+            // the j for which both bins are inside (−1, D): four linear bounds on j
+            // (a bound one ulp off is harmless: the range keeps a sample of margin at each end
+            // and the exact test below decides)
+            let (mut lo, mut hi) = (-r as f32, r as f32);
+            for (slope, inv, offset) in [
+                (cos_t, inv_cos, -(i as f32) * sin_t),
+                (sin_t, inv_sin, i as f32 * cos_t),
+            ] {
+                // −1 < slope·j + offset + half < D
+                let (a, b) = (-1.0 - half - offset, D as f32 - half - offset);
+                if slope.abs() < 1e-12 {
+                    if !(a < 0.0 && 0.0 < b) {
+                        lo = 1.0;
+                        hi = 0.0;
+                    }
+                } else {
+                    let (p, q) = (a * inv, b * inv);
+                    lo = lo.max(p.min(q));
+                    hi = hi.min(p.max(q));
+                }
+            }
+            let j0 = (floor_i(lo) as isize).max(-r).max(1 - pt_x);
+            let j1 = ((floor_i(hi) + 1) as isize)
+                .min(r)
+                .min(w as isize - 2 - pt_x);
+            if j1 < j0 {
+                continue;
+            }
+            // per sample (vectorised, branch-free): its first cell and orientation bin, the four
+            // cells' weights and the orientation fraction; then the votes, a whole cell's
+            // orientation vector at a time, into one of the partial histograms in turn
+            let n = (j1 - j0 + 1) as usize;
+            // whole vectors: the samples past n (the gradients' slack or the next pixels) vote 0
+            let nv = n.div_ceil(LANES) * LANES;
+            let k0 = y as usize * w + (pt_x + j0) as usize;
+            let (mags, oris) = (&g.mag[k0..k0 + nv], &g.ori[k0..k0 + nv]);
+            let ew = &e[(j0 + r) as usize..(j0 + r) as usize + nv];
+            let ei = e[(i + r) as usize];
+            let (jf0, fi) = (j0 as f32, i as f32);
+            let cells = &mut cells[..nv];
+            for t in 0..nv {
+                let j = jf0 + STEPS[t];
+                let rbin = j * sin_t + fi * cos_t + half;
+                let cbin = j * cos_t - fi * sin_t + half;
+                let o = (oris[t] - ori) * bins_per_deg;
+                let obin = if o < 0.0 { o + N as f32 } else { o };
+                // the interval is computed in floats: the exact test for its ends zeroes the votes
+                let inside = rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32 && t < n;
+                let m = mags[t] * ei * ew[t];
+                let mag = if inside { m } else { 0.0 };
+                let (rbin, cbin) = if inside { (rbin, cbin) } else { (0.0, 0.0) };
+                // floors in floats (one rounding instruction each in the SIMD builds) and one
+                // conversion, of the cell index
+                let (r0, c0, o0) = (rbin.floor(), cbin.floor(), obin.floor());
+                let (rf, cf, of) = (rbin - r0, cbin - c0, obin - o0);
+                let o0 = if o0 >= N as f32 { o0 - N as f32 } else { o0 };
+                let v_r1 = mag * rf;
+                let v_r0 = mag - v_r1;
+                let v_rc11 = v_r1 * cf;
+                let v_rc01 = v_r0 * cf;
+                weights[0][t] = v_r0 - v_rc01;
+                weights[1][t] = v_rc01;
+                weights[2][t] = v_r1 - v_rc11;
+                weights[3][t] = v_rc11;
+                fracs[t] = of;
+                let cell = ((r0 + 1.0) * (D + 2) as f32 + c0 + 1.0) * N as f32 + o0;
+                // SAFETY: a small whole number: r0 and c0 are in [−1, D − 1], o0 in [0, N − 1]
+                cells[t] = unsafe { cell.to_int_unchecked::<i32>() } as u32;
+            }
+            for (t, &idx) in cells[..n].iter().enumerate() {
+                // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the compiler see
+                // that the sample's cells lie inside the histogram, and check nothing per vote
+                let (cell, o0) = ((idx as usize / N).min(CELLS - (D + 4)), idx as usize % N);
+                // 1 − of in bin o0 and of in the next (wrapped): two table rows and one multiply-add
+                let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
+                let of = fracs[t];
+                let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
+                let block = &mut hists[t % PARTS].0[cell..cell + D + 4];
+                for (k, at) in [0, 1, D + 2, D + 3].into_iter().enumerate() {
+                    let wk = weights[k][t];
+                    let bins = &mut block[at];
+                    for l in 0..N {
+                        bins[l] += ov[l] * wk;
+                    }
+                }
+            }
+        }
+        finish(sum_parts(&hists))
+    }
 }
 
 /// Where a keypoint's descriptor window lies on its level.
@@ -248,131 +365,6 @@ impl Window {
 pub fn rows_read(kp: &Keypoint, w: usize, h: usize) -> usize {
     let win = Window::of(kp, w, h);
     (win.pt_y + win.radius as isize + 1).clamp(0, h as isize) as usize
-}
-
-#[inline(always)]
-fn describe_portable(kp: &Keypoint, g: &LevelGradients, w: usize, h: usize) -> Descriptor {
-    let Window {
-        pt_x,
-        pt_y,
-        radius,
-        hist_width,
-        ori,
-    } = Window::of(kp, w, h);
-    let (sin_t, cos_t) = ori.to_radians().sin_cos();
-    let bins_per_deg = N as f32 / 360.0;
-    let exp_scale = -1.0 / (D as f32 * D as f32 * 0.5);
-    let (cos_t, sin_t) = (cos_t / hist_width, sin_t / hist_width);
-    // the window weight is radial, so it factors: exp(-(i²+j²)·s/hw²) = e(i)·e(j)
-    let mut e = [0f32; ROW];
-    let inv_hw2 = 1.0 / (hist_width * hist_width);
-    // symmetric about the centre: half the exponentials
-    for d in 0..=radius {
-        let v = ((d * d) as f32 * inv_hw2 * exp_scale).exp();
-        (e[radius + d], e[radius - d]) = (v, v);
-    }
-    let mut hists = [Hist([[0f32; N]; CELLS]); PARTS];
-    // per sample: its four cells' weights (magnitude × window × spatial interpolation),
-    // its orientation bin's fraction, and first cell × N + orientation bin
-    let mut weights = [[0f32; ROW]; 4];
-    let mut fracs = [0f32; ROW];
-    let mut cells = [0u32; ROW];
-    let r = radius as isize;
-    let half = (D / 2) as f32 - 0.5;
-    let (inv_cos, inv_sin) = (1.0 / cos_t, 1.0 / sin_t);
-    for i in -r..=r {
-        let y = pt_y + i;
-        if y <= 0 || y >= h as isize - 1 {
-            continue;
-        }
-        // the j for which both bins are inside (−1, D): four linear bounds on j
-        // (a bound one ulp off is harmless: the range keeps a sample of margin at each end
-        // and the exact test below decides)
-        let (mut lo, mut hi) = (-r as f32, r as f32);
-        for (slope, inv, offset) in [
-            (cos_t, inv_cos, -(i as f32) * sin_t),
-            (sin_t, inv_sin, i as f32 * cos_t),
-        ] {
-            // −1 < slope·j + offset + half < D
-            let (a, b) = (-1.0 - half - offset, D as f32 - half - offset);
-            if slope.abs() < 1e-12 {
-                if !(a < 0.0 && 0.0 < b) {
-                    lo = 1.0;
-                    hi = 0.0;
-                }
-            } else {
-                let (p, q) = (a * inv, b * inv);
-                lo = lo.max(p.min(q));
-                hi = hi.min(p.max(q));
-            }
-        }
-        let j0 = (floor_i(lo) as isize).max(-r).max(1 - pt_x);
-        let j1 = ((floor_i(hi) + 1) as isize)
-            .min(r)
-            .min(w as isize - 2 - pt_x);
-        if j1 < j0 {
-            continue;
-        }
-        // per sample (vectorised, branch-free): its first cell and orientation bin, the four
-        // cells' weights and the orientation fraction; then the votes, a whole cell's
-        // orientation vector at a time, into one of the partial histograms in turn
-        let n = (j1 - j0 + 1) as usize;
-        // whole vectors: the samples past n (the gradients' slack or the next pixels) vote 0
-        let nv = n.div_ceil(LANES) * LANES;
-        let k0 = y as usize * w + (pt_x + j0) as usize;
-        let (mags, oris) = (&g.mag[k0..k0 + nv], &g.ori[k0..k0 + nv]);
-        let ew = &e[(j0 + r) as usize..(j0 + r) as usize + nv];
-        let ei = e[(i + r) as usize];
-        let (jf0, fi) = (j0 as f32, i as f32);
-        let cells = &mut cells[..nv];
-        for t in 0..nv {
-            let j = jf0 + STEPS[t];
-            let rbin = j * sin_t + fi * cos_t + half;
-            let cbin = j * cos_t - fi * sin_t + half;
-            let o = (oris[t] - ori) * bins_per_deg;
-            let obin = if o < 0.0 { o + N as f32 } else { o };
-            // the interval is computed in floats: the exact test for its ends zeroes the votes
-            let inside = rbin > -1.0 && rbin < D as f32 && cbin > -1.0 && cbin < D as f32 && t < n;
-            let m = mags[t] * ei * ew[t];
-            let mag = if inside { m } else { 0.0 };
-            let (rbin, cbin) = if inside { (rbin, cbin) } else { (0.0, 0.0) };
-            // floors in floats (one rounding instruction each in the SIMD builds) and one
-            // conversion, of the cell index
-            let (r0, c0, o0) = (rbin.floor(), cbin.floor(), obin.floor());
-            let (rf, cf, of) = (rbin - r0, cbin - c0, obin - o0);
-            let o0 = if o0 >= N as f32 { o0 - N as f32 } else { o0 };
-            let v_r1 = mag * rf;
-            let v_r0 = mag - v_r1;
-            let v_rc11 = v_r1 * cf;
-            let v_rc01 = v_r0 * cf;
-            weights[0][t] = v_r0 - v_rc01;
-            weights[1][t] = v_rc01;
-            weights[2][t] = v_r1 - v_rc11;
-            weights[3][t] = v_rc11;
-            fracs[t] = of;
-            let cell = ((r0 + 1.0) * (D + 2) as f32 + c0 + 1.0) * N as f32 + o0;
-            // SAFETY: a small whole number: r0 and c0 are in [−1, D − 1], o0 in [0, N − 1]
-            cells[t] = unsafe { cell.to_int_unchecked::<i32>() } as u32;
-        }
-        for (t, &idx) in cells[..n].iter().enumerate() {
-            // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the compiler see
-            // that the sample's cells lie inside the histogram, and check nothing per vote
-            let (cell, o0) = ((idx as usize / N).min(CELLS - (D + 4)), idx as usize % N);
-            // 1 − of in bin o0 and of in the next (wrapped): two table rows and one multiply-add
-            let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
-            let of = fracs[t];
-            let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
-            let block = &mut hists[t % PARTS].0[cell..cell + D + 4];
-            for (k, at) in [0, 1, D + 2, D + 3].into_iter().enumerate() {
-                let wk = weights[k][t];
-                let bins = &mut block[at];
-                for l in 0..N {
-                    bins[l] += ov[l] * wk;
-                }
-            }
-        }
-    }
-    finish(sum_parts(&hists))
 }
 
 /// The descriptor from its `(D+2)×(D+2)` cells of `N` bins: the inner 4×4, the 0.2 clamp

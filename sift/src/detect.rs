@@ -437,57 +437,49 @@ crate::simd::dispatch! {
         at: (usize, usize),
         radius: usize,
         weights: &[f32; ORI_ROW],
-    ) -> [f32; ORI_BINS] = orientation_votes_portable;
-}
-
-#[inline(always)]
-fn orientation_votes_portable(
-    g: &LevelGradients,
-    (w, h): (usize, usize),
-    (r, c): (usize, usize),
-    radius: usize,
-    weights: &[f32; ORI_ROW],
-) -> [f32; ORI_BINS] {
-    // per row: the samples' bins and weighted magnitudes in whole vectors, then their
-    // votes into one of four histograms in turn (`simd::sum4`)
-    let mut raws = [[0f32; ORI_BINS]; 4];
-    let mut bins = [0u32; ORI_ROW];
-    let mut votes = [0f32; ORI_ROW];
-    let (r0, c0) = (r as isize, c as isize);
-    let rad = radius as isize;
-    // columns 1..=w−2 of the window: gradients are zero on the border
-    let j0 = (-rad).max(1 - c0);
-    let j1 = rad.min(w as isize - 2 - c0);
-    if j1 >= j0 {
-        let n = (j1 - j0 + 1) as usize;
-        let wj = &weights[(j0 + rad) as usize..(j0 + rad) as usize + n];
-        for i in -rad..=rad {
-            let y = r0 + i;
-            if y <= 0 || y >= h as isize - 1 {
-                continue;
-            }
-            let k0 = y as usize * w + (c0 + j0) as usize;
-            let (mags, oris) = (&g.mag[k0..k0 + n], &g.ori[k0..k0 + n]);
-            let wi = weights[(i + rad) as usize];
-            for t in 0..n {
-                // round half up: the angle is never negative
-                // SAFETY: ori is in [0, 360), so the product is in [0.5, 36.5)
-                let b = unsafe {
-                    ((ORI_BINS as f32 / 360.0) * oris[t] + 0.5).to_int_unchecked::<u32>()
-                };
-                bins[t] = if b >= ORI_BINS as u32 {
-                    b - ORI_BINS as u32
-                } else {
-                    b
-                };
-                votes[t] = wi * wj[t] * mags[t];
-            }
-            for (t, (&b, &v)) in bins[..n].iter().zip(&votes[..n]).enumerate() {
-                raws[t & 3][b as usize] += v;
+    ) -> [f32; ORI_BINS] {
+        let ((w, h), (r, c)) = (dims, at);
+        // per row: the samples' bins and weighted magnitudes in whole vectors, then their
+        // votes into one of four histograms in turn (`simd::sum4`)
+        let mut raws = [[0f32; ORI_BINS]; 4];
+        let mut bins = [0u32; ORI_ROW];
+        let mut votes = [0f32; ORI_ROW];
+        let (r0, c0) = (r as isize, c as isize);
+        let rad = radius as isize;
+        // columns 1..=w−2 of the window: gradients are zero on the border
+        let j0 = (-rad).max(1 - c0);
+        let j1 = rad.min(w as isize - 2 - c0);
+        if j1 >= j0 {
+            let n = (j1 - j0 + 1) as usize;
+            let wj = &weights[(j0 + rad) as usize..(j0 + rad) as usize + n];
+            for i in -rad..=rad {
+                let y = r0 + i;
+                if y <= 0 || y >= h as isize - 1 {
+                    continue;
+                }
+                let k0 = y as usize * w + (c0 + j0) as usize;
+                let (mags, oris) = (&g.mag[k0..k0 + n], &g.ori[k0..k0 + n]);
+                let wi = weights[(i + rad) as usize];
+                for t in 0..n {
+                    // round half up: the angle is never negative
+                    // SAFETY: ori is in [0, 360), so the product is in [0.5, 36.5)
+                    let b = unsafe {
+                        ((ORI_BINS as f32 / 360.0) * oris[t] + 0.5).to_int_unchecked::<u32>()
+                    };
+                    bins[t] = if b >= ORI_BINS as u32 {
+                        b - ORI_BINS as u32
+                    } else {
+                        b
+                    };
+                    votes[t] = wi * wj[t] * mags[t];
+                }
+                for (t, (&b, &v)) in bins[..n].iter().zip(&votes[..n]).enumerate() {
+                    raws[t & 3][b as usize] += v;
+                }
             }
         }
+        crate::simd::sum4(&raws)
     }
-    crate::simd::sum4(&raws)
 }
 
 crate::simd::dispatch! {
@@ -502,7 +494,28 @@ crate::simd::dispatch! {
         col_lo: &mut [f32],
         hi: &mut [f32],
         lo: &mut [f32],
-    ) = window3_portable;
+    ) {
+        let n = hi.len();
+        let (col_hi, col_lo) = (&mut col_hi[..n + 2], &mut col_lo[..n + 2]);
+        let (below, above) = (
+            below.map(|row| &row[..n + 2]),
+            above.map(|row| &row[..n + 2]),
+        );
+        for i in 0..n + 2 {
+            let (a, b, c) = (
+                above[0][i] - below[0][i],
+                above[1][i] - below[1][i],
+                above[2][i] - below[2][i],
+            );
+            col_hi[i] = max(max(a, b), c);
+            col_lo[i] = min(min(a, b), c);
+        }
+        let lo = &mut lo[..n];
+        for i in 0..n {
+            hi[i] = max(max(col_hi[i], col_hi[i + 1]), col_hi[i + 2]);
+            lo[i] = min(min(col_lo[i], col_lo[i + 1]), col_lo[i + 2]);
+        }
+    }
 }
 
 // plain compares (no NaN handling: the DoG is finite), one vmaxps / vminps each
@@ -524,37 +537,6 @@ fn min(a: f32, b: f32) -> f32 {
     }
 }
 
-#[inline(always)]
-fn window3_portable(
-    below: [&[f32]; 3],
-    above: [&[f32]; 3],
-    col_hi: &mut [f32],
-    col_lo: &mut [f32],
-    hi: &mut [f32],
-    lo: &mut [f32],
-) {
-    let n = hi.len();
-    let (col_hi, col_lo) = (&mut col_hi[..n + 2], &mut col_lo[..n + 2]);
-    let (below, above) = (
-        below.map(|row| &row[..n + 2]),
-        above.map(|row| &row[..n + 2]),
-    );
-    for i in 0..n + 2 {
-        let (a, b, c) = (
-            above[0][i] - below[0][i],
-            above[1][i] - below[1][i],
-            above[2][i] - below[2][i],
-        );
-        col_hi[i] = max(max(a, b), c);
-        col_lo[i] = min(min(a, b), c);
-    }
-    let lo = &mut lo[..n];
-    for i in 0..n {
-        hi[i] = max(max(col_hi[i], col_hi[i + 1]), col_hi[i + 2]);
-        lo[i] = min(min(col_lo[i], col_lo[i + 1]), col_lo[i + 2]);
-    }
-}
-
 crate::simd::dispatch! {
     /// `mask[i]` = 1 where the DoG sample `centre[1][i] − centre[0][i]` is above `threshold`
     /// in magnitude and, by sign, no smaller (or no larger) than its 26 neighbours: `his`
@@ -567,26 +549,17 @@ crate::simd::dispatch! {
         los: [&[f32]; 3],
         threshold: f32,
         mask: &mut [u8],
-    ) = extrema_portable;
-}
-
-#[inline(always)]
-fn extrema_portable(
-    centre: [&[f32]; 2],
-    his: [&[f32]; 3],
-    los: [&[f32]; 3],
-    threshold: f32,
-    mask: &mut [u8],
-) {
-    let n = mask.len();
-    let (below, above) = (&centre[0][..n], &centre[1][..n]);
-    let (his, los) = (his.map(|r| &r[..n]), los.map(|r| &r[..n]));
-    for i in 0..n {
-        let v = above[i] - below[i];
-        let hi = max(max(his[0][i], his[1][i]), his[2][i]);
-        let lo = min(min(los[0][i], los[1][i]), los[2][i]);
-        let keep = (v > threshold && v >= hi) | (v < -threshold && v <= lo);
-        mask[i] = keep as u8;
+    ) {
+        let n = mask.len();
+        let (below, above) = (&centre[0][..n], &centre[1][..n]);
+        let (his, los) = (his.map(|r| &r[..n]), los.map(|r| &r[..n]));
+        for i in 0..n {
+            let v = above[i] - below[i];
+            let hi = max(max(his[0][i], his[1][i]), his[2][i]);
+            let lo = min(min(los[0][i], los[1][i]), los[2][i]);
+            let keep = (v > threshold && v >= hi) | (v < -threshold && v <= lo);
+            mask[i] = keep as u8;
+        }
     }
 }
 

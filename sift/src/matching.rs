@@ -149,34 +149,30 @@ fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
 }
 
 crate::simd::dispatch! {
-    fn match_packed_plain(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>)
-        = match_packed_portable;
-}
-
-#[inline(always)]
-fn match_packed_portable(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
-    let r2 = ratio * ratio;
-    for (i, row) in a.rows.iter().enumerate() {
-        let mut near = Nearest::NONE;
-        for jb in (0..b.cols).step_by(COLS) {
-            let mut dot = [0i32; COLS];
-            for (k, &pa) in row.iter().enumerate() {
-                let (a0, a1) = (pa as i16 as i32, pa >> 16);
-                let col = &b.columns[k * b.cols + jb..k * b.cols + jb + COLS];
+    fn match_packed_plain(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
+        let r2 = ratio * ratio;
+        for (i, row) in a.rows.iter().enumerate() {
+            let mut near = Nearest::NONE;
+            for jb in (0..b.cols).step_by(COLS) {
+                let mut dot = [0i32; COLS];
+                for (k, &pa) in row.iter().enumerate() {
+                    let (a0, a1) = (pa as i16 as i32, pa >> 16);
+                    let col = &b.columns[k * b.cols + jb..k * b.cols + jb + COLS];
+                    for l in 0..COLS {
+                        dot[l] += a0 * (col[l] as i16 as i32) + a1 * (col[l] >> 16);
+                    }
+                }
                 for l in 0..COLS {
-                    dot[l] += a0 * (col[l] as i16 as i32) + a1 * (col[l] >> 16);
+                    let d = a.norms[i] + b.norms[jb + l] - 2 * dot[l];
+                    near.add(d, (jb + l) as u32);
                 }
             }
-            for l in 0..COLS {
-                let d = a.norms[i] + b.norms[jb + l] - 2 * dot[l];
-                near.add(d, (jb + l) as u32);
+            if near.keep(r2) {
+                out.push(Match {
+                    a: i as u32,
+                    b: near.at,
+                });
             }
-        }
-        if near.keep(r2) {
-            out.push(Match {
-                a: i as u32,
-                b: near.at,
-            });
         }
     }
 }
@@ -195,7 +191,7 @@ mod vnni {
     /// is multiplied into this many.
     const TILE: usize = 4;
 
-    /// [`super::match_packed_portable`] four features of `a` and 32 of `b` at a time, the
+    /// [`super::match_packed_plain`] four features of `a` and 32 of `b` at a time, the
     /// nearest two kept per lane (a lane sees its columns in order) and merged at the end.
     ///
     /// # Safety
@@ -287,8 +283,29 @@ mod vnni {
 }
 
 crate::simd::dispatch! {
-    fn match_descriptors(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>)
-        = match_portable::<FAST>;
+    fn match_descriptors(a: &[Descriptor], b: &[Descriptor], ratio: f32, out: &mut Vec<Match>) {
+        let r2 = ratio * ratio;
+        for (i, da) in a.iter().enumerate() {
+            let (mut best, mut second, mut best_j) = (f32::INFINITY, f32::INFINITY, 0usize);
+            for (j, db) in b.iter().enumerate() {
+                let d = squared_distance::<FAST>(da, db);
+                if d < best {
+                    second = best;
+                    best = d;
+                    best_j = j;
+                } else if d < second {
+                    second = d;
+                }
+            }
+            // on distances: best < ratio · second ⇔ best² < ratio² · second²
+            if best < r2 * second {
+                out.push(Match {
+                    a: i as u32,
+                    b: best_j as u32,
+                });
+            }
+        }
+    }
 }
 
 /// Squared L2 distance. The entries are whole numbers in 0–255, so every partial sum
@@ -312,36 +329,6 @@ fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
     }
     let s = [s[0] + s[4], s[1] + s[5], s[2] + s[6], s[3] + s[7]];
     (s[0] + s[2]) + (s[1] + s[3])
-}
-
-#[inline(always)]
-fn match_portable<const FAST: bool>(
-    a: &[Descriptor],
-    b: &[Descriptor],
-    ratio: f32,
-    out: &mut Vec<Match>,
-) {
-    let r2 = ratio * ratio;
-    for (i, da) in a.iter().enumerate() {
-        let (mut best, mut second, mut best_j) = (f32::INFINITY, f32::INFINITY, 0usize);
-        for (j, db) in b.iter().enumerate() {
-            let d = squared_distance::<FAST>(da, db);
-            if d < best {
-                second = best;
-                best = d;
-                best_j = j;
-            } else if d < second {
-                second = d;
-            }
-        }
-        // on distances: best < ratio · second ⇔ best² < ratio² · second²
-        if best < r2 * second {
-            out.push(Match {
-                a: i as u32,
-                b: best_j as u32,
-            });
-        }
-    }
 }
 
 #[cfg(test)]
@@ -420,7 +407,7 @@ mod tests {
             b.pack();
             assert!(a.packed.holds(&a.descriptors) && b.packed.holds(&b.descriptors));
             ratio_matches(&a, &b, 0.9, &mut packed);
-            match_packed_portable(&a.packed, &b.packed, 0.9, &mut plain);
+            match_packed_plain(&a.packed, &b.packed, 0.9, &mut plain);
             assert_eq!(packed, direct, "{na} × {nb}");
             assert_eq!(plain, direct, "{na} × {nb}");
             // entries of 0 or 255 only: the copy altered by one is often the copy itself, and

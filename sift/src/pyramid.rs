@@ -3,7 +3,7 @@
 //! the detector takes its rows' differences as it scans (the same values, one subtraction
 //! each), which saves writing and reading back five images an octave.
 
-use crate::blur::{gaussian_kernel, ring_for, Blur, Progress};
+use crate::blur::{gaussian_kernel, pump, ring_for, Blur, Progress};
 use crate::Params;
 
 /// Blur assumed already in the camera image (Lowe's 0.5).
@@ -127,8 +127,18 @@ impl Pyramid {
                     let at = &mut self.progress[0];
                     let k = &self.base_kernel;
                     let (ring, dst) = (&mut self.rings[0], &mut octave[0]);
-                    self.blur
-                        .pump(ring, at, &self.base, bh, y + 1, dst, (bw, bh), k);
+                    pump(
+                        &mut self.blur,
+                        ring,
+                        at,
+                        &self.base,
+                        bh,
+                        y + 1,
+                        dst,
+                        bw,
+                        bh,
+                        k,
+                    );
                 } else {
                     // every other pixel of the previous octave's level `layers` (2σ)
                     let src = &done[(o - 1) * levels + layers];
@@ -143,8 +153,19 @@ impl Pyramid {
                     let (before, rest) = octave.split_at_mut(i);
                     let (at, ring) = (&mut self.progress[i], &mut self.rings[i]);
                     let k = &self.kernels[i];
-                    self.blur
-                        .pump(ring, at, &before[i - 1], ready, h, &mut rest[0], (w, h), k);
+                    let src = &before[i - 1];
+                    pump(
+                        &mut self.blur,
+                        ring,
+                        at,
+                        src,
+                        ready,
+                        h,
+                        &mut rest[0],
+                        w,
+                        h,
+                        k,
+                    );
                 }
             }
         }

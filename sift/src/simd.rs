@@ -1,68 +1,44 @@
 //! The run-time choice of a kernel's AVX2 build, and what the kernels share for it.
 
-/// `fn NAME(args) -> T = PORTABLE;` defines `NAME`, which calls `PORTABLE(args)` compiled a
-/// second time for AVX2 when the CPU has it (checked at each call: a cached flag), and as it
-/// is otherwise. `PORTABLE` is `#[inline(always)]` plain Rust written so that the compiler
-/// vectorises it; inlined into the AVX2 copy, its loops run on 256-bit lanes.
-///
-/// `= PORTABLE::<FAST>;` does the same for AVX2 with FMA, and passes whether they are there
-/// as `PORTABLE`'s one const parameter (for [`mul_add`] and explicit intrinsics).
+/// `fn NAME(args) -> T { BODY }` defines `NAME`, whose body is compiled three times: as it
+/// is, for AVX2 with FMA, and for AVX-512 (F, VL, BW, DQ), the build chosen at each call by
+/// what the CPU has (a cached flag). `BODY` is plain Rust written so that the compiler
+/// vectorises it; in the SIMD builds its loops run on 256- or 512-bit lanes. It sees a
+/// `const FAST: bool`, true in the SIMD builds, for [`mul_add`] and explicit intrinsics.
 macro_rules! dispatch {
     (
         $(#[$meta:meta])*
-        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $portable:ident;
+        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block
     ) => {
         $(#[$meta])*
         $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
+            fn portable<const FAST: bool>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
-            if $crate::simd::avx512() {
-                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
-                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
-                    $portable($($arg),*)
-                }
-                // SAFETY: the CPU has AVX-512 F/VL/BW/DQ, AVX2 and FMA (checked above)
-                return unsafe { avx512($($arg),*) };
-            }
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $portable($($arg),*)
-                }
-                // SAFETY: the CPU has AVX2 (checked above)
-                return unsafe { avx2($($arg),*) };
-            }
-            $portable($($arg),*)
-        }
-    };
-    (
-        $(#[$meta:meta])*
-        $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)?
-            = $portable:ident::<FAST>;
-    ) => {
-        $(#[$meta])*
-        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            if $crate::simd::avx512() {
-                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
-                unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
-                    $portable::<true>($($arg),*)
-                }
-                // SAFETY: the CPU has AVX-512 F/VL/BW/DQ, AVX2 and FMA (checked above)
-                return unsafe { avx512($($arg),*) };
-            }
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
             {
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
-                    $portable::<true>($($arg),*)
+                if $crate::simd::avx512() {
+                    #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
+                    #[allow(clippy::too_many_arguments)]
+                    unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                        portable::<true>($($arg),*)
+                    }
+                    // SAFETY: the CPU has AVX-512 F/VL/BW/DQ, AVX2 and FMA (checked above)
+                    return unsafe { avx512($($arg),*) };
                 }
-                // SAFETY: the CPU has AVX2 and FMA (checked above)
-                return unsafe { avx2_fma($($arg),*) };
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    #[target_feature(enable = "avx2,fma")]
+                    #[allow(clippy::too_many_arguments)]
+                    unsafe fn avx2_fma($($arg: $ty),*) $(-> $ret)? {
+                        portable::<true>($($arg),*)
+                    }
+                    // SAFETY: the CPU has AVX2 and FMA (checked above)
+                    return unsafe { avx2_fma($($arg),*) };
+                }
             }
-            $portable::<false>($($arg),*)
+            portable::<false>($($arg),*)
         }
     };
 }
