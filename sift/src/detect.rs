@@ -5,7 +5,7 @@
 use crate::describe::{describe, rows_read, Gradients, LevelGradients};
 use crate::pyramid::Pyramid;
 use crate::{Features, Keypoint, Params};
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, VecDeque};
 
 /// Extrema closer than this to an octave's edge are skipped.
 const BORDER: usize = 5;
@@ -43,6 +43,8 @@ pub struct Detector {
     column_min: Vec<f32>,
     /// The kept keypoints' indices in the order they are described.
     order: Vec<u32>,
+    /// Pixels of an octave that passed the extremum test, to refine: (layer, row, column).
+    pending: VecDeque<(u32, u32, u32)>,
 }
 
 /// A refined extremum, in its octave's pixels.
@@ -63,6 +65,14 @@ impl Extremum {
         self.contrast.abs()
     }
 }
+
+/// A refinement that would read rows of its octave not built yet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NotReady;
+
+/// Rows a pixel's refinement waits behind the newest one built: its steps mostly move a row
+/// or none, so most refine on the first try, while their rows are still in the cache.
+const REFINE_LAG: usize = 6;
 
 /// An extremum ordered by weakness, so that a max-heap keeps the weakest on top.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -105,6 +115,10 @@ impl Detector {
             column_max: vec![0.0; row + 2],
             column_min: vec![0.0; row + 2],
             order: Vec::with_capacity(params.capacity()),
+            // a whole row's worst case, and room for a textured octave's candidates
+            pending: VecDeque::with_capacity(
+                (params.octave_layers * row).max(8 * params.capacity()),
+            ),
         }
     }
 
@@ -115,12 +129,12 @@ impl Detector {
             grey.len() >= self.width * self.height,
             "grey image too small"
         );
-        self.pyramid.build(grey, self.width, self.height);
+        self.pyramid.start(grey, self.width, self.height);
         self.grads.reset();
         self.candidates.clear();
         self.overflow = 0;
         for o in 0..self.pyramid.octaves {
-            self.scan(o);
+            self.build_and_scan(o);
         }
         // OpenCV orients every extremum, then keeps the strongest keypoints; a keypoint's
         // response is its extremum's, so orienting the extrema strongest first until the cap
@@ -190,57 +204,105 @@ impl Detector {
         out.pack();
     }
 
-    /// Every layer of octave `o`, row by row: each DoG layer's 3×3 maximum and minimum of
-    /// the row once ([`window3`], from the Gaussian levels), then per layer the test against
-    /// its own and its two neighbours' ([`extrema`]), and refinement of the few that pass.
-    fn scan(&mut self, o: usize) {
+    /// Builds octave `o` and finds its extrema. Each row is tested as soon as every level
+    /// holds the rows its 3×3×3 neighbourhoods read, and the pixels that pass are refined,
+    /// in the order they were found, a few rows later (refinement may move to other rows:
+    /// one that would read a row not yet built waits, and those behind it with it), while
+    /// the rows are still in the cache. Should the waiting pixels fill `pending`, the rest
+    /// of the octave is tested after it is built, with the same results.
+    fn build_and_scan(&mut self, o: usize) {
         let (w, h) = self.pyramid.dims[o];
-        if w <= 2 * BORDER || h <= 2 * BORDER {
-            return;
+        self.pyramid.begin_octave();
+        self.pending.clear();
+        let scans = w > 2 * BORDER && h > 2 * BORDER;
+        let span = w.saturating_sub(2 * BORDER);
+        // the next row to test; it stays put once `pending` cannot hold a row's worst case
+        let mut next = scans.then_some(BORDER);
+        for y in 0..h {
+            self.pyramid.advance(o, y);
+            let ready = self.pyramid.rows_ready();
+            while let Some(r) = next.filter(|&r| r < h - BORDER && r + 1 < ready) {
+                let room = self.pending.capacity() - self.pending.len();
+                if self.params.octave_layers * span > room {
+                    break;
+                }
+                self.mark(o, r);
+                next = Some(r + 1);
+            }
+            self.refine_pending(o, ready);
         }
+        self.refine_pending(o, h);
+        if let Some(from) = next {
+            for r in from..h.saturating_sub(BORDER) {
+                self.mark(o, r);
+                self.refine_pending(o, h);
+            }
+        }
+    }
+
+    /// Refines the pixels in `pending` in order, and keeps the extrema they give, while the
+    /// octave's first `rows` rows are enough (all of them once `rows` is its height).
+    fn refine_pending(&mut self, o: usize, rows: usize) {
+        let complete = rows == self.pyramid.dims[o].1;
+        while let Some(&(layer, r, c)) = self.pending.front() {
+            if !complete && r as usize + REFINE_LAG >= rows {
+                return;
+            }
+            let at = (layer as usize, r as usize, c as usize);
+            match self.refine(o, at, rows) {
+                Err(NotReady) => return,
+                Ok(found) => {
+                    self.pending.pop_front();
+                    if let Some(e) = found {
+                        self.keep(e);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Row `r` of every layer of octave `o`: each DoG layer's 3×3 maximum and minimum of the
+    /// row once ([`window3`], from the Gaussian levels), then per layer the test against its
+    /// own and its two neighbours' ([`extrema`]); the pixels that pass go to `pending`.
+    fn mark(&mut self, o: usize, r: usize) {
+        let (w, _) = self.pyramid.dims[o];
         let layers = self.params.octave_layers;
         let threshold = (0.5 * self.params.contrast_threshold / layers as f32 * 255.0).floor();
         let levels = self.pyramid.levels;
         let span = w - 2 * BORDER;
-        for r in BORDER..h - BORDER {
-            let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
-            // rows y − 1, y, y + 1 of Gaussian level l, one extra sample at each end
-            let rows = move |l: usize| {
-                [r - 1, r, r + 1].map(|y| &gauss[l][y * w + BORDER - 1..y * w + BORDER + span + 1])
-            };
-            for l in 0..levels - 1 {
-                window3(
-                    rows(l),
-                    rows(l + 1),
-                    &mut self.column_max[..span + 2],
-                    &mut self.column_min[..span + 2],
-                    &mut self.window_max[l][..span],
-                    &mut self.window_min[l][..span],
-                );
-            }
-            for layer in 1..=layers {
-                {
-                    let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
-                    let (below, above) = (&gauss[layer][r * w..], &gauss[layer + 1][r * w..]);
-                    let his = [layer - 1, layer, layer + 1].map(|l| &self.window_max[l][..span]);
-                    let los = [layer - 1, layer, layer + 1].map(|l| &self.window_min[l][..span]);
-                    let centre = [&below[BORDER..BORDER + span], &above[BORDER..BORDER + span]];
-                    extrema(centre, his, los, threshold, &mut self.mask[..span]);
+        let gauss = &self.pyramid.gauss[o * levels..(o + 1) * levels];
+        // rows y − 1, y, y + 1 of Gaussian level l, one extra sample at each end
+        let rows = move |l: usize| {
+            [r - 1, r, r + 1].map(|y| &gauss[l][y * w + BORDER - 1..y * w + BORDER + span + 1])
+        };
+        for l in 0..levels - 1 {
+            window3(
+                rows(l),
+                rows(l + 1),
+                &mut self.column_max[..span + 2],
+                &mut self.column_min[..span + 2],
+                &mut self.window_max[l][..span],
+                &mut self.window_min[l][..span],
+            );
+        }
+        for layer in 1..=layers {
+            let (below, above) = (&gauss[layer][r * w..], &gauss[layer + 1][r * w..]);
+            let his = [layer - 1, layer, layer + 1].map(|l| &self.window_max[l][..span]);
+            let los = [layer - 1, layer, layer + 1].map(|l| &self.window_min[l][..span]);
+            let centre = [&below[BORDER..BORDER + span], &above[BORDER..BORDER + span]];
+            extrema(centre, his, los, threshold, &mut self.mask[..span]);
+            let mut i = 0;
+            while i < span {
+                // eight at a time past the (many) pixels that are not extrema
+                if i + 8 <= span && self.mask[i..i + 8] == [0; 8] {
+                    i += 8;
+                    continue;
                 }
-                let mut i = 0;
-                while i < span {
-                    // eight at a time past the (many) pixels that are not extrema
-                    if i + 8 <= span && self.mask[i..i + 8] == [0; 8] {
-                        i += 8;
-                        continue;
-                    }
-                    if self.mask[i] != 0 {
-                        if let Some(e) = self.refine(o, layer, r, BORDER + i) {
-                            self.keep(e);
-                        }
-                    }
-                    i += 1;
+                if self.mask[i] != 0 {
+                    self.pending
+                        .push_back((layer as u32, r as u32, (BORDER + i) as u32));
                 }
+                i += 1;
             }
         }
     }
@@ -261,7 +323,13 @@ impl Detector {
 
     /// Quadratic fit of the DoG around (r, c, layer), moving to the neighbour up to five
     /// times; then the contrast and edge tests.
-    fn refine(&self, o: usize, mut layer: usize, mut r: usize, mut c: usize) -> Option<Extremum> {
+    /// `Err(NotReady)` when it would read a row at or below `rows` (not yet built).
+    fn refine(
+        &self,
+        o: usize,
+        (mut layer, mut r, mut c): (usize, usize, usize),
+        rows: usize,
+    ) -> Result<Option<Extremum>, NotReady> {
         let p = &self.params;
         let layers = p.octave_layers;
         let (w, h) = self.pyramid.dims[o];
@@ -302,8 +370,13 @@ impl Detector {
             )
         };
         for _ in 0..MAX_INTERP_STEPS {
+            if r + 1 >= rows {
+                return Err(NotReady);
+            }
             let (d, hm, _) = derivs(layer, r, c);
-            let x = solve3(hm, d)?;
+            let Some(x) = solve3(hm, d) else {
+                return Ok(None);
+            };
             (xc, xr, xi) = (-x[0], -x[1], -x[2]);
             if xi.abs() < 0.5 && xr.abs() < 0.5 && xc.abs() < 0.5 {
                 converged = true;
@@ -311,7 +384,7 @@ impl Detector {
             }
             let big = (i32::MAX / 3) as f32;
             if xi.abs() > big || xr.abs() > big || xc.abs() > big {
-                return None;
+                return Ok(None);
             }
             let nc = c as i64 + xc.round() as i64;
             let nr = r as i64 + xr.round() as i64;
@@ -323,27 +396,30 @@ impl Detector {
                 || nr < BORDER as i64
                 || nr >= (h - BORDER) as i64
             {
-                return None;
+                return Ok(None);
             }
             (c, r, layer) = (nc as usize, nr as usize, nl as usize);
         }
         if !converged {
-            return None;
+            return Ok(None);
+        }
+        if r + 1 >= rows {
+            return Err(NotReady);
         }
         let (d, hm, v) = derivs(layer, r, c);
         let t = d[0] * xc + d[1] * xr + d[2] * xi;
         let contrast = v * img_scale + t * 0.5;
         if contrast.abs() * (layers as f32) < p.contrast_threshold {
-            return None;
+            return Ok(None);
         }
         let (dxx, dyy, dxy) = (hm[0][0], hm[1][1], hm[0][1]);
         let tr = dxx + dyy;
         let det = dxx * dyy - dxy * dxy;
         let e = p.edge_threshold;
         if det <= 0.0 || tr * tr * e >= (e + 1.0) * (e + 1.0) * det {
-            return None;
+            return Ok(None);
         }
-        Some(Extremum {
+        Ok(Some(Extremum {
             octave: o,
             r,
             c,
@@ -352,7 +428,7 @@ impl Detector {
             xc,
             xi,
             contrast,
-        })
+        }))
     }
 
     /// The dominant orientations of a refined extremum; one keypoint each.
@@ -669,6 +745,33 @@ mod tests {
         assert_eq!(f.len(), 5);
         assert_eq!(f.descriptors.len(), 5);
         assert!(f.keypoints.capacity() == 5);
+    }
+
+    /// Rows tested while the octave is built and rows tested after it (when the pending
+    /// pixels overflow their buffer) give the same features.
+    #[test]
+    fn an_overflowing_pending_buffer_gives_the_same_features() {
+        let (w, h) = (96usize, 80usize);
+        let mut rng = crate::rng::Rng::new(21);
+        let img: Vec<u8> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let v = 120.0 + 60.0 * (x * 0.31).sin() * (y * 0.23).cos();
+                (v + (rng.next_u64() % 40) as f32).min(255.0) as u8
+            })
+            .collect();
+        let params = Params::default();
+        let mut whole = Detector::new(params, w, h);
+        let mut f = Features::for_params(&params);
+        whole.detect(&img, &mut f);
+        // room for one row's worst case only: most rows are tested after their octave
+        let mut small = Detector::new(params, w, h);
+        small.pending = VecDeque::with_capacity(params.octave_layers * 2 * w);
+        let mut g = Features::for_params(&params);
+        small.detect(&img, &mut g);
+        assert!(f.len() > 20, "the case has features: {}", f.len());
+        assert_eq!(f.keypoints, g.keypoints);
+        assert_eq!(f.descriptors, g.descriptors);
     }
 
     /// With a cap of four, the keypoints kept are those of the strongest blobs, wherever the

@@ -101,74 +101,82 @@ impl Pyramid {
         }
     }
 
-    /// Builds the pyramid from a `width × height` grey image.
-    pub fn build(&mut self, grey: &[u8], width: usize, height: usize) {
+    /// Takes a `width × height` grey image for the octaves' [`Pyramid::advance`].
+    pub fn start(&mut self, grey: &[u8], width: usize, height: usize) {
         for (f, &g) in self.input.iter_mut().zip(grey) {
             *f = g as f32;
         }
-        let (bw, bh) = self.dims[0];
         if self.upsample {
             upsample2(&self.input, width, height, &mut self.wide, &mut self.base);
         } else {
             self.base.copy_from_slice(&self.input);
         }
+    }
+
+    /// Starts an octave's levels ([`Pyramid::advance`]); the octave before must be built.
+    pub fn begin_octave(&mut self) {
+        self.progress.fill(Progress::default());
+    }
+
+    /// Row `y` of octave `o`'s first level, and every row of its other levels that it lets
+    /// their blurs write: an octave's levels are made together, down the image, each
+    /// level's blur taking the rows of the one before as they are written, while they are
+    /// still in the cache (one level after another read each back from memory at the larger
+    /// sizes). Rows are taken in order from 0; after the last, every level is complete.
+    pub fn advance(&mut self, o: usize, y: usize) {
+        let (bw, bh) = self.dims[0];
+        let (w, h) = self.dims[o];
         let levels = self.levels;
         let layers = levels - 3;
-        // an octave's levels are made together, down the image: each level's blur takes the
-        // rows of the one before as they are written, while they are still in the cache
-        // (one level after another read each back from memory at the larger sizes)
-        for o in 0..self.octaves {
-            let (w, h) = self.dims[o];
-            self.progress.fill(Progress::default());
-            let (done, octave) = self.gauss.split_at_mut(o * levels);
-            let octave = &mut octave[..levels];
-            for y in 0..h {
-                if o == 0 {
-                    let at = &mut self.progress[0];
-                    let k = &self.base_kernel;
-                    let (ring, dst) = (&mut self.rings[0], &mut octave[0]);
-                    pump(
-                        &mut self.blur,
-                        ring,
-                        at,
-                        &self.base,
-                        bh,
-                        y + 1,
-                        dst,
-                        bw,
-                        bh,
-                        k,
-                    );
-                } else {
-                    // every other pixel of the previous octave's level `layers` (2σ)
-                    let src = &done[(o - 1) * levels + layers];
-                    let pw = self.dims[o - 1].0;
-                    for (x, d) in octave[0][y * w..(y + 1) * w].iter_mut().enumerate() {
-                        *d = src[2 * y * pw + 2 * x];
-                    }
-                    self.progress[0].done = y + 1;
-                }
-                for i in 1..levels {
-                    let ready = self.progress[i - 1].done;
-                    let (before, rest) = octave.split_at_mut(i);
-                    let (at, ring) = (&mut self.progress[i], &mut self.rings[i]);
-                    let k = &self.kernels[i];
-                    let src = &before[i - 1];
-                    pump(
-                        &mut self.blur,
-                        ring,
-                        at,
-                        src,
-                        ready,
-                        h,
-                        &mut rest[0],
-                        w,
-                        h,
-                        k,
-                    );
-                }
+        let (done, octave) = self.gauss.split_at_mut(o * levels);
+        let octave = &mut octave[..levels];
+        if o == 0 {
+            let (at, k) = (&mut self.progress[0], &self.base_kernel);
+            let (ring, dst) = (&mut self.rings[0], &mut octave[0]);
+            pump(
+                &mut self.blur,
+                ring,
+                at,
+                &self.base,
+                bh,
+                y + 1,
+                dst,
+                bw,
+                bh,
+                k,
+            );
+        } else {
+            // every other pixel of the previous octave's level `layers` (2σ)
+            let src = &done[(o - 1) * levels + layers];
+            let pw = self.dims[o - 1].0;
+            for (x, d) in octave[0][y * w..(y + 1) * w].iter_mut().enumerate() {
+                *d = src[2 * y * pw + 2 * x];
             }
+            self.progress[0].done = y + 1;
         }
+        for i in 1..levels {
+            let ready = self.progress[i - 1].done;
+            let (before, rest) = octave.split_at_mut(i);
+            let (at, ring, k) = (&mut self.progress[i], &mut self.rings[i], &self.kernels[i]);
+            let src = &before[i - 1];
+            pump(
+                &mut self.blur,
+                ring,
+                at,
+                src,
+                ready,
+                h,
+                &mut rest[0],
+                w,
+                h,
+                k,
+            );
+        }
+    }
+
+    /// The rows of the octave being built that every level holds.
+    pub fn rows_ready(&self) -> usize {
+        self.progress.iter().map(|p| p.done).min().unwrap_or(0)
     }
 }
 
