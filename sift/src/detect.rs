@@ -322,8 +322,8 @@ impl Detector {
     }
 
     /// Quadratic fit of the DoG around (r, c, layer), moving to the neighbour up to five
-    /// times; then the contrast and edge tests.
-    /// `Err(NotReady)` when it would read a row at or below `rows` (not yet built).
+    /// times; then the contrast and edge tests. `Err(NotReady)` when it would read row
+    /// `rows` or one below it (not built yet).
     fn refine(
         &self,
         o: usize,
