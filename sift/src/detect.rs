@@ -747,6 +747,56 @@ mod tests {
         assert!(f.keypoints.capacity() == 5);
     }
 
+    /// Every build of the kernels (AVX-512, AVX2 + FMA, portable: one CPU runs them all)
+    /// finds the same features, to the rounding of fused against separate multiply-adds.
+    #[test]
+    fn every_simd_build_finds_the_same_features() {
+        let (w, h) = (96usize, 80usize);
+        let mut rng = crate::rng::Rng::new(33);
+        let img: Vec<u8> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let v = 120.0 + 60.0 * (x * 0.27).sin() * (y * 0.19).cos();
+                (v + (rng.next_u64() % 40) as f32).min(255.0) as u8
+            })
+            .collect();
+        let params = Params::default();
+        let run = |tier| {
+            crate::simd::with_tier(tier, || {
+                let mut d = Detector::new(params, w, h);
+                let mut f = Features::for_params(&params);
+                d.detect(&img, &mut f);
+                f
+            })
+        };
+        let best = run(crate::simd::Tier::Avx512);
+        assert!(best.len() > 20, "the case has features: {}", best.len());
+        for tier in [crate::simd::Tier::Avx2, crate::simd::Tier::Portable] {
+            let f = run(tier);
+            // each keypoint of one build has its twin in the other: the same octave and
+            // layer, within a hundredth of a pixel, descriptors within a few units
+            let twins = f
+                .keypoints
+                .iter()
+                .zip(&f.descriptors)
+                .filter(|(k, d)| {
+                    best.keypoints.iter().zip(&best.descriptors).any(|(b, e)| {
+                        (k.octave, k.layer) == (b.octave, b.layer)
+                            && (k.x - b.x).abs() < 0.01
+                            && (k.y - b.y).abs() < 0.01
+                            && d.iter().zip(e).all(|(u, v)| (u - v).abs() <= 2.0)
+                    })
+                })
+                .count();
+            assert!(
+                twins * 100 >= 98 * f.len().max(best.len()),
+                "{tier:?}: {twins} twins of {} and {} features",
+                f.len(),
+                best.len()
+            );
+        }
+    }
+
     /// Rows tested while the octave is built and rows tested after it (when the pending
     /// pixels overflow their buffer) give the same features.
     #[test]

@@ -141,7 +141,7 @@ impl Nearest {
 
 fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
     #[cfg(target_arch = "x86_64")]
-    if vnni::available() {
+    if crate::simd::allowed(crate::simd::Tier::Avx512) && vnni::available() {
         // SAFETY: the CPU has AVX-512 F, BW and VNNI (checked above)
         return unsafe { vnni::match_packed(a, b, ratio, out) };
     }
@@ -334,6 +334,7 @@ fn squared_distance<const FMA: bool>(x: &Descriptor, y: &Descriptor) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::simd::{with_tier, Tier};
 
     fn feature(v: &[(usize, f32)]) -> Descriptor {
         let mut d = [0f32; 128];
@@ -363,7 +364,8 @@ mod tests {
         }
     }
 
-    /// The packed path (and its VNNI build, where the CPU has it) against the direct sums,
+    /// The packed path (its VNNI build where the CPU has it, and every build of the plain
+    /// kernel) against the direct sums,
     /// on features that share many distances (entries from a few values; copies in the
     /// second frame, some altered a little): the same matches in the same order, with ties
     /// and the padding columns of a partial block.
@@ -407,9 +409,18 @@ mod tests {
             b.pack();
             assert!(a.packed.holds(&a.descriptors) && b.packed.holds(&b.descriptors));
             ratio_matches(&a, &b, 0.9, &mut packed);
-            match_packed_plain(&a.packed, &b.packed, 0.9, &mut plain);
             assert_eq!(packed, direct, "{na} × {nb}");
-            assert_eq!(plain, direct, "{na} × {nb}");
+            // every build of the plain kernel, and the direct loop's
+            for tier in [Tier::Avx512, Tier::Avx2, Tier::Portable] {
+                with_tier(tier, || {
+                    plain.clear();
+                    match_packed_plain(&a.packed, &b.packed, 0.9, &mut plain);
+                    let mut again = Vec::new();
+                    match_descriptors(&a.descriptors, &b.descriptors, 0.9, &mut again);
+                    assert_eq!(plain, direct, "{na} × {nb}, {tier:?}");
+                    assert_eq!(again, direct, "{na} × {nb}, {tier:?}");
+                });
+            }
             // entries of 0 or 255 only: the copy altered by one is often the copy itself, and
             // ties are not matches
             assert!(
