@@ -689,7 +689,12 @@ fn colmap_condition(
             .collect::<Result<_, _>>()?,
     };
     drop(hi);
-    let colmap = ColmapReward::default();
+    // an evaluation's capture is up to `colmap.max_frames` frames at 256²: its sequential
+    // matching alone outlasted training's 300 s per step beside another run on a 2-core VM
+    let colmap = ColmapReward {
+        timeout: std::time::Duration::from_secs(1800),
+        ..ColmapReward::default()
+    };
     let registered = match workspace {
         Some(dir) => {
             std::fs::create_dir_all(dir).map_err(io(dir))?;
