@@ -747,19 +747,25 @@ mod tests {
         assert!(f.keypoints.capacity() == 5);
     }
 
+    /// A `w × h` grey image of crossed sines (`frequency` in x and y) and seeded noise: a
+    /// few dozen features at the default parameters.
+    fn textured(w: usize, h: usize, seed: u64, frequency: (f32, f32)) -> Vec<u8> {
+        let mut rng = crate::rng::Rng::new(seed);
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let v = 120.0 + 60.0 * (x * frequency.0).sin() * (y * frequency.1).cos();
+                (v + (rng.next_u64() % 40) as f32).min(255.0) as u8
+            })
+            .collect()
+    }
+
     /// Every build of the kernels (AVX-512, AVX2 + FMA, portable: one CPU runs them all)
     /// finds the same features, to the rounding of fused against separate multiply-adds.
     #[test]
     fn every_simd_build_finds_the_same_features() {
         let (w, h) = (96usize, 80usize);
-        let mut rng = crate::rng::Rng::new(33);
-        let img: Vec<u8> = (0..w * h)
-            .map(|i| {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let v = 120.0 + 60.0 * (x * 0.27).sin() * (y * 0.19).cos();
-                (v + (rng.next_u64() % 40) as f32).min(255.0) as u8
-            })
-            .collect();
+        let img = textured(w, h, 33, (0.27, 0.19));
         let params = Params::default();
         let run = |tier| {
             crate::simd::with_tier(tier, || {
@@ -802,14 +808,7 @@ mod tests {
     #[test]
     fn an_overflowing_pending_buffer_gives_the_same_features() {
         let (w, h) = (96usize, 80usize);
-        let mut rng = crate::rng::Rng::new(21);
-        let img: Vec<u8> = (0..w * h)
-            .map(|i| {
-                let (x, y) = ((i % w) as f32, (i / w) as f32);
-                let v = 120.0 + 60.0 * (x * 0.31).sin() * (y * 0.23).cos();
-                (v + (rng.next_u64() % 40) as f32).min(255.0) as u8
-            })
-            .collect();
+        let img = textured(w, h, 21, (0.31, 0.23));
         let params = Params::default();
         let mut whole = Detector::new(params, w, h);
         let mut f = Features::for_params(&params);
