@@ -223,6 +223,43 @@ pub fn load<T: Settings>(
     })
 }
 
+/// A command's `--set`s and then its named flags as `section.key=value` overrides (a flag
+/// wins over a `--set` of the same key).
+#[derive(Debug, Clone, Default)]
+pub struct Overrides(Vec<String>);
+
+impl Overrides {
+    pub fn new(sets: &[String]) -> Self {
+        Overrides(sets.to_vec())
+    }
+
+    /// `key=v` when the flag was given; numbers and booleans as TOML writes them (`{:?}`
+    /// keeps a float's `.0`).
+    pub fn value(mut self, key: &str, v: Option<impl std::fmt::Debug>) -> Self {
+        if let Some(v) = v {
+            self.0.push(format!("{key}={v:?}"));
+        }
+        self
+    }
+
+    /// `key="v"`, quoted as a TOML string, when the flag was given.
+    pub fn string(self, key: &str, v: Option<&str>) -> Self {
+        self.toml(key, v.map(|s| toml::Value::String(s.to_string())))
+    }
+
+    /// `key=v` for any TOML value (an array, a table), when given.
+    pub fn toml(mut self, key: &str, v: Option<toml::Value>) -> Self {
+        if let Some(v) = v {
+            self.0.push(format!("{key}={v}"));
+        }
+        self
+    }
+
+    pub fn into_vec(self) -> Vec<String> {
+        self.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -302,5 +339,29 @@ mod tests {
             Some("reward.")
         );
         assert_eq!(moved_to("reward.x", &pair("reward", "reward.mix")), None);
+    }
+
+    #[test]
+    fn named_flags_follow_the_sets_as_toml() {
+        let o = Overrides::new(&["seconds=1.0".to_string()])
+            .value("rate_hz", Some(10.0))
+            .value("policy.seed", Some(7u64))
+            .value("mapper.enabled", None::<bool>)
+            .string("prefix", Some("a \"b\""))
+            .toml("x", Some(toml::Value::Array(vec![toml::Value::Integer(1)])))
+            .into_vec();
+        assert_eq!(
+            o,
+            [
+                "seconds=1.0",
+                "rate_hz=10.0",
+                "policy.seed=7",
+                "prefix='a \"b\"'",
+                "x=[1]"
+            ]
+        );
+        // the string reads back as given
+        let t: toml::Table = o[3].parse().unwrap();
+        assert_eq!(t["prefix"].as_str(), Some("a \"b\""));
     }
 }

@@ -12,6 +12,7 @@ pub mod alloc;
 pub mod alloc_probe;
 pub mod clock;
 pub mod config;
+pub mod console;
 pub mod doctor;
 pub mod files;
 pub mod keyframes;

@@ -1066,63 +1066,6 @@ pub fn open_telemetry_service<S: iceoryx2::service::Service>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use core::mem::{align_of, offset_of, size_of};
-
-    #[test]
-    fn frame_header_layout_is_fixed() {
-        assert_eq!(size_of::<Pose>(), 28);
-        assert_eq!(align_of::<Pose>(), 4);
-        assert_eq!(size_of::<Intrinsics>(), 16);
-        assert_eq!(offset_of!(FrameHeader, protocol_version), 0);
-        assert_eq!(offset_of!(FrameHeader, clock_domain), 4);
-        assert_eq!(offset_of!(FrameHeader, sequence), 8);
-        assert_eq!(offset_of!(FrameHeader, capture_timestamp_ns), 16);
-        assert_eq!(offset_of!(FrameHeader, answers_action), 24);
-        assert_eq!(offset_of!(FrameHeader, episode_id), 32);
-        assert_eq!(offset_of!(FrameHeader, world_from_camera), 40);
-        assert_eq!(offset_of!(FrameHeader, pose_quality), 68);
-        assert_eq!(offset_of!(FrameHeader, intrinsics), 72);
-        assert_eq!(offset_of!(FrameHeader, width), 88);
-        assert_eq!(offset_of!(FrameHeader, height), 92);
-        assert_eq!(offset_of!(FrameHeader, pixel_format), 96);
-        assert_eq!(offset_of!(FrameHeader, depth_format), 100);
-        assert_eq!(offset_of!(FrameHeader, depth_offset), 104);
-        assert_eq!(size_of::<FrameHeader>(), 112);
-        assert_eq!(align_of::<FrameHeader>(), 8);
-    }
-
-    #[test]
-    fn action_and_step_result_layout_is_fixed() {
-        assert_eq!(offset_of!(Action, primitive), 4);
-        assert_eq!(offset_of!(Action, sequence), 8);
-        assert_eq!(offset_of!(Action, timestamp_ns), 16);
-        assert_eq!(offset_of!(Action, decided_on_frame), 24);
-        assert_eq!(offset_of!(Action, time_to_live_ns), 32);
-        assert_eq!(size_of::<Action>(), 40);
-        assert_eq!(offset_of!(StepResult, motion_state), 4);
-        assert_eq!(offset_of!(StepResult, action_sequence), 8);
-        assert_eq!(offset_of!(StepResult, frame_sequence), 16);
-        assert_eq!(offset_of!(StepResult, episode_id), 24);
-        assert_eq!(offset_of!(StepResult, timestamp_ns), 32);
-        assert_eq!(offset_of!(StepResult, collided), 40);
-        assert_eq!(offset_of!(StepResult, reset), 41);
-        assert_eq!(size_of::<StepResult>(), 48);
-    }
-
-    #[test]
-    fn control_layout_is_fixed() {
-        assert_eq!(offset_of!(ControlRequest, kind), 4);
-        assert_eq!(offset_of!(ControlRequest, request_id), 8);
-        assert_eq!(offset_of!(ControlRequest, seed), 16);
-        assert_eq!(offset_of!(ControlRequest, world_from_camera), 24);
-        assert_eq!(size_of::<ControlRequest>(), 56);
-        assert_eq!(offset_of!(ControlReply, status), 4);
-        assert_eq!(offset_of!(ControlReply, request_id), 8);
-        assert_eq!(offset_of!(ControlReply, episode_id), 16);
-        assert_eq!(offset_of!(ControlReply, frame_sequence), 24);
-        assert_eq!(offset_of!(ControlReply, reason), 32);
-        assert_eq!(size_of::<ControlReply>(), 144);
-    }
 
     #[test]
     fn control_requests_decode_and_refusals_carry_their_reason() {
@@ -1151,23 +1094,6 @@ mod tests {
     }
 
     #[test]
-    fn keyframe_and_telemetry_layout_is_fixed() {
-        assert_eq!(offset_of!(KeyframeHeader, keyframe_index), 112);
-        assert_eq!(offset_of!(KeyframeHeader, reward), 120);
-        assert_eq!(offset_of!(KeyframeHeader, inliers), 128);
-        assert_eq!(size_of::<KeyframeHeader>(), 136);
-        assert_eq!(offset_of!(Telemetry, rewarded_action), 40);
-        assert_eq!(offset_of!(Telemetry, primitive), 48);
-        assert_eq!(offset_of!(Telemetry, stage_ns), 72);
-        assert_eq!(offset_of!(Telemetry, stale_ticks), 136);
-        assert_eq!(size_of::<Telemetry>(), 144);
-        unsafe {
-            assert_eq!(KeyframeHeader::type_name(), "vantage::KeyframeHeader");
-            assert_eq!(Telemetry::type_name(), "vantage::Telemetry");
-        }
-    }
-
-    #[test]
     fn a_service_with_other_types_names_the_protocol() {
         use iceoryx2::prelude::*;
         let node = NodeBuilder::new().create::<local::Service>().unwrap();
@@ -1179,15 +1105,6 @@ mod tests {
             .unwrap();
         let e = open_action_service(&node, &name).err().unwrap().to_string();
         assert!(e.contains("wire protocol") && e.contains(&name), "{e}");
-    }
-
-    #[test]
-    fn type_names_are_stable() {
-        unsafe {
-            assert_eq!(FrameHeader::type_name(), "vantage::FrameHeader");
-            assert_eq!(Action::type_name(), "vantage::Action");
-            assert_eq!(StepResult::type_name(), "vantage::StepResult");
-        }
     }
 
     fn good_header(w: u32, h: u32, depth: bool) -> (FrameHeader, Vec<u8>) {

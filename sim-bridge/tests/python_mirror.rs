@@ -1,4 +1,6 @@
-//! The Python ctypes mirror must have the Rust layout, field by field.
+//! The wire protocol's layout is frozen in `wire-layout.json` (size, alignment, type name and
+//! every field's offset of each type): the Rust types must keep it, and so must the Python
+//! ctypes mirror, field by field.
 
 use core::mem::{align_of, offset_of, size_of};
 use iceoryx2::prelude::ZeroCopySend;
@@ -50,6 +52,20 @@ fn rust_layout() -> Value {
             _reserved, stage_ns, deadline_misses, keyframes, rejected_frames, stale_ticks,
         ]),
     })
+}
+
+/// Protocol version 1's layout; a change to it is a new protocol version.
+fn frozen_layout() -> Value {
+    serde_json::from_str(include_str!("wire-layout.json")).expect("wire-layout.json")
+}
+
+#[test]
+fn rust_types_keep_the_frozen_layout() {
+    let (rust, frozen) = (rust_layout(), frozen_layout());
+    for (name, expected) in frozen.as_object().unwrap() {
+        assert_eq!(&rust[name], expected, "the layout of {name} moved");
+    }
+    assert_eq!(rust, frozen);
 }
 
 #[test]

@@ -5,8 +5,6 @@ use anyhow::{bail, Context, Result};
 use iceoryx2::prelude::ipc;
 use std::path::PathBuf;
 use std::process::Command;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use vantage_runtime::agents::learned::resolve_checkpoint;
 use vantage_runtime::config::{PolicyKind, RunConfig};
 use vantage_runtime::files::{write_atomic, write_png_rgb};
@@ -314,10 +312,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
             .spawn()
             .with_context(|| format!("spawning the camera source {command:?}"))?,
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
+    let stop =
+        vantage_runtime::console::stop_on_signal().context("installing the Ctrl-C handler")?;
 
     let sink = DemoSink {
         report: ReportSink {

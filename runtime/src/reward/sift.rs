@@ -9,6 +9,9 @@ use opencv::{calib3d, features2d, imgproc};
 use thiserror::Error;
 use vantage_sim_bridge::wire::Intrinsics;
 
+/// This module's results: a [`SiftError`] unless said otherwise.
+type Result<T, E = SiftError> = std::result::Result<T, E>;
+
 #[derive(Debug, Error)]
 pub enum SiftError {
     #[error("OpenCV: {0}")]
@@ -137,22 +140,12 @@ struct Frame<'a> {
 
 /// What each engine does; [`SiftEngine`] checks the input and scales the camera once for both.
 trait Engine {
-    fn detect(
-        &mut self,
-        config: &SiftConfig,
-        frame: Frame,
-        out: &mut Features,
-    ) -> Result<usize, SiftError>;
-    /// Ratio-test matches from `a` to `b`, keeping the matched points.
-    fn ratio_matches(
-        &mut self,
-        config: &SiftConfig,
-        a: &Features,
-        b: &Features,
-    ) -> Result<usize, SiftError>;
+    fn detect(&mut self, config: &SiftConfig, frame: Frame, out: &mut Features) -> Result<usize>;
+    /// Ratio-test matches from `a` to `b` (Lowe's `ratio`), keeping the matched points.
+    fn ratio_matches(&mut self, ratio: f32, a: &Features, b: &Features) -> Result<usize>;
     /// RANSAC inliers among the points the last ratio match kept, with the working size's
     /// camera `[fx, fy, cx, cy]`.
-    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError>;
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize>;
     fn matched_points(&self) -> Vec<([f32; 2], [f32; 2])>;
 }
 
@@ -178,7 +171,7 @@ impl SiftEngine {
         width: u32,
         height: u32,
         out: &mut Features,
-    ) -> Result<usize, SiftError> {
+    ) -> Result<usize> {
         let needed = width as usize * height as usize * 3;
         if rgb.len() < needed {
             return Err(SiftError::Size {
@@ -196,8 +189,8 @@ impl SiftEngine {
 
     /// Lowe's ratio-test matches from `a` to `b` (the study's `sift_matches` count); keeps
     /// the matched points for a geometric check.
-    pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize, SiftError> {
-        self.backend.ratio_matches(&self.config, a, b)
+    pub fn ratio_matches(&mut self, a: &Features, b: &Features) -> Result<usize> {
+        self.backend.ratio_matches(self.config.ratio, a, b)
     }
 
     /// The point pairs the last ratio match kept, at the working size (for tests and
@@ -280,12 +273,7 @@ impl OpenCvSift {
 }
 
 impl Engine for OpenCvSift {
-    fn detect(
-        &mut self,
-        config: &SiftConfig,
-        frame: Frame,
-        out: &mut Features,
-    ) -> Result<usize, SiftError> {
+    fn detect(&mut self, config: &SiftConfig, frame: Frame, out: &mut Features) -> Result<usize> {
         let Frame { rgb, width, height } = frame;
         // SAFETY: the Mat header borrows `rgb` for this call only and OpenCV only reads it
         // (cvt_color writes into `self.grey`); rows are packed, so step = width * 3.
@@ -324,12 +312,7 @@ impl Engine for OpenCvSift {
         Ok(out.keypoints.len())
     }
 
-    fn ratio_matches(
-        &mut self,
-        config: &SiftConfig,
-        a: &Features,
-        b: &Features,
-    ) -> Result<usize, SiftError> {
+    fn ratio_matches(&mut self, ratio: f32, a: &Features, b: &Features) -> Result<usize> {
         self.points_a.clear();
         self.points_b.clear();
         if a.keypoints.len() < 2 || b.keypoints.len() < 2 {
@@ -349,7 +332,7 @@ impl Engine for OpenCvSift {
                 continue;
             }
             let (m, n) = (pair.get(0)?, pair.get(1)?);
-            if m.distance < config.ratio * n.distance {
+            if m.distance < ratio * n.distance {
                 self.points_a
                     .push(a.keypoints.get(m.query_idx as usize)?.pt());
                 self.points_b
@@ -359,7 +342,7 @@ impl Engine for OpenCvSift {
         Ok(self.points_a.len())
     }
 
-    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError> {
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize> {
         *self.camera.at_2d_mut::<f64>(0, 0)? = camera[0];
         *self.camera.at_2d_mut::<f64>(1, 1)? = camera[1];
         *self.camera.at_2d_mut::<f64>(0, 2)? = camera[2];
@@ -442,12 +425,7 @@ impl NativeSift {
 }
 
 impl Engine for NativeSift {
-    fn detect(
-        &mut self,
-        config: &SiftConfig,
-        frame: Frame,
-        out: &mut Features,
-    ) -> Result<usize, SiftError> {
+    fn detect(&mut self, config: &SiftConfig, frame: Frame, out: &mut Features) -> Result<usize> {
         let Frame { rgb, width, height } = frame;
         if self.frame != (width, height) || self.detector.is_none() {
             self.prepare(config, width, height);
@@ -469,15 +447,10 @@ impl Engine for NativeSift {
         Ok(out.native.len())
     }
 
-    fn ratio_matches(
-        &mut self,
-        config: &SiftConfig,
-        a: &Features,
-        b: &Features,
-    ) -> Result<usize, SiftError> {
+    fn ratio_matches(&mut self, ratio: f32, a: &Features, b: &Features) -> Result<usize> {
         self.points_a.clear();
         self.points_b.clear();
-        vantage_sift::ratio_matches(&a.native, &b.native, config.ratio, &mut self.matches);
+        vantage_sift::ratio_matches(&a.native, &b.native, ratio, &mut self.matches);
         for m in &self.matches {
             let p = a.native.keypoints[m.a as usize];
             let q = b.native.keypoints[m.b as usize];
@@ -489,7 +462,7 @@ impl Engine for NativeSift {
 
     /// `findEssentialMat`'s contract: points normalised by the camera, the pixel threshold
     /// divided by the mean focal length.
-    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize, SiftError> {
+    fn inliers(&mut self, config: &SiftConfig, camera: [f64; 4]) -> Result<usize> {
         let [fx, fy, cx, cy] = camera;
         let norm = |p: &[f32; 2]| [(p[0] as f64 - cx) / fx, (p[1] as f64 - cy) / fy];
         self.norm_a.clear();

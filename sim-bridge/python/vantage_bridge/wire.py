@@ -25,86 +25,58 @@ STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 MOTION_DONE, MOTION_IN_PROGRESS, MOTION_EXPIRED, MOTION_REJECTED = 0, 1, 2, 3
 
 
+_SCALARS = {"u8": ctypes.c_uint8, "u32": ctypes.c_uint32, "u64": ctypes.c_uint64,
+            "f32": ctypes.c_float}
+
+
+def wire_type(type_name, fields):
+    """Class decorator: `_fields_` from "name:type" words (a type is a scalar above, a wire type
+    defined before, or either with `*N` for an array) and the Rust `#[type_name]`."""
+
+    def ctype(spec):
+        base, _, count = spec.partition("*")
+        t = _SCALARS.get(base) or globals()[base]
+        return t * int(count) if count else t
+
+    def apply(cls):
+        cls._fields_ = [(name, ctype(t)) for name, t in (w.split(":") for w in fields.split())]
+        cls.type_name = staticmethod(lambda: type_name)
+        return cls
+
+    return apply
+
+
+@wire_type("vantage::Pose", "translation_m:f32*3 rotation_xyzw:f32*4")
 class Pose(ctypes.Structure):
     """world_from_camera: p_world = R * p_camera + t; OpenCV camera axes, y-up world."""
 
-    @staticmethod
-    def type_name():
-        return "vantage::Pose"
 
-    _fields_ = [
-        ("translation_m", ctypes.c_float * 3),
-        ("rotation_xyzw", ctypes.c_float * 4),
-    ]
-
-
+@wire_type("vantage::Intrinsics", "fx:f32 fy:f32 cx:f32 cy:f32")
 class Intrinsics(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::Intrinsics"
-
-    _fields_ = [
-        ("fx", ctypes.c_float),
-        ("fy", ctypes.c_float),
-        ("cx", ctypes.c_float),
-        ("cy", ctypes.c_float),
-    ]
+    pass
 
 
+@wire_type("vantage::FrameHeader", """
+    protocol_version:u32 clock_domain:u32 sequence:u64 capture_timestamp_ns:u64
+    answers_action:u64 episode_id:u64 world_from_camera:Pose pose_quality:u32
+    intrinsics:Intrinsics width:u32 height:u32 pixel_format:u32 depth_format:u32
+    depth_offset:u32""")
 class FrameHeader(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::FrameHeader"
-
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("clock_domain", ctypes.c_uint32),
-        ("sequence", ctypes.c_uint64),
-        ("capture_timestamp_ns", ctypes.c_uint64),
-        ("answers_action", ctypes.c_uint64),
-        ("episode_id", ctypes.c_uint64),
-        ("world_from_camera", Pose),
-        ("pose_quality", ctypes.c_uint32),
-        ("intrinsics", Intrinsics),
-        ("width", ctypes.c_uint32),
-        ("height", ctypes.c_uint32),
-        ("pixel_format", ctypes.c_uint32),
-        ("depth_format", ctypes.c_uint32),
-        ("depth_offset", ctypes.c_uint32),
-    ]
+    pass
 
 
+@wire_type("vantage::Action", """
+    protocol_version:u32 primitive:u32 sequence:u64 timestamp_ns:u64 decided_on_frame:u64
+    time_to_live_ns:u64""")
 class Action(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::Action"
-
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("primitive", ctypes.c_uint32),
-        ("sequence", ctypes.c_uint64),
-        ("timestamp_ns", ctypes.c_uint64),
-        ("decided_on_frame", ctypes.c_uint64),
-        ("time_to_live_ns", ctypes.c_uint64),
-    ]
+    pass
 
 
+@wire_type("vantage::StepResult", """
+    protocol_version:u32 motion_state:u32 action_sequence:u64 frame_sequence:u64
+    episode_id:u64 timestamp_ns:u64 collided:u8 reset:u8 _reserved:u8*6""")
 class StepResult(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::StepResult"
-
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("motion_state", ctypes.c_uint32),
-        ("action_sequence", ctypes.c_uint64),
-        ("frame_sequence", ctypes.c_uint64),
-        ("episode_id", ctypes.c_uint64),
-        ("timestamp_ns", ctypes.c_uint64),
-        ("collided", ctypes.c_uint8),
-        ("reset", ctypes.c_uint8),
-        ("_reserved", ctypes.c_uint8 * 6),
-    ]
+    pass
 
 
 CONTROL_NEW_EPISODE, CONTROL_RENDER_AT_POSE, CONTROL_RENDER_AT_NAVIGABLE_POSE = 1, 2, 3
@@ -112,37 +84,17 @@ CONTROL_DONE, CONTROL_REFUSED = 0, 1
 CONTROL_REASON_BYTES = 112
 
 
+@wire_type("vantage::ControlRequest", """
+    protocol_version:u32 kind:u32 request_id:u64 seed:u64 world_from_camera:Pose
+    _reserved:u8*4""")
 class ControlRequest(ctypes.Structure):
     """Driver -> bridge: a new episode (seed) or a view at a pose (world_from_camera)."""
 
-    @staticmethod
-    def type_name():
-        return "vantage::ControlRequest"
 
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("kind", ctypes.c_uint32),
-        ("request_id", ctypes.c_uint64),
-        ("seed", ctypes.c_uint64),
-        ("world_from_camera", Pose),
-        ("_reserved", ctypes.c_uint8 * 4),
-    ]
-
-
+@wire_type("vantage::ControlReply", f"""
+    protocol_version:u32 status:u32 request_id:u64 episode_id:u64 frame_sequence:u64
+    reason:u8*{CONTROL_REASON_BYTES}""")
 class ControlReply(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::ControlReply"
-
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("status", ctypes.c_uint32),
-        ("request_id", ctypes.c_uint64),
-        ("episode_id", ctypes.c_uint64),
-        ("frame_sequence", ctypes.c_uint64),
-        ("reason", ctypes.c_uint8 * CONTROL_REASON_BYTES),
-    ]
-
     def set_reason(self, text):
         """UTF-8, cut at a character boundary to fit, NUL-padded."""
         data = text.encode("utf-8")[:CONTROL_REASON_BYTES]
@@ -151,46 +103,20 @@ class ControlReply(ctypes.Structure):
         ctypes.memmove(self.reason, data, len(data))
 
 
+@wire_type("vantage::KeyframeHeader", """
+    frame:FrameHeader keyframe_index:u64 reward:f32 keypoints:u32 inliers:u32
+    _reserved:u32""")
 class KeyframeHeader(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::KeyframeHeader"
-
-    _fields_ = [
-        ("frame", FrameHeader),
-        ("keyframe_index", ctypes.c_uint64),
-        ("reward", ctypes.c_float),
-        ("keypoints", ctypes.c_uint32),
-        ("inliers", ctypes.c_uint32),
-        ("_reserved", ctypes.c_uint32),
-    ]
+    pass
 
 
+@wire_type("vantage::Telemetry", """
+    protocol_version:u32 clock_domain:u32 tick:u64 timestamp_ns:u64 frame_sequence:u64
+    action_sequence:u64 rewarded_action:u64 primitive:u32 flags:u32 reward:f32
+    keypoints:u32 inliers:u32 _reserved:u32 stage_ns:u64*5 deadline_misses:u64
+    keyframes:u64 rejected_frames:u64 stale_ticks:u64""")
 class Telemetry(ctypes.Structure):
-    @staticmethod
-    def type_name():
-        return "vantage::Telemetry"
-
-    _fields_ = [
-        ("protocol_version", ctypes.c_uint32),
-        ("clock_domain", ctypes.c_uint32),
-        ("tick", ctypes.c_uint64),
-        ("timestamp_ns", ctypes.c_uint64),
-        ("frame_sequence", ctypes.c_uint64),
-        ("action_sequence", ctypes.c_uint64),
-        ("rewarded_action", ctypes.c_uint64),
-        ("primitive", ctypes.c_uint32),
-        ("flags", ctypes.c_uint32),
-        ("reward", ctypes.c_float),
-        ("keypoints", ctypes.c_uint32),
-        ("inliers", ctypes.c_uint32),
-        ("_reserved", ctypes.c_uint32),
-        ("stage_ns", ctypes.c_uint64 * 5),
-        ("deadline_misses", ctypes.c_uint64),
-        ("keyframes", ctypes.c_uint64),
-        ("rejected_frames", ctypes.c_uint64),
-        ("stale_ticks", ctypes.c_uint64),
-    ]
+    pass
 
 
 ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, ControlRequest, ControlReply,

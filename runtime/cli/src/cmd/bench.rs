@@ -47,41 +47,8 @@ pub enum BenchWhich {
     /// training views, interpolated views (every 8th held out of mapping), scene views
     /// scored over observed pixels; JSON with every view.
     MapperQuality {
-        #[arg(long, default_value_t = 20)]
-        iterations_per_keyframe: u32,
-        #[arg(long, default_value_t = 400)]
-        final_iterations: u32,
-        /// Frames rendered N× larger and box-filtered (anti-aliased; 1 = point-sampled).
-        #[arg(long, default_value_t = 1)]
-        supersample: u32,
-        /// Map on the CPU reference instead of the footprint path (the speed baseline).
-        #[arg(long)]
-        reference: bool,
-        /// Adam steps every Gaussian, seen or not (3DGS), instead of the visible ones.
-        #[arg(long)]
-        adam_all: bool,
-        /// Learning rate of the log-scales (default: the mapper's).
-        #[arg(long)]
-        lr_log_scales: Option<f32>,
-        /// Learning rate of the colour (SH band 0).
-        #[arg(long)]
-        lr_colour: Option<f32>,
-        /// Learning rate of the means.
-        #[arg(long)]
-        lr_means: Option<f32>,
-        /// Seeding: a new Gaussian's σ in pixels of its keyframe.
-        #[arg(long)]
-        insert_radius_px: Option<f32>,
-        /// Seeding: a new Gaussian's opacity.
-        #[arg(long)]
-        insert_opacity: Option<f32>,
-        /// Seeding: spheres instead of ellipses flat in the surface.
-        #[arg(long)]
-        isotropic_seeds: bool,
-        /// The final iterations favour the last keyframes, as the mapping phase does, instead
-        /// of drawing them uniformly (`Mapper::refine`).
-        #[arg(long)]
-        final_recent: bool,
+        #[command(flatten)]
+        settings: vantage_lab::bench::mapper_quality::QualitySettings,
         /// Writes each scene view here as `scene-NN.png`: map | truth | observed mask.
         #[arg(long)]
         images: Option<PathBuf>,
@@ -222,52 +189,13 @@ pub fn run(which: BenchWhich) -> Result<()> {
             emit(&vantage_lab::bench::sift::table(&b), &b, &output)?;
         }
         BenchWhich::MapperQuality {
-            iterations_per_keyframe,
-            final_iterations,
-            supersample,
-            reference,
-            adam_all,
-            lr_log_scales,
-            lr_colour,
-            lr_means,
-            insert_radius_px,
-            insert_opacity,
-            isotropic_seeds,
-            final_recent,
+            settings,
             images,
             quick,
             output,
         } => {
-            use vantage_lab::bench::mapper_quality::{self, QualitySettings};
-            use vantage_recon::mapper::CpuPath;
-            let mut s = QualitySettings {
-                iterations_per_keyframe,
-                final_iterations,
-                supersample,
-                cpu_path: if reference {
-                    CpuPath::Reference
-                } else {
-                    CpuPath::Footprint
-                },
-                adam_visible_only: !adam_all,
-                lr_log_scales,
-                lr_colour,
-                lr_means,
-                insert_radius_px,
-                insert_opacity,
-                isotropic_seeds,
-                refine_uniform: !final_recent,
-                ..QualitySettings::default()
-            };
-            if quick {
-                (
-                    s.size,
-                    s.views,
-                    s.iterations_per_keyframe,
-                    s.final_iterations,
-                    s.scene_views,
-                ) = (64, 12, 2, 20, 4);
-            }
+            use vantage_lab::bench::mapper_quality;
+            let s = if quick { settings.quick() } else { settings };
             let q = mapper_quality::run(s, images.as_deref())?;
             emit(&mapper_quality::table(&q), &q, &output)?;
         }

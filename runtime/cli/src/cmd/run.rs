@@ -3,11 +3,11 @@
 
 use anyhow::{Context, Result};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use vantage_runtime::config::RunConfig;
+use vantage_runtime::console::stop_on_signal;
 use vantage_runtime::files::write_atomic;
 use vantage_runtime::keyframes::splat::SplatMapperSink;
+use vantage_runtime::layered::Overrides;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
@@ -47,23 +47,13 @@ pub struct RunArgs {
 impl RunArgs {
     /// Named flags become `--set` overrides, applied after the file and the `--set`s.
     fn overrides(&self) -> Vec<String> {
-        let mut o = self.sets.clone();
-        if let Some(v) = self.rate_hz {
-            o.push(format!("rate_hz={v:?}"));
-        }
-        if let Some(v) = self.seconds {
-            o.push(format!("seconds={v:?}"));
-        }
-        if let Some(v) = &self.prefix {
-            o.push(format!("prefix={}", toml::Value::String(v.clone())));
-        }
-        if let Some(v) = &self.policy {
-            o.push(format!("policy.kind={}", toml::Value::String(v.clone())));
-        }
-        if let Some(v) = self.seed {
-            o.push(format!("policy.seed={v}"));
-        }
-        o
+        Overrides::new(&self.sets)
+            .value("rate_hz", self.rate_hz)
+            .value("seconds", self.seconds)
+            .string("prefix", self.prefix.as_deref())
+            .string("policy.kind", self.policy.as_deref())
+            .value("policy.seed", self.seed)
+            .into_vec()
     }
 }
 
@@ -85,10 +75,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             );
         }
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("installing the SIGINT/SIGTERM handler")?;
+    let stop = stop_on_signal().context("installing the SIGINT/SIGTERM handler")?;
     tracing::info!(
         "loop at {} Hz on {:?}, policy {:?}, reward {:?}",
         config.rate_hz,

@@ -2,8 +2,6 @@
 
 use anyhow::{Context, Result};
 use clap::ValueEnum;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use vantage_sim_bridge::server::{BridgeConfig, BridgeServer, Mode};
 use vantage_sim_bridge::sim::{SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::ServiceNames;
@@ -102,9 +100,7 @@ pub fn run(args: SimArgs) -> Result<()> {
             with_depth: !no_depth,
         },
     )?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+    let stop = vantage_runtime::console::stop_on_signal()
         .context("installing the SIGINT/SIGTERM handler")?;
     server.serve(&stop)?;
     tracing::info!("stopped: {:?}", server.stats);

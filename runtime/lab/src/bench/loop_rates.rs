@@ -70,57 +70,47 @@ pub(crate) fn spawn_sim(prefix: &str, (w, h): (u32, u32), rate: f64) -> Result<C
 /// The policy the loop benchmarks run unless told otherwise.
 pub const DEFAULT_CHECKPOINT: &str = "policies/goal_sector";
 
-/// The default policy (sampling, as it ships) at `rate` Hz for `seconds` on `prefix`.
-pub(crate) fn loop_config(
-    prefix: String,
-    (width, height): (u32, u32),
-    rate_hz: f64,
-    seconds: f64,
-    mapper: bool,
-) -> RunConfig {
-    with_checkpoint(
-        loop_config_of(
-            RunConfig::default(),
+/// What one loop benchmark row runs: frame size, rate, length and whether the mapper runs.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowSetup {
+    pub size: (u32, u32),
+    pub rate_hz: f64,
+    pub seconds: f64,
+    pub mapper: bool,
+}
+
+impl RowSetup {
+    /// `base` with this row's settings on `prefix`, running the learned policy of
+    /// `checkpoint` (resolved as `vantage run` does) sampling, as it ships.
+    pub(crate) fn config(
+        self,
+        base: RunConfig,
+        prefix: String,
+        checkpoint: &std::path::Path,
+    ) -> RunConfig {
+        let mut config = RunConfig {
+            rate_hz: self.rate_hz,
+            seconds: self.seconds,
+            width: self.size.0,
+            height: self.size.1,
             prefix,
-            (width, height),
-            rate_hz,
-            seconds,
-            mapper,
-        ),
-        std::path::Path::new(DEFAULT_CHECKPOINT),
-    )
-}
+            ..base
+        };
+        config.policy.kind = PolicyKind::Learned;
+        let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(checkpoint);
+        config.policy.checkpoint = checkpoint.display().to_string();
+        // as packaging/config.toml ships it; a sample costs one uniform draw more than argmax
+        config.policy.greedy = false;
+        config.mapper.enabled = self.mapper;
+        config.source.wait_s = 30.0;
+        config
+    }
 
-/// `config` running the learned policy of `checkpoint` (resolved as `vantage run` does).
-fn with_checkpoint(mut config: RunConfig, checkpoint: &std::path::Path) -> RunConfig {
-    let checkpoint = vantage_runtime::agents::learned::resolve_checkpoint(checkpoint);
-    config.policy.checkpoint = checkpoint.display().to_string();
-    config
-}
-
-/// `base` with the row's own settings: size, rate, length, prefix, mapper, the learned policy.
-fn loop_config_of(
-    base: RunConfig,
-    prefix: String,
-    (width, height): (u32, u32),
-    rate_hz: f64,
-    seconds: f64,
-    mapper: bool,
-) -> RunConfig {
-    let mut config = RunConfig {
-        rate_hz,
-        seconds,
-        width,
-        height,
-        prefix,
-        ..base
-    };
-    config.policy.kind = PolicyKind::Learned;
-    // as packaging/config.toml ships it; a sample costs one uniform draw more than argmax
-    config.policy.greedy = false;
-    config.mapper.enabled = mapper;
-    config.source.wait_s = 30.0;
-    config
+    /// The default settings with the default policy ([`DEFAULT_CHECKPOINT`]).
+    pub(crate) fn default_config(self, prefix: String) -> RunConfig {
+        let checkpoint = std::path::Path::new(DEFAULT_CHECKPOINT);
+        self.config(RunConfig::default(), prefix, checkpoint)
+    }
 }
 
 /// The 3DGS mapper thread as the demo runs it (CPU reference, keyframes at 1/4 size).
@@ -172,10 +162,13 @@ pub fn run(
                     std::process::id()
                 );
                 let _sim = spawn_sim(&prefix, (w, h), rate)?;
-                let config = with_checkpoint(
-                    loop_config_of(base.clone(), prefix, (w, h), rate, seconds, mapper),
-                    checkpoint,
-                );
+                let row = RowSetup {
+                    size: (w, h),
+                    rate_hz: rate,
+                    seconds,
+                    mapper,
+                };
+                let config = row.config(base.clone(), prefix, checkpoint);
                 policy.clone_from(&config.policy.checkpoint);
                 let record = vantage_record::RecordArgs {
                     rerun: viewer.filter(|_| with_viewer).map(|v| {

@@ -25,52 +25,77 @@ use vantage_sim_bridge::sim::agent::camera_pose;
 use vantage_sim_bridge::sim::{Observation, SceneSource, SimConfig, Simulator};
 use vantage_sim_bridge::wire::Pose;
 
-/// What a run maps with.
-#[derive(Debug, Clone, Copy, Serialize)]
+/// What a run maps with: the flags of `vantage bench mapper-quality` (their defaults are the
+/// benchmark's), and the capture's fixed shape.
+#[derive(Debug, Clone, Copy, Serialize, clap::Args)]
 pub struct QualitySettings {
+    #[arg(skip = 128u32)]
     pub size: u32,
+    #[arg(skip = 60usize)]
     pub views: usize,
+    #[arg(long, default_value_t = 20)]
     pub iterations_per_keyframe: u32,
+    #[arg(long, default_value_t = 400)]
     pub final_iterations: u32,
-    /// Frames rendered at this many times the size and box-filtered (1: point-sampled).
+    /// Frames rendered N× larger and box-filtered (anti-aliased; 1 = point-sampled).
+    #[arg(long, default_value_t = 1)]
     pub supersample: u32,
+    #[arg(skip = 16usize)]
     pub scene_views: usize,
+    #[arg(skip = 200_000usize)]
     pub capacity: usize,
-    #[serde(skip)]
-    pub cpu_path: CpuPath,
-    pub adam_visible_only: bool,
-    /// Learning rates (None: the mapper's defaults).
+    /// Map on the CPU reference instead of the footprint path (the speed baseline).
+    #[arg(long)]
+    pub reference: bool,
+    /// Adam steps every Gaussian, seen or not (3DGS), instead of the visible ones.
+    #[arg(long)]
+    pub adam_all: bool,
+    /// Learning rate of the log-scales (default: the mapper's).
+    #[arg(long)]
     pub lr_log_scales: Option<f32>,
+    /// Learning rate of the colour (SH band 0; default: the mapper's).
+    #[arg(long)]
     pub lr_colour: Option<f32>,
+    /// Learning rate of the means (default: the mapper's).
+    #[arg(long)]
     pub lr_means: Option<f32>,
-    /// Seeding: σ of a new Gaussian in pixels of its keyframe, and its opacity.
+    /// Seeding: a new Gaussian's σ in pixels of its keyframe (default: the mapper's).
+    #[arg(long)]
     pub insert_radius_px: Option<f32>,
+    /// Seeding: a new Gaussian's opacity (default: the mapper's).
+    #[arg(long)]
     pub insert_opacity: Option<f32>,
-    /// Seeds as spheres instead of flat in the surface ([`SeedShape`]).
+    /// Seeding: spheres instead of ellipses flat in the surface ([`SeedShape`]).
+    #[arg(long)]
     pub isotropic_seeds: bool,
-    /// The final iterations draw keyframes uniformly ([`Mapper::refine`]).
-    pub refine_uniform: bool,
+    /// The final iterations favour the last keyframes, as the mapping phase does, instead
+    /// of drawing them uniformly ([`Mapper::refine`]).
+    #[arg(long)]
+    pub final_recent: bool,
 }
 
 impl Default for QualitySettings {
+    /// The flags' defaults.
     fn default() -> Self {
+        #[derive(clap::Parser)]
+        struct Flags {
+            #[command(flatten)]
+            settings: QualitySettings,
+        }
+        <Flags as clap::Parser>::parse_from(["mapper-quality"]).settings
+    }
+}
+
+impl QualitySettings {
+    /// 12 views at 64², 2 + 20 iterations, 4 scene views: a check that the benchmark runs.
+    pub fn quick(self) -> Self {
         QualitySettings {
-            size: 128,
-            views: 60,
-            iterations_per_keyframe: 20,
-            final_iterations: 400,
-            supersample: 1,
-            scene_views: 16,
-            capacity: 200_000,
-            cpu_path: CpuPath::Footprint,
-            adam_visible_only: MapperConfig::default().adam_visible_only,
-            lr_log_scales: None,
-            lr_colour: None,
-            lr_means: None,
-            insert_radius_px: None,
-            insert_opacity: None,
-            isotropic_seeds: false,
-            refine_uniform: true,
+            size: 64,
+            views: 12,
+            iterations_per_keyframe: 2,
+            final_iterations: 20,
+            scene_views: 4,
+            ..self
         }
     }
 }
@@ -166,8 +191,12 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
         capacity: s.capacity,
         iterations_per_keyframe: s.iterations_per_keyframe,
         final_iterations: s.final_iterations,
-        cpu_path: s.cpu_path,
-        adam_visible_only: s.adam_visible_only,
+        cpu_path: if s.reference {
+            CpuPath::Reference
+        } else {
+            CpuPath::Footprint
+        },
+        adam_visible_only: !s.adam_all,
         ..MapperConfig::default()
     };
     let mut config = config;
@@ -188,10 +217,10 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
         mapper.insert_keyframe(&v.rgb, Some(&v.depth_m), camera(&v.world_from_camera));
         mapper.iterate(s.iterations_per_keyframe);
     }
-    if s.refine_uniform {
-        mapper.refine(s.final_iterations);
-    } else {
+    if s.final_recent {
         mapper.iterate(s.final_iterations);
+    } else {
+        mapper.refine(s.final_iterations);
     }
     let seconds = t0.elapsed().as_secs_f64();
 

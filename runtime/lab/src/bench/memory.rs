@@ -2,7 +2,7 @@
 //! run, sampled from `/proc`: flat after warm-up means nothing grows per tick. The slope is a
 //! least-squares fit over the samples after warm-up, in MiB per minute.
 
-use super::loop_rates::{loop_config, mapper_sink, spawn_sim};
+use super::loop_rates::{mapper_sink, spawn_sim, RowSetup};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -82,7 +82,13 @@ pub fn run(
         let prefix = format!("vantage-bench/memory/{}-{mapper}", std::process::id());
         let sim = spawn_sim(&prefix, size, rate_hz)?;
         let sim_pid = sim.0.id().to_string();
-        let config = loop_config(prefix, size, rate_hz, seconds, mapper);
+        let row = RowSetup {
+            size,
+            rate_hz,
+            seconds,
+            mapper,
+        };
+        let config = row.default_config(prefix);
         let samples = Arc::new(Mutex::new(Vec::new()));
         let done = Arc::new(AtomicBool::new(false));
         let sampler = {

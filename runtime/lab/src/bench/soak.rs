@@ -549,13 +549,13 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
     let work = work.unwrap_or(tmp.path());
     let prefix = format!("vantage-bench/soak/{}", std::process::id());
     let source = spawn_source(&prefix, s)?;
-    let mut config = super::loop_rates::loop_config(
-        prefix.clone(),
-        (s.width, s.height),
-        s.rate_hz,
-        s.seconds,
-        true,
-    );
+    let row = super::loop_rates::RowSetup {
+        size: (s.width, s.height),
+        rate_hz: s.rate_hz,
+        seconds: s.seconds,
+        mapper: true,
+    };
+    let mut config = row.default_config(prefix.clone());
     config.source.on_missing = vantage_runtime::config::OnMissingSource::Wait;
     config.opencv_threads = s.opencv_threads;
     let stall = Arc::new(Mutex::new(None));

@@ -5,6 +5,8 @@ use super::{EvalRun, EvalSettings};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::sync::Arc;
+use vantage_runtime::console::{progress_bar, stop_on_signal};
+use vantage_runtime::layered::Overrides;
 use vantage_sim_bridge::sim::render::Gpu;
 use vantage_sim_bridge::sim::SceneSource;
 
@@ -35,10 +37,9 @@ pub struct CaptureArgs {
 
 impl CaptureArgs {
     fn settings(&self, extra: &[String]) -> Result<EvalSettings> {
-        let mut o = self.sets.clone();
-        if let Some(s) = self.steps {
-            o.push(format!("steps={s}"));
-        }
+        let mut o = Overrides::new(&self.sets)
+            .value("steps", self.steps)
+            .into_vec();
         o.extend_from_slice(extra);
         let s = EvalSettings::load(self.config.as_deref(), &o)?;
         s.validate()?;
@@ -264,7 +265,6 @@ pub struct ExperimentArgs {
 }
 
 pub fn experiment(args: ExperimentArgs) -> Result<()> {
-    use std::sync::atomic::{AtomicBool, Ordering};
     let mut config = super::experiment::ExperimentConfig::load(&args.config, &args.sets)?;
     if args.quick {
         config = config.quick(&args.quick_out);
@@ -279,20 +279,8 @@ pub fn experiment(args: ExperimentArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
-            .context("installing the Ctrl-C handler")?;
-    }
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} runs (eta {eta}) {msg}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
+    let stop = stop_on_signal().context("installing the Ctrl-C handler")?;
+    let bar = progress_bar("runs");
     let summary = super::experiment::run_worker(&config, args.worker, &stop, &bar)?;
     bar.finish();
     // the report is written from every row there is, this worker's and the others'

@@ -5,8 +5,8 @@ use super::config::TrainConfig;
 use super::Trainer;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use vantage_runtime::console::{progress_bar, stop_on_signal};
+use vantage_runtime::layered::Overrides;
 
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
@@ -59,41 +59,22 @@ pub struct TrainArgs {
 
 impl TrainArgs {
     fn overrides(&self) -> Vec<String> {
-        let s = |v: &str| toml::Value::String(v.to_string()).to_string();
-        let mut o = self.sets.clone();
-        if let Some(v) = &self.reward {
-            o.push(format!("reward.mix={}", s(v)));
-        }
-        if let Some(v) = &self.scenes {
-            o.push(format!("scenes={}", s(v)));
-        }
-        if let Some(v) = self.steps {
-            o.push(format!("steps={v}"));
-        }
-        if let Some(v) = &self.external {
-            let prefixes: Vec<toml::Value> = v
-                .split(',')
+        let prefixes: Option<Vec<toml::Value>> = self.external.as_ref().map(|v| {
+            v.split(',')
                 .map(|p| toml::Value::String(p.trim().to_string()))
-                .collect();
-            let n = prefixes.len();
-            o.push(format!(
-                "external.prefixes={}",
-                toml::Value::Array(prefixes)
-            ));
-            if self.envs.is_none() {
-                o.push(format!("envs={n}"));
-            }
-        }
-        if let Some(v) = self.envs {
-            o.push(format!("envs={v}"));
-        }
-        if let Some(v) = self.seed {
-            o.push(format!("seed={v}"));
-        }
-        if let Some(v) = self.bc_episodes {
-            o.push(format!("bc.episodes={v}"));
-        }
-        o
+                .collect()
+        });
+        // one environment per external bridge unless --envs says otherwise
+        let envs = self.envs.or(prefixes.as_ref().map(Vec::len));
+        Overrides::new(&self.sets)
+            .string("reward.mix", self.reward.as_deref())
+            .string("scenes", self.scenes.as_deref())
+            .value("steps", self.steps)
+            .toml("external.prefixes", prefixes.map(toml::Value::Array))
+            .value("envs", envs)
+            .value("seed", self.seed)
+            .value("bc.episodes", self.bc_episodes)
+            .into_vec()
     }
 }
 
@@ -108,12 +89,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         print!("{}", toml::to_string_pretty(&config)?);
         return Ok(());
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
-            .context("installing the Ctrl-C handler")?;
-    }
+    let stop = stop_on_signal().context("installing the Ctrl-C handler")?;
     let recorder =
         vantage_record::RunRecorder::start(&args.record, "train", config.width, config.height)?;
     let mut trainer = Trainer::open_recorded(
@@ -136,14 +112,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         trainer.net.arch.param_count(),
         args.out.display()
     );
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
+    let bar = progress_bar("steps");
     let summary = trainer.run(&stop, &bar)?;
     bar.finish();
     if let Some(stats) = trainer.finish_recording() {
