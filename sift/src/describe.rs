@@ -2,8 +2,8 @@
 //!
 //! OpenCV computes each sample's gradient inside every keypoint's window; the windows of a
 //! frame's keypoints overlap many times over, so here a level's gradients (the same central
-//! differences, magnitude and angle in degrees) are computed once, the first time a keypoint
-//! on it needs them.
+//! differences, magnitude and angle in degrees) are computed once per tile, the first time a
+//! keypoint's window reaches it.
 
 use crate::pyramid::Pyramid;
 use crate::{Descriptor, Keypoint};
@@ -84,20 +84,27 @@ pub struct LevelGradients {
     pub ori: Vec<f32>,
 }
 
-/// One slot per octave and layer 1..=layers, filled lazily each frame, down to the lowest
-/// row a keypoint has needed so far: levels no keypoint reaches, and their lower rows, are
-/// never computed, and the descriptors (taken top to bottom) read rows just computed.
+/// One slot per octave and layer 1..=layers, filled lazily each frame in tiles of
+/// [`TILE_W`] × [`TILE_H`] pixels: only the tiles some keypoint's window reaches are computed
+/// (at 640×480, the windows of the upsampled octave cover a small part of it).
 #[derive(Debug, Clone)]
 pub struct Gradients {
     layers: usize,
     slots: Vec<LevelGradients>,
-    /// Per slot, the rows computed this frame (from the top).
-    done: Vec<usize>,
+    /// Per slot, its tiles across and its first flag in `done`.
+    tiling: Vec<(usize, usize)>,
+    /// Per tile of every slot: computed this frame.
+    done: Vec<bool>,
 }
+
+/// Tile width and height: a whole number of vectors across, a few rows down.
+pub const TILE_W: usize = 64;
+pub const TILE_H: usize = 16;
 
 impl Gradients {
     pub fn new(p: &Pyramid, layers: usize) -> Self {
-        let mut slots = Vec::new();
+        let (mut slots, mut tiling) = (Vec::new(), Vec::new());
+        let mut tiles = 0;
         for &(w, h) in &p.dims {
             for _ in 0..layers {
                 slots.push(LevelGradients {
@@ -105,43 +112,74 @@ impl Gradients {
                     mag: vec![0.0; w * h + LANES],
                     ori: vec![0.0; w * h + LANES],
                 });
+                let across = w.div_ceil(TILE_W);
+                tiling.push((across, tiles));
+                tiles += across * h.div_ceil(TILE_H);
             }
         }
-        let n = slots.len();
         Gradients {
             layers,
             slots,
-            done: vec![0; n],
+            tiling,
+            done: vec![false; tiles],
         }
     }
 
     pub fn reset(&mut self) {
-        self.done.fill(0);
+        self.done.fill(false);
     }
 
-    /// The gradients of octave `o`, layer `layer` (1..=layers), with at least its first
-    /// `rows` rows computed this frame (the border rows stay zero).
-    pub fn level(
+    /// The gradients of octave `o`, layer `layer` (1..=layers), computed this frame over at
+    /// least the square of `radius` round `(r, c)` (the border pixels stay zero; a window
+    /// row's vector slack past the square may hold another frame's values, which its
+    /// reader weights by zero).
+    pub fn window(
         &mut self,
         img: &[f32],
         o: usize,
         layer: usize,
         (w, h): (usize, usize),
-        rows: usize,
+        (r, c): (usize, usize),
+        radius: usize,
     ) -> &LevelGradients {
         let slot = o * self.layers + layer - 1;
-        let rows = rows.min(h.saturating_sub(1));
+        let (across, first) = self.tiling[slot];
         let g = &mut self.slots[slot];
-        for y in self.done[slot].max(1)..rows {
-            let (up, mid, down) = (
-                &img[(y - 1) * w..y * w],
-                &img[y * w..(y + 1) * w],
-                &img[(y + 1) * w..(y + 2) * w],
-            );
-            let k = y * w;
-            gradient_row(up, mid, down, &mut g.mag[k..k + w], &mut g.ori[k..k + w]);
+        let (ty0, ty1) = (
+            r.saturating_sub(radius) / TILE_H,
+            (r + radius).min(h - 1) / TILE_H,
+        );
+        let (tx0, tx1) = (
+            c.saturating_sub(radius) / TILE_W,
+            (c + radius).min(w - 1) / TILE_W,
+        );
+        for ty in ty0..=ty1 {
+            for tx in tx0..=tx1 {
+                let done = &mut self.done[first + ty * across + tx];
+                if *done {
+                    continue;
+                }
+                *done = true;
+                // the tile's columns, one more each side for the differences (the function
+                // leaves its slice's first and last alone: the level's border, or a
+                // neighbour tile's)
+                let (a, b) = (
+                    (tx * TILE_W).saturating_sub(1),
+                    ((tx + 1) * TILE_W + 1).min(w),
+                );
+                for y in (ty * TILE_H).max(1)..((ty + 1) * TILE_H).min(h - 1) {
+                    let row = |y: usize| &img[y * w + a..y * w + b];
+                    let k = y * w;
+                    gradient_row(
+                        row(y - 1),
+                        row(y),
+                        row(y + 1),
+                        &mut g.mag[k + a..k + b],
+                        &mut g.ori[k + a..k + b],
+                    );
+                }
+            }
         }
-        self.done[slot] = self.done[slot].max(rows);
         &self.slots[slot]
     }
 }
@@ -361,10 +399,11 @@ impl Window {
     }
 }
 
-/// The rows of its level (from the top, exclusive) that `kp`'s descriptor reads.
-pub fn rows_read(kp: &Keypoint, w: usize, h: usize) -> usize {
+/// The square on its level that `kp`'s descriptor reads: centre `(row, column)` and radius.
+pub fn window_of(kp: &Keypoint, w: usize, h: usize) -> ((usize, usize), usize) {
     let win = Window::of(kp, w, h);
-    (win.pt_y + win.radius as isize + 1).clamp(0, h as isize) as usize
+    let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
+    ((clamp(win.pt_y, h), clamp(win.pt_x, w)), win.radius)
 }
 
 /// The descriptor from its `(D+2)×(D+2)` cells of `N` bins: the inner 4×4, the 0.2 clamp
@@ -407,7 +446,9 @@ mod tests {
         let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
         p.gauss[1].copy_from_slice(&img);
         let mut grads = Gradients::new(&p, 3);
-        let g = grads.level(&p.gauss[1], 0, 1, (w, h), h).clone();
+        let g = grads
+            .window(&p.gauss[1], 0, 1, (w, h), (h / 2, w / 2), w.max(h))
+            .clone();
         for i in 0..20_000 {
             let kp = Keypoint {
                 x: unit() * (w as f32 - 1.0) / 2.0,
@@ -491,7 +532,9 @@ mod tests {
         let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
         p.gauss[1].copy_from_slice(&img);
         let mut grads = Gradients::new(&p, 3);
-        let g = grads.level(&p.gauss[1], 0, 1, (w, h), h).clone();
+        let g = grads
+            .window(&p.gauss[1], 0, 1, (w, h), (h / 2, w / 2), w.max(h))
+            .clone();
         let (mut entries, mut equal, mut worst) = (0usize, 0usize, 0f32);
         for _ in 0..500 {
             let kp = Keypoint {

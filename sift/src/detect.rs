@@ -2,7 +2,7 @@
 //! `findScaleSpaceExtrema`, `adjustLocalExtrema`, `calcOrientationHist`,
 //! `removeDuplicatedSorted` and `retainBest`), then the descriptors.
 
-use crate::describe::{describe, rows_read, Gradients, LevelGradients};
+use crate::describe::{describe, window_of, Gradients, LevelGradients};
 use crate::pyramid::Pyramid;
 use crate::{Features, Keypoint, Params};
 use std::collections::{BinaryHeap, VecDeque};
@@ -192,12 +192,14 @@ impl Detector {
             let kp = &c[i as usize];
             let o = (kp.octave - first) as usize;
             let (w, h) = self.pyramid.dims[o];
-            let g = self.grads.level(
+            let (centre, radius) = window_of(kp, w, h);
+            let g = self.grads.window(
                 &self.pyramid.gauss[level_of(kp)],
                 o,
                 kp.layer as usize,
                 (w, h),
-                rows_read(kp, w, h),
+                centre,
+                radius,
             );
             out.descriptors[i as usize] = describe(kp, g, w, h);
         }
@@ -445,12 +447,13 @@ impl Detector {
         let sigma_w = ORI_SIG_FCTR * scl_octv;
         let (w, h) = self.pyramid.dims[o];
         let level = o * self.pyramid.levels + e.layer;
-        let g = self.grads.level(
+        let g = self.grads.window(
             &self.pyramid.gauss[level],
             o,
             e.layer,
             (w, h),
-            e.r + radius + 1,
+            (e.r, e.c),
+            radius,
         );
         let mut weights = [0f32; ORI_ROW];
         let expf_scale = -1.0 / (2.0 * sigma_w * sigma_w);

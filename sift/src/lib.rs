@@ -9,11 +9,11 @@
 //! RANSAC over the five-point essential-matrix solver on normalised coordinates, seeded.
 //!
 //! Where it differs from OpenCV, on purpose: gradients (magnitude and angle) are computed
-//! once per pyramid level that holds a keypoint rather than per sample (same values, less
-//! work); only the strongest extrema are oriented, until the feature cap is reached (the
-//! keypoints OpenCV would keep, for less work); a frame keeps at most [`Params::capacity`]
-//! extrema, the strongest (the overflow is counted); ties at the feature cap are cut at the
-//! cap.
+//! once per pyramid tile that a keypoint's window reaches rather than per sample (same
+//! values, less work); only the strongest extrema are oriented, until the feature cap is
+//! reached (the keypoints OpenCV would keep, for less work); a frame keeps at most
+//! [`Params::capacity`] extrema, the strongest (the overflow is counted); ties at the
+//! feature cap are cut at the cap.
 
 // The linear algebra and the image loops index as the formulas they follow do.
 #![allow(clippy::needless_range_loop)]
