@@ -435,6 +435,47 @@ fn finish(hist: [[f32; N]; CELLS]) -> Descriptor {
 mod tests {
     use super::*;
 
+    /// A window's tiles hold the level's gradients over the whole square asked for (edges
+    /// and corners included), as full rows give them; a second frame recomputes them.
+    #[test]
+    fn tiles_give_the_whole_levels_gradients_over_each_window() {
+        let (w, h) = (150usize, 70usize);
+        let mut rng = crate::rng::Rng::new(3);
+        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
+        let mut grads = Gradients::new(&p, 3);
+        for frame in 0..2 {
+            let img: Vec<f32> = (0..w * h).map(|_| (rng.next_u64() % 256) as f32).collect();
+            p.gauss[1].copy_from_slice(&img);
+            grads.reset();
+            // the whole level in full rows, one call each
+            let (mut mag, mut ori) = (vec![0f32; w * h], vec![0f32; w * h]);
+            for y in 1..h - 1 {
+                let row = |y: usize| &img[y * w..(y + 1) * w];
+                let k = y * w..(y + 1) * w;
+                gradient_row(
+                    row(y - 1),
+                    row(y),
+                    row(y + 1),
+                    &mut mag[k.clone()],
+                    &mut ori[k],
+                );
+            }
+            for (r, c, radius) in [(0, 0, 5), (69, 149, 9), (35, 70, 20), (3, 140, 40)] {
+                let g = grads.window(&p.gauss[1], 0, 1, (w, h), (r, c), radius);
+                for y in r.saturating_sub(radius)..(r + radius + 1).min(h) {
+                    for x in c.saturating_sub(radius)..(c + radius + 1).min(w) {
+                        let k = y * w + x;
+                        assert_eq!(
+                            (g.mag[k], g.ori[k]),
+                            (mag[k], ori[k]),
+                            "frame {frame}, pixel ({x}, {y}) of the window round ({c}, {r})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     /// Generated keypoints anywhere on a level (edges, every angle, small and large sizes):
     /// never out of bounds, values in 0–255.
     #[test]
