@@ -85,14 +85,16 @@ pub struct LevelGradients {
 }
 
 /// One slot per octave and layer 1..=layers, filled lazily each frame in tiles of
-/// [`TILE_W`] × [`TILE_H`] pixels: only the tiles some keypoint's window reaches are computed
-/// (at 640×480, the windows of the upsampled octave cover a small part of it).
+/// [`TILE_H`] rows: only the tiles some keypoint's window reaches are computed. A level wider
+/// than [`WHOLE_ROWS`] is cut into tiles [`TILE_W`] wide (at 640×480 the windows cover a
+/// small part of the upsampled octave); a narrower one's tiles are whole rows, which its
+/// windows mostly cover anyway and which cost one call each instead of several.
 #[derive(Debug, Clone)]
 pub struct Gradients {
     layers: usize,
     slots: Vec<LevelGradients>,
-    /// Per slot, its tiles across and its first flag in `done`.
-    tiling: Vec<(usize, usize)>,
+    /// Per slot: its tile width, its tiles across and its first flag in `done`.
+    tiling: Vec<(usize, usize, usize)>,
     /// Per tile of every slot: computed this frame.
     done: Vec<bool>,
 }
@@ -100,6 +102,9 @@ pub struct Gradients {
 /// Tile width and height: a whole number of vectors across, a few rows down.
 pub const TILE_W: usize = 64;
 pub const TILE_H: usize = 16;
+/// Levels up to this wide are tiled in whole rows (`vantage bench sift`: 64-wide tiles cost
+/// 128² frames, whose widest level is 256, about 5 %).
+pub const WHOLE_ROWS: usize = 256;
 
 impl Gradients {
     pub fn new(p: &Pyramid, layers: usize) -> Self {
@@ -112,8 +117,9 @@ impl Gradients {
                     mag: vec![0.0; w * h + LANES],
                     ori: vec![0.0; w * h + LANES],
                 });
-                let across = w.div_ceil(TILE_W);
-                tiling.push((across, tiles));
+                let tile_w = if w <= WHOLE_ROWS { w.max(1) } else { TILE_W };
+                let across = w.div_ceil(tile_w);
+                tiling.push((tile_w, across, tiles));
                 tiles += across * h.div_ceil(TILE_H);
             }
         }
@@ -143,15 +149,15 @@ impl Gradients {
         radius: usize,
     ) -> &LevelGradients {
         let slot = o * self.layers + layer - 1;
-        let (across, first) = self.tiling[slot];
+        let (tile_w, across, first) = self.tiling[slot];
         let g = &mut self.slots[slot];
         let (ty0, ty1) = (
             r.saturating_sub(radius) / TILE_H,
             (r + radius).min(h - 1) / TILE_H,
         );
         let (tx0, tx1) = (
-            c.saturating_sub(radius) / TILE_W,
-            (c + radius).min(w - 1) / TILE_W,
+            c.saturating_sub(radius) / tile_w,
+            (c + radius).min(w - 1) / tile_w,
         );
         for ty in ty0..=ty1 {
             for tx in tx0..=tx1 {
@@ -164,8 +170,8 @@ impl Gradients {
                 // leaves its slice's first and last alone: the level's border, or a
                 // neighbour tile's)
                 let (a, b) = (
-                    (tx * TILE_W).saturating_sub(1),
-                    ((tx + 1) * TILE_W + 1).min(w),
+                    (tx * tile_w).saturating_sub(1),
+                    ((tx + 1) * tile_w + 1).min(w),
                 );
                 for y in (ty * TILE_H).max(1)..((ty + 1) * TILE_H).min(h - 1) {
                     let row = |y: usize| &img[y * w + a..y * w + b];
@@ -436,10 +442,16 @@ mod tests {
     use super::*;
 
     /// A window's tiles hold the level's gradients over the whole square asked for (edges
-    /// and corners included), as full rows give them; a second frame recomputes them.
+    /// and corners included), as full rows give them, on a level tiled in whole rows and on
+    /// one cut into narrower tiles; a second frame recomputes them.
     #[test]
     fn tiles_give_the_whole_levels_gradients_over_each_window() {
-        let (w, h) = (150usize, 70usize);
+        for w in [150usize, WHOLE_ROWS + 2 * TILE_W + 6] {
+            tiles_match_full_rows(w, 70);
+        }
+    }
+
+    fn tiles_match_full_rows(w: usize, h: usize) {
         let mut rng = crate::rng::Rng::new(3);
         let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
         let mut grads = Gradients::new(&p, 3);
@@ -460,7 +472,12 @@ mod tests {
                     &mut ori[k],
                 );
             }
-            for (r, c, radius) in [(0, 0, 5), (69, 149, 9), (35, 70, 20), (3, 140, 40)] {
+            for (r, c, radius) in [
+                (0, 0, 5),
+                (h - 1, w - 1, 9),
+                (h / 2, w / 2, 20),
+                (3, w - 10, 40),
+            ] {
                 let g = grads.window(&p.gauss[1], 0, 1, (w, h), (r, c), radius);
                 for y in r.saturating_sub(radius)..(r + radius + 1).min(h) {
                     for x in c.saturating_sub(radius)..(c + radius + 1).min(w) {
