@@ -42,18 +42,7 @@ fn scene(seed: u64, n: usize, degree: u32) -> (Gaussians, Camera) {
 
 /// The reference forward pass: project → bin → rasterize.
 fn render(g: &Gaussians, cam: &Camera, bg: Vec3, cutoffs: &Cutoffs) -> Rendered {
-    let mut splats = Vec::new();
-    project(g, cam, cutoffs, &mut splats);
-    let mut tiles = Tiles::default();
-    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
-    let mut r = Rendered::default();
-    rasterize(
-        Pass::new(&splats, &tiles, bg, cutoffs),
-        cam.width,
-        cam.height,
-        &mut r,
-    );
-    r
+    vantage_testkit::gaussians::reference_render(g, cam, bg, cutoffs).2
 }
 
 /// Σ w · outputs: a linear loss whose gradient with respect to the outputs is `w`.

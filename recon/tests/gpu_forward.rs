@@ -10,7 +10,7 @@ use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::gpu::GpuSplatter;
 use vantage_testkit::gaussians::random_pixel_grads;
-use vantage_testkit::gaussians::{place_beside, random_gaussians, SceneSpec};
+use vantage_testkit::gaussians::{place_beside, random_gaussians, reference_render, SceneSpec};
 
 /// `n` random Gaussians; above degree 0 the SH bands 1–3 are random too (±0.3).
 fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
@@ -27,6 +27,11 @@ fn random_scene(seed: u64, n: usize, degree: u32) -> Gaussians {
     random_gaussians(seed, n, degree, &spec)
 }
 
+/// A 70° camera at `eye` looking at the origin.
+fn view(eye: Vec3, w: u32, h: u32) -> Camera {
+    Camera::look_at(eye, Vec3::ZERO, w, h, 70f32.to_radians())
+}
+
 #[test]
 fn gpu_forward_matches_the_cpu_reference() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
@@ -41,22 +46,11 @@ fn gpu_forward_matches_the_cpu_reference() {
         (8, 300, 48, 48, 1),
     ] {
         let mut g = random_scene(seed, n, degree);
-        let cam = Camera::look_at(
-            Vec3::new(0.4, 0.3, 4.0),
-            Vec3::ZERO,
-            w,
-            h,
-            70f32.to_radians(),
-        );
+        let cam = view(Vec3::new(0.4, 0.3, 4.0), w, h);
         // some beside the view, where the projection's tangent is clamped
         place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
-        let mut splats = Vec::new();
-        project(&g, &cam, &cutoffs, &mut splats);
-        let mut tiles = Tiles::default();
-        bin_tiles(&splats, w, h, &mut tiles);
-        let mut cpu = Rendered::default();
-        rasterize(Pass::new(&splats, &tiles, bg, &cutoffs), w, h, &mut cpu);
+        let (_, tiles, cpu) = reference_render(&g, &cam, bg, &cutoffs);
         let mut out = Rendered::default();
         gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
         let rel = |a: f32, b: f32| (a - b).abs() / b.abs().max(1.0);
@@ -95,22 +89,11 @@ fn gpu_gradients_match_the_cpu_reference() {
         (10, 200, 48, 40, 2),
     ] {
         let mut g = random_scene(seed, n, degree);
-        let cam = Camera::look_at(
-            Vec3::new(-0.3, 0.2, 4.0),
-            Vec3::ZERO,
-            w,
-            h,
-            70f32.to_radians(),
-        );
+        let cam = view(Vec3::new(-0.3, 0.2, 4.0), w, h);
         place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
         let dl = random_pixel_grads(seed + 10, (w * h) as usize, 0.2);
-        let mut splats = Vec::new();
-        project(&g, &cam, &cutoffs, &mut splats);
-        let mut tiles = Tiles::default();
-        bin_tiles(&splats, w, h, &mut tiles);
-        let mut cpu_r = Rendered::default();
-        rasterize(Pass::new(&splats, &tiles, bg, &cutoffs), w, h, &mut cpu_r);
+        let (splats, tiles, cpu_r) = reference_render(&g, &cam, bg, &cutoffs);
         let mut cpu = Grads::zeros(n);
         backward(
             &g,
@@ -157,13 +140,7 @@ fn gpu_gradients_match_the_cpu_reference() {
 fn too_many_intersections_are_refused_and_the_splatter_recovers() {
     std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
     let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 256).unwrap();
-    let cam = Camera::look_at(
-        Vec3::new(0.4, 0.3, 4.0),
-        Vec3::ZERO,
-        64,
-        64,
-        70f32.to_radians(),
-    );
+    let cam = view(Vec3::new(0.4, 0.3, 4.0), 64, 64);
     let cutoffs = Cutoffs::default();
     let mut out = Rendered::default();
     let big = random_scene(2, 1000, 0);
@@ -223,13 +200,7 @@ fn adam_steps_match(gpu: &mut GpuSplatter, degree: u32) {
         Adam::new(LearningRates::default()),
         Adam::new(LearningRates::default()),
     );
-    let cam = Camera::look_at(
-        Vec3::new(0.4, 0.3, 4.0),
-        Vec3::ZERO,
-        48,
-        48,
-        70f32.to_radians(),
-    );
+    let cam = view(Vec3::new(0.4, 0.3, 4.0), 48, 48);
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let mut out = Rendered::default();
     let mut grads = Grads::default();

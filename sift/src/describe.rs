@@ -493,6 +493,15 @@ mod tests {
         }
     }
 
+    /// The gradients of a whole `w × h` level holding `img` (octave 0, layer 1).
+    fn level_gradients(img: &[f32], w: usize, h: usize) -> LevelGradients {
+        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
+        p.gauss[1].copy_from_slice(img);
+        let mut grads = Gradients::new(&p, 3);
+        let g = grads.window(&p.gauss[1], 0, 1, (w, h), (h / 2, w / 2), w.max(h));
+        g.clone()
+    }
+
     /// Generated keypoints anywhere on a level (edges, every angle, small and large sizes):
     /// never out of bounds, values in 0–255.
     #[test]
@@ -501,12 +510,7 @@ mod tests {
         let mut rng = crate::rng::Rng::new(7);
         let mut unit = || (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32;
         let img: Vec<f32> = (0..w * h).map(|_| unit() * 255.0).collect();
-        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
-        p.gauss[1].copy_from_slice(&img);
-        let mut grads = Gradients::new(&p, 3);
-        let g = grads
-            .window(&p.gauss[1], 0, 1, (w, h), (h / 2, w / 2), w.max(h))
-            .clone();
+        let g = level_gradients(&img, w, h);
         for i in 0..20_000 {
             let kp = Keypoint {
                 x: unit() * (w as f32 - 1.0) / 2.0,
@@ -587,12 +591,7 @@ mod tests {
         let img: Vec<f32> = (0..w * h)
             .map(|i| 128.0 + 60.0 * ((i % w) as f32 * 0.3).sin() + unit() * 60.0)
             .collect();
-        let mut p = Pyramid::new(&crate::Params::default(), w / 2, h / 2);
-        p.gauss[1].copy_from_slice(&img);
-        let mut grads = Gradients::new(&p, 3);
-        let g = grads
-            .window(&p.gauss[1], 0, 1, (w, h), (h / 2, w / 2), w.max(h))
-            .clone();
+        let g = level_gradients(&img, w, h);
         let (mut entries, mut equal, mut worst) = (0usize, 0usize, 0f32);
         for _ in 0..500 {
             let kp = Keypoint {

@@ -5,7 +5,9 @@ use glam::{Quat, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::ops::Range;
-use vantage_recon::cpu::PixelGrads;
+use vantage_recon::cpu::{
+    bin_tiles, project, rasterize, Cutoffs, Pass, PixelGrads, Projected, Rendered, Tiles,
+};
 use vantage_recon::gaussians::{Camera, Gaussians, Splat};
 use vantage_recon::sh::ShDegree;
 
@@ -26,6 +28,24 @@ pub struct SceneSpec {
     /// SH bands 1–3 (above degree 0) uniform in ±this, per channel or (`grey`) one value.
     pub sh_rest: f32,
     pub sh_grey: bool,
+}
+
+/// The CPU reference's forward pass (project → bin → rasterize) of `g` from `cam`: its
+/// splats, tile lists and render.
+pub fn reference_render(
+    g: &Gaussians,
+    cam: &Camera,
+    bg: Vec3,
+    cutoffs: &Cutoffs,
+) -> (Vec<Projected>, Tiles, Rendered) {
+    let mut splats = Vec::new();
+    project(g, cam, cutoffs, &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, cam.width, cam.height, &mut tiles);
+    let mut out = Rendered::default();
+    let pass = Pass::new(&splats, &tiles, bg, cutoffs);
+    rasterize(pass, cam.width, cam.height, &mut out);
+    (splats, tiles, out)
 }
 
 /// `n` random Gaussians at SH `degree`, drawn as `spec` says from a ChaCha8 seeded by `seed`.
