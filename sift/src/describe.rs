@@ -51,15 +51,23 @@ const TO_NEXT: [[f32; N]; N] = {
 /// mostly vote into the same cells) do not wait on each other's adds through memory.
 const PARTS: usize = 8;
 
-/// The sum of the partial histograms, pairwise.
+/// The sum of the partial histograms, pairwise (adjacent pairs, then pairs of those, …),
+/// reduced in place.
 #[inline(always)]
-fn sum_parts(parts: &[Hist; PARTS]) -> [[f32; N]; CELLS] {
-    std::array::from_fn(|c| {
-        std::array::from_fn(|l| {
-            let p = |k: usize| parts[k].0[c][l];
-            ((p(0) + p(1)) + (p(2) + p(3))) + ((p(4) + p(5)) + (p(6) + p(7)))
-        })
-    })
+fn sum_parts(parts: &mut [Hist; PARTS]) -> [[f32; N]; CELLS] {
+    const { assert!(PARTS.is_power_of_two()) };
+    let mut n = PARTS;
+    while n > 1 {
+        n /= 2;
+        for k in 0..n {
+            for c in 0..CELLS {
+                for l in 0..N {
+                    parts[k].0[c][l] = parts[2 * k].0[c][l] + parts[2 * k + 1].0[c][l];
+                }
+            }
+        }
+    }
+    parts[0].0
 }
 /// A window row's samples are computed in whole vectors of this many.
 const LANES: usize = 8;
@@ -366,7 +374,7 @@ crate::simd::dispatch! {
                 }
             }
         }
-        finish(sum_parts(&hists))
+        finish(sum_parts(&mut hists))
     }
 }
 

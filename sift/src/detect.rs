@@ -203,7 +203,7 @@ impl Detector {
             );
             out.descriptors[i as usize] = describe(kp, g, w, h);
         }
-        out.pack();
+        out.pack_detected();
     }
 
     /// Builds octave `o` and finds its extrema. Each row is tested as soon as every level

@@ -134,6 +134,11 @@ impl Features {
         self.packed.pack(&self.descriptors);
     }
 
+    /// The detector's packing: its descriptors are whole numbers in 0–255 by construction.
+    pub(crate) fn pack_detected(&mut self) {
+        self.packed.fill(&self.descriptors);
+    }
+
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }

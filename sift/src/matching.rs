@@ -71,14 +71,25 @@ impl Packed {
         }
     }
 
+    /// Packs `descriptors` if every entry is a whole number in 0–255; otherwise marks the
+    /// packing stale, so matching takes the direct path.
     pub(crate) fn pack(&mut self, descriptors: &[Descriptor]) {
-        let n = descriptors.len();
-        // whole numbers in 0–255 (`as u8` saturates, and NaN becomes 0)
+        // `as u8` saturates, and NaN becomes 0
         let whole = |v: f32| (v as u8) as f32 == v;
-        if !descriptors.iter().all(|d| d.iter().all(|&v| whole(v))) {
+        if descriptors.iter().all(|d| d.iter().all(|&v| whole(v))) {
+            self.fill(descriptors);
+        } else {
             self.len = usize::MAX;
-            return;
         }
+    }
+
+    /// Packs descriptors known to be whole numbers in 0–255: the detector's, which are
+    /// rounded and clamped as they are made.
+    pub(crate) fn fill(&mut self, descriptors: &[Descriptor]) {
+        debug_assert!(descriptors
+            .iter()
+            .all(|d| d.iter().all(|&v| (v as u8) as f32 == v)));
+        let n = descriptors.len();
         self.cols = n.div_ceil(COLS) * COLS;
         self.rows.clear();
         self.norms.clear();
