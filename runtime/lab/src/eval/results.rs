@@ -280,7 +280,14 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
                 return None;
             }
             v.sort_by(f32::total_cmp);
-            Some(format!("{a} {:.2}", v[v.len() / 2]))
+            // an even count's median is its middle pair's mean
+            let m = v.len() / 2;
+            let median = if v.len() % 2 == 1 {
+                v[m]
+            } else {
+                (v[m - 1] + v[m]) / 2.0
+            };
+            Some(format!("{a} {median:.2} (n = {})", v.len()))
         })
         .collect();
     if !medians.is_empty() {
