@@ -356,20 +356,33 @@ crate::simd::dispatch! {
                 // SAFETY: a small whole number: r0 and c0 are in [−1, D − 1], o0 in [0, N − 1]
                 cells[t] = unsafe { cell.to_int_unchecked::<i32>() } as u32;
             }
-            for (t, &idx) in cells[..n].iter().enumerate() {
-                // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the compiler see
-                // that the sample's cells lie inside the histogram, and check nothing per vote
-                let (cell, o0) = ((idx as usize / N).min(CELLS - (D + 4)), idx as usize % N);
-                // 1 − of in bin o0 and of in the next (wrapped): two table rows and one multiply-add
-                let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
-                let of = fracs[t];
-                let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
-                let block = &mut hists[t % PARTS].0[cell..cell + D + 4];
-                for (k, at) in [0, 1, D + 2, D + 3].into_iter().enumerate() {
-                    let wk = weights[k][t];
-                    let bins = &mut block[at];
-                    for l in 0..N {
-                        bins[l] += ov[l] * wk;
+            // whole runs of PARTS samples, one into each partial histogram (a run's part is a
+            // constant offset; the samples past n vote 0)
+            const { assert!(LANES.is_multiple_of(PARTS)) };
+            let [w0, w1, w2, w3] = &weights;
+            let runs = cells
+                .chunks_exact(PARTS)
+                .zip(fracs[..nv].chunks_exact(PARTS))
+                .zip(w0[..nv].chunks_exact(PARTS).zip(w1[..nv].chunks_exact(PARTS)))
+                .zip(w2[..nv].chunks_exact(PARTS).zip(w3[..nv].chunks_exact(PARTS)));
+            for (((cells, fracs), (w0, w1)), (w2, w3)) in runs {
+                for (t, hist) in hists.iter_mut().enumerate() {
+                    let idx = cells[t] as usize;
+                    // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the
+                    // compiler see that the sample's cells lie inside the histogram, and check
+                    // nothing per vote
+                    let (cell, o0) = ((idx / N).min(CELLS - (D + 4)), idx % N);
+                    // 1 − of in bin o0 and of in the next (wrapped): two table rows and one
+                    // multiply-add
+                    let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
+                    let of = fracs[t];
+                    let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
+                    let block = &mut hist.0[cell..cell + D + 4];
+                    for (wk, at) in [(w0[t], 0), (w1[t], 1), (w2[t], D + 2), (w3[t], D + 3)] {
+                        let bins = &mut block[at];
+                        for l in 0..N {
+                            bins[l] += ov[l] * wk;
+                        }
                     }
                 }
             }
