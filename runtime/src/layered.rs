@@ -223,6 +223,20 @@ pub fn load<T: Settings>(
     })
 }
 
+/// The two flags of every command with layered settings: a TOML file over the defaults,
+/// then `--set` on top of it.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct LayerArgs {
+    /// TOML file with any of the keys `--print-config` prints (each is documented in the
+    /// command's defaults file: runtime/config/vantage.toml, runtime/lab/config/train.toml, …).
+    #[arg(long, short)]
+    pub config: Option<PathBuf>,
+    /// Override one setting, `section.key=value` (e.g. `--set policy.kind=frontier`,
+    /// `--set ppo.entropy_coef=0`), after --config. Repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
 /// A command's `--set`s and then its named flags as `section.key=value` overrides (a flag
 /// wins over a `--set` of the same key).
 #[derive(Debug, Clone, Default)]

@@ -150,15 +150,13 @@ impl<S: Service> SimControl<S> {
         })
     }
 
-    /// The view at `world_from_camera`; the agent does not move.
-    pub fn render_at(
-        &mut self,
-        world_from_camera: Pose,
-        timeout: Duration,
-    ) -> Result<View, ControlError> {
-        let id = self.next_request_id();
-        let request = ControlRequest::render_at(id, world_from_camera);
-        self.view(request, "a view at a pose", timeout)
+    /// The view at `pose` (a `world_from_camera`); the agent does not move.
+    pub fn render_at(&mut self, pose: Pose, timeout: Duration) -> Result<View, ControlError> {
+        self.view(
+            |id| ControlRequest::render_at(id, pose),
+            "a view at a pose",
+            timeout,
+        )
     }
 
     /// The view at a pose drawn with `seed` where the agent could stand (the pose is the
@@ -168,9 +166,11 @@ impl<S: Service> SimControl<S> {
         seed: u64,
         timeout: Duration,
     ) -> Result<View, ControlError> {
-        let id = self.next_request_id();
-        let request = ControlRequest::render_at_navigable(id, seed);
-        self.view(request, "a view at a navigable pose", timeout)
+        self.view(
+            |id| ControlRequest::render_at_navigable(id, seed),
+            "a view at a navigable pose",
+            timeout,
+        )
     }
 
     /// `count` held-out views at navigable poses drawn from `seed`, each at least
@@ -205,14 +205,16 @@ impl<S: Service> SimControl<S> {
         Ok(views)
     }
 
-    /// Sends a request for a view and waits for the reply and then the view it names.
+    /// Sends a request for a view (made with its id) and waits for the reply and then the
+    /// view it names.
     fn view(
         &mut self,
-        request: ControlRequest,
+        request: impl FnOnce(u64) -> ControlRequest,
         what: &'static str,
         timeout: Duration,
     ) -> Result<View, ControlError> {
         let deadline = Instant::now() + timeout;
+        let request = request(self.next_request_id());
         let reply = self.call(request, what, timeout)?;
         let service = self.names.views.clone();
         poll_until("the view itself", service, deadline, || {

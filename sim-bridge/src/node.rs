@@ -17,30 +17,30 @@ pub fn port<E: std::fmt::Debug>(e: E) -> PortError {
 }
 
 type Factory<S, P, H> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, P, H>;
+type Subscriber<S, P, H> = iceoryx2::port::subscriber::Subscriber<S, P, H>;
+type Publisher<S, P, H> = iceoryx2::port::publisher::Publisher<S, P, H>;
+
+/// What a publish-subscribe service's payload must be (a message, or a slice of bytes).
+pub trait Payload: iceoryx2::prelude::IceoryxSend + std::fmt::Debug {}
+impl<T: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized> Payload for T {}
+
+/// What its user header must be.
+pub trait Header: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug {}
+impl<T: iceoryx2::prelude::ZeroCopySend + std::fmt::Debug> Header for T {}
 
 /// A subscriber on `service` (a factory of the wire's `open_*_service`) with iceoryx2's
 /// defaults.
-pub fn subscriber<S, P, H>(
+pub fn subscriber<S: Service, P: Payload + ?Sized, H: Header>(
     service: &Factory<S, P, H>,
-) -> Result<iceoryx2::port::subscriber::Subscriber<S, P, H>, PortError>
-where
-    S: Service,
-    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
-    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
-{
+) -> Result<Subscriber<S, P, H>, PortError> {
     service.subscriber_builder().create().map_err(port)
 }
 
 /// A publisher on `service` with iceoryx2's defaults (a payload of fixed size: a slice
 /// payload wants its maximum length set).
-pub fn publisher<S, P, H>(
+pub fn publisher<S: Service, P: Payload + ?Sized, H: Header>(
     service: &Factory<S, P, H>,
-) -> Result<iceoryx2::port::publisher::Publisher<S, P, H>, PortError>
-where
-    S: Service,
-    P: iceoryx2::prelude::IceoryxSend + std::fmt::Debug + ?Sized,
-    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
-{
+) -> Result<Publisher<S, P, H>, PortError> {
     service.publisher_builder().create().map_err(port)
 }
 

@@ -921,19 +921,27 @@ pub const FRAME_BUFFER: usize = 4;
 /// Queue depth of action and step-result subscribers.
 pub const CONTROL_BUFFER: usize = 16;
 
-pub fn open_frame_service<S: iceoryx2::service::Service>(
+/// A service of `[u8]` payloads behind a header `H` (frames, keyframes), 8-byte aligned,
+/// with safe overflow: a slow reader loses its oldest unread samples, never stalls the writer.
+fn open_slices<S: iceoryx2::service::Service, H>(
     node: &Node<S>,
     name: &str,
-) -> Result<FrameService<S>, ServiceError> {
+    buffer: usize,
+    history: usize,
+    subscribers: usize,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], H>, ServiceError>
+where
+    H: std::fmt::Debug + ZeroCopySend + 'static,
+{
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[u8]>()
-        .user_header::<FrameHeader>()
+        .user_header::<H>()
         .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT_BYTES).expect("power of two"))
         .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(FRAME_BUFFER)
-        .history_size(1)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(history)
         .max_publishers(2)
-        .max_subscribers(8)
+        .max_subscribers(subscribers)
         .open_or_create()
         .map_err(|e| open_error(name, e))
 }
@@ -959,70 +967,6 @@ where
         .map_err(|e| open_error(name, e))
 }
 
-pub fn open_action_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<ActionService<S>, ServiceError> {
-    open_fixed_size(node, name, CONTROL_BUFFER)
-}
-
-pub fn open_step_result_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<StepResultService<S>, ServiceError> {
-    open_fixed_size(node, name, CONTROL_BUFFER)
-}
-
-pub type ControlRequestService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlRequest, ()>;
-pub type ControlReplyService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlReply, ()>;
-
-pub fn open_control_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<ControlRequestService<S>, ServiceError> {
-    open_fixed_size(node, name, CONTROL_BUFFER)
-}
-
-pub fn open_control_reply_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<ControlReplyService<S>, ServiceError> {
-    open_fixed_size(node, name, CONTROL_BUFFER)
-}
-
-pub type KeyframeService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], KeyframeHeader>;
-pub type TelemetryService<S> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Telemetry, ()>;
-/// An event service (the keyframe event, the frame event).
-pub type EventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
-
-/// Largest queue a keyframe subscriber may ask for; a slow mapper loses the oldest beyond it.
-pub const KEYFRAME_BUFFER_MAX: usize = 64;
-/// Queue depth of telemetry subscribers.
-pub const TELEMETRY_BUFFER: usize = 256;
-
-/// Keyframe service: copies of accepted keyframes for the mapper, with safe overflow so a
-/// slow mapper drops its oldest unread keyframes instead of stalling the loop.
-pub fn open_keyframe_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<KeyframeService<S>, ServiceError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[u8]>()
-        .user_header::<KeyframeHeader>()
-        .payload_alignment(Alignment::new(PAYLOAD_ALIGNMENT_BYTES).expect("power of two"))
-        .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(KEYFRAME_BUFFER_MAX)
-        .history_size(0)
-        .max_publishers(2)
-        .max_subscribers(4)
-        .open_or_create()
-        .map_err(|e| open_error(name, e))
-}
-
 /// An event service with room for `notifiers` and `listeners` ports.
 fn open_event<S: iceoryx2::service::Service>(
     node: &Node<S>,
@@ -1038,29 +982,54 @@ fn open_event<S: iceoryx2::service::Service>(
         .map_err(|e| open_error(name, e))
 }
 
-/// The event the loop raises after publishing a keyframe; the mapper sleeps on it.
-pub fn open_keyframe_event<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<EventService<S>, ServiceError> {
-    open_event(node, name, 4, 4)
+pub type ControlRequestService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlRequest, ()>;
+pub type ControlReplyService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, ControlReply, ()>;
+pub type KeyframeService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], KeyframeHeader>;
+pub type TelemetryService<S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, Telemetry, ()>;
+/// An event service (the keyframe event, the frame event).
+pub type EventService<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
+
+/// Largest queue a keyframe subscriber may ask for; a slow mapper loses the oldest beyond it.
+pub const KEYFRAME_BUFFER_MAX: usize = 64;
+/// Queue depth of telemetry subscribers.
+pub const TELEMETRY_BUFFER: usize = 256;
+
+/// `pub fn NAME(node, name) -> Result<SERVICE<S>, ServiceError>`, each opening (or creating)
+/// its service with `OPEN(node, name, SHAPE)`: the services' shapes in one table.
+macro_rules! services {
+    ($($(#[$meta:meta])* $fn_name:ident -> $service:ident = $open:ident($($arg:expr),*);)*) => {$(
+        $(#[$meta])*
+        pub fn $fn_name<S: iceoryx2::service::Service>(
+            node: &Node<S>,
+            name: &str,
+        ) -> Result<$service<S>, ServiceError> {
+            $open(node, name, $($arg),*)
+        }
+    )*};
 }
 
-/// The event a camera source raises after publishing each frame, so the loop starts its
-/// tick when the frame lands instead of at a phase of its own (one notifier per frame
-/// publisher, one listener per frame subscriber).
-pub fn open_frame_event<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<EventService<S>, ServiceError> {
-    open_event(node, name, 2, 8)
-}
-
-pub fn open_telemetry_service<S: iceoryx2::service::Service>(
-    node: &Node<S>,
-    name: &str,
-) -> Result<TelemetryService<S>, ServiceError> {
-    open_fixed_size(node, name, TELEMETRY_BUFFER)
+services! {
+    /// Frames for the loop: a few newest (the loop drains them each tick), the last one kept
+    /// for a late subscriber.
+    open_frame_service -> FrameService = open_slices(FRAME_BUFFER, 1, 8);
+    open_action_service -> ActionService = open_fixed_size(CONTROL_BUFFER);
+    open_step_result_service -> StepResultService = open_fixed_size(CONTROL_BUFFER);
+    open_control_service -> ControlRequestService = open_fixed_size(CONTROL_BUFFER);
+    open_control_reply_service -> ControlReplyService = open_fixed_size(CONTROL_BUFFER);
+    /// Copies of accepted keyframes for the mapper, with safe overflow so a slow mapper drops
+    /// its oldest unread keyframes instead of stalling the loop.
+    open_keyframe_service -> KeyframeService = open_slices(KEYFRAME_BUFFER_MAX, 0, 4);
+    /// The event the loop raises after publishing a keyframe; the mapper sleeps on it.
+    open_keyframe_event -> EventService = open_event(4, 4);
+    /// The event a camera source raises after publishing each frame, so the loop starts its
+    /// tick when the frame lands instead of at a phase of its own (one notifier per frame
+    /// publisher, one listener per frame subscriber).
+    open_frame_event -> EventService = open_event(2, 8);
+    open_telemetry_service -> TelemetryService = open_fixed_size(TELEMETRY_BUFFER);
 }
 
 #[cfg(test)]

@@ -7,37 +7,42 @@ use crate::stream::Recording;
 use std::time::{Duration, Instant};
 use vantage_recon::gaussians::sigmoid;
 use vantage_recon::mapper::rgb_to_u8;
-use vantage_runtime::keyframes::consumer::KeyframeSink;
+use vantage_runtime::keyframes::consumer::{KeyframeSink, SinkHook, Wrapped};
 use vantage_runtime::keyframes::splat::camera_of;
 use vantage_sim_bridge::wire::{FrameView, KeyframeHeader};
 
 /// How often the map is logged.
 pub const MAP_EVERY: Duration = Duration::from_secs(1);
 
-/// Wraps `inner`, logging its map (when it has one) into the recording.
+/// The hook that logs a wrapped sink's keyframes, and its map (when it has one), into the
+/// recording.
 pub struct MapLogger {
-    inner: Box<dyn KeyframeSink>,
     recording: Recording,
     last: Option<Instant>,
-    /// Maps logged so far.
-    pub logged: u64,
 }
 
 impl MapLogger {
     pub fn wrap(inner: Box<dyn KeyframeSink>, recording: &Recording) -> Box<dyn KeyframeSink> {
-        Box::new(MapLogger {
+        Wrapped::boxed(
             inner,
-            recording: recording.clone(),
-            last: None,
-            logged: 0,
-        })
+            MapLogger {
+                recording: recording.clone(),
+                last: None,
+            },
+        )
     }
+}
 
-    /// Logs the map now.
-    pub fn log_now(&mut self) {
-        if let Some((mapper, factor)) = self.inner.mapper() {
-            log_map(&self.recording, mapper, factor);
-            self.logged += 1;
+impl SinkHook for MapLogger {
+    fn before_insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
+        log_keyframe(&self.recording, header, frame);
+    }
+    fn after_idle(&mut self, inner: &mut dyn KeyframeSink) {
+        if self.last.is_none_or(|t| t.elapsed() >= MAP_EVERY) {
+            self.last = Some(Instant::now());
+            if let Some((mapper, factor)) = inner.mapper() {
+                log_map(&self.recording, mapper, factor);
+            }
         }
     }
 }
@@ -99,31 +104,4 @@ pub fn splats(g: &vantage_recon::gaussians::Gaussians) -> rerun::GaussianSplats3
         .with_scales(g.log_scales.iter().map(|s| s.exp().to_array()))
         .with_quaternions(g.rotations.iter().map(|q| rerun::Quaternion::from_xyzw(*q)))
         .with_colors(colours)
-}
-
-impl KeyframeSink for MapLogger {
-    fn name(&self) -> &'static str {
-        self.inner.name()
-    }
-    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
-        log_keyframe(&self.recording, header, frame);
-        self.inner.insert(header, frame);
-    }
-    fn idle(&mut self) {
-        self.inner.idle();
-        if self.last.is_none_or(|t| t.elapsed() >= MAP_EVERY) {
-            self.last = Some(Instant::now());
-            self.log_now();
-        }
-    }
-    fn mapper(&mut self) -> Option<(&mut vantage_recon::mapper::Mapper, u32)> {
-        self.inner.mapper()
-    }
-    // the owner gets the wrapped sink back, as if it had not been wrapped
-    fn as_any(&self) -> &dyn std::any::Any {
-        self.inner.as_any()
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self.inner.as_any_mut()
-    }
 }

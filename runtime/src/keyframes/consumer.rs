@@ -52,6 +52,51 @@ impl KeyframeSink for PoseLog {
     }
 }
 
+/// What a [`Wrapped`] sink adds to the sink it wraps.
+pub trait SinkHook: Send + 'static {
+    /// Before the wrapped sink takes a keyframe.
+    fn before_insert(&mut self, _header: &KeyframeHeader, _frame: &FrameView) {}
+    /// After the wrapped sink's [`KeyframeSink::idle`].
+    fn after_idle(&mut self, _inner: &mut dyn KeyframeSink) {}
+}
+
+/// A sink wrapped with a [`SinkHook`] (a fault to inject, a recording to log into). To its
+/// owner it is the wrapped sink: the same name, mapper and `as_any`, so the owner gets that
+/// sink back as if it had not been wrapped.
+pub struct Wrapped<H> {
+    pub inner: Box<dyn KeyframeSink>,
+    pub hook: H,
+}
+
+impl<H: SinkHook> Wrapped<H> {
+    pub fn boxed(inner: Box<dyn KeyframeSink>, hook: H) -> Box<dyn KeyframeSink> {
+        Box::new(Wrapped { inner, hook })
+    }
+}
+
+impl<H: SinkHook> KeyframeSink for Wrapped<H> {
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
+        self.hook.before_insert(header, frame);
+        self.inner.insert(header, frame);
+    }
+    fn idle(&mut self) {
+        self.inner.idle();
+        self.hook.after_idle(&mut *self.inner);
+    }
+    fn mapper(&mut self) -> Option<(&mut vantage_recon::mapper::Mapper, u32)> {
+        self.inner.mapper()
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self.inner.as_any()
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self.inner.as_any_mut()
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ConsumerStats {
     pub received: u64,

@@ -46,37 +46,36 @@ def wire_type(type_name, fields):
     return apply
 
 
+def wire_struct(type_name, fields):
+    """A structure with nothing but its fields: `wire_type` applied to an empty class named
+    as the Rust type."""
+    return wire_type(type_name, fields)(
+        type(type_name.rsplit("::", 1)[-1], (ctypes.Structure,), {}))
+
+
 @wire_type("vantage::Pose", "translation_m:f32*3 rotation_xyzw:f32*4")
 class Pose(ctypes.Structure):
     """world_from_camera: p_world = R * p_camera + t; OpenCV camera axes, y-up world."""
 
 
-@wire_type("vantage::Intrinsics", "fx:f32 fy:f32 cx:f32 cy:f32")
-class Intrinsics(ctypes.Structure):
-    pass
+Intrinsics = wire_struct("vantage::Intrinsics", "fx:f32 fy:f32 cx:f32 cy:f32")
 
 
-@wire_type("vantage::FrameHeader", """
+FrameHeader = wire_struct("vantage::FrameHeader", """
     protocol_version:u32 clock_domain:u32 sequence:u64 capture_timestamp_ns:u64
     answers_action:u64 episode_id:u64 world_from_camera:Pose pose_quality:u32
     intrinsics:Intrinsics width:u32 height:u32 pixel_format:u32 depth_format:u32
     depth_offset:u32""")
-class FrameHeader(ctypes.Structure):
-    pass
 
 
-@wire_type("vantage::Action", """
+Action = wire_struct("vantage::Action", """
     protocol_version:u32 primitive:u32 sequence:u64 timestamp_ns:u64 decided_on_frame:u64
     time_to_live_ns:u64""")
-class Action(ctypes.Structure):
-    pass
 
 
-@wire_type("vantage::StepResult", """
+StepResult = wire_struct("vantage::StepResult", """
     protocol_version:u32 motion_state:u32 action_sequence:u64 frame_sequence:u64
     episode_id:u64 timestamp_ns:u64 collided:u8 reset:u8 _reserved:u8*6""")
-class StepResult(ctypes.Structure):
-    pass
 
 
 CONTROL_NEW_EPISODE, CONTROL_RENDER_AT_POSE, CONTROL_RENDER_AT_NAVIGABLE_POSE = 1, 2, 3
@@ -103,20 +102,16 @@ class ControlReply(ctypes.Structure):
         ctypes.memmove(self.reason, data, len(data))
 
 
-@wire_type("vantage::KeyframeHeader", """
+KeyframeHeader = wire_struct("vantage::KeyframeHeader", """
     frame:FrameHeader keyframe_index:u64 reward:f32 keypoints:u32 inliers:u32
     _reserved:u32""")
-class KeyframeHeader(ctypes.Structure):
-    pass
 
 
-@wire_type("vantage::Telemetry", """
+Telemetry = wire_struct("vantage::Telemetry", """
     protocol_version:u32 clock_domain:u32 tick:u64 timestamp_ns:u64 frame_sequence:u64
     action_sequence:u64 rewarded_action:u64 primitive:u32 flags:u32 reward:f32
     keypoints:u32 inliers:u32 _reserved:u32 stage_ns:u64*5 deadline_misses:u64
     keyframes:u64 rejected_frames:u64 stale_ticks:u64""")
-class Telemetry(ctypes.Structure):
-    pass
 
 
 ALL_TYPES = [Pose, Intrinsics, FrameHeader, Action, StepResult, ControlRequest, ControlReply,

@@ -3,7 +3,6 @@
 
 use anyhow::{bail, Result};
 use clap::Subcommand;
-use std::path::PathBuf;
 use vantage_runtime::config::RunConfig;
 
 #[derive(Subcommand)]
@@ -16,10 +15,8 @@ pub enum ConfigWhich {
 /// /etc/vantage/config.toml < --config < --set.
 #[derive(clap::Args)]
 pub struct ConfigArgs {
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub layers: vantage_runtime::layered::LayerArgs,
 }
 
 impl ConfigArgs {
@@ -27,8 +24,8 @@ impl ConfigArgs {
         let system = vantage_runtime::layered::system_config()?;
         Ok(RunConfig::load(
             system.as_deref(),
-            self.config.as_deref(),
-            &self.sets,
+            self.layers.config.as_deref(),
+            &self.layers.sets,
         )?)
     }
 }

@@ -11,14 +11,8 @@ use vantage_runtime::layered::Overrides;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// TOML file with any of the settings `--print-config` shows; every key is documented
-    /// in runtime/config/vantage.toml.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Override one setting: `section.key=value`, e.g. `--set policy.kind=frontier`,
-    /// `--set reward.keyframe.min_inliers=20`, `--set source.on_missing=wait`. Repeatable.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub layers: vantage_runtime::layered::LayerArgs,
     /// Loop rate, Hz (rate_hz).
     #[arg(long)]
     pub rate_hz: Option<f64>,
@@ -47,7 +41,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// Named flags become `--set` overrides, applied after the file and the `--set`s.
     fn overrides(&self) -> Vec<String> {
-        Overrides::new(&self.sets)
+        Overrides::new(&self.layers.sets)
             .value("rate_hz", self.rate_hz)
             .value("seconds", self.seconds)
             .string("prefix", self.prefix.as_deref())
@@ -59,8 +53,12 @@ impl RunArgs {
 
 pub fn run(args: RunArgs) -> Result<()> {
     let system = vantage_runtime::layered::system_config()?;
-    let config =
-        RunConfig::load(system.as_deref(), args.config.as_deref(), &args.overrides())?.config;
+    let config = RunConfig::load(
+        system.as_deref(),
+        args.layers.config.as_deref(),
+        &args.overrides(),
+    )?
+    .config;
     if args.print_config {
         print!("{}", config.to_toml());
         return Ok(());

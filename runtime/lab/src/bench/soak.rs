@@ -24,7 +24,7 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use vantage_runtime::keyframes::consumer::{ConsumerStats, KeyframeSink};
+use vantage_runtime::keyframes::consumer::{ConsumerStats, SinkHook, Wrapped};
 use vantage_runtime::onboard::Rejections;
 use vantage_sim_bridge::child::ChildGuard;
 use vantage_sim_bridge::wire::*;
@@ -245,34 +245,14 @@ pub struct SoakReport {
     pub kills_mid_write: Vec<KillCheck>,
 }
 
-/// A keyframe sink that can be told to stall once (the slow-consumer fault).
-struct Stallable {
-    inner: Box<dyn KeyframeSink>,
-    stall: Arc<Mutex<Option<Duration>>>,
-}
+/// A keyframe sink's hook that can be told to stall it once (the slow-consumer fault).
+struct Stall(Arc<Mutex<Option<Duration>>>);
 
-impl KeyframeSink for Stallable {
-    fn name(&self) -> &'static str {
-        self.inner.name()
-    }
-    fn insert(&mut self, header: &KeyframeHeader, frame: &FrameView) {
-        let stall = self.stall.lock().map(|mut s| s.take()).unwrap_or(None);
-        if let Some(d) = stall {
+impl SinkHook for Stall {
+    fn before_insert(&mut self, _: &KeyframeHeader, _: &FrameView) {
+        if let Some(d) = self.0.lock().map(|mut s| s.take()).unwrap_or(None) {
             std::thread::sleep(d);
         }
-        self.inner.insert(header, frame);
-    }
-    fn idle(&mut self) {
-        self.inner.idle()
-    }
-    fn mapper(&mut self) -> Option<(&mut vantage_recon::mapper::Mapper, u32)> {
-        self.inner.mapper()
-    }
-    fn as_any(&self) -> &dyn std::any::Any {
-        self.inner.as_any()
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self.inner.as_any_mut()
     }
 }
 
@@ -559,12 +539,8 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
     config.source.on_missing = vantage_runtime::config::OnMissingSource::Wait;
     config.opencv_threads = s.opencv_threads;
     let stall = Arc::new(Mutex::new(None));
-    let sink = super::loop_rates::mapper_sink(true).map(|inner| {
-        Box::new(Stallable {
-            inner,
-            stall: stall.clone(),
-        }) as Box<dyn KeyframeSink>
-    });
+    let sink = super::loop_rates::mapper_sink(true)
+        .map(|inner| Wrapped::boxed(inner, Stall(stall.clone())));
     let events = Arc::new(Mutex::new(Events::default()));
     let stop = Arc::new(AtomicBool::new(false));
     let t0 = monotonic_ns();

@@ -27,21 +27,17 @@ pub struct CaptureArgs {
     /// The start pose (and the agent's sampling seed).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// TOML with any `vantage eval --print-config` key.
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Override one setting, e.g. `--set map.final_iterations=500`. Repeatable.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub layers: vantage_runtime::layered::LayerArgs,
 }
 
 impl CaptureArgs {
     fn settings(&self, extra: &[String]) -> Result<EvalSettings> {
-        let mut o = Overrides::new(&self.sets)
+        let mut o = Overrides::new(&self.layers.sets)
             .value("steps", self.steps)
             .into_vec();
         o.extend_from_slice(extra);
-        let s = EvalSettings::load(self.config.as_deref(), &o)?;
+        let s = EvalSettings::load(self.layers.config.as_deref(), &o)?;
         s.validate()?;
         Ok(s)
     }

@@ -10,13 +10,8 @@ use vantage_runtime::layered::Overrides;
 
 #[derive(clap::Args, Debug)]
 pub struct TrainArgs {
-    /// TOML with any `vantage train --print-config` key (documented in
-    /// runtime/lab/config/train.toml).
-    #[arg(long, short)]
-    pub config: Option<PathBuf>,
-    /// Override one setting, e.g. `--set ppo.entropy_coef=0`. Repeatable.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    #[command(flatten)]
+    pub layers: vantage_runtime::layered::LayerArgs,
     /// Reward: a term or a `+` mix of `[weight*]term` (sift_keyframe, sift_matches, novelty,
     /// progress, colmap, psnr), e.g. "sift_keyframe+0.5*novelty".
     #[arg(long)]
@@ -66,7 +61,7 @@ impl TrainArgs {
         });
         // one environment per external bridge unless --envs says otherwise
         let envs = self.envs.or(prefixes.as_ref().map(Vec::len));
-        Overrides::new(&self.sets)
+        Overrides::new(&self.layers.sets)
             .string("reward.mix", self.reward.as_deref())
             .string("scenes", self.scenes.as_deref())
             .value("steps", self.steps)
@@ -79,7 +74,7 @@ impl TrainArgs {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let mut config = TrainConfig::load(args.config.as_deref(), &args.overrides())?;
+    let mut config = TrainConfig::load(args.layers.config.as_deref(), &args.overrides())?;
     if args.resume && args.steps.is_none() {
         // keep the saved run's budget (and so its learning-rate schedule)
         config.steps = 0;
