@@ -172,30 +172,16 @@ impl Inference {
         let flat = &self.acts[n_conv];
         self.joined[..flat.len()].copy_from_slice(flat);
         self.joined[flat.len()..].copy_from_slice(features);
-        let base = 2 * n_conv;
-        dense(
-            &self.joined,
-            &mut self.hidden,
-            &self.params[base],
-            &self.params[base + 1],
-            true,
-        );
-        let mut logits = [0f32; ACTIONS];
-        dense(
-            &self.hidden,
-            &mut logits,
-            &self.params[base + 2],
-            &self.params[base + 3],
-            false,
-        );
-        let mut value = [0f32; 1];
-        dense(
-            &self.hidden,
-            &mut value,
-            &self.params[base + 4],
-            &self.params[base + 5],
-            false,
-        );
+        // the dense layers after the convolutions: weights and bias of layer k
+        let params = &self.params;
+        let layer = |k: usize| {
+            let at = 2 * (n_conv + k);
+            (params[at].as_slice(), params[at + 1].as_slice())
+        };
+        let (mut logits, mut value) = ([0f32; ACTIONS], [0f32; 1]);
+        dense(&self.joined, &mut self.hidden, layer(0), true);
+        dense(&self.hidden, &mut logits, layer(1), false);
+        dense(&self.hidden, &mut value, layer(2), false);
         Decision {
             logits,
             value: value[0],
@@ -341,7 +327,7 @@ fn axpy4<const AVX2: bool>(out: [&mut [f32]; 4], col: &[f32], w: [f32; 4]) {
 /// `out = W·x + b` (W row-major `[out, in]`), optionally ReLU. Eight partial sums per row, so
 /// the dot product vectorises (a single running sum would pin the order of every addition).
 #[inline(always)]
-fn dense(x: &[f32], out: &mut [f32], weight: &[f32], bias: &[f32], relu: bool) {
+fn dense(x: &[f32], out: &mut [f32], (weight, bias): (&[f32], &[f32]), relu: bool) {
     const LANES: usize = 8;
     let n = x.len();
     let (xs, xt) = x.split_at(n - n % LANES);

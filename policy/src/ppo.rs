@@ -74,25 +74,42 @@ pub fn gae(
     (adv, returns)
 }
 
-/// A rollout flattened for the update (every environment's steps, any order).
-#[derive(Debug, Clone, Default)]
-pub struct Batch {
+/// What the policy saw and did at each of its decisions: the observation and features it
+/// was given, the action it took, that action's log-probability and its value estimate.
+/// An episode records them as it runs; a batch is its episodes' steps one after another.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Steps {
     pub obs: Vec<f32>,
     pub features: Vec<f32>,
     pub actions: Vec<u32>,
     pub log_probs: Vec<f32>,
     pub values: Vec<f32>,
-    pub advantages: Vec<f32>,
-    pub returns: Vec<f32>,
 }
 
-impl Batch {
+impl Steps {
     pub fn len(&self) -> usize {
         self.actions.len()
     }
     pub fn is_empty(&self) -> bool {
         self.actions.is_empty()
     }
+    /// `other`'s steps after these.
+    pub fn extend(&mut self, other: &Steps) {
+        self.obs.extend_from_slice(&other.obs);
+        self.features.extend_from_slice(&other.features);
+        self.actions.extend_from_slice(&other.actions);
+        self.log_probs.extend_from_slice(&other.log_probs);
+        self.values.extend_from_slice(&other.values);
+    }
+}
+
+/// A rollout flattened for the update (every environment's steps, any order), with each
+/// step's advantage and return.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    pub steps: Steps,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
 }
 
 /// One minibatch's targets, as tensors.
@@ -252,12 +269,12 @@ pub fn update(
     lr: f64,
     rng: &mut ChaCha8Rng,
 ) -> Result<UpdateStats> {
-    let n = batch.len();
+    let n = batch.steps.len();
     let obs_len = net.arch.obs.len();
     let mb_size = n.div_ceil(cfg.minibatches.max(1));
     let mut stats = UpdateStats {
         learning_rate: lr,
-        explained_variance: explained_variance(&batch.values, &batch.returns),
+        explained_variance: explained_variance(&batch.steps.values, &batch.returns),
         ..Default::default()
     };
     let mut count = 0f32;
@@ -274,12 +291,13 @@ pub fn update(
             val.clear();
             adv.clear();
             ret.clear();
+            let s = &batch.steps;
             for &i in chunk {
-                obs.extend_from_slice(&batch.obs[i * obs_len..(i + 1) * obs_len]);
-                feat.extend_from_slice(&batch.features[i * FEATURES..(i + 1) * FEATURES]);
-                act.push(batch.actions[i]);
-                lp.push(batch.log_probs[i]);
-                val.push(batch.values[i]);
+                obs.extend_from_slice(&s.obs[i * obs_len..(i + 1) * obs_len]);
+                feat.extend_from_slice(&s.features[i * FEATURES..(i + 1) * FEATURES]);
+                act.push(s.actions[i]);
+                lp.push(s.log_probs[i]);
+                val.push(s.values[i]);
                 adv.push(batch.advantages[i]);
                 ret.push(batch.returns[i]);
             }

@@ -5,7 +5,7 @@ use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vantage_policy::adam::Adam;
-use vantage_policy::ppo::{self, gae, losses, Batch, PpoConfig, Targets};
+use vantage_policy::ppo::{self, gae, losses, Batch, PpoConfig, Steps, Targets};
 use vantage_policy::{checkpoint, ActorCritic, Arch, Inference, ObsSpec, ACTIONS, FEATURES};
 
 fn small_arch(width: u32, height: u32, depth: bool) -> Arch {
@@ -155,16 +155,18 @@ fn updates_raise_the_probability_of_advantaged_actions() {
     // action 2 always has advantage +1, the others −1
     let actions: Vec<u32> = (0..n).map(|i| (i % 3) as u32).collect();
     let batch = Batch {
-        log_probs: (0..n).map(|i| before[i][actions[i] as usize]).collect(),
+        steps: Steps {
+            log_probs: (0..n).map(|i| before[i][actions[i] as usize]).collect(),
+            values: vec![0.0; n],
+            obs: obs.clone(),
+            features: features.clone(),
+            actions: actions.clone(),
+        },
         advantages: actions
             .iter()
             .map(|&a| if a == 2 { 1.0 } else { -1.0 })
             .collect(),
-        values: vec![0.0; n],
         returns: vec![0.0; n],
-        obs: obs.clone(),
-        features: features.clone(),
-        actions: actions.clone(),
     };
     let cfg = PpoConfig::default();
     for _ in 0..5 {

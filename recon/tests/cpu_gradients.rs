@@ -185,23 +185,14 @@ fn bands_change_the_image_not_at_all_and_the_gradients_only_by_rounding() {
         (r, grads)
     };
     let (one, one_g) = run(1);
-    let per = g.parameters_per_gaussian();
-    let scale = (0..g.parameter_count())
-        .map(|k| one_g.parameter(k, per).abs())
-        .fold(0.0f32, f32::max);
-    assert!(scale > 0.0 && one.alpha.iter().any(|a| *a > 0.5));
+    assert!(one.alpha.iter().any(|a| *a > 0.5));
     for bands in [2, 3, 4, 16] {
         let (r, grads) = run(bands);
         assert_eq!(r.colour, one.colour, "{bands} bands");
         assert_eq!(r.last, one.last, "{bands} bands");
         assert_eq!(r.final_t, one.final_t, "{bands} bands");
-        for k in 0..g.parameter_count() {
-            let (a, b) = (grads.parameter(k, per), one_g.parameter(k, per));
-            assert!(
-                (a - b).abs() <= 1e-5 * scale,
-                "{bands} bands, parameter {k}: {a} vs {b}"
-            );
-        }
+        let what = format!("{bands} bands");
+        vantage_testkit::gaussians::assert_gradients_within(&g, &grads, &one_g, 1e-5, &what);
     }
 }
 

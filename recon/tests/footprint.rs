@@ -100,18 +100,8 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
             &mut got,
         );
     }
-    let per = g.parameters_per_gaussian();
-    let scale = (0..g.parameter_count())
-        .map(|k| want.parameter(k, per).abs())
-        .fold(0.0f32, f32::max);
-    assert!(scale > 0.0, "{what}: no gradient");
-    for k in 0..g.parameter_count() {
-        let (a, b) = (got.parameter(k, per), want.parameter(k, per));
-        assert!(
-            (a - b).abs() <= 1e-4 * scale,
-            "{what}, parameter {k}: fast {a} vs reference {b} (largest {scale})"
-        );
-    }
+    // fast against the reference
+    vantage_testkit::gaussians::assert_gradients_within(&g, &got, &want, 1e-4, &what);
 }
 
 #[test]

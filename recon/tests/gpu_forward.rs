@@ -32,12 +32,20 @@ fn view(eye: Vec3, w: u32, h: u32) -> Camera {
     Camera::look_at(eye, Vec3::ZERO, w, h, 70f32.to_radians())
 }
 
+/// The background the comparisons render over.
+const BG: Vec3 = Vec3::new(0.1, 0.2, 0.3);
+
+/// A splatter on the test device for `capacity` Gaussians, frames up to `w × h` and
+/// `intersections` tile-splat pairs.
+fn splatter(capacity: usize, (w, h): (u32, u32), intersections: usize) -> GpuSplatter {
+    vantage_testkit::xdg();
+    GpuSplatter::with_device(&vantage_testkit::gpu(), capacity, w, h, intersections).unwrap()
+}
+
 #[test]
 fn gpu_forward_matches_the_cpu_reference() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 1 << 16).unwrap();
+    let mut gpu = splatter(2000, (64, 64), 1 << 16);
     println!("adapter: {}", gpu.adapter);
-    let bg = Vec3::new(0.1, 0.2, 0.3);
     for (seed, n, w, h, degree) in [
         (1u64, 300usize, 64u32, 48u32, 0u32),
         (2, 1000, 64, 64, 0),
@@ -50,9 +58,9 @@ fn gpu_forward_matches_the_cpu_reference() {
         // some beside the view, where the projection's tangent is clamped
         place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
-        let (_, tiles, cpu) = reference_render(&g, &cam, bg, &cutoffs);
+        let (_, tiles, cpu) = reference_render(&g, &cam, BG, &cutoffs);
         let mut out = Rendered::default();
-        gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
+        gpu.render(&g, &cam, &cutoffs, BG, &mut out).unwrap();
         let rel = |a: f32, b: f32| (a - b).abs() / b.abs().max(1.0);
         let mut worst = 0.0f32;
         for i in 0..(w * h) as usize {
@@ -79,9 +87,7 @@ fn gpu_forward_matches_the_cpu_reference() {
 #[test]
 fn gpu_gradients_match_the_cpu_reference() {
     use vantage_recon::gaussians::Grads;
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 1 << 16).unwrap();
-    let bg = Vec3::new(0.1, 0.2, 0.3);
+    let mut gpu = splatter(2000, (64, 64), 1 << 16);
     for (seed, n, w, h, degree) in [
         (4u64, 200usize, 48u32, 40u32, 0u32),
         (5, 800, 64, 64, 0),
@@ -93,27 +99,24 @@ fn gpu_gradients_match_the_cpu_reference() {
         place_beside(&mut g, &cam, n / 10, 0.2..2.0, seed);
         let cutoffs = Cutoffs::default();
         let dl = random_pixel_grads(seed + 10, (w * h) as usize, 0.2);
-        let (splats, tiles, cpu_r) = reference_render(&g, &cam, bg, &cutoffs);
+        let (splats, tiles, cpu_r) = reference_render(&g, &cam, BG, &cutoffs);
         let mut cpu = Grads::zeros(n);
         backward(
             &g,
             &cam,
-            Pass::new(&splats, &tiles, bg, &cutoffs),
+            Pass::new(&splats, &tiles, BG, &cutoffs),
             &cpu_r,
             &dl,
             &mut cpu,
         );
         let mut out = Rendered::default();
-        gpu.render(&g, &cam, &cutoffs, bg, &mut out).unwrap();
+        gpu.render(&g, &cam, &cutoffs, BG, &mut out).unwrap();
         let mut got = Grads::default();
         gpu.backward(&dl, &mut got).unwrap();
         let per = g.parameters_per_gaussian();
-        let scale = (0..g.parameter_count())
-            .map(|k| cpu.parameter(k, per).abs())
-            .fold(0.0f32, f32::max);
+        let (pairs, scale) = vantage_testkit::gaussians::gradient_pairs(&g, &got, &cpu);
         let mut worst = 0.0f32;
-        for k in 0..g.parameter_count() {
-            let (a, b) = (got.parameter(k, per), cpu.parameter(k, per));
+        for (k, a, b) in pairs {
             let err = (a - b).abs() / (b.abs() + 1e-4 * scale);
             worst = worst.max(err);
             assert!(
@@ -138,8 +141,7 @@ fn gpu_gradients_match_the_cpu_reference() {
 /// next frame that fits renders as the CPU reference does.
 #[test]
 fn too_many_intersections_are_refused_and_the_splatter_recovers() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 2000, 64, 64, 256).unwrap();
+    let mut gpu = splatter(2000, (64, 64), 256);
     let cam = view(Vec3::new(0.4, 0.3, 4.0), 64, 64);
     let cutoffs = Cutoffs::default();
     let mut out = Rendered::default();
@@ -183,8 +185,7 @@ fn too_many_intersections_are_refused_and_the_splatter_recovers() {
 /// moments, not the first map's).
 #[test]
 fn gpu_adam_matches_the_cpu_adam_through_removals_and_additions() {
-    std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir());
-    let mut gpu = GpuSplatter::with_device(&vantage_testkit::gpu(), 400, 48, 48, 1 << 15).unwrap();
+    let mut gpu = splatter(400, (48, 48), 1 << 15);
     for degree in [0, 3] {
         adam_steps_match(&mut gpu, degree);
     }

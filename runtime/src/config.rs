@@ -589,15 +589,15 @@ mod tests {
         assert!(e.contains("teleport") && e.contains("frontier"), "{e}");
         let e = load(None, &["rate_hz=0".into()]).unwrap_err().to_string();
         assert!(e.contains("rate_hz"), "{e}");
-        let e = load(None, &["opencv_threads=-1".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("opencv_threads = -1"), "{e}");
+        vantage_testkit::refused(
+            load(None, &["opencv_threads=-1".into()]),
+            &["opencv_threads = -1"],
+        );
         let e = load(None, &["novalue".into()]).unwrap_err().to_string();
         assert!(e.contains("section.key=value"), "{e}");
-        let e = load(Some(Path::new("/nonexistent/run.toml")), &[])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("/nonexistent/run.toml"), "{e}");
+        vantage_testkit::refused(
+            load(Some(Path::new("/nonexistent/run.toml")), &[]),
+            &["/nonexistent/run.toml"],
+        );
     }
 }

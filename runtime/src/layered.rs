@@ -320,10 +320,10 @@ mod tests {
             e.contains("did you mean `reward.keyframe.min_inliers`"),
             "{e}"
         );
-        let e = load(None, None, &["rate_hx=3".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("did you mean `rate_hz`"), "{e}");
+        vantage_testkit::refused(
+            load(None, None, &["rate_hx=3".into()]),
+            &["did you mean `rate_hz`"],
+        );
         assert_eq!(edit_distance("kitten", "sitting"), 3);
     }
 

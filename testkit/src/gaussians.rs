@@ -8,7 +8,7 @@ use std::ops::Range;
 use vantage_recon::cpu::{
     bin_tiles, project, rasterize, Cutoffs, Pass, PixelGrads, Projected, Rendered, Tiles,
 };
-use vantage_recon::gaussians::{Camera, Gaussians, Splat};
+use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
 use vantage_recon::sh::ShDegree;
 
 /// How a random scene is drawn.
@@ -179,4 +179,34 @@ pub fn three_splats(degree: u32) -> Gaussians {
         }
     }
     g
+}
+
+/// Every parameter's gradient in `got` and in `want` (both in `g`'s layout) as
+/// `(index, got, want)`, and the largest |want|: what a gradient comparison scales by.
+pub fn gradient_pairs(g: &Gaussians, got: &Grads, want: &Grads) -> (Vec<(usize, f32, f32)>, f32) {
+    let per = g.parameters_per_gaussian();
+    let pairs: Vec<_> = (0..g.parameter_count())
+        .map(|k| (k, got.parameter(k, per), want.parameter(k, per)))
+        .collect();
+    let scale = pairs.iter().map(|p| p.2.abs()).fold(0.0f32, f32::max);
+    (pairs, scale)
+}
+
+/// Asserts that every gradient in `got` is within `tolerance` × the largest |want| of
+/// `want`'s, and that `want` is not all zero (`what`: the case, for the failure).
+pub fn assert_gradients_within(
+    g: &Gaussians,
+    got: &Grads,
+    want: &Grads,
+    tolerance: f32,
+    what: &str,
+) {
+    let (pairs, scale) = gradient_pairs(g, got, want);
+    assert!(scale > 0.0, "{what}: no gradient");
+    for (k, a, b) in pairs {
+        assert!(
+            (a - b).abs() <= tolerance * scale,
+            "{what}, parameter {k}: {a} vs {b} (largest {scale})"
+        );
+    }
 }

@@ -157,3 +157,15 @@ pub fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
     out.extend(&bin);
     out
 }
+
+/// Asserts that `result` is an error whose message holds each of `words`; the message.
+#[track_caller]
+pub fn refused<T, E: std::fmt::Display>(result: Result<T, E>, words: &[&str]) -> String {
+    let Err(e) = result.map_err(|e| e.to_string()) else {
+        panic!("accepted where an error naming {words:?} was expected");
+    };
+    for w in words {
+        assert!(e.contains(w), "{w:?} is not in the error: {e}");
+    }
+    e
+}

@@ -230,7 +230,6 @@ fn conformance(prefix: &str, bridge: &str) {
 
 #[test]
 fn the_rust_bridge_server_answers_control_requests() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("control-rust");
     let server = RustBridge::serve(&prefix);
     conformance(&prefix, "rust");
@@ -252,7 +251,6 @@ fn the_python_bridge_answers_control_requests() {
 #[test]
 fn a_real_time_bridge_stamps_new_episodes_with_the_monotonic_clock() {
     use vantage_sim_bridge::wire::{monotonic_ns, ClockDomain};
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let names = ServiceNames::with_prefix(&unique_prefix("control-real-time"));
     let mut server = BridgeServer::<local::Service>::new(
         small_sim(32, 24),
@@ -343,7 +341,6 @@ fn evaluates_against(prefix: &str, bridge: &str, (width, height): (u32, u32)) {
 
 #[test]
 fn eval_runs_against_the_rust_bridge_server() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("eval-external-rust");
     let server = RustBridge::serve(&prefix);
     evaluates_against(&prefix, "rust", (64, 48));
@@ -399,7 +396,6 @@ fn train(c: TrainConfig, out: &std::path::Path) -> Vec<UpdateLog> {
 
 #[test]
 fn training_against_the_rust_bridge_matches_embedded_training() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-rust");
     let server = RustBridge::serve(&prefix);
     let reward = "sift_keyframe+0.5*novelty";
@@ -453,7 +449,6 @@ fn training_against_the_python_bridge_scores_psnr_on_its_views() {
 
 #[test]
 fn training_without_a_bridge_names_the_service_and_the_commands() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-nobody");
     let mut c = tiny_training(Some(&prefix), "progress", (64, 48));
     c.external.first_timeout_s = 0.3;
@@ -472,7 +467,6 @@ fn training_without_a_bridge_names_the_service_and_the_commands() {
 
 #[test]
 fn training_refuses_a_real_time_bridge() {
-    std::env::set_var("XDG_RUNTIME_DIR", vantage_testkit::xdg());
     let prefix = unique_prefix("train-external-live");
     let server = RustBridge::serve_in(&prefix, Mode::real_time_default());
     let out = tempfile::tempdir().unwrap();

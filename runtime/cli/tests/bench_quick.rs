@@ -16,23 +16,31 @@ fn quick(name: &str) -> (serde_json::Value, tempfile::TempDir) {
     (json, dir)
 }
 
+use serde_json::Value;
+
+/// `json[key]`, an array of `n` rows (`what` they are, for the failure).
+fn rows<'a>(json: &'a Value, key: &str, n: usize, what: &str) -> &'a [Value] {
+    let rows = json[key].as_array().unwrap();
+    assert_eq!(rows.len(), n, "{key}: {what}");
+    rows
+}
+
+/// Each `row[key]` is a number above its floor.
+fn above(row: &Value, floors: &[(&str, f64)]) {
+    for &(key, floor) in floors {
+        let v = row[key].as_f64();
+        assert!(v.is_some_and(|v| v > floor), "{key} > {floor}: {row}");
+    }
+}
+
 #[test]
 fn sift_bench_quick_mode_writes_its_rows() {
     let (json, _dir) = quick("sift");
-    let rows = json["rows"].as_array().unwrap();
-    assert_eq!(
-        rows.len(),
-        12,
-        "4 sizes × (OpenCV at 1 thread and its default, native)"
-    );
+    let rows = rows(&json, "rows", 12, "4 sizes × 3 engines");
     for r in rows {
         assert_eq!(r["total"]["runs"], 3);
-        assert!(
-            r["speedup_vs_opencv_1_thread"].as_f64().unwrap() > 0.0,
-            "{r}"
-        );
-        assert!(r["keypoints"].as_u64().unwrap() > 0, "{r}");
-        assert!(r["inliers"].as_u64().unwrap() > 0, "{r}");
+        let keys = ["speedup_vs_opencv_1_thread", "keypoints", "inliers"];
+        above(r, &keys.map(|k| (k, 0.0)));
     }
     let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
     assert_eq!(engines.iter().filter(|e| **e == "native").count(), 4);
@@ -41,14 +49,10 @@ fn sift_bench_quick_mode_writes_its_rows() {
 #[test]
 fn mapper_quality_bench_quick_mode_scores_every_view() {
     let (json, _dir) = quick("mapper-quality");
-    let training = json["training"].as_array().unwrap();
-    assert_eq!(training.len(), json["keyframes"].as_u64().unwrap() as usize);
-    assert_eq!(
-        json["interpolated"].as_array().unwrap().len(),
-        1,
-        "every 8th of 12"
-    );
-    assert_eq!(json["scene"].as_array().unwrap().len(), 4);
+    let keyframes = json["keyframes"].as_u64().unwrap() as usize;
+    rows(&json, "training", keyframes, "one per keyframe");
+    rows(&json, "interpolated", 1, "every 8th of 12");
+    rows(&json, "scene", 4, "the scene views");
     let psnr = json["training_mean_psnr_db"].as_f64().unwrap();
     assert!(psnr > 10.0 && psnr < 60.0, "{psnr}");
     let observed = json["scene_mean_observed_fraction"].as_f64().unwrap();
@@ -58,34 +62,28 @@ fn mapper_quality_bench_quick_mode_scores_every_view() {
 #[test]
 fn mapper_bench_quick_mode_writes_its_rows() {
     let (json, _dir) = quick("mapper");
-    let rows = json["rows"].as_array().unwrap();
-    assert_eq!(
-        rows.len(),
-        3,
-        "CPU reference, CPU footprint and GPU kernels"
-    );
+    let rows = rows(&json, "rows", 3, "reference, footprint, GPU");
     for r in rows {
-        assert!(r["iterations_per_s"].as_f64().unwrap() > 0.0, "{r}");
-        assert!(r["gaussians"].as_u64().unwrap() >= 1000, "{r}");
+        above(r, &[("iterations_per_s", 0.0), ("gaussians", 999.0)]);
     }
     assert_eq!(rows[0]["backend"], "cpu reference");
     assert!(rows[0]["speedup_vs_reference"].is_null());
     assert_eq!(rows[1]["backend"], "cpu footprint");
-    assert!(rows[1]["speedup_vs_reference"].as_f64().unwrap() > 0.0);
-    let share = rows[1]["blended_share"].as_f64().unwrap();
-    assert!(share > 0.0 && share <= 1.0, "{share}");
-    assert!(rows[1]["pair_evaluations_per_s"].as_f64().unwrap() > 0.0);
-    assert!(rows[2]["gpu_buffer_bytes"].as_u64().unwrap() > 0);
+    let keys = [
+        "speedup_vs_reference",
+        "blended_share",
+        "pair_evaluations_per_s",
+    ];
+    above(&rows[1], &keys.map(|k| (k, 0.0)));
+    assert!(rows[1]["blended_share"].as_f64() <= Some(1.0));
+    above(&rows[2], &[("gpu_buffer_bytes", 0.0)]);
 }
 
 #[test]
 fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
     let (json, dir) = quick("transport");
-    let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 12, "3 transports × 2 sizes × 2 modes");
-    for r in rows {
-        assert!(r["samples"].as_u64().unwrap() >= 18, "{r}");
-        assert!(r["p50_us"].as_f64().unwrap() > 0.0, "{r}");
+    for r in rows(&json, "rows", 12, "3 transports × 2 sizes × 2 modes") {
+        above(r, &[("samples", 17.0), ("p50_us", 0.0)]);
         if r["transport"] == "iceoryx2" {
             assert_eq!(r["p50_vs_iceoryx2"].as_f64().unwrap(), 1.0);
         }
@@ -96,11 +94,8 @@ fn transport_bench_quick_mode_compares_all_three_in_both_modes() {
 #[test]
 fn loop_bench_quick_mode_runs_against_the_simulator_process() {
     let (json, _dir) = quick("loop");
-    let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 2, "mapper off and on");
-    for r in rows {
-        assert!(r["ticks"].as_u64().unwrap() > 5, "{r}");
-        assert!(r["frames"].as_u64().unwrap() > 0, "{r}");
+    for r in rows(&json, "rows", 2, "mapper off and on") {
+        above(r, &[("ticks", 5.0), ("frames", 0.0)]);
         let stages: Vec<&str> = r["stages"]
             .as_array()
             .unwrap()
@@ -132,9 +127,7 @@ fn lib_beside_binary() -> bool {
 #[test]
 fn memory_bench_quick_mode_samples_both_processes() {
     let (json, dir) = quick("memory");
-    let runs = json["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 2, "mapper off and on");
-    for r in runs {
+    for r in rows(&json, "runs", 2, "mapper off and on") {
         let samples = r["samples"].as_array().unwrap();
         assert!(samples.len() >= 8, "3 s at 0.25 s: {r}");
         for s in samples.iter().skip(2) {
@@ -149,11 +142,9 @@ fn memory_bench_quick_mode_samples_both_processes() {
 #[test]
 fn sim_bench_quick_mode_writes_render_and_step_rows() {
     let (json, _dir) = quick("sim");
-    assert_eq!(json["render"].as_array().unwrap().len(), 1);
-    let steps = json["steps"].as_array().unwrap();
-    assert_eq!(steps.len(), 4, "one row per per-step reward");
-    for r in steps {
-        assert!(r["steps_per_s"].as_f64().unwrap() > 0.0, "{r}");
+    rows(&json, "render", 1, "one render row");
+    for r in rows(&json, "steps", 4, "one row per per-step reward") {
+        above(r, &[("steps_per_s", 0.0)]);
     }
 }
 

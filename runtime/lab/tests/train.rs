@@ -29,6 +29,12 @@ fn trivial(seed: u64, steps: u64) -> TrainConfig {
     c
 }
 
+/// A run folder's log, less its timings.
+fn history(run: &std::path::Path) -> Vec<vantage_lab::train::log::UpdateLog> {
+    let log = read_history(&run.join("log.jsonl")).unwrap();
+    log.iter().map(|h| h.without_timing()).collect()
+}
+
 fn quiet() -> indicatif::ProgressBar {
     indicatif::ProgressBar::hidden()
 }
@@ -71,16 +77,10 @@ fn a_resumed_run_writes_the_same_log_as_an_uninterrupted_one() {
     c.episode_steps = 32;
     c.episodes_per_update = 2;
     c.checkpoint_every = 2;
-    c.net.obs_width = 16;
-    c.net.obs_height = 16;
     let whole = tempfile::tempdir().unwrap();
     let mut t = Trainer::open(c.clone(), whole.path(), None, false).unwrap();
     t.run(&stop, &quiet()).unwrap();
-    let expected: Vec<_> = read_history(&whole.path().join("log.jsonl"))
-        .unwrap()
-        .iter()
-        .map(|h| h.without_timing())
-        .collect();
+    let expected = history(whole.path());
     assert_eq!(expected.len(), 6);
     drop(t);
 
@@ -101,11 +101,7 @@ fn a_resumed_run_writes_the_same_log_as_an_uninterrupted_one() {
     let mut t = Trainer::open(c.clone(), split.path(), None, true).unwrap();
     assert_eq!(t.state.update, 2, "resumed from the last checkpoint");
     t.run(&stop, &quiet()).unwrap();
-    let got: Vec<_> = read_history(&split.path().join("log.jsonl"))
-        .unwrap()
-        .iter()
-        .map(|h| h.without_timing())
-        .collect();
+    let got = history(split.path());
     assert_eq!(got, expected);
     let a = std::fs::read(whole.path().join("policy.safetensors")).unwrap();
     let b = std::fs::read(split.path().join("policy.safetensors")).unwrap();
@@ -121,8 +117,6 @@ fn checkpoints_load_into_the_loop_and_mismatches_are_refused() {
     let stop = AtomicBool::new(false);
     let mut c = trivial(3, 64);
     c.envs = 1;
-    c.net.obs_width = 16;
-    c.net.obs_height = 16;
     let dir = tempfile::tempdir().unwrap();
     let mut t = Trainer::open(c.clone(), dir.path(), None, false).unwrap();
     t.run(&stop, &quiet()).unwrap();

@@ -817,11 +817,7 @@ impl FrontierPolicy {
             return self.face_unseen(r, c, t, forward);
         }
         self.facing = Some((target as u32, age));
-        let turn = if error >= 0.0 {
-            Primitive::TurnLeft
-        } else {
-            Primitive::TurnRight
-        };
+        let turn = turn_towards(error);
         self.last_turn = Some((turn, None));
         Some(turn)
     }
@@ -851,6 +847,15 @@ pub fn yaw_of(x: f32, z: f32) -> f32 {
 pub fn heading_error(at: Vec3, forward: Vec3, target_x: f32, target_z: f32) -> f32 {
     let error = yaw_of(target_x - at.x, target_z - at.z) - yaw_of(forward.x, forward.z);
     wrap_angle(error)
+}
+
+/// The turn that reduces a [`heading_error`]: left for a target to the left (or ahead).
+pub fn turn_towards(error: f32) -> Primitive {
+    if error >= 0.0 {
+        Primitive::TurnLeft
+    } else {
+        Primitive::TurnRight
+    }
 }
 
 /// An angle wrapped into [−π, π), radians.
@@ -1006,11 +1011,7 @@ impl FrontierPolicy {
         }
         if self.recovery_turns > 0 {
             self.recovery_turns -= 1;
-            return if error >= 0.0 {
-                Primitive::TurnLeft
-            } else {
-                Primitive::TurnRight
-            };
+            return turn_towards(error);
         }
         let choice = if error > tolerance {
             Primitive::TurnLeft
@@ -1028,11 +1029,7 @@ impl FrontierPolicy {
                 None => {
                     self.given_up[goal] = 1;
                     self.goal = None;
-                    if error >= 0.0 {
-                        Primitive::TurnLeft
-                    } else {
-                        Primitive::TurnRight
-                    }
+                    turn_towards(error)
                 }
             }
         } else {

@@ -98,6 +98,11 @@ pub struct SeenVoxels {
     pub seen: u64,
 }
 
+/// What [`SeenVoxels::observe`] and [`SeenVoxels::query`] call per pixel sampled: `(u, v,
+/// seen)`, `seen` `None` where the pixel has no usable depth.
+pub trait OnSample: FnMut(usize, usize, Option<bool>) {}
+impl<F: FnMut(usize, usize, Option<bool>)> OnSample for F {}
+
 impl SeenVoxels {
     /// `config` must have passed [`SurfaceConfig::validate`].
     pub fn new(config: SurfaceConfig) -> Self {
@@ -146,32 +151,16 @@ impl SeenVoxels {
     /// range inside the box, `None` otherwise (no depth, too far, outside). Marking as it
     /// goes, a second sample in a voxel the frame already hit reads as seen. A frame
     /// without depth or pose samples nothing and returns false.
-    pub fn observe(
-        &mut self,
-        frame: &FrameView,
-        stride: usize,
-        f: impl FnMut(usize, usize, Option<bool>),
-    ) -> bool {
+    pub fn observe(&mut self, frame: &FrameView, stride: usize, f: impl OnSample) -> bool {
         self.walk(frame, stride, true, f)
     }
 
     /// [`SeenVoxels::observe`] without marking: what earlier frames saw of this one.
-    pub fn query(
-        &mut self,
-        frame: &FrameView,
-        stride: usize,
-        f: impl FnMut(usize, usize, Option<bool>),
-    ) -> bool {
+    pub fn query(&mut self, frame: &FrameView, stride: usize, f: impl OnSample) -> bool {
         self.walk(frame, stride, false, f)
     }
 
-    fn walk(
-        &mut self,
-        frame: &FrameView,
-        stride: usize,
-        mark: bool,
-        mut f: impl FnMut(usize, usize, Option<bool>),
-    ) -> bool {
+    fn walk(&mut self, frame: &FrameView, stride: usize, mark: bool, mut f: impl OnSample) -> bool {
         let h = frame.header;
         let (Some(depth), true) = (frame.depth_mm, frame.pose_quality() != PoseQuality::Invalid)
         else {

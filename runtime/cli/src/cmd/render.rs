@@ -25,33 +25,19 @@ pub struct RenderArgs {
 }
 
 pub fn run(args: RenderArgs) -> Result<()> {
-    let RenderArgs {
-        scene,
-        pose,
-        seed,
-        width,
-        height,
-        output,
-    } = args;
-    let source: SceneSource = scene.parse()?;
-    let sim = Simulator::new(
-        &source,
-        SimConfig {
-            width,
-            height,
-            ..SimConfig::default()
-        },
-        seed,
-    )?;
-    let pose = match pose {
-        Some(p) => parse_pose(&p)?,
+    let source: SceneSource = args.scene.parse()?;
+    let (width, height) = (args.width, args.height);
+    let config = SimConfig::sized(width, height);
+    let sim = Simulator::new(&source, config, args.seed)?;
+    let pose = match &args.pose {
+        Some(p) => parse_pose(p)?,
         None => sim.pose(),
     };
     let obs = sim.render_at(&pose)?;
-    vantage_runtime::files::write_png_rgb(&output, &obs.rgb, width, height)?;
+    vantage_runtime::files::write_png_rgb(&args.output, &obs.rgb, width, height)?;
     println!(
         "{}: {source} at {:?} ({})",
-        output.display(),
+        args.output.display(),
         pose.translation_m,
         sim.adapter()
     );

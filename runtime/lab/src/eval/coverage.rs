@@ -11,7 +11,7 @@
 use glam::{Quat, Vec2, Vec3};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
-use vantage_runtime::agents::frontier::heading_error;
+use vantage_runtime::agents::frontier::{heading_error, turn_towards};
 use vantage_runtime::agents::Policy;
 use vantage_sim_bridge::sim::agent::AgentConfig;
 use vantage_sim_bridge::sim::navmesh::{FreeSpace, CELL_M};
@@ -331,11 +331,7 @@ impl Policy for CoveragePolicy {
         let error = heading_error(t, forward, target.x, target.y);
         if self.recovery > 0 {
             self.recovery -= 1;
-            return if error >= 0.0 {
-                Primitive::TurnLeft
-            } else {
-                Primitive::TurnRight
-            };
+            return turn_towards(error);
         }
         let tolerance = 0.6 * self.turn_step_rad;
         if error > tolerance {

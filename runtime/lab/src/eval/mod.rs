@@ -795,18 +795,15 @@ mod tests {
         let file = EvalSettings::load(Some(&path), &[]).unwrap();
         assert_eq!(file, EvalSettings::default());
         file.validate().unwrap();
-        let e = EvalSettings::load(None, &["map.iterations_per_stepp=5".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("did you mean `map.iterations_per_step`"), "{e}");
-        let e = EvalSettings::load(None, &["held_out_poses=8".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("scene_views"), "{e}");
-        let e = EvalSettings::load(None, &["reward.kind=novelty".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("reward.mix"), "{e}");
+        let refused = |set: &str, word| {
+            vantage_testkit::refused(EvalSettings::load(None, &[set.into()]), &[word])
+        };
+        refused(
+            "map.iterations_per_stepp=5",
+            "did you mean `map.iterations_per_step`",
+        );
+        refused("held_out_poses=8", "scene_views");
+        refused("reward.kind=novelty", "reward.mix");
     }
 
     #[test]

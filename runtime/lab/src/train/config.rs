@@ -328,10 +328,10 @@ mod tests {
 
     #[test]
     fn bad_settings_name_the_key() {
-        let e = TrainConfig::load(None, &["ppo.clip_range=0.1".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("clip_range"), "{e}");
+        let refused = |set: &str, word| {
+            vantage_testkit::refused(TrainConfig::load(None, &[set.into()]), &[word])
+        };
+        refused("ppo.clip_range=0.1", "clip_range");
         let c = TrainConfig::load(None, &["ppo.minibatches=100000".into()]).unwrap();
         assert!(c
             .validate()
@@ -365,13 +365,7 @@ mod tests {
         let c = TrainConfig::load(None, &["reward.mix=\"nov\"".into()]).unwrap();
         assert!(c.validate().unwrap_err().to_string().contains("\"nov\""));
         // the first version's keys name their new place
-        let e = TrainConfig::load(None, &["reward=\"novelty\"".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("reward.mix"), "{e}");
-        let e = TrainConfig::load(None, &["terms.keyframe.min_inliers=9".into()])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("reward.keyframe"), "{e}");
+        refused("reward=\"novelty\"", "reward.mix");
+        refused("terms.keyframe.min_inliers=9", "reward.keyframe");
     }
 }

@@ -318,9 +318,9 @@ impl Trainer {
                 })
                 .collect();
             for ep in self.dispatch(jobs)?.iter().flatten() {
-                obs.extend_from_slice(&ep.obs);
-                features.extend_from_slice(&ep.features);
-                actions.extend_from_slice(&ep.actions);
+                obs.extend_from_slice(&ep.steps.obs);
+                features.extend_from_slice(&ep.steps.features);
+                actions.extend_from_slice(&ep.steps.actions);
             }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(c.seed, &[u64::MAX, 3]));
@@ -581,7 +581,7 @@ fn episodes_collisions(eps: &[Episode]) -> Vec<u32> {
 fn assemble(episodes: &[Episode], c: &TrainConfig) -> Batch {
     let mut b = Batch::default();
     for ep in episodes {
-        let n = ep.actions.len();
+        let n = ep.steps.len();
         if n == 0 {
             continue;
         }
@@ -589,20 +589,16 @@ fn assemble(episodes: &[Episode], c: &TrainConfig) -> Batch {
         ends[n - 1] = true;
         let (adv, ret) = ppo::gae(
             &ep.rewards,
-            &ep.values,
+            &ep.steps.values,
             &ends,
             0.0,
             c.ppo.gamma,
             c.ppo.gae_lambda,
         );
-        b.obs.extend_from_slice(&ep.obs);
-        b.features.extend_from_slice(&ep.features);
-        b.actions.extend_from_slice(&ep.actions);
-        b.log_probs.extend_from_slice(&ep.log_probs);
-        b.values.extend_from_slice(&ep.values);
+        b.steps.extend(&ep.steps);
         b.advantages.extend(adv);
         b.returns.extend(ret);
     }
-    debug_assert_eq!(b.features.len(), b.len() * FEATURES);
+    debug_assert_eq!(b.steps.features.len(), b.steps.len() * FEATURES);
     b
 }

@@ -15,6 +15,7 @@ use iceoryx2::prelude::*;
 use std::ops::Range;
 use std::sync::mpsc;
 use std::sync::Arc;
+use vantage_policy::ppo::Steps;
 use vantage_policy::Arch;
 use vantage_runtime::agents::learned::{Choice, LearnedPolicy};
 use vantage_runtime::agents::{FrontierConfig, FrontierPolicy, Policy, RandomPolicy};
@@ -28,11 +29,7 @@ use vantage_sim_bridge::wire::{FrameHeader, Primitive, ServiceNames};
 /// One episode's transitions.
 #[derive(Default)]
 pub struct Episode {
-    pub obs: Vec<f32>,
-    pub features: Vec<f32>,
-    pub actions: Vec<u32>,
-    pub log_probs: Vec<f32>,
-    pub values: Vec<f32>,
+    pub steps: Steps,
     pub rewards: Vec<f32>,
     sequences: Vec<u64>,
     keyframes: Vec<OwnedFrame>,
@@ -328,12 +325,13 @@ impl Rollout {
             ep.collisions += out.collided as u32;
             let policy = env.learned();
             if let Some(d) = policy.take_decision() {
-                ep.obs
+                let s = &mut ep.steps;
+                s.obs
                     .extend_from_slice(&policy.observation()[..self.obs_len]);
-                ep.features.extend_from_slice(&d.features);
-                ep.actions.push(d.action as u32);
-                ep.log_probs.push(d.log_prob);
-                ep.values.push(d.value);
+                s.features.extend_from_slice(&d.features);
+                s.actions.push(d.action as u32);
+                s.log_probs.push(d.log_prob);
+                s.values.push(d.value);
                 ep.rewards.push(0.0);
                 ep.sequences.push(out.action_sequence);
             }
