@@ -1,7 +1,7 @@
 //! Adam on the GPU (`adam.wgsl`): one step over the packed parameters and one over SH bands
 //! 1–3, moments kept on the GPU beside the parameters, compacted when Gaussians are pruned.
 
-use super::{storage, uniform, Fields, GpuError, GpuSplatter, Kernel};
+use super::{fields_of, storage, uniform, Fields, GpuError, GpuSplatter, Kernel};
 use crate::adam::Adam;
 use crate::cpu::PixelGrads;
 use crate::gaussians::{Gaussians, Grads};
@@ -156,14 +156,7 @@ impl GpuSplatter {
         if let Some(grads) = grads {
             self.read_grads(grads)?;
         }
-        let fields = Fields {
-            means: &mut g.means,
-            opacity_logits: &mut g.opacity_logits,
-            log_scales: &mut g.log_scales,
-            rotations: &mut g.rotations,
-            sh_dc: &mut g.sh_dc,
-            sh_rest: &mut g.sh_rest,
-        };
+        let fields = fields_of!(g);
         self.read_fields(&self.params, &self.sh_rest, n, stride, fields)
     }
 

@@ -82,6 +82,22 @@ pub(super) struct Fields<'a> {
     pub sh_rest: &'a mut [[Vec3; crate::sh::MAX_REST]],
 }
 
+/// The [`Fields`] of a [`crate::gaussians::Gaussians`] or a [`crate::gaussians::Grads`]
+/// (the same layout), borrowed.
+macro_rules! fields_of {
+    ($x:expr) => {
+        Fields {
+            means: &mut $x.means,
+            opacity_logits: &mut $x.opacity_logits,
+            log_scales: &mut $x.log_scales,
+            rotations: &mut $x.rotations,
+            sh_dc: &mut $x.sh_dc,
+            sh_rest: &mut $x.sh_rest,
+        }
+    };
+}
+pub(super) use fields_of;
+
 /// SH bands 1–3 as the GPU stores them (`stride` floats per Gaussian, coefficient k's RGB at
 /// 3k) into the map's layout; `out` keeps its length, entries beyond the stride untouched.
 pub(super) fn unpack_sh_rest(raw: &[f32], stride: usize, out: &mut [[Vec3; crate::sh::MAX_REST]]) {
