@@ -366,4 +366,40 @@ mod tests {
             Err(Refused::Frame(WireError::PayloadTooShort { .. }))
         ));
     }
+
+    /// A hook that records what it saw, and what the wrapped sink held when it was called.
+    struct Record(Vec<String>);
+    impl SinkHook for Record {
+        fn before_insert(&mut self, header: &KeyframeHeader, _: &FrameView) {
+            self.0.push(format!("insert {}", header.keyframe_index));
+        }
+        fn after_idle(&mut self, inner: &mut dyn KeyframeSink) {
+            let log = inner.as_any().downcast_ref::<PoseLog>().unwrap();
+            self.0.push(format!("idle after {} poses", log.poses.len()));
+        }
+    }
+
+    /// A wrapped sink is its inner sink to the owner (name, `as_any`), and its hook runs
+    /// before each insert and after each idle, seeing the inner sink as it is then.
+    #[test]
+    fn a_wrapped_sink_is_its_inner_sink_with_the_hook_around_it() {
+        let (header, p) = keyframe(PoseQuality::GroundTruth, [1.0, 0.0, -2.0]);
+        let frame = FrameView::new(&header.frame, bytemuck::cast_slice(&p)).unwrap();
+        let mut wrapped = Wrapped {
+            inner: Box::new(PoseLog::default()) as Box<dyn KeyframeSink>,
+            hook: Record(Vec::new()),
+        };
+        wrapped.insert(&header, &frame);
+        wrapped.idle();
+        wrapped.insert(&header, &frame);
+        assert_eq!(wrapped.name(), "pose_log");
+        assert_eq!(
+            wrapped.hook.0,
+            ["insert 1", "idle after 1 poses", "insert 1"]
+        );
+        let sink: Box<dyn KeyframeSink> = Box::new(wrapped);
+        let log = sink.as_any().downcast_ref::<PoseLog>().unwrap();
+        assert_eq!(log.poses.len(), 2);
+        assert!(sink.as_any().downcast_ref::<Wrapped<Record>>().is_none());
+    }
 }
