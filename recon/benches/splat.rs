@@ -3,7 +3,8 @@
 //! the camera. `cargo bench -p vantage-recon`; `cargo test --benches` runs each once.
 //! Rasterize and backward run in `cpu::BANDS` bands on threads; `…_1band` is the same kernel
 //! on one thread, the baseline in the same run; `…_footprint` is the fast path the mapper
-//! runs (`cpu::footprint`), against the reference in the same run.
+//! runs (`cpu::footprint`) on every core, against the reference in the same run, and
+//! `…_footprint_1thread` the same on one thread.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use glam::{Quat, Vec3};
@@ -11,10 +12,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use vantage_recon::adam::{Adam, LearningRates};
-use vantage_recon::cpu::footprint::{self, BackwardScratch};
+use vantage_recon::cpu::footprint::Pipeline;
 use vantage_recon::cpu::{
     backward_in_bands, bin_tiles, project, rasterize, rasterize_in_bands, Cutoffs, Pass,
-    PixelGrads, Projected, Rendered, Tiles, BANDS,
+    PixelGrads, Projected, Rendered, Threads, Tiles, BANDS,
 };
 use vantage_recon::gaussians::{Camera, Gaussians, Grads, Splat};
 use vantage_recon::loss::{loss, LossConfig};
@@ -71,9 +72,16 @@ fn kernels(c: &mut Criterion) {
                 b.iter(|| rasterize_in_bands(pass, size, size, bands, &mut rendered))
             });
         }
-        group.bench_function(BenchmarkId::from_parameter("rasterize_footprint"), |b| {
-            b.iter(|| footprint::rasterize(pass, size, size, &mut rendered))
-        });
+        let mut pipelines = [
+            ("footprint_1thread", Pipeline::new(Threads::ONE)),
+            ("footprint", Pipeline::new(Threads::all())),
+        ];
+        for (name, fast) in &mut pipelines {
+            group.bench_function(
+                BenchmarkId::from_parameter(format!("rasterize_{name}")),
+                |b| b.iter(|| fast.rasterize(pass, size, size, &mut rendered)),
+            );
+        }
         let target = vec![Vec3::splat(0.5); (size * size) as usize];
         let mut pixel_grads = PixelGrads::default();
         let config = LossConfig::default();
@@ -98,21 +106,17 @@ fn kernels(c: &mut Criterion) {
                 })
             });
         }
-        let mut scratch = BackwardScratch::default();
-        group.bench_function(BenchmarkId::from_parameter("backward_footprint"), |b| {
-            b.iter(|| {
-                grads.clear(g.len());
-                footprint::backward(
-                    &g,
-                    &camera,
-                    pass,
-                    &rendered,
-                    &pixel_grads,
-                    &mut scratch,
-                    &mut grads,
-                )
-            })
-        });
+        for (name, fast) in &mut pipelines {
+            group.bench_function(
+                BenchmarkId::from_parameter(format!("backward_{name}")),
+                |b| {
+                    b.iter(|| {
+                        grads.clear(g.len());
+                        fast.backward(&g, &camera, pass, &rendered, &pixel_grads, &mut grads)
+                    })
+                },
+            );
+        }
         let mut params = g.clone();
         let mut adam = Adam::new(LearningRates::default());
         group.bench_function(BenchmarkId::from_parameter("adam_step"), |b| {

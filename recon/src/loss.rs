@@ -5,7 +5,7 @@
 //! pixels and channels; its gradient is the adjoint of the same separable blur (the window is
 //! symmetric), through the local means, second moments and cross moments.
 
-use crate::cpu::{PixelGrads, Rendered};
+use crate::cpu::{PixelGrads, Rendered, Threads};
 use glam::Vec3;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -205,10 +205,21 @@ pub fn ssim_rgb(a: &[Vec3], b: &[Vec3], w: usize, h: usize) -> f32 {
         / 3.0
 }
 
-/// The loss's buffers: one SSIM scratch per colour channel (the channels run on threads).
+/// The loss's buffers: one SSIM scratch per colour channel, and the threads the channels
+/// are shared among.
 #[derive(Debug, Clone, Default)]
 pub struct LossScratch {
     channels: [ChannelScratch; 3],
+    threads: Threads,
+}
+
+impl LossScratch {
+    pub fn new(threads: Threads) -> Self {
+        LossScratch {
+            threads,
+            ..Default::default()
+        }
+    }
 }
 
 /// One colour channel of the loss: the render's and the target's plane, the SSIM gradient
@@ -219,6 +230,8 @@ struct ChannelScratch {
     y: Vec<f32>,
     grad: Vec<f32>,
     ssim: SsimScratch,
+    /// The channel's SSIM.
+    value: f32,
 }
 
 /// The loss of a render against a target, and `∂loss/∂(colour, depth)` into `grads`.
@@ -240,7 +253,7 @@ pub fn loss(
 }
 
 /// [`loss`] in the buffers of `scratch`: no allocation once warm, the three channels' SSIM
-/// on threads. The same value and gradients as [`loss`] (each channel's sums run in the same
+/// shared among the scratch's threads. The same value and gradients as [`loss`] (each channel's sums run in the same
 /// order; the channels are added in channel order).
 pub fn loss_with(
     rendered: &Rendered,
@@ -268,37 +281,27 @@ pub fn loss_with(
         *g += d.signum() / (3 * n) as f32;
     }
     let l1 = (l1 / (3 * n) as f64) as f32;
-    let values: [f32; 3] = std::thread::scope(|scope| {
-        let handles: Vec<_> = scratch
-            .channels
-            .iter_mut()
-            .enumerate()
-            .map(|(c, sc)| {
-                scope.spawn(move || {
-                    sc.x.clear();
-                    sc.x.extend(rendered.colour.iter().map(|v| v[c]));
-                    sc.y.clear();
-                    sc.y.extend(target.iter().map(|v| v[c]));
-                    sc.grad.clear();
-                    sc.grad.resize(n, 0.0);
-                    // loss term λ·(1 − mean over channels): ∂/∂x = −λ/3 · ∂SSIM_c/∂x
-                    ssim_channel_with(
-                        &sc.x,
-                        &sc.y,
-                        w,
-                        h,
-                        Some((&mut sc.grad, -config.ssim_weight / 3.0)),
-                        &mut sc.ssim,
-                    )
-                })
-            })
-            .collect();
-        let mut out = [0.0; 3];
-        for (o, handle) in out.iter_mut().zip(handles) {
-            *o = handle.join().expect("an SSIM channel panicked");
-        }
-        out
-    });
+    let channel = |(c, sc): (usize, &mut ChannelScratch)| {
+        sc.x.clear();
+        sc.x.extend(rendered.colour.iter().map(|v| v[c]));
+        sc.y.clear();
+        sc.y.extend(target.iter().map(|v| v[c]));
+        sc.grad.clear();
+        sc.grad.resize(n, 0.0);
+        // loss term λ·(1 − mean over channels): ∂/∂x = −λ/3 · ∂SSIM_c/∂x
+        sc.value = ssim_channel_with(
+            &sc.x,
+            &sc.y,
+            w,
+            h,
+            Some((&mut sc.grad, -config.ssim_weight / 3.0)),
+            &mut sc.ssim,
+        );
+    };
+    scratch
+        .threads
+        .each(scratch.channels.iter_mut().enumerate(), channel);
+    let values = scratch.channels.each_ref().map(|sc| sc.value);
     let mut ssim = 0.0;
     for (c, v) in values.iter().enumerate() {
         ssim += v / 3.0;

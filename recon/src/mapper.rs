@@ -9,7 +9,8 @@
 //! continuous ([`Mapper::optimise_for`] a wall-clock budget between keyframes, for deploy).
 
 use crate::adam::{Adam, LearningRates};
-use crate::cpu::footprint::{self, BackwardScratch};
+use crate::cpu::footprint;
+use crate::cpu::Threads;
 use crate::cpu::{
     backward, bin_tiles, project, rasterize, Cutoffs, Pass, PixelGrads, Projected, Rendered, Tiles,
 };
@@ -72,6 +73,10 @@ pub struct MapperConfig {
     /// Adam steps only the Gaussians the step's view projected (gsplat's `visible_adam`);
     /// false steps them all, as 3DGS's Adam does (CPU path; the GPU kernel steps all).
     pub adam_visible_only: bool,
+    /// Threads the CPU fast path (and the loss) share their tiles among: every core by
+    /// default; a mapper beside a control loop leaves it a core. The map does not depend
+    /// on it.
+    pub threads: Threads,
 }
 
 /// How a seed is shaped.
@@ -128,6 +133,7 @@ impl Default for MapperConfig {
             seed: 0,
             cpu_path: CpuPath::default(),
             adam_visible_only: true,
+            threads: Threads::default(),
         }
     }
 }
@@ -192,7 +198,7 @@ pub struct Mapper {
     rendered: Rendered,
     pixel_grads: PixelGrads,
     grads: Grads,
-    backward_scratch: BackwardScratch,
+    footprint: footprint::Pipeline,
     loss_scratch: LossScratch,
     /// The Gaussians the last CPU step's view projected (Adam steps only those).
     visible: Vec<bool>,
@@ -243,8 +249,8 @@ impl Mapper {
             rendered: Rendered::default(),
             pixel_grads: PixelGrads::default(),
             grads: Grads::default(),
-            backward_scratch: BackwardScratch::default(),
-            loss_scratch: LossScratch::default(),
+            footprint: footprint::Pipeline::new(config.threads),
+            loss_scratch: LossScratch::new(config.threads),
             visible: Vec::new(),
             densify_grad: Vec::new(),
             densify_px: Vec::new(),
@@ -306,7 +312,7 @@ impl Mapper {
         match self.config.cpu_path {
             CpuPath::Reference => rasterize(pass, w, h, &mut self.rendered),
             CpuPath::Footprint => {
-                let counts = footprint::rasterize(pass, w, h, &mut self.rendered);
+                let counts = self.footprint.rasterize(pass, w, h, &mut self.rendered);
                 self.stats.pairs_evaluated += counts.evaluated;
                 self.stats.pairs_blended += counts.blended;
             }
@@ -572,15 +578,10 @@ impl Mapper {
             let pass = Pass::new(&self.splats, &self.tiles, bg, &self.cutoffs);
             match self.config.cpu_path {
                 CpuPath::Reference => backward(g, &camera, pass, r, dl, &mut self.grads),
-                CpuPath::Footprint => footprint::backward(
-                    g,
-                    &camera,
-                    pass,
-                    r,
-                    dl,
-                    &mut self.backward_scratch,
-                    &mut self.grads,
-                ),
+                CpuPath::Footprint => {
+                    self.footprint
+                        .backward(g, &camera, pass, r, dl, &mut self.grads)
+                }
             }
         }
         if densify {

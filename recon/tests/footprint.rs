@@ -7,7 +7,7 @@
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use vantage_recon::cpu::footprint::{self, BackwardScratch};
+use vantage_recon::cpu::footprint::Pipeline;
 use vantage_recon::cpu::*;
 use vantage_recon::gaussians::{Camera, Gaussians, Grads};
 use vantage_testkit::gaussians::{random_gaussians, SceneSpec};
@@ -52,7 +52,7 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
         height,
         &mut reference,
     );
-    footprint::rasterize(
+    Pipeline::new(Threads::ONE).rasterize(
         Pass::new(&splats, &tiles, bg, &cutoffs),
         width,
         height,
@@ -86,17 +86,16 @@ fn compare(seed: u64, n: usize, degree: u32, width: u32, height: u32, cutoffs: C
         &mut want,
     );
     let mut got = Grads::zeros(g.len());
-    let mut scratch = BackwardScratch::default();
-    // twice through the same scratch: what a reused buffer holds must not leak in
+    let mut pipeline = Pipeline::new(Threads::ONE);
+    // twice through the same buffers: what a reused buffer holds must not leak in
     for _ in 0..2 {
         got.clear(g.len());
-        footprint::backward(
+        pipeline.backward(
             &g,
             &cam,
             Pass::new(&splats, &tiles, bg, &cutoffs),
             &fast,
             &dl,
-            &mut scratch,
             &mut got,
         );
     }
@@ -181,4 +180,81 @@ fn faint_splats_land_in_fewer_tiles_and_no_pixel_changes() {
     same(&bounded.colour, &reference.colour, &what, "colour");
     same(&bounded.depth, &reference.depth, &what, "depth");
     same(&bounded.final_t, &reference.final_t, &what, "final T");
+}
+
+/// Tiles go to whichever thread is free (`cpu::Threads`), so which thread shades a tile
+/// changes from run to run; the image and the gradients must not: the same to the bit on
+/// 1, 2 and 4 threads, and twice on 4.
+#[test]
+fn images_and_gradients_are_the_same_to_the_bit_on_any_thread_count() {
+    let (width, height) = (88, 72);
+    let cutoffs = Cutoffs::default();
+    let g = scene(8, 2500, 3);
+    let cam = Camera::look_at(Vec3::new(0.2, -0.1, 3.0), Vec3::ZERO, width, height, 1.1);
+    let mut splats = Vec::new();
+    project(&g, &cam, &cutoffs, &mut splats);
+    let mut tiles = Tiles::default();
+    bin_tiles(&splats, width, height, &mut tiles);
+    let pass = Pass::new(&splats, &tiles, Vec3::new(0.1, 0.2, 0.3), &cutoffs);
+    let px = (width * height) as usize;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let dl = PixelGrads {
+        colour: (0..px)
+            .map(|_| Vec3::new(rng.random_range(-1.0..1.0), rng.random(), -0.4))
+            .collect(),
+        depth: (0..px).map(|_| rng.random_range(-0.1..0.1)).collect(),
+    };
+    let run = |threads: usize| {
+        let mut pipeline = Pipeline::new(Threads::new(threads).unwrap());
+        let mut out = Rendered::default();
+        let counts = pipeline.rasterize(pass, width, height, &mut out);
+        let mut grads = Grads::zeros(g.len());
+        pipeline.backward(&g, &cam, pass, &out, &dl, &mut grads);
+        (out, counts, grads)
+    };
+    let (want, want_counts, want_grads) = run(1);
+    assert!(
+        want_grads
+            .means
+            .iter()
+            .filter(|m| **m != Vec3::ZERO)
+            .count()
+            > g.len() / 4,
+        "too few Gaussians got a gradient for the comparison to mean much"
+    );
+    for threads in [2, 4, 4] {
+        let (got, counts, grads) = run(threads);
+        let what = format!("{threads} threads");
+        same(&got.colour, &want.colour, &what, "colour");
+        same(&got.depth, &want.depth, &what, "depth");
+        same(&got.final_t, &want.final_t, &what, "final T");
+        same(&got.last, &want.last, &what, "last contributor");
+        assert_eq!(counts, want_counts, "{what}: pair counts");
+        same(&grads.means, &want_grads.means, &what, "mean gradients");
+        same(
+            &grads.log_scales,
+            &want_grads.log_scales,
+            &what,
+            "log-scale gradients",
+        );
+        same(
+            &grads.rotations,
+            &want_grads.rotations,
+            &what,
+            "rotation gradients",
+        );
+        same(
+            &grads.opacity_logits,
+            &want_grads.opacity_logits,
+            &what,
+            "opacity gradients",
+        );
+        same(&grads.sh_dc, &want_grads.sh_dc, &what, "SH DC gradients");
+        same(
+            &grads.sh_rest,
+            &want_grads.sh_rest,
+            &what,
+            "SH rest gradients",
+        );
+    }
 }

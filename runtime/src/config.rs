@@ -277,6 +277,9 @@ pub struct MapperConfig {
     pub capacity: usize,
     /// Optimisation steps after each keyframe (the mapper also optimises while idle).
     pub iterations_per_keyframe: u32,
+    /// Threads the CPU mapper shares its tiles among; 0 = every core but one (at least
+    /// one), leaving the loop and the camera source a core. The map does not depend on it.
+    pub threads: usize,
 }
 
 impl Default for MapperConfig {
@@ -289,17 +292,26 @@ impl Default for MapperConfig {
             downsample: 2,
             capacity: 60_000,
             iterations_per_keyframe: 20,
+            threads: 0,
         }
     }
 }
 
 impl MapperConfig {
+    /// `threads`, with 0 resolved to every core but one (at least one).
+    pub fn mapper_threads(&self) -> vantage_recon::cpu::Threads {
+        use vantage_recon::cpu::Threads;
+        Threads::new(self.threads)
+            .unwrap_or_else(|| Threads::new(Threads::all().get() - 1).unwrap_or(Threads::ONE))
+    }
+
     /// The 3DGS mapper these settings describe.
     pub fn splat_sink(&self) -> crate::keyframes::splat::SplatMapperSink {
         crate::keyframes::splat::SplatMapperSink::new(
             vantage_recon::mapper::MapperConfig {
                 capacity: self.capacity,
                 iterations_per_keyframe: self.iterations_per_keyframe,
+                threads: self.mapper_threads(),
                 ..Default::default()
             },
             self.downsample,
@@ -454,6 +466,12 @@ impl RunConfig {
                 self.mapper.downsample, self.mapper.capacity
             ));
         }
+        if self.mapper.threads > 1024 {
+            return bad(format!(
+                "mapper.threads = {} must be in 0..=1024 (0 = every core but one)",
+                self.mapper.threads
+            ));
+        }
         self.reward.validate(true)?;
         let f = &self.policy.frontier;
         if !(f.cell_m > 0.0
@@ -580,6 +598,16 @@ mod tests {
     }
 
     #[test]
+    fn the_onboard_mapper_leaves_the_loop_a_core_unless_told() {
+        let mut m = MapperConfig::default();
+        let all = vantage_recon::cpu::Threads::all().get();
+        assert_eq!(m.mapper_threads().get(), (all - 1).max(1));
+        m.threads = 3;
+        assert_eq!(m.mapper_threads().get(), 3);
+        assert_eq!(m.splat_sink().mapper.config.threads.get(), 3);
+    }
+
+    #[test]
     fn unknown_keys_and_bad_values_are_clear_errors() {
         let e = load(None, &["rate_hzz=3".into()]).unwrap_err().to_string();
         assert!(e.contains("rate_hzz"), "{e}");
@@ -592,6 +620,10 @@ mod tests {
         vantage_testkit::refused(
             load(None, &["opencv_threads=-1".into()]),
             &["opencv_threads = -1"],
+        );
+        vantage_testkit::refused(
+            load(None, &["mapper.threads=5000".into()]),
+            &["mapper.threads = 5000", "every core but one"],
         );
         let e = load(None, &["novalue".into()]).unwrap_err().to_string();
         assert!(e.contains("section.key=value"), "{e}");

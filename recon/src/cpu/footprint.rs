@@ -7,17 +7,21 @@
 //! pixels of its opacity-aware box — where `opacity · exp(power)` can reach the alpha
 //! cut-off — and the walk ends when every pixel of the tile is saturated. Backward walks the
 //! same list once in reverse with the pixels' state, and each splat's screen-space gradient
-//! is summed over the tile before it is written, once.
+//! is summed over the tile before it is written, once. Tiles go to the [`Pipeline`]'s
+//! threads through a work queue ([`Threads::each`]); nothing a tile computes depends on which
+//! thread computed it or when.
 //!
 //! Per pixel the same steps run in the same order as the reference — the one `blend` and
 //! `unblend` both call; outside a box no pixel could pass the cut-off, and the box has a pixel
 //! of margin — so the forward output is the reference's to the bit; backward differs only in
 //! the order its sums are added.
 
-use super::backward::{sum_bands_and_chain, unblend, PixelGrads, SplatGrad, Unblending};
-use super::rasterize::{band_rows, blend, Blend, Blending, Rendered, Tiles, TILE};
+use super::backward::{chain_to_parameters, unblend, PixelGrads, SplatGrad, Unblending};
+use super::rasterize::{blend, Blend, Blending, Rendered, Tiles, TILE};
+use super::threads::Threads;
 use super::{Cutoffs, Pass, Projected};
 use crate::gaussians::{Camera, Gaussians, Grads};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 const TILE_PX: usize = (TILE * TILE) as usize;
 
@@ -81,55 +85,135 @@ pub struct PairCounts {
     pub blended: u64,
 }
 
-/// [`super::rasterize`]'s output, by the footprint-bounded walk (same bands of tile rows).
-pub fn rasterize(pass: Pass, width: u32, height: u32, out: &mut Rendered) -> PairCounts {
-    let (tiles, background) = (pass.tiles, pass.background);
-    out.reset(width, height);
-    if width * height == 0 {
-        return PairCounts::default();
+/// The fast path's buffers and thread count, kept between calls so that neither pass
+/// allocates once warm: each tile's blending state (written by whichever thread shaded it,
+/// copied into the image afterwards) and each tile-list entry's gradient sum (added per splat
+/// in tile order afterwards). No result depends on the thread count.
+#[derive(Debug)]
+pub struct Pipeline {
+    threads: Threads,
+    tiles: Vec<TileState>,
+    entries: Vec<SplatGrad>,
+    totals: Vec<SplatGrad>,
+}
+
+impl Pipeline {
+    pub fn new(threads: Threads) -> Self {
+        Pipeline {
+            threads,
+            tiles: Vec::new(),
+            entries: Vec::new(),
+            totals: Vec::new(),
+        }
     }
-    let rows = band_rows(tiles.tiles_y, super::BANDS);
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = out
-            .bands_mut((rows * width) as usize)
-            .enumerate()
-            .map(|(b, band)| {
-                let y_band = b as u32 * rows;
-                scope.spawn(move || {
-                    let mut counts = PairCounts::default();
-                    let band_h = band.colour.len() as u32 / width;
-                    for ty in (0..band_h).step_by(TILE as usize) {
-                        for tx in (0..width).step_by(TILE as usize) {
-                            let rect = TileRect::at(tiles, tx, y_band + ty, width, y_band + band_h);
-                            let st = shade_tile(&pass, rect, &mut counts);
-                            for ly in 0..rect.h {
-                                for lx in 0..rect.w {
-                                    let (p, o) = (
-                                        (ly * TILE + lx) as usize,
-                                        ((ty + ly) * width + tx + lx) as usize,
-                                    );
-                                    let px = &st.px[p];
-                                    band.colour[o] = px.c + background * px.t;
-                                    band.depth[o] = px.d;
-                                    band.alpha[o] = 1.0 - px.t;
-                                    band.final_t[o] = px.t;
-                                    band.last[o] = st.last[p];
-                                }
-                            }
-                        }
-                    }
-                    counts
-                })
-            })
-            .collect();
-        handles.into_iter().fold(PairCounts::default(), |total, h| {
-            let c = h.join().expect("a rasterize band panicked");
-            PairCounts {
-                evaluated: total.evaluated + c.evaluated,
-                blended: total.blended + c.blended,
+
+    pub fn threads(&self) -> Threads {
+        self.threads
+    }
+
+    /// [`super::rasterize`]'s output, by the footprint-bounded walk, a tile at a time.
+    pub fn rasterize(
+        &mut self,
+        pass: Pass,
+        width: u32,
+        height: u32,
+        out: &mut Rendered,
+    ) -> PairCounts {
+        let (tiles, background) = (pass.tiles, pass.background);
+        out.reset(width, height);
+        if width * height == 0 {
+            return PairCounts::default();
+        }
+        let n = (tiles.tiles_x * tiles.tiles_y) as usize;
+        self.tiles.resize_with(n, TileState::default);
+        let (evaluated, blended) = (AtomicU64::new(0), AtomicU64::new(0));
+        let shade = |(t, st): (usize, &mut TileState)| {
+            let mut counts = PairCounts::default();
+            shade_tile(
+                &pass,
+                TileRect::of(tiles, t as u32, width, height),
+                st,
+                &mut counts,
+            );
+            evaluated.fetch_add(counts.evaluated, Ordering::Relaxed);
+            blended.fetch_add(counts.blended, Ordering::Relaxed);
+        };
+        self.threads
+            .each(self.tiles[..n].iter_mut().enumerate(), shade);
+        for (t, st) in self.tiles[..n].iter().enumerate() {
+            let rect = TileRect::of(tiles, t as u32, width, height);
+            for ly in 0..rect.h {
+                for lx in 0..rect.w {
+                    let (p, o) = (
+                        (ly * TILE + lx) as usize,
+                        ((rect.y0 + ly) * width + rect.x0 + lx) as usize,
+                    );
+                    let px = &st.px[p];
+                    out.colour[o] = px.c + background * px.t;
+                    out.depth[o] = px.d;
+                    out.alpha[o] = 1.0 - px.t;
+                    out.final_t[o] = px.t;
+                    out.last[o] = st.last[p];
+                }
             }
-        })
-    })
+        }
+        PairCounts {
+            evaluated: evaluated.into_inner(),
+            blended: blended.into_inner(),
+        }
+    }
+
+    /// [`super::backward`]'s gradients, by the footprint-bounded reverse walk, a tile at a
+    /// time. Each tile writes its splats' sums into its own entries of the tile lists; the
+    /// entries are then added per splat in list order (tile order), whatever thread made them.
+    pub fn backward(
+        &mut self,
+        g: &Gaussians,
+        cam: &Camera,
+        pass: Pass,
+        rendered: &Rendered,
+        dl: &PixelGrads,
+        grads: &mut Grads,
+    ) {
+        let (splats, tiles) = (pass.splats, pass.tiles);
+        let (w, h) = (rendered.width, rendered.height);
+        self.entries.clear();
+        self.entries.resize(tiles.lists.len(), SplatGrad::default());
+        // each non-empty tile's entries, in tile order (a tile's range is where binning put
+        // its list; the ranges do not overlap)
+        let mut rest = &mut self.entries[..];
+        let mut at = 0usize;
+        let items = tiles
+            .ranges
+            .iter()
+            .enumerate()
+            .filter(|(_, &(a, b))| b > a)
+            .map(move |(t, &(a, b))| {
+                let (a, b) = (a as usize, b as usize);
+                let (_, tail) = std::mem::take(&mut rest).split_at_mut(a - at);
+                let (mine, tail) = tail.split_at_mut(b - a);
+                (rest, at) = (tail, b);
+                (t, mine)
+            });
+        let walk = |(t, entries): (usize, &mut [SplatGrad])| {
+            tile_backward(
+                &pass,
+                rendered,
+                dl,
+                TileRect::of(tiles, t as u32, w, h),
+                entries,
+            );
+        };
+        self.threads.each(items, walk);
+        self.totals.clear();
+        self.totals.resize(splats.len(), SplatGrad::default());
+        for (&j, e) in tiles.lists.iter().zip(&self.entries) {
+            self.totals[j as usize].add(e);
+        }
+        for (s, d) in splats.iter().zip(&self.totals) {
+            chain_to_parameters(g, cam, s, d, grads);
+        }
+    }
 }
 
 /// A tile of the image: its index in the tile lists and its pixel rectangle.
@@ -143,31 +227,43 @@ struct TileRect {
 }
 
 impl TileRect {
-    /// The tile whose corner pixel is `(x0, y0)`, cut at column `width` and row `y_end`.
-    fn at(tiles: &Tiles, x0: u32, y0: u32, width: u32, y_end: u32) -> TileRect {
+    /// Tile `index` of a `width × height` image, cut at its edges.
+    fn of(tiles: &Tiles, index: u32, width: u32, height: u32) -> TileRect {
+        let (x0, y0) = (
+            (index % tiles.tiles_x) * TILE,
+            (index / tiles.tiles_x) * TILE,
+        );
         TileRect {
-            index: (y0 / TILE) * tiles.tiles_x + x0 / TILE,
+            index,
             x0,
             y0,
             w: TILE.min(width - x0),
-            h: TILE.min(y_end - y0),
+            h: TILE.min(height - y0),
         }
     }
 }
 
 /// A tile's blending state, pixel `ly · TILE + lx`.
+#[derive(Debug, Clone)]
 struct TileState {
     px: [Blending; TILE_PX],
     last: [u32; TILE_PX],
 }
 
-fn shade_tile(pass: &Pass, rect: TileRect, counts: &mut PairCounts) -> TileState {
+impl Default for TileState {
+    fn default() -> Self {
+        TileState {
+            px: [Blending::EMPTY; TILE_PX],
+            last: [0; TILE_PX],
+        }
+    }
+}
+
+fn shade_tile(pass: &Pass, rect: TileRect, st: &mut TileState, counts: &mut PairCounts) {
     let (splats, tiles, cutoffs) = (pass.splats, pass.tiles, pass.cutoffs);
     let (tile, x0, y0, tw, th) = (rect.index, rect.x0, rect.y0, rect.w, rect.h);
-    let mut st = TileState {
-        px: [Blending::EMPTY; TILE_PX],
-        last: [0; TILE_PX],
-    };
+    st.px.fill(Blending::EMPTY);
+    st.last.fill(0);
     let mut done = [false; TILE_PX];
     let mut live = (tw * th) as usize;
     let (start, end) = tiles.ranges[tile as usize];
@@ -202,60 +298,16 @@ fn shade_tile(pass: &Pass, rect: TileRect, counts: &mut PairCounts) -> TileState
             break;
         }
     }
-    st
 }
 
-/// Per-band screen-space gradient sums, kept between calls so backward allocates nothing
-/// once warm.
-#[derive(Debug, Default)]
-pub struct BackwardScratch {
-    bands: Vec<Vec<SplatGrad>>,
-}
-
-/// [`super::backward`]'s gradients, by the footprint-bounded reverse walk. The bands' sums
-/// are added in band order, as the reference does.
-pub fn backward(
-    g: &Gaussians,
-    cam: &Camera,
-    pass: Pass,
-    rendered: &Rendered,
-    dl: &PixelGrads,
-    scratch: &mut BackwardScratch,
-    grads: &mut Grads,
-) {
-    let (splats, tiles) = (pass.splats, pass.tiles);
-    let (w, h) = (rendered.width, rendered.height);
-    let rows = band_rows(tiles.tiles_y, super::BANDS);
-    let n_bands = h.div_ceil(rows.max(1)) as usize;
-    scratch.bands.resize_with(n_bands, Vec::new);
-    for band in &mut scratch.bands {
-        band.clear();
-        band.resize(splats.len(), SplatGrad::default());
-    }
-    std::thread::scope(|scope| {
-        for (b, sg) in scratch.bands.iter_mut().enumerate() {
-            let (y_band, y_end) = (b as u32 * rows, ((b as u32 + 1) * rows).min(h));
-            scope.spawn(move || {
-                for ty in (y_band..y_end).step_by(TILE as usize) {
-                    for tx in (0..w).step_by(TILE as usize) {
-                        let rect = TileRect::at(tiles, tx, ty, w, y_end);
-                        tile_backward(&pass, rendered, dl, rect, sg);
-                    }
-                }
-            });
-        }
-    });
-    sum_bands_and_chain(g, cam, splats, &mut scratch.bands, grads);
-}
-
-/// A tile's pixels back to front, each splat over its footprint; its tile sum is added to
-/// `sg` once.
+/// A tile's pixels back to front, each splat over its footprint; the splat's sum over the
+/// tile is written to its entry (`entries[k]` for list entry k), once.
 fn tile_backward(
     pass: &Pass,
     rendered: &Rendered,
     dl: &PixelGrads,
     rect: TileRect,
-    sg: &mut [SplatGrad],
+    entries: &mut [SplatGrad],
 ) {
     let (splats, tiles, background, cutoffs) =
         (pass.splats, pass.tiles, pass.background, pass.cutoffs);
@@ -293,7 +345,7 @@ fn tile_backward(
             }
         }
         if touched {
-            sg[j].add(&sum);
+            entries[k as usize] = sum;
         }
     }
 }

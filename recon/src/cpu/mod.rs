@@ -8,11 +8,13 @@ pub mod backward;
 pub mod footprint;
 pub mod project;
 pub mod rasterize;
+pub mod threads;
 
 pub use backward::backward_in_bands;
 pub use backward::{backward, PixelGrads};
 pub use project::{project, Projected};
 pub use rasterize::{bin_tiles, rasterize, rasterize_in_bands, Rendered, Tiles, TILE};
+pub use threads::Threads;
 
 /// One frame's splats as rasterize and backward read them: projected, binned into tiles,
 /// blended over `background` with the forward pass's cut-offs.
@@ -40,9 +42,10 @@ impl<'a> Pass<'a> {
     }
 }
 
-/// Rasterize and backward split the image into this many bands of tile rows, one thread
-/// each. Fixed (not the machine's core count) so that backward's per-band sums, added in
-/// band order, give the same gradients on every machine.
+/// The reference's rasterize and backward split the image into this many bands of tile rows,
+/// one thread each. Fixed (not the machine's core count) so that backward's per-band sums,
+/// added in band order, give the same gradients on every machine. (The fast path shares
+/// tiles among any number of threads with the same result: [`footprint::Pipeline`].)
 pub const BANDS: usize = 4;
 
 /// Splats with alpha below this are skipped (as in 3DGS).

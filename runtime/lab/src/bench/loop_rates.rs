@@ -25,6 +25,12 @@ pub struct LoopRow {
     pub ticks: u64,
     pub frames: u64,
     pub keyframes: u64,
+    /// The mapper's work in the row, warm-up's keyframe included: keyframes it holds,
+    /// optimisation steps it took (it optimises while no keyframe comes), and its threads;
+    /// `None` with the mapper off.
+    pub mapper_keyframes: Option<u64>,
+    pub mapper_iterations: Option<u64>,
+    pub mapper_threads: Option<usize>,
     pub deadline_misses: u64,
     pub worst_overrun_ms: f64,
     /// Ticks started by the camera's frame event, and by the period timer.
@@ -113,14 +119,17 @@ impl RowSetup {
     }
 }
 
-/// The 3DGS mapper thread as the demo runs it (CPU reference, keyframes at 1/4 size).
+/// The 3DGS mapper thread beside the loop (the CPU fast path on the threads `config`'s
+/// `mapper.threads` gives, keyframes at 1/4 size).
 pub(crate) fn mapper_sink(
     on: bool,
+    config: &RunConfig,
 ) -> Option<Box<dyn vantage_runtime::keyframes::consumer::KeyframeSink>> {
     on.then(|| {
         Box::new(SplatMapperSink::new(
             vantage_recon::mapper::MapperConfig {
                 iterations_per_keyframe: 20,
+                threads: config.mapper.mapper_threads(),
                 ..Default::default()
             },
             4,
@@ -180,7 +189,7 @@ pub fn run(
                     rerun_image_every: 1,
                 };
                 let mut recorder = vantage_record::RunRecorder::start(&record, "bench loop", w, h)?;
-                let sink = match (&recorder, mapper_sink(mapper)) {
+                let sink = match (&recorder, mapper_sink(mapper, &config)) {
                     (Some(r), Some(sink)) => Some(r.wrap_sink(sink)),
                     (_, sink) => sink,
                 };
@@ -193,6 +202,13 @@ pub fn run(
                     |_, _| {},
                 )
                 .with_context(|| format!("the loop at {w}×{h}, {rate} Hz"))?;
+                let work = s.sink.as_mut().and_then(|k| k.mapper()).map(|(m, _)| {
+                    (
+                        m.stats.keyframes,
+                        m.stats.iterations,
+                        m.config.threads.get(),
+                    )
+                });
                 let viewer_dropped = recorder.map(|r| {
                     let map = s.sink.as_mut().and_then(|k| k.mapper());
                     r.finish(s.counters.ticks, &s.trajectory, map).dropped
@@ -212,6 +228,9 @@ pub fn run(
                     ticks: s.counters.ticks,
                     frames: s.counters.frames,
                     keyframes: s.counters.keyframes,
+                    mapper_keyframes: work.map(|w| w.0),
+                    mapper_iterations: work.map(|w| w.1),
+                    mapper_threads: work.map(|w| w.2),
                     deadline_misses: s.counters.deadline_misses,
                     worst_overrun_ms: s.counters.worst_overrun_ns as f64 / 1e6,
                     frame_wakes: s.counters.frame_wakes,
@@ -249,19 +268,23 @@ fn stage<'a>(r: &'a LoopRow, name: &str) -> Option<&'a StageSummary> {
 
 pub fn table(b: &LoopBench) -> String {
     let mut s = format!(
-        "machine: {}; policy {}; SIFT {}, opencv_threads {}{}\n{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>10} {:>7} {:>12} {:>11}\n",
+        "machine: {}; policy {}; SIFT {}, opencv_threads {}{}\n{:<9} {:>4} {:>6} {:>9} {:>7} {:>6} {:>7} {:>10} {:>9} {:>9} {:>9} {:>10} {:>10} {:>7} {:>10} {:>7} {:>12} {:>11}\n",
         b.machine, b.policy, b.sift_engine, b.opencv_threads,
         if b.overrides.is_empty() { String::new() } else { format!(" (--set {})", b.overrides.join(" --set ")) },
-        "size", "Hz", "mapper", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
+        "size", "Hz", "mapper", "map iters", "viewer", "ticks", "misses", "overrun ms", "tick p50", "tick p99", "tick max",
         "reward p99", "infer p99", "locked", "f→a p99 ms", "ready", "ready p99 ms", "C allocs/t"
     );
     for r in &b.rows {
         let us = |name: &str, f: fn(&StageSummary) -> f64| stage(r, name).map_or(f64::NAN, f);
         s.push_str(&format!(
-            "{:<9} {:>4} {:>6} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>7} {:>10.1} {:>7} {:>12.2} {:>11}\n",
+            "{:<9} {:>4} {:>6} {:>9} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>7} {:>10.1} {:>7} {:>12.2} {:>11}\n",
             format!("{}x{}", r.width, r.height),
             r.rate_hz,
-            if r.mapper { "on" } else { "off" },
+            match r.mapper_threads {
+                Some(t) => format!("on/{t}"),
+                None => "off".into(),
+            },
+            r.mapper_iterations.map_or("-".to_string(), |i| i.to_string()),
             match r.viewer_dropped {
                 Some(d) => format!("drop {d}"),
                 None => "off".into(),
@@ -282,7 +305,8 @@ pub fn table(b: &LoopBench) -> String {
                 .map_or("-".to_string(), |a| format!("{a:.1}")),
         ));
     }
-    s.push_str("µs unless marked; locked = ticks started by the camera's frame event;\n");
+    s.push_str("µs unless marked; mapper on/N = on N threads (`mapper.threads`), map iters = its optimisation steps;\n");
+    s.push_str("locked = ticks started by the camera's frame event;\n");
     s.push_str("f→a = camera timestamp to action published, across processes; ready = decisions whose frame found\n");
     s.push_str(
         "the agent ready (no primitive running, or one ended by its capture), and their f→a p99;\n",

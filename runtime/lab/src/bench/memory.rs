@@ -110,7 +110,7 @@ pub fn run(
         };
         let summary = vantage_runtime::run::run_real_time::<iceoryx2::prelude::ipc::Service>(
             &config,
-            mapper_sink(mapper),
+            mapper_sink(mapper, &config),
             &AtomicBool::new(false),
             seconds >= 30.0,
             None,

@@ -539,7 +539,7 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
     config.source.on_missing = vantage_runtime::config::OnMissingSource::Wait;
     config.opencv_threads = s.opencv_threads;
     let stall = Arc::new(Mutex::new(None));
-    let sink = super::loop_rates::mapper_sink(true)
+    let sink = super::loop_rates::mapper_sink(true, &config)
         .map(|inner| Wrapped::boxed(inner, Stall(stall.clone())));
     let events = Arc::new(Mutex::new(Events::default()));
     let stop = Arc::new(AtomicBool::new(false));
