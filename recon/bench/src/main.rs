@@ -26,6 +26,12 @@ struct Args {
     /// SH degrees of the map's colour (0–3), each a set of rows.
     #[arg(long, value_delimiter = ',', default_value = "0")]
     sh_degrees: Vec<u32>,
+    /// A saved map (3DGS `.ply`, e.g. `vantage bench mapper-quality --save-map`) timed as a
+    /// row of its own, at `--map-size`.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    #[arg(long, default_value_t = 128)]
+    map_size: u32,
     #[arg(short, long, default_value = "bench-mapper.json")]
     output: PathBuf,
 }
@@ -38,7 +44,17 @@ fn main() -> Result<()> {
         .map(ShDegree::new)
         .collect::<Result<Vec<_>, _>>()
         .context("--sh-degrees")?;
-    let b = mapper::run(&args.rows, args.iterations, !args.no_gpu, &sh_degrees)?;
+    let saved = match &args.map {
+        Some(path) => vec![mapper::SavedMap::read(path, args.map_size)?],
+        None => Vec::new(),
+    };
+    let b = mapper::run(
+        &args.rows,
+        args.iterations,
+        !args.no_gpu,
+        &sh_degrees,
+        &saved,
+    )?;
     print!("{}", mapper::table(&b));
     vantage_files::write_atomic(&args.output, &serde_json::to_vec_pretty(&b)?)
         .with_context(|| format!("writing {}", args.output.display()))?;

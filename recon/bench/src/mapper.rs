@@ -2,8 +2,9 @@
 //! (insertion + 10 iterations) at the rows asked for, on the CPU footprint path (the
 //! default), on the CPU reference as the baseline in the same run, and on the GPU kernels of
 //! the adapter present; buffer bytes and process RSS.
-//! The map is synthetic (random Gaussians in front of the camera); the target image is a
-//! render of a perturbed copy, so the optimiser has real gradients to follow.
+//! The map is synthetic (random Gaussians in front of the camera; the target image a render
+//! of a perturbed copy, so the optimiser has real gradients to follow) or a saved `.ply`
+//! ([`SavedMap`]: e.g. `vantage bench mapper-quality --save-map`'s dense capture).
 
 use crate::{machine, Timing};
 use anyhow::Result;
@@ -19,6 +20,8 @@ use vantage_recon::sh::ShDegree;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct MapperRow {
+    /// `synthetic`, or the `.ply` the map was read from.
+    pub map: String,
     pub size: u32,
     pub gaussians: usize,
     /// SH degree of the map's colour (0: view-independent).
@@ -91,13 +94,77 @@ fn synthetic(n: usize, capacity: usize, degree: ShDegree, seed: u64) -> Gaussian
     g
 }
 
-/// `rows`: (size, Gaussians), each at every degree of `sh_degrees`; `iterations` timed per
-/// row.
+/// A saved map to time at one frame size: the camera stands at the median of its means
+/// (inside the room a capture mapped) looking along +x, level; the target is the map's render
+/// from there, and the map timed is the same with its means moved by a seeded 1 cm
+/// (so the optimiser has gradients to follow).
+pub struct SavedMap {
+    pub name: String,
+    pub gaussians: Gaussians,
+    pub size: u32,
+}
+
+impl SavedMap {
+    /// Reads `path` (a 3DGS `.ply`).
+    pub fn read(path: &std::path::Path, size: u32) -> Result<SavedMap> {
+        use anyhow::Context;
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        // the header says how many it holds: read it once for the count
+        let n = match vantage_recon::ply::read(&bytes, 0) {
+            Err(vantage_recon::ply::PlyError::Capacity { got, .. }) => got,
+            Ok(_) => anyhow::bail!("{} holds no Gaussians", path.display()),
+            Err(e) => {
+                return Err(e).with_context(|| format!("{} is not a 3DGS .ply", path.display()))
+            }
+        };
+        let gaussians = vantage_recon::ply::read(&bytes, n * 2)?;
+        Ok(SavedMap {
+            name: path.display().to_string(),
+            gaussians,
+            size,
+        })
+    }
+
+    fn camera(&self) -> Camera {
+        let median = |axis: usize| {
+            let mut v: Vec<f32> = self.gaussians.means.iter().map(|m| m[axis]).collect();
+            v.sort_by(f32::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(0.0)
+        };
+        let eye = Vec3::new(median(0), median(1), median(2));
+        let s = self.size;
+        Camera::look_at(eye, eye + Vec3::X, s, s, 70f32.to_radians())
+    }
+
+    /// The map with every mean moved by up to 1 cm on each axis (seeded).
+    fn perturbed(&self) -> Gaussians {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut g = self.gaussians.clone();
+        for m in &mut g.means {
+            *m += Vec3::new(
+                rng.random_range(-0.01..0.01),
+                rng.random_range(-0.01..0.01),
+                rng.random_range(-0.01..0.01),
+            );
+        }
+        g
+    }
+}
+
+/// What one row times.
+enum Case<'a> {
+    Synthetic(u32, usize, ShDegree),
+    Saved(&'a SavedMap),
+}
+
+/// `rows`: (size, Gaussians), each at every degree of `sh_degrees`, then each of `saved`;
+/// `iterations` timed per row.
 pub fn run(
     rows: &[(u32, usize)],
     iterations: usize,
     gpu: bool,
     sh_degrees: &[ShDegree],
+    saved: &[SavedMap],
 ) -> Result<MapperBench> {
     let mut out = Vec::new();
     // one device for every GPU row
@@ -108,15 +175,23 @@ pub fn run(
     };
     let cases = rows
         .iter()
-        .flat_map(|&(size, n)| sh_degrees.iter().map(move |&d| (size, n, d)));
-    for (size, n, sh_degree) in cases {
-        let cam = Camera::look_at(
-            Vec3::new(0.0, 0.0, 5.0),
-            Vec3::ZERO,
-            size,
-            size,
-            70f32.to_radians(),
-        );
+        .flat_map(|&(size, n)| sh_degrees.iter().map(move |&d| Case::Synthetic(size, n, d)))
+        .chain(saved.iter().map(Case::Saved));
+    for case in cases {
+        let (size, n, sh_degree, cam, name) = match &case {
+            &Case::Synthetic(size, n, d) => {
+                let eye = Vec3::new(0.0, 0.0, 5.0);
+                let cam = Camera::look_at(eye, Vec3::ZERO, size, size, 70f32.to_radians());
+                (size, n, d, cam, "synthetic".to_string())
+            }
+            Case::Saved(m) => (
+                m.size,
+                m.gaussians.len(),
+                m.gaussians.sh_degree,
+                m.camera(),
+                m.name.clone(),
+            ),
+        };
         let mut backends = vec![(false, CpuPath::Reference), (false, CpuPath::Footprint)];
         if gpu {
             backends.push((true, CpuPath::Footprint));
@@ -137,11 +212,18 @@ pub fn run(
                 ),
                 _ => Mapper::new(config),
             };
-            // target: the map perturbed, rendered; then the map itself
+            // target: one map rendered; then another (or the same moved) is timed
             let mut target_map = Mapper::new(config);
-            *target_map.gaussians_mut() = synthetic(n, n * 2, sh_degree, 1);
+            let (truth, timed) = match &case {
+                Case::Synthetic(..) => (
+                    synthetic(n, n * 2, sh_degree, 1),
+                    synthetic(n, n * 2, sh_degree, 2),
+                ),
+                Case::Saved(m) => (m.gaussians.clone(), m.perturbed()),
+            };
+            *target_map.gaussians_mut() = truth;
             let target = rgb_to_u8(&target_map.render(&cam).colour);
-            *mapper.gaussians_mut() = synthetic(n, n * 2, sh_degree, 2);
+            *mapper.gaussians_mut() = timed;
             let t0 = Instant::now();
             mapper.insert_keyframe(&target, None, cam);
             mapper.iterate(10);
@@ -164,6 +246,7 @@ pub fn run(
                 reference_ips = Some(iterations_per_s);
             }
             out.push(MapperRow {
+                map: name.clone(),
                 size,
                 gaussians: mapper.gaussians.len(),
                 sh_degree: sh_degree.get(),
@@ -191,7 +274,7 @@ pub fn run(
 pub fn table(b: &MapperBench) -> String {
     let mut s = format!("Mapper, {}\n", b.machine);
     s += &format!(
-        "{:<6} {:>9} {:>3} {:<44} {:>10} {:>10} {:>8} {:>12} {:>9} {:>9} {:>8}\n",
+        "{:<6} {:>9} {:>3} {:<44} {:>10} {:>10} {:>8} {:>12} {:>9} {:>9} {:>8}  {}\n",
         "size",
         "gaussians",
         "SH",
@@ -202,11 +285,12 @@ pub fn table(b: &MapperBench) -> String {
         "keyframe ms",
         "GPU MiB",
         "map MiB",
-        "RSS MiB"
+        "RSS MiB",
+        "map"
     );
     for r in &b.rows {
         s += &format!(
-            "{:<6} {:>9} {:>3} {:<44} {:>10.1} {:>10.2} {:>8} {:>12.0} {:>9.1} {:>9.1} {:>8.0}\n",
+            "{:<6} {:>9} {:>3} {:<44} {:>10.1} {:>10.2} {:>8} {:>12.0} {:>9.1} {:>9.1} {:>8.0}  {}\n",
             format!("{}²", r.size),
             r.gaussians,
             r.sh_degree,
@@ -218,7 +302,8 @@ pub fn table(b: &MapperBench) -> String {
             r.keyframe_integration_ms,
             r.gpu_buffer_bytes as f64 / 1048576.0,
             r.parameter_bytes as f64 / 1048576.0,
-            r.rss_mib
+            r.rss_mib,
+            r.map
         );
     }
     s

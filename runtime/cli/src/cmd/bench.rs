@@ -40,6 +40,12 @@ pub enum BenchWhich {
         /// compares view-independent colour with 3DGS's degree 3 in the same run.
         #[arg(long, value_delimiter = ',', default_value = "0")]
         sh_degrees: Vec<u32>,
+        /// A saved map (3DGS `.ply`, e.g. `vantage bench mapper-quality --save-map`) timed as
+        /// a row of its own, at `--map-size`.
+        #[arg(long)]
+        map: Option<PathBuf>,
+        #[arg(long, default_value_t = 128)]
+        map_size: u32,
         #[arg(short, long, default_value = "bench-mapper.json")]
         output: PathBuf,
     },
@@ -52,6 +58,9 @@ pub enum BenchWhich {
         /// Writes each scene view here as `scene-NN.png`: map | truth | observed mask.
         #[arg(long)]
         images: Option<PathBuf>,
+        /// Writes the final map here (3DGS `.ply`), for `vantage bench mapper --map`.
+        #[arg(long)]
+        save_map: Option<PathBuf>,
         /// 12 views at 64², 2 + 20 iterations: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
@@ -191,12 +200,13 @@ pub fn run(which: BenchWhich) -> Result<()> {
         BenchWhich::MapperQuality {
             settings,
             images,
+            save_map,
             quick,
             output,
         } => {
             use vantage_lab::bench::mapper_quality;
             let s = if quick { settings.quick() } else { settings };
-            let q = mapper_quality::run(s, images.as_deref())?;
+            let q = mapper_quality::run(s, images.as_deref(), save_map.as_deref())?;
             emit(&mapper_quality::table(&q), &q, &output)?;
         }
         BenchWhich::Transport {
@@ -337,6 +347,8 @@ pub fn run(which: BenchWhich) -> Result<()> {
             no_gpu,
             rows: asked,
             sh_degrees,
+            map,
+            map_size,
             output,
         } => {
             let sh_degrees = sh_degrees
@@ -351,11 +363,16 @@ pub fn run(which: BenchWhich) -> Result<()> {
             } else {
                 &[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)]
             };
+            let saved = match &map {
+                Some(path) => vec![vantage_lab::bench::mapper::SavedMap::read(path, map_size)?],
+                None => Vec::new(),
+            };
             let b = vantage_lab::bench::mapper::run(
                 rows,
                 if quick { 1 } else { iterations },
                 !no_gpu,
                 &sh_degrees,
+                &saved,
             )?;
             emit(&vantage_lab::bench::mapper::table(&b), &b, &output)?;
         }

@@ -12,7 +12,7 @@
 use super::machine;
 use crate::eval::fit::masked_psnr;
 use crate::eval::observed::observed;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use glam::Vec3;
 use serde::Serialize;
 use std::path::Path;
@@ -156,7 +156,12 @@ fn write_triptych(path: &Path, map: &[u8], truth: &[u8], mask: &[bool], size: u3
 
 /// Runs the capture and scores it; with `images`, each scene view is written there as
 /// `scene-NN.png` (map | truth | observed mask).
-pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
+/// With `save_map`, the final map is written there as a 3DGS `.ply`.
+pub fn run(
+    s: QualitySettings,
+    images: Option<&Path>,
+    save_map: Option<&Path>,
+) -> Result<MapperQuality> {
     if let Some(dir) = images {
         std::fs::create_dir_all(dir)?;
     }
@@ -267,6 +272,10 @@ pub fn run(s: QualitySettings, images: Option<&Path>) -> Result<MapperQuality> {
     let tp: Vec<f32> = training.iter().map(|v| v.psnr_db).collect();
     let observed_scene: Vec<&SceneView> =
         scene.iter().filter(|v| v.observed_fraction > 0.0).collect();
+    if let Some(path) = save_map {
+        vantage_runtime::files::write_atomic(path, &vantage_recon::ply::write(&mapper.gaussians))
+            .with_context(|| format!("writing the map to {}", path.display()))?;
+    }
     Ok(MapperQuality {
         machine: machine(),
         settings: s,
