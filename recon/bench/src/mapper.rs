@@ -43,6 +43,53 @@ pub struct MapperRow {
     pub rss_mib: f64,
 }
 
+/// The benchmark's flags, for `vantage-recon-bench` and `vantage bench mapper` alike.
+#[derive(Debug, Clone, clap::Args)]
+pub struct MapperArgs {
+    /// Rows as SIZExGAUSSIANS, e.g. `--rows 128x20000,256x100000` (default: the command's).
+    #[arg(long, value_delimiter = ',', value_parser = crate::parse_row)]
+    pub rows: Vec<(u32, usize)>,
+    /// Timed iterations per row.
+    #[arg(long, default_value_t = 5)]
+    pub iterations: usize,
+    /// Leave out the GPU rows.
+    #[arg(long)]
+    pub no_gpu: bool,
+    /// SH degrees of the map's colour (0–3), each a set of rows: `--sh-degrees 0,3`
+    /// compares view-independent colour with 3DGS's degree 3 in the same run.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub sh_degrees: Vec<u32>,
+    /// A saved map (3DGS `.ply`, e.g. `vantage bench mapper-quality --save-map`) timed as
+    /// a row of its own, at `--map-size`.
+    #[arg(long)]
+    pub map: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 128)]
+    pub map_size: u32,
+}
+
+impl MapperArgs {
+    /// Runs the rows asked for, or `default_rows` when none were.
+    pub fn run(&self, default_rows: &[(u32, usize)]) -> Result<MapperBench> {
+        use anyhow::Context;
+        let sh_degrees = self
+            .sh_degrees
+            .iter()
+            .map(|&d| ShDegree::new(d))
+            .collect::<Result<Vec<_>, _>>()
+            .context("--sh-degrees")?;
+        let saved = match &self.map {
+            Some(path) => vec![SavedMap::read(path, self.map_size)?],
+            None => Vec::new(),
+        };
+        let rows = if self.rows.is_empty() {
+            default_rows
+        } else {
+            &self.rows
+        };
+        run(rows, self.iterations, !self.no_gpu, &sh_degrees, &saved)
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct MapperBench {
     pub machine: String,

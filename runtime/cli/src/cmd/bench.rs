@@ -1,6 +1,6 @@
 //! `vantage bench`: each benchmark prints a table and writes JSON (some a PNG beside it).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Subcommand;
 use serde::Serialize;
 use std::path::Path;
@@ -23,29 +23,11 @@ pub enum BenchWhich {
     },
     /// Mapper iterations/s and keyframe integration, CPU reference and GPU kernels.
     Mapper {
-        /// Timed iterations per row.
-        #[arg(long, default_value_t = 5)]
-        iterations: usize,
+        #[command(flatten)]
+        bench: vantage_lab::bench::mapper::MapperArgs,
         /// One small row, one iteration: checks that the benchmark runs (CI).
         #[arg(long)]
         quick: bool,
-        /// Leave out the GPU rows.
-        #[arg(long)]
-        no_gpu: bool,
-        /// Rows as SIZExGAUSSIANS, e.g. `--rows 128x20000,256x100000` (default: 128² and
-        /// 256² at 10k and 100k).
-        #[arg(long, value_delimiter = ',', value_parser = vantage_lab::bench::parse_row)]
-        rows: Vec<(u32, usize)>,
-        /// SH degrees of the map's colour (0-3), each a set of rows: `--sh-degrees 0,3`
-        /// compares view-independent colour with 3DGS's degree 3 in the same run.
-        #[arg(long, value_delimiter = ',', default_value = "0")]
-        sh_degrees: Vec<u32>,
-        /// A saved map (3DGS `.ply`, e.g. `vantage bench mapper-quality --save-map`) timed as
-        /// a row of its own, at `--map-size`.
-        #[arg(long)]
-        map: Option<PathBuf>,
-        #[arg(long, default_value_t = 128)]
-        map_size: u32,
         #[arg(short, long, default_value = "bench-mapper.json")]
         output: PathBuf,
     },
@@ -342,38 +324,14 @@ pub fn run(which: BenchWhich) -> Result<()> {
             touched,
         } => vantage_lab::bench::transport::peer(kind, &name, bytes, iterations, touched)?,
         BenchWhich::Mapper {
-            iterations,
+            mut bench,
             quick,
-            no_gpu,
-            rows: asked,
-            sh_degrees,
-            map,
-            map_size,
             output,
         } => {
-            let sh_degrees = sh_degrees
-                .into_iter()
-                .map(vantage_recon::sh::ShDegree::new)
-                .collect::<Result<Vec<_>, _>>()
-                .context("--sh-degrees")?;
-            let rows: &[(u32, usize)] = if quick {
-                &[(64, 1000)]
-            } else if !asked.is_empty() {
-                &asked
-            } else {
-                &[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)]
-            };
-            let saved = match &map {
-                Some(path) => vec![vantage_lab::bench::mapper::SavedMap::read(path, map_size)?],
-                None => Vec::new(),
-            };
-            let b = vantage_lab::bench::mapper::run(
-                rows,
-                if quick { 1 } else { iterations },
-                !no_gpu,
-                &sh_degrees,
-                &saved,
-            )?;
+            if quick {
+                (bench.rows, bench.iterations) = (vec![(64, 1000)], 1);
+            }
+            let b = bench.run(&[(128, 10_000), (256, 10_000), (128, 100_000), (256, 100_000)])?;
             emit(&vantage_lab::bench::mapper::table(&b), &b, &output)?;
         }
     }

@@ -11,6 +11,15 @@ use vantage_runtime::keyframes::splat::SplatMapperSink;
 use vantage_runtime::stats::StageSummary;
 use vantage_sim_bridge::child::ChildGuard;
 
+/// What the mapper beside the loop did in a row, the warm-up's keyframe included.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct MapperWork {
+    pub keyframes: u64,
+    /// Optimisation steps (it optimises while no keyframe comes).
+    pub iterations: u64,
+    pub threads: usize,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct LoopRow {
     pub width: u32,
@@ -25,12 +34,8 @@ pub struct LoopRow {
     pub ticks: u64,
     pub frames: u64,
     pub keyframes: u64,
-    /// The mapper's work in the row, warm-up's keyframe included: keyframes it holds,
-    /// optimisation steps it took (it optimises while no keyframe comes), and its threads;
-    /// `None` with the mapper off.
-    pub mapper_keyframes: Option<u64>,
-    pub mapper_iterations: Option<u64>,
-    pub mapper_threads: Option<usize>,
+    /// The mapper's work in the row; `None` with the mapper off.
+    pub mapper_work: Option<MapperWork>,
     pub deadline_misses: u64,
     pub worst_overrun_ms: f64,
     /// Ticks started by the camera's frame event, and by the period timer.
@@ -202,13 +207,15 @@ pub fn run(
                     |_, _| {},
                 )
                 .with_context(|| format!("the loop at {w}×{h}, {rate} Hz"))?;
-                let work = s.sink.as_mut().and_then(|k| k.mapper()).map(|(m, _)| {
-                    (
-                        m.stats.keyframes,
-                        m.stats.iterations,
-                        m.config.threads.get(),
-                    )
-                });
+                let work = s
+                    .sink
+                    .as_mut()
+                    .and_then(|k| k.mapper())
+                    .map(|(m, _)| MapperWork {
+                        keyframes: m.stats.keyframes,
+                        iterations: m.stats.iterations,
+                        threads: m.config.threads.get(),
+                    });
                 let viewer_dropped = recorder.map(|r| {
                     let map = s.sink.as_mut().and_then(|k| k.mapper());
                     r.finish(s.counters.ticks, &s.trajectory, map).dropped
@@ -228,9 +235,7 @@ pub fn run(
                     ticks: s.counters.ticks,
                     frames: s.counters.frames,
                     keyframes: s.counters.keyframes,
-                    mapper_keyframes: work.map(|w| w.0),
-                    mapper_iterations: work.map(|w| w.1),
-                    mapper_threads: work.map(|w| w.2),
+                    mapper_work: work,
                     deadline_misses: s.counters.deadline_misses,
                     worst_overrun_ms: s.counters.worst_overrun_ns as f64 / 1e6,
                     frame_wakes: s.counters.frame_wakes,
@@ -280,11 +285,10 @@ pub fn table(b: &LoopBench) -> String {
             "{:<9} {:>4} {:>6} {:>9} {:>7} {:>6} {:>7} {:>10.2} {:>9.0} {:>9.0} {:>9.0} {:>10.0} {:>10.0} {:>7} {:>10.1} {:>7} {:>12.2} {:>11}\n",
             format!("{}x{}", r.width, r.height),
             r.rate_hz,
-            match r.mapper_threads {
-                Some(t) => format!("on/{t}"),
-                None => "off".into(),
-            },
-            r.mapper_iterations.map_or("-".to_string(), |i| i.to_string()),
+            r.mapper_work
+                .map_or("off".to_string(), |w| format!("on/{}", w.threads)),
+            r.mapper_work
+                .map_or("-".to_string(), |w| w.iterations.to_string()),
             match r.viewer_dropped {
                 Some(d) => format!("drop {d}"),
                 None => "off".into(),
