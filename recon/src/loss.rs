@@ -253,8 +253,8 @@ pub fn loss(
 }
 
 /// [`loss`] in the buffers of `scratch`: no allocation once warm, the three channels' SSIM
-/// shared among the scratch's threads. The same value and gradients as [`loss`] (each channel's sums run in the same
-/// order; the channels are added in channel order).
+/// shared among the scratch's threads. The same value and gradients as [`loss`] (each
+/// channel's sums run in the same order; the channels are added in channel order).
 pub fn loss_with(
     rendered: &Rendered,
     target: &[Vec3],

@@ -215,18 +215,24 @@ pub(crate) fn sum_bands_and_chain(
             t.add(part);
         }
     }
-    for (s, d) in splats.iter().zip(total.iter()) {
+    chain_all(g, cam, splats, total, grads);
+}
+
+/// Chains each projected splat's screen-space sum (`sums[i]` for `splats[i]`) to the stored
+/// parameters.
+pub(crate) fn chain_all(
+    g: &Gaussians,
+    cam: &Camera,
+    splats: &[Projected],
+    sums: &[SplatGrad],
+    grads: &mut Grads,
+) {
+    for (s, d) in splats.iter().zip(sums) {
         chain_to_parameters(g, cam, s, d, grads);
     }
 }
 
-pub(crate) fn chain_to_parameters(
-    g: &Gaussians,
-    cam: &Camera,
-    s: &Projected,
-    d: &SplatGrad,
-    out: &mut Grads,
-) {
+fn chain_to_parameters(g: &Gaussians, cam: &Camera, s: &Projected, d: &SplatGrad, out: &mut Grads) {
     let i = s.index as usize;
     // colour = max(0, 0.5 + Σ c_k Y_k(view direction))
     let colour = crate::sh::colour_backward(

@@ -16,7 +16,7 @@
 //! of margin — so the forward output is the reference's to the bit; backward differs only in
 //! the order its sums are added.
 
-use super::backward::{chain_to_parameters, unblend, PixelGrads, SplatGrad, Unblending};
+use super::backward::{chain_all, unblend, PixelGrads, SplatGrad, Unblending};
 use super::rasterize::{blend, Blend, Blending, Rendered, Tiles, TILE};
 use super::threads::Threads;
 use super::{Cutoffs, Pass, Projected};
@@ -105,10 +105,6 @@ impl Pipeline {
             entries: Vec::new(),
             totals: Vec::new(),
         }
-    }
-
-    pub fn threads(&self) -> Threads {
-        self.threads
     }
 
     /// [`super::rasterize`]'s output, by the footprint-bounded walk, a tile at a time.
@@ -210,9 +206,7 @@ impl Pipeline {
         for (&j, e) in tiles.lists.iter().zip(&self.entries) {
             self.totals[j as usize].add(e);
         }
-        for (s, d) in splats.iter().zip(&self.totals) {
-            chain_to_parameters(g, cam, s, d, grads);
-        }
+        chain_all(g, cam, splats, &self.totals, grads);
     }
 }
 
