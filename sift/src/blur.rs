@@ -47,6 +47,8 @@ pub struct Blur {
     padded: Vec<f32>,
     /// Per pair of taps, the offsets in a ring of the two rows the vertical pass reads.
     rows: Vec<(usize, usize)>,
+    /// The offsets in a ring of the `2r + 2` rows that two output rows read together.
+    lines: Vec<usize>,
 }
 
 /// How far one image's blur has gone: the source rows filtered into its ring, and the rows
@@ -58,10 +60,10 @@ pub struct Progress {
 }
 
 /// The ring a blur of `width`-wide images with `taps` taps needs: its last rows filtered
-/// horizontally (as many as the kernel has taps, or the image rows), row `y` in slot
-/// `y % slots`.
+/// horizontally (one more than the kernel has taps, so that two output rows are summed
+/// together, or the image rows), row `y` in slot `y % slots`.
 pub fn ring_for(width: usize, taps: usize) -> Vec<f32> {
-    vec![0.0; width * taps]
+    vec![0.0; width * (taps + 1)]
 }
 
 impl Blur {
@@ -69,6 +71,7 @@ impl Blur {
         Blur {
             padded: vec![0.0; max_width + max_taps],
             rows: vec![(0, 0); max_taps / 2],
+            lines: vec![0; max_taps + 1],
         }
     }
 
@@ -106,13 +109,17 @@ crate::simd::dispatch! {
         k: &[f32],
     ) {
         let r = k.len() / 2;
-        // every row a window needs is among the last 2r + 1 filtered (or all of them)
-        let slots = (2 * r + 1).min(h);
+        // every row two windows need is among the last 2r + 2 filtered (or all of them)
+        let slots = (2 * r + 2).min(h);
         let ring = &mut ring[..slots * w];
-        let rows = &mut b.rows[..r];
-        while at.done < until.min(h) {
+        let (rows, lines) = (&mut b.rows[..r], &mut b.lines[..2 * r + 2]);
+        let end = until.min(h);
+        while at.done < end {
             let y = at.done;
-            let last = (y + r).min(h - 1);
+            // two rows at once where both windows are ready; one alone only as the last row
+            // asked for (a row whose window is ready waits for the next one's otherwise)
+            let pair = y + 1 < end;
+            let last = (y + r + pair as usize).min(h - 1);
             if last >= ready {
                 return;
             }
@@ -127,6 +134,19 @@ crate::simd::dispatch! {
                 at.filtered += 1;
             }
             let pos = |row: isize| reflect101(row, h) % slots * w;
+            if pair {
+                for (j, line) in lines.iter_mut().enumerate() {
+                    *line = pos(y as isize + j as isize - r as isize);
+                }
+                let (top, bottom) = dst[y * w..(y + 2) * w].split_at_mut(w);
+                // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
+                let mut x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, 0);
+                x = vertical2::<FAST, 16>(ring, lines, k, top, bottom, x);
+                x = vertical2::<FAST, 4>(ring, lines, k, top, bottom, x);
+                vertical2::<FAST, 1>(ring, lines, k, top, bottom, x);
+                at.done += 2;
+                continue;
+            }
             for (t, pair) in rows.iter_mut().enumerate() {
                 *pair = (
                     pos(y as isize + t as isize - r as isize),
@@ -135,7 +155,6 @@ crate::simd::dispatch! {
             }
             let centre = &ring[pos(y as isize)..][..w];
             let out = &mut dst[y * w..(y + 1) * w];
-            // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
             let mut x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, 0);
             x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
             x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
@@ -143,6 +162,43 @@ crate::simd::dispatch! {
             at.done += 1;
         }
     }
+}
+
+/// Two rows of the vertical pass from `x` on, as [`vertical`] sums each (the same operations
+/// in the same order, so the same values), `B` outputs of each at a time. `lines`: the ring
+/// offsets of the `2r + 2` rows they read, from `y − r` to `y + 1 + r`. A row loaded once
+/// serves both sums — row `y`'s pair `t` is `(t, 2r − t)` and row `y + 1`'s is
+/// `(t + 1, 2r + 1 − t)` — so each output costs about half the loads, the pass's limit.
+#[inline(always)]
+fn vertical2<const FAST: bool, const B: usize>(
+    ring: &[f32],
+    lines: &[usize],
+    k: &[f32],
+    top: &mut [f32],
+    bottom: &mut [f32],
+    mut x: usize,
+) -> usize {
+    let (w, r) = (top.len(), k.len() / 2);
+    while x + B <= w {
+        let row = |j: usize| -> [f32; B] { ring[lines[j] + x..][..B].try_into().unwrap() };
+        let (c0, c1) = (row(r), row(r + 1));
+        let mut acc0: [f32; B] = std::array::from_fn(|l| k[r] * c0[l]);
+        let mut acc1: [f32; B] = std::array::from_fn(|l| k[r] * c1[l]);
+        // lo: row t (row y's first of pair t); hi: row 2r + 1 − t (row y + 1's second)
+        let (mut lo, mut hi) = (row(0), row(2 * r + 1));
+        for (t, &kt) in k[..r].iter().enumerate() {
+            let (lo_next, hi_next) = (row(t + 1), row(2 * r - t));
+            for l in 0..B {
+                acc0[l] = mul_add::<FAST>(kt, lo[l] + hi_next[l], acc0[l]);
+                acc1[l] = mul_add::<FAST>(kt, lo_next[l] + hi[l], acc1[l]);
+            }
+            (lo, hi) = (lo_next, hi_next);
+        }
+        top[x..x + B].copy_from_slice(&acc0);
+        bottom[x..x + B].copy_from_slice(&acc1);
+        x += B;
+    }
+    x
 }
 
 /// The outputs from `x` on of one row of the vertical pass, `B` at a time while a whole block
@@ -278,14 +334,15 @@ mod tests {
                     h,
                     &k,
                 );
-                // a row is written once every source row its window reads is there
+                // rows are written two at a time, once every source row their windows
+                // read is there (the last one alone)
                 let r = k.len() / 2;
                 assert_eq!(
                     at.done,
                     if ready == h {
                         h
                     } else {
-                        (ready).saturating_sub(r)
+                        ready.saturating_sub(r) & !1
                     }
                 );
             }
