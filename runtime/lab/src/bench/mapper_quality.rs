@@ -17,6 +17,7 @@ use glam::Vec3;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
+use vantage_recon::gaussians::Camera;
 use vantage_recon::loss::ssim_rgb;
 use vantage_recon::mapper::{rgb_from_u8, rgb_to_u8, CpuPath, Mapper, MapperConfig, SeedShape};
 use vantage_recon::metrics::psnr_u8;
@@ -72,6 +73,11 @@ pub struct QualitySettings {
     /// of drawing them uniformly ([`Mapper::refine`]).
     #[arg(long)]
     pub final_recent: bool,
+    /// The map's renders are scored at N× the frame's size, box-filtered down: a proxy for
+    /// an anti-aliased rasteriser, to tell aliasing of small splats from missing content
+    /// (1: as the mapper renders).
+    #[arg(long, default_value_t = 1)]
+    pub render_supersample: u32,
 }
 
 impl Default for QualitySettings {
@@ -229,8 +235,13 @@ pub fn run(
     }
     let seconds = t0.elapsed().as_secs_f64();
 
+    let n = s.render_supersample.max(1);
     let mut score = |v: &Observation| -> (ViewScore, Vec<u8>) {
-        let img = rgb_to_u8(&mapper.render(&camera(&v.world_from_camera)).colour);
+        let img = rgb_to_u8(&render_filtered(
+            &mut mapper,
+            &camera(&v.world_from_camera),
+            n,
+        ));
         let ssim = ssim_rgb(
             &rgb_from_u8(&img),
             &rgb_from_u8(&v.rgb),
@@ -312,6 +323,35 @@ pub fn run(
         interpolated,
         scene,
     })
+}
+
+/// The map's render of `camera` at `n`× its size, each `n × n` block averaged.
+fn render_filtered(mapper: &mut Mapper, camera: &Camera, n: u32) -> Vec<Vec3> {
+    if n == 1 {
+        return mapper.render(camera).colour.clone();
+    }
+    let f = n as f32;
+    let big = Camera {
+        fx: camera.fx * f,
+        fy: camera.fy * f,
+        // pixel centres at integers: x' = (x + 0.5)·n − 0.5
+        cx: (camera.cx + 0.5) * f - 0.5,
+        cy: (camera.cy + 0.5) * f - 0.5,
+        width: camera.width * n,
+        height: camera.height * n,
+        ..*camera
+    };
+    let colour = &mapper.render(&big).colour;
+    let (w, n) = (camera.width as usize, n as usize);
+    (0..(camera.height as usize) * w)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            let sum: Vec3 = (0..n * n)
+                .map(|j| colour[(y * n + j / n) * w * n + x * n + j % n])
+                .sum();
+            sum / (n * n) as f32
+        })
+        .collect()
 }
 
 pub fn table(q: &MapperQuality) -> String {
