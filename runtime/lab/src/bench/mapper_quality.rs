@@ -382,3 +382,48 @@ pub fn table(q: &MapperQuality) -> String {
         q.scene.len()
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Quat;
+    use vantage_recon::gaussians::Splat;
+
+    /// A splat many pixels wide renders nearly the same filtered; one far smaller than a
+    /// pixel is spread over its pixel's neighbourhood, and its colour is kept on average.
+    #[test]
+    fn a_filtered_render_keeps_wide_splats_and_spreads_sub_pixel_ones() {
+        let (w, h) = (16, 16);
+        let camera = Camera::look_at(Vec3::ZERO, Vec3::Z, w, h, std::f32::consts::FRAC_PI_2);
+        let map = |scale: f32| {
+            let mut m = Mapper::new(MapperConfig::default());
+            assert!(m.gaussians.push(Splat {
+                mean: Vec3::new(0.0, 0.0, 2.0),
+                scale: Vec3::splat(scale),
+                rotation: Quat::IDENTITY,
+                opacity: 0.9,
+                colour: Vec3::splat(0.8),
+            }));
+            m
+        };
+        let diff = |a: &[Vec3], b: &[Vec3]| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| (*p - *q).abs().max_element())
+                .fold(0.0f32, f32::max)
+        };
+        let total = |img: &[Vec3]| img.iter().map(|c| c.x).sum::<f32>();
+        // σ 4 px at fx 8 and 2 m
+        let mut wide = map(1.0);
+        let plain = render_filtered(&mut wide, &camera, 1);
+        let filtered = render_filtered(&mut wide, &camera, 4);
+        assert!(total(&plain) > 10.0);
+        assert!(diff(&plain, &filtered) < 0.02, "{}", diff(&plain, &filtered));
+        // σ 0.04 px: only the dilation makes it visible unfiltered
+        let mut small = map(0.01);
+        let plain = render_filtered(&mut small, &camera, 1);
+        let filtered = render_filtered(&mut small, &camera, 4);
+        assert!(diff(&plain, &filtered) > 0.1, "{}", diff(&plain, &filtered));
+        assert!(total(&filtered) > 0.0);
+    }
+}
