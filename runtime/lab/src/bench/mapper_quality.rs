@@ -418,7 +418,11 @@ mod tests {
         let plain = render_filtered(&mut wide, &camera, 1);
         let filtered = render_filtered(&mut wide, &camera, 4);
         assert!(total(&plain) > 10.0);
-        assert!(diff(&plain, &filtered) < 0.02, "{}", diff(&plain, &filtered));
+        assert!(
+            diff(&plain, &filtered) < 0.02,
+            "{}",
+            diff(&plain, &filtered)
+        );
         // σ 0.04 px: only the dilation makes it visible unfiltered
         let mut small = map(0.01);
         let plain = render_filtered(&mut small, &camera, 1);
