@@ -5,8 +5,9 @@
 //! numbers below 2²⁴, exact in f32 and in i32 however they are summed. The detector's
 //! features are matched as `|a|² + |b|² − 2 a·b` with the dot products on 16-bit integers
 //! (AVX-512 VNNI's `vpdpwssd`: 32 products a vector, sixteen of the second frame's features
-//! at a time), which gives the same distances, matches and order as the direct sum of
-//! squared differences — the path for features that were not packed, and the tests' oracle.
+//! at a time; without VNNI, AVX2's `vpmaddwd`: 16 products a vector, eight at a time), which
+//! gives the same distances, matches and order as the direct sum of squared differences —
+//! the path for features that were not packed, and the tests' oracle.
 
 use crate::simd::mul_add;
 use crate::{Descriptor, Features};
@@ -156,7 +157,36 @@ fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
         // SAFETY: the CPU has AVX-512 F, BW and VNNI (checked above)
         return unsafe { vnni::match_packed(a, b, ratio, out) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if crate::simd::allowed(crate::simd::Tier::Avx2) && std::arch::is_x86_feature_detected!("avx2")
+    {
+        // SAFETY: the CPU has AVX2 (checked above)
+        return unsafe { madd::match_packed(a, b, ratio, out) };
+    }
     match_packed_plain(a, b, ratio, out)
+}
+
+/// The lanes' nearest two as one: the smallest best (the first column among equals), and as
+/// second the smallest of the other lanes' bests and every lane's second.
+#[cfg(target_arch = "x86_64")]
+fn merge<const L: usize>(best: &[i32; L], second: &[i32; L], at: &[i32; L]) -> Nearest {
+    let mut win = 0;
+    for l in 1..L {
+        if (best[l], at[l]) < (best[win], at[win]) {
+            win = l;
+        }
+    }
+    let mut s = second[win];
+    for l in 0..L {
+        if l != win {
+            s = s.min(best[l]).min(second[l]);
+        }
+    }
+    Nearest {
+        best: best[win],
+        second: s,
+        at: at[win] as u32,
+    }
 }
 
 crate::simd::dispatch! {
@@ -190,7 +220,7 @@ crate::simd::dispatch! {
 
 #[cfg(target_arch = "x86_64")]
 mod vnni {
-    use super::{Match, Nearest, Packed, COLS, PAIRS};
+    use super::{merge, Match, Packed, COLS, PAIRS};
     use std::arch::x86_64::*;
 
     pub fn available() -> bool {
@@ -269,26 +299,89 @@ mod vnni {
             }
         }
     }
+}
 
-    /// The lanes' nearest two as one: the smallest best (the first column among equals),
-    /// and as second the smallest of the other lanes' bests and every lane's second.
-    fn merge(best: &[i32; 16], second: &[i32; 16], at: &[i32; 16]) -> Nearest {
-        let mut win = 0;
-        for l in 1..16 {
-            if (best[l], at[l]) < (best[win], at[win]) {
-                win = l;
+/// The AVX2 build of the packed dot products (`vpmaddwd`: 16 products a vector, eight of the
+/// second frame's features at a time): the plain kernel's sums as the compiler leaves them do
+/// not become `vpmaddwd`, and ran at a quarter of this speed on an AVX2-only core.
+#[cfg(target_arch = "x86_64")]
+mod madd {
+    use super::{merge, Match, Packed, COLS, PAIRS};
+    use std::arch::x86_64::*;
+
+    /// First-frame features taken together: two, so that their eight sums, the four column
+    /// vectors and a broadcast stay in the 16 registers.
+    const TILE: usize = 2;
+    /// Vectors of eight sums across a block of [`COLS`] columns.
+    const V: usize = COLS / 8;
+
+    /// [`super::match_packed_plain`] two features of `a` and 32 of `b` at a time, the
+    /// nearest two kept per lane (a lane sees its columns in order) and merged at the end.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
+        let r2 = ratio * ratio;
+        let n = a.rows.len();
+        assert!(b.columns.len() >= PAIRS * b.cols && b.norms.len() >= b.cols);
+        let lanes = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
+        for i0 in (0..n).step_by(TILE) {
+            // past the last feature, the last again (its results are dropped)
+            let rows: [&[i32; PAIRS]; TILE] = std::array::from_fn(|t| &a.rows[(i0 + t).min(n - 1)]);
+            let na: [__m256i; TILE] =
+                std::array::from_fn(|t| _mm256_set1_epi32(a.norms[(i0 + t).min(n - 1)]));
+            let mut best = [[_mm256_set1_epi32(i32::MAX); V]; TILE];
+            let mut second = best;
+            let mut at = [[_mm256_setzero_si256(); V]; TILE];
+            for jb in (0..b.cols).step_by(COLS) {
+                let mut acc = [[_mm256_setzero_si256(); V]; TILE];
+                for k in 0..PAIRS {
+                    // SAFETY: k · cols + jb + 32 ≤ PAIRS · cols (asserted above)
+                    let col = b.columns.as_ptr().add(k * b.cols + jb);
+                    let c: [__m256i; V] =
+                        std::array::from_fn(|v| _mm256_loadu_si256(col.add(8 * v).cast()));
+                    for t in 0..TILE {
+                        let pa = _mm256_set1_epi32(rows[t][k]);
+                        for v in 0..V {
+                            acc[t][v] = _mm256_add_epi32(acc[t][v], _mm256_madd_epi16(pa, c[v]));
+                        }
+                    }
+                }
+                for v in 0..V {
+                    // SAFETY: jb + 32 ≤ cols ≤ norms.len() (asserted above)
+                    let nb = _mm256_loadu_si256(b.norms.as_ptr().add(jb + 8 * v).cast());
+                    let j = _mm256_add_epi32(lanes, _mm256_set1_epi32((jb + 8 * v) as i32));
+                    for t in 0..TILE {
+                        let d = _mm256_sub_epi32(
+                            _mm256_add_epi32(na[t], nb),
+                            _mm256_slli_epi32::<1>(acc[t][v]),
+                        );
+                        // per lane, Nearest::add (lanes where d < best take the new best)
+                        let lt = _mm256_cmpgt_epi32(best[t][v], d);
+                        second[t][v] =
+                            _mm256_blendv_epi8(_mm256_min_epi32(second[t][v], d), best[t][v], lt);
+                        best[t][v] = _mm256_blendv_epi8(best[t][v], d, lt);
+                        at[t][v] = _mm256_blendv_epi8(at[t][v], j, lt);
+                    }
+                }
             }
-        }
-        let mut s = second[win];
-        for l in 0..16 {
-            if l != win {
-                s = s.min(best[l]).min(second[l]);
+            for t in 0..TILE.min(n - i0) {
+                // lane l of vector v holds columns ≡ 8v + l: the same merge over 32 lanes
+                let (mut bl, mut sl, mut al) = ([0i32; COLS], [0i32; COLS], [0i32; COLS]);
+                for v in 0..V {
+                    _mm256_storeu_si256(bl.as_mut_ptr().add(8 * v).cast(), best[t][v]);
+                    _mm256_storeu_si256(sl.as_mut_ptr().add(8 * v).cast(), second[t][v]);
+                    _mm256_storeu_si256(al.as_mut_ptr().add(8 * v).cast(), at[t][v]);
+                }
+                let near = merge(&bl, &sl, &al);
+                if near.keep(r2) {
+                    out.push(Match {
+                        a: (i0 + t) as u32,
+                        b: near.at,
+                    });
+                }
             }
-        }
-        Nearest {
-            best: best[win],
-            second: s,
-            at: at[win] as u32,
         }
     }
 }
@@ -429,6 +522,10 @@ mod tests {
                     let mut again = Vec::new();
                     match_descriptors(&a.descriptors, &b.descriptors, 0.9, &mut again);
                     assert_eq!(plain, direct, "{na} × {nb}, {tier:?}");
+                    // the intrinsics' builds (VNNI, AVX2's vpmaddwd) where the CPU has them
+                    let mut chosen = Vec::new();
+                    match_packed(&a.packed, &b.packed, 0.9, &mut chosen);
+                    assert_eq!(chosen, direct, "{na} × {nb}, {tier:?}");
                     assert_eq!(again, direct, "{na} × {nb}, {tier:?}");
                 });
             }
