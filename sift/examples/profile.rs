@@ -50,8 +50,17 @@ fn main() {
         d.detect(&img, &mut f);
         t.elapsed()
     });
+    // every bit of every keypoint and descriptor, to compare two builds' features exactly
+    let digest = f
+        .keypoints
+        .iter()
+        .flat_map(|k| [k.x, k.y, k.size, k.angle, k.response])
+        .chain(f.descriptors.iter().flatten().copied())
+        .fold(0xcbf29ce484222325u64, |h, v| {
+            (h ^ v.to_bits() as u64).wrapping_mul(0x100000001b3)
+        });
     println!(
-        "{width}x{height}: {} keypoints, ms per frame: min {:.2} p25 {:.2} median {:.2}",
+        "{width}x{height}: {} keypoints (digest {digest:016x}), ms per frame: min {:.2} p25 {:.2} median {:.2}",
         f.len(),
         times[0],
         times[frames / 4],
