@@ -114,6 +114,13 @@ crate::simd::dispatch! {
         let ring = &mut ring[..slots * w];
         let (rows, lines) = (&mut b.rows[..r], &mut b.lines[..2 * r + 2]);
         let end = until.min(h);
+        // the two-row vertical pass's block: 64 columns where the AVX-512 build runs (each
+        // row's four 16-lane sums and the two rows it carries fit its 32 registers), 16
+        // elsewhere (at 64, AVX2 would need 32 of its 16 and spill: 6 % slower at 640×480)
+        #[cfg(target_arch = "x86_64")]
+        let wide = FAST && crate::simd::allowed(crate::simd::Tier::Avx512) && crate::simd::avx512();
+        #[cfg(not(target_arch = "x86_64"))]
+        let wide = false;
         while at.done < end {
             let y = at.done;
             // two rows at once where both windows are ready; one alone only as the last row
@@ -139,8 +146,11 @@ crate::simd::dispatch! {
                     *line = pos(y as isize + j as isize - r as isize);
                 }
                 let (top, bottom) = dst[y * w..(y + 2) * w].split_at_mut(w);
-                // blocks of 64 outputs, then 16, 4 and 1 for what is left of the row
-                let mut x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, 0);
+                // blocks of 64 outputs (AVX-512), then 16, 4 and 1 for what is left of the row
+                let mut x = 0;
+                if wide {
+                    x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, x);
+                }
                 x = vertical2::<FAST, 16>(ring, lines, k, top, bottom, x);
                 x = vertical2::<FAST, 4>(ring, lines, k, top, bottom, x);
                 vertical2::<FAST, 1>(ring, lines, k, top, bottom, x);
