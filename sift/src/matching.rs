@@ -149,6 +149,17 @@ impl Nearest {
     fn keep(&self, r2: f32) -> bool {
         (self.best as f32) < r2 * self.second as f32
     }
+
+    /// Feature `a`'s match to its nearest into `out`, if it passes the ratio test (`r2`:
+    /// the ratio squared).
+    fn push_if_kept(&self, r2: f32, a: usize, out: &mut Vec<Match>) {
+        if self.keep(r2) {
+            out.push(Match {
+                a: a as u32,
+                b: self.at,
+            });
+        }
+    }
 }
 
 fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
@@ -208,12 +219,7 @@ crate::simd::dispatch! {
                     near.add(d, (jb + l) as u32);
                 }
             }
-            if near.keep(r2) {
-                out.push(Match {
-                    a: i as u32,
-                    b: near.at,
-                });
-            }
+            near.push_if_kept(r2, i, out);
         }
     }
 }
@@ -289,13 +295,7 @@ mod vnni {
                 _mm512_storeu_si512(bl.as_mut_ptr().cast(), best[t]);
                 _mm512_storeu_si512(sl.as_mut_ptr().cast(), second[t]);
                 _mm512_storeu_si512(al.as_mut_ptr().cast(), at[t]);
-                let near = merge(&bl, &sl, &al);
-                if near.keep(r2) {
-                    out.push(Match {
-                        a: (i0 + t) as u32,
-                        b: near.at,
-                    });
-                }
+                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
             }
         }
     }
@@ -374,13 +374,7 @@ mod madd {
                     _mm256_storeu_si256(sl.as_mut_ptr().add(8 * v).cast(), second[t][v]);
                     _mm256_storeu_si256(al.as_mut_ptr().add(8 * v).cast(), at[t][v]);
                 }
-                let near = merge(&bl, &sl, &al);
-                if near.keep(r2) {
-                    out.push(Match {
-                        a: (i0 + t) as u32,
-                        b: near.at,
-                    });
-                }
+                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
             }
         }
     }
