@@ -374,6 +374,9 @@ fn inject(
     let keyframes_at = 0.3 * s.seconds;
     let stall_at = 0.5 * s.seconds;
     let (mut keyframes_sent, mut stalled) = (false, false);
+    // the stray keyframes' ports, held to the end: a publisher that goes takes the samples
+    // its subscriber has not read yet with it, and a busy mapper thread may read them late
+    let mut stray_ports = None;
     let mut next_frame_slot = 1.0;
     let mut next_sample = 0.0;
     let mut kind = 0usize;
@@ -424,7 +427,8 @@ fn inject(
         }
         if !keyframes_sent && now >= keyframes_at {
             keyframes_sent = true;
-            let sent = stray_keyframes(&node, &names, (s.width, s.height))?;
+            let (sent, ports) = stray_keyframes(&node, &names, (s.width, s.height))?;
+            stray_ports = Some(ports);
             events.lock().unwrap().stray_keyframes += sent;
         }
         if !stalled && now >= stall_at {
@@ -471,17 +475,20 @@ fn inject(
         }
         std::thread::sleep(Duration::from_millis(5));
     }
+    // the run is over: the mapper has read the stray keyframes or never will
+    drop(stray_ports);
     Ok(())
 }
 
 /// Two keyframes on the keyframe service from a second publisher: one whose depth is all
 /// invalid (0; the wire's depth is u16 millimetres, so NaN cannot be sent) and one whose
-/// camera is 10²⁰ m away. Returns how many were sent.
+/// camera is 10²⁰ m away. Returns how many were sent, and the ports that sent them (for the
+/// caller to keep until the mapper has read them).
 fn stray_keyframes(
     node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
     names: &ServiceNames,
     (w, h): (u32, u32),
-) -> Result<u64> {
+) -> Result<(u64, StrayPorts)> {
     let (len, _) = frame_layout(w, h, true);
     let publisher = open_keyframe_service(node, &names.keyframes)?
         .publisher_builder()
@@ -516,11 +523,14 @@ fn stray_keyframes(
         sent += 1;
     }
     notifier.notify()?;
-    // the subscriber holds the samples; the publisher may go (the service keeps them until
-    // read, and the loop's publisher keeps the service open)
-    std::thread::sleep(Duration::from_millis(200));
-    Ok(sent)
+    Ok((sent, (publisher, notifier)))
 }
+
+/// The injector's keyframe publisher and notifier.
+type StrayPorts = (
+    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, [u8], KeyframeHeader>,
+    iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+);
 
 /// Runs the soak; `work` holds the kill-mid-write runs' folders (default: a temp folder,
 /// removed after).
