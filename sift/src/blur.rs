@@ -118,7 +118,7 @@ crate::simd::dispatch! {
         // row's four 16-lane sums and the two rows it carries fit its 32 registers), 16
         // elsewhere (at 64, AVX2 would need 32 of its 16 and spill: 6 % slower at 640×480)
         #[cfg(target_arch = "x86_64")]
-        let wide = FAST && crate::simd::allowed(crate::simd::Tier::Avx512) && crate::simd::avx512();
+        let wide = FAST && crate::simd::avx512_runs();
         #[cfg(not(target_arch = "x86_64"))]
         let wide = false;
         while at.done < end {

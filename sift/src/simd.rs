@@ -18,7 +18,7 @@ macro_rules! dispatch {
             fn portable<const FAST: bool>($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
             {
-                if $crate::simd::allowed($crate::simd::Tier::Avx512) && $crate::simd::avx512() {
+                if $crate::simd::avx512_runs() {
                     #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma")]
                     #[allow(clippy::too_many_arguments)]
                     unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
@@ -84,6 +84,14 @@ pub(crate) fn with_tier<R>(tier: Tier, f: impl FnOnce() -> R) -> R {
 pub(crate) fn avx512() -> bool {
     use std::arch::is_x86_feature_detected as has;
     has!("avx512f") && has!("avx512vl") && has!("avx512bw") && has!("avx512dq") && has!("fma")
+}
+
+/// Whether a kernel's AVX-512 build is the one chosen on this thread (the CPU has it and
+/// [`with_tier`] allows it): what [`dispatch`] asks, for a kernel that tunes to it.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn avx512_runs() -> bool {
+    allowed(Tier::Avx512) && avx512()
 }
 
 /// `a · b + c`, fused when `FMA` (the CPU has it: otherwise `mul_add` is a library call).

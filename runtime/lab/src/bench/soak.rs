@@ -374,8 +374,8 @@ fn inject(
     let keyframes_at = 0.3 * s.seconds;
     let stall_at = 0.5 * s.seconds;
     let (mut keyframes_sent, mut stalled) = (false, false);
-    // the stray keyframes' ports, held to the end: a publisher that goes takes the samples
-    // its subscriber has not read yet with it, and a busy mapper thread may read them late
+    // the stray keyframes' ports, held to the end: a busy mapper thread may read them late,
+    // and the samples a gone publisher sent are not kept for certain
     let mut stray_ports = None;
     let mut next_frame_slot = 1.0;
     let mut next_sample = 0.0;
