@@ -6,11 +6,12 @@ use glam::{Mat3, Quat, Vec3};
 
 pub use crate::sh::SH_C0;
 
-/// Parameters of up to `capacity` Gaussians; `len` are live. Unconstrained forms are stored
-/// (log-scale, opacity logit, raw quaternion, SH DC) so every optimiser step is valid.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Gaussians {
-    pub capacity: usize,
+/// Per-Gaussian arrays in the map's layout, structure of arrays: a map's parameters (inside
+/// [`Gaussians`]) and, as [`Grads`], their gradients — one layout, so an optimiser step and
+/// a pruning pass treat both alike. Unconstrained forms are stored (log-scale, opacity
+/// logit, raw quaternion, SH DC) so every optimiser step is valid.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Params {
     pub means: Vec<Vec3>,
     pub log_scales: Vec<Vec3>,
     /// `[x, y, z, w]`, not necessarily unit (normalised when used).
@@ -21,19 +22,32 @@ pub struct Gaussians {
     /// Bands 1–3 (`sh_degree.rest()` of the 15 are used, the others stay zero), per
     /// coefficient an RGB triple.
     pub sh_rest: Vec<[Vec3; MAX_REST]>,
+}
+
+/// Gradients of a map's [`Params`], entry for entry.
+pub type Grads = Params;
+
+/// Parameters of up to `capacity` Gaussians; `len` are live. The arrays are reached through
+/// [`Params`] (`g.means`, `g.retain(…)`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gaussians {
+    pub capacity: usize,
+    pub params: Params,
     /// The highest band colour is evaluated with.
     pub sh_degree: ShDegree,
 }
 
-/// Gradients with the same layout as [`Gaussians`].
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct Grads {
-    pub means: Vec<Vec3>,
-    pub log_scales: Vec<Vec3>,
-    pub rotations: Vec<[f32; 4]>,
-    pub opacity_logits: Vec<f32>,
-    pub sh_dc: Vec<Vec3>,
-    pub sh_rest: Vec<[Vec3; MAX_REST]>,
+impl std::ops::Deref for Gaussians {
+    type Target = Params;
+    fn deref(&self) -> &Params {
+        &self.params
+    }
+}
+
+impl std::ops::DerefMut for Gaussians {
+    fn deref_mut(&mut self) -> &mut Params {
+        &mut self.params
+    }
 }
 
 /// Keeps `v[i]` where `keep[i]`, in order; entries beyond `keep` are dropped.
@@ -48,9 +62,17 @@ pub(crate) fn retain_by<T: Copy>(v: &mut Vec<T>, keep: &[bool]) {
     v.truncate(j);
 }
 
-impl Grads {
-    /// Keeps the entries for which `keep` is true (as [`Gaussians::retain`]); arrays shorter
-    /// than `keep` keep what they have of it.
+impl Params {
+    pub fn len(&self) -> usize {
+        self.means.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.means.is_empty()
+    }
+
+    /// Keeps the entries for which `keep` is true, in order; arrays shorter than `keep` keep
+    /// what they have of it.
     pub fn retain(&mut self, keep: &[bool]) {
         retain_by(&mut self.means, keep);
         retain_by(&mut self.log_scales, keep);
@@ -60,8 +82,18 @@ impl Grads {
         retain_by(&mut self.sh_rest, keep);
     }
 
+    /// Removes entry `i` by moving the last one into its slot.
+    pub fn swap_remove(&mut self, i: usize) {
+        self.means.swap_remove(i);
+        self.log_scales.swap_remove(i);
+        self.rotations.swap_remove(i);
+        self.opacity_logits.swap_remove(i);
+        self.sh_dc.swap_remove(i);
+        self.sh_rest.swap_remove(i);
+    }
+
     pub fn zeros(n: usize) -> Self {
-        Grads {
+        Params {
             means: vec![Vec3::ZERO; n],
             log_scales: vec![Vec3::ZERO; n],
             rotations: vec![[0.0; 4]; n],
@@ -71,7 +103,7 @@ impl Grads {
         }
     }
 
-    /// [`Grads::clear`] for a map of `degree`: at degree 0 the SH bands 1–3 are never
+    /// [`Params::clear`] (gradients) for a map of `degree`: at degree 0 the SH bands 1–3 are never
     /// written (backward skips them), so they are only sized, not zeroed again — 180 bytes a
     /// Gaussian less to write per iteration.
     pub fn clear_for(&mut self, n: usize, degree: crate::sh::ShDegree) {
@@ -129,22 +161,16 @@ impl Gaussians {
     pub fn with_sh_degree(capacity: usize, sh_degree: ShDegree) -> Self {
         Gaussians {
             capacity,
-            means: Vec::with_capacity(capacity),
-            log_scales: Vec::with_capacity(capacity),
-            rotations: Vec::with_capacity(capacity),
-            opacity_logits: Vec::with_capacity(capacity),
-            sh_dc: Vec::with_capacity(capacity),
-            sh_rest: Vec::with_capacity(capacity),
+            params: Params {
+                means: Vec::with_capacity(capacity),
+                log_scales: Vec::with_capacity(capacity),
+                rotations: Vec::with_capacity(capacity),
+                opacity_logits: Vec::with_capacity(capacity),
+                sh_dc: Vec::with_capacity(capacity),
+                sh_rest: Vec::with_capacity(capacity),
+            },
             sh_degree,
         }
-    }
-
-    pub fn len(&self) -> usize {
-        self.means.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.means.is_empty()
     }
 
     /// Adds a Gaussian; `false` when the map is full.
@@ -170,33 +196,14 @@ impl Gaussians {
         if self.len() >= self.capacity {
             return None;
         }
-        self.means.push(self.means[i]);
-        self.log_scales.push(self.log_scales[i]);
-        self.rotations.push(self.rotations[i]);
-        self.opacity_logits.push(self.opacity_logits[i]);
-        self.sh_dc.push(self.sh_dc[i]);
-        self.sh_rest.push(self.sh_rest[i]);
+        let p = &mut self.params;
+        p.means.push(p.means[i]);
+        p.log_scales.push(p.log_scales[i]);
+        p.rotations.push(p.rotations[i]);
+        p.opacity_logits.push(p.opacity_logits[i]);
+        p.sh_dc.push(p.sh_dc[i]);
+        p.sh_rest.push(p.sh_rest[i]);
         Some(self.len() - 1)
-    }
-
-    /// Removes Gaussian `i` by moving the last one into its slot.
-    pub fn swap_remove(&mut self, i: usize) {
-        self.means.swap_remove(i);
-        self.log_scales.swap_remove(i);
-        self.rotations.swap_remove(i);
-        self.opacity_logits.swap_remove(i);
-        self.sh_dc.swap_remove(i);
-        self.sh_rest.swap_remove(i);
-    }
-
-    /// Keeps the Gaussians for which `keep` is true, in order.
-    pub fn retain(&mut self, keep: &[bool]) {
-        retain_by(&mut self.means, keep);
-        retain_by(&mut self.log_scales, keep);
-        retain_by(&mut self.rotations, keep);
-        retain_by(&mut self.opacity_logits, keep);
-        retain_by(&mut self.sh_dc, keep);
-        retain_by(&mut self.sh_rest, keep);
     }
 
     /// Colour of Gaussian `i` seen from `camera_centre` (view-dependent above degree 0).
@@ -245,8 +252,8 @@ impl Gaussians {
     }
 }
 
-impl Grads {
-    /// Parameter `k` in the order of [`Gaussians::parameter_mut`] for a map of `per`
+impl Params {
+    /// Parameter `k` (of a gradient) in the order of [`Gaussians::parameter_mut`] for a map of `per`
     /// scalars per Gaussian ([`Gaussians::parameters_per_gaussian`]).
     pub fn parameter(&self, k: usize, per: usize) -> f32 {
         let (i, f) = (k / per, k % per);

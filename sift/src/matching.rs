@@ -116,6 +116,24 @@ impl Packed {
     fn holds(&self, descriptors: &[Descriptor]) -> bool {
         self.len == descriptors.len()
     }
+
+    /// Features `i0 .. i0 + T` as the SIMD kernels take them, their pairs and squared norms;
+    /// past the last feature the last again (the kernels drop its results).
+    #[cfg(target_arch = "x86_64")]
+    fn tile<const T: usize>(&self, i0: usize) -> ([&[i32; PAIRS]; T], [i32; T]) {
+        let n = self.rows.len();
+        (
+            std::array::from_fn(|t| &self.rows[(i0 + t).min(n - 1)]),
+            std::array::from_fn(|t| self.norms[(i0 + t).min(n - 1)]),
+        )
+    }
+
+    /// Whether the column layout holds every block of [`COLS`] the kernels read (the bound
+    /// their unchecked loads rest on).
+    #[cfg(target_arch = "x86_64")]
+    fn columns_whole(&self) -> bool {
+        self.columns.len() >= PAIRS * self.cols && self.norms.len() >= self.cols
+    }
 }
 
 /// The nearest two of one feature of the first frame, as the direct loop finds them: the
@@ -245,15 +263,12 @@ mod vnni {
     /// The CPU must have AVX-512 F, BW and VNNI.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
-        let r2 = ratio * ratio;
-        let n = a.rows.len();
-        assert!(b.columns.len() >= PAIRS * b.cols && b.norms.len() >= b.cols);
+        assert!(b.columns_whole());
         let lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
+        let n = a.rows.len();
         for i0 in (0..n).step_by(TILE) {
-            // past the last feature, the last again (its results are dropped)
-            let rows: [&[i32; PAIRS]; TILE] = std::array::from_fn(|t| &a.rows[(i0 + t).min(n - 1)]);
-            let na: [__m512i; TILE] =
-                std::array::from_fn(|t| _mm512_set1_epi32(a.norms[(i0 + t).min(n - 1)]));
+            let (rows, norms) = a.tile::<TILE>(i0);
+            let na = norms.map(|v| _mm512_set1_epi32(v));
             let mut best = [_mm512_set1_epi32(i32::MAX); TILE];
             let mut second = best;
             let mut at = [_mm512_setzero_si512(); TILE];
@@ -295,7 +310,7 @@ mod vnni {
                 _mm512_storeu_si512(bl.as_mut_ptr().cast(), best[t]);
                 _mm512_storeu_si512(sl.as_mut_ptr().cast(), second[t]);
                 _mm512_storeu_si512(al.as_mut_ptr().cast(), at[t]);
-                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
+                merge(&bl, &sl, &al).push_if_kept(ratio * ratio, i0 + t, out);
             }
         }
     }
@@ -322,15 +337,12 @@ mod madd {
     /// The CPU must have AVX2.
     #[target_feature(enable = "avx2")]
     pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
-        let r2 = ratio * ratio;
-        let n = a.rows.len();
-        assert!(b.columns.len() >= PAIRS * b.cols && b.norms.len() >= b.cols);
+        assert!(b.columns_whole());
         let lanes = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
+        let n = a.rows.len();
         for i0 in (0..n).step_by(TILE) {
-            // past the last feature, the last again (its results are dropped)
-            let rows: [&[i32; PAIRS]; TILE] = std::array::from_fn(|t| &a.rows[(i0 + t).min(n - 1)]);
-            let na: [__m256i; TILE] =
-                std::array::from_fn(|t| _mm256_set1_epi32(a.norms[(i0 + t).min(n - 1)]));
+            let (rows, norms) = a.tile::<TILE>(i0);
+            let na = norms.map(|v| _mm256_set1_epi32(v));
             let mut best = [[_mm256_set1_epi32(i32::MAX); V]; TILE];
             let mut second = best;
             let mut at = [[_mm256_setzero_si256(); V]; TILE];
@@ -374,7 +386,7 @@ mod madd {
                     _mm256_storeu_si256(sl.as_mut_ptr().add(8 * v).cast(), second[t][v]);
                     _mm256_storeu_si256(al.as_mut_ptr().add(8 * v).cast(), at[t][v]);
                 }
-                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
+                merge(&bl, &sl, &al).push_if_kept(ratio * ratio, i0 + t, out);
             }
         }
     }

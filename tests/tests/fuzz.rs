@@ -412,9 +412,9 @@ fn ply_reader() {
                 Ok(back) => {
                     prop_assert!(back.len() <= capacity);
                     if matches!(m, Mutation::None) {
-                        prop_assert_eq!(back.means, g.means);
-                        prop_assert_eq!(back.opacity_logits, g.opacity_logits);
-                        prop_assert_eq!(back.sh_dc, g.sh_dc);
+                        prop_assert_eq!(&back.means, &g.means);
+                        prop_assert_eq!(&back.opacity_logits, &g.opacity_logits);
+                        prop_assert_eq!(&back.sh_dc, &g.sh_dc);
                     }
                 }
                 Err(e) => {

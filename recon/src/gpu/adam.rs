@@ -1,7 +1,7 @@
 //! Adam on the GPU (`adam.wgsl`): one step over the packed parameters and one over SH bands
 //! 1–3, moments kept on the GPU beside the parameters, compacted when Gaussians are pruned.
 
-use super::{fields_of, storage, uniform, Fields, GpuError, GpuSplatter, Kernel};
+use super::{storage, uniform, GpuError, GpuSplatter, Kernel};
 use crate::adam::Adam;
 use crate::cpu::PixelGrads;
 use crate::gaussians::{Gaussians, Grads};
@@ -156,8 +156,7 @@ impl GpuSplatter {
         if let Some(grads) = grads {
             self.read_grads(grads)?;
         }
-        let fields = fields_of!(g);
-        self.read_fields(&self.params, &self.sh_rest, n, stride, fields)
+        self.read_fields(&self.params, &self.sh_rest, n, stride, &mut g.params)
     }
 
     /// One Adam dispatch over the first `n` Gaussians of `params` (layout `group.row_floats`).

@@ -2,7 +2,7 @@
 //! front, per-splat sums in shared memory, one compare-and-swap accumulation per splat and
 //! tile) and `project_backward.wgsl` (per Gaussian, to the stored parameters and SH bands).
 
-use super::{fields_of, storage, Fields, GpuError, GpuSplatter, Kernel};
+use super::{storage, GpuError, GpuSplatter, Kernel};
 use crate::cpu::{PixelGrads, TILE};
 use crate::gaussians::Grads;
 
@@ -113,8 +113,7 @@ impl GpuSplatter {
     pub(super) fn read_grads(&self, grads: &mut Grads) -> Result<(), GpuError> {
         let n = self.last.0;
         grads.clear(n);
-        let fields = fields_of!(grads);
         let (params, sh) = (&self.backward_pass.param_grads, &self.sh_rest_grads);
-        self.read_fields(params, sh, n, self.last_sh_stride, fields)
+        self.read_fields(params, sh, n, self.last_sh_stride, grads)
     }
 }

@@ -71,33 +71,6 @@ impl Packed {
     }
 }
 
-/// The stored parameters of a map, or their gradients: one packed layout on the GPU, two
-/// owners on the host ([`Gaussians`](crate::gaussians::Gaussians), [`Grads`](crate::gaussians::Grads)).
-pub(super) struct Fields<'a> {
-    pub means: &'a mut [Vec3],
-    pub opacity_logits: &'a mut [f32],
-    pub log_scales: &'a mut [Vec3],
-    pub rotations: &'a mut [[f32; 4]],
-    pub sh_dc: &'a mut [Vec3],
-    pub sh_rest: &'a mut [[Vec3; crate::sh::MAX_REST]],
-}
-
-/// The [`Fields`] of a [`crate::gaussians::Gaussians`] or a [`crate::gaussians::Grads`]
-/// (the same layout), borrowed.
-macro_rules! fields_of {
-    ($x:expr) => {
-        Fields {
-            means: &mut $x.means,
-            opacity_logits: &mut $x.opacity_logits,
-            log_scales: &mut $x.log_scales,
-            rotations: &mut $x.rotations,
-            sh_dc: &mut $x.sh_dc,
-            sh_rest: &mut $x.sh_rest,
-        }
-    };
-}
-pub(super) use fields_of;
-
 /// SH bands 1–3 as the GPU stores them (`stride` floats per Gaussian, coefficient k's RGB at
 /// 3k) into the map's layout; `out` keeps its length, entries beyond the stride untouched.
 pub(super) fn unpack_sh_rest(raw: &[f32], stride: usize, out: &mut [[Vec3; crate::sh::MAX_REST]]) {
@@ -308,14 +281,14 @@ impl GpuSplatter {
     }
 
     /// Reads `n` Gaussians' packed floats from `packed` (and `stride` SH floats each from
-    /// `sh`) into `f`.
+    /// `sh`) into `f`: a map's parameters or their gradients, one layout on both sides.
     fn read_fields(
         &self,
         packed: &wgpu::Buffer,
         sh: &wgpu::Buffer,
         n: usize,
         stride: usize,
-        f: Fields,
+        f: &mut crate::gaussians::Params,
     ) -> Result<(), GpuError> {
         let raw: Vec<f32> = bytemuck::cast_slice(&self.read(packed, (n * 64).max(16))?).to_vec();
         for (i, v) in raw.chunks_exact(16).take(n).enumerate() {
@@ -328,7 +301,7 @@ impl GpuSplatter {
         }
         if stride > 0 && n > 0 {
             let raw: Vec<f32> = bytemuck::cast_slice(&self.read(sh, n * stride * 4)?).to_vec();
-            unpack_sh_rest(&raw, stride, f.sh_rest);
+            unpack_sh_rest(&raw, stride, &mut f.sh_rest);
         }
         Ok(())
     }
