@@ -34,7 +34,8 @@ pub struct MapBudget {
 impl Default for MapBudget {
     fn default() -> Self {
         MapBudget {
-            frames_every: 4,
+            // every frame, 3DGS's own protocol (docs/design.md, "The map's input")
+            frames_every: 1,
             downsample: 2,
             iterations_per_step: 2,
             final_iterations: 300,

@@ -184,7 +184,12 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
         s.width / s.map.downsample.max(1),
         s.height / s.map.downsample.max(1),
     );
-    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run (0.25 m / 10° primitives), keyframes chosen by the loop's SIFT keyframe selection (the same for every agent). The 3DGS map ({mw}×{mh}, capacity {}) gets {} optimisation steps after every control step once it has a keyframe, then {} uniform steps at the end. Every {}th frame of the capture is held out of mapping (*trajectory hold-out*). {} *scene views* per scene (seeded navigable poses, the same for every agent and seed) are scored over all pixels and over the pixels a mapped keyframe observed. *Completion*: the share of {} surface samples a mapped keyframe saw within {} m and {}° of square-on. PSNR is capped at 60 dB; SSIM on luma. Seeds: {:?}. Settings fingerprint `{fp}`. Values are mean ± standard error over runs.\n",
+    let input = match s.map.frames_every {
+        0 => "the loop's keyframes alone".to_string(),
+        1 => "every frame (the keyframes among them)".to_string(),
+        n => format!("the loop's keyframes and every {n}th frame"),
+    };
+    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run (0.25 m / 10° primitives), keyframes chosen by the loop's SIFT keyframe selection (the same for every agent). The 3DGS map is given {input} but the held-out ones. The map ({mw}×{mh}, capacity {}) gets {} optimisation steps after every control step once it has a frame, then {} uniform steps at the end. Every {}th frame of the capture is held out of mapping (*trajectory hold-out*). {} *scene views* per scene (seeded navigable poses, the same for every agent and seed) are scored over all pixels and over the pixels a mapped frame observed. *Completion*: the share of {} surface samples a mapped frame saw within {} m and {}° of square-on. PSNR is capped at 60 dB; SSIM on luma. Seeds: {:?}. Settings fingerprint `{fp}`. Values are mean ± standard error over runs.\n",
         s.width, s.height, s.steps, s.map.capacity, s.map.iterations_per_step, s.map.final_iterations,
         s.hold_out_every, s.scene_views, s.coverage_points, s.completion.max_distance_m,
         s.completion.max_angle_deg, config.seeds);
