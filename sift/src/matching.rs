@@ -264,6 +264,7 @@ mod vnni {
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
         assert!(b.columns_whole());
+        let r2 = ratio * ratio;
         let lanes = _mm512_set_epi32(15, 14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0);
         let n = a.rows.len();
         for i0 in (0..n).step_by(TILE) {
@@ -310,7 +311,7 @@ mod vnni {
                 _mm512_storeu_si512(bl.as_mut_ptr().cast(), best[t]);
                 _mm512_storeu_si512(sl.as_mut_ptr().cast(), second[t]);
                 _mm512_storeu_si512(al.as_mut_ptr().cast(), at[t]);
-                merge(&bl, &sl, &al).push_if_kept(ratio * ratio, i0 + t, out);
+                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
             }
         }
     }
@@ -338,6 +339,7 @@ mod madd {
     #[target_feature(enable = "avx2")]
     pub unsafe fn match_packed(a: &Packed, b: &Packed, ratio: f32, out: &mut Vec<Match>) {
         assert!(b.columns_whole());
+        let r2 = ratio * ratio;
         let lanes = _mm256_set_epi32(7, 6, 5, 4, 3, 2, 1, 0);
         let n = a.rows.len();
         for i0 in (0..n).step_by(TILE) {
@@ -386,7 +388,7 @@ mod madd {
                     _mm256_storeu_si256(sl.as_mut_ptr().add(8 * v).cast(), second[t][v]);
                     _mm256_storeu_si256(al.as_mut_ptr().add(8 * v).cast(), at[t][v]);
                 }
-                merge(&bl, &sl, &al).push_if_kept(ratio * ratio, i0 + t, out);
+                merge(&bl, &sl, &al).push_if_kept(r2, i0 + t, out);
             }
         }
     }
