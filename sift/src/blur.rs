@@ -2,7 +2,8 @@
 //! normalised in f64) and border (`BORDER_REFLECT_101`), in one pass down the image through
 //! a ring of horizontally filtered rows. The sums of a block of outputs are written as
 //! plain multiply-adds so the compiler vectorises them; on x86-64 the same code is compiled
-//! again for AVX2 with FMA and for AVX-512 and chosen at run time (`simd::dispatch`).
+//! again for AVX-512 and chosen at run time (`simd::dispatch`), and the AVX2 build's passes
+//! are written with intrinsics (module `x86`): the same operations in the same order.
 
 use crate::simd::mul_add;
 
@@ -38,6 +39,7 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
 /// Output columns summed at once: eight AVX2 registers of sums, enough independent chains
 /// of adds to keep both floating-point ports busy.
 const BLOCK: usize = 64;
+const VERTICAL2_V: usize = 2;
 
 /// Scratch for [`pump`], sized for the widest image and the largest
 /// kernel.
@@ -114,13 +116,16 @@ crate::simd::dispatch! {
         let ring = &mut ring[..slots * w];
         let (rows, lines) = (&mut b.rows[..r], &mut b.lines[..2 * r + 2]);
         let end = until.min(h);
-        // the two-row vertical pass's block: 64 columns where the AVX-512 build runs (each
-        // row's four 16-lane sums and the two rows it carries fit its 32 registers), 16
-        // elsewhere (at 64, AVX2 would need 32 of its 16 and spill: 6 % slower at 640×480)
+        // the AVX-512 build sums 64 columns at a time (each row's four 16-lane sums and the
+        // two rows the vertical pass carries fit its 32 registers)
         #[cfg(target_arch = "x86_64")]
         let wide = FAST && crate::simd::avx512_runs();
         #[cfg(not(target_arch = "x86_64"))]
         let wide = false;
+        // the AVX2 build takes the intrinsics: the portable blocks, compiled for AVX2's 16
+        // registers, spilled a sum to the stack and checked bounds at every tap (a blur of
+        // the six levels of a 1280×960 octave: 13.5 → 10.1 ms, the same values)
+        let avx2 = cfg!(target_arch = "x86_64") && FAST && !wide;
         while at.done < end {
             let y = at.done;
             // two rows at once where both windows are ready; one alone only as the last row
@@ -132,12 +137,18 @@ crate::simd::dispatch! {
             }
             while at.filtered <= last {
                 let (next, slot) = (at.filtered, at.filtered % slots);
-                horizontal::<FAST>(
-                    &src[next * w..(next + 1) * w],
-                    &mut b.padded,
-                    &mut ring[slot * w..(slot + 1) * w],
-                    k,
-                );
+                let (row, out) = (&src[next * w..(next + 1) * w], &mut ring[slot * w..][..w]);
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    let p = pad(row, &mut b.padded, k.len() / 2);
+                    // SAFETY: the AVX2 build runs only where the CPU has AVX2 and FMA
+                    let x = unsafe { x86::horizontal(p, out, k) };
+                    let x = horizontal_blocks::<FAST, 4>(p, out, k, x);
+                    horizontal_blocks::<FAST, 1>(p, out, k, x);
+                    at.filtered += 1;
+                    continue;
+                }
+                horizontal::<FAST>(row, &mut b.padded, out, k);
                 at.filtered += 1;
             }
             let pos = |row: isize| reflect101(row, h) % slots * w;
@@ -146,8 +157,14 @@ crate::simd::dispatch! {
                     *line = pos(y as isize + j as isize - r as isize);
                 }
                 let (top, bottom) = dst[y * w..(y + 2) * w].split_at_mut(w);
-                // blocks of 64 outputs (AVX-512), then 16, 4 and 1 for what is left of the row
+                // blocks of 16 (AVX2) or 64 outputs (AVX-512), then 16, 4 and 1 for what is
+                // left of the row
                 let mut x = 0;
+                #[cfg(target_arch = "x86_64")]
+                if avx2 {
+                    // SAFETY: as above; `lines` are rows of `ring`, each `w` long
+                    x = unsafe { x86::vertical2::<VERTICAL2_V>(ring, lines, k, top, bottom) };
+                }
                 if wide {
                     x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, x);
                 }
@@ -165,7 +182,19 @@ crate::simd::dispatch! {
             }
             let centre = &ring[pos(y as isize)..][..w];
             let out = &mut dst[y * w..(y + 1) * w];
-            let mut x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, 0);
+            let mut x = 0;
+            if avx2 {
+                #[cfg(target_arch = "x86_64")]
+                {
+                    for (j, line) in lines[..2 * r + 1].iter_mut().enumerate() {
+                        *line = pos(y as isize + j as isize - r as isize);
+                    }
+                    // SAFETY: as above
+                    x = unsafe { x86::vertical(ring, &lines[..2 * r + 1], k, out) };
+                }
+            } else {
+                x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, x);
+            }
             x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
             x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
             vertical::<FAST, 1>(ring, rows, centre, k, out, x);
@@ -246,18 +275,24 @@ fn vertical<const FAST: bool, const B: usize>(
 /// summed in blocks as [`vertical`] does, every block reading `padded` where it lies.
 #[inline(always)]
 fn horizontal<const FAST: bool>(row: &[f32], padded: &mut [f32], out: &mut [f32], k: &[f32]) {
-    let (w, r) = (row.len(), k.len() / 2);
+    let p = pad(row, padded, k.len() / 2);
+    let mut x = horizontal_blocks::<FAST, BLOCK>(p, out, k, 0);
+    x = horizontal_blocks::<FAST, 16>(p, out, k, x);
+    x = horizontal_blocks::<FAST, 4>(p, out, k, x);
+    horizontal_blocks::<FAST, 1>(p, out, k, x);
+}
+
+/// `row` copied into `padded` with `r` reflected samples past each end.
+#[inline(always)]
+fn pad<'a>(row: &[f32], padded: &'a mut [f32], r: usize) -> &'a [f32] {
+    let w = row.len();
     let p = &mut padded[..w + 2 * r];
     p[r..r + w].copy_from_slice(row);
     for i in 0..r {
         p[r - 1 - i] = row[reflect101(-1 - i as isize, w)];
         p[r + w + i] = row[reflect101((w + i) as isize, w)];
     }
-    let p = &*p;
-    let mut x = horizontal_blocks::<FAST, BLOCK>(p, out, k, 0);
-    x = horizontal_blocks::<FAST, 16>(p, out, k, x);
-    x = horizontal_blocks::<FAST, 4>(p, out, k, x);
-    horizontal_blocks::<FAST, 1>(p, out, k, x);
+    p
 }
 
 /// The outputs from `x` on, `B` at a time while a whole block is left (`p`: the padded row).
@@ -288,6 +323,164 @@ fn horizontal_blocks<const FAST: bool, const B: usize>(
     x
 }
 
+/// The two passes for AVX2 with FMA: the portable blocks' operations in the same order (so
+/// the same values), 48 outputs at a time in six registers of sums (enough independent
+/// chains to cover the multiply-add's latency, none spilled), then 8.
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    /// `out[x..]` of [`super::horizontal_blocks`] for as many whole blocks as fit; returns
+    /// where it stopped. `p`: the padded row, `out.len() + 2r` long.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn horizontal(p: &[f32], out: &mut [f32], k: &[f32]) -> usize {
+        let (w, r) = (out.len(), k.len() / 2);
+        assert!(p.len() >= w + 2 * r);
+        let (p, o) = (p.as_ptr(), out.as_mut_ptr());
+        let mut x = 0;
+        // SAFETY (loads): a block reads p[x + t .. x + t + B] for t ≤ 2r, x + B ≤ w
+        unsafe {
+            while x + 48 <= w {
+                let q = p.add(x);
+                let kc = _mm256_set1_ps(k[r]);
+                let mut acc: [__m256; 6] =
+                    std::array::from_fn(|i| _mm256_mul_ps(kc, _mm256_loadu_ps(q.add(r + 8 * i))));
+                for (t, &kt) in k[..r].iter().enumerate() {
+                    let kt = _mm256_set1_ps(kt);
+                    let (a, c) = (q.add(t), q.add(2 * r - t));
+                    for (i, s) in acc.iter_mut().enumerate() {
+                        let v = _mm256_add_ps(
+                            _mm256_loadu_ps(a.add(8 * i)),
+                            _mm256_loadu_ps(c.add(8 * i)),
+                        );
+                        *s = _mm256_fmadd_ps(kt, v, *s);
+                    }
+                }
+                for (i, s) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(x + 8 * i), *s);
+                }
+                x += 48;
+            }
+            while x + 8 <= w {
+                let q = p.add(x);
+                let mut s = _mm256_mul_ps(_mm256_set1_ps(k[r]), _mm256_loadu_ps(q.add(r)));
+                for (t, &kt) in k[..r].iter().enumerate() {
+                    let v =
+                        _mm256_add_ps(_mm256_loadu_ps(q.add(t)), _mm256_loadu_ps(q.add(2 * r - t)));
+                    s = _mm256_fmadd_ps(_mm256_set1_ps(kt), v, s);
+                }
+                _mm256_storeu_ps(o.add(x), s);
+                x += 8;
+            }
+        }
+        x
+    }
+
+    /// Two output rows of the vertical pass as [`super::vertical2`] sums them, `B`
+    /// columns at a time (`B / 8` registers a row) while a whole block is left; returns
+    /// where it stopped. `lines`: the ring offsets of the `2r + 2` rows they read, each
+    /// `top.len()` long. The rows each tap loads serve both outputs.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn vertical2<const V: usize>(
+        ring: &[f32],
+        lines: &[usize],
+        k: &[f32],
+        top: &mut [f32],
+        bottom: &mut [f32],
+    ) -> usize {
+        let (w, r) = (top.len(), k.len() / 2);
+        assert!(bottom.len() == w && lines.len() == 2 * r + 2);
+        assert!(lines.iter().all(|&l| l + w <= ring.len()));
+        let (base, o0, o1) = (ring.as_ptr(), top.as_mut_ptr(), bottom.as_mut_ptr());
+        // SAFETY: every offset is inside `ring` (asserted)
+        let row = |j: usize| unsafe { base.add(lines[j]) };
+        let load = |p: *const f32| -> [__m256; V] {
+            // SAFETY: the callers' blocks lie inside their rows
+            std::array::from_fn(|i| unsafe { _mm256_loadu_ps(p.add(8 * i)) })
+        };
+        let mut x = 0;
+        // SAFETY (loads, stores): each row is w long and a block covers [x, x + 8V) ⊂ [0, w)
+        unsafe {
+            while x + 8 * V <= w {
+                let kc = _mm256_set1_ps(k[r]);
+                let (c0, c1) = (load(row(r).add(x)), load(row(r + 1).add(x)));
+                let mut acc0: [__m256; V] = std::array::from_fn(|i| _mm256_mul_ps(kc, c0[i]));
+                let mut acc1: [__m256; V] = std::array::from_fn(|i| _mm256_mul_ps(kc, c1[i]));
+                let (mut lo, mut hi) = (load(row(0).add(x)), load(row(2 * r + 1).add(x)));
+                for (t, &kt) in k[..r].iter().enumerate() {
+                    let kt = _mm256_set1_ps(kt);
+                    let (lo_next, hi_next) = (load(row(t + 1).add(x)), load(row(2 * r - t).add(x)));
+                    for i in 0..V {
+                        acc0[i] = _mm256_fmadd_ps(kt, _mm256_add_ps(lo[i], hi_next[i]), acc0[i]);
+                        acc1[i] = _mm256_fmadd_ps(kt, _mm256_add_ps(lo_next[i], hi[i]), acc1[i]);
+                    }
+                    (lo, hi) = (lo_next, hi_next);
+                }
+                for i in 0..V {
+                    _mm256_storeu_ps(o0.add(x + 8 * i), acc0[i]);
+                    _mm256_storeu_ps(o1.add(x + 8 * i), acc1[i]);
+                }
+                x += 8 * V;
+            }
+        }
+        x
+    }
+
+    /// One output row of the vertical pass as [`super::vertical`] sums it, for as many whole
+    /// blocks as fit; returns where it stopped. `lines`: the ring offsets of the `2r + 1`
+    /// rows it reads, top to bottom, each `out.len()` long.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn vertical(
+        ring: &[f32],
+        lines: &[usize],
+        k: &[f32],
+        out: &mut [f32],
+    ) -> usize {
+        let (w, r) = (out.len(), k.len() / 2);
+        assert!(lines.len() == 2 * r + 1 && lines.iter().all(|&l| l + w <= ring.len()));
+        let (base, o) = (ring.as_ptr(), out.as_mut_ptr());
+        // SAFETY: every offset is inside `ring` (asserted)
+        let row = |j: usize| unsafe { base.add(lines[j]) };
+        let mut x = 0;
+        // SAFETY (loads): each row is w long and a block reads [x, x + B) with x + B ≤ w
+        unsafe {
+            while x + 48 <= w {
+                let (kc, c) = (_mm256_set1_ps(k[r]), row(r).add(x));
+                let mut acc: [__m256; 6] =
+                    std::array::from_fn(|i| _mm256_mul_ps(kc, _mm256_loadu_ps(c.add(8 * i))));
+                for (t, &kt) in k[..r].iter().enumerate() {
+                    let kt = _mm256_set1_ps(kt);
+                    let (a, c) = (row(t).add(x), row(2 * r - t).add(x));
+                    for (i, s) in acc.iter_mut().enumerate() {
+                        let v = _mm256_add_ps(
+                            _mm256_loadu_ps(a.add(8 * i)),
+                            _mm256_loadu_ps(c.add(8 * i)),
+                        );
+                        *s = _mm256_fmadd_ps(kt, v, *s);
+                    }
+                }
+                for (i, s) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(o.add(x + 8 * i), *s);
+                }
+                x += 48;
+            }
+            while x + 8 <= w {
+                let mut s = _mm256_mul_ps(_mm256_set1_ps(k[r]), _mm256_loadu_ps(row(r).add(x)));
+                for (t, &kt) in k[..r].iter().enumerate() {
+                    let v = _mm256_add_ps(
+                        _mm256_loadu_ps(row(t).add(x)),
+                        _mm256_loadu_ps(row(2 * r - t).add(x)),
+                    );
+                    s = _mm256_fmadd_ps(_mm256_set1_ps(kt), v, s);
+                }
+                _mm256_storeu_ps(o.add(x), s);
+                x += 8;
+            }
+        }
+        x
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -309,13 +502,95 @@ mod tests {
         assert_eq!(reflect101(-9, 3), 1);
     }
 
-    /// Against a direct 2-D sum with the same border: the separable passes agree.
+    /// Against a direct 2-D sum with the same border: the separable passes agree, in every
+    /// build the CPU runs (the AVX2 intrinsics, the AVX-512 and the portable blocks).
     #[test]
     fn separable_equals_direct_convolution() {
-        // a frame narrower than a block; one of blocks and a remainder; one shorter than
-        // the kernel (the ring holds every row)
-        for (w, h, sigma) in [(9, 6, 1.2), (3 * BLOCK + 5, 37, 3.1), (70, 9, 2.5)] {
-            separable_equals_direct(w, h, sigma);
+        use crate::simd::{with_tier, Tier};
+        for tier in [Tier::Avx512, Tier::Avx2, Tier::Portable] {
+            // a frame narrower than a block; one of blocks and a remainder (of 48, 16, 8, 4
+            // and 1); one shorter than the kernel (the ring holds every row); an odd height
+            // (its last row alone)
+            for (w, h, sigma) in [
+                (9, 6, 1.2),
+                (3 * BLOCK + 5, 37, 3.1),
+                (70, 9, 2.5),
+                (48 + 16 + 8 + 7, 13, 1.6),
+            ] {
+                with_tier(tier, || separable_equals_direct(w, h, sigma));
+            }
+        }
+    }
+
+    /// The AVX2 intrinsics and the portable blocks compiled for AVX2 with FMA do the same
+    /// operations in the same order: the same bits (checked where the CPU has AVX2 and FMA;
+    /// the portable build, without FMA, rounds each product apart and differs by an ulp).
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx2_intrinsics_equal_the_portable_blocks() {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return;
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn portable_fma(
+            p: &[f32],
+            out: &mut [f32],
+            k: &[f32],
+            ring: &[f32],
+            lines: &[usize],
+            top: &mut [f32],
+            bottom: &mut [f32],
+        ) {
+            horizontal_blocks::<true, 1>(p, out, k, 0);
+            vertical2::<true, 1>(ring, lines, k, top, bottom, 0);
+        }
+        let w = 48 * 2 + 16 + 8 + 3;
+        for sigma in [1.226f32, 3.09] {
+            let k = gaussian_kernel(sigma);
+            let r = k.len() / 2;
+            let rows = 2 * r + 2;
+            let ring: Vec<f32> = (0..w * rows)
+                .map(|i| ((i * 7919) % 1009) as f32 / 7.0)
+                .collect();
+            let lines: Vec<usize> = (0..rows).map(|j| (rows - 1 - j) * w).collect();
+            let mut padded = vec![0.0; w + 2 * r];
+            let p = pad(&ring[..w], &mut padded, r);
+            let (mut want, mut want_top, mut want_bottom) =
+                (vec![0.0; w], vec![0.0; w], vec![0.0; w]);
+            // SAFETY: the CPU has AVX2 and FMA (checked above)
+            unsafe {
+                portable_fma(
+                    p,
+                    &mut want,
+                    &k,
+                    &ring,
+                    &lines,
+                    &mut want_top,
+                    &mut want_bottom,
+                )
+            };
+            let (mut got, mut top, mut bottom, mut one) =
+                (vec![0.0; w], vec![0.0; w], vec![0.0; w], vec![0.0; w]);
+            // SAFETY: as above
+            let (a, b, c) = unsafe {
+                (
+                    x86::horizontal(p, &mut got, &k),
+                    x86::vertical2::<VERTICAL2_V>(&ring, &lines, &k, &mut top, &mut bottom),
+                    x86::vertical(&ring, &lines[1..], &k, &mut one),
+                )
+            };
+            assert_eq!((a, b, c), (w - 3, w - 3 - 8, w - 3));
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got[..a]), bits(&want[..a]), "horizontal, σ {sigma}");
+            assert_eq!(bits(&top[..b]), bits(&want_top[..b]), "vertical, top row");
+            assert_eq!(
+                bits(&bottom[..b]),
+                bits(&want_bottom[..b]),
+                "vertical, bottom row"
+            );
+            assert_eq!(bits(&one[..c]), bits(&want_bottom[..c]), "one row alone");
         }
     }
 
