@@ -357,37 +357,47 @@ crate::simd::dispatch! {
                 cells[t] = unsafe { cell.to_int_unchecked::<i32>() } as u32;
             }
             // whole runs of PARTS samples, one into each partial histogram (a run's part is a
-            // constant offset; the samples past n vote 0)
+            // constant offset), then what is left of the row, each into its part of a run:
+            // the same votes in the same order; the samples past n (which vote 0) are skipped
             const { assert!(LANES.is_multiple_of(PARTS)) };
             let [w0, w1, w2, w3] = &weights;
-            let runs = cells
+            let whole = n / PARTS * PARTS;
+            let runs = cells[..whole]
                 .chunks_exact(PARTS)
-                .zip(fracs[..nv].chunks_exact(PARTS))
-                .zip(w0[..nv].chunks_exact(PARTS).zip(w1[..nv].chunks_exact(PARTS)))
-                .zip(w2[..nv].chunks_exact(PARTS).zip(w3[..nv].chunks_exact(PARTS)));
+                .zip(fracs[..whole].chunks_exact(PARTS))
+                .zip(w0[..whole].chunks_exact(PARTS).zip(w1[..whole].chunks_exact(PARTS)))
+                .zip(w2[..whole].chunks_exact(PARTS).zip(w3[..whole].chunks_exact(PARTS)));
             for (((cells, fracs), (w0, w1)), (w2, w3)) in runs {
                 for (t, hist) in hists.iter_mut().enumerate() {
-                    let idx = cells[t] as usize;
-                    // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the
-                    // compiler see that the sample's cells lie inside the histogram, and check
-                    // nothing per vote
-                    let (cell, o0) = ((idx / N).min(CELLS - (D + 4)), idx % N);
-                    // 1 − of in bin o0 and of in the next (wrapped): two table rows and one
-                    // multiply-add
-                    let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
-                    let of = fracs[t];
-                    let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
-                    let block = &mut hist.0[cell..cell + D + 4];
-                    for (wk, at) in [(w0[t], 0), (w1[t], 1), (w2[t], D + 2), (w3[t], D + 3)] {
-                        let bins = &mut block[at];
-                        for l in 0..N {
-                            bins[l] += ov[l] * wk;
-                        }
-                    }
+                    vote(hist, cells[t], fracs[t], [w0[t], w1[t], w2[t], w3[t]]);
                 }
+            }
+            for (t, hist) in (whole..n).zip(hists.iter_mut()) {
+                vote(hist, cells[t], fracs[t], [w0[t], w1[t], w2[t], w3[t]]);
             }
         }
         finish(sum_parts(&mut hists))
+    }
+}
+
+/// One sample's votes: `ws` (its four cells' weights) times its orientation vector (1 − `of`
+/// in bin `o0` and `of` in the next, wrapped), added to the 2 × 2 cells from `idx` (first
+/// cell × N + o0) on.
+#[inline(always)]
+fn vote(hist: &mut Hist, idx: u32, of: f32, ws: [f32; 4]) {
+    let idx = idx as usize;
+    // the min (a no-op: cells are at most (D + 1) · (D + 2) − 2) lets the compiler see that
+    // the sample's cells lie inside the histogram, and check nothing per vote
+    let (cell, o0) = ((idx / N).min(CELLS - (D + 4)), idx % N);
+    // two table rows and one multiply-add
+    let (first, step) = (&ONE_HOT[o0], &TO_NEXT[o0]);
+    let ov: [f32; N] = std::array::from_fn(|l| step[l] * of + first[l]);
+    let block = &mut hist.0[cell..cell + D + 4];
+    for (wk, at) in ws.into_iter().zip([0, 1, D + 2, D + 3]) {
+        let bins = &mut block[at];
+        for l in 0..N {
+            bins[l] += ov[l] * wk;
+        }
     }
 }
 
