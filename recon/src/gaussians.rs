@@ -82,6 +82,16 @@ impl Params {
         retain_by(&mut self.sh_rest, keep);
     }
 
+    /// Appends a copy of entry `i`.
+    pub fn push_copy(&mut self, i: usize) {
+        self.means.push(self.means[i]);
+        self.log_scales.push(self.log_scales[i]);
+        self.rotations.push(self.rotations[i]);
+        self.opacity_logits.push(self.opacity_logits[i]);
+        self.sh_dc.push(self.sh_dc[i]);
+        self.sh_rest.push(self.sh_rest[i]);
+    }
+
     /// Removes entry `i` by moving the last one into its slot.
     pub fn swap_remove(&mut self, i: usize) {
         self.means.swap_remove(i);
@@ -196,13 +206,7 @@ impl Gaussians {
         if self.len() >= self.capacity {
             return None;
         }
-        let p = &mut self.params;
-        p.means.push(p.means[i]);
-        p.log_scales.push(p.log_scales[i]);
-        p.rotations.push(p.rotations[i]);
-        p.opacity_logits.push(p.opacity_logits[i]);
-        p.sh_dc.push(p.sh_dc[i]);
-        p.sh_rest.push(p.sh_rest[i]);
+        self.params.push_copy(i);
         Some(self.len() - 1)
     }
 

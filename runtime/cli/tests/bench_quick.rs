@@ -155,7 +155,11 @@ fn sim_bench_quick_mode_writes_render_and_step_rows() {
 #[test]
 fn soak_quick_mode_counts_every_fault_and_loses_nothing() {
     let (r, _dir) = quick("soak");
-    assert_eq!(r["rejections_match"], true, "{}", r["rejected"]);
+    assert_eq!(
+        r["rejections_match"], true,
+        "{}",
+        r["counters"]["rejections"]
+    );
     assert!(r["injected"]
         .as_object()
         .unwrap()

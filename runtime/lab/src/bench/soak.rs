@@ -21,11 +21,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use vantage_runtime::keyframes::consumer::{ConsumerStats, SinkHook, Wrapped};
-use vantage_runtime::onboard::Rejections;
+use vantage_runtime::keyframes::consumer::{ConsumerStats, KeyframeSink, SinkHook, Wrapped};
+use vantage_runtime::keyframes::splat::SplatMapperSink;
+use vantage_runtime::onboard::{LoopCounters, Rejections};
 use vantage_sim_bridge::child::ChildGuard;
 use vantage_sim_bridge::wire::*;
 
@@ -155,12 +156,16 @@ pub struct Restart {
     pub restart_to_accept_ms: Option<f64>,
 }
 
-/// RSS of both processes, once a second.
+/// RSS of both processes, once a second, and what the map held then (it grows with every
+/// keyframe until its capacity: growth of the loop's RSS that follows it is the map's).
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct RssSample {
     pub t_s: f64,
     pub loop_mib: f64,
     pub sim_mib: Option<f64>,
+    /// The mapper's Gaussians and stored keyframes after its last idle step.
+    pub map_gaussians: usize,
+    pub map_keyframes: usize,
 }
 
 /// One tick's figures from the loop's telemetry, for the timeline.
@@ -209,21 +214,17 @@ pub struct SoakReport {
     pub machine: String,
     pub settings: SoakSettings,
     pub seconds: f64,
-    pub ticks: u64,
-    pub frames: u64,
-    pub keyframes: u64,
-    pub deadline_misses: u64,
-    /// Misses at ticks inside an outage: from a kill until one period after the loop took
-    /// the new source's first frame.
+    /// The loop's own counters at the end of the run, its rejections by reason among them
+    /// (the report copied six of them field by field before).
+    pub counters: LoopCounters,
+    /// `counters.deadline_misses` at ticks inside an outage: from a kill until one period
+    /// after the loop took the new source's first frame.
     pub misses_in_outages: u64,
     pub misses_outside_outages: u64,
+    /// The malformed frames the injector sent, by kind.
     pub injected: Injected,
-    /// What the loop counted, by reason.
-    pub rejected: Rejections,
-    /// The loop's counts equal the injector's, reason by reason.
+    /// `counters.rejections` equal what the injector sent, reason by reason.
     pub rejections_match: bool,
-    pub skipped_frames: u64,
-    pub source_losses: u64,
     pub restarts: Vec<Restart>,
     pub recovery_p50_ms: Option<f64>,
     pub recovery_p99_ms: Option<f64>,
@@ -245,13 +246,31 @@ pub struct SoakReport {
     pub kills_mid_write: Vec<KillCheck>,
 }
 
-/// A keyframe sink's hook that can be told to stall it once (the slow-consumer fault).
-struct Stall(Arc<Mutex<Option<Duration>>>);
+/// What the injector and the keyframe sink's hook share: a stall to make once (the
+/// slow-consumer fault), and the map's size after the mapper's last idle step (for the RSS
+/// samples).
+#[derive(Default)]
+struct SinkState {
+    stall: Mutex<Option<Duration>>,
+    gaussians: AtomicUsize,
+    keyframes: AtomicUsize,
+}
+
+/// The keyframe sink's hook over a [`SinkState`].
+struct Stall(Arc<SinkState>);
 
 impl SinkHook for Stall {
     fn before_insert(&mut self, _: &KeyframeHeader, _: &FrameView) {
-        if let Some(d) = self.0.lock().map(|mut s| s.take()).unwrap_or(None) {
+        if let Some(d) = self.0.stall.lock().map(|mut s| s.take()).unwrap_or(None) {
             std::thread::sleep(d);
+        }
+    }
+
+    fn after_idle(&mut self, inner: &mut dyn KeyframeSink) {
+        if let Some(m) = inner.as_any().downcast_ref::<SplatMapperSink>() {
+            let m = &m.mapper;
+            self.0.gaussians.store(m.gaussians.len(), Ordering::Relaxed);
+            self.0.keyframes.store(m.keyframes.len(), Ordering::Relaxed);
         }
     }
 }
@@ -329,6 +348,11 @@ fn percentile(v: &[f64], q: f64) -> Option<f64> {
     Some(v[i])
 }
 
+/// The start of a run the RSS slope leaves out: a fifth of it, at most a minute.
+fn warm_up_s(s: &SoakSettings) -> f64 {
+    (0.2 * s.seconds).min(60.0)
+}
+
 /// Least-squares slope of `(t_s, y)` after the first `warm_up_s`, per minute.
 pub fn slope_per_min(points: &[(f64, f64)], warm_up_s: f64) -> Option<f64> {
     let p: Vec<_> = points.iter().filter(|(t, _)| *t >= warm_up_s).collect();
@@ -351,7 +375,7 @@ fn inject(
     t0: u64,
     mut source: ChildGuard,
     events: &Mutex<Events>,
-    stall: &Mutex<Option<Duration>>,
+    sink: &SinkState,
     stop: &AtomicBool,
 ) -> Result<()> {
     use iceoryx2::prelude::*;
@@ -433,7 +457,7 @@ fn inject(
         }
         if !stalled && now >= stall_at {
             stalled = true;
-            *stall.lock().unwrap() = Some(Duration::from_secs_f64(s.stall_s));
+            *sink.stall.lock().unwrap() = Some(Duration::from_secs_f64(s.stall_s));
         }
         while let Some(t) = telemetry.receive()? {
             let t = *t;
@@ -467,6 +491,8 @@ fn inject(
                 t_s: now,
                 loop_mib: rss_mib(std::process::id()).unwrap_or(f64::NAN),
                 sim_mib: rss_mib(source.0.id()),
+                map_gaussians: sink.gaussians.load(Ordering::Relaxed),
+                map_keyframes: sink.keyframes.load(Ordering::Relaxed),
             };
             events.lock().unwrap().rss.push(sample);
         }
@@ -548,23 +574,23 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
     let mut config = row.default_config(prefix.clone());
     config.source.on_missing = vantage_runtime::config::OnMissingSource::Wait;
     config.opencv_threads = s.opencv_threads;
-    let stall = Arc::new(Mutex::new(None));
+    let shared = Arc::new(SinkState::default());
     let sink = super::loop_rates::mapper_sink(true, &config)
-        .map(|inner| Wrapped::boxed(inner, Stall(stall.clone())));
+        .map(|inner| Wrapped::boxed(inner, Stall(shared.clone())));
     let events = Arc::new(Mutex::new(Events::default()));
     let stop = Arc::new(AtomicBool::new(false));
     let t0 = monotonic_ns();
     let injector = {
-        let (s, prefix, events, stall, stop) = (
+        let (s, prefix, events, shared, stop) = (
             s.clone(),
             prefix.clone(),
             events.clone(),
-            stall.clone(),
+            shared.clone(),
             stop.clone(),
         );
         std::thread::Builder::new()
             .name("vantage-soak-injector".into())
-            .spawn(move || inject(&s, &prefix, t0, source, &events, &stall, &stop))?
+            .spawn(move || inject(&s, &prefix, t0, source, &events, &shared, &stop))?
     };
     // the loop's side of each restart: the first frame of a new stream (its sequence starts
     // again), kept in a buffer sized up front so `on_frame` never allocates
@@ -630,7 +656,7 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
         .iter()
         .filter_map(|r| r.restart_to_accept_ms)
         .collect();
-    let warm_up = (0.2 * s.seconds).min(60.0);
+    let warm_up = warm_up_s(s);
     let loop_rss: Vec<(f64, f64)> = ev.rss.iter().map(|r| (r.t_s, r.loop_mib)).collect();
     // the simulator's RSS over its longest life (each restart starts a new process)
     let sim_rss = {
@@ -671,18 +697,12 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
         machine: super::machine(),
         settings: s.clone(),
         seconds,
-        ticks: c.ticks,
-        frames: c.frames,
-        keyframes: c.keyframes,
-        deadline_misses: c.deadline_misses,
+        counters: c,
         misses_in_outages: inside,
         misses_outside_outages: outside,
         rejections_match: c.rejections == ev.injected.expected()
             && c.rejected_frames == ev.injected.total(),
         injected: ev.injected,
-        rejected: c.rejections,
-        skipped_frames: c.skipped_frames,
-        source_losses: c.source_losses,
         recovery_p50_ms: percentile(&recovery, 0.5),
         recovery_p99_ms: percentile(&recovery, 0.99),
         restart_to_accept_p50_ms: percentile(&to_accept, 0.5),
@@ -939,25 +959,25 @@ pub fn table(r: &SoakReport) -> String {
     );
     s += &format!(
         "ticks {}  frames {}  keyframes {}  deadline misses {} ({} in outages, {} outside)\n",
-        r.ticks,
-        r.frames,
-        r.keyframes,
-        r.deadline_misses,
+        r.counters.ticks,
+        r.counters.frames,
+        r.counters.keyframes,
+        r.counters.deadline_misses,
         r.misses_in_outages,
         r.misses_outside_outages
     );
     s += &format!(
         "malformed frames sent {}, rejected {} — by reason equal: {}\n  sent {:?}\n  rejected {:?}\n",
         r.injected.total(),
-        r.rejected.total(),
+        r.counters.rejections.total(),
         r.rejections_match,
         r.injected,
-        r.rejected
+        r.counters.rejections
     );
     s += &format!(
         "source kills {}  losses seen {}  recovery after the new source's first frame p50 {} ms p99 {} ms; restart to first accepted frame p50 {} ms p99 {} ms\n",
         r.restarts.len(),
-        r.source_losses,
+        r.counters.source_losses,
         opt(r.recovery_p50_ms),
         opt(r.recovery_p99_ms),
         opt(r.restart_to_accept_p50_ms),
@@ -967,6 +987,13 @@ pub fn table(r: &SoakReport) -> String {
         s += &format!(
             "mapper: received {} keyframes, dropped {} (a {:.0} s stall), refused {} (of {} stray); {} Gaussians repaired\n",
             m.received, m.dropped, r.stall_s, m.rejected, r.stray_keyframes, r.mapper_repairs
+        );
+    }
+    let warm_up = warm_up_s(&r.settings);
+    if let (Some(a), Some(b)) = (r.rss.iter().find(|x| x.t_s >= warm_up), r.rss.last()) {
+        s += &format!(
+            "the map from {:.0} s to the end: {} → {} Gaussians, {} → {} keyframes stored; the loop's RSS {:.1} → {:.1} MiB\n",
+            a.t_s, a.map_gaussians, b.map_gaussians, a.map_keyframes, b.map_keyframes, a.loop_mib, b.loop_mib
         );
     }
     s += &format!(
@@ -1056,8 +1083,29 @@ pub fn plot(path: &Path, r: &SoakReport) -> Result<()> {
                 ("source kills".into(), kills),
             ],
         },
+        Panel {
+            title: "the map (the loop's RSS grows with it)".into(),
+            x: Axis::linear("seconds"),
+            y: Axis::linear("count"),
+            lines: vec![
+                (
+                    "Gaussians / 100".into(),
+                    r.rss
+                        .iter()
+                        .map(|x| (x.t_s, x.map_gaussians as f64 / 100.0))
+                        .collect(),
+                ),
+                (
+                    "keyframes stored".into(),
+                    r.rss
+                        .iter()
+                        .map(|x| (x.t_s, x.map_keyframes as f64))
+                        .collect(),
+                ),
+            ],
+        },
     ];
-    crate::chart::multi_png(path, &panels, 2)
+    crate::chart::multi_png(path, &panels, 3)
 }
 
 /// Where `vantage bench soak` writes, by default.

@@ -187,11 +187,14 @@ pub fn render(config: &ExperimentConfig, rows: &[Row], assets: &str) -> String {
     let input = match s.map.frames_every {
         0 => "the loop's keyframes alone".to_string(),
         1 => "every frame (the keyframes among them)".to_string(),
-        n => format!("the loop's keyframes and every {n}th frame"),
+        n => format!(
+            "the loop's keyframes and every {} frame",
+            ordinal(n as usize)
+        ),
     };
-    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run (0.25 m / 10° primitives), keyframes chosen by the loop's SIFT keyframe selection (the same for every agent). The 3DGS map is given {input} but the held-out ones. The map ({mw}×{mh}, capacity {}) gets {} optimisation steps after every control step once it has a frame, then {} uniform steps at the end. Every {}th frame of the capture is held out of mapping (*trajectory hold-out*). {} *scene views* per scene (seeded navigable poses, the same for every agent and seed) are scored over all pixels and over the pixels a mapped frame observed. *Completion*: the share of {} surface samples a mapped frame saw within {} m and {}° of square-on. PSNR is capped at 60 dB; SSIM on luma. Seeds: {:?}. Settings fingerprint `{fp}`. Values are mean ± standard error over runs.\n",
+    let _ = writeln!(md, "**Budgets.** {}×{} frames, {} control steps per run (0.25 m / 10° primitives), keyframes chosen by the loop's SIFT keyframe selection (the same for every agent). The 3DGS map is given {input} but the held-out ones. The map ({mw}×{mh}, capacity {}) gets {} optimisation steps after every control step once it has a frame, then {} uniform steps at the end. Every {} frame of the capture is held out of mapping (*trajectory hold-out*). {} *scene views* per scene (seeded navigable poses, the same for every agent and seed) are scored over all pixels and over the pixels a mapped frame observed. *Completion*: the share of {} surface samples a mapped frame saw within {} m and {}° of square-on. PSNR is capped at 60 dB; SSIM on luma. Seeds: {:?}. Settings fingerprint `{fp}`. Values are mean ± standard error over runs.\n",
         s.width, s.height, s.steps, s.map.capacity, s.map.iterations_per_step, s.map.final_iterations,
-        s.hold_out_every, s.scene_views, s.coverage_points, s.completion.max_distance_m,
+        ordinal(s.hold_out_every as usize), s.scene_views, s.coverage_points, s.completion.max_distance_m,
         s.completion.max_angle_deg, config.seeds);
     for g in &config.groups {
         let _ = writeln!(md, "- **{}**: {}", g.name, g.scenes.join(", "));
@@ -559,4 +562,34 @@ pub fn write(config: &ExperimentConfig, rows: &[Row]) -> Result<(), EvalError> {
     let md = render(config, rows, &stem);
     vantage_runtime::files::write_atomic(report, md.as_bytes())
         .map_err(|e| EvalError::Report(format!("{e:#}")))
+}
+
+/// `n` as an English ordinal: 1st, 2nd, 3rd, 4th, …, 11th–13th, 21st.
+fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn ordinals_read_as_english() {
+        let got: Vec<String> = [1, 2, 3, 4, 8, 11, 12, 13, 21, 22, 103, 111]
+            .into_iter()
+            .map(super::ordinal)
+            .collect();
+        assert_eq!(
+            got,
+            [
+                "1st", "2nd", "3rd", "4th", "8th", "11th", "12th", "13th", "21st", "22nd", "103rd",
+                "111th"
+            ]
+        );
+    }
 }
