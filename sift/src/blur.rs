@@ -334,24 +334,45 @@ mod x86 {
     /// where it stopped. `p`: the padded row, `out.len() + 2r` long.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn horizontal(p: &[f32], out: &mut [f32], k: &[f32]) -> usize {
-        let (w, r) = (out.len(), k.len() / 2);
-        assert!(p.len() >= w + 2 * r);
-        let (p, o) = (p.as_ptr(), out.as_mut_ptr());
-        let mut x = 0;
-        // SAFETY (loads): a block reads p[x + t .. x + t + B] for t ≤ 2r, x + B ≤ w
+        assert!(p.len() >= out.len() + 2 * (k.len() / 2));
+        let p = p.as_ptr();
+        // SAFETY: output x reads p[x + j] for j ≤ 2r, inside `p` (asserted) while x < w
+        let row = |j: usize| unsafe { p.add(j) };
+        // SAFETY: as above
         unsafe {
-            while x + 48 <= w {
-                let q = p.add(x);
-                let kc = _mm256_set1_ps(k[r]);
-                let mut acc: [__m256; 6] =
-                    std::array::from_fn(|i| _mm256_mul_ps(kc, _mm256_loadu_ps(q.add(r + 8 * i))));
+            let x = symmetric::<6>(row, k, out, 0);
+            symmetric::<1>(row, k, out, x)
+        }
+    }
+
+    /// `out[x..] = Σ_j k[j] · row(j)[x..]` over the `2r + 1` rows, a symmetric kernel's pairs
+    /// added first (the portable blocks' operations in their order), `8V` outputs at a time
+    /// while a whole block is left; returns where it stopped.
+    ///
+    /// # Safety
+    /// `row(j) + x` must be readable for every output `x` of `out` and `j ≤ 2r`.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn symmetric<const V: usize>(
+        row: impl Fn(usize) -> *const f32,
+        k: &[f32],
+        out: &mut [f32],
+        mut x: usize,
+    ) -> usize {
+        let (w, r) = (out.len(), k.len() / 2);
+        let o = out.as_mut_ptr();
+        // SAFETY: the caller's rows cover [x, x + 8V) for x + 8V ≤ w, and so does `out`
+        unsafe {
+            while x + 8 * V <= w {
+                let (kc, c) = (_mm256_set1_ps(k[r]), row(r).add(x));
+                let mut acc: [__m256; V] =
+                    std::array::from_fn(|i| _mm256_mul_ps(kc, _mm256_loadu_ps(c.add(8 * i))));
                 for (t, &kt) in k[..r].iter().enumerate() {
                     let kt = _mm256_set1_ps(kt);
-                    let (a, c) = (q.add(t), q.add(2 * r - t));
+                    let (a, b) = (row(t).add(x), row(2 * r - t).add(x));
                     for (i, s) in acc.iter_mut().enumerate() {
                         let v = _mm256_add_ps(
                             _mm256_loadu_ps(a.add(8 * i)),
-                            _mm256_loadu_ps(c.add(8 * i)),
+                            _mm256_loadu_ps(b.add(8 * i)),
                         );
                         *s = _mm256_fmadd_ps(kt, v, *s);
                     }
@@ -359,18 +380,7 @@ mod x86 {
                 for (i, s) in acc.iter().enumerate() {
                     _mm256_storeu_ps(o.add(x + 8 * i), *s);
                 }
-                x += 48;
-            }
-            while x + 8 <= w {
-                let q = p.add(x);
-                let mut s = _mm256_mul_ps(_mm256_set1_ps(k[r]), _mm256_loadu_ps(q.add(r)));
-                for (t, &kt) in k[..r].iter().enumerate() {
-                    let v =
-                        _mm256_add_ps(_mm256_loadu_ps(q.add(t)), _mm256_loadu_ps(q.add(2 * r - t)));
-                    s = _mm256_fmadd_ps(_mm256_set1_ps(kt), v, s);
-                }
-                _mm256_storeu_ps(o.add(x), s);
-                x += 8;
+                x += 8 * V;
             }
         }
         x
@@ -436,48 +446,16 @@ mod x86 {
         k: &[f32],
         out: &mut [f32],
     ) -> usize {
-        let (w, r) = (out.len(), k.len() / 2);
-        assert!(lines.len() == 2 * r + 1 && lines.iter().all(|&l| l + w <= ring.len()));
-        let (base, o) = (ring.as_ptr(), out.as_mut_ptr());
-        // SAFETY: every offset is inside `ring` (asserted)
+        let w = out.len();
+        assert!(lines.len() == 2 * (k.len() / 2) + 1 && lines.iter().all(|&l| l + w <= ring.len()));
+        let base = ring.as_ptr();
+        // SAFETY: every row is `w` long inside `ring` (asserted)
         let row = |j: usize| unsafe { base.add(lines[j]) };
-        let mut x = 0;
-        // SAFETY (loads): each row is w long and a block reads [x, x + B) with x + B ≤ w
+        // SAFETY: as above
         unsafe {
-            while x + 48 <= w {
-                let (kc, c) = (_mm256_set1_ps(k[r]), row(r).add(x));
-                let mut acc: [__m256; 6] =
-                    std::array::from_fn(|i| _mm256_mul_ps(kc, _mm256_loadu_ps(c.add(8 * i))));
-                for (t, &kt) in k[..r].iter().enumerate() {
-                    let kt = _mm256_set1_ps(kt);
-                    let (a, c) = (row(t).add(x), row(2 * r - t).add(x));
-                    for (i, s) in acc.iter_mut().enumerate() {
-                        let v = _mm256_add_ps(
-                            _mm256_loadu_ps(a.add(8 * i)),
-                            _mm256_loadu_ps(c.add(8 * i)),
-                        );
-                        *s = _mm256_fmadd_ps(kt, v, *s);
-                    }
-                }
-                for (i, s) in acc.iter().enumerate() {
-                    _mm256_storeu_ps(o.add(x + 8 * i), *s);
-                }
-                x += 48;
-            }
-            while x + 8 <= w {
-                let mut s = _mm256_mul_ps(_mm256_set1_ps(k[r]), _mm256_loadu_ps(row(r).add(x)));
-                for (t, &kt) in k[..r].iter().enumerate() {
-                    let v = _mm256_add_ps(
-                        _mm256_loadu_ps(row(t).add(x)),
-                        _mm256_loadu_ps(row(2 * r - t).add(x)),
-                    );
-                    s = _mm256_fmadd_ps(_mm256_set1_ps(kt), v, s);
-                }
-                _mm256_storeu_ps(o.add(x), s);
-                x += 8;
-            }
+            let x = symmetric::<6>(row, k, out, 0);
+            symmetric::<1>(row, k, out, x)
         }
-        x
     }
 }
 
