@@ -1,6 +1,7 @@
 //! What vantage's tests share, written once: unique iceoryx2 service names, the guard that
-//! stops a child process, small simulators, random Gaussian scenes and the repository's
-//! paths. A dev-dependency of every crate; nothing here ships.
+//! stops a child process, small simulators, random Gaussian scenes, the repository's paths
+//! and the reading of a report's JSON rows. A dev-dependency of every crate; nothing here
+//! ships.
 
 pub mod fuzz;
 pub mod gaussians;
@@ -168,4 +169,18 @@ pub fn refused<T, E: std::fmt::Display>(result: Result<T, E>, words: &[&str]) ->
         assert!(e.contains(w), "{w:?} is not in the error: {e}");
     }
     e
+}
+
+/// The string field `key` of every element of the JSON array `rows` (a report's rows or
+/// stages), in order; panics naming what is not there.
+pub fn strings<'a>(rows: &'a serde_json::Value, key: &str) -> Vec<&'a str> {
+    rows.as_array()
+        .unwrap_or_else(|| panic!("not an array: {rows}"))
+        .iter()
+        .map(|r| {
+            r[key]
+                .as_str()
+                .unwrap_or_else(|| panic!("no string field {key:?} in {r}"))
+        })
+        .collect()
 }

@@ -15,12 +15,7 @@ fn the_binary_times_a_row_and_writes_its_json() {
         .unwrap();
     assert!(status.success());
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
-    let backends: Vec<&str> = json["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["backend"].as_str().unwrap())
-        .collect();
+    let backends = vantage_testkit::strings(&json["rows"], "backend");
     assert_eq!(backends, ["cpu reference", "cpu footprint"]);
     assert!(json["rows"][1]["iterations_per_s"].as_f64().unwrap() > 0.0);
 }

@@ -24,7 +24,10 @@ impl Backward {
             raster_bw: Kernel::new(
                 device,
                 "rasterize_backward",
-                include_str!("rasterize_backward.wgsl"),
+                concat!(
+                    include_str!("tile_lists.wgsl"),
+                    include_str!("rasterize_backward.wgsl")
+                ),
                 true,
             ),
             project_bw: Kernel::new(

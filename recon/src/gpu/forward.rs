@@ -47,7 +47,15 @@ impl Forward {
                 include_str!("tile_ranges.wgsl"),
                 true,
             ),
-            raster: Kernel::new(device, "rasterize", include_str!("rasterize.wgsl"), true),
+            raster: Kernel::new(
+                device,
+                "rasterize",
+                concat!(
+                    include_str!("tile_lists.wgsl"),
+                    include_str!("rasterize.wgsl")
+                ),
+                true,
+            ),
             projected: storage(device, "projected", capacity * 48),
             counts: storage(device, "tile counts", capacity * 4),
             offsets: storage(device, "offsets", capacity * 4),

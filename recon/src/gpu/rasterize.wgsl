@@ -2,10 +2,7 @@
 // tile's depth-sorted splats with 3DGS's clamps and early stop. Outputs colour + alpha,
 // (depth, final T, last contributor) per pixel.
 
-@group(0) @binding(0) var<uniform> cam: Camera;
-@group(0) @binding(1) var<storage, read> projected: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> values: array<u32>;
-@group(0) @binding(3) var<storage, read> ranges: array<vec2<u32>>;
+// bindings 0–3: tile_lists.wgsl
 @group(0) @binding(4) var<storage, read_write> colour: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> extra: array<vec4<f32>>;
 

@@ -5,10 +5,7 @@
 // global gradient with a compare-and-swap loop on u32 bit patterns (no float atomics).
 // Threads outside the image contribute zeros but take every barrier.
 
-@group(0) @binding(0) var<uniform> cam: Camera;
-@group(0) @binding(1) var<storage, read> projected: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read> values: array<u32>;
-@group(0) @binding(3) var<storage, read> ranges: array<vec2<u32>>;
+// bindings 0–3: tile_lists.wgsl
 // forward outputs: (depth, final T, last, _)
 @group(0) @binding(4) var<storage, read> extra: array<vec4<f32>>;
 // ∂L/∂(colour rgb, depth) per pixel

@@ -96,12 +96,7 @@ fn loop_bench_quick_mode_runs_against_the_simulator_process() {
     let (json, _dir) = quick("loop");
     for r in rows(&json, "rows", 2, "mapper off and on") {
         above(r, &[("ticks", 5.0), ("frames", 0.0)]);
-        let stages: Vec<&str> = r["stages"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|s| s["stage"].as_str().unwrap())
-            .collect();
+        let stages = vantage_testkit::strings(&r["stages"], "stage");
         for s in ["capture", "inference", "reward", "publish", "tick"] {
             assert!(stages.contains(&s), "{s} in {stages:?}");
         }
