@@ -39,6 +39,7 @@ pub fn reflect101(mut i: isize, n: usize) -> usize {
 /// Output columns summed at once: eight AVX2 registers of sums, enough independent chains
 /// of adds to keep both floating-point ports busy.
 const BLOCK: usize = 64;
+#[cfg(target_arch = "x86_64")]
 const VERTICAL2_V: usize = 2;
 
 /// Scratch for [`pump`], sized for the widest image and the largest
@@ -47,9 +48,8 @@ const VERTICAL2_V: usize = 2;
 pub struct Blur {
     /// The row being filtered horizontally, reflected `r` samples past each end.
     padded: Vec<f32>,
-    /// Per pair of taps, the offsets in a ring of the two rows the vertical pass reads.
-    rows: Vec<(usize, usize)>,
-    /// The offsets in a ring of the `2r + 2` rows that two output rows read together.
+    /// The offsets in a ring of the `2r + 2` rows that two output rows read together (the
+    /// first `2r + 1` for one row alone), top to bottom.
     lines: Vec<usize>,
 }
 
@@ -72,7 +72,6 @@ impl Blur {
     pub fn new(max_width: usize, max_taps: usize) -> Self {
         Blur {
             padded: vec![0.0; max_width + max_taps],
-            rows: vec![(0, 0); max_taps / 2],
             lines: vec![0; max_taps + 1],
         }
     }
@@ -114,7 +113,7 @@ crate::simd::dispatch! {
         // every row two windows need is among the last 2r + 2 filtered (or all of them)
         let slots = (2 * r + 2).min(h);
         let ring = &mut ring[..slots * w];
-        let (rows, lines) = (&mut b.rows[..r], &mut b.lines[..2 * r + 2]);
+        let lines = &mut b.lines[..2 * r + 2];
         let end = until.min(h);
         // the AVX-512 build sums 64 columns at a time (each row's four 16-lane sums and the
         // two rows the vertical pass carries fit its 32 registers)
@@ -138,69 +137,78 @@ crate::simd::dispatch! {
             while at.filtered <= last {
                 let (next, slot) = (at.filtered, at.filtered % slots);
                 let (row, out) = (&src[next * w..(next + 1) * w], &mut ring[slot * w..][..w]);
-                #[cfg(target_arch = "x86_64")]
-                if avx2 {
-                    let p = pad(row, &mut b.padded, k.len() / 2);
-                    // SAFETY: the AVX2 build runs only where the CPU has AVX2 and FMA
-                    let x = unsafe { x86::horizontal(p, out, k) };
-                    let x = horizontal_blocks::<FAST, 4>(p, out, k, x);
-                    horizontal_blocks::<FAST, 1>(p, out, k, x);
-                    at.filtered += 1;
-                    continue;
-                }
-                horizontal::<FAST>(row, &mut b.padded, out, k);
+                horizontal::<FAST>(row, &mut b.padded, out, k, avx2);
                 at.filtered += 1;
             }
             let pos = |row: isize| reflect101(row, h) % slots * w;
+            let rows = if pair { 2 * r + 2 } else { 2 * r + 1 };
+            for (j, line) in lines[..rows].iter_mut().enumerate() {
+                *line = pos(y as isize + j as isize - r as isize);
+            }
             if pair {
-                for (j, line) in lines.iter_mut().enumerate() {
-                    *line = pos(y as isize + j as isize - r as isize);
-                }
                 let (top, bottom) = dst[y * w..(y + 2) * w].split_at_mut(w);
-                // blocks of 16 (AVX2) or 64 outputs (AVX-512), then 16, 4 and 1 for what is
-                // left of the row
-                let mut x = 0;
-                #[cfg(target_arch = "x86_64")]
-                if avx2 {
-                    // SAFETY: as above; `lines` are rows of `ring`, each `w` long
-                    x = unsafe { x86::vertical2::<VERTICAL2_V>(ring, lines, k, top, bottom) };
-                }
-                if wide {
-                    x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, x);
-                }
-                x = vertical2::<FAST, 16>(ring, lines, k, top, bottom, x);
-                x = vertical2::<FAST, 4>(ring, lines, k, top, bottom, x);
-                vertical2::<FAST, 1>(ring, lines, k, top, bottom, x);
+                two_rows::<FAST>(ring, lines, k, top, bottom, wide, avx2);
                 at.done += 2;
                 continue;
             }
-            for (t, pair) in rows.iter_mut().enumerate() {
-                *pair = (
-                    pos(y as isize + t as isize - r as isize),
-                    pos(y as isize + r as isize - t as isize),
-                );
-            }
-            let centre = &ring[pos(y as isize)..][..w];
-            let out = &mut dst[y * w..(y + 1) * w];
-            let mut x = 0;
-            if avx2 {
-                #[cfg(target_arch = "x86_64")]
-                {
-                    for (j, line) in lines[..2 * r + 1].iter_mut().enumerate() {
-                        *line = pos(y as isize + j as isize - r as isize);
-                    }
-                    // SAFETY: as above
-                    x = unsafe { x86::vertical(ring, &lines[..2 * r + 1], k, out) };
-                }
-            } else {
-                x = vertical::<FAST, BLOCK>(ring, rows, centre, k, out, x);
-            }
-            x = vertical::<FAST, 16>(ring, rows, centre, k, out, x);
-            x = vertical::<FAST, 4>(ring, rows, centre, k, out, x);
-            vertical::<FAST, 1>(ring, rows, centre, k, out, x);
+            one_row::<FAST>(ring, &lines[..rows], k, &mut dst[y * w..(y + 1) * w], avx2);
             at.done += 1;
         }
     }
+}
+
+/// Two output rows of the vertical pass (`lines`: the ring offsets of the `2r + 2` rows they
+/// read): blocks of 16 (AVX2) or 64 outputs (AVX-512), then 16, 4 and 1 for what is left of
+/// the rows.
+#[inline(always)]
+fn two_rows<const FAST: bool>(
+    ring: &[f32],
+    lines: &[usize],
+    k: &[f32],
+    top: &mut [f32],
+    bottom: &mut [f32],
+    wide: bool,
+    avx2: bool,
+) {
+    let mut x = 0;
+    if avx2 {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: `avx2` is set only in the build for AVX2 with FMA, which runs only where
+            // the CPU has both; `lines` are rows of `ring`, each `top.len()` long
+            x = unsafe { x86::vertical2::<VERTICAL2_V>(ring, lines, k, top, bottom) };
+        }
+    } else if wide {
+        x = vertical2::<FAST, BLOCK>(ring, lines, k, top, bottom, x);
+    }
+    x = vertical2::<FAST, 16>(ring, lines, k, top, bottom, x);
+    x = vertical2::<FAST, 4>(ring, lines, k, top, bottom, x);
+    vertical2::<FAST, 1>(ring, lines, k, top, bottom, x);
+}
+
+/// One output row of the vertical pass alone (`lines`: the ring offsets of the `2r + 1`
+/// rows it reads), in blocks as [`two_rows`].
+#[inline(always)]
+fn one_row<const FAST: bool>(
+    ring: &[f32],
+    lines: &[usize],
+    k: &[f32],
+    out: &mut [f32],
+    avx2: bool,
+) {
+    let mut x = 0;
+    if avx2 {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: as in [`two_rows`]
+            x = unsafe { x86::vertical(ring, lines, k, out) };
+        }
+    } else {
+        x = vertical::<FAST, BLOCK>(ring, lines, k, out, x);
+    }
+    x = vertical::<FAST, 16>(ring, lines, k, out, x);
+    x = vertical::<FAST, 4>(ring, lines, k, out, x);
+    vertical::<FAST, 1>(ring, lines, k, out, x);
 }
 
 /// Two rows of the vertical pass from `x` on, as [`vertical`] sums each (the same operations
@@ -241,28 +249,29 @@ fn vertical2<const FAST: bool, const B: usize>(
 }
 
 /// The outputs from `x` on of one row of the vertical pass, `B` at a time while a whole block
-/// is left; returns where it stopped. Per block, one multiply-add per pair of taps (the
-/// kernel is symmetric), the block's sums in registers.
+/// is left; returns where it stopped. `lines`: the ring offsets of the `2r + 1` rows it
+/// reads. Per block, one multiply-add per pair of taps (the kernel is symmetric: rows `t`
+/// and `2r − t`), the block's sums in registers.
 #[inline(always)]
 fn vertical<const FAST: bool, const B: usize>(
     ring: &[f32],
-    rows: &[(usize, usize)],
-    centre: &[f32],
+    lines: &[usize],
     k: &[f32],
     out: &mut [f32],
     mut x: usize,
 ) -> usize {
     let (w, r) = (out.len(), k.len() / 2);
     while x + B <= w {
+        let row = |j: usize| &ring[lines[j] + x..lines[j] + x + B];
         let mut acc = [0f32; B];
-        let c = &centre[x..x + B];
+        let c = row(r);
         for l in 0..B {
             acc[l] = k[r] * c[l];
         }
-        for (t, &(ya, yb)) in rows.iter().enumerate() {
-            let (a, c) = (&ring[ya + x..ya + x + B], &ring[yb + x..yb + x + B]);
+        for (t, &kt) in k[..r].iter().enumerate() {
+            let (a, c) = (row(t), row(2 * r - t));
             for l in 0..B {
-                acc[l] = mul_add::<FAST>(k[t], a[l] + c[l], acc[l]);
+                acc[l] = mul_add::<FAST>(kt, a[l] + c[l], acc[l]);
             }
         }
         out[x..x + B].copy_from_slice(&acc);
@@ -274,10 +283,25 @@ fn vertical<const FAST: bool, const B: usize>(
 /// One row filtered horizontally: copied once with its reflected ends into `padded`, then
 /// summed in blocks as [`vertical`] does, every block reading `padded` where it lies.
 #[inline(always)]
-fn horizontal<const FAST: bool>(row: &[f32], padded: &mut [f32], out: &mut [f32], k: &[f32]) {
+fn horizontal<const FAST: bool>(
+    row: &[f32],
+    padded: &mut [f32],
+    out: &mut [f32],
+    k: &[f32],
+    avx2: bool,
+) {
     let p = pad(row, padded, k.len() / 2);
-    let mut x = horizontal_blocks::<FAST, BLOCK>(p, out, k, 0);
-    x = horizontal_blocks::<FAST, 16>(p, out, k, x);
+    let mut x = 0;
+    if avx2 {
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: as in [`two_rows`]
+            x = unsafe { x86::horizontal(p, out, k) };
+        }
+    } else {
+        x = horizontal_blocks::<FAST, BLOCK>(p, out, k, x);
+        x = horizontal_blocks::<FAST, 16>(p, out, k, x);
+    }
     x = horizontal_blocks::<FAST, 4>(p, out, k, x);
     horizontal_blocks::<FAST, 1>(p, out, k, x);
 }
