@@ -156,8 +156,8 @@ pub struct Restart {
     pub restart_to_accept_ms: Option<f64>,
 }
 
-/// RSS of both processes, once a second, and what the map held then (it grows with every
-/// keyframe until its capacity: growth of the loop's RSS that follows it is the map's).
+/// RSS of both processes, once a second, and what the map held then (it grows with the
+/// keyframes until its capacity), so the loop's RSS can be read beside the map's size.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct RssSample {
     pub t_s: f64,
@@ -257,9 +257,9 @@ struct SinkState {
 }
 
 /// The keyframe sink's hook over a [`SinkState`].
-struct Stall(Arc<SinkState>);
+struct SoakHook(Arc<SinkState>);
 
-impl SinkHook for Stall {
+impl SinkHook for SoakHook {
     fn before_insert(&mut self, _: &KeyframeHeader, _: &FrameView) {
         if let Some(d) = self.0.stall.lock().map(|mut s| s.take()).unwrap_or(None) {
             std::thread::sleep(d);
@@ -576,7 +576,7 @@ pub fn run(s: &SoakSettings, work: Option<&Path>) -> Result<SoakReport> {
     config.opencv_threads = s.opencv_threads;
     let shared = Arc::new(SinkState::default());
     let sink = super::loop_rates::mapper_sink(true, &config)
-        .map(|inner| Wrapped::boxed(inner, Stall(shared.clone())));
+        .map(|inner| Wrapped::boxed(inner, SoakHook(shared.clone())));
     let events = Arc::new(Mutex::new(Events::default()));
     let stop = Arc::new(AtomicBool::new(false));
     let t0 = monotonic_ns();
